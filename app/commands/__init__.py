@@ -1,0 +1,1 @@
+"""One module per `headpose` sub-command (discovered by app.cli)."""

@@ -1,0 +1,37 @@
+"""`headpose info PROJECT`: rig, takes, utterances, per-stage status (and pose statistics)."""
+
+from __future__ import annotations
+
+import argparse
+
+from app.commands._common import emit_json, open_project
+
+COMMAND = "info"
+HELP = "summarise a project: rig, takes, utterances, per-stage status, pose statistics"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("project", help="project folder")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.jobs.info import summarize
+
+    project = open_project(args.project)
+    info = summarize(project)
+    if args.json:
+        emit_json(info)
+        return 0
+    rig = info["rig"]
+    print(f"project  {info['name']}  ({info['project']})")
+    print(f"rig      {rig['fps']} fps{' drop-frame' if rig['drop_frame'] else ''}, audio {rig['audio_rate_hz']} Hz")
+    for s in rig["subjects"]:
+        print(f"  subject {s['name']}: {', '.join(s['cameras'])}")
+    print(f"  pairs: {', '.join(rig['pairs'])}")
+    print(f"takes    {len(info['takes'])}")
+    for name, t in info["takes"].items():
+        print(f"  {name}: {t['frames']} frames, cameras {', '.join(t['cameras'])}")
+    print(f"utterances {len(info['utterances'])}")
+    print("stages   " + ", ".join(f"{k}: {v}" for k, v in info["stages"].items()))
+    return 0

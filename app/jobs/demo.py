@@ -1,0 +1,76 @@
+"""The main job: generate the synthetic demo project, then run every stage that exists, scoring each.
+
+Stages plug in without editing this file: each stage module `app/jobs/<stage>.py` listed in
+DEMO_STAGES defines `demo_step(project, ctx, state) -> dict[str, float] | None`; the returned dict
+becomes `scores[<score key>]`. `state` carries things later steps need (corpus path, run dirs, ...).
+Modules not yet written are skipped.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import Any
+
+from app.jobs.base import JobContext
+from capture.project import Project
+
+# (module, score key), in pipeline order.
+DEMO_STAGES: list[tuple[str, str]] = [
+    ("app.jobs.ingest", "ingest"),
+    ("app.jobs.calibrate", "calibration"),
+    ("app.jobs.track", "tracking"),
+    ("app.jobs.reconstruct", "reconstruction"),
+    ("app.jobs.corpus", "corpus"),
+    ("app.jobs.train", "learning"),
+    ("app.jobs.evaluate", "review"),
+]
+
+
+def available_steps() -> list[tuple[str, str, Any]]:
+    """The demo steps whose modules exist, as (module, score key, function)."""
+    steps = []
+    for mod_name, key in DEMO_STAGES:
+        try:
+            mod = importlib.import_module(mod_name)
+        except ModuleNotFoundError as e:
+            if e.name == mod_name:
+                continue
+            raise
+        fn = getattr(mod, "demo_step", None)
+        if fn is not None:
+            steps.append((mod_name, key, fn))
+    return steps
+
+
+def run_demo(ctx: JobContext, out: str | Path, *, size: str = "demo", seed: int = 0,
+             motion: str | Path | None = None, stages: list[str] | None = None) -> dict[str, Any]:
+    """Generate the demo project under `out` and run the pipeline; returns {"project", "scores", ...}."""
+    from capture.synthetic import generate
+
+    out = Path(out)
+    steps = [s for s in available_steps() if stages is None or s[1] in stages]
+    weight_gen = 0.3 if steps else 1.0
+    project = generate(out, size=size, seed=seed, motion=motion, ctx=ctx.sub(0.0, weight_gen))
+    scores: dict[str, dict[str, float]] = {}
+    state: dict[str, Any] = {"size": size, "seed": seed}
+    for i, (_, key, fn) in enumerate(steps):
+        lo = weight_gen + (1 - weight_gen) * i / len(steps)
+        hi = weight_gen + (1 - weight_gen) * (i + 1) / len(steps)
+        sub = ctx.sub(lo, hi)
+        sub.report(0.0, f"{key}")
+        result = fn(project, sub, state)
+        if result:
+            scores[key] = {k: _plain(v) for k, v in result.items()}
+        ctx.event(stage=key, scores=scores.get(key))
+    ctx.report(1.0, "demo done")
+    return {"project": str(project.root.resolve()), "scores": scores,
+            **{k: v for k, v in state.items() if k in ("report",)}}
+
+
+def _plain(v: Any) -> Any:
+    """Numpy scalars -> Python numbers for JSON."""
+    try:
+        return v.item()
+    except AttributeError:
+        return v

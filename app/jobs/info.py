@@ -1,0 +1,90 @@
+"""A project's summary: rig, takes, utterances, per-stage status, pose statistics."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from capture.project import Project
+
+
+def stage_status(project: Project) -> dict[str, str]:
+    """Per stage 'done' / 'partial' / 'not run', read from the store and the project folder."""
+    takes = list(project.config.takes)
+    with project.store.read() as f:
+        cams = project.config.rig.camera_names()
+        calib = [c for c in cams if f"calibration/{c}" in f]
+        tracked = [(t, c) for t in takes for c in cams if f"takes/{t}/{c}/landmarks" in f]
+        posed = [t for t in takes if f"takes/{t}" in f and any(
+            k.startswith("pose") for k in f[f"takes/{t}"].keys())]
+        utter = "utterances" in f
+    def level(have: int, total: int) -> str:
+        return "not run" if have == 0 else ("done" if have >= total else "partial")
+    corpus = any((project.root / "exports").glob("*corpus*.h5"))
+    runs = any((project.root / "models").glob("runs/*/config.json"))
+    return {
+        "calibration": level(len(calib), len(cams)),
+        "tracking": level(len(tracked), len(takes) * len(cams)),
+        "reconstruction": level(len(posed), len(takes)),
+        "utterances": "done" if utter else "not run",
+        "corpus": "done" if corpus else "not run",
+        "training": "done" if runs else "not run",
+    }
+
+
+def utterance_rows(project: Project) -> list[dict[str, Any]]:
+    """The /utterances table as a list of dicts (empty when none)."""
+    from capture import utterances  # written by the demo-rig / corpus work
+
+    return utterances.read_table(project.store) if hasattr(utterances, "read_table") else []
+
+
+def pose_stats(project: Project) -> dict[str, Any]:
+    """Per subject and role, per axis min/max/mean/std of the ground-truth or reconstructed pose."""
+    try:
+        from capture import groundtruth
+    except ImportError:
+        return {}
+    fn = getattr(groundtruth, "pose_stats", None)
+    return fn(project) if fn else {}
+
+
+def summarize(project: Project) -> dict[str, Any]:
+    """Everything `headpose info` prints."""
+    rig = project.config.rig
+    try:
+        utt = utterance_rows(project)
+    except ImportError:
+        utt = []
+    out: dict[str, Any] = {
+        "project": str(project.root.resolve()),
+        "name": project.name,
+        "rig": {
+            "fps": rig.fps, "drop_frame": rig.drop_frame, "audio_rate_hz": rig.audio_rate_hz,
+            "subjects": [{"name": s.name, "cameras": s.cameras} for s in rig.subjects],
+            "pairs": [f"{a}-{b}" for a, b in rig.pairs],
+            "board": vars(project.config.board),
+        },
+        "takes": {n: {"frames": t.frames, "scene": t.scene, "cameras": sorted(t.cameras),
+                      "audio": sorted(t.audio)} for n, t in project.config.takes.items()},
+        "utterances": utt,
+        "stages": stage_status(project),
+    }
+    stats = pose_stats(project)
+    if stats:
+        out["pose_stats"] = stats
+    return _jsonable(out)
+
+
+def _jsonable(o: Any) -> Any:
+    """Convert numpy values inside nested containers to plain Python."""
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return o

@@ -1,0 +1,109 @@
+"""The edit journal: append-only JSON lines, each fsynced before the edit counts as acknowledged.
+
+Every manual edit is a record {"seq", "time", "op", "args", "crc"}. A record is acknowledged once
+`Journal.append` returns (the bytes are on disk). A torn last line (a crash mid-write) fails its CRC
+and is ignored; it was never acknowledged. Records are replayed into store.h5 by `replay_into`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import zlib
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import h5py
+
+from capture.store import Store, fsync_dir
+from geometry.errors import InputError
+
+JOURNAL_FILE = "edits.jsonl"
+Applier = Callable[[h5py.File, dict[str, Any]], None]
+APPLIERS: dict[str, Applier] = {}
+
+
+def applier(op: str) -> Callable[[Applier], Applier]:
+    """Register the function that applies journal records of kind `op` to an open store file."""
+    def deco(fn: Applier) -> Applier:
+        APPLIERS[op] = fn
+        return fn
+    return deco
+
+
+def _crc(op: str, args: dict) -> int:
+    return zlib.crc32(json.dumps([op, args], sort_keys=True, separators=(",", ":")).encode())
+
+
+class Journal:
+    """Append-only, fsynced record of manual edits in `<project>/journal/edits.jsonl`."""
+
+    def __init__(self, folder: str | os.PathLike) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.path = self.folder / JOURNAL_FILE
+        self._last_seq = max((r["seq"] for r in self.records()), default=0)
+        self._fh = None
+
+    def append(self, op: str, **args: Any) -> int:
+        """Write one edit and fsync it; returns its sequence number once it is durable."""
+        if op not in APPLIERS:
+            raise InputError(f"unknown edit kind {op!r}")
+        seq = self._last_seq + 1
+        line = json.dumps({"seq": seq, "time": time.time(), "op": op, "args": args, "crc": _crc(op, args)},
+                          separators=(",", ":")) + "\n"
+        if self._fh is None:
+            new = not self.path.exists()
+            self._fh = open(self.path, "a", encoding="utf-8")
+            if new:
+                fsync_dir(self.folder)
+        self._fh.write(line)
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        self._last_seq = seq
+        return seq
+
+    @property
+    def last_seq(self) -> int:
+        """Sequence number of the newest acknowledged record."""
+        return self._last_seq
+
+    def records(self, after: int = 0) -> Iterator[dict[str, Any]]:
+        """Valid records with seq > after, in order; torn or corrupt lines are skipped."""
+        if not self.path.exists():
+            return
+        with open(self.path, encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                try:
+                    rec = json.loads(line)
+                    if rec["crc"] != _crc(rec["op"], rec["args"]):
+                        continue
+                except (ValueError, KeyError, TypeError):
+                    continue
+                if rec["seq"] > after:
+                    yield rec
+
+    def close(self) -> None:
+        """Close the append handle."""
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+def replay_into(journal: Journal, store: Store) -> int:
+    """Apply every record newer than the store's `journal_seq` in one atomic transaction; returns the count."""
+    done = int(store.attrs("/").get("journal_seq", 0))
+    pending = list(journal.records(after=done))
+    if not pending:
+        return 0
+    with store.transaction() as f:
+        for rec in pending:
+            fn = APPLIERS.get(rec["op"])
+            if fn is None:
+                raise InputError(f"journal record {rec['seq']} has unknown kind {rec['op']!r}",
+                                 path=journal.path, hint="upgrade headpose-workstation")
+            fn(f, rec["args"])
+        f.attrs["journal_seq"] = pending[-1]["seq"]
+    return len(pending)

@@ -1,0 +1,215 @@
+"""A project folder: project.toml (rig, takes, settings), store.h5, journal/, models/, exports/.
+
+`Project.create` lays a folder out; `Project.open` validates everything and replays the journal, and
+refuses damaged or newer files with one clear message naming the file (never rewriting them).
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from capture import edits  # noqa: F401  (registers the journal's edit kinds)
+from capture.journal import Journal, replay_into
+from capture.rig import Board, Rig
+from capture.store import Store, fsync_dir
+from geometry.errors import InputError
+
+PROJECT_FILE = "project.toml"
+STORE_FILE = "store.h5"
+PROJECT_SCHEMA = 1
+SUBFOLDERS = ("journal", "models", "exports", "media")
+
+
+@dataclass
+class MediaRef:
+    """A media file of a take: path (relative to the project, or absolute), timecode, frame offset."""
+
+    path: str
+    start_timecode: str | None = None
+    offset_frames: int = 0
+    info: dict[str, Any] = field(default_factory=dict)  # size, duration, frames, rate, hash
+
+
+@dataclass
+class Take:
+    """One recorded take: a video file per camera and an audio file per subject."""
+
+    name: str
+    cameras: dict[str, MediaRef] = field(default_factory=dict)
+    audio: dict[str, MediaRef] = field(default_factory=dict)
+    frames: int = 0
+    scene: str = ""
+
+    def to_dict(self) -> dict:
+        """TOML-ready dictionary (None values dropped)."""
+        return _drop_none(asdict(self))
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Take:
+        """Inverse of to_dict."""
+        return cls(name=d["name"], cameras={k: MediaRef(**v) for k, v in d.get("cameras", {}).items()},
+                   audio={k: MediaRef(**v) for k, v in d.get("audio", {}).items()},
+                   frames=int(d.get("frames", 0)), scene=d.get("scene", ""))
+
+
+@dataclass
+class ProjectConfig:
+    """Everything in project.toml."""
+
+    name: str
+    rig: Rig
+    board: Board = field(default_factory=Board)
+    takes: dict[str, Take] = field(default_factory=dict)
+    calibration_media: dict[str, MediaRef] = field(default_factory=dict)
+    stages: dict[str, dict] = field(default_factory=dict)
+    schema_version: int = PROJECT_SCHEMA
+
+    def to_dict(self) -> dict:
+        """TOML-ready dictionary."""
+        return _drop_none({
+            "schema_version": self.schema_version, "name": self.name, "rig": self.rig.to_dict(),
+            "board": asdict(self.board), "takes": {k: t.to_dict() for k, t in self.takes.items()},
+            "calibration_media": {k: asdict(v) for k, v in self.calibration_media.items()},
+            "stages": self.stages,
+        })
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ProjectConfig:
+        """Inverse of to_dict."""
+        return cls(name=d.get("name", ""), rig=Rig.from_dict(d.get("rig", {})),
+                   board=Board(**d.get("board", {})),
+                   takes={k: Take.from_dict(v) for k, v in d.get("takes", {}).items()},
+                   calibration_media={k: MediaRef(**v) for k, v in d.get("calibration_media", {}).items()},
+                   stages=d.get("stages", {}), schema_version=int(d.get("schema_version", PROJECT_SCHEMA)))
+
+
+class Project:
+    """An open project folder."""
+
+    def __init__(self, root: Path, config: ProjectConfig, store: Store) -> None:
+        self.root = root
+        self.config = config
+        self.store = store
+        self.journal = Journal(root / "journal")
+
+    # -- life cycle -----------------------------------------------------------------------------
+    @classmethod
+    def create(cls, root: str | os.PathLike, rig: Rig, *, name: str | None = None,
+               board: Board | None = None) -> Project:
+        """Lay out a new project folder; refuses a folder that already holds a project."""
+        root = Path(root)
+        if (root / PROJECT_FILE).exists():
+            raise InputError("a project already exists here", path=root / PROJECT_FILE,
+                             hint="open it, or choose an empty folder")
+        rig.validate()
+        root.mkdir(parents=True, exist_ok=True)
+        for sub in SUBFOLDERS:
+            (root / sub).mkdir(exist_ok=True)
+        config = ProjectConfig(name=name or root.name, rig=rig, board=board or Board())
+        _write_toml_atomic(root / PROJECT_FILE, config.to_dict())
+        store = Store.create(root / STORE_FILE)
+        return cls(root, config, store)
+
+    @classmethod
+    def open(cls, root: str | os.PathLike, *, replay: bool = True) -> Project:
+        """Open and validate a project; replays journalled edits newer than the store."""
+        root = Path(root)
+        if root.name == PROJECT_FILE:
+            root = root.parent
+        toml_path = root / PROJECT_FILE
+        if not toml_path.exists():
+            raise InputError("not a project folder (no project.toml)", path=root,
+                             hint="create one with `headpose new DIR` or `headpose demo`")
+        try:
+            raw = tomllib.loads(toml_path.read_text(encoding="utf-8"))
+        except tomllib.TOMLDecodeError as e:
+            raise InputError(f"project.toml does not parse: {e}", path=toml_path,
+                             hint="fix the syntax error; the file was left untouched") from None
+        except UnicodeDecodeError:
+            raise InputError("project.toml is not UTF-8 text", path=toml_path) from None
+        version = int(raw.get("schema_version", PROJECT_SCHEMA))
+        if version > PROJECT_SCHEMA:
+            raise InputError(f"written by a newer version (schema {version} > {PROJECT_SCHEMA})",
+                             path=toml_path, hint="upgrade headpose-workstation to open it")
+        try:
+            config = ProjectConfig.from_dict(raw)
+            config.rig.validate()
+        except (TypeError, KeyError, ValueError) as e:
+            if isinstance(e, InputError) and e.path:
+                raise
+            raise InputError(f"project.toml has an invalid entry: {e}", path=toml_path) from None
+        store = Store(root / STORE_FILE)
+        project = cls(root, config, store)
+        if replay:
+            replay_into(project.journal, store)
+        return project
+
+    def save_config(self) -> None:
+        """Write project.toml atomically."""
+        self.config.rig.validate()
+        _write_toml_atomic(self.root / PROJECT_FILE, self.config.to_dict())
+
+    def close(self) -> None:
+        """Release the journal handle."""
+        self.journal.close()
+
+    # -- paths and takes ------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        """The project's display name."""
+        return self.config.name
+
+    def resolve(self, rel: str | os.PathLike) -> Path:
+        """An absolute path for a path stored relative to the project root."""
+        p = Path(rel)
+        return p if p.is_absolute() else self.root / p
+
+    def relative(self, path: str | os.PathLike) -> str:
+        """A path relative to the project root where it lies inside, else absolute."""
+        p = Path(path).resolve()
+        try:
+            return str(p.relative_to(self.root.resolve()))
+        except ValueError:
+            return str(p)
+
+    def add_take(self, take: Take) -> None:
+        """Register a take (replacing one of the same name) and save project.toml."""
+        self.config.takes[take.name] = take
+        self.save_config()
+
+    def take(self, name: str) -> Take:
+        """The take called `name`."""
+        if name not in self.config.takes:
+            raise InputError(f"no take named {name!r}", path=self.root / PROJECT_FILE,
+                             hint=f"takes are {sorted(self.config.takes)}")
+        return self.config.takes[name]
+
+    def checkpoint(self) -> int:
+        """Apply journalled edits to store.h5 now (also done on open)."""
+        return replay_into(self.journal, self.store)
+
+
+def _write_toml_atomic(path: Path, data: dict) -> None:
+    """Write TOML to a temp file, fsync, rename over the target."""
+    tmp = path.with_suffix(".toml.tmp")
+    with open(tmp, "wb") as fh:
+        tomli_w.dump(data, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    fsync_dir(path.parent)
+
+
+def _drop_none(d: Any) -> Any:
+    """Recursively drop None values (TOML has no null)."""
+    if isinstance(d, dict):
+        return {k: _drop_none(v) for k, v in d.items() if v is not None}
+    if isinstance(d, list):
+        return [_drop_none(v) for v in d]
+    return d
