@@ -1,0 +1,43 @@
+"""Base class of every panel: gets the main window (project, job runner, errors) and project changes."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
+
+if TYPE_CHECKING:
+    from app.gui.main_window import MainWindow
+    from capture.project import Project
+
+
+class PanelBase(QWidget):
+    """A panel of the main window.
+
+    `self.window_` is the MainWindow: `.project` (capture.project.Project or None),
+    `.run_job(fn, *args, title=..., on_done=callable)` runs `fn(ctx, *args)` off the GUI thread with
+    progress + cancel, `.show_error(exc_or_text)` shows a dialog saying what to do, `.status(text)`
+    writes the status bar, `.undo_stack` is the shared QUndoStack, and the signals
+    `project_changed(object)`, `take_changed(str)`, `frame_changed(int)` keep panels in step.
+    """
+
+    title = ""
+
+    def __init__(self, window: MainWindow) -> None:
+        super().__init__(window)
+        self.window_ = window
+
+    def set_project(self, project: Project | None) -> None:
+        """Called whenever a project is opened or closed."""
+
+
+class PlaceholderPanel(PanelBase):
+    """Shown for a stage whose panel is not written yet."""
+
+    def __init__(self, window: MainWindow, title: str) -> None:
+        super().__init__(window)
+        self.title = title
+        lay = QVBoxLayout(self)
+        self.label = QLabel(f"{title}: run this stage from the command line (`headpose --help`).")
+        lay.addWidget(self.label)
+        lay.addStretch(1)
