@@ -1,0 +1,281 @@
+"""Media readers and writers: one video reader interface (PyAV / FFmpeg) and audio at 16 kHz.
+
+`VideoReader` gives frame-accurate random access by frame index for intra-only and long-GOP codecs
+alike: on open it demuxes (without decoding) the packet timestamps to map index <-> pts, seeks to the
+nearest keyframe at or before the target and decodes forward; recently decoded frames are cached.
+Audio is read with soundfile and resampled with scipy's polyphase resampler.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+from collections.abc import Iterable, Iterator
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import numpy as np
+import soundfile as sf
+from scipy.signal import resample_poly
+
+from geometry.errors import InputError
+
+AUDIO_RATE_HZ = 16000
+
+
+class VideoReader:
+    """Frame-accurate random access to a video file's frames (BGR uint8, H x W x 3)."""
+
+    def __init__(self, path: str | os.PathLike, cache_frames: int = 32) -> None:
+        self.path = Path(path)
+        if not self.path.exists():
+            raise InputError("video file not found", path=self.path, hint="check the path, or relink the take")
+        try:
+            self._container = av.open(str(self.path))
+        except (av.error.FFmpegError, OSError) as e:
+            raise InputError(f"not a readable video ({e})", path=self.path,
+                             hint="re-export the file, or check that it was copied completely") from None
+        if not self._container.streams.video:
+            self._container.close()
+            raise InputError("the file has no video stream", path=self.path)
+        self._stream = self._container.streams.video[0]
+        self._stream.thread_type = "AUTO"
+        self._pts, self._key = self._index()
+        if len(self._pts) == 0:
+            self._container.close()
+            raise InputError("the video has no frames (empty or truncated)", path=self.path)
+        self._pts_to_index = {int(p): i for i, p in enumerate(self._pts)}
+        self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._cache_frames = cache_frames
+        self._decoder: Iterator | None = None
+        self._next_index = -1
+        self.width = int(self._stream.codec_context.width)
+        self.height = int(self._stream.codec_context.height)
+
+    # -- metadata ---------------------------------------------------------------------------------
+    def _index(self) -> tuple[np.ndarray, np.ndarray]:
+        """Demux every packet of the stream: sorted presentation timestamps and keyframe flags."""
+        pts, key = [], []
+        try:
+            for pkt in self._container.demux(self._stream):
+                if pkt.pts is None or pkt.size == 0:
+                    continue
+                pts.append(pkt.pts)
+                key.append(bool(pkt.is_keyframe))
+        except av.error.FFmpegError:
+            pass  # truncated tail: keep the packets read so far
+        order = np.argsort(pts, kind="stable")
+        self._container.seek(0, stream=self._stream)
+        return np.asarray(pts, np.int64)[order], np.asarray(key, bool)[order]
+
+    @property
+    def fps(self) -> Fraction:
+        """Nominal frame rate (e.g. 60000/1001)."""
+        rate = self._stream.average_rate or self._stream.guessed_rate or self._stream.base_rate
+        return snap_rate(Fraction(rate))
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) in pixels."""
+        return self.width, self.height
+
+    @property
+    def start_timecode(self) -> str | None:
+        """Start timecode from the container or stream metadata, when the file carries one."""
+        metas = [self._stream.metadata, self._container.metadata]
+        metas += [s.metadata for s in self._container.streams.data]
+        for meta in metas:
+            for key, value in meta.items():
+                if key.lower() == "timecode" and value:
+                    return value
+        return None
+
+    @property
+    def constant_rate(self) -> bool:
+        """Whether the frame timestamps are evenly spaced (variable-frame-rate files are not)."""
+        if len(self._pts) < 3:
+            return True
+        d = np.diff(self._pts)
+        return bool(np.all(np.abs(d - np.median(d)) <= max(1, 0.01 * np.median(d))))
+
+    def __len__(self) -> int:
+        return len(self._pts)
+
+    # -- frames -----------------------------------------------------------------------------------
+    def frame(self, index: int) -> np.ndarray:
+        """The frame at `index` (0-based), BGR uint8."""
+        index = int(index)
+        if not 0 <= index < len(self._pts):
+            raise IndexError(f"{self.path}: frame {index} outside 0..{len(self._pts) - 1}")
+        hit = self._cache.get(index)
+        if hit is not None:
+            self._cache.move_to_end(index)
+            return hit
+        if self._decoder is None or not (0 <= index - self._next_index < 16):
+            self._seek(index)
+        while True:
+            img, i = self._decode_next()
+            if i == index:
+                return img
+            if i > index or i < 0:  # stream timestamps disagree with the index: restart cleanly
+                self._seek(index, exact=True)
+
+    def _seek(self, index: int, exact: bool = False) -> None:
+        """Position the decoder at the keyframe at or before `index`."""
+        keys = np.nonzero(self._key[: index + 1])[0]
+        start = 0 if exact or keys.size == 0 else int(keys[-1])
+        self._container.seek(int(self._pts[start]), stream=self._stream, backward=True, any_frame=False)
+        self._decoder = self._container.decode(self._stream)
+        self._next_index = start
+
+    def _decode_next(self) -> tuple[np.ndarray, int]:
+        """Decode one frame, cache it, and return it with its index."""
+        try:
+            fr = next(self._decoder)
+        except (StopIteration, av.error.FFmpegError):
+            self._decoder = None
+            raise InputError("video ended early (truncated or damaged file)", path=self.path) from None
+        i = self._pts_to_index.get(int(fr.pts), -1) if fr.pts is not None else self._next_index
+        img = fr.to_ndarray(format="bgr24")
+        self._next_index = i + 1
+        if i >= 0:
+            self._cache[i] = img
+            if len(self._cache) > self._cache_frames:
+                self._cache.popitem(last=False)
+        return img, i
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        """All frames in order (sequential decode, no seeking)."""
+        for i in range(len(self)):
+            yield self.frame(i)
+
+    def close(self) -> None:
+        """Release the file."""
+        self._container.close()
+
+    def __enter__(self) -> VideoReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def snap_rate(rate: Fraction) -> Fraction:
+    """Snap a rate measured from coarse container timestamps (e.g. MKV's 1 ms) to the SMPTE rate within 0.1 %."""
+    from capture.rig import SMPTE_RATES
+
+    for exact in SMPTE_RATES.values():
+        if abs(float(rate) - float(exact)) <= 1e-3 * float(exact):
+            return exact
+    return rate.limit_denominator(1001)
+
+
+def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: Fraction, *, codec: str = "ffv1",
+                start_timecode: str | None = None, crf: int = 18) -> int:
+    """Encode BGR uint8 frames to a video file; returns the frame count.
+
+    codec "ffv1" (lossless, .mkv), "h264" (.mp4/.mov/.mkv), "mjpeg" (.avi), "prores" (.mov).
+    `start_timecode` is written as container metadata (MOV/MP4 get a timecode track).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    options = {}
+    if start_timecode:
+        options["timecode"] = start_timecode
+    out = av.open(str(path), "w")
+    if start_timecode:
+        out.metadata["timecode"] = start_timecode
+    names = {"ffv1": ("ffv1", "bgr0"), "h264": ("libx264", "yuv420p"), "mjpeg": ("mjpeg", "yuvj444p"),
+             "prores": ("prores_ks", "yuv422p10le")}
+    name, pix = names.get(codec, (codec, "yuv420p"))
+    stream = out.add_stream(name, rate=Fraction(fps).limit_denominator(1001))
+    if start_timecode:
+        stream.metadata["timecode"] = start_timecode
+    if codec == "h264":
+        stream.options = {"crf": str(crf), "preset": "veryfast"}
+    if codec == "mjpeg":
+        stream.options = {"q:v": "2"}
+    n = 0
+    try:
+        for img in frames:
+            if n == 0:
+                stream.height, stream.width = img.shape[:2]
+                stream.pix_fmt = pix
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="bgr24")
+            for pkt in stream.encode(frame):
+                out.mux(pkt)
+            n += 1
+        for pkt in stream.encode():
+            out.mux(pkt)
+    finally:
+        out.close()
+    return n
+
+
+def read_audio(path: str | os.PathLike, target_rate: int = AUDIO_RATE_HZ, *, channel: int | None = None,
+               mixdown: bool = False) -> tuple[np.ndarray, int]:
+    """Mono float32 samples in [-1, 1] at `target_rate` (polyphase resampling) and that rate.
+
+    A multi-channel file needs `channel` (which one to take) or `mixdown=True`; otherwise it is refused.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError("audio file not found", path=path, hint="check the path, or relink the take")
+    try:
+        data, rate = sf.read(str(path), dtype="float32", always_2d=True)
+    except (sf.LibsndfileError, RuntimeError, TypeError) as e:
+        try:
+            data, rate = extract_audio(path)
+            data = data[:, None] if data.ndim == 1 else data
+        except InputError:
+            raise InputError(f"not a readable audio file ({e})", path=path) from None
+    if data.shape[0] == 0:
+        raise InputError("the audio file is empty", path=path, hint="re-export the recording")
+    if data.shape[1] > 1:
+        if channel is not None:
+            if not 0 <= channel < data.shape[1]:
+                raise InputError(f"channel {channel} requested but the file has {data.shape[1]}", path=path)
+            data = data[:, channel]
+        elif mixdown:
+            data = data.mean(axis=1)
+        else:
+            raise InputError(f"the audio file has {data.shape[1]} channels; a mono lavalier track is expected",
+                             path=path, hint="name the channel to use, or down-mix it")
+    else:
+        data = data[:, 0]
+    return resample(data, int(rate), target_rate), target_rate
+
+
+def resample(samples: np.ndarray, rate: int, target_rate: int) -> np.ndarray:
+    """Polyphase resampling (scipy.signal.resample_poly) from `rate` to `target_rate` Hz."""
+    if rate == target_rate:
+        return np.asarray(samples, np.float32)
+    ratio = Fraction(target_rate, rate)
+    return resample_poly(samples, ratio.numerator, ratio.denominator).astype(np.float32)
+
+
+def write_wav(path: str | os.PathLike, samples: np.ndarray, rate: int, subtype: str = "PCM_16") -> None:
+    """Write mono (or N x C) float samples in [-1, 1] as a WAV file."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    sf.write(str(path), np.clip(np.asarray(samples), -1.0, 1.0), int(rate), subtype=subtype)
+
+
+def extract_audio(path: str | os.PathLike) -> tuple[np.ndarray, int]:
+    """The first audio stream of a container (e.g. a camera's scratch track): (samples x channels, rate)."""
+    path = Path(path)
+    try:
+        with av.open(str(path)) as c:
+            if not c.streams.audio:
+                raise InputError("the file has no audio stream", path=path)
+            s = c.streams.audio[0]
+            chunks = [f.to_ndarray() for f in c.decode(s)]
+            rate = s.rate
+    except av.error.FFmpegError as e:
+        raise InputError(f"cannot decode the audio ({e})", path=path) from None
+    if not chunks:
+        raise InputError("the audio stream is empty", path=path)
+    data = np.concatenate(chunks, axis=-1)
+    if data.dtype.kind == "i":
+        data = data.astype(np.float32) / np.iinfo(data.dtype).max
+    return data.T.astype(np.float32), int(rate)
