@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 from app.jobs.base import JobContext
-from capture.project import Project
 
 # (module, score key), in pipeline order.
 DEMO_STAGES: list[tuple[str, str]] = [

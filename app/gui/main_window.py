@@ -1,0 +1,231 @@
+"""The main window: project browser, frame viewer, the six stage panels, job runner, menus, settings."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from PySide6.QtCore import QSettings, Qt, Signal
+from PySide6.QtGui import QAction, QCloseEvent, QKeySequence, QUndoStack
+from PySide6.QtWidgets import QDockWidget, QFileDialog, QMainWindow, QMessageBox, QTabWidget
+
+from app.gui.errors import show_error
+from app.gui.job_runner import JobRunner
+from app.gui.panels import PANELS, make_panel
+from app.gui.widgets.frame_viewer import FrameViewer
+from app.gui.widgets.project_browser import ProjectBrowser
+from capture.project import Project
+
+MAX_RECENT = 8
+
+
+class MainWindow(QMainWindow):
+    """Top-level window; panels reach the project, jobs, errors and undo through it."""
+
+    project_changed = Signal(object)
+    take_changed = Signal(str)
+    frame_changed = Signal(int)
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.setWindowTitle("Head-pose workstation")
+        self.project: Project | None = None
+        self.current_take: str | None = None
+        self.settings = QSettings("headpose", "workstation")
+        self.undo_stack = QUndoStack(self)
+        self.last_error = None
+        self._build()
+        self._restore()
+
+    # -- construction ---------------------------------------------------------------------------
+    def _build(self) -> None:
+        self.browser = ProjectBrowser()
+        self.browser.take_selected.connect(self.select_take)
+        dock = QDockWidget("Project", self)
+        dock.setObjectName("projectDock")
+        dock.setWidget(self.browser)
+        self.addDockWidget(Qt.DockWidgetArea.LeftDockWidgetArea, dock)
+        self.tabs = QTabWidget()
+        self.viewer = FrameViewer()
+        self.viewer.frame_changed.connect(self.frame_changed)
+        self.tabs.addTab(self.viewer, "Viewer")
+        self.panels = {}
+        for module, title in PANELS:
+            panel = make_panel(module, title, self)
+            self.panels[title] = panel
+            self.tabs.addTab(panel, title)
+        self.setCentralWidget(self.tabs)
+        self.jobs = JobRunner()
+        self.jobs.job_failed.connect(lambda title, e: self.show_error(e))
+        self.jobs.job_finished.connect(lambda title, r: self.status(f"{title} finished"))
+        self.statusBar().addPermanentWidget(self.jobs)
+        self._menus()
+        self.status("Open a project (Ctrl+O) or create the demo with `headpose demo`.")
+
+    def _menus(self) -> None:
+        file_menu = self.menuBar().addMenu("&File")
+        self._action(file_menu, "&New project…", self.new_project_dialog, QKeySequence.StandardKey.New)
+        self._action(file_menu, "&Open project…", self.open_project_dialog, QKeySequence.StandardKey.Open)
+        self.recent_menu = file_menu.addMenu("Open &recent")
+        self._action(file_menu, "&Close project", lambda: self.set_project(None), QKeySequence.StandardKey.Close)
+        file_menu.addSeparator()
+        self._action(file_menu, "&Quit", self.close, QKeySequence.StandardKey.Quit)
+        edit = self.menuBar().addMenu("&Edit")
+        undo = self.undo_stack.createUndoAction(self, "&Undo")
+        undo.setShortcut(QKeySequence.StandardKey.Undo)
+        redo = self.undo_stack.createRedoAction(self, "&Redo")
+        redo.setShortcut(QKeySequence.StandardKey.Redo)
+        edit.addActions([undo, redo])
+        view = self.menuBar().addMenu("&View")
+        for i in range(self.tabs.count()):
+            name = self.tabs.tabText(i)
+            self._action(view, name, lambda i=i: self.tabs.setCurrentIndex(i), f"Ctrl+{i + 1}")
+        jobs = self.menuBar().addMenu("&Jobs")
+        self._action(jobs, "Cancel running job", self.jobs.cancel, "Esc")
+        self._refresh_recent()
+
+    def _action(self, menu, text: str, fn: Callable[[], Any], shortcut=None) -> QAction:
+        act = QAction(text, self)
+        if shortcut is not None:
+            act.setShortcut(QKeySequence(shortcut))
+        act.triggered.connect(fn)
+        menu.addAction(act)
+        return act
+
+    # -- project --------------------------------------------------------------------------------
+    def open_project(self, path: str | Path) -> bool:
+        """Open a project folder; shows an error dialog and keeps the current one on failure."""
+        try:
+            project = Project.open(path)
+        except Exception as e:  # noqa: BLE001 - every failure becomes a dialog saying what to do
+            self.show_error(e)
+            return False
+        self.set_project(project)
+        self._remember_recent(str(project.root.resolve()))
+        return True
+
+    def set_project(self, project: Project | None) -> None:
+        """Make `project` current and tell every panel."""
+        if self.project is not None:
+            self.project.close()
+        self.project = project
+        self.current_take = None
+        self.undo_stack.clear()
+        self.viewer.set_project(project)
+        self.browser.set_project(project)
+        for panel in self.panels.values():
+            try:
+                panel.set_project(project)
+            except Exception as e:  # noqa: BLE001 - a panel failing must not stop the others
+                self.show_error(e)
+        self.setWindowTitle(f"Head-pose workstation — {project.name}" if project else "Head-pose workstation")
+        self.project_changed.emit(project)
+        if project is not None:
+            self.status(f"Opened {project.root}")
+            last = self.settings.value(f"last_take/{project.root.resolve()}")
+            names = self.browser.take_names()
+            if names:
+                self.browser.select_take(last if last in names else names[0])
+
+    def select_take(self, name: str) -> None:
+        """Show a take in the viewer and tell the panels."""
+        if self.project is None or name == self.current_take:
+            return
+        try:
+            self.viewer.set_take(name)
+        except Exception as e:  # noqa: BLE001
+            self.show_error(e)
+            return
+        self.current_take = name
+        self.settings.setValue(f"last_take/{self.project.root.resolve()}", name)
+        self.take_changed.emit(name)
+
+    def new_project_dialog(self) -> None:
+        """Ask for an empty folder and create a project with the thesis rig there."""
+        folder = QFileDialog.getExistingDirectory(self, "New project folder")
+        if not folder:
+            return
+        from capture.rig import dyadic_rig
+
+        try:
+            self.set_project(Project.create(folder, dyadic_rig()))
+        except Exception as e:  # noqa: BLE001
+            self.show_error(e)
+
+    def open_project_dialog(self) -> None:
+        """Ask for a project folder and open it."""
+        folder = QFileDialog.getExistingDirectory(self, "Open project folder")
+        if folder:
+            self.open_project(folder)
+
+    def _remember_recent(self, path: str) -> None:
+        recent = [p for p in self.recent_projects() if p != path]
+        self.settings.setValue("recent_projects", [path] + recent[: MAX_RECENT - 1])
+        self._refresh_recent()
+
+    def recent_projects(self) -> list[str]:
+        """Recently opened project folders, newest first."""
+        value = self.settings.value("recent_projects", [])
+        return [value] if isinstance(value, str) else list(value or [])
+
+    def _refresh_recent(self) -> None:
+        self.recent_menu.clear()
+        for p in self.recent_projects():
+            act = QAction(p, self)
+            act.triggered.connect(lambda _=False, p=p: self.open_project(p))
+            self.recent_menu.addAction(act)
+
+    # -- services for panels --------------------------------------------------------------------
+    def run_job(self, fn: Callable[..., Any], *args: Any, title: str = "job",
+                on_done: Callable[[Any], None] | None = None, **kwargs: Any) -> bool:
+        """Run `fn(ctx, *args)` off the GUI thread with progress + cancel in the status bar."""
+        started = self.jobs.start(fn, *args, title=title, on_done=on_done, **kwargs)
+        if not started:
+            self.status("Another job is running; cancel it first (Esc).")
+        return started
+
+    def show_error(self, error: BaseException | str) -> None:
+        """An error dialog that says what to do."""
+        self.last_error = show_error(self, error)
+
+    def status(self, text: str, ms: int = 8000) -> None:
+        """A status-bar message."""
+        self.statusBar().showMessage(text, ms)
+
+    # -- settings -------------------------------------------------------------------------------
+    def _restore(self) -> None:
+        geo = self.settings.value("geometry")
+        if geo is not None:
+            self.restoreGeometry(geo)
+        else:
+            self.resize(1400, 900)
+        state = self.settings.value("window_state")
+        if state is not None:
+            self.restoreState(state)
+        tab = self.settings.value("tab")
+        if tab is not None:
+            self.tabs.setCurrentIndex(int(tab))
+
+    def show_panel(self, name: str) -> bool:
+        """Bring panel `name` (case-insensitive; 'Viewer' too) to the front."""
+        for i in range(self.tabs.count()):
+            if self.tabs.tabText(i).lower() == name.lower():
+                self.tabs.setCurrentIndex(i)
+                return True
+        return False
+
+    def closeEvent(self, event: QCloseEvent) -> None:  # noqa: N802 - Qt override
+        if self.jobs.busy:
+            answer = QMessageBox.question(self, "Job running", "A job is running. Cancel it and quit?")
+            if answer != QMessageBox.StandardButton.Yes:
+                event.ignore()
+                return
+            self.jobs.cancel()
+            self.jobs.wait()
+        self.settings.setValue("geometry", self.saveGeometry())
+        self.settings.setValue("window_state", self.saveState())
+        self.settings.setValue("tab", self.tabs.currentIndex())
+        if self.project is not None:
+            self.project.close()
+        super().closeEvent(event)

@@ -1,0 +1,121 @@
+"""The GUI shell driven offscreen with pytest-qt: open a project, pick a take, step frames, see the cursor."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("PySide6")
+from PySide6.QtCore import Qt  # noqa: E402
+
+from app.gui.main_window import MainWindow  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def window(qtbot):
+    w = MainWindow()
+    qtbot.addWidget(w)
+    w.show()
+    return w
+
+
+def test_open_project_select_take_and_step_with_keyboard(window, qtbot, small_project):
+    assert window.open_project(small_project.root)
+    assert window.browser.take_names() == ["T01"]
+    qtbot.waitUntil(lambda: window.current_take == "T01")
+    viewer = window.viewer
+    viewer.setFocus()
+    assert viewer.frame_index == 0
+    first = viewer.image.image.copy()
+    qtbot.keyClick(viewer, Qt.Key.Key_Right)
+    assert viewer.frame_index == 1
+    qtbot.keyClick(viewer, Qt.Key.Key_Right, Qt.KeyboardModifier.ShiftModifier)
+    assert viewer.frame_index == 11
+    qtbot.keyClick(viewer, Qt.Key.Key_Left)
+    assert viewer.frame_index == 10
+    # the cursor on the waveform follows the frame clock (10 frames at 59.94 fps)
+    assert viewer.cursor.value() == pytest.approx(10 * 1001 / 60000)
+    # the picture changed and shows frame 10's content (counter encoded in the pixels)
+    assert not np.array_equal(first, viewer.image.image)
+    assert viewer.image.image[10, 10, 0] == (10 * 5) % 256
+    qtbot.keyClick(viewer, Qt.Key.Key_End)
+    assert viewer.frame_index == 89
+    x, y = viewer.wave_curve.getData()
+    assert len(x) > 100 and np.nanmax(y) == pytest.approx(0.5, abs=0.05)
+
+
+def test_bad_project_shows_an_error_dialog_not_a_traceback(window, tmp_path):
+    assert not window.open_project(tmp_path / "nothing")
+    box = window.last_error
+    assert "not a project folder" in box.text()
+    assert "Traceback" not in box.text() + box.informativeText()
+    assert window.project is None
+
+
+def test_six_panels_are_registered(window):
+    names = [window.tabs.tabText(i) for i in range(window.tabs.count())]
+    assert names == ["Viewer", "Calibration", "Tracking", "Reconstruction", "Corpus", "Training", "Review"]
+
+
+def test_job_runs_off_the_gui_thread_and_can_be_cancelled(window, qtbot):
+    seen = {}
+    gate = threading.Event()
+
+    def job(ctx):
+        seen["thread"] = threading.current_thread()
+        for i in range(1000):
+            gate.wait(0.01)
+            ctx.report(i / 1000, f"step {i}")
+        return "finished"
+
+    with qtbot.waitSignal(window.jobs.job_finished, timeout=20000) as blocker:
+        assert window.run_job(job, title="slow")
+        qtbot.waitUntil(lambda: window.jobs.bar.value() > 0, timeout=5000)
+        window.jobs.cancel()
+    assert "cancelled" in blocker.args[0]
+    assert seen["thread"] is not threading.main_thread()
+    assert not window.jobs.busy
+
+
+def test_failed_job_becomes_a_dialog(window, qtbot):
+    from geometry.errors import InputError
+
+    def job(ctx):
+        raise InputError("board never found", path="calib/A_left.mkv", hint="check the inner-corner count")
+
+    with qtbot.waitSignal(window.jobs.job_failed, timeout=10000):
+        window.run_job(job, title="calibrate")
+    assert "board never found" in window.last_error.text()
+    assert "inner-corner" in window.last_error.informativeText()
+
+
+def test_screenshot_of_main_window(window, qtbot, small_project, tmp_path):
+    window.open_project(small_project.root)
+    qtbot.waitUntil(lambda: window.current_take == "T01")
+    shot = tmp_path / "main.png"
+    assert window.grab().save(str(shot))
+    from PySide6.QtGui import QImage
+
+    img = QImage(str(shot))
+    assert img.width() > 400 and img.height() > 300
+
+
+def test_recent_projects_remembered(window, small_project):
+    window.open_project(small_project.root)
+    assert window.recent_projects()[0] == str(small_project.root.resolve())
+    assert window.recent_menu.actions()[0].text() == str(small_project.root.resolve())
+
+
+def test_cli_gui_screenshot(small_project, tmp_path):
+    shot = tmp_path / "cli.png"
+    r = subprocess.run([sys.executable, "-m", "app.cli", "gui", str(small_project.root), "--panel", "Viewer",
+                        "--screenshot", str(shot)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert shot.stat().st_size > 1000
