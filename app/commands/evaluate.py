@@ -1,0 +1,120 @@
+"""`headpose evaluate`: score predictions beside null baselines (a run on a corpus, or any sequence files)."""
+
+from __future__ import annotations
+
+import argparse
+
+from app.commands._common import cli_context, emit_json
+
+COMMAND = "evaluate"
+HELP = "score predictions (RMSE, Pearson r, CCA three ways, motion statistics) beside null baselines"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run_dir", nargs="?", help="a training run folder (config.json + best checkpoint)")
+    p.add_argument("--corpus", help="corpus HDF5 the run is evaluated on (with RUN_DIR)")
+    p.add_argument("--split", default="test", help="corpus split to score (default: test, the held-out set)")
+    p.add_argument("--samples", type=int, default=None, help="samples per utterance for generative models")
+    p.add_argument("--truth", nargs="+", help="ground-truth .npz file(s): rotation (frames×3 deg), "
+                   "optional translation, shapes, audio; stacked with 'index' or one file per utterance")
+    p.add_argument("--pred", nargs="+", help="prediction .npz file(s), same layout, paired by uid or order")
+    p.add_argument("--fps", type=float, default=59.94, help="frame rate of the sequences (default 59.94)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random nulls and permutations")
+    p.add_argument("--out", help="also write the full result as JSON here")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+
+    from geometry.errors import InputError
+    from learning.evaluate import compact
+
+    if args.truth or args.pred:
+        if not (args.truth and args.pred):
+            raise InputError("--truth and --pred go together", hint="give both sets of .npz files")
+        result = _from_files(args)
+    elif args.run_dir:
+        if not args.corpus:
+            raise InputError("evaluating a run needs --corpus CORPUS.h5", path=args.run_dir)
+        from learning.evaluate import evaluate_run
+
+        ctx, bar = cli_context(quiet=False)
+        try:
+            result = evaluate_run(args.run_dir, args.corpus, split=args.split, samples=args.samples,
+                                  seed=args.seed, ctx=ctx)
+        finally:
+            if bar:
+                bar.close()
+    else:
+        raise InputError("nothing to evaluate", hint="give RUN_DIR --corpus CORPUS.h5, or --truth T.npz --pred P.npz")
+    if args.out:
+        with open(args.out, "w", encoding="utf-8") as fh:
+            json.dump(result, fh, default=_plain)
+    if args.json:
+        emit_json(compact(result))
+    else:
+        print_summary(result)
+    return 0
+
+
+def _plain(o):
+    """numpy -> JSON."""
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)
+
+
+def _from_files(args: argparse.Namespace) -> dict:
+    """Pair truth and prediction utterances from .npz files and evaluate them."""
+    import numpy as np
+
+    from geometry.errors import InputError
+    from learning import metrics as M
+    from learning.evaluate import Pair, evaluate_pairs
+    from learning.sequences import read_many
+
+    truths, preds = read_many(args.truth), read_many(args.pred)
+    tmap = {t["uid"]: t for t in truths}
+    if set(tmap) == {p["uid"] for p in preds}:
+        matched = [(tmap[p["uid"]], p) for p in preds]
+    elif len(truths) == len(preds):
+        matched = list(zip(truths, preds, strict=True))
+    else:
+        raise InputError(f"{len(truths)} truth and {len(preds)} predicted utterances with different ids",
+                         path=args.pred[0], hint="give the same utterances (same 'uids'/'index') on both sides")
+    pairs = []
+    for t, p in matched:
+        extras = {}
+        ts, ps = t.get("shapes"), p.get("shapes")
+        if ts is not None and ps is not None:
+            n = min(len(ts), len(ps))
+            extras["metrics"] = {"landmark_error_mm": M.landmark_error_mm(ts[:n], ps[:n]),
+                                 "lip_vertex_error_mm": M.lip_vertex_error_mm(ts[:n], ps[:n])}
+        audio = t["audio"] if t["audio"] is not None else p["audio"]
+        pairs.append(Pair(uid=t["uid"], truth=t["pose"], pred=p["pose"], samples=p["samples"],
+                          audio=None if audio is None else np.asarray(audio, float), extras=extras))
+    rate = matched[0][0]["audio_rate_hz"]
+    return evaluate_pairs(pairs, fps=args.fps, audio_rate_hz=rate, seed=args.seed, model="prediction")
+
+
+def print_summary(result: dict) -> None:
+    """A short table of the model vs every null."""
+    s = result["summary"]
+    print(f"{result['n_utterances']} utterances, {result['n_frames']} frames")
+    for note in result["notes"]:
+        print(f"note: {note}")
+    cols = ("cca_pooled", "cca_per_utterance", "cca_leave_one_out", "rmse_deg", "rmse_deg_centred")
+    print(f"{'':18}" + "".join(f"{c:>19}" for c in cols))
+    print(f"{result['model']:18}" + "".join(f"{s.get(c, float('nan')):19.3f}" for c in cols))
+    for name, v in s["nulls"].items():
+        print(f"{name:18}" + "".join(f"{v.get(c, float('nan')):19.3f}" for c in cols))
+    for k, m in s["margins"].items():
+        print(f"margin {k}: {m['margin']:+.3f} over {m['best_null']}")
+    sr = s["smooth_random_cca_per_utterance"]
+    print(f"chance: smooth random motion scores per-utterance CCA {sr['mean']:.2f} on average "
+          f"(95th percentile {sr['p95']:.2f})")

@@ -1,0 +1,252 @@
+"""Evaluate predicted sequences: per-utterance metrics, every null baseline beside them, and a summary.
+
+Input: one `Pair` per held-out utterance (truth and prediction, frames × 6 pose — nod, yaw, roll deg;
+tx, ty, tz mm — or frames × 3 rotation; optional CVAE samples, audio, PCA values, shapes). Output: a plain
+dict (JSON-ready) with `utterances` (each with `metrics` and `nulls`), `summary` (pooled scores, each
+null's pooled scores, margins over the best null, permutation p-values) and `how` (how each number was
+computed). Sequences of different lengths are cut to their common length from the start; `notes` says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from learning import metrics as M
+from learning.nulls import NULL_HOW, NULL_NAMES, NullFactory, circular_shift_p, margin, pairing_permutation_p
+
+HOW = {
+    "rmse_deg": "root-mean-square error of nod/yaw/roll in degrees over all frames and axes; pooled = over "
+                "every frame of every utterance",
+    "rmse_deg_centred": "the same after removing each sequence's own per-axis mean (offset-free)",
+    "rmse_mm": "root-mean-square error of tx/ty/tz in mm",
+    "pearson_r": "Pearson's r per axis (nod, yaw, roll) between truth and prediction",
+    "cca_per_utterance": "CCA fitted on each utterance alone, both sides projected to the first base, "
+                         "Pearson's r of the projections; the summary gives the mean over utterances (the "
+                         "thesis' way; flattering on short clips)",
+    "cca_pooled": "one CCA fitted on all utterances concatenated, r of the first-base projections",
+    "cca_leave_one_out": "per utterance, the projection fitted on all OTHER utterances (out of sample); "
+                         "summary = mean",
+    "cca_train_projection": "projection fitted on training-split predictions vs truth, scored pooled on "
+                            "these utterances",
+    "cca_p_wilks": "Wilks' lambda with Bartlett's chi-square approximation, frames taken as independent "
+                   "(optimistic: motion is autocorrelated)",
+    "cca_p_circular": "fraction of 99 circular shifts (>= 0.5 s) of the prediction scoring at least as high",
+    "permutation_p": "exact/random re-pairing of predictions with other utterances' truths; p = (1 + #at least "
+                     "as good) / (1 + #permutations)",
+    "frechet_pose": "Fréchet distance between Gaussians fitted to pooled truth and prediction frames (deg²)",
+    "frechet_velocity": "the same on frame-to-frame velocities ((deg/s)²)",
+    "mean_angular_speed_deg_s": "mean geodesic angle between consecutive head rotations × fps",
+    "diversity_across_utterances": "mean pairwise RMSE (deg) between different utterances' sequences",
+    "diversity_across_samples": "mean pairwise RMSE (deg) between the samples drawn for one utterance, "
+                                "averaged over utterances",
+    "beat_alignment": "mean over kinematic beats (angular-speed minima) of exp(-d²/2·0.1²), d = seconds to "
+                      "the nearest audio onset (log-energy flux peak)",
+    "margin": "model minus the best null (CCA, higher is better) or best null minus model (RMSE, lower is "
+              "better): positive = ahead of every null",
+    **{f"null:{k}": v for k, v in NULL_HOW.items()},
+}
+
+
+@dataclass
+class Pair:
+    """One utterance's truth and prediction (frames × 3 or 6), with optional extras."""
+
+    uid: str
+    truth: np.ndarray
+    pred: np.ndarray
+    subject: str = ""
+    samples: np.ndarray | None = None        # N × frames × dims
+    audio: np.ndarray | None = None          # 16 kHz mono
+    extras: dict = field(default_factory=dict)
+
+
+def _cut(p: Pair) -> tuple[np.ndarray, np.ndarray, int]:
+    """Truth and prediction cut to their common length and common dims."""
+    t, q = np.asarray(p.truth, float), np.asarray(p.pred, float)
+    t = t[:, None] if t.ndim == 1 else t
+    q = q[:, None] if q.ndim == 1 else q
+    n, d = min(len(t), len(q)), min(t.shape[1], q.shape[1])
+    return t[:n, :d], q[:n, :d], n
+
+
+def _pooled_rmse(truths: list[np.ndarray], preds: list[np.ndarray], cols: slice, centred: bool = False) -> float:
+    """RMSE over every frame of every utterance (optionally per-utterance mean-centred)."""
+    sq, cnt = 0.0, 0
+    for t, p in zip(truths, preds, strict=True):
+        n = min(len(t), len(p))
+        a, b = t[:n, cols], p[:n, cols]
+        if centred:
+            a, b = a - a.mean(0), b - b.mean(0)
+        sq += float(((a - b) ** 2).sum())
+        cnt += a.size
+    return float(np.sqrt(sq / cnt)) if cnt else float("nan")
+
+
+def _utterance_metrics(t: np.ndarray, q: np.ndarray, fps: float, audio: np.ndarray | None,
+                       audio_rate_hz: float) -> dict:
+    """Per-utterance metrics on rotation (and translation when present)."""
+    m = M.sequence_metrics(t[:, :3], q[:, :3], fps, audio, audio_rate_hz)
+    if t.shape[1] >= 6:
+        per, overall = M.rmse(t[:, 3:6], q[:, 3:6])
+        m["rmse_mm"], m["rmse_mm_per_axis"] = overall, per.tolist()
+    return m
+
+
+def _set_scores(truths: list[np.ndarray], preds: list[np.ndarray], fps: float) -> dict:
+    """Pooled scores of a set of (truth, prediction) pairs."""
+    rot_t, rot_p = [t[:, :3] for t in truths], [p[:, :3] for p in preds]
+    pooled = M.cca_pooled(rot_t, rot_p)
+    out = {
+        "cca_pooled": pooled["r"], "cca_pooled_p_wilks": pooled["p_wilks"],
+        "cca_per_utterance": float(np.mean([d["r"] for d in M.cca_per_utterance(rot_t, rot_p)])),
+        "cca_leave_one_out": float(np.nanmean([d["r"] for d in M.cca_leave_one_out(rot_t, rot_p)]))
+        if len(truths) > 1 else float("nan"),
+        "rmse_deg": _pooled_rmse(truths, preds, slice(0, 3)),
+        "rmse_deg_centred": _pooled_rmse(truths, preds, slice(0, 3), centred=True),
+        **M.frechet_pose_and_velocity(rot_t, rot_p, fps),
+        "mean_angular_speed_deg_s": float(np.mean([M.mean_angular_speed_deg_s(p, fps) for p in rot_p])),
+        "diversity_across_utterances": M.mean_pairwise_rmse(rot_p),
+    }
+    if all(t.shape[1] >= 6 for t in truths):
+        out["rmse_mm"] = _pooled_rmse(truths, preds, slice(3, 6))
+    return out
+
+
+def _null_predictions(pairs: list[Pair], truths: list[np.ndarray], refs: dict[str, list[np.ndarray]] | None,
+                      fps: float, seed: int) -> dict[str, list[np.ndarray]]:
+    """Every null's prediction for every utterance (same length and dims as the truth).
+
+    refs None = no training reference: each utterance's nulls are built from the OTHER utterances' truths.
+    """
+    out: dict[str, list[np.ndarray]] = {k: [] for k in NULL_NAMES}
+    factories: dict[str, NullFactory] = {}
+    for i, (p, t) in enumerate(zip(pairs, truths, strict=True)):
+        others = [truths[j] for j in range(len(pairs)) if j != i and pairs[j].subject == p.subject]
+        others = others or [truths[j] for j in range(len(pairs)) if j != i]
+        if refs is None:
+            fac = NullFactory(others or [t], fps, seed=seed + i)
+        else:
+            subj = p.subject if p.subject in refs else next(iter(refs))
+            if subj not in factories:
+                factories[subj] = NullFactory(refs[subj], fps, seed=seed + len(factories))
+            fac = factories[subj]
+        for name in NULL_NAMES:
+            out[name].append(fac.make(name, t, others)[:, : t.shape[1]])
+    return out
+
+
+def chance_cca_per_utterance(truths: list[np.ndarray], refs: list[np.ndarray], fps: float,
+                             draws: int = 20, seed: int = 0) -> dict[str, float]:
+    """Per-utterance CCA of smooth random motion over many draws: how high chance reaches (mean, 95th pct)."""
+    fac = NullFactory(refs, fps, seed=seed)
+    vals = [M.cca_score(fac.make("smooth_random", t[:, :3], []), t[:, :3])["r"]
+            for t in truths for _ in range(draws)]
+    return {"mean": float(np.mean(vals)), "p95": float(np.percentile(vals, 95)), "draws": len(vals)}
+
+
+def evaluate_pairs(pairs: list[Pair], *, fps: float = 59.94, audio_rate_hz: float = 16000.0,
+                   reference: dict[str, list[np.ndarray]] | None = None,
+                   train_pairs: list[Pair] | None = None, seed: int = 0, model: str = "model") -> dict:
+    """Score predictions and every null on the same utterances; see the module doc for the shape."""
+    if not pairs:
+        raise ValueError("nothing to evaluate")
+    cut = [_cut(p) for p in pairs]
+    notes = [f"{p.uid}: truth {len(p.truth)} and prediction {len(p.pred)} frames, cut to the first {n}"
+             for p, (_, _, n) in zip(pairs, cut, strict=True) if len(p.truth) != len(p.pred)]
+    truths, preds = [c[0] for c in cut], [c[1] for c in cut]
+    refs = {k: [np.asarray(r, float) for r in v] for k, v in reference.items()} if reference else None
+    if refs is None:
+        notes.append("no training reference given: nulls use the other utterances' truths (leave-one-out)")
+    nulls = _null_predictions(pairs, truths, refs, fps, seed)
+
+    utts = []
+    for i, (p, (t, q, n)) in enumerate(zip(pairs, cut, strict=True)):
+        audio = p.audio
+        m = _utterance_metrics(t, q, fps, audio, audio_rate_hz)
+        m["cca_p_circular"] = circular_shift_p(t[:, :3], q[:, :3], lambda a, b: M.cca_score(b, a)["r"], fps,
+                                               seed=seed + i)
+        if p.samples is not None and len(p.samples) > 1:
+            s = np.asarray(p.samples, float)[:, :n, :3]
+            m["diversity_across_samples"] = M.diversity_across_samples(s)
+            m["sample_std_deg"] = float(s.std(axis=0).mean())
+        m.update(p.extras.get("metrics", {}))
+        nm = {k: _utterance_metrics(t, nulls[k][i], fps, audio, audio_rate_hz) for k in NULL_NAMES}
+        if audio is not None:
+            onsets = M.audio_onsets_s(audio, audio_rate_hz, fps)
+            m["beat_alignment_truth"] = M.beat_alignment(M.motion_beats_s(t[:, :3], fps), onsets)
+        utts.append({"uid": p.uid, "subject": p.subject, "frames": n, "metrics": m, "nulls": nm})
+
+    summary = _set_scores(truths, preds, fps)
+    summary["truth"] = {"mean_angular_speed_deg_s": float(np.mean([M.mean_angular_speed_deg_s(t[:, :3], fps)
+                                                                    for t in truths])),
+                        "diversity_across_utterances": M.mean_pairwise_rmse([t[:, :3] for t in truths])}
+    if any("diversity_across_samples" in u["metrics"] for u in utts):
+        summary["diversity_across_samples"] = float(np.mean([u["metrics"]["diversity_across_samples"]
+                                                             for u in utts
+                                                             if "diversity_across_samples" in u["metrics"]]))
+    if any("beat_alignment" in u["metrics"] for u in utts):
+        summary["beat_alignment"] = float(np.nanmean([u["metrics"].get("beat_alignment", np.nan) for u in utts]))
+        summary["truth"]["beat_alignment"] = float(np.nanmean([u["metrics"].get("beat_alignment_truth", np.nan)
+                                                               for u in utts]))
+    if train_pairs:
+        tc = [_cut(p) for p in train_pairs]
+        summary["cca_train_projection"] = M.cca_fixed_projection(
+            [c[0][:, :3] for c in tc], [c[1][:, :3] for c in tc], [t[:, :3] for t in truths],
+            [q[:, :3] for q in preds])["r"]
+    summary["nulls"] = {k: _set_scores(truths, nulls[k], fps) for k in NULL_NAMES}
+    ref_all = [r for v in refs.values() for r in v] if refs else truths
+    summary["smooth_random_cca_per_utterance"] = chance_cca_per_utterance(truths, ref_all, fps, seed=seed)
+    summary["margins"] = _margins(summary)
+    summary["permutation"] = {
+        "cca_pooled": pairing_permutation_p(truths, preds, lambda a, b: M.cca_pooled(
+            [x[:, :3] for x in a], [x[:, :3] for x in b])["r"], True, seed=seed),
+        "rmse_deg": pairing_permutation_p(truths, preds, lambda a, b: _pooled_rmse(a, b, slice(0, 3)),
+                                          False, seed=seed),
+    }
+    summary["beats_every_null"] = {k: bool(v["margin"] > 0) for k, v in summary["margins"].items()
+                                   if np.isfinite(v["margin"])}
+    return {"model": model, "fps": fps, "utterances": utts, "summary": summary, "how": HOW, "notes": notes,
+            "n_utterances": len(pairs), "n_frames": int(sum(c[2] for c in cut))}
+
+
+def _margins(summary: dict) -> dict:
+    """Margin of each headline score over the best null."""
+    out = {}
+    for key, higher in (("cca_pooled", True), ("cca_per_utterance", True), ("cca_leave_one_out", True),
+                        ("rmse_deg", False), ("rmse_deg_centred", False), ("rmse_mm", False)):
+        # Fréchet distances are left out on purpose: nulls made of real motion (another utterance, time
+        # reversal) have the true distribution by construction, so "beating" them there means nothing.
+        if key not in summary:
+            continue
+        out[key] = margin(summary[key], {k: v.get(key) for k, v in summary["nulls"].items()}, higher)
+    return out
+
+
+def compact(result: dict) -> dict:
+    """The JSON shape of `headpose evaluate --json`: per utterance metrics + nulls, and the summary."""
+    keep = ("rmse_deg", "rmse_deg_centred", "pearson_r", "cca_per_utterance", "rmse_mm", "cca_p_wilks",
+            "cca_p_circular", "beat_alignment", "mean_angular_speed_deg_s", "diversity_across_samples")
+    utts = []
+    for u in result["utterances"]:
+        utts.append({"uid": u["uid"], "subject": u["subject"], "frames": u["frames"],
+                     "metrics": {k: u["metrics"][k] for k in keep if k in u["metrics"]},
+                     "nulls": {n: {k: m[k] for k in keep if k in m} for n, m in u["nulls"].items()}})
+    return json_safe({"model": result["model"], "utterances": utts, "summary": result["summary"],
+                      "notes": result["notes"], "how": result["how"]})
+
+
+def json_safe(o):
+    """NaN/inf -> None and numpy -> Python, recursively (strict JSON)."""
+    if isinstance(o, dict):
+        return {k: json_safe(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [json_safe(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return json_safe(o.tolist())
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    return o

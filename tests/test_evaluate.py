@@ -1,0 +1,94 @@
+"""Evaluation engine and `headpose evaluate --truth --pred` on synthetic sequences with a known answer."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from app.cli import main
+from learning.evaluate import Pair, compact, evaluate_pairs
+from learning.nulls import NULL_NAMES
+
+FPS = 59.94
+
+
+def _motion(n: int, rng: np.random.Generator) -> np.ndarray:
+    """Smooth 6-DoF motion: deg for rotation, mm for translation."""
+    e = rng.standard_normal((n, 6)) * [3, 5, 2, 4, 4, 6]
+    return signal.filtfilt(*signal.butter(2, 1.5 / (FPS / 2)), e, axis=0) * 4
+
+
+def _pairs(rng, good: bool, k: int = 6) -> list[Pair]:
+    out = []
+    for i in range(k):
+        t = _motion(int(rng.integers(200, 320)), rng)
+        p = t + 0.3 * _motion(len(t), rng) if good else _motion(len(t), rng)
+        out.append(Pair(uid=f"u{i}", truth=t, pred=p, subject="A"))
+    return out
+
+
+def test_good_predictor_beats_every_null_and_random_does_not():
+    rng = np.random.default_rng(0)
+    good = evaluate_pairs(_pairs(rng, True), fps=FPS)
+    s = good["summary"]
+    assert set(s["nulls"]) == set(NULL_NAMES)
+    assert s["beats_every_null"]["cca_pooled"] and s["beats_every_null"]["rmse_deg"]
+    assert s["margins"]["cca_pooled"]["margin"] > 0.3
+    assert s["permutation"]["cca_pooled"]["p"] < 0.01
+    bad = evaluate_pairs(_pairs(rng, False), fps=FPS)["summary"]
+    assert not bad["beats_every_null"]["cca_pooled"]
+    assert bad["permutation"]["cca_pooled"]["p"] > 0.01
+    # chance is high per utterance (the point of the nulls), low pooled
+    assert bad["smooth_random_cca_per_utterance"]["mean"] > 0.3
+    assert bad["nulls"]["smooth_random"]["cca_pooled"] < bad["smooth_random_cca_per_utterance"]["mean"]
+
+
+def test_time_reversed_null_is_scored_on_its_own_truth():
+    rng = np.random.default_rng(1)
+    res = evaluate_pairs(_pairs(rng, True, k=3), fps=FPS)
+    u = res["utterances"][0]
+    # time reversal keeps the variance, so its RMSE is about sqrt(2)·std unless the motion is symmetric
+    assert u["nulls"]["time_reversed"]["rmse_deg"] > u["metrics"]["rmse_deg"]
+    assert u["nulls"]["mean_pose"]["cca_per_utterance"] == 0.0   # a constant correlates with nothing
+
+
+def test_lengths_are_cut_and_noted():
+    rng = np.random.default_rng(2)
+    pairs = _pairs(rng, True, k=3)
+    pairs[0].pred = pairs[0].pred[:-7]
+    res = evaluate_pairs(pairs, fps=FPS)
+    assert res["utterances"][0]["frames"] == len(pairs[0].truth) - 7
+    assert any("cut to the first" in n for n in res["notes"])
+
+
+def test_cli_truth_pred_json(tmp_path, capsys):
+    rng = np.random.default_rng(3)
+    pairs = _pairs(rng, True, k=4)
+    idx = np.concatenate([[p.uid] * len(p.truth) for p in pairs])
+    truth = np.concatenate([p.truth for p in pairs])
+    pred = np.concatenate([p.pred for p in pairs])
+    np.savez(tmp_path / "t.npz", rotation=truth[:, :3], translation=truth[:, 3:], index=idx)
+    np.savez(tmp_path / "p.npz", rotation=pred[:, :3], translation=pred[:, 3:], index=idx)
+    assert main(["evaluate", "--truth", str(tmp_path / "t.npz"), "--pred", str(tmp_path / "p.npz"),
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["utterances"]) == 4
+    m = out["utterances"][0]["metrics"]
+    for key in ("rmse_deg", "rmse_deg_centred", "pearson_r", "cca_per_utterance", "rmse_mm"):
+        assert key in m
+    assert set(out["utterances"][0]["nulls"]) == set(NULL_NAMES)
+    assert "cca_pooled" in out["summary"]
+    assert all("cca_pooled" in v for v in out["summary"]["nulls"].values())
+    # the engine and the file route agree
+    direct = compact(evaluate_pairs(pairs, fps=FPS))
+    assert out["summary"]["cca_pooled"] == pytest.approx(direct["summary"]["cca_pooled"])
+
+
+def test_cli_bad_input(tmp_path, capsys):
+    np.savez(tmp_path / "t.npz", rot=np.zeros((10, 3)))
+    assert main(["evaluate", "--truth", str(tmp_path / "t.npz"), "--pred", str(tmp_path / "t.npz")]) == 1
+    assert "rotation" in capsys.readouterr().err
+    assert main(["evaluate", "--truth", str(tmp_path / "missing.npz"), "--pred", str(tmp_path / "t.npz")]) == 1
