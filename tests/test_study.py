@@ -76,3 +76,34 @@ def test_bad_csv(tmp_path):
         csv.writer(fh).writerows([["kind", "response"], ["real", "maybe"]])
     with pytest.raises(InputError, match="line 2"):
         S.read_responses(p)
+
+
+def test_cli_score_rates_and_csv(tmp_path, capsys):
+    import json
+
+    from app.cli import main
+
+    assert main(["study", "score", "--hit-rate", "0.44", "--false-alarm-rate", "0.35", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["d_prime"] == pytest.approx(0.24, abs=0.01)
+    assert set(out) >= {"d_prime", "z_hit", "z_false_alarm"}
+    assert main(["study", "score", "--hit-rate", "0.36", "--false-alarm-rate", "0.29", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["d_prime"] == pytest.approx(0.19, abs=0.01)
+    assert main(["study", "score", "--hit-rate", "1.0", "--false-alarm-rate", "0.0", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)["d_prime"]
+    assert np.isfinite(d) and d > 3
+    # build -> respond -> score through the CLI
+    for name in ("r1.mp4", "f1.mp4"):
+        (tmp_path / name).write_bytes(b"x")
+    assert main(["study", "build", "--real", str(tmp_path / "r1.mp4"), "--fake", str(tmp_path / "f1.mp4"),
+                 "--repeats", "4", "--out", str(tmp_path / "study.json")]) == 0
+    trials = S.load_study(tmp_path / "study.json")["trials"]
+    assert {t["stimulus"] for t in trials} == {"r1.mp4", "f1.mp4"}
+    rows = [{**t, "response": "fake" if t["kind"] == "fake" else ("fake" if i % 2 else "real")}
+            for i, t in enumerate(trials)]
+    S.write_responses(tmp_path / "resp.csv", rows)
+    capsys.readouterr()
+    assert main(["study", "score", str(tmp_path / "resp.csv"), "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["counts"]["hits"] == 4 and got["counts"]["misses"] == 0
+    assert main(["study", "score"]) == 1
