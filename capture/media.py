@@ -92,6 +92,21 @@ class VideoReader:
         return None
 
     @property
+    def declared_frames(self) -> int:
+        """Frame count the container header promises (from its duration), 0 when it says nothing."""
+        if self._stream.frames:
+            return int(self._stream.frames)
+        if self._container.duration:
+            return int(round(self._container.duration / 1e6 * float(self.fps)))
+        return 0
+
+    @property
+    def truncated(self) -> bool:
+        """Whether fewer frames were found than the header declares (a file cut short in copying)."""
+        declared = self.declared_frames
+        return declared > 0 and len(self._pts) < declared - 2
+
+    @property
     def constant_rate(self) -> bool:
         """Whether the frame timestamps are evenly spaced (variable-frame-rate files are not)."""
         if len(self._pts) < 3:
@@ -172,17 +187,20 @@ def snap_rate(rate: Fraction) -> Fraction:
 
 
 def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: Fraction, *, codec: str = "ffv1",
-                start_timecode: str | None = None, crf: int = 18) -> int:
-    """Encode BGR uint8 frames to a video file; returns the frame count.
+                start_timecode: str | None = None, crf: int = 18,
+                audio: tuple[np.ndarray, int] | None = None) -> int:
+    """Encode BGR uint8 frames (and optionally a mono scratch audio track) to a video file; returns the frame count.
 
     codec "ffv1" (lossless, .mkv), "h264" (.mp4/.mov/.mkv), "mjpeg" (.avi), "prores" (.mov).
     `start_timecode` is written as container metadata (MOV/MP4 get a timecode track).
+    `audio` = (samples in [-1, 1], rate_hz) is stored as 16-bit PCM (AAC in .mp4).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    options = {}
-    if start_timecode:
-        options["timecode"] = start_timecode
+    frames = iter(frames)
+    first = next(frames, None)
+    if first is None:
+        raise InputError("no frames to write", path=path)
     out = av.open(str(path), "w")
     if start_timecode:
         out.metadata["timecode"] = start_timecode
@@ -190,27 +208,53 @@ def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: Frac
              "prores": ("prores_ks", "yuv422p10le")}
     name, pix = names.get(codec, (codec, "yuv420p"))
     stream = out.add_stream(name, rate=Fraction(fps).limit_denominator(1001))
+    stream.height, stream.width = first.shape[:2]
+    stream.pix_fmt = pix
     if start_timecode:
         stream.metadata["timecode"] = start_timecode
     if codec == "h264":
         stream.options = {"crf": str(crf), "preset": "veryfast"}
     if codec == "mjpeg":
         stream.options = {"q:v": "2"}
+    astream = None
+    if audio is not None:
+        acodec = "aac" if path.suffix.lower() == ".mp4" else "pcm_s16le"
+        astream = out.add_stream(acodec, rate=int(audio[1]))
+        astream.layout = "mono"
     n = 0
     try:
-        for img in frames:
-            if n == 0:
-                stream.height, stream.width = img.shape[:2]
-                stream.pix_fmt = pix
+        for img in _chain(first, frames):
             frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="bgr24")
             for pkt in stream.encode(frame):
                 out.mux(pkt)
             n += 1
         for pkt in stream.encode():
             out.mux(pkt)
+        if astream is not None:
+            _encode_audio(out, astream, audio[0], int(audio[1]))
     finally:
         out.close()
     return n
+
+
+def _chain(first: np.ndarray, rest: Iterator[np.ndarray]) -> Iterator[np.ndarray]:
+    """The first frame followed by the rest."""
+    yield first
+    yield from rest
+
+
+def _encode_audio(out, astream, samples: np.ndarray, rate: int, chunk: int = 1024) -> None:
+    """Encode mono float samples into an open container's audio stream."""
+    pcm = (np.clip(np.asarray(samples, np.float64), -1, 1) * 32767).astype(np.int16)
+    for start in range(0, len(pcm), chunk):
+        block = pcm[start:start + chunk][None, :]
+        frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(block), format="s16", layout="mono")
+        frame.sample_rate = rate
+        frame.pts = start
+        for pkt in astream.encode(frame):
+            out.mux(pkt)
+    for pkt in astream.encode():
+        out.mux(pkt)
 
 
 def read_audio(path: str | os.PathLike, target_rate: int = AUDIO_RATE_HZ, *, channel: int | None = None,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from app.commands._common import emit_json, open_project
 
@@ -33,5 +34,7 @@ def run(args: argparse.Namespace) -> int:
     for name, t in info["takes"].items():
         print(f"  {name}: {t['frames']} frames, cameras {', '.join(t['cameras'])}")
     print(f"utterances {len(info['utterances'])}")
+    for prob in info["media_problems"]:
+        print(f"warning: {prob['problem']} media {prob['path']}\n  {prob['hint']}", file=sys.stderr)
     print("stages   " + ", ".join(f"{k}: {v}" for k, v in info["stages"].items()))
     return 0

@@ -71,6 +71,9 @@ def summarize(project: Project) -> dict[str, Any]:
         "utterances": utt,
         "stages": stage_status(project),
     }
+    from capture.ingest import check_media
+
+    out["media_problems"] = check_media(project)
     stats = pose_stats(project)
     if stats:
         out["pose_stats"] = stats

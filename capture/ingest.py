@@ -1,0 +1,253 @@
+"""Importing a shoot: probe and fingerprint media, register a take on one frame clock, detect moved files.
+
+Media are referenced where they lie (default), copied, or hard/sym-linked into the project's media/.
+Each file's size, duration, frame count, rate and a content fingerprint are recorded in project.toml,
+so a moved or changed file is found on open (`check_media`) and can be relinked (`relink`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import soundfile as sf
+
+from capture.media import VideoReader, extract_audio, read_audio, resample
+from capture.project import MediaRef, Project, Take
+from capture.sync import audio_offset, timecode_offsets
+from geometry.errors import InputError
+
+CHUNK = 1 << 20
+
+
+def fingerprint(path: Path) -> str:
+    """sha256 of the size and of three 1 MiB samples (start, middle, end): fast on multi-GB camera files."""
+    size = path.stat().st_size
+    h = hashlib.sha256(str(size).encode())
+    with open(path, "rb") as fh:
+        for pos in sorted({0, max(0, size // 2 - CHUNK // 2), max(0, size - CHUNK)}):
+            fh.seek(pos)
+            h.update(fh.read(CHUNK))
+    return h.hexdigest()[:32]
+
+
+def probe_video(path: Path) -> dict:
+    """Size, frame count, rate, resolution, start timecode and fingerprint of a video file (refuses VFR)."""
+    with VideoReader(path) as r:
+        if r.truncated:
+            raise InputError(f"the video is truncated: {len(r)} of {r.declared_frames} frames are readable",
+                             path=path, hint="copy the file again from the camera card")
+        if not r.constant_rate:
+            raise InputError("the video has a variable frame rate", path=path,
+                             hint="re-encode it at the rig's constant rate (e.g. ffmpeg -vsync cfr)")
+        info = {"kind": "video", "frames": len(r), "rate": str(r.fps), "width": r.width, "height": r.height,
+                "duration_s": len(r) / float(r.fps), "timecode": r.start_timecode or ""}
+    info.update(size=path.stat().st_size, hash=fingerprint(path))
+    return info
+
+
+def probe_audio(path: Path, expected_rate: int | None = None, channels: int = 1) -> dict:
+    """Rate, channels, duration and fingerprint of an audio file; wrong channel count is refused."""
+    try:
+        meta = sf.info(str(path))
+    except (sf.LibsndfileError, RuntimeError) as e:
+        raise InputError(f"not a readable audio file ({e})", path=path) from None
+    if meta.frames == 0:
+        raise InputError("the audio file is empty", path=path)
+    if meta.channels != channels:
+        raise InputError(f"expected {channels} channel(s) per lavalier file, found {meta.channels}", path=path,
+                         hint="split the file into one mono WAV per subject, or name the channel to use")
+    info = {"kind": "audio", "rate": meta.samplerate, "channels": meta.channels, "frames": meta.frames,
+            "duration_s": meta.frames / meta.samplerate, "size": path.stat().st_size, "hash": fingerprint(path)}
+    if expected_rate and meta.samplerate != expected_rate:
+        info["resampled_from"] = meta.samplerate
+    return info
+
+
+@dataclass
+class ImportReport:
+    """What an import found: per-stream offsets (frames), audio offsets (s) with confidence, warnings."""
+
+    take: str
+    video_offsets: dict[str, int]
+    audio_offsets_s: dict[str, float]
+    audio_confidence: dict[str, float]
+    warnings: list[str]
+
+    def to_dict(self) -> dict:
+        """JSON-ready form."""
+        return dict(vars(self))
+
+
+def import_take(project: Project, name: str, cameras: dict[str, str], audio: dict[str, str] | None = None, *,
+                mode: str = "reference", scene: str = "") -> ImportReport:
+    """Probe, place and register one take; the project is left as it was when anything is wrong."""
+    audio = audio or {}
+    rig = project.config.rig
+    for cam in cameras:
+        rig.camera(cam)
+    subjects = {s.name for s in rig.subjects}
+    for subj in audio:
+        if subj not in subjects:
+            raise InputError(f"audio given for unknown subject {subj!r}", hint=f"subjects are {sorted(subjects)}")
+    vpaths = {k: Path(v).expanduser().resolve() for k, v in cameras.items()}
+    apaths = {k: Path(v).expanduser().resolve() for k, v in audio.items()}
+    for p in [*vpaths.values(), *apaths.values()]:
+        if not p.exists():
+            raise InputError("media file not found", path=p)
+    vinfo = {cam: probe_video(vpaths[cam]) for cam in cameras}
+    ainfo = {subj: probe_audio(apaths[subj], rig.audio_rate_hz) for subj in audio}
+    warnings = _rate_warnings(vinfo, rig.frame_rate)
+    offsets, sync_warn = _video_offsets(vinfo, rig)
+    warnings += sync_warn
+    aoff, aconf = _audio_offsets(vpaths, apaths, offsets, float(rig.frame_rate))
+    frames = max(offsets[c] + vinfo[c]["frames"] for c in cameras)
+    counts = {vinfo[c]["frames"] for c in cameras}
+    if len(counts) > 1:
+        warnings.append(f"streams have different frame counts {sorted(counts)}; the take spans {frames} frames")
+    take = Take(name=name, frames=int(frames), scene=scene)
+    for cam in cameras:
+        rel = _place(project, vpaths[cam], name, mode)
+        take.cameras[cam] = MediaRef(path=rel, start_timecode=vinfo[cam]["timecode"] or None,
+                                     offset_frames=int(offsets[cam]), info=vinfo[cam])
+    for subj in audio:
+        rel = _place(project, apaths[subj], name, mode)
+        info = {**ainfo[subj], "offset_s": aoff.get(subj, 0.0), "sync_confidence": aconf.get(subj, 0.0)}
+        take.audio[subj] = MediaRef(path=rel, offset_frames=int(round(aoff.get(subj, 0.0) * float(rig.frame_rate))),
+                                    info=info)
+    project.add_take(take)
+    return ImportReport(name, {c: int(o) for c, o in offsets.items()}, aoff, aconf, warnings)
+
+
+def _rate_warnings(vinfo: dict[str, dict], rate) -> list[str]:
+    """Warnings for streams whose frame rate differs from the rig's."""
+    out = []
+    for cam, info in vinfo.items():
+        if abs(float(eval_rate(info["rate"])) - float(rate)) > 1e-3:
+            out.append(f"{cam}: {float(eval_rate(info['rate'])):.3f} fps differs from the rig's {float(rate):.3f}")
+    return out
+
+
+def eval_rate(text: str) -> float:
+    """Parse a rate written as 'N/D' or 'N'."""
+    num, _, den = str(text).partition("/")
+    return float(num) / float(den or 1)
+
+
+def _video_offsets(vinfo: dict[str, dict], rig) -> tuple[dict[str, int], list[str]]:
+    """Per-camera start offsets from timecodes; cameras without one start at 0 (with a warning)."""
+    with_tc = {c: i["timecode"] for c, i in vinfo.items() if i["timecode"]}
+    offsets = {c: 0 for c in vinfo}
+    warnings = []
+    if with_tc:
+        offsets.update(timecode_offsets(with_tc, rig.frame_rate))
+    missing = sorted(set(vinfo) - set(with_tc))
+    if missing:
+        warnings.append(f"no timecode in {missing}: placed at the take's start; sync them by audio or nudge them")
+    return offsets, warnings
+
+
+def _audio_offsets(vpaths: dict[str, Path], apaths: dict[str, Path], video_offsets: dict[str, int],
+                   fps: float) -> tuple[dict[str, float], dict[str, float]]:
+    """Offset (s, on the take clock) of each lavalier file, by cross-correlating with a camera's scratch audio."""
+    offsets, conf = {}, {}
+    scratch = None
+    for cam in vpaths:
+        try:
+            data, rate = extract_audio(vpaths[cam])
+        except InputError:
+            continue
+        scratch = (cam, resample(data.mean(axis=1), rate, 16000))
+        break
+    for subj in apaths:
+        if scratch is None:
+            offsets[subj], conf[subj] = 0.0, 0.0
+            continue
+        cam, ref = scratch
+        sig, _ = read_audio(apaths[subj], 16000)
+        res = audio_offset(ref, sig, 16000, max_lag_s=min(60.0, len(ref) / 16000))
+        offsets[subj] = float(res.lag_s + video_offsets[cam] / fps)
+        conf[subj] = float(res.confidence)
+    return offsets, conf
+
+
+def _place(project: Project, src: Path, take: str, mode: str) -> str:
+    """Reference, copy or link a media file; returns the path stored in project.toml."""
+    if mode == "reference":
+        return project.relative(src)
+    dest = project.root / "media" / take / src.name
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    if dest.resolve() != src:
+        if mode == "copy":
+            shutil.copy2(src, dest)
+        elif mode == "link":
+            if dest.exists():
+                dest.unlink()
+            try:
+                os.link(src, dest)
+            except OSError:
+                dest.symlink_to(src)
+        else:
+            raise InputError(f"unknown import mode {mode!r}", hint="use reference, copy or link")
+    return project.relative(dest)
+
+
+def check_media(project: Project) -> list[dict]:
+    """Every referenced media file that is missing or has changed since import, with what to do."""
+    problems = []
+    for take in project.config.takes.values():
+        for kind, refs in (("camera", take.cameras), ("audio", take.audio)):
+            for key, ref in refs.items():
+                p = project.resolve(ref.path)
+                if not p.exists():
+                    problems.append({"take": take.name, kind: key, "path": str(p), "problem": "missing",
+                                     "hint": f"headpose relink {project.root} --take {take.name} "
+                                             f"--stream {key} NEW_PATH (or --search FOLDER)"})
+                elif ref.info.get("hash") and (p.stat().st_size != ref.info.get("size")
+                                               or fingerprint(p) != ref.info["hash"]):
+                    problems.append({"take": take.name, kind: key, "path": str(p), "problem": "changed",
+                                     "hint": "the file differs from the one imported; relink the right file"})
+    return problems
+
+
+def relink(project: Project, take_name: str, stream: str, new_path: str | os.PathLike, *,
+           force: bool = False) -> MediaRef:
+    """Point a take's stream (camera or subject) at a moved file; its fingerprint must match unless forced."""
+    take = project.take(take_name)
+    refs = take.cameras if stream in take.cameras else take.audio if stream in take.audio else None
+    if refs is None:
+        raise InputError(f"take {take_name} has no stream {stream!r}",
+                         hint=f"streams are {sorted(take.cameras) + sorted(take.audio)}")
+    new = Path(new_path).expanduser().resolve()
+    if not new.exists():
+        raise InputError("file not found", path=new)
+    ref = refs[stream]
+    if ref.info.get("hash") and fingerprint(new) != ref.info["hash"] and not force:
+        raise InputError("this file's content differs from the one imported", path=new,
+                         hint="pick the original file, or relink with --force to accept a changed file")
+    ref.path = project.relative(new)
+    if force:
+        ref.info.update(size=new.stat().st_size, hash=fingerprint(new))
+    project.save_config()
+    return ref
+
+
+def search_and_relink(project: Project, folder: str | os.PathLike) -> list[dict]:
+    """Relink every missing file to a file of the same name and fingerprint found under `folder`."""
+    folder = Path(folder)
+    fixed = []
+    for prob in check_media(project):
+        if prob["problem"] != "missing":
+            continue
+        stream = prob.get("camera") or prob.get("audio")
+        for cand in folder.rglob(Path(prob["path"]).name):
+            try:
+                relink(project, prob["take"], stream, cand)
+            except InputError:
+                continue
+            fixed.append({**prob, "new_path": str(cand)})
+            break
+    return fixed
