@@ -250,3 +250,77 @@ def json_safe(o):
     if isinstance(o, float) and not np.isfinite(o):
         return None
     return o
+
+
+# ----------------------------------------------------------------------------------------------- runs
+
+def _pose_columns(run) -> list[int]:
+    """Indices of nod, yaw, roll (and tx, ty, tz when predicted) in a run's target vector."""
+    from learning.predict import _rotation_columns
+
+    rot = _rotation_columns(run)
+    width = int(sum(int(w) for w in run.config["target_widths"]))
+    return rot + [c for c in range(rot[-1] + 1, rot[-1] + 4) if c < width] if len(rot) == 3 else rot
+
+
+def _run_pairs(run, corpus_path: str, split: str, samples: int, seed: int, with_audio: bool) -> list[Pair]:
+    """Truth/prediction pairs of a run over one corpus split (CVAE: the first sample is the prediction)."""
+    from learning.corpus_reader import Corpus
+    from learning.predict import predict_corpus
+
+    res = predict_corpus(run, corpus_path, split, samples=samples, seed=seed)
+    cols = _pose_columns(run)
+    pairs = []
+    with Corpus(corpus_path) as c:
+        for uid, r in res.items():
+            pred = np.asarray(r["pred"], float)
+            samp = pred[..., cols] if pred.ndim == 3 else None
+            audio = None
+            if with_audio:
+                try:
+                    audio = c.array(uid, "audio").reshape(-1)
+                except Exception:  # noqa: BLE001 - audio is optional for scoring
+                    audio = None
+            pairs.append(Pair(uid=uid, truth=np.asarray(r["truth"], float)[:, cols],
+                              pred=(samp[0] if samp is not None else pred[:, cols]), subject=r["subject"],
+                              samples=samp, audio=audio))
+    return pairs
+
+
+def evaluate_run(run_dir: str, corpus_path: str, split: str = "test", samples: int | None = None,
+                 seed: int = 0, ctx=None) -> dict:
+    """Predict a run's held-out utterances and score them beside every null (training split = reference)."""
+    from learning.corpus_reader import Corpus
+    from learning.predict import load_run
+
+    report = ctx.report if ctx is not None else (lambda f, m="": None)
+    report(0.0, "loading run")
+    run = load_run(run_dir)
+    is_cvae = run.arch == "cvae"
+    n_samples = samples if samples is not None else (100 if is_cvae else 1)
+    with Corpus(corpus_path) as c:
+        fps = float(c.fps)
+        rate = float(c.audio_rate_hz)
+    report(0.1, f"predicting {split}")
+    pairs = _run_pairs(run, corpus_path, split, n_samples, seed, with_audio=True)
+    if not pairs:
+        from geometry.errors import InputError
+
+        raise InputError(f"split '{split}' has no utterances this run can predict", path=corpus_path,
+                         hint="check the run's subject/role and the corpus splits")
+    report(0.5, "predicting train (reference + CCA projection)")
+    train = _run_pairs(run, corpus_path, "train", 1, seed, with_audio=False)
+    reference: dict[str, list[np.ndarray]] = {}
+    for p in train:
+        reference.setdefault(p.subject, []).append(np.asarray(p.truth, float))
+    report(0.8, "scoring")
+    result = evaluate_pairs(pairs, fps=fps, audio_rate_hz=rate, reference=reference or None,
+                            train_pairs=train or None, seed=seed, model=str(run.config.get("model", "model")))
+    result["run"] = str(run_dir)
+    result["corpus"] = str(corpus_path)
+    result["split"] = split
+    result["config"] = run.config
+    if is_cvae:
+        result["notes"].append(f"CVAE: {n_samples} samples per utterance; metrics score the first sample")
+    report(1.0, "evaluated")
+    return result
