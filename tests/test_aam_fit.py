@@ -1,0 +1,102 @@
+"""AAM engine on synthetic faces rendered by skimage: warp against references, build, fit, save/load."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_aam_synth import dataset, template68  # noqa: E402
+
+from geometry.errors import InputError  # noqa: E402
+from geometry.warp import PiecewiseAffineWarp, bilinear_sample, delaunay  # noqa: E402
+from tracking.aam import model_io  # noqa: E402
+from tracking.aam.build import build  # noqa: E402
+from tracking.aam.fit import Fitter, perturb  # noqa: E402
+from tracking.markup import IBUG68, Markup  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def synth():
+    """24 rendered faces: 12 to build from, 12 to fit."""
+    images, shapes = dataset(24, seed=3)
+    model = build(images[:12], shapes[:12], markup=IBUG68, levels=2, ref_width_px=70)
+    return images, shapes, model
+
+
+def test_warp_matches_skimage_and_numpy_bilinear():
+    """PAW positions equal skimage's piecewise-affine map; samples equal a plain bilinear sampler."""
+    from skimage.transform import PiecewiseAffineTransform
+
+    ref = template68(60) + [45, 45]
+    tri = delaunay(ref)
+    warp = PiecewiseAffineWarp(ref, tri, (90, 90))
+    rng = np.random.default_rng(0)
+    target = ref * 1.3 + rng.normal(0, 1.5, ref.shape) + [10, 5]
+    t = PiecewiseAffineTransform.from_estimate(ref, target)
+    np.testing.assert_allclose(warp.coords(target), t(warp.pixels), atol=1e-6)
+    img = rng.uniform(0, 255, (160, 160)).astype(np.float32)
+    np.testing.assert_allclose(warp.sample(img, target), bilinear_sample(img, warp.coords(target)), atol=0.05)
+    # the affine maps of the triangles reproduce the target vertices
+    A = warp.triangle_affines(target)
+    v = np.einsum("tij,tkj->tki", A[:, :, :2], ref[tri]) + A[:, None, :, 2]
+    np.testing.assert_allclose(v, target[tri], atol=1e-9)
+
+
+def test_fit_converges_from_perturbed_ground_truth(synth):
+    """Fits from a 5 % similarity perturbation end sub-pixel on held-out synthetic faces."""
+    images, shapes, model = synth
+    fitter = Fitter(model, max_iters=30)
+    rng = np.random.default_rng(1)
+    before, after = [], []
+    for img, gt in zip(images[12:], shapes[12:], strict=True):
+        init = perturb(gt, 0.05, rng)
+        r = fitter.fit(img, init)
+        before.append(np.linalg.norm(init - gt, axis=1).mean())
+        after.append(np.linalg.norm(r.shape - gt, axis=1).mean())
+    before, after = np.array(before), np.array(after)
+    assert np.all(after < before)
+    assert np.median(after) < 0.5, after
+    assert np.mean(before) > 3.0  # the perturbation was substantial
+
+
+def test_fit_error_separates_face_from_non_face(synth):
+    """The fit error on a face is far below the error on a blank or noise image at the same place."""
+    images, shapes, model = synth
+    fitter = Fitter(model)
+    good = fitter.fit(images[13], shapes[13]).error
+    noise = np.random.default_rng(2).uniform(0, 255, images[13].shape).astype(np.uint8)
+    bad = fitter.fit(noise, shapes[13]).error
+    assert bad > 3 * good
+
+
+def test_save_load_roundtrip_fits_identically(synth, tmp_path):
+    """A saved and reloaded model gives the same fit."""
+    images, shapes, model = synth
+    path = model_io.save(model, tmp_path / "m.h5")
+    loaded = model_io.load(path)
+    init = shapes[14] + 2.0
+    a = Fitter(model).fit(images[14], init)
+    b = Fitter(loaded).fit(images[14], init)
+    np.testing.assert_allclose(a.shape, b.shape, atol=1e-4)
+    assert loaded.markup == model.markup
+
+
+def test_bad_inputs_give_clear_errors(synth, tmp_path):
+    """NaN landmarks, another markup's landmarks and non-model files are refused with InputError."""
+    images, shapes, model = synth
+    bad = shapes[:4].copy()
+    bad[2, 10] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        build(images[:4], bad, markup=IBUG68, names=["a", "b", "frame_c", "d"])
+    with pytest.raises(InputError, match="68"):
+        build(images[:4], shapes[:4, :19], markup=IBUG68)
+    other = Markup("tongue19", 19)
+    with pytest.raises(InputError, match="19"):
+        other.check(shapes[0])
+    (tmp_path / "x.h5").write_bytes(b"not hdf5")
+    with pytest.raises(InputError, match="damaged|not"):
+        model_io.load(tmp_path / "x.h5")

@@ -1,0 +1,145 @@
+"""Project-out inverse compositional AAM fitting (Matthews & Baker 2004), coarse to fine.
+
+Per iteration at a level: warp the canvas image onto the mean shape under the current shape (one remap),
+subtract the mean appearance, Δp = R e with R = H^-1 SD^T precomputed (SD: steepest-descent images with the
+appearance subspace projected out), compose the current warp with the inverse of the incremental one on the
+mesh vertices (each vertex mapped through the affine maps of its triangles, averaged), and project the
+result back onto the shape basis. All buffers belong to the `Fitter`, so the loop allocates nothing.
+The fit error is the RMS of the residual outside the appearance subspace, relative to the template's
+spread (a unit-free number; ~0.1-0.3 on a good fit of a face like the training set's).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracking.aam.model import AAM, PreparedLevel, apply_affine, canvas, invert_affine
+
+
+@dataclass
+class FitResult:
+    """Outcome of one fit: image landmarks (n, 2) px, fit error, iterations, convergence, shape params."""
+
+    shape: np.ndarray
+    error: float
+    iterations: int
+    converged: bool
+    params: np.ndarray  # non-rigid shape parameters at level 0 (level-0 canvas px)
+    mahalanobis: float  # sqrt(sum b^2 / var) of the non-rigid parameters
+
+
+class _LevelBuffers:
+    """Preallocated working arrays for the iterations of one level."""
+
+    def __init__(self, lv: PreparedLevel) -> None:
+        n = len(lv.s0)
+        T = len(lv.tri)
+        self.sample = lv.warp.new_buffer(lv.channels)
+        self.err = np.zeros(lv.warp.n_pixels * lv.channels, np.float32)
+        self.dp = np.zeros(lv.n_params, np.float32)
+        self.dp64 = np.zeros(lv.n_params)
+        self.p = np.zeros(lv.n_params)
+        self.shape = np.zeros((n, 2))
+        self.delta = np.zeros(2 * n)
+        self.work = np.zeros((T, 3, 2))
+        self.lin = np.zeros((T, 2, 2))
+        self.vlin = np.zeros((n, 4))
+        self.moved = np.zeros((n, 2, 1))
+        self.dpp = np.zeros(lv.n_params)
+        self.flat = np.zeros(2 * n)
+        self.s0flat = lv.s0.ravel().copy()
+
+
+class Fitter:
+    """Fits one AAM to images; reusable (buffers are kept between fits). Not thread-safe."""
+
+    def __init__(self, model: AAM, max_iters: tuple[int, ...] | int = 20, tol_px: float = 0.05) -> None:
+        self.model = model
+        self.levels = model.prepared()
+        self.bufs = [_LevelBuffers(lv) for lv in self.levels]
+        n_lv = len(self.levels)
+        self.max_iters = (max_iters,) * n_lv if isinstance(max_iters, int) else tuple(max_iters)
+        self.tol_px = tol_px
+        k = len(model.shape_var)
+        self._inv_sd = 1.0 / np.sqrt(np.maximum(model.shape_var, 1e-12)) if k else np.zeros(0)
+
+    def fit(self, image: np.ndarray, init_shape: np.ndarray, *, start_level: int | None = None,
+            max_iters: tuple[int, ...] | None = None) -> FitResult:
+        """Fit from `init_shape` (n, 2) image px; start_level=None starts at the coarsest level."""
+        model = self.model
+        feats, A = canvas(model, image, np.asarray(init_shape, float))
+        top = len(self.levels) - 1 if start_level is None else min(start_level, len(self.levels) - 1)
+        iters = max_iters or self.max_iters
+        s = apply_affine(A, np.asarray(init_shape, float)) / 2.0 ** top
+        total = 0
+        converged = False
+        for lv in range(top, -1, -1):
+            b = self.bufs[lv]
+            b.shape[...] = s
+            self._project(self.levels[lv], b)
+            it, converged = self._iterate(self.levels[lv], b, feats[lv], iters[lv])
+            total += it
+            s = b.shape * 2.0 if lv > 0 else b.shape
+        lv0, b0 = self.levels[0], self.bufs[0]
+        error = self._error(lv0, b0, feats[0])
+        params = b0.p[4:].copy()
+        maha = float(np.sqrt(np.sum((params * self._inv_sd) ** 2))) if len(params) else 0.0
+        shape = apply_affine(invert_affine(A), b0.shape)
+        return FitResult(shape, error, total, converged, params, maha)
+
+    def _project(self, lv: PreparedLevel, b: _LevelBuffers) -> None:
+        """Replace b.shape by its projection onto the model: p = Q^T (s - s0), s = s0 + Q p."""
+        np.subtract(b.shape.reshape(-1), b.s0flat, out=b.flat)
+        np.matmul(lv.Q.T, b.flat, out=b.p)
+        np.matmul(lv.Q, b.p, out=b.flat)
+        np.add(b.flat, b.s0flat, out=b.shape.reshape(-1))
+
+    def _iterate(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, n_iter: int) -> tuple[int, bool]:
+        """Inverse compositional iterations at one level; returns (iterations, converged)."""
+        tol2 = (self.tol_px / 2.0 ** lv.level) ** 2 * len(lv.s0)
+        for it in range(1, n_iter + 1):
+            lv.warp.sample(img, b.shape, out=b.sample)
+            np.subtract(b.sample.reshape(-1), lv.a0, out=b.err)
+            np.matmul(lv.R, b.err, out=b.dp)
+            b.dp64[...] = b.dp
+            self._compose(lv, b)
+            if float(np.dot(b.delta, b.delta)) < tol2:
+                return it, True
+        return n_iter, False
+
+    def _compose(self, lv: PreparedLevel, b: _LevelBuffers) -> None:
+        """W(x; p) <- W(x; p) o W(x; dp)^-1 on the vertices, projected onto the shape basis.
+
+        W(.; dp)^-1 moves vertex i of s0 to s0_i - d_i (first order, d = Q dp); mapping that through the
+        affine map of each triangle incident on i gives s_i - L_t d_i (the affine part maps s0_i to s_i
+        exactly), so the composed vertex is s_i - M_i d_i with M_i the mean of the incident L_t.
+        Since s = s0 + Q p, the new parameters are p - Q^T (M d).
+        """
+        np.matmul(lv.Q, b.dp64, out=b.delta)
+        lv.warp.triangle_linear(b.shape, out=b.lin, work=b.work)
+        np.matmul(lv.avg, b.lin.reshape(-1, 4), out=b.vlin)
+        np.matmul(b.vlin.reshape(-1, 2, 2), b.delta.reshape(-1, 2, 1), out=b.moved)
+        np.matmul(lv.Q.T, b.moved.reshape(-1), out=b.dpp)
+        np.subtract(b.p, b.dpp, out=b.p)
+        np.matmul(lv.Q, b.p, out=b.flat)
+        np.add(b.flat, b.s0flat, out=b.shape.reshape(-1))
+
+    def _error(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray) -> float:
+        """RMS of the residual outside the appearance subspace at the final shape, over the template spread."""
+        lv.warp.sample(img, b.shape, out=b.sample)
+        e = b.sample.reshape(-1).astype(np.float64) - lv.a0
+        e -= lv.U.T @ (lv.U @ e)
+        return float(np.sqrt(np.mean(e * e)) / lv.a_scale)
+
+
+def perturb(shape: np.ndarray, sigma: float, rng: np.random.Generator, size: float | None = None) -> np.ndarray:
+    """Shape (n, 2) moved by a random similarity: rotation, scale and translation of ~sigma of the face size."""
+    c = shape.mean(0)
+    size = size or float(np.sqrt(np.prod(np.ptp(shape, axis=0))))
+    ang = rng.normal(0, sigma)
+    sc = 1 + rng.normal(0, sigma)
+    t = rng.normal(0, sigma * size, 2)
+    R = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    return (shape - c) @ R.T * sc + c + t

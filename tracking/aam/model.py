@@ -1,0 +1,205 @@
+"""The AAM itself: mean shape, shape basis (similarity folded in), per-level appearance, and precomputations.
+
+Coordinates: every fit happens in a *canvas*, an image region resampled by a similarity transform so that
+the initial shape lies roughly on the mean shape `s0` (level 0: the mean about `ref_width_px` wide). Level l
+is level 0 reduced l times by cv2.pyrDown, so its coordinates are level-0 coordinates / 2**l.
+
+Shape: s = s0 + Q p with Q (2n x (4 + k)) orthonormal; its first 4 columns span the 2D similarities of s0
+(Matthews & Baker's global transform folded into the basis), the rest the non-rigid PCA modes with
+variances `shape_var` (level-0 px^2). Points are interleaved (x0, y0, x1, y1, ...).
+
+Appearance per level: mean `a0` over the mesh pixels and orthonormal modes; fitting projects the error out of
+span(modes, a0, 1) so gain and bias changes of the lighting are absorbed too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from geometry.warp import PiecewiseAffineWarp
+from tracking.aam.features import feature_fn, to_grey
+from tracking.markup import Markup
+
+
+@dataclass
+class LevelAppearance:
+    """Appearance model of one pyramid level: mean image over the canvas and PCA modes over the mesh."""
+
+    mean_image: np.ndarray  # (h, w, C) float32, canvas-sized, extrapolated outside the mesh
+    modes: np.ndarray  # (m, P*C) float32 orthonormal rows
+    variances: np.ndarray  # (m,)
+
+
+@dataclass
+class AAM:
+    """An active appearance model (see module doc for the conventions)."""
+
+    markup: Markup
+    triangles: np.ndarray  # (T, 3)
+    mean_shape: np.ndarray  # (n, 2) level-0 canvas px
+    shape_modes: np.ndarray  # (k, n, 2) orthonormal, orthogonal to the similarity subspace
+    shape_var: np.ndarray  # (k,) level-0 px^2
+    canvas_hw: tuple[int, int]  # level-0 canvas size
+    levels: list[LevelAppearance]
+    features: str = "grey"
+    ref_width_px: float = 70.0
+    box_to_shape: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))  # dx, dy, scale
+    error_stats: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
+    parameters: dict = field(default_factory=dict)
+    _prepared: list | None = field(default=None, repr=False)
+
+    @property
+    def n_points(self) -> int:
+        """Landmark count."""
+        return len(self.mean_shape)
+
+    @property
+    def n_levels(self) -> int:
+        """Pyramid levels."""
+        return len(self.levels)
+
+    def basis(self) -> np.ndarray:
+        """Q (2n, 4 + k): orthonormal similarity + non-rigid shape basis."""
+        return shape_basis(self.mean_shape, self.shape_modes)
+
+    def level_shape(self, level: int) -> np.ndarray:
+        """Mean shape in level `level` canvas coordinates."""
+        return self.mean_shape / 2.0 ** level
+
+    def level_hw(self, level: int) -> tuple[int, int]:
+        """Canvas size of a level."""
+        h, w = self.canvas_hw
+        for _ in range(level):
+            h, w = (h + 1) // 2, (w + 1) // 2
+        return h, w
+
+    def prepared(self) -> list[PreparedLevel]:
+        """Per-level fitting precomputations (built once, cached)."""
+        if self._prepared is None:
+            Q = self.basis()
+            self._prepared = [PreparedLevel(self, lv, Q) for lv in range(self.n_levels)]
+        return self._prepared
+
+    def invalidate(self) -> None:
+        """Drop cached precomputations after the model changed."""
+        self._prepared = None
+
+
+def shape_basis(mean: np.ndarray, modes: np.ndarray) -> np.ndarray:
+    """Orthonormal Q = [similarities of the mean | non-rigid modes] with interleaved (x, y) rows."""
+    c = mean - mean.mean(0)
+    n = len(mean)
+    sim = np.stack([c.ravel(), np.stack([-c[:, 1], c[:, 0]], -1).ravel(),
+                    np.tile([1.0, 0.0], n), np.tile([0.0, 1.0], n)], axis=1)
+    cols = np.concatenate([sim, modes.reshape(len(modes), -1).T], axis=1) if len(modes) else sim
+    q, r = np.linalg.qr(cols)
+    return q * np.sign(np.diag(r))[None, :]
+
+
+class PreparedLevel:
+    """Everything the project-out inverse compositional fit needs at one level, precomputed."""
+
+    def __init__(self, model: AAM, level: int, Q: np.ndarray) -> None:
+        app = model.levels[level]
+        self.level = level
+        self.s0 = model.level_shape(level)
+        self.hw = model.level_hw(level)
+        self.warp = PiecewiseAffineWarp(self.s0, model.triangles, self.hw)
+        self.channels = app.mean_image.shape[2]
+        mask = self.warp.selected
+        a0 = app.mean_image[mask].astype(np.float64)  # (P, C)
+        self.a0 = a0.ravel().astype(np.float32)
+        self.a_scale = float(np.std(a0)) + 1e-6
+        # projected-out subspace: appearance modes, the mean and a constant per channel (gain and bias)
+        P, C = a0.shape
+        extra = [a0.ravel()]
+        for ch in range(C):
+            one = np.zeros((P, C))
+            one[:, ch] = 1.0
+            extra.append(one.ravel())
+        span = np.concatenate([app.modes.astype(np.float64), np.stack(extra)], axis=0)
+        u, s, _ = np.linalg.svd(span.T, full_matrices=False)
+        self.U = u[:, s > 1e-8 * s[0]].T.copy()  # (m', P*C) orthonormal rows
+        # template gradient (finite differences over the canvas-sized mean image)
+        gy, gx = np.gradient(app.mean_image.astype(np.float64), axis=(0, 1))  # (h, w, C)
+        gxm, gym = gx[mask], gy[mask]  # (P, C)
+        self.Q = Q
+        n = model.n_points
+        Qx, Qy = Q[0::2], Q[1::2]  # (n, np)
+        Jx = self.warp.B @ Qx  # (P, np): d x / d p of each pixel
+        Jy = self.warp.B @ Qy
+        sd = gxm[:, :, None] * Jx[:, None, :] + gym[:, :, None] * Jy[:, None, :]  # (P, C, np)
+        sd = sd.reshape(P * C, -1)
+        sd -= self.U.T @ (self.U @ sd)
+        H = sd.T @ sd
+        self.R = np.linalg.solve(H + 1e-9 * np.trace(H) * np.eye(len(H)), sd.T).astype(np.float32)
+        self.n_params = Q.shape[1]
+        # vertex averaging over incident triangles (warp composition)
+        tri = self.warp.triangles
+        T = len(tri)
+        inc = np.zeros((n, T))
+        inc[tri.ravel(), np.repeat(np.arange(T), 3)] = 1.0
+        self.avg = inc / inc.sum(1, keepdims=True).clip(min=1)  # (n, T): mean over incident triangles
+        self.tri = tri
+
+
+def normalising_similarity(shape: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """2x3 similarity A minimising |A [shape; 1] - target|^2 (2D, closed form, no reflection)."""
+    zs = shape[:, 0] + 1j * shape[:, 1]
+    zt = target[:, 0] + 1j * target[:, 1]
+    ms, mt = zs.mean(), zt.mean()
+    a = np.vdot(zs - ms, zt - mt) / max(np.vdot(zs - ms, zs - ms).real, 1e-12)
+    b = mt - a * ms
+    return np.array([[a.real, -a.imag, b.real], [a.imag, a.real, b.imag]])
+
+
+def apply_affine(A: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Apply a 2x3 affine map to points (n, 2)."""
+    return pts @ A[:, :2].T + A[:, 2]
+
+
+def invert_affine(A: np.ndarray) -> np.ndarray:
+    """Inverse of a 2x3 affine map."""
+    return cv2.invertAffineTransform(A)
+
+
+def canvas(model: AAM, image: np.ndarray, shape: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+    """Resample the region of `image` around `shape` into level canvases of features -> (levels, A img->canvas).
+
+    Only a crop around the shape is touched: it is converted to grey, halved with pyrDown while the face is
+    more than ~1.4x the reference size (anti-aliasing), then warped by the similarity taking `shape` onto
+    the mean shape. Returns feature images per level (finest first) and the 2x3 image->canvas map.
+    """
+    A = normalising_similarity(shape, model.mean_shape)
+    scale = float(np.hypot(A[0, 0], A[1, 0]))
+    h, w = model.canvas_hw
+    inv = invert_affine(A)
+    corners = apply_affine(inv, np.array([[0, 0], [w, 0], [0, h], [w, h]], float))
+    x0, y0 = np.floor(corners.min(0)).astype(int) - 2
+    x1, y1 = np.ceil(corners.max(0)).astype(int) + 3
+    H, W = image.shape[:2]
+    cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+    fn, _ = feature_fn(model.features)
+    if cx1 - cx0 < 2 or cy1 - cy0 < 2:
+        crop = np.zeros((2, 2), np.uint8)
+        cx0 = cy0 = 0
+    else:
+        crop = to_grey(image[cy0:cy1, cx0:cx1])
+    k = 0
+    while scale * 2 ** k < 0.7 and min(crop.shape[:2]) >= 8:
+        crop = cv2.pyrDown(crop)
+        k += 1
+    # canvas = A (image), image = 2^k * small + crop offset  (pyrDown: small i <-> full 2i)
+    S = np.array([[2.0 ** k, 0, cx0], [0, 2.0 ** k, cy0], [0, 0, 1]])
+    M = np.vstack([A, [0, 0, 1]]) @ S
+    grey = cv2.warpAffine(crop.astype(np.float32), M[:2], (w, h), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    out = [fn(grey)]
+    for _ in range(1, model.n_levels):
+        grey = cv2.pyrDown(grey)
+        out.append(fn(grey))
+    return out, A

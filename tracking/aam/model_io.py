@@ -1,0 +1,82 @@
+"""Save and load AAMs as HDF5 (no pickle): arrays as datasets, settings and provenance as JSON attributes.
+
+Only the learnt quantities are stored (mean shape, shape modes and variances, triangles, per-level mean
+appearance images and modes); the fitting precomputations are rebuilt on load, so a file cannot smuggle in
+inconsistent matrices. A file from a newer format version, or not an AAM at all, is refused clearly.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from geometry.errors import InputError
+from tracking.aam.model import AAM, LevelAppearance
+from tracking.markup import Markup
+
+FORMAT = "headpose-aam"
+FORMAT_VERSION = 1
+
+
+def save(model: AAM, path: str | os.PathLike) -> Path:
+    """Write `model` to an HDF5 file atomically (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with h5py.File(tmp, "w") as f:
+        f.attrs["format"] = FORMAT
+        f.attrs["format_version"] = FORMAT_VERSION
+        f.attrs["markup"] = json.dumps(model.markup.to_dict())
+        f.attrs["features"] = model.features
+        f.attrs["ref_width_px"] = model.ref_width_px
+        f.attrs["canvas_hw"] = np.asarray(model.canvas_hw, np.int64)
+        f.attrs["parameters"] = json.dumps(model.parameters)
+        f.attrs["provenance"] = json.dumps(model.provenance)
+        f.attrs["error_stats"] = json.dumps(model.error_stats)
+        f.create_dataset("triangles", data=model.triangles)
+        f.create_dataset("mean_shape", data=model.mean_shape).attrs["units"] = "level-0 canvas px"
+        f.create_dataset("shape_modes", data=model.shape_modes)
+        f.create_dataset("shape_var", data=model.shape_var).attrs["units"] = "px^2"
+        f.create_dataset("box_to_shape", data=model.box_to_shape)
+        for i, lv in enumerate(model.levels):
+            g = f.create_group(f"levels/{i}")
+            g.create_dataset("mean_image", data=lv.mean_image, compression="gzip")
+            g.create_dataset("modes", data=lv.modes, compression="gzip")
+            g.create_dataset("variances", data=lv.variances)
+    os.replace(tmp, path)
+    return path
+
+
+def load(path: str | os.PathLike) -> AAM:
+    """Read an AAM written by `save` (refuses other files with a clear message)."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError("model file not found", path=path, hint="build one with `headpose aam build`")
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("format") != FORMAT:
+                raise InputError("not an AAM model file", path=path, hint="build one with `headpose aam build`")
+            version = int(f.attrs.get("format_version", 0))
+            if version > FORMAT_VERSION:
+                raise InputError(f"written by a newer version (model format {version})", path=path,
+                                 hint="upgrade headpose-workstation")
+            n_levels = len(f["levels"])
+            levels = [LevelAppearance(f[f"levels/{i}/mean_image"][()], f[f"levels/{i}/modes"][()],
+                                      f[f"levels/{i}/variances"][()]) for i in range(n_levels)]
+            return AAM(markup=Markup.from_dict(json.loads(f.attrs["markup"])),
+                       triangles=f["triangles"][()], mean_shape=f["mean_shape"][()],
+                       shape_modes=f["shape_modes"][()], shape_var=f["shape_var"][()],
+                       canvas_hw=tuple(int(v) for v in f.attrs["canvas_hw"]), levels=levels,
+                       features=str(f.attrs["features"]), ref_width_px=float(f.attrs["ref_width_px"]),
+                       box_to_shape=f["box_to_shape"][()],
+                       error_stats=json.loads(f.attrs.get("error_stats", "{}")),
+                       provenance=json.loads(f.attrs.get("provenance", "{}")),
+                       parameters=json.loads(f.attrs.get("parameters", "{}")))
+    except OSError as e:
+        raise InputError(f"model file is damaged or not HDF5 ({e})", path=path) from None
+    except KeyError as e:
+        raise InputError(f"model file lacks {e}", path=path, hint="rebuild the model") from None
