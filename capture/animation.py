@@ -1,0 +1,147 @@
+"""2D animation of the sparse point model: 3D points posed, projected by a virtual camera, drawn as a mesh.
+
+Each panel is one motion (e.g. ground truth | prediction) of the same head-frame shape: world points =
+R(nod, yaw, roll)·s + t (R = Z·Y·X as geometry.rotations), projected by a pinhole camera placed in front of
+the face (its normal found from the reference shape, the nose tip towards the camera, chin down). The
+triangulation is the Delaunay triangulation of the reference as the camera sees it, unless one is given.
+Video is H.264 in .mp4 with the audio as AAC, so it plays in a standard player.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from geometry.camera import Camera, look_at
+from geometry.errors import InputError
+from geometry.rotations import euler_to_matrix
+
+NOSE_TIP_68, CHIN_68, NOSE_BRIDGE_68 = 30, 8, 27
+
+
+@dataclass
+class Panel:
+    """One motion to draw: head-frame shapes (frames × M × 3, or M × 3 held still) and pose (frames × 6)."""
+
+    title: str
+    pose: np.ndarray
+    shapes: np.ndarray
+    colour: tuple[int, int, int] = (60, 60, 60)
+
+
+def posed_points(shapes: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """World points (frames × M × 3, mm): R(pose angles)·s + t (translation zero when pose has 3 columns)."""
+    pose = np.asarray(pose, float)
+    s = np.asarray(shapes, float)
+    if s.ndim == 2:
+        s = np.broadcast_to(s, (len(pose),) + s.shape)
+    R = euler_to_matrix(pose[:, :3])
+    t = pose[:, 3:6] if pose.shape[1] >= 6 else np.zeros((len(pose), 3))
+    return np.einsum("fij,fmj->fmi", R, s[: len(pose)]) + t[:, None, :]
+
+
+def front_camera(reference: np.ndarray, width: int, height: int, distance_mm: float = 700.0,
+                 fill: float = 0.75) -> Camera:
+    """A pinhole camera facing the reference shape (M × 3 mm) so that it fills `fill` of the image height."""
+    ref = np.asarray(reference, float)
+    c = ref.mean(axis=0)
+    _, _, Vt = np.linalg.svd(ref - c)
+    normal = Vt[2]
+    if len(ref) == 68:
+        if (ref[NOSE_TIP_68] - c) @ normal < 0:
+            normal = -normal
+        down = ref[CHIN_68] - ref[NOSE_BRIDGE_68]
+    else:
+        down = Vt[0] if abs(Vt[0][1]) > abs(Vt[1][1]) else Vt[1]
+    down = down - (down @ normal) * normal
+    R, t = look_at(c + distance_mm * normal, c, down=down / np.linalg.norm(down))
+    extent = np.ptp((ref - c) @ np.stack([np.cross(down, normal), down]).T, axis=0).max() + 1e-9
+    f = fill * height * distance_mm / extent
+    K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+    return Camera("animation", K, np.zeros(5), R, t, width, height)
+
+
+def triangulation(points2d: np.ndarray) -> np.ndarray:
+    """Delaunay triangles (K × 3) of 2D points."""
+    from scipy.spatial import Delaunay
+
+    return Delaunay(np.asarray(points2d, float)).simplices
+
+
+def _edges(tris: np.ndarray) -> np.ndarray:
+    """Unique undirected edges of triangles."""
+    e = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    return np.unique(np.sort(e, axis=1), axis=0)
+
+
+def draw_frame(panels_uv: list[np.ndarray], titles: list[str], colours: list[tuple[int, int, int]],
+               edges: np.ndarray, size: tuple[int, int], caption: str = "") -> np.ndarray:
+    """One video frame (BGR): the panels side by side, each a wire mesh with its points and title."""
+    w, h = size
+    img = np.full((h, w * len(panels_uv), 3), 250, np.uint8)
+    for k, (uv, title, col) in enumerate(zip(panels_uv, titles, colours, strict=True)):
+        off = np.array([k * w, 0.0])
+        p = np.round((uv + off) * 4).astype(np.int32)   # 2 fractional bits for smooth lines
+        ok = np.all(np.isfinite(uv), axis=1)
+        lines = [p[[a, b]] for a, b in edges if ok[a] and ok[b]]
+        cv2.polylines(img, lines, False, (170, 170, 170), 1, cv2.LINE_AA, shift=2)
+        for q in p[ok]:
+            cv2.circle(img, (int(q[0]), int(q[1])), 8, col, -1, cv2.LINE_AA, shift=2)
+        cv2.putText(img, title, (k * w + 8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (20, 20, 20), 1, cv2.LINE_AA)
+        if k:
+            cv2.line(img, (k * w, 0), (k * w, h), (200, 200, 200), 1)
+    if caption:
+        cv2.putText(img, caption, (8, h - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (90, 90, 90), 1, cv2.LINE_AA)
+    return img
+
+
+def animation_frames(panels: list[Panel], reference: np.ndarray, size: tuple[int, int] = (320, 360),
+                     fps: float = 59.94, triangles: np.ndarray | None = None) -> Iterator[np.ndarray]:
+    """Frames of the side-by-side animation (as many as the shortest panel)."""
+    if not panels:
+        raise InputError("nothing to animate", hint="give at least one pose sequence")
+    n = min(len(p.pose) for p in panels)
+    if n == 0:
+        raise InputError("pose sequences are empty", hint="give at least one frame")
+    w, h = size
+    ref = np.asarray(reference, float)
+    first = panels[0]
+    cam_ref = posed_points(ref, np.mean(np.asarray(first.pose, float)[:n], axis=0, keepdims=True))[0]
+    cam = front_camera(cam_ref, w, h)
+    if triangles is None:
+        triangles = triangulation(cam.project(cam_ref))
+    edges = _edges(np.asarray(triangles, int))
+    uv = [cam.project(posed_points(p.shapes, np.asarray(p.pose, float)[:n])) for p in panels]
+    titles = [p.title for p in panels]
+    cols = [p.colour for p in panels]
+    for i in range(n):
+        yield draw_frame([u[i] for u in uv], titles, cols, edges, (w, h), f"{i / fps:5.2f} s")
+
+
+def write_animation(path: str | Path, panels: list[Panel], reference: np.ndarray,
+                    audio: np.ndarray | None = None, audio_rate_hz: int = 16000, fps: float = 59.94,
+                    size: tuple[int, int] = (320, 360), triangles: np.ndarray | None = None) -> dict:
+    """Render the panels to an .mp4 (H.264, AAC audio when given); returns {path, frames, duration_s}."""
+    from capture.media import write_video
+
+    path = Path(path)
+    if path.suffix.lower() != ".mp4":
+        raise InputError("animations are written as .mp4", path=str(path), hint="name the file *.mp4")
+    w, h = size
+    size = (w + w % 2, h + h % 2)       # H.264 4:2:0 needs even sizes (panels side by side stay even)
+    rate = Fraction(fps).limit_denominator(1001)
+    if abs(float(rate) - 59.94) < 1e-3:
+        rate = Fraction(60000, 1001)
+    n = min(len(p.pose) for p in panels)
+    aud = None
+    if audio is not None:
+        a = np.asarray(audio, float).reshape(-1)[: int(round(n / float(rate) * audio_rate_hz))]
+        aud = (a, int(audio_rate_hz))
+    frames = write_video(path, animation_frames(panels, reference, size, float(rate), triangles), rate,
+                         codec="h264", audio=aud)
+    return {"path": str(path), "frames": frames, "duration_s": frames / float(rate)}

@@ -1,0 +1,68 @@
+"""The animation export: a real .mp4 with video + audio, read back with PyAV; geometry of the projection."""
+
+from __future__ import annotations
+
+import av
+import numpy as np
+import pytest
+
+from capture.animation import Panel, front_camera, posed_points, write_animation
+
+
+def _face() -> np.ndarray:
+    """A crude 68-point face in a head frame (mm): x right, y down, z towards the viewer (nose out)."""
+    rng = np.random.default_rng(0)
+    ang = np.linspace(-1.2, 1.2, 17)
+    jaw = np.stack([70 * np.sin(ang), 60 * np.cos(ang) + 10, -30 * np.cos(ang)], 1)
+    rest = rng.uniform([-50, -60, 0], [50, 50, 20], size=(51, 3))
+    pts = np.concatenate([jaw, rest])
+    pts[27] = [0, -40, 20]    # nose bridge
+    pts[30] = [0, 0, 45]      # nose tip
+    return pts
+
+
+def test_posed_points_and_front_camera():
+    ref = _face()
+    pose = np.zeros((2, 6))
+    pose[1, :3] = [0, 90, 0]
+    pose[1, 3:] = [10, 0, 0]
+    w = posed_points(ref, pose)
+    assert np.allclose(w[0], ref)
+    # yaw 90° about y sends +z (nose) to +x, then +10 mm in x
+    assert np.allclose(w[1, 30], [45 + 10, 0, 0], atol=1e-9)
+    cam = front_camera(ref, 320, 360)
+    uv = cam.project(ref)
+    assert cam.depth(ref[30]) < cam.depth(ref).mean()          # the nose is towards the camera
+    assert uv[8, 1] > uv[27, 1]                                 # chin below the nose bridge in the image
+    assert np.all((uv > 0) & (uv < [320, 360]))                 # the face fits in the frame
+
+
+def test_export_plays_with_audio(tmp_path):
+    ref = _face()
+    fps, n, rate = 59.94, 90, 16000
+    t = np.arange(n) / fps
+    truth = np.zeros((n, 6))
+    truth[:, 0] = 8 * np.sin(2 * np.pi * t)
+    pred = truth * 0.5
+    audio = 0.3 * np.sin(2 * np.pi * 220 * np.arange(int(n / fps * rate)) / rate)
+    info = write_animation(tmp_path / "a.mp4", [Panel("truth", truth, ref), Panel("prediction", pred, ref)],
+                           ref, audio=audio, audio_rate_hz=rate, fps=fps, size=(160, 180))
+    assert info["frames"] == n
+    with av.open(str(tmp_path / "a.mp4")) as c:
+        vs, aus = c.streams.video[0], c.streams.audio[0]
+        assert vs.codec_context.name == "h264" and aus.codec_context.name == "aac"
+        assert (vs.codec_context.width, vs.codec_context.height) == (320, 180)
+        rate_v = float(vs.average_rate)
+        duration_s = c.duration / av.time_base
+        frames = [f for f in c.decode(video=0)]
+    assert len(frames) == n
+    assert rate_v == pytest.approx(60000 / 1001, rel=1e-4)
+    assert duration_s == pytest.approx(n / fps, abs=0.1)
+    with av.open(str(tmp_path / "a.mp4")) as c:
+        samples = sum(f.samples for f in c.decode(audio=0))
+        rate_read = c.streams.audio[0].sample_rate
+    assert samples / rate_read == pytest.approx(n / fps, abs=0.08)   # AAC pads up to one 1024-sample frame
+    # the two panels differ (the prediction nods less) and the mesh is drawn (not a blank frame)
+    img = frames[n // 4].to_ndarray(format="bgr24")
+    left, right = img[:, :160], img[:, 160:]
+    assert (left < 200).any() and np.abs(left.astype(int) - right.astype(int)).sum() > 1000
