@@ -141,3 +141,20 @@ def _rotation_columns(run: Run) -> list[int]:
             return list(range(start, start + 3))
         start += width
     raise InputError(f"model '{run.config['model']}' predicts no head rotation", hint="evaluate a pose model")
+
+
+def predict_audio_file(run: Run, path: str | Path, samples: int = 1, seed: int = 0) -> np.ndarray:
+    """Predict from an audio file, computing the run's input features with learning.features.audio."""
+    if run.config["features"] != "logfbank":
+        raise InputError(f"model reads '{run.config['features']}', which an audio file alone cannot give",
+                         path=path, hint="predict on a corpus that holds those features")
+    try:
+        from learning.features import audio as feats
+    except ImportError:
+        raise InputError("audio feature extraction is not installed", path=path,
+                         hint="predict on a corpus file instead") from None
+    fn = getattr(feats, "logfbank_from_file", None)
+    if fn is None:
+        raise InputError("audio feature extraction offers no logfbank_from_file()", path=path,
+                         hint="predict on a corpus file instead")
+    return run.predict(np.asarray(fn(path), np.float32), samples=samples, seed=seed)

@@ -351,12 +351,12 @@ def train(cfg: dict[str, Any], run_dir: str | Path, ctx: Progress | None = None,
         """Save last.pt (resume point) on rank 0."""
         if rank != 0:
             return
-        log(event="checkpoint", kind=kind_, phase=phases[state["phase"]], epoch=state["epoch"],
-            batch=state["batch"])
         save_checkpoint(last, {"format": CHECKPOINT_FORMAT, "config_json": json.dumps(cfg),
                                "model": model.state_dict(), "optimizer": opt.state_dict(),
                                "rng_torch": torch.get_rng_state(), "state": dict(state),
-                               "metrics_lines": log.lines, "scalers": _scalers_payload(xs, ys)})
+                               "metrics_lines": log.lines + 1, "scalers": _scalers_payload(xs, ys)})
+        log(event="checkpoint", kind=kind_, phase=phases[state["phase"]], epoch=state["epoch"],
+            batch=state["batch"])       # logged once saved: a reader seeing it can rely on the file
 
     def save_best(name: str) -> None:
         """Save the best weights with config and scalers on rank 0."""

@@ -1,0 +1,67 @@
+"""`headpose train CORPUS.h5 --model KIND --out RUN_DIR`: train (or resume) one model, progress on stderr."""
+
+from __future__ import annotations
+
+import argparse
+
+from app.commands._common import cli_context, emit_json
+
+COMMAND = "train"
+HELP = "train a head-pose / face model on a corpus (resumes RUN_DIR if it holds a checkpoint)"
+MODELS = ["blstm", "cvae", "listener-blstm", "listener-cvae", "audio-pca", "phone-pca", "pca-pose", "joint"]
+
+
+def _ints(text: str) -> list[int]:
+    """'128,64,32' -> [128, 64, 32]."""
+    return [int(t) for t in text.split(",") if t.strip()]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("corpus", help="corpus HDF5 file (from `headpose corpus`)")
+    p.add_argument("--model", required=True, choices=MODELS, help="model kind (see docs/models.md)")
+    p.add_argument("--out", required=True, help="run folder (config.json, metrics.jsonl, last.pt, best.pt)")
+    p.add_argument("--subject", help="subject for per-subject models (default: the first)")
+    p.add_argument("--features", choices=["logfbank", "phones", "pca"], help="input stream")
+    p.add_argument("--epochs", type=int, help="maximum epochs (default 100)")
+    p.add_argument("--seed", type=int, help="random seed (default 0)")
+    p.add_argument("--nproc", type=int, default=1, help="DistributedDataParallel processes via torchrun")
+    p.add_argument("--window", type=int, help="window length in frames, 29..129 (default 129)")
+    p.add_argument("--pad", action="store_true", default=None, help="keep short utterances, padded + masked")
+    p.add_argument("--batch-size", type=int, help="windows per batch (default 64)")
+    p.add_argument("--lr", type=float, help="initial learning rate (default 1e-3)")
+    p.add_argument("--patience", type=int, help="epochs without validation gain before stopping (10)")
+    p.add_argument("--schedule", choices=["early", "thesis"], help="early stop, or reload best and lr/10")
+    p.add_argument("--dropout", type=float, help="dropout between layers (default 0.5)")
+    p.add_argument("--hidden", type=_ints, help="units per direction per layer, e.g. 32,32,32")
+    p.add_argument("--max-windows", type=int, help="random windows per epoch (default: all)")
+    p.add_argument("--val-stride", type=int, help="use every k-th validation window (default 1)")
+    p.add_argument("--checkpoint-every", type=int, help="also checkpoint every k batches (default: epochs)")
+    p.add_argument("--kl-weight", type=float, help="CVAE KL weight (default 1)")
+    p.add_argument("--kl-warmup-epochs", type=int, help="CVAE KL linear warm-up epochs (default 0)")
+    p.add_argument("--pretrain-epochs", type=int, help="joint model: epochs of PCA-route pre-training")
+    p.add_argument("--threads", type=int, help="torch CPU threads")
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], help="default: CUDA when present")
+    p.add_argument("--json", action="store_true", help="print the run summary as one JSON object")
+
+
+OPTIONS = ["subject", "features", "epochs", "seed", "window", "pad", "batch_size", "lr", "patience",
+           "schedule", "dropout", "hidden", "max_windows", "val_stride", "checkpoint_every", "kl_weight",
+           "kl_warmup_epochs", "pretrain_epochs", "threads", "device"]
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.jobs.train import train_job
+
+    ctx, bar = cli_context()
+    opts = {k: getattr(args, k) for k in OPTIONS if getattr(args, k) is not None}
+    try:
+        summary = train_job(ctx, args.corpus, args.model, args.out, nproc=args.nproc, **opts)
+    finally:
+        if bar is not None:
+            bar.close()
+    if args.json:
+        emit_json(summary)
+    else:
+        print(f"{summary['model']}: best validation loss {summary['best_val_loss']:.5f} at epoch "
+              f"{summary['best_epoch']} ({summary['stop_reason']}); run in {summary['run_dir']}")
+    return 0

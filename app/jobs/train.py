@@ -1,0 +1,84 @@
+"""Training as a project job (CLI, GUI and demo share it) and the demo step scoring `scores.learning`."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.jobs.base import JobContext
+from geometry.errors import InputError
+
+# Small, fast settings per demo size: (epochs, window, max windows per epoch, hidden override or None).
+DEMO_SETTINGS: dict[str, dict[str, Any]] = {
+    "tiny": {"epochs": 6, "window": 59, "max_windows": 768, "val_stride": 8, "patience": 4},
+    "demo": {"epochs": 10, "window": 89, "max_windows": 1536, "val_stride": 8, "patience": 5},
+    "full": {"epochs": 40, "window": 129, "max_windows": None, "val_stride": 4, "patience": 10},
+}
+
+
+def train_job(ctx: JobContext, corpus: str | Path, model: str, out: str | Path, *, nproc: int = 1,
+              **options: Any) -> dict[str, Any]:
+    """Train one model (resuming `out` if it holds a checkpoint); returns the run summary."""
+    from learning.train import make_config, train
+
+    cfg = make_config(corpus, model, **options)
+    out = Path(out)
+    if nproc <= 1:
+        return train(cfg, out, ctx)
+    return _train_distributed(ctx, cfg, out, nproc)
+
+
+def _train_distributed(ctx: JobContext, cfg: dict[str, Any], out: Path, nproc: int) -> dict[str, Any]:
+    """Launch `nproc` ranks through torchrun (gloo on CPU, nccl on GPUs) and wait for them."""
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path = out / "launch_config.json"
+    cfg_path.write_text(json.dumps(cfg, indent=2), encoding="utf-8")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}",
+           "-m", "learning.train", "--config", str(cfg_path), "--out", str(out)]
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    ctx.report(0.0, f"torchrun: {nproc} processes")
+    proc = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    if proc.returncode != 0:
+        lines = [ln for ln in proc.stderr.splitlines() if "headpose: error:" in ln]
+        msg = lines[0].split("headpose: error:", 1)[1].strip() if lines else proc.stderr.strip()[-400:]
+        raise InputError(f"distributed training failed: {msg}", path=out,
+                         hint="check the options; run with --nproc 1 to see the full error")
+    ctx.report(1.0, "done")
+    return json.loads((out / "summary.json").read_text(encoding="utf-8"))
+
+
+def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str, float] | None:
+    """Train a small speaker BLSTM and a CVAE on the demo corpus; score both on the held-out test split."""
+    import torch
+
+    from learning.predict import load_run, predict_corpus
+
+    corpus = state.get("corpus")
+    if not corpus or not Path(corpus).exists():
+        return None
+    torch.set_num_threads(min(2, os.cpu_count() or 1))
+    opts = dict(DEMO_SETTINGS.get(state.get("size", "demo"), DEMO_SETTINGS["demo"]))
+    seed = int(state.get("seed", 0))
+    root = Path(project.root) / "models" / "runs"
+    runs = {"blstm": root / "demo-blstm", "cvae": root / "demo-cvae"}
+    blstm = train_job(ctx.sub(0.0, 0.5), corpus, "blstm", runs["blstm"], seed=seed, schedule="early", **opts)
+    cvae_opts = {**opts, "hidden": [64, 32, 16], "kl_warmup_epochs": 2}
+    train_job(ctx.sub(0.5, 0.95), corpus, "cvae", runs["cvae"], seed=seed, **cvae_opts)
+    state["runs"] = {k: str(v) for k, v in runs.items()}
+    from learning.predict import evaluate
+
+    scores = evaluate(load_run(runs["blstm"]), corpus, "test")
+    cv = load_run(runs["cvae"])
+    one = next(iter(predict_corpus(cv, corpus, "test", samples=100).values()))
+    spread = float(np.std(one["pred"][..., :3], axis=0).mean())
+    ctx.report(1.0, "learning scored")
+    return {"blstm_rmse_deg": scores["rmse_deg"], "blstm_pooled_cca": scores["pooled_cca"],
+            "mean_pose_rmse_deg": scores["mean_pose_rmse_deg"],
+            "mean_pose_pooled_cca": scores["mean_pose_pooled_cca"], "cvae_sample_std_deg": spread,
+            "blstm_best_epoch": float(blstm["best_epoch"])}
