@@ -251,3 +251,46 @@ def search_and_relink(project: Project, folder: str | os.PathLike) -> list[dict]
             fixed.append({**prob, "new_path": str(cand)})
             break
     return fixed
+
+
+AUDIO_EXTENSIONS = {".wav", ".flac", ".bwf", ".aif", ".aiff"}
+VIDEO_EXTENSIONS = {".mov", ".mp4", ".mxf", ".avi", ".mkv", ".m4v", ".mts"}
+
+
+def _tokens(name: str) -> set[str]:
+    """Lower-case word tokens of a file name (split on separators and letter/digit boundaries)."""
+    import re
+
+    stem = Path(name).stem.lower()
+    return {t for t in re.split(r"[^a-z0-9]+|(?<=[a-z])(?=[0-9])|(?<=[0-9])(?=[a-z])", stem) if t}
+
+
+def assign_files(paths: list[str], rig) -> tuple[dict[str, str], dict[str, str], list[str]]:
+    """Match dropped files to cameras and subjects by name: (cameras, audio, unassigned).
+
+    A video matches a camera whose full name (e.g. A_left -> tokens a, left) is contained in its tokens;
+    an audio file matches a subject whose name is one of its tokens. Ambiguous files stay unassigned.
+    """
+    cameras: dict[str, str] = {}
+    audio: dict[str, str] = {}
+    left: list[str] = []
+    for p in paths:
+        tok = _tokens(p)
+        ext = Path(p).suffix.lower()
+        if ext in AUDIO_EXTENSIONS:
+            hits = [s.name for s in rig.subjects if s.name.lower() in tok and s.name not in audio]
+            target, names = audio, hits
+        elif ext in VIDEO_EXTENSIONS:
+            hits = [c.name for c in rig.cameras if _tokens(c.name) <= tok and c.name not in cameras]
+            if not hits:  # e.g. "subjectA_cam_L.mov": subject + position initial
+                hits = [c.name for c in rig.cameras if c.subject.lower() in tok
+                        and (c.position.lower() in tok or c.position[0].lower() in tok) and c.name not in cameras]
+            target, names = cameras, hits
+        else:
+            left.append(p)
+            continue
+        if len(names) == 1:
+            target[names[0]] = p
+        else:
+            left.append(p)
+    return cameras, audio, left

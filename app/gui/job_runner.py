@@ -6,7 +6,7 @@ import traceback
 from collections.abc import Callable
 from typing import Any
 
-from PySide6.QtCore import QObject, QThread, Signal
+from PySide6.QtCore import QObject, QThread, Signal, Slot
 from PySide6.QtWidgets import QHBoxLayout, QLabel, QProgressBar, QPushButton, QWidget
 
 from app.jobs.base import Cancelled, JobContext
@@ -78,10 +78,12 @@ class JobRunner(QWidget):
         self._worker = _Worker(fn, args, kwargs)
         self._worker.moveToThread(self._thread)
         self._thread.started.connect(self._worker.run)
+        self._on_done, self._on_error = on_done, on_error
+        # bound slots of this (GUI-thread) object, so Qt queues the calls onto the GUI thread
         self._worker.progress.connect(self._on_progress)
-        self._worker.finished.connect(lambda r: self._done(r, on_done))
-        self._worker.failed.connect(lambda e, tb: self._fail(e, on_error))
-        self._worker.cancelled.connect(lambda: self._done(None, None, cancelled=True))
+        self._worker.finished.connect(self._finished)
+        self._worker.failed.connect(self._failed)
+        self._worker.cancelled.connect(self._cancelled)
         self.label.setText(title)
         self.bar.setValue(0)
         self.setVisible(True)
@@ -99,6 +101,19 @@ class JobRunner(QWidget):
         """Block until the worker thread ends (used by tests and on close)."""
         return self._thread.wait(ms) if self._thread is not None else True
 
+    @Slot(object)
+    def _finished(self, result: Any) -> None:
+        self._done(result, self._on_done)
+
+    @Slot(object, str)
+    def _failed(self, error: Exception, tb: str) -> None:
+        self._fail(error, self._on_error)
+
+    @Slot()
+    def _cancelled(self) -> None:
+        self._done(None, None, cancelled=True)
+
+    @Slot(float, str)
     def _on_progress(self, fraction: float, message: str) -> None:
         self.bar.setValue(int(1000 * fraction))
         if message:

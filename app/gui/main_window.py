@@ -68,6 +68,7 @@ class MainWindow(QMainWindow):
         self._action(file_menu, "&New project…", self.new_project_dialog, QKeySequence.StandardKey.New)
         self._action(file_menu, "&Open project…", self.open_project_dialog, QKeySequence.StandardKey.Open)
         self.recent_menu = file_menu.addMenu("Open &recent")
+        self._action(file_menu, "&Import take…", self.import_dialog, "Ctrl+I")
         self._action(file_menu, "&Close project", lambda: self.set_project(None), QKeySequence.StandardKey.Close)
         file_menu.addSeparator()
         self._action(file_menu, "&Quit", self.close, QKeySequence.StandardKey.Quit)
@@ -152,6 +153,17 @@ class MainWindow(QMainWindow):
             self.set_project(Project.create(folder, dyadic_rig()))
         except Exception as e:  # noqa: BLE001
             self.show_error(e)
+
+    def import_dialog(self):
+        """The new-take wizard (files -> cameras and subjects -> import job)."""
+        if self.project is None:
+            self.show_error("Open or create a project first.")
+            return None
+        from app.gui.import_wizard import ImportWizard
+
+        wizard = ImportWizard(self)
+        wizard.open()
+        return wizard
 
     def open_project_dialog(self) -> None:
         """Ask for a project folder and open it."""
