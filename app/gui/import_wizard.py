@@ -8,8 +8,20 @@ import numpy as np
 from PySide6.QtCore import Qt
 from PySide6.QtGui import QImage, QPixmap
 from PySide6.QtWidgets import (
-    QButtonGroup, QComboBox, QFileDialog, QFormLayout, QHBoxLayout, QLabel, QLineEdit, QListWidget,
-    QPushButton, QRadioButton, QTableWidget, QVBoxLayout, QWizard, QWizardPage,
+    QButtonGroup,
+    QComboBox,
+    QFileDialog,
+    QFormLayout,
+    QHBoxLayout,
+    QLabel,
+    QLineEdit,
+    QListWidget,
+    QPushButton,
+    QRadioButton,
+    QTableWidget,
+    QVBoxLayout,
+    QWizard,
+    QWizardPage,
 )
 
 from capture.ingest import AUDIO_EXTENSIONS, VIDEO_EXTENSIONS, assign_files
@@ -170,7 +182,8 @@ class ImportWizard(QWizard):
 
     def _summarise(self) -> None:
         cams, audio = self.assignment()
-        lines = [f"Take {self.take_edit.text()} ({self.mode()}):"] + [f"  {k}: {v}" for k, v in {**cams, **audio}.items()]
+        lines = [f"Take {self.take_edit.text()} ({self.mode()}):"]
+        lines += [f"  {k}: {v}" for k, v in {**cams, **audio}.items()]
         if not cams:
             lines.append("No camera file assigned: go back and assign at least one.")
         self.summary.setText("\n".join(lines))
