@@ -297,7 +297,7 @@ def train(cfg: dict[str, Any], run_dir: str | Path, ctx: Progress | None = None,
     if ckpt is not None:
         saved = json.loads(ckpt["config_json"])
         free = ("epochs", "threads", "device", "target_widths")
-        changed = {k for k in saved if k not in free and saved.get(k) != cfg.get(k)}
+        changed = {k for k in saved if k not in free and cfg.get(k) is not None and saved.get(k) != cfg.get(k)}
         if changed:
             raise InputError(f"run folder was started with different settings ({sorted(changed)})",
                              path=run_dir, hint="resume with the same options or use a new --out folder")

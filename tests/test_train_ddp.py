@@ -1,0 +1,41 @@
+"""2-process CPU DistributedDataParallel (torchrun, gloo) through `headpose train --nproc 2`."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from test_train_fixture import make_corpus
+
+from learning.train import make_config, train
+
+torch.set_num_threads(1)
+ARGS = ["--window", "40", "--hidden", "16,16", "--max-windows", "512", "--val-stride", "4", "--threads", "1",
+        "--epochs", "4", "--schedule", "early"]
+
+
+def test_two_process_ddp_matches_one_process_curve(tmp_path):
+    corpus = make_corpus(tmp_path / "c.h5")
+    one = train(make_config(corpus, "blstm", window=40, hidden=[16, 16], max_windows=512, val_stride=4,
+                            threads=1, epochs=4, schedule="early"), tmp_path / "one")
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"}
+    out = tmp_path / "ddp"
+    proc = subprocess.run([sys.executable, "-m", "app.cli", "train", str(corpus), "--model", "blstm", "--out",
+                           str(out), "--nproc", "2", "--json", *ARGS], env=env, cwd=root, capture_output=True,
+                          text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    ddp = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert ddp["world"] == 2 and one["world"] == 1
+    a = np.array([h["val_loss"] for h in one["history"]])
+    b = np.array([h["val_loss"] for h in ddp["history"]])
+    assert len(a) == len(b) == 4
+    assert np.all(np.diff(b) < 0) == np.all(np.diff(a) < 0)          # same shape: both fall epoch by epoch
+    assert np.corrcoef(a, b)[0, 1] > 0.98
+    assert np.max(np.abs(a - b) / a) < 0.1
+    assert (out / "best.pt").exists() and (out / "metrics.jsonl").exists()
