@@ -1,0 +1,89 @@
+"""`headpose pose-from-shapes SHAPES.npz`: head pose / deformation separation alone, on any T x M x 3 sequence."""
+
+from __future__ import annotations
+
+import argparse
+
+from app.commands._common import emit_json
+
+COMMAND = "pose-from-shapes"
+HELP = "separate rigid head pose from deformation in a T x M x 3 shape sequence (.npz key 'shapes', mm)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("shapes", help=".npz file with key 'shapes' (T x M x 3, mm; NaN for missing points)")
+    p.add_argument("--reference", default="auto", help="neutral span START:END, or auto (lowest motion)")
+    p.add_argument("--reference-frames", type=int, default=10, help="length of the auto span (frames)")
+    p.add_argument("--stable", default="auto", help="comma-separated point indices, or auto (suggested)")
+    p.add_argument("--out", required=True, help="output .npz: rotation, translation, deformation, reference, stable")
+    p.add_argument("--json", action="store_true", help="print a summary as one JSON object")
+
+
+def load_shapes(path: str):
+    """The 'shapes' array of an .npz (InputError naming the file otherwise)."""
+    import zipfile
+
+    import numpy as np
+
+    from geometry.errors import InputError
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "shapes" not in z:
+                raise InputError(f"no 'shapes' array (keys: {', '.join(z.files) or 'none'})", path=path,
+                                 hint="save the T x M x 3 sequence with np.savez(path, shapes=...)")
+            shapes = np.asarray(z["shapes"], float)
+    except (OSError, ValueError, zipfile.BadZipFile) as e:
+        raise InputError(f"cannot read as .npz ({e})", path=path) from None
+    if shapes.ndim != 3 or shapes.shape[-1] != 3 or shapes.shape[1] < 3:
+        raise InputError(f"'shapes' has shape {shapes.shape}, expected T x M x 3 with M >= 3", path=path)
+    return shapes
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from geometry.errors import InputError
+    from geometry.pose import (
+        neutral_reference,
+        pose_statistics,
+        separate,
+        suggest_neutral_span,
+        suggest_stable_points,
+    )
+
+    shapes = load_shapes(args.shapes)
+    if args.reference == "auto":
+        start, stop = suggest_neutral_span(shapes, min(args.reference_frames, len(shapes)))
+    else:
+        try:
+            start, stop = (int(v) for v in args.reference.split(":"))
+        except ValueError:
+            raise InputError(f"--reference {args.reference!r} is not START:END or auto") from None
+    try:
+        reference = neutral_reference(shapes, start, stop)
+    except InputError as e:
+        raise InputError(str(e), path=args.shapes) from None
+    if args.stable == "auto":
+        stable, _ = suggest_stable_points(shapes)
+    else:
+        try:
+            stable = [int(v) for v in args.stable.split(",")]
+        except ValueError:
+            raise InputError(f"--stable {args.stable!r} is not a comma-separated list of indices") from None
+    pose = separate(shapes, reference, stable)
+    try:
+        np.savez(args.out, rotation=pose.angles_deg, translation=pose.translation_mm,
+                 deformation=pose.deformation_mm, reference=reference, stable=np.asarray(stable),
+                 valid=pose.valid, reference_span=np.array([start, stop]))
+    except OSError as e:
+        raise InputError(f"cannot write ({e.strerror})", path=args.out) from None
+    summary = {"frames": pose.counts, "reference_span": [start, stop], "stable": stable,
+               "stable_residual_mm_mean": float(np.nanmean(pose.stable_residual_mm)) if pose.valid.any() else None,
+               "pose": pose_statistics(pose.angles_deg, pose.translation_mm), "out": args.out}
+    if args.json:
+        emit_json(summary)
+    else:
+        print(f"reference {start}:{stop}, stable points {stable}; {pose.counts['posed']}/{pose.counts['frames']} "
+              f"frames posed; wrote {args.out}")
+    return 0

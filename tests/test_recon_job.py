@@ -1,0 +1,214 @@
+"""The reconstruction stage on a small hand-built project with known truth: store outputs, report, errors,
+CLI commands and exports."""
+
+from __future__ import annotations
+
+import json
+import types
+
+import numpy as np
+import pytest
+from test_recon_fixtures import face, rig, world_shapes
+
+from app.jobs.base import JobContext
+from app.jobs.reconstruct import run, score
+from capture.calibration_store import save_cameras
+from capture.project import Project, Take
+from capture.rig import dyadic_rig
+from capture.store import write_array
+from geometry.camera import Camera
+from geometry.errors import InputError
+from geometry.rotations import euler_to_matrix, matrix_to_euler
+
+FRAMES = 60
+NEUTRAL = 12
+
+
+def _rot_y(deg: float) -> np.ndarray:
+    a = np.deg2rad(deg)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+def _cameras() -> tuple[dict[str, Camera], dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """A's cameras as in the fixture rig; B's the same rig turned 180 degrees and 3.2 m away."""
+    base = rig()
+    seat = {"A": (np.eye(3), np.zeros(3)), "B": (_rot_y(180.0), np.array([0.0, 0.0, -3200.0]))}
+    cams = {}
+    for s, (G, g) in seat.items():
+        for c, pos in zip(base, ("left", "centre", "right"), strict=True):
+            R = c.R @ G.T
+            cams[f"{s}_{pos}"] = Camera(f"{s}_{pos}", c.K, c.dist, R, c.t - R @ g, c.width, c.height)
+    return cams, seat
+
+
+def _truth(rng: np.random.Generator) -> dict:
+    """Per subject: head (centred), deformation, pose (neutral for the first frames) and world shapes."""
+    out = {}
+    cams, seat = _cameras()
+    for s, (G, g) in seat.items():
+        head = face(rng)
+        head -= head.mean(0)
+        deform = np.zeros((FRAMES, 68, 3))
+        mouth = np.arange(48, 68)
+        deform[NEUTRAL:, mouth, 1] = rng.uniform(0, 10, (FRAMES - NEUTRAL, 1))  # jaw opening
+        deform[NEUTRAL:, 17:27, 1] = -rng.uniform(0, 4, (FRAMES - NEUTRAL, 1))  # brows
+        ang = np.zeros((FRAMES, 3))
+        trans = np.zeros((FRAMES, 3))
+        ang[NEUTRAL:] = rng.uniform(-25, 25, (FRAMES - NEUTRAL, 3))
+        trans[NEUTRAL:] = rng.normal(size=(FRAMES - NEUTRAL, 3)) * 15
+        seat_shapes = world_shapes(head + deform, ang, trans)
+        out[s] = {"head": head, "shapes_head": head + deform, "ang": ang, "trans": trans,
+                  "world": seat_shapes @ G.T + g}
+    return out
+
+
+@pytest.fixture
+def project(tmp_path):
+    """A dyadic project with one take, calibration and projected landmarks for every camera."""
+    rng = np.random.default_rng(0)
+    cams, _ = _cameras()
+    truth = _truth(rng)
+    p = Project.create(tmp_path / "proj", dyadic_rig())
+    p.add_take(Take("T1", frames=FRAMES))
+    p.save_config()
+    with p.store.transaction() as f:
+        save_cameras(f, cams)
+        for name, cam in cams.items():
+            uv = cam.project(truth[name[0]]["world"])
+            write_array(f, f"/takes/T1/{name}/landmarks", uv.astype(np.float32), units="px", stage="tracking")
+    return types.SimpleNamespace(project=p, truth=truth, cams=cams)
+
+
+def test_reconstruction_recovers_pose_deformation_and_points(project) -> None:
+    p, truth = project.project, project.truth
+    rep = run(p, JobContext())
+    for s in ("A", "B"):
+        t = truth[s]
+        shape3d = p.store.array(f"/takes/T1/{s}/shape3d")
+        assert np.abs(shape3d - t["world"]).max() < 0.01
+        pose = p.store.array(f"/takes/T1/{s}/pose")
+        assert np.abs(pose[:, :3] - t["ang"]).max() < 0.01
+        assert np.abs(pose[:, 3:] - t["trans"]).max() < 0.01
+        deformation = p.store.array(f"/takes/T1/{s}/deformation")
+        assert np.abs(deformation - t["shapes_head"]).max() < 0.01
+        assert p.store.array(f"/takes/T1/{s}/pca").shape == (FRAMES, 8)
+        ref_attrs = p.store.attrs(f"/subjects/{s}/reference")
+        assert list(ref_attrs["stable_points"]) == [27, 28, 39, 42]
+        span = rep["subjects"][s]["reference_span"]
+        assert span["stop"] <= NEUTRAL and span["auto"]
+        r = rep["takes"]["T1"][s]
+        assert r["reproj_err_px_mean"] < 0.01 and r["frames"]["no_pose"] == 0
+        assert r["pose"]["yaw_deg"]["max"] == pytest.approx(t["ang"][:, 1].max(), abs=0.01)
+        assert rep["subjects"][s]["pca_variance_kept"] > 0.999  # two deformation modes only
+    assert json.dumps(rep)  # the report is plain JSON
+
+
+def test_single_view_point_is_nan_and_counted(project) -> None:
+    p = project.project
+    with p.store.transaction() as f:
+        for cam in ("A_centre", "A_right"):
+            lm = f[f"/takes/T1/{cam}/landmarks"]
+            a = lm[()]
+            a[30, 50] = np.nan
+            lm[...] = a
+    rep = run(p, JobContext())
+    assert rep["takes"]["T1"]["A"]["points"]["single_view"] == 1
+    shape3d = p.store.array("/takes/T1/A/shape3d")
+    assert np.isnan(shape3d[30, 50]).all() and np.isfinite(shape3d[30, 49]).all()
+    assert np.isnan(p.store.array("/takes/T1/A/pca")[30]).all()  # downstream sees NaN, and a count says so
+    assert p.store.array("/takes/T1/A/pose_valid")[30] == 1
+
+
+def test_missing_calibration_is_a_clear_error(tmp_path) -> None:
+    p = Project.create(tmp_path / "p", dyadic_rig())
+    p.add_take(Take("T1", frames=5))
+    with pytest.raises(InputError, match="no calibration for camera.*A_left.*headpose calibrate"):
+        run(p, JobContext())
+
+
+def test_reference_span_with_nan_is_a_clear_error(project) -> None:
+    p = project.project
+    with p.store.transaction() as f:
+        for cam in ("A_left", "A_centre", "A_right"):
+            lm = f[f"/takes/T1/{cam}/landmarks"]
+            a = lm[()]
+            a[3, 10] = np.nan
+            lm[...] = a
+    before = p.store.array("/takes/T1/A_left/landmarks")
+    with pytest.raises(InputError, match="subject A, take T1: neutral span 0:10 has missing points.*frame 3"):
+        run(p, JobContext(), reference={"A": {"take": "T1", "start": 0, "stop": 10}})
+    np.testing.assert_array_equal(p.store.array("/takes/T1/A_left/landmarks"), before)  # nothing lost
+    assert not p.store.exists("/takes/T1/A/pose")
+
+
+def test_score_is_zero_against_a_truth_with_other_head_axes(project) -> None:
+    """The truth may define its head frame differently (here rotated by Q): scoring fits that offset once."""
+    p, truth = project.project, project.truth
+    from app.jobs.reconstruct import _run_results
+
+    res = _run_results(p, JobContext(), None, None)
+    Q = euler_to_matrix(np.array([5.0, -8.0, 3.0]))
+    _, seat = _cameras()
+    gt = types.SimpleNamespace(reference_shape={}, shape3d_world={"T1": {}}, shape3d_head={"T1": {}},
+                               pose={"T1": {}})
+    for s, t in truth.items():
+        gt.reference_shape[s] = t["head"] @ Q  # Q^T head, as rows
+        gt.shape3d_world["T1"][s] = t["world"]
+        gt.shape3d_head["T1"][s] = t["shapes_head"] @ Q
+        R_gt = euler_to_matrix(t["ang"]) @ Q
+        gt.pose["T1"][s] = np.column_stack([matrix_to_euler(R_gt), t["trans"]])
+    sc = score(res, gt, seat)
+    assert sc["point_err_mm_mean"] < 0.01
+    assert sc["pose_err_deg_max_axis"] < 0.01
+    assert sc["translation_err_mm"] < 0.01
+    assert sc["deformation_err_mm"] < 0.01
+    gt.pose["T1"]["A"] = gt.pose["T1"]["A"] + [0.5, 0, 0, 0, 0, 0]
+    # a real pose error is not absorbed: 0.5 deg on A's nod, none on B's, pooled RMS
+    assert score(res, gt, seat)["pose_err_deg_max_axis"] == pytest.approx(0.5 / np.sqrt(2), abs=0.01)
+
+
+def test_cli_reconstruct_and_exports(project, capsys) -> None:
+    from app.cli import main
+    from capture.motion_export import read_bvh_motion, read_pose_csv
+
+    root = str(project.project.root)
+    assert main(["reconstruct", root, "--json", "--export", "csv", "--export", "bvh", "--export", "c3d"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["takes"]["T1"]["B"]["reproj_err_px_p95"] < 0.01
+    pose = Project.open(root).store.array("/takes/T1/A/pose")
+    np.testing.assert_allclose(read_pose_csv(project.project.root / "exports" / "T1_A_pose.csv"), pose, atol=1e-5)
+    bvh, fps = read_bvh_motion(project.project.root / "exports" / "T1_A_pose.bvh")
+    assert fps == pytest.approx(60000 / 1001, rel=1e-6)
+    np.testing.assert_allclose(bvh, pose, atol=1e-3)
+    import c3d
+
+    with open(project.project.root / "exports" / "T1_A_points.c3d", "rb") as fh:
+        frames = list(c3d.Reader(fh).read_frames())
+    assert len(frames) == FRAMES
+    np.testing.assert_allclose(frames[20][1][:, :3], project.truth["A"]["world"][20], atol=0.02)
+    assert main(["reconstruct", root, "--take", "nope"]) == 1
+
+
+def test_cli_pose_from_shapes(tmp_path, capsys) -> None:
+    from app.cli import main
+
+    rng = np.random.default_rng(3)
+    t = _truth(rng)["A"]
+    src = tmp_path / "shapes.npz"
+    np.savez(src, shapes=t["world"])
+    out = tmp_path / "pose.npz"
+    assert main(["pose-from-shapes", str(src), "--reference", f"0:{NEUTRAL}", "--stable", "27,28,39,42",
+                 "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["frames"]["posed"] == FRAMES
+    with np.load(out) as z:
+        assert np.abs(z["rotation"] - t["ang"]).max() < 1e-6
+        assert np.abs(z["translation"] - t["trans"]).max() < 1e-6
+        assert z["deformation"].shape == (FRAMES, 68, 3)
+    assert main(["pose-from-shapes", str(src), "--out", str(out)]) == 0  # auto reference and stable points
+    with np.load(out) as z:
+        assert np.abs(z["rotation"] - t["ang"]).max() < 1e-6
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, points=t["world"])
+    assert main(["pose-from-shapes", str(bad), "--out", str(out)]) == 1
+    assert "no 'shapes' array" in capsys.readouterr().err
