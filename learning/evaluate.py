@@ -290,6 +290,12 @@ def _run_pairs(run, corpus_path: str, split: str, samples: int, seed: int, with_
 def evaluate_run(run_dir: str, corpus_path: str, split: str = "test", samples: int | None = None,
                  seed: int = 0, ctx=None) -> dict:
     """Predict a run's held-out utterances and score them beside every null (training split = reference)."""
+    return evaluate_run_pairs(run_dir, corpus_path, split, samples, seed, ctx)[0]
+
+
+def evaluate_run_pairs(run_dir: str, corpus_path: str, split: str = "test", samples: int | None = None,
+                       seed: int = 0, ctx=None) -> tuple[dict, list[Pair]]:
+    """evaluate_run, also returning the scored sequences (for plots and animations)."""
     from learning.corpus_reader import Corpus
     from learning.predict import load_run
 
@@ -323,4 +329,4 @@ def evaluate_run(run_dir: str, corpus_path: str, split: str = "test", samples: i
     if is_cvae:
         result["notes"].append(f"CVAE: {n_samples} samples per utterance; metrics score the first sample")
     report(1.0, "evaluated")
-    return result
+    return result, pairs

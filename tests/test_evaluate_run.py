@@ -38,3 +38,36 @@ def test_evaluate_run_json(tiny_run, capsys):
     assert "cca_pooled" in s and "cca_train_projection" in s
     assert s["nulls"]["mean_pose"]["cca_pooled"] == 0.0   # one training mean for the whole set: constant
     assert "margin" in s["margins"]["cca_pooled"]
+
+
+def test_report_command_writes_html_and_plots(tiny_run, tmp_path, capsys):
+    run_dir, corpus = tiny_run
+    out = tmp_path / "rep" / "report.html"
+    assert main(["report", str(run_dir), "--out", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["report"] == str(out)
+    text = out.read_text(encoding="utf-8")
+    assert "margin" in text and "smooth_random" in text and "Ding et al. 2015" in text
+    assert "How each number was computed" in text
+    pngs = sorted((tmp_path / "rep" / "report_files").glob("*.png"))
+    assert pngs and all(p.name in text for p in pngs)
+    import cv2
+
+    img = cv2.imread(str(pngs[0]))
+    assert img is not None and img.shape[1] == 900 and (img < 128).any()
+
+
+def test_demo_step_scores_review(tiny_run, tmp_path):
+    from types import SimpleNamespace
+
+    from app.jobs.base import JobContext
+    from app.jobs.evaluate import demo_step
+
+    run_dir, corpus = tiny_run
+    assert demo_step(SimpleNamespace(root=tmp_path), JobContext(), {"size": "tiny"}) is None
+    state = {"size": "tiny", "runs": {"blstm": str(run_dir)}, "corpus": str(corpus)}
+    scores = demo_step(SimpleNamespace(root=tmp_path), JobContext(), state)
+    assert state["report"].endswith("report.html") and (tmp_path / "exports" / "report" / "report.html").exists()
+    assert {"blstm_pooled_cca", "blstm_rmse_deg", "cca_pooled_margin", "rmse_deg_margin",
+            "smooth_random_cca_per_utterance"} <= set(scores)
+    assert scores["cca_pooled_margin"] == pytest.approx(scores["blstm_pooled_cca"] - scores["best_null_pooled_cca"])

@@ -1,0 +1,42 @@
+"""Evaluation stage of the demo: score the trained runs beside every null and write the HTML report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from app.jobs.base import JobContext
+
+
+def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str, float] | None:
+    """scores.review: pooled CCA / RMSE of the speaker BLSTM vs every null and the margins; writes the report."""
+    from app.jobs.report import report_runs
+
+    runs = {k: v for k, v in (state.get("runs") or {}).items() if v and Path(v).exists()}
+    corpus = state.get("corpus")
+    if not runs or not corpus or not Path(corpus).exists():
+        return None
+    out = Path(project.root) / "exports" / "report" / "report.html"
+    samples = 20 if state.get("size") == "tiny" else 100
+    res = report_runs(ctx, runs, str(corpus), out, samples=samples, seed=int(state.get("seed", 0)))
+    state["report"] = res["report"]
+    ctx.event(stage="review", report=res["report"])
+    key = "blstm" if "blstm" in res["results"] else next(iter(res["results"]))
+    s = res["results"][key]["summary"]
+    m = s["margins"]
+    scores = {
+        "blstm_pooled_cca": s["cca_pooled"], "blstm_rmse_deg": s["rmse_deg"],
+        "blstm_cca_per_utterance": s["cca_per_utterance"],
+        "best_null_pooled_cca": m["cca_pooled"]["best_null_value"],
+        "best_null_rmse_deg": m["rmse_deg"]["best_null_value"],
+        "cca_pooled_margin": m["cca_pooled"]["margin"], "rmse_deg_margin": m["rmse_deg"]["margin"],
+        "beats_every_null_cca": float(m["cca_pooled"]["margin"] > 0),
+        "beats_every_null_rmse": float(m["rmse_deg"]["margin"] > 0),
+        "smooth_random_cca_per_utterance": s["smooth_random_cca_per_utterance"]["mean"],
+        "permutation_p_cca_pooled": s["permutation"]["cca_pooled"]["p"],
+    }
+    if "cvae" in res["results"]:
+        cs = res["results"]["cvae"]["summary"]
+        scores["cvae_pooled_cca"] = cs["cca_pooled"]
+        scores["cvae_diversity_across_samples_deg"] = cs.get("diversity_across_samples", float("nan"))
+    return scores
