@@ -1,0 +1,183 @@
+"""The curated corpus: reproducible splits, export to one self-describing HDF5 file, and its statistics.
+
+Splits: utterances are grouped by their utterance id (the speaker row and the listener rows made from it
+share audio, so they always share a split). The held-out test groups are drawn first, uniformly at random
+over the whole corpus (seeded), and depend only on the seed and the set of ids; the rest is then split
+90 % train / 10 % validation. Scalers (mean/std per stream) are fitted on the train split only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from geometry.errors import InputError
+from learning.features.phones import PHONE_LABELS
+
+SCHEMA_VERSION = 1
+STREAMS = ("logfbank", "mfcc", "energy", "f0", "phones", "pose", "pca")
+AXES = ("nod", "yaw", "roll", "tx", "ty", "tz")
+SPLITS = ("train", "val", "test")
+
+
+@dataclass
+class CorpusItem:
+    """One curated utterance: metadata and per-frame streams (all the same number of frames)."""
+
+    uid: str
+    group: str  # utterance id shared by the speaker row and its listener rows
+    subject: str
+    role: str
+    voice: str
+    take: str
+    start_frame: int
+    end_frame: int
+    transcript: str
+    streams: dict[str, np.ndarray] = field(default_factory=dict)
+    audio: np.ndarray | None = None
+    split: str = ""
+
+    @property
+    def frames(self) -> int:
+        """Frame count (end exclusive)."""
+        return self.end_frame - self.start_frame
+
+
+def assign_splits(groups: Iterable[str], seed: int, test_fraction: float = 0.1,
+                  val_fraction: float = 0.1) -> dict[str, str]:
+    """Group id -> "train" | "val" | "test"; the test draw comes first and depends only on seed and ids."""
+    ids = sorted(set(groups))
+    if not ids:
+        return {}
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x7E57]))
+    n_test = min(len(ids) - 1, max(1, int(round(test_fraction * len(ids))))) if len(ids) > 1 else 0
+    order = rng.permutation(len(ids))
+    test = {ids[i] for i in order[:n_test]}
+    rest = [g for g in ids if g not in test]
+    rng_val = np.random.default_rng(np.random.SeedSequence([int(seed), 0x7A1]))
+    n_val = min(len(rest) - 1, max(1, int(round(val_fraction * len(rest))))) if len(rest) > 1 else 0
+    val = {rest[i] for i in rng_val.permutation(len(rest))[:n_val]}
+    return {g: "test" if g in test else "val" if g in val else "train" for g in ids}
+
+
+def fit_scalers(items: list[CorpusItem]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Mean and std per stream column over the train split's frames."""
+    train = [it for it in items if it.split == "train"]
+    if not train:
+        raise InputError("the train split is empty", hint="add utterances or lower the held-out fractions")
+    out = {}
+    for name in STREAMS:
+        arrs = [it.streams[name] for it in train if name in it.streams]
+        if not arrs:
+            continue
+        x = np.concatenate([a.reshape(len(a), -1).astype(np.float64) for a in arrs])
+        out[name] = (x.mean(0).astype(np.float32), x.std(0).astype(np.float32))
+    return out
+
+
+def export(path: str | os.PathLike, items: list[CorpusItem], *, seed: int, provenance: dict[str, Any],
+           fps: str = "59.94", audio_rate_hz: int = 16000) -> Path:
+    """Write the corpus HDF5 (atomically: a temporary file renamed into place)."""
+    path = Path(path)
+    if not items:
+        raise InputError("no utterances to export", hint="check the utterance table and exclusions")
+    for it in items:
+        for name, a in it.streams.items():
+            if len(a) != it.frames:
+                raise InputError(f"utterance {it.uid}: stream {name} has {len(a)} frames, expected {it.frames}")
+    scalers = fit_scalers(items)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with h5py.File(tmp, "w") as f:
+        f.attrs["schema_version"] = SCHEMA_VERSION
+        f.attrs["fps"] = fps
+        f.attrs["audio_rate_hz"] = audio_rate_hz
+        f.attrs["seed"] = int(seed)
+        f.attrs["provenance"] = json.dumps({**provenance, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ",
+                                                                                   time.gmtime())})
+        ug = f.create_group("utterances")
+        for it in items:
+            g = ug.create_group(it.uid)
+            for k in ("subject", "role", "voice", "take", "transcript", "split", "group"):
+                g.attrs[k] = getattr(it, k)
+            g.attrs["start_frame"] = it.start_frame
+            g.attrs["end_frame"] = it.end_frame
+            for name, a in it.streams.items():
+                dt = np.uint8 if name == "phones" else np.float32
+                g.create_dataset(name, data=np.asarray(a, dt), compression="gzip", compression_opts=1)
+            if it.audio is not None:
+                g.create_dataset("audio", data=np.asarray(it.audio, np.float32), compression="gzip",
+                                 compression_opts=1)
+        sg = f.create_group("splits")
+        for s in SPLITS:
+            sg.create_dataset(s, data=np.array([it.uid for it in items if it.split == s],
+                                               dtype=h5py.string_dtype()))
+        sc = f.create_group("scalers")
+        for name, (m, sd) in scalers.items():
+            g = sc.create_group(name)
+            g.create_dataset("mean", data=m)
+            g.create_dataset("std", data=sd)
+        f.create_dataset("phone_labels", data=np.array(PHONE_LABELS, dtype=h5py.string_dtype()))
+    os.replace(tmp, path)
+    return path
+
+
+def _text(v: Any) -> str:
+    """HDF5 string attribute -> str."""
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def axis_stats(pose: np.ndarray) -> dict[str, dict[str, float]]:
+    """Per axis (nod, yaw, roll deg; tx, ty, tz mm): mean, std, min, max over frames."""
+    if len(pose) == 0:
+        return {}
+    return {a: {"mean": float(pose[:, i].mean()), "std": float(pose[:, i].std()),
+                "min": float(pose[:, i].min()), "max": float(pose[:, i].max())}
+            for i, a in enumerate(AXES[:pose.shape[1]])}
+
+
+def info(path: str | os.PathLike) -> dict[str, Any]:
+    """Counts, frames, durations and per-axis pose statistics per split, subject and role."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("corpus file not found", path=path, hint="export one with `headpose corpus export`")
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise InputError("not a readable HDF5 corpus", path=path, hint="export it again") from None
+    with f:
+        if "utterances" not in f or int(f.attrs.get("schema_version", -1)) < 0:
+            raise InputError("not a head-pose corpus (no /utterances)", path=path)
+        fps = float(parse_fps(_text(f.attrs.get("fps", "59.94"))))
+        groups: dict[str, list[np.ndarray]] = {}
+        counts: dict[str, int] = {}
+        for g in f["utterances"].values():
+            key = f"{_text(g.attrs['split'])}/{_text(g.attrs['subject'])}/{_text(g.attrs['role'])}"
+            pose = g["pose"][()] if "pose" in g else np.zeros((0, 6), np.float32)
+            groups.setdefault(key, []).append(pose)
+            counts[key] = counts.get(key, 0) + 1
+        out = {"path": str(path), "fps": _text(f.attrs.get("fps")), "seed": int(f.attrs.get("seed", 0)),
+               "utterances": sum(counts.values()),
+               "splits": {s: int(len(f["splits"][s])) for s in SPLITS if "splits" in f and s in f["splits"]},
+               "provenance": json.loads(_text(f.attrs.get("provenance", "{}"))), "groups": {}}
+        for key in sorted(groups):
+            poses = groups[key]
+            frames = int(sum(len(p) for p in poses))
+            cat = np.concatenate(poses) if frames else np.zeros((0, 6))
+            out["groups"][key] = {"utterances": counts[key], "frames": frames,
+                                  "duration_s": frames / fps, "pose": axis_stats(cat)}
+        out["frames"] = int(sum(g["frames"] for g in out["groups"].values()))
+    return out
+
+
+def parse_fps(text: str) -> float:
+    """'59.94' (NTSC, exactly 60000/1001) or a number -> frames per second."""
+    return 60000 / 1001 if text.strip() == "59.94" else float(text)
