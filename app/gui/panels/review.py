@@ -1,0 +1,565 @@
+"""Review panel: held-out predictions vs truth over the audio, samples, metrics beside nulls, animation, study.
+
+Pick a run (found under <project>/models/runs or added by hand) and Evaluate: the run's held-out split is
+predicted and scored in a background job (learning.evaluate). Then pick an utterance: nod / yaw / roll (and
+translation) in real units over the time-domain audio, N generative samples with their spread, the metrics
+table with every null beside the model, and a comparison across runs and against published numbers.
+The 2D animation (truth | prediction) plays in the panel, with sound when Qt Multimedia imports, and
+exports to .mp4 with audio. A forced-choice real-vs-fake study session runs from a manifest.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import Qt, QTimer
+from PySide6.QtGui import QImage, QKeySequence, QPixmap, QShortcut
+from PySide6.QtWidgets import (
+    QCheckBox,
+    QComboBox,
+    QDialog,
+    QFileDialog,
+    QHBoxLayout,
+    QLabel,
+    QListWidget,
+    QPushButton,
+    QSpinBox,
+    QSplitter,
+    QTableWidget,
+    QTableWidgetItem,
+    QTabWidget,
+    QVBoxLayout,
+    QWidget,
+)
+
+from app.gui.panels.base import PanelBase
+
+AXES = ("nod (deg)", "yaw (deg)", "roll (deg)", "tx (mm)", "ty (mm)", "tz (mm)")
+ROW_METRICS = [("rmse_deg", "RMSE deg"), ("rmse_deg_centred", "RMSE centred"), ("cca_per_utterance", "CCA (utt.)"),
+               ("rmse_mm", "RMSE mm"), ("mean_angular_speed_deg_s", "speed deg/s")]
+
+
+def _bgr_to_pixmap(img: np.ndarray) -> QPixmap:
+    """A QPixmap of a BGR uint8 image."""
+    rgb = np.ascontiguousarray(img[..., ::-1])
+    h, w = rgb.shape[:2]
+    return QPixmap.fromImage(QImage(rgb.data, w, h, 3 * w, QImage.Format.Format_RGB888).copy())
+
+
+def _cell(v: Any) -> str:
+    """Table text of a number."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return "—" if v is None else str(v)
+    return "—" if not np.isfinite(f) else f"{f:.3f}"
+
+
+class Panel(PanelBase):
+    """The Review panel."""
+
+    title = "Review"
+
+    def __init__(self, window) -> None:
+        super().__init__(window)
+        self.results: dict[str, dict] = {}
+        self.pairs: dict[str, list] = {}
+        self._anim_frames: list[np.ndarray] = []
+        self._anim_i = 0
+        self._player = None
+        self._build()
+
+    # -- layout ---------------------------------------------------------------------------------
+    def _build(self) -> None:
+        lay = QVBoxLayout(self)
+        top = QHBoxLayout()
+        self.run_box = QComboBox()
+        self.run_box.setToolTip("Training run to review (models/runs/<name>)")
+        self.run_box.currentTextChanged.connect(self._run_selected)
+        add = QPushButton("Add run…")
+        add.clicked.connect(self._add_run_dialog)
+        self.split_box = QComboBox()
+        self.split_box.addItems(["test", "val", "train"])
+        self.split_box.setToolTip("Corpus split: test is the held-out set never used in training")
+        self.samples_spin = QSpinBox()
+        self.samples_spin.setRange(1, 500)
+        self.samples_spin.setValue(100)
+        self.samples_spin.setToolTip("Samples per utterance for a CVAE (thesis §6.6 drew 100)")
+        self.eval_button = QPushButton("Evaluate")
+        self.eval_button.setToolTip("Predict the split and score it beside every null (Ctrl+E)")
+        self.eval_button.clicked.connect(self.evaluate_selected)
+        QShortcut(QKeySequence("Ctrl+E"), self, activated=self.evaluate_selected)
+        for w in (QLabel("Run"), self.run_box, add, QLabel("Split"), self.split_box, QLabel("Samples"),
+                  self.samples_spin, self.eval_button):
+            top.addWidget(w)
+        top.addStretch(1)
+        lay.addLayout(top)
+
+        split = QSplitter(Qt.Orientation.Horizontal)
+        self.utt_list = QListWidget()
+        self.utt_list.setToolTip("Held-out utterances of the evaluated run")
+        self.utt_list.currentRowChanged.connect(self.show_utterance)
+        split.addWidget(self.utt_list)
+        self.tabs = QTabWidget()
+        split.addWidget(self.tabs)
+        split.setStretchFactor(1, 4)
+        lay.addWidget(split, 1)
+
+        plots = QWidget()
+        pl = QVBoxLayout(plots)
+        opts = QHBoxLayout()
+        self.show_translation = QCheckBox("translation")
+        self.show_translation.toggled.connect(lambda _: self.show_utterance(self.utt_list.currentRow()))
+        self.show_samples = QCheckBox("samples")
+        self.show_samples.setChecked(True)
+        self.show_samples.toggled.connect(lambda _: self.show_utterance(self.utt_list.currentRow()))
+        png = QPushButton("Export PNG…")
+        png.clicked.connect(lambda: self.export_plot_dialog("png"))
+        svg = QPushButton("Export SVG…")
+        svg.clicked.connect(lambda: self.export_plot_dialog("svg"))
+        for w in (self.show_translation, self.show_samples, png, svg):
+            opts.addWidget(w)
+        opts.addStretch(1)
+        pl.addLayout(opts)
+        self.plot = pg.GraphicsLayoutWidget()
+        self.plot.setBackground("w")
+        pl.addWidget(self.plot, 1)
+        self.tabs.addTab(plots, "Trajectories")
+
+        self.metrics_table = QTableWidget()
+        self.metrics_table.setToolTip("This utterance: the model and every null baseline, scored the same way")
+        self.tabs.addTab(self.metrics_table, "Metrics vs nulls")
+        self.compare_table = QTableWidget()
+        self.compare_table.setToolTip("Runs side by side and the published numbers, each with how computed")
+        self.tabs.addTab(self.compare_table, "Comparison")
+
+        anim = QWidget()
+        al = QVBoxLayout(anim)
+        row = QHBoxLayout()
+        self.play_button = QPushButton("Play animation")
+        self.play_button.clicked.connect(self.toggle_animation)
+        export = QPushButton("Export video…")
+        export.clicked.connect(self.export_animation_dialog)
+        study = QPushButton("Study session…")
+        study.clicked.connect(self.study_dialog)
+        self.sound_label = QLabel("")
+        for w in (self.play_button, export, study, self.sound_label):
+            row.addWidget(w)
+        row.addStretch(1)
+        al.addLayout(row)
+        self.anim_label = QLabel("Evaluate a run, pick an utterance, then play.")
+        self.anim_label.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        al.addWidget(self.anim_label, 1)
+        self.tabs.addTab(anim, "Animation")
+        self.timer = QTimer(self)
+        self.timer.timeout.connect(self._next_anim_frame)
+
+    # -- runs -----------------------------------------------------------------------------------
+    def set_project(self, project) -> None:
+        """List the project's runs."""
+        self.run_box.clear()
+        if project is None:
+            return
+        root = Path(project.root) / "models" / "runs"
+        for d in sorted(root.glob("*/config.json")) if root.exists() else []:
+            self.run_box.addItem(d.parent.name, str(d.parent))
+
+    def _add_run_dialog(self) -> None:
+        d = QFileDialog.getExistingDirectory(self, "Run folder (with config.json)")
+        if d:
+            self.run_box.addItem(Path(d).name, d)
+            self.run_box.setCurrentIndex(self.run_box.count() - 1)
+
+    def _run_selected(self, name: str) -> None:
+        if name in self.results:
+            self._fill_utterances(name)
+
+    def evaluate_selected(self) -> None:
+        """Start the evaluation job of the selected run."""
+        run_dir = self.run_box.currentData()
+        if not run_dir:
+            self.window_.status("No run: train one in the Training panel or add a run folder.")
+            return
+        from app.jobs.report import _run_corpus
+        from learning.evaluate import evaluate_run_pairs
+
+        try:
+            corpus = _run_corpus(run_dir)
+        except Exception as e:  # noqa: BLE001 - shown as a dialog
+            self.window_.show_error(e)
+            return
+        name = self.run_box.currentText()
+        split, samples = self.split_box.currentText(), self.samples_spin.value()
+
+        def job(ctx):
+            return evaluate_run_pairs(run_dir, corpus, split, samples, 0, ctx)
+
+        self.window_.run_job(job, title=f"evaluate {name}",
+                             on_done=lambda res: self.load_result(name, res[0], res[1]))
+
+    def load_result(self, name: str, result: dict, pairs: list) -> None:
+        """Show an evaluation result (also used by tests and after the job)."""
+        self.results[name] = result
+        self.pairs[name] = pairs
+        if self.run_box.findText(name) < 0:
+            self.run_box.addItem(name, result.get("run", ""))
+        self.run_box.setCurrentText(name)
+        self._fill_utterances(name)
+        self._fill_comparison()
+        s = result["summary"]["margins"]
+        self.window_.status(f"{name}: pooled CCA margin {s['cca_pooled']['margin']:+.3f} over "
+                            f"{s['cca_pooled']['best_null']}, RMSE margin {s['rmse_deg']['margin']:+.3f} deg")
+
+    def _current(self) -> tuple[dict | None, Any]:
+        name = self.run_box.currentText()
+        row = self.utt_list.currentRow()
+        if name not in self.results or row < 0:
+            return None, None
+        return self.results[name], self.pairs[name][row]
+
+    def _fill_utterances(self, name: str) -> None:
+        self.utt_list.clear()
+        for u in self.results[name]["utterances"]:
+            self.utt_list.addItem(f"{u['uid']}  ({u['frames']} frames)")
+        if self.utt_list.count():
+            self.utt_list.setCurrentRow(0)
+
+    # -- plots ----------------------------------------------------------------------------------
+    def show_utterance(self, row: int) -> None:
+        """Plot the utterance and fill its metrics table."""
+        res, pair = self._current()
+        self.plot.clear()
+        self._stop_animation()
+        if res is None:
+            return
+        fps = float(res["fps"])
+        truth, pred = np.asarray(pair.truth, float), np.asarray(pair.pred, float)
+        n = min(len(truth), len(pred))
+        t = np.arange(n) / fps
+        first = None
+        if pair.audio is not None and len(pair.audio):
+            from app.gui.widgets.frame_viewer import waveform_envelope
+
+            tw, aw = waveform_envelope(np.asarray(pair.audio, float), 16000)
+            p = self.plot.addPlot(row=0, col=0)
+            p.plot(tw, aw, pen=pg.mkPen((150, 150, 150)))
+            p.setLabel("left", "audio")
+            p.setMaximumHeight(90)
+            first = p
+        dims = min(truth.shape[1], 6 if self.show_translation.isChecked() else 3)
+        for k in range(dims):
+            p = self.plot.addPlot(row=k + 1, col=0)
+            p.setLabel("left", AXES[k])
+            if pair.samples is not None and self.show_samples.isChecked() and len(pair.samples) > 1:
+                s = np.asarray(pair.samples, float)[:, :n, k]
+                lo = pg.PlotDataItem(t, s.mean(0) - 2 * s.std(0))
+                hi = pg.PlotDataItem(t, s.mean(0) + 2 * s.std(0))
+                p.addItem(pg.FillBetweenItem(lo, hi, brush=pg.mkBrush(230, 150, 60, 60)))
+                for j in range(min(len(s), 10)):
+                    p.plot(t, s[j], pen=pg.mkPen((230, 150, 60, 90), width=1))
+            p.plot(t, truth[:n, k], pen=pg.mkPen((30, 30, 30), width=2), name="ground truth")
+            p.plot(t, pred[:n, k], pen=pg.mkPen((220, 80, 30), width=2), name="prediction")
+            if first is not None:
+                p.setXLink(first)
+            first = first or p
+        if first is not None:
+            p.setLabel("bottom", "time (s)")
+        self._fill_metrics(res["utterances"][row])
+
+    def plot_items(self) -> list:
+        """The curves currently drawn (for tests)."""
+        return [it for ci in self.plot.ci.items for it in getattr(ci, "listDataItems", lambda: [])()]
+
+    def _fill_metrics(self, u: dict) -> None:
+        rows = [("model", u["metrics"])] + list(u["nulls"].items())
+        tab = self.metrics_table
+        tab.clear()
+        tab.setRowCount(len(rows))
+        tab.setColumnCount(len(ROW_METRICS) + 1)
+        tab.setHorizontalHeaderLabels(["sequence"] + [h for _, h in ROW_METRICS])
+        for i, (name, m) in enumerate(rows):
+            tab.setItem(i, 0, QTableWidgetItem(name))
+            for j, (k, _) in enumerate(ROW_METRICS):
+                tab.setItem(i, j + 1, QTableWidgetItem(_cell(m.get(k))))
+        tab.resizeColumnsToContents()
+
+    def _fill_comparison(self) -> None:
+        from app.jobs.report import PUBLISHED
+
+        tab = self.compare_table
+        rows = []
+        for name, r in self.results.items():
+            s = r["summary"]
+            rows.append([f"{name} (this workstation)", s.get("cca_per_utterance"), s.get("cca_pooled"),
+                         s.get("rmse_deg"), s["margins"]["cca_pooled"]["margin"],
+                         "per-utterance CCA fitted on each utterance (mean); pooled: one projection; margin "
+                         "over the best null"])
+            best = s["margins"]["cca_pooled"]["best_null"]
+            if best:
+                n = s["nulls"][best]
+                rows.append([f"  best null: {best}", n.get("cca_per_utterance"), n.get("cca_pooled"),
+                             n.get("rmse_deg"), None, "the same metrics on the same utterances"])
+        for p in PUBLISHED:
+            rows.append([f"{p['source']} (published)", p["cca"], None, p["rmse_deg"], None, p["how"]])
+        tab.clear()
+        tab.setRowCount(len(rows))
+        tab.setColumnCount(6)
+        tab.setHorizontalHeaderLabels(["source", "CCA per utt.", "CCA pooled", "RMSE deg", "margin", "how"])
+        for i, r in enumerate(rows):
+            for j, v in enumerate(r):
+                tab.setItem(i, j, QTableWidgetItem(v if isinstance(v, str) else _cell(v)))
+        tab.resizeColumnsToContents()
+
+    def export_plot(self, path: str | Path) -> Path:
+        """Write the trajectory plots as PNG or SVG (by suffix).
+
+        SVG goes through QSvgGenerator: pyqtgraph's SVGExporter cannot parse the paths Qt 6 writes.
+        """
+        from pyqtgraph.exporters import ImageExporter
+
+        path = Path(path)
+        if path.suffix.lower() == ".svg":
+            from PySide6.QtGui import QPainter
+            from PySide6.QtSvg import QSvgGenerator
+
+            scene = self.plot.scene()
+            rect = scene.sceneRect()
+            gen = QSvgGenerator()
+            gen.setFileName(str(path))
+            gen.setSize(rect.size().toSize())
+            gen.setViewBox(rect)
+            gen.setTitle("trajectories")
+            painter = QPainter(gen)
+            scene.render(painter)
+            painter.end()
+        else:
+            ImageExporter(self.plot.scene()).export(str(path))
+        return path
+
+    def export_plot_dialog(self, kind: str) -> None:
+        path, _ = QFileDialog.getSaveFileName(self, "Export plot", f"trajectories.{kind}", f"*.{kind}")
+        if path:
+            self.window_.status(f"plot written to {self.export_plot(path)}")
+
+    # -- animation ------------------------------------------------------------------------------
+    def _reference_shape(self, subject: str) -> np.ndarray:
+        """The subject's neutral reference shape (store, else the demo's ground truth)."""
+        from geometry.errors import InputError
+
+        project = getattr(self.window_, "project", None)
+        if project is not None:
+            ref = project.store.array(f"subjects/{subject}/reference") if project.store.exists(
+                f"subjects/{subject}/reference") else None
+            if ref is not None:
+                return np.asarray(ref, float)
+            try:
+                from capture.groundtruth import load
+
+                return np.asarray(load(project.root).reference_shape[subject], float)
+            except Exception:  # noqa: BLE001 - fall through to the error below
+                pass
+        raise InputError(f"no reference shape for subject {subject!r}",
+                         hint="open the project and run reconstruction (it stores /subjects/<subject>/reference)")
+
+    def _panels(self):
+        from capture.animation import Panel as AnimPanel
+
+        res, pair = self._current()
+        if res is None:
+            return None, None, None
+        ref = self._reference_shape(pair.subject)
+        return ([AnimPanel("ground truth", np.asarray(pair.truth, float), ref),
+                 AnimPanel("prediction", np.asarray(pair.pred, float), ref, (40, 90, 230))], ref, res)
+
+    def toggle_animation(self) -> None:
+        """Play / stop the side-by-side animation (with sound when Qt Multimedia is available)."""
+        if self.timer.isActive():
+            self._stop_animation()
+            return
+        try:
+            panels, ref, res = self._panels()
+        except Exception as e:  # noqa: BLE001 - shown as a dialog
+            self.window_.show_error(e)
+            return
+        if panels is None:
+            return
+        from capture.animation import animation_frames
+
+        self._anim_frames = list(animation_frames(panels, ref, (320, 360), float(res["fps"])))
+        self._anim_i = 0
+        self.timer.start(int(1000 / float(res["fps"])))
+        self.play_button.setText("Stop")
+        self._play_sound()
+
+    def _play_sound(self) -> None:
+        _, pair = self._current()
+        if pair is None or pair.audio is None:
+            self.sound_label.setText("no audio")
+            return
+        try:
+            from PySide6.QtCore import QUrl
+            from PySide6.QtMultimedia import QAudioOutput, QMediaPlayer
+        except ImportError:
+            self.sound_label.setText("no sound (Qt Multimedia unavailable)")
+            return
+        import tempfile
+
+        from capture.media import write_wav
+
+        wav = Path(tempfile.gettempdir()) / "headpose-review.wav"
+        write_wav(wav, np.asarray(pair.audio, np.float32), 16000)
+        self._audio_out = QAudioOutput(self)
+        self._player = QMediaPlayer(self)
+        self._player.setAudioOutput(self._audio_out)
+        self._player.setSource(QUrl.fromLocalFile(str(wav)))
+        self._player.play()
+        self.sound_label.setText("sound on")
+
+    def _next_anim_frame(self) -> None:
+        if self._anim_i >= len(self._anim_frames):
+            self._stop_animation()
+            return
+        self.anim_label.setPixmap(_bgr_to_pixmap(self._anim_frames[self._anim_i]))
+        self._anim_i += 1
+
+    def _stop_animation(self) -> None:
+        self.timer.stop()
+        self.play_button.setText("Play animation")
+        if self._player is not None:
+            self._player.stop()
+
+    def export_animation(self, path: str | Path) -> dict:
+        """Write the side-by-side animation with the utterance's audio to an .mp4."""
+        from capture.animation import write_animation
+
+        panels, ref, res = self._panels()
+        _, pair = self._current()
+        return write_animation(path, panels, ref, audio=pair.audio, fps=float(res["fps"]))
+
+    def export_animation_dialog(self) -> None:
+        path, _ = QFileDialog.getSaveFileName(self, "Export animation", "animation.mp4", "*.mp4")
+        if not path:
+            return
+        try:
+            self._panels()
+        except Exception as e:  # noqa: BLE001 - shown as a dialog
+            self.window_.show_error(e)
+            return
+        self.window_.run_job(lambda ctx: self.export_animation(path), title="export animation",
+                             on_done=lambda info: self.window_.status(f"video written to {info['path']}"))
+
+    # -- study ----------------------------------------------------------------------------------
+    def study_dialog(self) -> None:
+        path, _ = QFileDialog.getOpenFileName(self, "Study manifest", "", "study.json (*.json)")
+        if not path:
+            return
+        try:
+            dlg = StudySession(self, path, participant="p1")
+        except Exception as e:  # noqa: BLE001 - shown as a dialog
+            self.window_.show_error(e)
+            return
+        dlg.exec()
+
+
+class StudySession(QDialog):
+    """Forced-choice session: one clip at a time, the participant answers Real (R) or Fake (F).
+
+    Every answer is appended to <manifest>_responses_<participant>.csv at once, so a crash loses nothing.
+    """
+
+    def __init__(self, parent: QWidget, manifest: str | Path, participant: str) -> None:
+        super().__init__(parent)
+        from learning.study import load_study
+
+        self.setWindowTitle("Real or fake?")
+        self.manifest = Path(manifest)
+        self.study = load_study(self.manifest)
+        self.participant = participant
+        self.out = self.manifest.with_name(f"{self.manifest.stem}_responses_{participant}.csv")
+        self.rows: list[dict] = []
+        self.index = 0
+        self._frames: list[np.ndarray] = []
+        self._fi = 0
+        lay = QVBoxLayout(self)
+        self.prompt = QLabel("")
+        self.view = QLabel("")
+        self.view.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        row = QHBoxLayout()
+        self.real_button = QPushButton("Real (R)")
+        self.fake_button = QPushButton("Fake (F)")
+        self.real_button.clicked.connect(lambda: self.answer("real"))
+        self.fake_button.clicked.connect(lambda: self.answer("fake"))
+        QShortcut(QKeySequence("R"), self, activated=lambda: self.answer("real"))
+        QShortcut(QKeySequence("F"), self, activated=lambda: self.answer("fake"))
+        row.addWidget(self.real_button)
+        row.addWidget(self.fake_button)
+        lay.addWidget(self.prompt)
+        lay.addWidget(self.view, 1)
+        lay.addLayout(row)
+        self.timer = QTimer(self)
+        self.timer.timeout.connect(self._tick)
+        self._started = 0.0
+        self._show()
+
+    def _show(self) -> None:
+        import time
+
+        trials = self.study["trials"]
+        if self.index >= len(trials):
+            self._finish()
+            return
+        t = trials[self.index]
+        self.prompt.setText(f"Clip {self.index + 1} of {len(trials)}: real or fake?")
+        self._frames = self._load(t["stimulus"])
+        self._fi = 0
+        self.timer.start(17)
+        self._started = time.monotonic()
+
+    def _load(self, stim: str) -> list[np.ndarray]:
+        from capture.media import VideoReader
+
+        p = Path(stim)
+        p = p if p.is_absolute() else self.manifest.parent / p
+        try:
+            r = VideoReader(p)
+            return [r.frame(i) for i in range(len(r))]
+        except Exception:  # noqa: BLE001 - a missing clip is answered but marked
+            return []
+
+    def _tick(self) -> None:
+        if self._frames:
+            self.view.setPixmap(_bgr_to_pixmap(self._frames[self._fi % len(self._frames)]))
+            self._fi += 1
+
+    def answer(self, response: str) -> None:
+        """Record the answer to the current clip and show the next one."""
+        import time
+
+        from learning.study import write_responses
+
+        trials = self.study["trials"]
+        if self.index >= len(trials):
+            return
+        t = trials[self.index]
+        self.rows.append({"participant": self.participant, "trial": t["trial"], "stimulus": t["stimulus"],
+                          "kind": t["kind"], "response": response,
+                          "seconds": round(time.monotonic() - self._started, 3)})
+        write_responses(self.out, self.rows)
+        self.index += 1
+        self._show()
+
+    def _finish(self) -> None:
+        from learning.study import count_responses, score_counts
+
+        self.timer.stop()
+        self.real_button.setEnabled(False)
+        self.fake_button.setEnabled(False)
+        s = score_counts(count_responses(self.rows))
+        self.result = s
+        self.prompt.setText(f"Done. d' = {s['d_prime']:.2f} (hit {s['hit_rate']:.2f}, false alarm "
+                            f"{s['false_alarm_rate']:.2f}); responses in {self.out.name}")
+        self.view.setText(json.dumps(s["counts"]))
