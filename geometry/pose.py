@@ -212,8 +212,8 @@ def separate(shapes: np.ndarray, reference: np.ndarray, stable: list[int] | np.n
     valid = (nvalid >= 3) & np.isfinite(R).all(axis=(1, 2))
     R[~valid] = np.nan
     t[~valid] = np.nan
-    deformation = np.einsum("fji,fmj->fmi", R, shapes - t[:, None, :])
-    fitted = np.einsum("fij,mj->fmi", R, src) + t[:, None, :]
+    deformation = (shapes - t[:, None, :]) @ R  # rows: R^T (x - t)
+    fitted = src @ np.swapaxes(R, -1, -2) + t[:, None, :]
     sq = np.sum((fitted - dst) ** 2, -1)
     ok = np.isfinite(sq)
     resid = np.sqrt(np.where(ok, sq, 0.0).sum(-1) / np.maximum(ok.sum(-1), 1))

@@ -36,29 +36,82 @@ def align(src: np.ndarray, dst: np.ndarray, scale: bool = False,
     wn = w / np.where(wsum > 0, wsum, 1.0)[..., None]
     s0 = np.nan_to_num(src)
     d0 = np.nan_to_num(dst)
-    mu_s = np.einsum("...m,...md->...d", wn, s0)
-    mu_d = np.einsum("...m,...md->...d", wn, d0)
-    sc = (s0 - mu_s[..., None, :]) * (w > 0)[..., None]
-    dc = (d0 - mu_d[..., None, :]) * (w > 0)[..., None]
-    cov = np.einsum("...m,...mi,...mj->...ij", wn, dc, sc)  # (..., D, D): sum w dst_c src_c^T
-    U, S, Vt = np.linalg.svd(cov)
-    sign = np.sign(np.linalg.det(U @ Vt))
-    sign = np.where(sign == 0, 1.0, sign)
-    corr = np.ones(S.shape)
-    corr[..., -1] = sign
-    R = (U * corr[..., None, :]) @ Vt
+    mu_s = (wn[..., None, :] @ s0)[..., 0, :]
+    mu_d = (wn[..., None, :] @ d0)[..., 0, :]
+    on = (w > 0)[..., None]
+    sc = (s0 - mu_s[..., None, :]) * on
+    dc = (d0 - mu_d[..., None, :]) * on
+    cov = np.swapaxes(dc * wn[..., None], -1, -2) @ sc  # (..., D, D): sum w dst_c src_c^T
+    R = rotation_from_covariance(cov)
     if scale:
-        var_s = np.einsum("...m,...md,...md->...", wn, sc, sc)
-        s = (S * corr).sum(-1) / np.where(var_s > 0, var_s, np.nan)
+        var_s = (wn * np.sum(sc * sc, axis=-1)).sum(-1)
+        s = np.sum(R * cov, axis=(-1, -2)) / np.where(var_s > 0, var_s, np.nan)  # trace(R^T cov) / var
     else:
-        s = np.ones(S.shape[:-1])
-    t = mu_d - s[..., None] * np.einsum("...ij,...j->...i", R, mu_s)
+        s = np.ones(cov.shape[:-2])
+    t = mu_d - s[..., None] * (R @ mu_s[..., None])[..., 0]
     bad = ((w > 0).sum(-1) < D) | (wsum <= 0)
     if np.any(bad):
         R = np.where(bad[..., None, None], np.nan, R)
         s = np.where(bad, np.nan, s)
         t = np.where(bad[..., None], np.nan, t)
     return R, s, t
+
+
+def rotation_from_covariance(cov: np.ndarray) -> np.ndarray:
+    """The proper rotation R maximising trace(R^T cov) for cross-covariances (..., D, D) (Kabsch).
+
+    D = 2: closed form. D = 3: the polar factor by scaled Newton iteration (vectorised; exact whenever
+    det(cov) > 0), falling back to one batched SVD with the reflection fix for the other items. Else SVD.
+    """
+    cov = np.asarray(cov, float)
+    D = cov.shape[-1]
+    if D == 2:
+        a = np.arctan2(cov[..., 1, 0] - cov[..., 0, 1], cov[..., 0, 0] + cov[..., 1, 1])
+        c, s = np.cos(a), np.sin(a)
+        return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    if D == 3:
+        flat = cov.reshape(-1, 3, 3)
+        R, ok = _polar3(flat)
+        if not ok.all():
+            R[~ok] = _kabsch_svd(flat[~ok])
+        return R.reshape(cov.shape)
+    return _kabsch_svd(cov)
+
+
+def _kabsch_svd(cov: np.ndarray) -> np.ndarray:
+    """Kabsch rotation by SVD with the reflection fix (any D, batched)."""
+    U, S, Vt = np.linalg.svd(cov)
+    sign = np.sign(np.linalg.det(U @ Vt))
+    sign = np.where(sign == 0, 1.0, sign)
+    corr = np.ones(S.shape)
+    corr[..., -1] = sign
+    return (U * corr[..., None, :]) @ Vt
+
+
+def _polar3(cov: np.ndarray, iters: int = 30, tol: float = 1e-14) -> tuple[np.ndarray, np.ndarray]:
+    """Orthogonal polar factor of (N, 3, 3) by scaled Newton X <- (g X + X^-T / g) / 2; ok marks items with a
+    well-conditioned positive determinant that converged (their polar factor is the Kabsch rotation)."""
+    norm = np.sqrt(np.sum(cov * cov, axis=(-1, -2)))
+    X = cov / np.where(norm > 0, norm, 1.0)[:, None, None]
+    det0 = np.linalg.det(X)
+    ok = det0 > 1e-9
+    X = np.where(ok[:, None, None], X, np.eye(3))
+    for _ in range(iters):
+        a, b, c = X[:, 0, 0], X[:, 0, 1], X[:, 0, 2]
+        d, e, f = X[:, 1, 0], X[:, 1, 1], X[:, 1, 2]
+        g, h, i = X[:, 2, 0], X[:, 2, 1], X[:, 2, 2]
+        cof = np.stack([np.stack([e * i - f * h, f * g - d * i, d * h - e * g], -1),
+                        np.stack([c * h - b * i, a * i - c * g, b * g - a * h], -1),
+                        np.stack([b * f - c * e, c * d - a * f, a * e - b * d], -1)], -2)  # = det X^-T
+        det = a * cof[:, 0, 0] + b * cof[:, 0, 1] + c * cof[:, 0, 2]
+        gam = np.abs(det) ** (-1.0 / 3.0)
+        Xn = 0.5 * (gam[:, None, None] * X + cof / (gam * det)[:, None, None])
+        delta = np.abs(Xn - X).max()
+        X = Xn
+        if delta < tol:
+            break
+    ok &= np.abs(X @ np.swapaxes(X, -1, -2) - np.eye(3)).max(axis=(-1, -2)) < 1e-10
+    return X, ok
 
 
 def apply(R: np.ndarray, s: np.ndarray | float, t: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -73,7 +126,7 @@ def invert(R: np.ndarray, s: np.ndarray | float, t: np.ndarray) -> tuple[np.ndar
     s = np.asarray(s, float)
     Rt = np.swapaxes(R, -1, -2)
     si = 1.0 / s
-    ti = -si[..., None] * np.einsum("...ij,...j->...i", Rt, t)
+    ti = -si[..., None] * (Rt @ np.asarray(t, float)[..., None])[..., 0]
     return Rt, si, ti
 
 

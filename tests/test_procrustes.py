@@ -108,3 +108,12 @@ def test_generalised_recovers_template(d: int) -> None:
     np.testing.assert_allclose(mean.mean(0), 0, atol=1e-9)
     first = shapes[0] - shapes[0].mean(0)
     assert np.linalg.norm(mean) == pytest.approx(np.linalg.norm(first), rel=0.01)
+
+
+def test_three_points_rank_deficient_covariance_uses_svd_path() -> None:
+    rng = np.random.default_rng(8)
+    src = rng.normal(size=(40, 3, 3)) * 20  # 3 points: the cross-covariance has rank 2
+    R = _random_rotations(40, 3, rng)
+    dst = apply(R, np.ones(40), rng.normal(size=(40, 3)), src)
+    R2, _, _ = align(src, dst)
+    np.testing.assert_allclose(R2, R, atol=1e-9)
