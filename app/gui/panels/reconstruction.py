@@ -1,0 +1,347 @@
+"""Reconstruction panel: is the head pose right? 3D points, rigid removal, pose over the audio, distribution.
+
+For the current take and a chosen subject: the frame's 3D points as orthographic front / side / top views
+with the triangulation (stable points highlighted); every landmark's motion over a span around the frame
+before and after the rigid motion is removed; nod / yaw / roll and tx / ty / tz on one time axis with the
+subject's audio; nod against yaw coloured by roll, with per-axis statistics. The neutral span and stable
+points can be edited (or suggested) and the stage re-run in the background.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtWidgets import (
+    QComboBox,
+    QGridLayout,
+    QHBoxLayout,
+    QLabel,
+    QLineEdit,
+    QPushButton,
+    QSpinBox,
+    QTableWidget,
+    QTableWidgetItem,
+    QTabWidget,
+    QVBoxLayout,
+    QWidget,
+)
+
+from app.gui.panels.base import PanelBase
+
+SPAN_FRAMES = 60  # frames either side of the current one in the motion plots
+AXES = ("nod_deg", "yaw_deg", "roll_deg", "tx_mm", "ty_mm", "tz_mm")
+
+
+def _edges(tri: np.ndarray) -> np.ndarray:
+    """Unique edges (E, 2) of triangles (K, 3)."""
+    e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
+    return np.unique(np.sort(e, axis=1), axis=0)
+
+
+def _segments(pts2: np.ndarray, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x, y arrays with NaN breaks drawing every edge of 2D points (M, 2)."""
+    seg = np.full((len(edges), 3, 2), np.nan)
+    seg[:, 0] = pts2[edges[:, 0]]
+    seg[:, 1] = pts2[edges[:, 1]]
+    flat = seg.reshape(-1, 2)
+    return flat[:, 0], flat[:, 1]
+
+
+class Panel(PanelBase):
+    """The Reconstruction tab."""
+
+    title = "Reconstruction"
+
+    def __init__(self, window) -> None:
+        super().__init__(window)
+        self.project = None
+        self.take: str | None = None
+        self.frame = 0
+        self.data: dict[str, Any] = {}
+        self.edges = np.zeros((0, 2), int)
+        lay = QVBoxLayout(self)
+        lay.addLayout(self._controls())
+        self.tabs = QTabWidget()
+        lay.addWidget(self.tabs, 1)
+        self.tabs.addTab(self._shape_tab(), "Points")
+        self.tabs.addTab(self._motion_tab(), "Rigid removal")
+        self.tabs.addTab(self._pose_tab(), "Pose over time")
+        self.tabs.addTab(self._scatter_tab(), "Distribution")
+        window.take_changed.connect(self.set_take)
+        window.frame_changed.connect(self.set_frame)
+
+    # -- layout -----------------------------------------------------------------------------------
+    def _controls(self) -> QHBoxLayout:
+        row = QHBoxLayout()
+        self.subject_box = QComboBox()
+        self.subject_box.currentTextChanged.connect(lambda _: self.reload())
+        self.span_start = QSpinBox()
+        self.span_stop = QSpinBox()
+        for sb in (self.span_start, self.span_stop):
+            sb.setRange(0, 10_000_000)
+        self.stable_edit = QLineEdit()
+        self.stable_edit.setPlaceholderText("stable point indices, e.g. 27,28,39,42")
+        self.suggest_button = QPushButton("Suggest")
+        self.suggest_button.setToolTip("lowest-motion neutral span and the most mutually rigid points")
+        self.suggest_button.clicked.connect(self.suggest)
+        self.run_button = QPushButton("Re-run reconstruction")
+        self.run_button.clicked.connect(self.rerun)
+        self.info = QLabel("")
+        for w in (QLabel("subject"), self.subject_box, QLabel("neutral span"), self.span_start, QLabel("to"),
+                  self.span_stop, QLabel("stable"), self.stable_edit, self.suggest_button, self.run_button):
+            row.addWidget(w)
+        row.addWidget(self.info, 1)
+        return row
+
+    def _shape_tab(self) -> QWidget:
+        w = QWidget()
+        grid = QGridLayout(w)
+        self.views = {}
+        for i, (name, ax) in enumerate((("front (x, y)", (0, 1)), ("side (z, y)", (2, 1)), ("top (x, z)", (0, 2)))):
+            plot = pg.PlotWidget(title=name)
+            plot.setAspectLocked(True)
+            plot.invertY(ax[1] == 1)
+            mesh = plot.plot(pen=pg.mkPen((120, 120, 120), width=1), connect="finite")
+            pts = plot.plot(pen=None, symbol="o", symbolSize=5, symbolBrush=(60, 140, 230))
+            stable = plot.plot(pen=None, symbol="s", symbolSize=8, symbolBrush=(230, 80, 40))
+            self.views[name] = (plot, ax, mesh, pts, stable)
+            grid.addWidget(plot, 0, i)
+        return w
+
+    def _motion_tab(self) -> QWidget:
+        w = QWidget()
+        row = QHBoxLayout(w)
+        self.before_plot = pg.PlotWidget(title="landmark motion in the seat frame (before)")
+        self.after_plot = pg.PlotWidget(title="after rigid removal (head frame)")
+        for p in (self.before_plot, self.after_plot):
+            p.setAspectLocked(True)
+            p.invertY(True)
+            row.addWidget(p)
+        self.before_curve = self.before_plot.plot(pen=pg.mkPen((60, 140, 230), width=1), connect="finite")
+        self.after_curve = self.after_plot.plot(pen=pg.mkPen((60, 180, 90), width=1), connect="finite")
+        return w
+
+    def _pose_tab(self) -> QWidget:
+        self.pose_widget = pg.GraphicsLayoutWidget()
+        self.angle_plot = self.pose_widget.addPlot(row=0, col=0, title="rotation (deg)")
+        self.trans_plot = self.pose_widget.addPlot(row=1, col=0, title="translation (mm)")
+        self.audio_plot = self.pose_widget.addPlot(row=2, col=0, title="audio")
+        for p in (self.trans_plot, self.audio_plot):
+            p.setXLink(self.angle_plot)
+        self.angle_plot.addLegend()
+        self.trans_plot.addLegend()
+        colours = ((230, 80, 40), (60, 180, 90), (60, 140, 230))
+        self.angle_curves = [self.angle_plot.plot(pen=pg.mkPen(c, width=1), name=n)
+                             for c, n in zip(colours, ("nod", "yaw", "roll"), strict=True)]
+        self.trans_curves = [self.trans_plot.plot(pen=pg.mkPen(c, width=1), name=n)
+                             for c, n in zip(colours, ("tx", "ty", "tz"), strict=True)]
+        self.audio_curve = self.audio_plot.plot(pen=pg.mkPen((150, 150, 150), width=1))
+        self.cursors = [p.addLine(x=0, pen=pg.mkPen((250, 200, 0), width=1))
+                        for p in (self.angle_plot, self.trans_plot, self.audio_plot)]
+        self.audio_plot.setLabel("bottom", "time", units="s")
+        return self.pose_widget
+
+    def _scatter_tab(self) -> QWidget:
+        w = QWidget()
+        row = QHBoxLayout(w)
+        self.scatter_plot = pg.PlotWidget(title="nod vs yaw, coloured by roll")
+        self.scatter_plot.setLabel("bottom", "yaw (deg)")
+        self.scatter_plot.setLabel("left", "nod (deg)")
+        self.scatter = pg.ScatterPlotItem(size=4, pen=None)
+        self.scatter_plot.addItem(self.scatter)
+        row.addWidget(self.scatter_plot, 2)
+        self.stats_table = QTableWidget(len(AXES), 4)
+        self.stats_table.setHorizontalHeaderLabels(["min", "max", "mean", "std"])
+        self.stats_table.setVerticalHeaderLabels(list(AXES))
+        row.addWidget(self.stats_table, 1)
+        return w
+
+    # -- project / take / frame ---------------------------------------------------------------------
+    def set_project(self, project) -> None:
+        """Show the subjects of a newly opened project."""
+        self.project = project
+        self.subject_box.blockSignals(True)
+        self.subject_box.clear()
+        if project is not None:
+            self.subject_box.addItems([s.name for s in project.config.rig.subjects])
+        self.subject_box.blockSignals(False)
+        self.take = getattr(self.window_, "current_take", None)
+        self.reload()
+
+    def set_take(self, take: str) -> None:
+        """Follow the main window's take."""
+        self.take = take
+        self.reload()
+
+    def set_frame(self, frame: int) -> None:
+        """Follow the main window's frame."""
+        self.frame = int(frame)
+        self.draw_frame()
+
+    @property
+    def subject(self) -> str:
+        """The subject shown."""
+        return self.subject_box.currentText()
+
+    def reload(self) -> None:
+        """Read the current take's reconstruction from the store and redraw everything."""
+        self.data = {}
+        if self.project is None or not self.take or not self.subject:
+            return
+        if self.take not in self.project.config.takes and self.project.config.takes:
+            self.take = next(iter(self.project.config.takes))
+        base = f"/takes/{self.take}/{self.subject}"
+        store = self.project.store
+        with store.read() as f:
+            if f"{base}/pose" not in f:
+                self.info.setText(f"{self.take} {self.subject}: not reconstructed yet — press Re-run")
+                return
+            d = {k: f[f"{base}/{k}"][()] for k in ("shape3d", "pose", "deformation") if f"{base}/{k}" in f}
+            g = f"/subjects/{self.subject}"
+            d["reference"] = f[f"{g}/reference"][()] if f"{g}/reference" in f else None
+            d["seat_R"] = f[f"{g}/seat_R"][()] if f"{g}/seat_R" in f else np.eye(3)
+            d["seat_origin"] = f[f"{g}/seat_origin_mm"][()] if f"{g}/seat_origin_mm" in f else np.zeros(3)
+            audio_key = f"/takes/{self.take}/audio/{self.subject}"
+            d["audio"] = f[audio_key][()] if audio_key in f else None
+        attrs = store.attrs(f"/subjects/{self.subject}/reference")
+        d["stable"] = [int(i) for i in np.atleast_1d(attrs.get("stable_points", []))]
+        d["span"] = attrs.get("reference_span") or {}
+        d["seat"] = (d["shape3d"] - d["seat_origin"]) @ d["seat_R"]
+        self.data = d
+        self._fill_controls()
+        self._triangulation()
+        self.draw_pose()
+        self.draw_frame()
+
+    def _fill_controls(self) -> None:
+        d = self.data
+        span = d["span"] if isinstance(d["span"], dict) else {}
+        self.span_start.setValue(int(span.get("start", 0)))
+        self.span_stop.setValue(int(span.get("stop", 10)))
+        self.stable_edit.setText(",".join(str(i) for i in d["stable"]))
+        valid = np.isfinite(d["pose"]).all(1)
+        self.info.setText(f"reference {span.get('take', '?')} {span.get('start', '?')}:{span.get('stop', '?')}; "
+                          f"{int(valid.sum())}/{len(valid)} frames posed")
+
+    def _triangulation(self) -> None:
+        from scipy.spatial import Delaunay
+
+        ref = self.data.get("reference")
+        self.edges = np.zeros((0, 2), int)
+        if ref is not None and np.isfinite(ref).all() and len(ref) >= 3:
+            try:
+                self.edges = _edges(Delaunay(ref[:, :2]).simplices)
+            except Exception:  # noqa: BLE001 - degenerate (collinear) markup: draw points only
+                pass
+
+    # -- drawing ------------------------------------------------------------------------------------
+    def draw_frame(self) -> None:
+        """The current frame's points (3 views) and the motion around it."""
+        d = self.data
+        if not d:
+            return
+        f = int(min(max(self.frame, 0), len(d["seat"]) - 1))
+        shape = d["seat"][f]
+        for _plot, ax, mesh, pts, stable in self.views.values():
+            p2 = shape[:, list(ax)]
+            if len(self.edges):
+                mesh.setData(*_segments(p2, self.edges))
+            pts.setData(p2[:, 0], p2[:, 1])
+            st = p2[d["stable"]] if d["stable"] else np.zeros((0, 2))
+            stable.setData(st[:, 0], st[:, 1])
+        lo, hi = max(0, f - SPAN_FRAMES), min(len(d["seat"]), f + SPAN_FRAMES + 1)
+        self.before_curve.setData(*self._tracks(d["seat"][lo:hi]))
+        self.after_curve.setData(*self._tracks(d["deformation"][lo:hi]))
+        fps = float(self.project.config.rig.frame_rate)
+        for c in self.cursors:
+            c.setValue(f / fps)
+
+    @staticmethod
+    def _tracks(shapes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """x, y with NaN breaks: each landmark's front-view path over the frames of `shapes` (T, M, 3)."""
+        paths = np.concatenate([np.transpose(shapes[..., :2], (1, 0, 2)),
+                                np.full((shapes.shape[1], 1, 2), np.nan)], axis=1).reshape(-1, 2)
+        return paths[:, 0], paths[:, 1]
+
+    def draw_pose(self) -> None:
+        """Pose trajectories over the audio, the nod/yaw scatter and the statistics table."""
+        from geometry.pose import pose_statistics
+
+        d = self.data
+        fps = float(self.project.config.rig.frame_rate)
+        pose = d["pose"].astype(float)
+        t = np.arange(len(pose)) / fps
+        for i, c in enumerate(self.angle_curves):
+            c.setData(t, pose[:, i], connect="finite")
+        for i, c in enumerate(self.trans_curves):
+            c.setData(t, pose[:, 3 + i], connect="finite")
+        if d["audio"] is not None and len(d["audio"]):
+            a = np.asarray(d["audio"], float)
+            step = max(1, len(a) // 20000)
+            self.audio_curve.setData(np.arange(0, len(a), step) / 16000.0, a[::step])
+        else:
+            self.audio_curve.setData([], [])
+        ok = np.isfinite(pose[:, :3]).all(1)
+        roll = pose[ok, 2]
+        span = max(np.ptp(roll), 1e-9) if roll.size else 1.0
+        cmap = pg.colormap.get("viridis")
+        colours = cmap.map((roll - (roll.min() if roll.size else 0)) / span, mode="qcolor")
+        self.scatter.setData(x=pose[ok, 1], y=pose[ok, 0], brush=list(colours))
+        stats = pose_statistics(pose[:, :3], pose[:, 3:])
+        for r, name in enumerate(AXES):
+            for c, key in enumerate(("min", "max", "mean", "std")):
+                v = stats[name][key]
+                self.stats_table.setItem(r, c, QTableWidgetItem("—" if v is None else f"{v:.2f}"))
+
+    # -- editing ------------------------------------------------------------------------------------
+    def suggest(self) -> None:
+        """Fill in the lowest-motion neutral span and the most rigid points of the current take."""
+        from geometry.errors import InputError
+        from geometry.pose import suggest_neutral_span, suggest_stable_points
+
+        if not self.data:
+            self.window_.status("Reconstruct the take first; suggestions need its 3D points.")
+            return
+        seat = self.data["seat"].astype(float)
+        try:
+            start, stop = suggest_neutral_span(seat, max(2, self.span_stop.value() - self.span_start.value()))
+            chosen, _ = suggest_stable_points(seat, k=max(3, len(self.stable_indices() or [0, 0, 0, 0])))
+        except InputError as e:
+            self.window_.show_error(e)
+            return
+        self.span_start.setValue(start)
+        self.span_stop.setValue(stop)
+        self.stable_edit.setText(",".join(str(i) for i in sorted(chosen)))
+        self.window_.status(f"suggested neutral span {start}:{stop} and stable points {sorted(chosen)}")
+
+    def stable_indices(self) -> list[int] | None:
+        """The stable points typed in (None when the field is empty or not a list of integers)."""
+        text = self.stable_edit.text().strip()
+        try:
+            return [int(v) for v in text.replace(" ", "").split(",") if v] or None
+        except ValueError:
+            return None
+
+    def rerun(self) -> None:
+        """Re-run the stage with the edited neutral span and stable points (background job)."""
+        if self.project is None or not self.take:
+            self.window_.status("Open a project and pick a take first.")
+            return
+        if self.stable_edit.text().strip() and self.stable_indices() is None:
+            self.window_.show_error("Stable points must be comma-separated integers, e.g. 27,28,39,42.")
+            return
+        from app.jobs.reconstruct import run
+
+        overrides: dict[str, Any] = {
+            "reference": {self.subject: {"take": self.take, "start": self.span_start.value(),
+                                         "stop": self.span_stop.value()}}}
+        if self.stable_indices():
+            overrides["stable"] = {self.subject: self.stable_indices()}
+        project = self.project
+
+        def job(ctx):
+            return run(project, ctx, **overrides)
+
+        self.window_.run_job(job, title="reconstruction", on_done=lambda _: self.reload())
