@@ -234,7 +234,7 @@ def compact(result: dict) -> dict:
                      "metrics": {k: u["metrics"][k] for k in keep if k in u["metrics"]},
                      "nulls": {n: {k: m[k] for k in keep if k in m} for n, m in u["nulls"].items()}})
     return json_safe({"model": result["model"], "utterances": utts, "summary": result["summary"],
-                      "notes": result["notes"], "how": result["how"]})
+                      "repeats": result.get("repeats", []), "notes": result["notes"], "how": result["how"]})
 
 
 def json_safe(o):
@@ -326,7 +326,22 @@ def evaluate_run_pairs(run_dir: str, corpus_path: str, split: str = "test", samp
     result["corpus"] = str(corpus_path)
     result["split"] = split
     result["config"] = run.config
+    result["repeats"] = corpus_repeats(corpus_path, {p.subject for p in pairs}, _pose_columns(run)[:3])
     if is_cvae:
         result["notes"].append(f"CVAE: {n_samples} samples per utterance; metrics score the first sample")
     report(1.0, "evaluated")
     return result, pairs
+
+
+def corpus_repeats(corpus_path: str, subjects: set[str], rot_cols: list[int]) -> list[dict]:
+    """Repeated-transcript comparison over every split of the corpus for these subjects (Table 6.5)."""
+    from learning.corpus_reader import Corpus
+    from learning.repeats import repeated_transcripts
+
+    items = []
+    with Corpus(corpus_path) as c:
+        for uid, u in c.utterances.items():
+            if u.subject in subjects and u.role == "speaker" and u.transcript:
+                items.append({"uid": uid, "subject": u.subject, "transcript": u.transcript,
+                              "pose": c.array(uid, "pose")[:, rot_cols]})
+    return repeated_transcripts(items)

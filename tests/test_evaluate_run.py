@@ -38,6 +38,7 @@ def test_evaluate_run_json(tiny_run, capsys):
     assert "cca_pooled" in s and "cca_train_projection" in s
     assert s["nulls"]["mean_pose"]["cca_pooled"] == 0.0   # one training mean for the whole set: constant
     assert "margin" in s["margins"]["cca_pooled"]
+    assert isinstance(out["repeats"], list)
 
 
 def test_report_command_writes_html_and_plots(tiny_run, tmp_path, capsys):

@@ -222,6 +222,13 @@ def _utterance_table(r: dict) -> str:
                    "p (Wilks)", "p (circular shift)", "CCA smooth-random null", "CCA time-reversed null"], rows)
 
 
+def _repeats_table(groups: list[dict]) -> str:
+    """Mean pairwise RMSE and CCA of each repeated-transcript group."""
+    rows = [[html.escape(g["subject"]), html.escape(g["transcript"][:60]), str(len(g["uids"])), str(g["frames"]),
+             _f(g["mean_rmse"]), _f(g["mean_cca"])] for g in groups]
+    return _table(["subject", "transcript", "repeats", "frames", "mean RMSE deg", "mean CCA"], rows)
+
+
 CSS = """body{font-family:sans-serif;max-width:1100px;margin:1em auto;color:#222}
 table{border-collapse:collapse;margin:.5em 0 1.2em}td,th{border:1px solid #ccc;padding:3px 7px;font-size:13px}
 th{background:#f2f2f2}img{max-width:100%;border:1px solid #ddd}dt{font-weight:bold}dd{margin:0 0 .4em 1.5em}"""
@@ -258,6 +265,10 @@ def write_report(out: str | Path, results: dict[str, dict], pairs: dict[str, lis
                          + " (ground truth: " + ", ".join(f"{k} {_f(v)}" for k, v in s["truth"].items())
                          + ").</p>")
         parts.append("<h3>Per utterance</h3>" + _utterance_table(r))
+        if r.get("repeats"):
+            parts.append("<h3>What to expect: the same transcript repeated</h3><p>Utterances of one subject "
+                         "with the same transcript, resampled to their mean length and compared pairwise "
+                         "(RMSE deg / CCA, as thesis Table 6.5).</p>" + _repeats_table(r["repeats"]))
         for note in r.get("notes", []):
             parts.append(f"<p><i>note: {html.escape(note)}</i></p>")
         for i, p in enumerate((pairs or {}).get(name, [])[:max_plots]):
