@@ -129,3 +129,21 @@ def test_corpus_without_reconstruction_says_what_to_run(tmp_path):
     p = _project(tmp_path, with_pose=False)
     with pytest.raises(InputError, match="run headpose reconstruct first"):
         job.run(p, JobContext())
+
+
+def test_corpus_cli_export_info_correlate(tmp_path, capsys):
+    import json
+
+    from app.cli import main
+
+    p = _project(tmp_path)
+    out = tmp_path / "c.h5"
+    assert main(["corpus", "export", str(p.root), "--out", str(out), "--seed", "2", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["utterances"] == 14 and rep["feature_frames_match"] == 1.0
+    assert main(["corpus", "info", str(out), "--json"]) == 0
+    st = json.loads(capsys.readouterr().out)
+    assert st["seed"] == 2 and sum(st["splits"].values()) == 14
+    assert main(["corpus", "correlate", str(out), "--json"]) == 0
+    cor = json.loads(capsys.readouterr().out)
+    assert set(cor) == {"A", "B"} and set(cor["A"]["pearson"]["energy"]) == {"nod", "yaw", "roll"}
