@@ -7,6 +7,7 @@ per-frame status at .../status (uint8, capture.store.STATUS) and per-point prove
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import h5py
@@ -65,3 +66,84 @@ def apply_set_status(f: h5py.File, args: dict[str, Any]) -> None:
     st = g["status"][...]
     st[int(args["start"]):int(args["stop"])] = STATUS[args["status"]]
     g["status"][...] = st
+
+
+def _annotation_group(f: h5py.File, camera: str, n_points: int) -> h5py.Group:
+    """/annotations/<camera> with resizable `keys` ("take:frame") and `landmarks` (N x P x 2 px)."""
+    g = f.require_group(f"annotations/{camera}")
+    if "keys" not in g:
+        g.create_dataset("keys", shape=(0,), maxshape=(None,), dtype=h5py.string_dtype())
+        ds = g.create_dataset("landmarks", shape=(0, n_points, 2), maxshape=(None, n_points, 2), dtype=np.float32)
+        ds.attrs["units"] = "px"
+    return g
+
+
+def annotation_key(take: str, frame: int) -> str:
+    """The key of one annotated frame in /annotations/<camera>/keys."""
+    return f"{take}:{int(frame)}"
+
+
+@applier("add_annotation")
+def apply_add_annotation(f: h5py.File, args: dict[str, Any]) -> None:
+    """Add (or replace) a hand-labelled training frame of a camera stream."""
+    xy = np.asarray(args["xy"], np.float32).reshape(-1, 2)
+    g = _annotation_group(f, args["camera"], xy.shape[0])
+    keys = [k.decode() if isinstance(k, bytes) else k for k in g["keys"][...]]
+    key = annotation_key(args["take"], args["frame"])
+    if key in keys:
+        g["landmarks"][keys.index(key)] = xy
+        return
+    n = len(keys)
+    g["keys"].resize((n + 1,))
+    g["landmarks"].resize((n + 1,) + g["landmarks"].shape[1:])
+    g["keys"][n] = key
+    g["landmarks"][n] = xy
+
+
+@applier("remove_annotation")
+def apply_remove_annotation(f: h5py.File, args: dict[str, Any]) -> None:
+    """Drop a frame from a camera stream's annotation set (no-op when absent)."""
+    path = f"annotations/{args['camera']}"
+    if path not in f:
+        return
+    g = f[path]
+    keys = [k.decode() if isinstance(k, bytes) else k for k in g["keys"][...]]
+    key = annotation_key(args["take"], args["frame"])
+    if key not in keys:
+        return
+    keep = [i for i, k in enumerate(keys) if k != key]
+    lm = g["landmarks"][...][keep]
+    g["keys"].resize((len(keep),))
+    g["landmarks"].resize((len(keep),) + lm.shape[1:])
+    g["keys"][...] = [keys[i] for i in keep]
+    g["landmarks"][...] = lm
+
+
+@applier("set_exclusion")
+def apply_set_exclusion(f: h5py.File, args: dict[str, Any]) -> None:
+    """Mark frames [start, stop) of a take excluded (or clear exclusions overlapping it when excluded=False)."""
+    g = f.require_group(f"takes/{args['take']}")
+    spans = [tuple(s) for s in g["exclusions"][...].tolist()] if "exclusions" in g else []
+    reasons = json.loads(g["exclusions"].attrs.get("reasons", "[]")) if "exclusions" in g else []
+    start, stop = int(args["start"]), int(args["stop"])
+    if args.get("excluded", True):
+        spans.append((start, stop))
+        reasons.append(args.get("reason", ""))
+    else:
+        kept = [(s, r) for s, r in zip(spans, reasons) if s[1] <= start or s[0] >= stop]
+        spans, reasons = [s for s, _ in kept], [r for _, r in kept]
+    if "exclusions" in g:
+        del g["exclusions"]
+    ds = g.create_dataset("exclusions", data=np.asarray(spans, np.int64).reshape(-1, 2))
+    ds.attrs["units"] = "frames [start, stop)"
+    ds.attrs["reasons"] = json.dumps(reasons)
+
+
+def read_annotations(f: h5py.File, camera: str) -> tuple[list[str], np.ndarray]:
+    """(keys "take:frame", landmarks N x P x 2) of a camera stream's annotation set (empty when none)."""
+    path = f"annotations/{camera}"
+    if path not in f or "keys" not in f[path]:
+        return [], np.zeros((0, 0, 2), np.float32)
+    g = f[path]
+    keys = [k.decode() if isinstance(k, bytes) else k for k in g["keys"][...]]
+    return keys, g["landmarks"][...]

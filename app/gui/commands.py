@@ -1,0 +1,69 @@
+"""Undoable GUI actions (QUndoCommand): each does its work through the TrackingSession (journalled)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from PySide6.QtGui import QUndoCommand
+
+from app.jobs.tracking_session import TrackingSession
+
+Notify = Callable[[str, int, int], None]  # (camera, frame, journal seq)
+
+
+class MovePointsCommand(QUndoCommand):
+    """Move landmarks of one frame of one camera; undo puts them back with their old provenance."""
+
+    def __init__(self, session: TrackingSession, camera: str, frame: int, points: list[int], xy: np.ndarray,
+                 notify: Notify, text: str = "move landmarks") -> None:
+        super().__init__(f"{text} ({camera} frame {frame})")
+        s = session.streams[camera]
+        self.session, self.camera, self.frame = session, camera, int(frame)
+        self.points = [int(p) for p in points]
+        self.new_xy = np.asarray(xy, float).reshape(-1, 2)
+        self.old_xy = s.landmarks[frame, self.points].copy()
+        self.old_src = s.point_source[frame, self.points].copy()
+        self.old_status = int(s.status[frame])
+        self.notify = notify
+
+    def redo(self) -> None:
+        seq = self.session.move_points(self.camera, self.frame, self.points, self.new_xy)
+        self.notify(self.camera, self.frame, seq)
+
+    def undo(self) -> None:
+        seq = self.session.restore_points(self.camera, self.frame, self.points, self.old_xy, self.old_src,
+                                          self.old_status)
+        self.notify(self.camera, self.frame, seq)
+
+
+class AnnotationCommand(QUndoCommand):
+    """Add a frame to (or remove it from) a stream's training set."""
+
+    def __init__(self, session: TrackingSession, camera: str, frame: int, notify: Notify, add: bool = True) -> None:
+        super().__init__(f"{'add' if add else 'remove'} training frame ({camera} frame {frame})")
+        self.session, self.camera, self.frame, self.add, self.notify = session, camera, int(frame), add, notify
+
+    def _do(self, add: bool) -> None:
+        fn = self.session.add_annotation if add else self.session.remove_annotation
+        self.notify(self.camera, self.frame, fn(self.camera, self.frame))
+
+    def redo(self) -> None:
+        self._do(self.add)
+
+    def undo(self) -> None:
+        self._do(not self.add)
+
+
+class ExclusionCommand(QUndoCommand):
+    """Exclude a span of the take from everything downstream."""
+
+    def __init__(self, session: TrackingSession, start: int, stop: int, reason: str, notify: Notify) -> None:
+        super().__init__(f"exclude frames {start}-{stop}")
+        self.session, self.start, self.stop, self.reason, self.notify = session, start, stop, reason, notify
+
+    def redo(self) -> None:
+        self.notify("", self.start, self.session.set_exclusion(self.start, self.stop, self.reason, True))
+
+    def undo(self) -> None:
+        self.notify("", self.start, self.session.set_exclusion(self.start, self.stop, self.reason, False))

@@ -1,0 +1,553 @@
+"""Tracking panel: three views of a subject, timelines, editing with undo, bad-frame queue, retrain loop.
+
+Keyboard first (F1 lists everything): Right/Left ±1 frame, Shift ±10, N/P next/previous bad frame,
+Ctrl+arrows nudge the selected points (Shift for 0.1 px), A add frame to the training set, F fit from
+here, Z reset selected points to the model fit, B rebuild, T re-track, I/O in/out marks, E exclude,
+G in-between the marked span, M maximise the view under focus, Ctrl+Z / Ctrl+Shift+Z undo / redo.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from PySide6.QtCore import Qt
+from PySide6.QtGui import QKeySequence, QShortcut
+from PySide6.QtWidgets import (
+    QComboBox,
+    QHBoxLayout,
+    QLabel,
+    QListWidget,
+    QListWidgetItem,
+    QMessageBox,
+    QPushButton,
+    QSplitter,
+    QTabWidget,
+    QVBoxLayout,
+    QWidget,
+)
+from scipy.spatial import Delaunay
+
+from app.gui.commands import AnnotationCommand, ExclusionCommand, MovePointsCommand
+from app.gui.panels.base import PanelBase
+from app.gui.widgets.frame_viewer import waveform_envelope
+from app.gui.widgets.stream_view import StreamView, mesh_edges
+from app.gui.widgets.timeline import Timeline
+from app.jobs.tracking_session import TrackingSession
+from capture.media import VideoReader, read_audio
+from capture.store import STATUS_NAMES
+
+SHORTCUTS = [
+    ("Right / Left", "next / previous frame"), ("Shift+Right / Shift+Left", "±10 frames"),
+    ("N / P", "next / previous frame in the bad-frame queue"), ("Ctrl+Arrows", "nudge selected points 1 px"),
+    ("Ctrl+Shift+Arrows", "nudge selected points 0.1 px"), ("Shift+drag", "lasso-select points"),
+    ("A", "add this frame to the training set"), ("F", "fit from here (this frame, seeded by the edit)"),
+    ("Z", "reset selected points to the model fit"), ("B", "rebuild the model"), ("T", "re-track the stream"),
+    ("I / O", "set in / out mark"), ("E", "exclude the marked span"), ("G", "in-between the marked span"),
+    ("M", "maximise / restore the current view"), ("Tab", "next camera"), ("Ctrl+Z / Ctrl+Shift+Z", "undo / redo"),
+    ("F1", "this help"),
+]
+
+
+class Panel(PanelBase):
+    """The data wrangler's workspace."""
+
+    def __init__(self, window) -> None:
+        super().__init__(window)
+        self.session: TrackingSession | None = None
+        self.readers: dict[str, VideoReader] = {}
+        self.views: dict[str, StreamView] = {}
+        self.timelines: dict[str, Timeline] = {}
+        self.frame = 0
+        self.current_camera: str | None = None
+        self.marks = [None, None]
+        self.queue_items = []
+        self.last_seq = 0
+        self.draw_images = True
+        self._build()
+        window.take_changed.connect(self._take_changed)
+
+    # -- layout ---------------------------------------------------------------------------------
+    def _build(self) -> None:
+        lay = QVBoxLayout(self)
+        top = QHBoxLayout()
+        self.subject_box = QComboBox()
+        self.subject_box.setToolTip("Subject whose three cameras are shown")
+        self.subject_box.currentTextChanged.connect(lambda _: self._reload_session())
+        self.frame_label = QLabel("no take")
+        self.saved_label = QLabel("")
+        self.saved_label.setObjectName("savedLabel")
+        help_button = QPushButton("Shortcuts (F1)")
+        help_button.clicked.connect(self.show_help)
+        top.addWidget(QLabel("Subject"))
+        top.addWidget(self.subject_box)
+        top.addWidget(self.frame_label, 1)
+        top.addWidget(self.saved_label)
+        top.addWidget(help_button)
+        lay.addLayout(top)
+        body = QSplitter(Qt.Orientation.Horizontal)
+        left = QWidget()
+        self.left_lay = QVBoxLayout(left)
+        self.left_lay.setContentsMargins(0, 0, 0, 0)
+        self.view_row = QSplitter(Qt.Orientation.Horizontal)
+        self.left_lay.addWidget(self.view_row, 5)
+        self.timeline_box = QVBoxLayout()
+        self.left_lay.addLayout(self.timeline_box, 2)
+        body.addWidget(left)
+        body.addWidget(self._side())
+        body.setStretchFactor(0, 5)
+        body.setStretchFactor(1, 1)
+        body.setSizes([1100, 280])
+        lay.addWidget(body)
+        self._shortcuts()
+
+    def _side(self) -> QWidget:
+        tabs = QTabWidget()
+        q = QWidget()
+        ql = QVBoxLayout(q)
+        self.queue_count = QLabel("queue: –")
+        self.queue_list = QListWidget()
+        self.queue_list.itemActivated.connect(self._queue_jump)
+        self.queue_list.itemClicked.connect(self._queue_jump)
+        ql.addWidget(self.queue_count)
+        ql.addWidget(self.queue_list)
+        tabs.addTab(q, "Bad frames")
+        s = QWidget()
+        sl = QVBoxLayout(s)
+        self.suggest_list = QListWidget()
+        self.suggest_list.itemClicked.connect(lambda it: self.go(it.data(Qt.ItemDataRole.UserRole)))
+        sl.addWidget(QLabel("Frames most worth annotating"))
+        sl.addWidget(self.suggest_list)
+        tabs.addTab(s, "Suggestions")
+        a = QWidget()
+        al = QVBoxLayout(a)
+        for text, fn, tip in (("Add to training set (A)", self.add_annotation, "hand-labelled frame for the AAM"),
+                              ("Fit from here (F)", self.fit_here, "run the model on this frame, seeded by the edit"),
+                              ("Rebuild model (B)", self.rebuild, "rebuild the stream's AAM from its training set"),
+                              ("Re-track (T)", self.retrack, "re-track the stream, keeping manual edits"),
+                              ("In-between marks (G)", self.inbetween, "fill between the I/O marks by re-fitting"),
+                              ("Exclude marks (E)", self.exclude_marked, "exclude the span from everything")):
+            b = QPushButton(text)
+            b.setToolTip(tip)
+            b.clicked.connect(fn)
+            al.addWidget(b)
+        self.result_label = QLabel("")
+        self.result_label.setWordWrap(True)
+        al.addWidget(self.result_label)
+        al.addStretch(1)
+        tabs.addTab(a, "Retrain")
+        return tabs
+
+    def _shortcuts(self) -> None:
+        keys = {
+            "Right": lambda: self.go(self.frame + 1), "Left": lambda: self.go(self.frame - 1),
+            "Shift+Right": lambda: self.go(self.frame + 10), "Shift+Left": lambda: self.go(self.frame - 10),
+            "N": lambda: self.next_bad(1), "P": lambda: self.next_bad(-1),
+            "Ctrl+Right": lambda: self.nudge(1, 0), "Ctrl+Left": lambda: self.nudge(-1, 0),
+            "Ctrl+Up": lambda: self.nudge(0, -1), "Ctrl+Down": lambda: self.nudge(0, 1),
+            "Ctrl+Shift+Right": lambda: self.nudge(0.1, 0), "Ctrl+Shift+Left": lambda: self.nudge(-0.1, 0),
+            "Ctrl+Shift+Up": lambda: self.nudge(0, -0.1), "Ctrl+Shift+Down": lambda: self.nudge(0, 0.1),
+            "A": self.add_annotation, "F": self.fit_here, "Z": self.reset_to_fit, "B": self.rebuild,
+            "T": self.retrack, "I": lambda: self.set_mark(0), "O": lambda: self.set_mark(1),
+            "E": self.exclude_marked, "G": self.inbetween, "M": self.toggle_maximise, "Tab": self.next_camera,
+            "F1": self.show_help,
+        }
+        self._shortcut_objects = []
+        for k, fn in keys.items():
+            sc = QShortcut(QKeySequence(k), self)
+            sc.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
+            sc.activated.connect(fn)
+            self._shortcut_objects.append(sc)
+
+    # -- project / take -------------------------------------------------------------------------
+    def set_project(self, project) -> None:
+        self.session = None
+        self._close_readers()
+        self.subject_box.blockSignals(True)
+        self.subject_box.clear()
+        if project is not None:
+            self.subject_box.addItems([s.name for s in project.config.rig.subjects])
+        self.subject_box.blockSignals(False)
+        if project is not None and self.window_.current_take:
+            self._take_changed(self.window_.current_take)
+
+    def _take_changed(self, take: str) -> None:
+        self._reload_session()
+
+    def _reload_session(self) -> None:
+        project = self.window_.project
+        take = self.window_.current_take
+        subject = self.subject_box.currentText()
+        if project is None or not take or not subject:
+            return
+        try:
+            self.load(TrackingSession(project, take, subject))
+        except Exception as e:  # noqa: BLE001 - shown as a dialog
+            self.window_.show_error(e)
+
+    def load(self, session: TrackingSession) -> None:
+        """Show a session: one view and one timeline per camera of its subject."""
+        self._close_readers()
+        self.session = session
+        for w in list(self.views.values()) + list(self.timelines.values()):
+            w.setParent(None)
+            w.deleteLater()
+        self.views, self.timelines = {}, {}
+        take = session.take
+        wave = self._waveform(session)
+        edges = self._edges(session)
+        for cam in session.cameras:
+            if cam in take.cameras:
+                self.readers[cam] = VideoReader(session.project.resolve(take.cameras[cam].path))
+            v = StreamView(cam)
+            v.edges = edges
+            v.points_moved.connect(self.on_points_moved)
+            v.selection_changed.connect(self._selection_changed)
+            v.maximise_requested.connect(self.toggle_maximise)
+            self.view_row.addWidget(v)
+            self.views[cam] = v
+            t = Timeline(cam)
+            t.frame_clicked.connect(self.go)
+            self.timeline_box.addWidget(t)
+            self.timelines[cam] = t
+            self._wave = wave
+        self.current_camera = session.cameras[len(session.cameras) // 2]
+        self.refresh_timelines()
+        self.refresh_queue()
+        self._restore_state()
+
+    def _edges(self, session: TrackingSession) -> np.ndarray | None:
+        for s in session.streams.values():
+            ok = np.flatnonzero(np.isfinite(s.landmarks).all(axis=(1, 2)))
+            if ok.size:
+                return mesh_edges(Delaunay(s.landmarks[ok[0]]).simplices)
+        return None
+
+    def _waveform(self, session: TrackingSession):
+        audio = session.take.audio.get(session.subject)
+        if audio is None:
+            return None
+        try:
+            y, rate = read_audio(session.project.resolve(audio.path), 16000, mixdown=True)
+        except Exception:  # noqa: BLE001 - no waveform is not fatal
+            return None
+        t, a = waveform_envelope(y, rate, 3000)
+        return t * float(session.project.config.rig.frame_rate) - audio.offset_frames, a
+
+    def _close_readers(self) -> None:
+        for r in self.readers.values():
+            r.close()
+        self.readers = {}
+
+    # -- drawing --------------------------------------------------------------------------------
+    def go(self, frame: int) -> None:
+        """Show frame `frame` in every view."""
+        if self.session is None:
+            return
+        self.frame = int(min(max(frame, 0), self.session.frames - 1))
+        s = self.session
+        for cam, view in self.views.items():
+            st = s.streams[cam]
+            img = None
+            if self.draw_images and cam in self.readers:
+                local = self.frame - s.take.cameras[cam].offset_frames
+                if 0 <= local < len(self.readers[cam]):
+                    img = self.readers[cam].frame(local)
+            status = STATUS_NAMES.get(int(st.status[self.frame]), "?")
+            extra = " · training" if self.frame in st.annotated else ""
+            view.show(img, st.landmarks[self.frame], st.point_source[self.frame], status + extra)
+            self.timelines[cam].set_frame(self.frame)
+        excl = " · EXCLUDED" if s.excluded(self.frame) else ""
+        self.frame_label.setText(f"take {s.take.name}  frame {self.frame} / {s.frames - 1}{excl}")
+        self._cross_view()
+
+    def refresh_timelines(self) -> None:
+        """Redraw every stream's timeline from the session arrays."""
+        if self.session is None:
+            return
+        rows = self._utterances()
+        for cam, t in self.timelines.items():
+            st = self.session.streams[cam]
+            edited = (st.point_source == STATUS_NAMES_INV["corrected"]).any(axis=1)
+            t.set_data(st.fit_error, st.status, edited, self._wave, rows, self.session.exclusions)
+
+    def _utterances(self) -> list[tuple[int, int, str]]:
+        try:
+            from capture.utterances import read_table
+        except ImportError:
+            return []
+        try:
+            rows = read_table(self.session.project.store)
+        except Exception:  # noqa: BLE001 - no table yet
+            return []
+        return [(int(r["start_frame"]), int(r["end_frame"]), str(r.get("transcript", ""))) for r in rows
+                if r.get("take") == self.session.take.name and r.get("subject") == self.session.subject]
+
+    def refresh_queue(self) -> None:
+        """Recompute the bad-frame queue and the annotation suggestions."""
+        if self.session is None:
+            return
+        self.queue_items = self.session.queue()
+        self.queue_list.clear()
+        for it in self.queue_items[:2000]:
+            item = QListWidgetItem(f"{it.camera} {it.frame:6d}  {it.score:5.1f}  {', '.join(it.reasons)}")
+            item.setData(Qt.ItemDataRole.UserRole, (it.camera, it.frame))
+            self.queue_list.addItem(item)
+        self.queue_count.setText(f"{len(self.queue_items)} frames to look at")
+        self.suggest_list.clear()
+        if self.current_camera:
+            for f, d in self.session.suggestions(self.current_camera, 10):
+                item = QListWidgetItem(f"{self.current_camera} frame {f}  novelty {d:.3f}")
+                item.setData(Qt.ItemDataRole.UserRole, f)
+                self.suggest_list.addItem(item)
+
+    def _cross_view(self) -> None:
+        """Epipolar curves of the selected points and the re-triangulated reprojections in the other views."""
+        s = self.session
+        if s is None or len(s.calibration) < 2 or self.current_camera not in s.calibration:
+            for v in self.views.values():
+                v.show_cross_view([], None)
+            return
+        src = self.current_camera
+        sel = sorted(self.views[src].selected)
+        reproj, err = s.reproject(self.frame)
+        for cam, v in self.views.items():
+            if cam == src or cam not in s.calibration:
+                v.show_cross_view([], None)
+                continue
+            curves = [s.epipolar_curve(src, cam, s.streams[src].landmarks[self.frame, i]) for i in sel
+                      if np.isfinite(s.streams[src].landmarks[self.frame, i]).all()]
+            pts = reproj.get(cam)
+            v.show_cross_view(curves, pts[sel] if (pts is not None and sel) else pts)
+        if err:
+            worst = max(err, key=lambda c: np.nanmedian(err[c]))
+            flag = [c for c in err if np.nanmedian(err[c]) > 4.0]
+            msg = f"reprojection error {np.nanmedian(err[worst]):.2f} px ({worst})"
+            self.window_.status(msg + (f" — check {', '.join(flag)}" if flag else ""), 4000)
+
+    # -- editing --------------------------------------------------------------------------------
+    def _notify(self, camera: str, frame: int, seq: int) -> None:
+        """After an edit is durable: say so and redraw."""
+        self.last_seq = seq
+        self.saved_label.setText(f"saved (edit #{seq})")
+        if frame == self.frame:
+            self.go(self.frame)
+        self.refresh_timelines()
+
+    def on_points_moved(self, camera: str, points: list[int], xy) -> None:
+        """A drag ended: journal it through an undoable command."""
+        if self.session is None:
+            return
+        cmd = MovePointsCommand(self.session, camera, self.frame, points, np.asarray(xy), self._notify)
+        self.window_.undo_stack.push(cmd)
+
+    def _selection_changed(self, camera: str, selected) -> None:
+        self.current_camera = camera
+        for cam, v in self.views.items():
+            if cam != camera and v.selected:
+                v.selected = set()
+                v.show(None, self.session.streams[cam].landmarks[self.frame],
+                       self.session.streams[cam].point_source[self.frame], v.title.text().split(" — ")[-1])
+        self._cross_view()
+
+    def nudge(self, dx: float, dy: float) -> None:
+        """Move the selected points of the current view by (dx, dy) px."""
+        if self.session is None or not self.current_camera:
+            return
+        sel = sorted(self.views[self.current_camera].selected)
+        if not sel:
+            self.window_.status("Select points first (click, or Shift+drag a lasso).")
+            return
+        xy = self.session.streams[self.current_camera].landmarks[self.frame, sel] + [dx, dy]
+        self.window_.undo_stack.push(MovePointsCommand(self.session, self.current_camera, self.frame, sel, xy,
+                                                       self._notify, "nudge"))
+
+    def add_annotation(self) -> None:
+        """Add the current frame of the current camera to its training set."""
+        if self.session is None or not self.current_camera:
+            return
+        try:
+            self.window_.undo_stack.push(AnnotationCommand(self.session, self.current_camera, self.frame,
+                                                           self._notify))
+        except Exception as e:  # noqa: BLE001
+            self.window_.show_error(e)
+
+    def set_mark(self, which: int) -> None:
+        """Set the in (0) or out (1) mark at the current frame."""
+        self.marks[which] = self.frame
+        self.window_.status(f"{'in' if which == 0 else 'out'} mark at frame {self.frame}; marks {self.marks}")
+
+    def _marked_span(self) -> tuple[int, int] | None:
+        a, b = self.marks
+        if a is None or b is None or a == b:
+            self.window_.show_error("Set the in (I) and out (O) marks first.")
+            return None
+        return min(a, b), max(a, b)
+
+    def exclude_marked(self) -> None:
+        """Exclude the span between the marks (inclusive) from everything downstream."""
+        span = self._marked_span()
+        if span is None or self.session is None:
+            return
+        self.window_.undo_stack.push(ExclusionCommand(self.session, span[0], span[1] + 1, "excluded by hand",
+                                                      self._notify))
+        self.refresh_queue()
+
+    # -- model operations (AAM engine) ----------------------------------------------------------
+    def _engine(self):
+        from app.jobs import tracking_engine
+
+        return tracking_engine
+
+    def fit_here(self) -> None:
+        """Fit the stream's model on this frame, seeded by the current (edited) shape."""
+        self._run_engine("fit_frame")
+
+    def reset_to_fit(self) -> None:
+        """Reset the selected points to the model's fit of this frame."""
+        self._run_engine("reset_points")
+
+    def _run_engine(self, what: str) -> None:
+        if self.session is None or not self.current_camera:
+            return
+        try:
+            eng = self._engine()
+            xy = eng.fit_frame(self.session, self.current_camera, self.frame, self._frame_image(self.current_camera))
+        except Exception as e:  # noqa: BLE001
+            self.window_.show_error(e)
+            return
+        pts = list(range(len(xy)))
+        if what == "reset_points":
+            pts = sorted(self.views[self.current_camera].selected) or pts
+        self.window_.undo_stack.push(MovePointsCommand(self.session, self.current_camera, self.frame, pts, xy[pts],
+                                                       self._notify, "fit from here" if what == "fit_frame"
+                                                       else "reset to fit"))
+
+    def _frame_image(self, cam: str) -> np.ndarray:
+        local = self.frame - self.session.take.cameras[cam].offset_frames
+        return self.readers[cam].frame(local)
+
+    def rebuild(self) -> None:
+        """Rebuild the current stream's AAM from its training set (a job), then report held-out error."""
+        if self.session is None or not self.current_camera:
+            return
+        eng = self._engine()
+        self.window_.run_job(eng.rebuild, self.session, self.current_camera, title=f"rebuild {self.current_camera}",
+                             on_done=self._rebuilt)
+
+    def _rebuilt(self, result) -> None:
+        self.result_label.setText(result.summary())
+        self.last_rebuild = result
+
+    def retrack(self) -> None:
+        """Re-track the current stream (the marked span, or all), keeping manual edits."""
+        if self.session is None or not self.current_camera:
+            return
+        a, b = self.marks
+        span = (min(a, b), max(a, b) + 1) if a is not None and b is not None and a != b else (0, self.session.frames)
+        eng = self._engine()
+        self.window_.run_job(eng.retrack, self.session, self.current_camera, span[0], span[1],
+                             title=f"re-track {self.current_camera}", on_done=self._retracked)
+
+    def _retracked(self, result) -> None:
+        self.session.reload()
+        self.refresh_timelines()
+        self.refresh_queue()
+        self.go(self.frame)
+        self.result_label.setText(str(result))
+
+    def inbetween(self) -> None:
+        """Fill the marked span by re-fitting from both ends (plain interpolation without a model)."""
+        span = self._marked_span()
+        if span is None or self.session is None or not self.current_camera:
+            return
+        try:
+            self._engine().inbetween(self.session, self.current_camera, span[0], span[1],
+                                     lambda f: self.readers[self.current_camera].frame(
+                                         f - self.session.take.cameras[self.current_camera].offset_frames))
+        except Exception as e:  # noqa: BLE001
+            self.window_.show_error(e)
+            return
+        self.refresh_timelines()
+        self.go(self.frame)
+
+    # -- navigation -----------------------------------------------------------------------------
+    def next_bad(self, direction: int) -> None:
+        """Jump to the next (or previous) frame of the queue, in queue order."""
+        if not self.queue_items:
+            self.window_.status("No frames in the bad-frame queue.")
+            return
+        row = self.queue_list.currentRow() + direction
+        row = min(max(row, 0), len(self.queue_items) - 1)
+        self.queue_list.setCurrentRow(row)
+        it = self.queue_items[row]
+        self.current_camera = it.camera
+        self.go(it.frame)
+        self.queue_count.setText(f"{row + 1} of {len(self.queue_items)} frames to look at")
+
+    def _queue_jump(self, item: QListWidgetItem) -> None:
+        cam, frame = item.data(Qt.ItemDataRole.UserRole)
+        self.current_camera = cam
+        self.go(frame)
+
+    def next_camera(self) -> None:
+        """Move the focus to the next camera's view."""
+        if not self.views:
+            return
+        cams = list(self.views)
+        self.current_camera = cams[(cams.index(self.current_camera) + 1) % len(cams)]
+        self.window_.status(f"camera {self.current_camera}")
+
+    def toggle_maximise(self, camera: str | None = None) -> None:
+        """Show only one view (or all again)."""
+        camera = camera if isinstance(camera, str) else self.current_camera
+        solo = all(not v.isVisible() for c, v in self.views.items() if c != camera)
+        for c, v in self.views.items():
+            v.setVisible(solo or c == camera)
+
+    def show_help(self) -> QMessageBox:
+        """The shortcut overlay."""
+        text = "\n".join(f"{k:<28} {v}" for k, v in SHORTCUTS)
+        box = QMessageBox(QMessageBox.Icon.Information, "Tracking shortcuts", text, QMessageBox.StandardButton.Ok,
+                          self)
+        box.setObjectName("shortcutHelp")
+        box.open()
+        self.help_box = box
+        return box
+
+    # -- state ----------------------------------------------------------------------------------
+    def _state_key(self) -> str:
+        s = self.session
+        return f"tracking/{s.project.root.resolve()}/{s.take.name}/{s.subject}"
+
+    def save_state(self) -> None:
+        """Remember frame, camera, queue position and zoom for this take and subject."""
+        if self.session is None:
+            return
+        st = self.window_.settings
+        key = self._state_key()
+        st.setValue(f"{key}/frame", self.frame)
+        st.setValue(f"{key}/camera", self.current_camera)
+        st.setValue(f"{key}/queue_row", self.queue_list.currentRow())
+        for cam, v in self.views.items():
+            st.setValue(f"{key}/zoom/{cam}", v.view_range())
+        st.sync()
+
+    def _restore_state(self) -> None:
+        st = self.window_.settings
+        key = self._state_key()
+        self.current_camera = st.value(f"{key}/camera", self.current_camera) or self.current_camera
+        frame = int(st.value(f"{key}/frame", 0) or 0)
+        row = int(st.value(f"{key}/queue_row", -1) or -1)
+        self.go(frame)
+        if 0 <= row < self.queue_list.count():
+            self.queue_list.setCurrentRow(row)
+        for cam, v in self.views.items():
+            rng = st.value(f"{key}/zoom/{cam}")
+            if rng:
+                v.set_view_range([[float(x) for x in r] for r in rng])
+
+    def hideEvent(self, event) -> None:  # noqa: N802 - Qt override
+        self.save_state()
+        super().hideEvent(event)
+
+
+STATUS_NAMES_INV = {v: k for k, v in STATUS_NAMES.items()}

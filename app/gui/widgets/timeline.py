@@ -1,0 +1,85 @@
+"""A stream's timeline on the take's frame clock: fit error, status band, edit marks, utterances, waveform."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import Signal
+from PySide6.QtWidgets import QWidget
+
+from app.gui.widgets.stream_view import SOURCE_COLOURS
+from capture.store import STATUS
+
+
+def status_rgba(status: np.ndarray) -> np.ndarray:
+    """(1, frames, 4) uint8 colour band for per-frame status codes."""
+    lut = np.zeros((256, 4), np.uint8)
+    for code, rgb in SOURCE_COLOURS.items():
+        lut[code] = (*rgb, 255)
+    return lut[np.asarray(status, np.uint8)][None]
+
+
+class Timeline(pg.PlotWidget):
+    """Click to jump; the red line is the current frame."""
+
+    frame_clicked = Signal(int)
+
+    def __init__(self, camera: str, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.camera = camera
+        self.setMaximumHeight(110)
+        self.setMouseEnabled(y=False)
+        self.setLabel("left", camera)
+        self.hideButtons()
+        self.error_curve = self.plot(pen=pg.mkPen((230, 230, 230), width=1))
+        self.wave_curve = self.plot(pen=pg.mkPen((90, 160, 230, 120), width=1))
+        self.band = pg.ImageItem(axisOrder="row-major")
+        self.addItem(self.band)
+        self.marks = pg.ScatterPlotItem(symbol="t", size=8, brush=pg.mkBrush(*SOURCE_COLOURS[STATUS["corrected"]]))
+        self.addItem(self.marks)
+        self.cursor = pg.InfiniteLine(pos=0, angle=90, pen=pg.mkPen((230, 60, 60), width=2))
+        self.addItem(self.cursor)
+        self.regions: list[pg.LinearRegionItem] = []
+        self.scene().sigMouseClicked.connect(self._clicked)
+
+    def set_data(self, fit_error: np.ndarray, status: np.ndarray, edited: np.ndarray,
+                 waveform: tuple[np.ndarray, np.ndarray] | None = None,
+                 utterances: list[tuple[int, int, str]] = (), exclusions: np.ndarray | None = None) -> None:
+        """Draw everything for one stream (frames on the x axis)."""
+        n = len(status)
+        err = np.nan_to_num(np.asarray(fit_error, float), nan=0.0)
+        top = float(np.percentile(err, 99)) if err.any() else 1.0
+        top = top if top > 0 else 1.0
+        self.error_curve.setData(np.arange(n), np.clip(err / top, 0, 1.2))
+        self.band.setImage(status_rgba(status), autoLevels=False)
+        self.band.setRect(0, -0.35, n, 0.25)
+        frames = np.flatnonzero(edited)
+        self.marks.setData(frames, np.full(len(frames), 1.3))
+        if waveform is not None:
+            x, a = waveform
+            peak = np.max(np.abs(a)) or 1.0
+            self.wave_curve.setData(x, 0.5 + 0.45 * a / peak)
+        for r in self.regions:
+            self.removeItem(r)
+        self.regions = []
+        for start, end, _ in utterances:
+            r = pg.LinearRegionItem((start, end), movable=False, brush=pg.mkBrush(80, 200, 120, 30))
+            self.addItem(r)
+            self.regions.append(r)
+        if exclusions is not None:
+            for a, b in np.asarray(exclusions).reshape(-1, 2):
+                r = pg.LinearRegionItem((a, b), movable=False, brush=pg.mkBrush(200, 60, 60, 50))
+                self.addItem(r)
+                self.regions.append(r)
+        self.setXRange(0, n, padding=0.01)
+        self.setYRange(-0.4, 1.4, padding=0)
+
+    def set_frame(self, frame: int) -> None:
+        """Move the cursor."""
+        self.cursor.setValue(frame)
+
+    def _clicked(self, ev) -> None:
+        if not self.sceneBoundingRect().contains(ev.scenePos()):
+            return
+        x = self.getPlotItem().vb.mapSceneToView(ev.scenePos()).x()
+        self.frame_clicked.emit(int(round(x)))
