@@ -88,11 +88,13 @@ def _sym_accumulate(rows: list[tuple[np.ndarray, np.ndarray]],
 def linear(R: np.ndarray, t: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Linear (DLT, w=1) triangulation from ideal normalised coords xy (V, N, 2) with view weights w (V, N).
 
+    xy must be finite: put any value (e.g. 0) where a view does not see the point and give it weight 0.
+
     R (V,3,3), t (V,3) are the cameras' world->camera extrinsics. Returns (N, 3); NaN where the system is
     singular (fewer than two views with non-zero weight).
     """
-    x = np.nan_to_num(xy[..., 0])  # (V, N)
-    y = np.nan_to_num(xy[..., 1])
+    x = xy[..., 0]  # (V, N), zeros where unseen (weight 0)
+    y = xy[..., 1]
     Rv = R.transpose(1, 2, 0)[..., None]  # (3 rows, 3 cols, V, 1)
     tv = t.T[..., None]  # (3, V, 1)
     # rows x P3 - P1 and y P3 - P2: coefficient 3-vectors and constants (moved to the right-hand side)
@@ -107,8 +109,8 @@ def linear(R: np.ndarray, t: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.nd
 def refine(R: np.ndarray, t: np.ndarray, f: np.ndarray, xy: np.ndarray, w: np.ndarray, X: np.ndarray,
            iterations: int = 2) -> np.ndarray:
     """Gauss-Newton refinement of points X (N,3) minimising the reprojection error in ideal pixels."""
-    ox = np.nan_to_num(xy[..., 0])
-    oy = np.nan_to_num(xy[..., 1])
+    ox = xy[..., 0]
+    oy = xy[..., 1]
     Rv = R.transpose(1, 2, 0)[..., None]  # (3, 3, V, 1)
     tv = t.T[..., None]
     fx, fy = f[:, 0:1], f[:, 1:2]
@@ -134,22 +136,25 @@ def refine(R: np.ndarray, t: np.ndarray, f: np.ndarray, xy: np.ndarray, w: np.nd
 def undistort_normalised(xy_d: np.ndarray, dist: np.ndarray, tol: float = 1e-13,
                          max_iter: int = 30) -> np.ndarray:
     """Ideal normalised coordinates from distorted ones (..., 2): the fixed-point iteration of
-    geometry.camera.undistort, stopped as soon as every point moved less than `tol`."""
+    geometry.camera.undistort, stopped once every point moved less than `tol` (checked every 3 steps)."""
     k1, k2, p1, p2, k3 = np.asarray(dist, float)[:5]
-    xd, yd = xy_d[..., 0], xy_d[..., 1]
+    finite = np.isfinite(xy_d).all(-1)
+    xd = np.where(finite, xy_d[..., 0], 0.0)
+    yd = np.where(finite, xy_d[..., 1], 0.0)
     x, y = xd.copy(), yd.copy()
-    if not np.any(dist):
-        return np.stack([x, y], axis=-1)
-    for _ in range(max_iter):
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xn = (xd - (2 * p1 * x * y + p2 * (r2 + 2 * x * x))) / radial
-        yn = (yd - (p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)) / radial
-        change = np.nanmax(np.abs(xn - x) + np.abs(yn - y), initial=0.0)
-        x, y = xn, yn
-        if change < tol:
-            break
-    return np.stack([x, y], axis=-1)
+    if np.any(dist):
+        for it in range(max_iter):
+            r2 = x * x + y * y
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xn = (xd - (2 * p1 * x * y + p2 * (r2 + 2 * x * x))) / radial
+            yn = (yd - (p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)) / radial
+            done = it % 3 == 2 and max(np.abs(xn - x).max(initial=0.0), np.abs(yn - y).max(initial=0.0)) < tol
+            x, y = xn, yn
+            if done:
+                break
+    out = np.stack([x, y], axis=-1)
+    out[~finite] = np.nan
+    return out
 
 
 def view_errors(cameras: Sequence[Camera], uv: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -197,6 +202,7 @@ def _chunk(cameras: Sequence[Camera], flat: np.ndarray, refine_iterations: int, 
     xy = np.stack([undistort_normalised(c.pixels_to_normalised(flat[v]), c.dist)
                    for v, c in enumerate(cameras)])
     seen = np.isfinite(xy).all(-1)  # (V, N)
+    xy = np.where(seen[..., None], xy, 0.0)  # unseen views carry weight 0
     R, t, f = _extrinsics(cameras)
     w = seen.astype(float)
     nseen = seen.sum(0)
@@ -215,7 +221,7 @@ def _chunk(cameras: Sequence[Camera], flat: np.ndarray, refine_iterations: int, 
             err[:, cols] = np.where(w2 > 0, view_errors(cameras, flat[:, cols], X[cols]), np.nan)
     used = w > 0
     nused = used.sum(0)
-    depth = np.einsum("vj,nj->vn", R[:, 2], np.nan_to_num(X)) + t[:, 2:3]
+    depth = (np.where(np.isfinite(X), X, 0.0) @ R[:, 2].T).T + t[:, 2:3]
     behind = (used & (depth <= 0)).any(0) & (nused >= 2)
     ok = (nused >= 2) & np.isfinite(X).all(-1) & ~behind
     X[~ok] = np.nan
