@@ -238,3 +238,34 @@ def test_refuses_existing_project_and_unknown_size(tiny, tmp_path):
         generate(tiny.root, size="tiny")
     with pytest.raises(InputError, match="unknown demo size"):
         generate(tmp_path / "x", size="huge")
+
+
+def test_external_motion_any_point_count(tmp_path):
+    rng = np.random.default_rng(3)
+    T, M = 90, 30
+    base = np.column_stack([rng.uniform(-60, 60, M), rng.uniform(-70, 70, M), rng.uniform(-30, 10, M)])
+    shapes = base[None] + rng.normal(0, 0.5, (T, M, 3))
+    rot = np.column_stack([5 * np.sin(np.arange(T) / 9), np.zeros(T), np.zeros(T)])
+    path = tmp_path / "motion.npz"
+    np.savez(path, shapes=shapes, rotation=rot, translation=np.zeros((T, 3)), audio=np.zeros(T * 267, np.float32))
+    gen_module.generate(tmp_path / "ext", size="tiny", seed=0, motion=path, render=False)
+    ext = load(tmp_path / "ext")
+    assert ext.takes == ["M01"] and ext.landmarks2d["M01"]["A_centre"].shape == (T, M, 2)
+    assert np.allclose(ext.pose["M01"]["A"][:, :3], rot)
+    cam = ext.cameras["A_centre"]
+    d = np.linalg.norm(cam.project(ext.shape3d_world["M01"]["A"]) - ext.landmarks2d["M01"]["A_centre"], axis=-1)
+    assert np.nanmax(d) < 0.01 and np.isfinite(d).sum() > T * M // 2
+
+
+def test_bad_motion_file_is_refused(tmp_path):
+    from geometry.errors import InputError
+
+    path = tmp_path / "bad.npz"
+    np.savez(path, shapes=np.zeros((10, 5, 3)), rotation=np.zeros((9, 3)), translation=np.zeros((10, 3)),
+             audio=np.zeros(100))
+    with pytest.raises(InputError, match="disagree"):
+        gen_module.generate(tmp_path / "p", size="tiny", motion=path, render=False)
+    np.savez(path, shapes=np.zeros((10, 5, 3)))
+    with pytest.raises(InputError, match="lacks"):
+        gen_module.generate(tmp_path / "q", size="tiny", motion=path, render=False)
+    assert not (tmp_path / "p").exists() and not (tmp_path / "q").exists()

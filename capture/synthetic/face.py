@@ -66,11 +66,12 @@ class Face:
     dot_bgr: tuple[int, int, int]
     hair_bgr: tuple[int, int, int]
     skin_bgr: tuple[int, int, int]
+    n_landmarks: int = N_LANDMARKS  # the first n vertices are landmarks
 
     @property
     def reference(self) -> np.ndarray:
-        """The 68 neutral landmarks (68 x 3 mm, head frame)."""
-        return self.vertices[:N_LANDMARKS]
+        """The neutral landmarks (n_landmarks x 3 mm, head frame)."""
+        return self.vertices[: self.n_landmarks]
 
     def deform(self, params: np.ndarray) -> np.ndarray:
         """Mesh vertices (T x V x 3 mm, head frame) for deformation parameters (T x len(DEFORM_NAMES))."""
@@ -115,13 +116,18 @@ def _triangulate(xy: np.ndarray) -> np.ndarray:
     return tri[quality > 0.02].astype(np.int32)
 
 
-def _paint_texture(tc: np.ndarray, skin: np.ndarray, hair: tuple, rng: np.random.Generator) -> np.ndarray:
-    """Skin with blotchy variation, darker brows, reddish lips, dark eyes and mouth interior (BGR)."""
+def skin_texture(skin: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Plain skin with blotchy variation (BGR), TEXTURE_PX square."""
     n = TEXTURE_PX
     low = cv2.resize(rng.normal(0, 1, (16, 16)).astype(np.float32), (n, n), interpolation=cv2.INTER_CUBIC)
     fine = cv2.GaussianBlur(rng.normal(0, 1, (n, n)).astype(np.float32), (0, 0), 1.5)
     tex = skin[None, None, :] * (1 + 0.06 * low[..., None] + 0.04 * fine[..., None])
-    img = np.clip(tex, 0, 255).astype(np.uint8)
+    return np.clip(tex, 0, 255).astype(np.uint8)
+
+
+def _paint_texture(tc: np.ndarray, skin: np.ndarray, hair: tuple, rng: np.random.Generator) -> np.ndarray:
+    """Skin with blotchy variation, darker brows, reddish lips, dark eyes and mouth interior (BGR)."""
+    img = skin_texture(skin, rng)
     pts = (tc * 16).round().astype(np.int32)  # 4 fractional bits for cv2's shift argument
 
     def poly(idx: list[int], colour: tuple, closed: bool = True, thick: int = 0) -> None:

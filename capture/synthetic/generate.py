@@ -22,7 +22,7 @@ from capture.project import MediaRef, Project, Take
 from capture.rig import Board, dyadic_rig
 from capture.synthetic import calibration_footage as cf
 from capture.synthetic import speech
-from capture.synthetic.face import DEFORM_NAMES, N_LANDMARKS, Face, make_face
+from capture.synthetic.face import DEFORM_NAMES, Face, make_face
 from capture.synthetic.render import FaceRenderer, add_noise, curtain, noise_bank
 from capture.synthetic.rig import Size, make_cameras, seats, size_spec
 from capture.synthetic.session import TakeTruth, build_take
@@ -49,6 +49,10 @@ def generate(out: str | os.PathLike, size: str = "demo", seed: int = 0, motion: 
     """Write the synthetic project under `out` and return it opened (render=False skips the media files)."""
     spec = size_spec(size)
     ctx = ctx or _Quiet()
+    if motion is not None:  # refuse a bad motion file before anything is written
+        from capture.synthetic.external import load_motion
+
+        load_motion(motion)
     seq = np.random.SeedSequence(int(seed))
     r_rig, r_face, r_take, r_cal, r_render = (np.random.default_rng(s) for s in seq.spawn(5))
     rig = dyadic_rig(spec.width, spec.height)
@@ -62,7 +66,7 @@ def generate(out: str | os.PathLike, size: str = "demo", seed: int = 0, motion: 
     if motion is not None:
         from capture.synthetic.external import external_take
 
-        takes = [external_take(motion, faces, cams, cam_subject, seat, fps, r_take)]
+        takes = [external_take(motion, faces, cams, cam_subject, seat, fps, r_take)]  # replaces faces["A"]
     else:
         takes = _takes(spec, r_take, faces, cams, cam_subject, seat, fps, list(cams))
     calib = _calibration(spec, r_cal, rig, cams, seat, project.config.board)
@@ -195,10 +199,10 @@ def _write_take(g: h5py.Group, t: TakeTruth, faces: dict[str, Face]) -> None:
     g.attrs.update({"frames": t.frames, "occlusion": json.dumps(t.occlusion), "leave": json.dumps(t.leave)})
     for s, st in t.subjects.items():
         h = g.create_group(s)
-        lm_head = st.verts_head[:, :N_LANDMARKS]
+        lm_head = st.verts_head[:, : faces[s].n_landmarks]
         _ds(h, "pose", st.pose, "deg (nod, yaw, roll), mm (tx, ty, tz); seat frame")
         _ds(h, "shape3d_head", lm_head, "mm (head frame)")
-        _ds(h, "shape3d_world", st.verts_world[:, :N_LANDMARKS], "mm (world)")
+        _ds(h, "shape3d_world", st.verts_world[:, : faces[s].n_landmarks], "mm (world)")
         _ds(h, "deformation", lm_head - faces[s].reference, "mm (head frame, shape minus reference)")
         _ds(h, "deform_params", st.params, "unit amounts of deform_names")
         _ds(h, "f0_hz", st.f0, "Hz (0 unvoiced)")
@@ -211,10 +215,10 @@ def _write_take(g: h5py.Group, t: TakeTruth, faces: dict[str, Face]) -> None:
         _json_ds(h, "words", st.words)
     for c, ct in t.cameras.items():
         h = g.create_group(c)
-        lm = ct.uv[:, :N_LANDMARKS].copy()
+        lm = ct.uv[:, : ct.n_landmarks].copy()
         lm[~ct.visible] = np.nan
         _ds(h, "landmarks2d", lm, "px (NaN when not visible)")
-        _ds(h, "projected2d", ct.uv[:, :N_LANDMARKS], "px (every landmark, visible or not)")
+        _ds(h, "projected2d", ct.uv[:, : ct.n_landmarks], "px (every landmark, visible or not)")
         _ds(h, "visible", ct.visible)
         _ds(h, "occluded", ct.occluded)
         _ds(h, "in_frame", ct.in_frame)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from capture.synthetic.face import N_LANDMARKS, Face
+from capture.synthetic.face import Face
 from geometry.camera import Camera
 
 SHIFT = 4  # fractional bits for cv2 drawing
@@ -139,7 +139,7 @@ class FaceRenderer:
         self._poly(img, self.neck @ head_R.T + head_t, neck)
         self._poly(img, self.head_pts @ head_R.T + head_t, f.hair_bgr, hull=True)
         self._face(img, verts, normals)
-        self._dots(img, verts[:N_LANDMARKS], visible)
+        self._dots(img, verts[: f.n_landmarks], visible)
         if hand is not None:
             hand_col = tuple(int(0.9 * c) for c in f.skin_bgr)
             self._poly(img, hand, hand_col, hull=True)

@@ -53,6 +53,7 @@ class CameraTruth:
     in_frame: np.ndarray  # T bool (all 68 landmarks inside the image)
     recorded: np.ndarray  # T bool (the camera was running)
     offset_frames: int
+    n_landmarks: int = N_LANDMARKS
     hand_px: list | None = None
 
 
@@ -231,14 +232,14 @@ def _place(face: Face, seat_R: np.ndarray, seat_t: np.ndarray, pose: np.ndarray,
 
 def camera_truth(cam: Camera, face: Face, st: SubjectTruth, offset: int) -> CameraTruth:
     """Projections and visibility of one subject's landmarks in one camera."""
-    T = len(st.pose)
+    T, L = len(st.pose), face.n_landmarks
     uv = cam.project(st.verts_world)
-    lm = st.verts_world[:, :N_LANDMARKS]
-    facing = np.einsum("tvc,tvc->tv", st.normals_world[:, :N_LANDMARKS], cam.centre_mm - lm) > 0
-    luv = uv[:, :N_LANDMARKS]
+    lm = st.verts_world[:, :L]
+    facing = np.einsum("tvc,tvc->tv", st.normals_world[:, :L], cam.centre_mm - lm) > 0
+    luv = uv[:, :L]
     inside = ((luv[..., 0] >= 0) & (luv[..., 0] <= cam.width - 1) & (luv[..., 1] >= 0)
               & (luv[..., 1] <= cam.height - 1))
-    covered = np.zeros((T, N_LANDMARKS), bool)
+    covered = np.zeros((T, L), bool)
     hand_px = None
     if st.hand_world is not None:
         hand_px = [None] * T
@@ -250,4 +251,4 @@ def camera_truth(cam: Camera, face: Face, st: SubjectTruth, offset: int) -> Came
     recorded = np.arange(T) >= offset
     visible = facing & inside & ~covered & recorded[:, None]
     occluded = (covered & facing & inside).any(1)
-    return CameraTruth(uv, visible, occluded, inside.all(1), recorded, offset, hand_px)
+    return CameraTruth(uv, visible, occluded, inside.all(1), recorded, offset, L, hand_px)

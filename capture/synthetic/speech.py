@@ -249,3 +249,25 @@ def frame_energy(audio: np.ndarray, n_frames: int, fps: float) -> np.ndarray:
     a = np.clip(centres - half, 0, len(audio))
     b = np.clip(centres + half, 0, len(audio))
     return np.sqrt((csum[b] - csum[a]) / np.maximum(b - a, 1))
+
+
+def estimate_f0(audio: np.ndarray, n_frames: int, fps: float, fmin: float = 70.0, fmax: float = 400.0) -> np.ndarray:
+    """F0 (Hz) per video frame by normalised autocorrelation over two-frame windows; 0 when unvoiced."""
+    spf = RATE_HZ / fps
+    win = int(2 * spf)
+    lags = np.arange(int(RATE_HZ / fmax), int(RATE_HZ / fmin) + 1)
+    out = np.zeros(n_frames)
+    loud = max(float(np.sqrt(np.mean(audio.astype(float) ** 2))) * 0.3, 1e-6)
+    for i in range(n_frames):
+        a = int(i * spf)
+        x = audio[a:a + win].astype(float)
+        if len(x) < win or np.sqrt(np.mean(x ** 2)) < loud:
+            continue
+        x = x - x.mean()
+        spec = np.fft.rfft(x, 2 * win)
+        ac = np.fft.irfft(np.abs(spec) ** 2)[: lags[-1] + 1]
+        r = ac[lags] / (ac[0] + 1e-12)
+        k = int(np.argmax(r))
+        if r[k] > 0.45:
+            out[i] = RATE_HZ / lags[k]
+    return out
