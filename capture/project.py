@@ -14,7 +14,7 @@ from typing import Any
 
 import tomli_w
 
-from capture import edits  # noqa: F401  (registers the journal's edit kinds)
+from capture import edits, utterance_edits  # noqa: F401  (registers the journal's edit kinds)
 from capture.journal import Journal, replay_into
 from capture.rig import Board, Rig
 from capture.store import Store, fsync_dir
