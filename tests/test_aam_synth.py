@@ -1,6 +1,6 @@
-"""Synthetic AAM fixtures (helpers, no tests) for test_aam*.py and test_track*.py: faces rendered by skimage.
+"""Synthetic AAM fixtures (helpers, no tests) for test_aam*.py and test_track*.py: faces rendered with OpenCV.
 
-Images are rendered by skimage's PiecewiseAffineTransform (an implementation independent of
+Images are rendered triangle by triangle with OpenCV's affine warps (an implementation independent of
 geometry.warp), from a smooth random texture, so the ground-truth landmarks of every image are known.
 """
 
@@ -46,15 +46,24 @@ def texture(size: int = 400, seed: int = 0) -> np.ndarray:
 
 
 def render(tex: np.ndarray, base: np.ndarray, shape: np.ndarray, out_hw: tuple[int, int]) -> np.ndarray:
-    """Image (h, w) uint8 showing the texture region under `base` (texture px) deformed onto `shape`."""
-    from skimage.transform import PiecewiseAffineTransform, SimilarityTransform, warp
+    """Image (h, w) uint8 showing the texture region under `base` (texture px) deformed onto `shape`.
 
-    sim = SimilarityTransform.from_estimate(shape, base)
-    bg = warp(tex, sim, output_shape=out_hw, preserve_range=True)
-    paw = PiecewiseAffineTransform.from_estimate(shape, base)
-    face = warp(tex, paw, output_shape=out_hw, preserve_range=True, cval=-1)
-    img = np.where(face >= 0, face, bg)
-    return np.clip(img, 0, 255).astype(np.uint8)
+    Triangle by triangle with OpenCV (getAffineTransform + warpAffine + fillConvexPoly on a 16x
+    sub-pixel grid), independent of geometry.warp; the background is the texture under the best similarity.
+    """
+    from scipy.spatial import Delaunay
+
+    h, w = out_hw
+    A, _ = cv2.estimateAffinePartial2D(shape.astype(np.float32), base.astype(np.float32))
+    img = cv2.warpAffine(tex, A, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    for tri in Delaunay(base).simplices:
+        src, dst = base[tri].astype(np.float32), shape[tri].astype(np.float32)
+        M = cv2.getAffineTransform(dst, src)  # output pixel -> texture pixel
+        warped = cv2.warpAffine(tex, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        mask = np.zeros((h, w), np.uint8)
+        cv2.fillConvexPoly(mask, np.round(dst * 16).astype(np.int32), 1, lineType=cv2.LINE_8, shift=4)
+        img[mask > 0] = warped[mask > 0]
+    return img
 
 
 def sequence_shapes(n: int, rng: np.random.Generator, centre=(160.0, 140.0), width: float = 100.0,

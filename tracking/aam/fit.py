@@ -5,8 +5,8 @@ subtract the mean appearance, Δp = R e with R = H^-1 SD^T precomputed (SD: stee
 appearance subspace projected out), compose the current warp with the inverse of the incremental one on the
 mesh vertices (each vertex mapped through the affine maps of its triangles, averaged), and project the
 result back onto the shape basis. All buffers belong to the `Fitter`, so the loop allocates nothing.
-The fit error is the RMS of the residual outside the appearance subspace, relative to the template's
-spread (a unit-free number; ~0.1-0.3 on a good fit of a face like the training set's).
+The fit error is the RMS of the residual outside the appearance subspace relative to the warped image's
+contrast (unit-free: a few hundredths on a clean fit of a face like the training set's, ~1 off the face).
 """
 
 from __future__ import annotations
@@ -127,10 +127,17 @@ class Fitter:
         np.add(b.flat, b.s0flat, out=b.shape.reshape(-1))
 
     def _error(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray) -> float:
-        """RMS of the residual outside the appearance subspace at the final shape, over the template spread."""
+        """Residual of the contrast-normalised warped image outside the appearance modes, over the template spread.
+
+        The warped image is brought to the template's mean and contrast first, so a gain change leaves the
+        error unchanged while a flat patch (black frame, face out of the picture) scores about 1.
+        """
         lv.warp.sample(img, b.shape, out=b.sample)
-        e = b.sample.reshape(-1).astype(np.float64) - lv.a0
-        e -= lv.U.T @ (lv.U @ e)
+        x = b.sample.reshape(-1, lv.channels).astype(np.float64)
+        x -= x.mean(0)
+        contrast = float(np.sqrt(np.mean(x * x)))
+        e = x.ravel() * (lv.a_scale / max(contrast, 1e-3 * lv.a_scale)) - lv.a0_centred
+        e -= lv.U_err.T @ (lv.U_err @ e)
         return float(np.sqrt(np.mean(e * e)) / lv.a_scale)
 
 

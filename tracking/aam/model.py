@@ -124,6 +124,11 @@ class PreparedLevel:
         span = np.concatenate([app.modes.astype(np.float64), np.stack(extra)], axis=0)
         u, s, _ = np.linalg.svd(span.T, full_matrices=False)
         self.U = u[:, s > 1e-8 * s[0]].T.copy()  # (m', P*C) orthonormal rows
+        # for the fit error: modes and constants only (the image is contrast-normalised instead)
+        span_e = np.concatenate([app.modes.astype(np.float64), np.stack(extra[1:])], axis=0)
+        u, s, _ = np.linalg.svd(span_e.T, full_matrices=False)
+        self.U_err = u[:, s > 1e-8 * s[0]].T.copy()
+        self.a0_centred = (a0 - a0.mean(0)).ravel()
         # template gradient (finite differences over the canvas-sized mean image)
         gy, gx = np.gradient(app.mean_image.astype(np.float64), axis=(0, 1))  # (h, w, C)
         gxm, gym = gx[mask], gy[mask]  # (P, C)

@@ -1,0 +1,117 @@
+"""Face detection for (re)initialisation and for skipping frames without a face: OpenCV's shipped Haar cascades.
+
+The frontal and profile cascades (profile also on the mirrored image) run on a reduced copy of the frame.
+Boxes are (x, y, w, h) px in the full frame. `shape_from_box` places the model's mean shape in a box using
+the box-to-landmarks relation the model learnt when it was built (`calibrate_boxes`).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from tracking.aam.features import to_grey
+from tracking.aam.model import AAM
+
+
+class FaceDetector:
+    """Haar-cascade face detector (frontal + profile), nothing downloaded: the cascades ship with OpenCV."""
+
+    def __init__(self, min_face_px: int = 40, max_side_px: int = 480, profile: bool = True,
+                 min_neighbors: int = 4) -> None:
+        root = cv2.data.haarcascades
+        self.frontal = cv2.CascadeClassifier(root + "haarcascade_frontalface_default.xml")
+        self.profile = cv2.CascadeClassifier(root + "haarcascade_profileface.xml") if profile else None
+        self.min_face_px = min_face_px
+        self.max_side_px = max_side_px
+        self.min_neighbors = min_neighbors
+
+    def detect(self, image: np.ndarray) -> np.ndarray:
+        """Face boxes (k, 4) (x, y, w, h) px, largest first (overlapping boxes merged)."""
+        grey = to_grey(image)
+        if grey.dtype != np.uint8:
+            grey = np.clip(grey, 0, 255).astype(np.uint8)
+        f = min(1.0, self.max_side_px / max(grey.shape[:2]))
+        small = cv2.resize(grey, None, fx=f, fy=f, interpolation=cv2.INTER_AREA) if f < 1 else grey
+        small = cv2.equalizeHist(small)
+        ms = max(12, int(self.min_face_px * f))
+        boxes = [self._run(self.frontal, small, ms)]
+        if self.profile is not None:
+            boxes.append(self._run(self.profile, small, ms))
+            flipped = self._run(self.profile, small[:, ::-1].copy(), ms)
+            if len(flipped):
+                flipped[:, 0] = small.shape[1] - flipped[:, 0] - flipped[:, 2]
+            boxes.append(flipped)
+        allb = np.concatenate([b for b in boxes if len(b)], 0) if any(len(b) for b in boxes) else np.zeros((0, 4))
+        return merge_boxes(allb / f)
+
+    def _run(self, cascade: cv2.CascadeClassifier, img: np.ndarray, min_size: int) -> np.ndarray:
+        """One cascade's boxes as a float array (k, 4)."""
+        found = cascade.detectMultiScale(img, scaleFactor=1.2, minNeighbors=self.min_neighbors,
+                                         minSize=(min_size, min_size))
+        return np.asarray(found, float).reshape(-1, 4)
+
+
+def merge_boxes(boxes: np.ndarray, iou_min: float = 0.3) -> np.ndarray:
+    """Greedy merge of overlapping boxes (largest first), averaging each cluster."""
+    if len(boxes) == 0:
+        return np.zeros((0, 4))
+    order = np.argsort(-(boxes[:, 2] * boxes[:, 3]))
+    boxes = boxes[order]
+    used = np.zeros(len(boxes), bool)
+    out = []
+    for i in range(len(boxes)):
+        if used[i]:
+            continue
+        ov = iou(boxes[i], boxes) >= iou_min
+        ov &= ~used
+        used |= ov
+        out.append(boxes[ov].mean(0))
+    return np.array(out)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Intersection over union of box a (4,) with boxes b (k, 4) (or one box)."""
+    b = np.atleast_2d(b)
+    x0 = np.maximum(a[0], b[:, 0])
+    y0 = np.maximum(a[1], b[:, 1])
+    x1 = np.minimum(a[0] + a[2], b[:, 0] + b[:, 2])
+    y1 = np.minimum(a[1] + a[3], b[:, 1] + b[:, 3])
+    inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
+    return inter / (a[2] * a[3] + b[:, 2] * b[:, 3] - inter + 1e-9)
+
+
+def landmark_box(shape: np.ndarray) -> np.ndarray:
+    """Bounding box (x, y, w, h) of landmarks (n, 2)."""
+    lo, hi = np.nanmin(shape, 0), np.nanmax(shape, 0)
+    return np.array([lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]])
+
+
+def shape_from_box(model: AAM, box: np.ndarray) -> np.ndarray:
+    """Initial landmarks (n, 2) px: the mean shape placed in a detector box by the model's box relation."""
+    dx, dy, s = model.box_to_shape
+    m = model.mean_shape - (model.mean_shape.min(0) + model.mean_shape.max(0)) / 2
+    width = np.ptp(model.mean_shape[:, 0])
+    centre = np.array([box[0] + box[2] / 2 + dx * box[2], box[1] + box[3] / 2 + dy * box[2]])
+    return m * (s * box[2] / width) + centre
+
+
+def calibrate_boxes(model: AAM, images, shapes: np.ndarray, detector: FaceDetector | None = None) -> int:
+    """Learn the detector-box -> landmarks relation from training images; returns how many faces matched."""
+    detector = detector or FaceDetector()
+    rel = []
+    for img, s in zip(images, shapes, strict=True):
+        lb = landmark_box(s)
+        boxes = detector.detect(img)
+        if len(boxes) == 0:
+            continue
+        j = int(np.argmax(iou(lb, boxes)))
+        b = boxes[j]
+        if iou(lb, b)[0] < 0.2:
+            continue
+        c_l = lb[:2] + lb[2:] / 2
+        c_b = b[:2] + b[2:] / 2
+        rel.append([(c_l[0] - c_b[0]) / b[2], (c_l[1] - c_b[1]) / b[2], lb[2] / b[2]])
+    if len(rel) >= 2:
+        model.box_to_shape = np.median(np.array(rel), 0)
+    return len(rel)

@@ -1,0 +1,91 @@
+"""Per-frame quality of a fit and the status it earns: tracked, uncertain or failed.
+
+Four cues, each relative so they carry across cameras and people: the fit error against the stream's own
+running median of accepted fits (`ErrorReference`), the Mahalanobis distance of the non-rigid shape
+parameters per mode (plausibility), the landmark jump since the previous frame as a fraction of the face size,
+and, where the detector ran, the overlap of its box with the landmarks' box.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from capture.store import STATUS
+
+
+@dataclass
+class Thresholds:
+    """Limits for the status decision (ratios of the reference error, per-mode Mahalanobis, face fractions)."""
+
+    error_uncertain: float = 1.6
+    error_failed: float = 2.5
+    error_floor: float = 0.05  # reference errors below this are treated as this (near-perfect renders)
+    maha_uncertain: float = 3.0
+    maha_failed: float = 5.0
+    jump_uncertain: float = 0.08
+    jump_failed: float = 0.25
+    detector_iou_min: float = 0.3
+    max_uncertain_run: int = 5
+
+    def to_dict(self) -> dict:
+        """Plain dict (stored as provenance)."""
+        return asdict(self)
+
+
+class ErrorReference:
+    """Running median of the fit errors of accepted frames (the stream's own notion of a good fit)."""
+
+    def __init__(self, initial: float | None = None, window: int = 60) -> None:
+        self.values: deque[float] = deque(maxlen=window)
+        self.initial = initial
+
+    def add(self, error: float) -> None:
+        """Record the error of an accepted frame."""
+        self.values.append(float(error))
+
+    def value(self, floor: float) -> float:
+        """The current reference error (median of recent accepted fits, else the initial guess)."""
+        if self.values:
+            return max(float(np.median(self.values)), floor)
+        return max(self.initial or floor, floor)
+
+
+def face_size(shape: np.ndarray) -> float:
+    """Face size in px: the square root of the landmarks' bounding-box area."""
+    span = np.nanmax(shape, 0) - np.nanmin(shape, 0)
+    return float(np.sqrt(max(span[0] * span[1], 1e-9)))
+
+
+def jump_fraction(shape: np.ndarray, previous: np.ndarray | None) -> float:
+    """Mean landmark displacement since the previous frame as a fraction of the face size (0 if none)."""
+    if previous is None:
+        return 0.0
+    return float(np.mean(np.linalg.norm(shape - previous, axis=1)) / face_size(previous))
+
+
+def decide(error: float, reference: float, maha_per_mode: float, jump: float, det_iou: float | None,
+           th: Thresholds) -> tuple[int, float]:
+    """Status code and a badness score (>= 1 means failed-level) from the four cues."""
+    ratio = error / max(reference, th.error_floor)
+    scores = [
+        (ratio - 1) / (th.error_failed - 1),
+        maha_per_mode / th.maha_failed,
+        jump / th.jump_failed,
+    ]
+    failed = ratio > th.error_failed or maha_per_mode > th.maha_failed or jump > th.jump_failed
+    uncertain = (ratio > th.error_uncertain or maha_per_mode > th.maha_uncertain or jump > th.jump_uncertain
+                 or (det_iou is not None and det_iou < th.detector_iou_min))
+    badness = float(max(scores))
+    if failed:
+        return STATUS["failed"], badness
+    if uncertain:
+        return STATUS["uncertain"], badness
+    return STATUS["tracked"], badness
+
+
+def is_ok(code: int) -> bool:
+    """Whether a status keeps its landmarks as a usable track."""
+    return code in (STATUS["tracked"], STATUS["uncertain"], STATUS["annotated"], STATUS["corrected"])

@@ -1,0 +1,252 @@
+"""The sequential tracker: fit every frame of a stream from the previous fit, judge it, stop on failure,
+skip frames without a face, re-detect, re-initialise where the model converges, resume.
+
+Frames carrying a manual edit (status annotated / corrected) are anchors: they are kept as they are (unless
+`overwrite_edits`) and restart tracking from their shape. Failed and no-face frames get NaN landmarks, so a
+wrong shape is never carried forward nor stored as a track. Ranges may run forward or backward.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from capture.store import STATUS
+from geometry.errors import InputError
+from tracking.aam.fit import FitResult, Fitter
+from tracking.aam.model import AAM
+from tracking.detect import FaceDetector, iou, landmark_box, shape_from_box
+from tracking.quality import ErrorReference, Thresholds, decide, jump_fraction
+
+EDITED = (STATUS["annotated"], STATUS["corrected"])
+
+
+class FrameSource(Protocol):
+    """Anything with a length and random access to frames (capture.media.VideoReader, ListFrames)."""
+
+    def __len__(self) -> int: ...
+
+    def frame(self, index: int) -> np.ndarray: ...
+
+
+class ListFrames:
+    """A FrameSource over an in-memory list of images."""
+
+    def __init__(self, frames) -> None:
+        self.frames = frames
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def frame(self, index: int) -> np.ndarray:
+        """Frame `index`."""
+        return self.frames[index]
+
+
+@dataclass
+class TrackOptions:
+    """Tracker settings (iteration budgets per mode, detector cadence, thresholds)."""
+
+    track_iters: int = 12  # finest level only, from the previous frame
+    reinit_iters: tuple[int, ...] = (20, 20)  # coarse to fine, from a detection
+    detect_every: int = 15  # detector agreement check cadence on tracked frames (0: never)
+    detect_lost_every: int = 3  # while lost: run the detector on every k-th frame (the model every frame)
+    overwrite_edits: bool = False
+    thresholds: Thresholds = field(default_factory=Thresholds)
+
+
+@dataclass
+class StreamResult:
+    """Per-frame outputs of one tracking run (frames outside the range are untouched: status none)."""
+
+    landmarks: np.ndarray  # (F, n, 2) float32 px, NaN where not tracked
+    fit_error: np.ndarray  # (F,) float32, NaN where not fitted
+    status: np.ndarray  # (F,) uint8 capture.store.STATUS
+    iterations: np.ndarray  # (F,) uint16
+    point_source: np.ndarray  # (F, n) uint8
+    badness: np.ndarray  # (F,) float32 (>= 1: failure level; used to suggest frames to annotate)
+    seconds: float = 0.0
+    fit_seconds: float = 0.0
+    fits: int = 0
+
+    def counts(self) -> dict[str, int]:
+        """Frames per status name."""
+        return {name: int((self.status == code).sum()) for name, code in STATUS.items()
+                if (self.status == code).any()}
+
+
+class Tracker:
+    """Tracks streams with one AAM (reusable across streams of the same camera)."""
+
+    def __init__(self, model: AAM, options: TrackOptions | None = None,
+                 detector: FaceDetector | None = None) -> None:
+        self.model = model
+        self.opt = options or TrackOptions()
+        self.fitter = Fitter(model, max_iters=self.opt.reinit_iters)
+        self.detector = detector or FaceDetector(min_face_px=max(24, int(model.ref_width_px * 0.4)))
+        self.k = max(len(model.shape_var), 1)
+
+    def _fit(self, img: np.ndarray, init: np.ndarray, tracking: bool) -> FitResult:
+        """One fit: finest level only from the previous frame, coarse to fine from a (re)detection."""
+        if tracking:
+            return self.fitter.fit(img, init, start_level=0, max_iters=(self.opt.track_iters,) * 8)
+        return self.fitter.fit(img, init)
+
+    def track(self, frames: FrameSource, start: int = 0, stop: int | None = None, *, backward: bool = False,
+              existing: dict[str, np.ndarray] | None = None, frame_hw: tuple[int, int] | None = None,
+              init: np.ndarray | None = None, ctx=None) -> StreamResult:
+        """Track frames [start, stop) (in reverse when backward) from `init` or the edited frames in `existing`.
+
+        Forward runs that begin before the first edited frame first track back from it to `start`, so
+        the frames before an annotation are tracked from it too.
+        """
+        n_frames = len(frames)
+        stop = n_frames if stop is None else min(stop, n_frames)
+        n = self.model.n_points
+        res = _empty(n_frames, n, existing)
+        edited = np.flatnonzero(np.isin(res.status[start:stop], EDITED)) + start
+        if not backward and init is None and len(edited) and edited[0] > start:
+            a = int(edited[0])
+            order = list(range(a, start - 1, -1)) + list(range(a + 1, stop))
+        else:
+            order = range(stop - 1, start - 1, -1) if backward else range(start, stop)
+        th = self.opt.thresholds
+        ref = ErrorReference(self.model.error_stats.get("fit_error_median"))
+        prev: np.ndarray | None = None if init is None else np.asarray(init, float)
+        last_good: np.ndarray | None = prev
+        uncertain_run = 0
+        lost_frames = black_frames = 0
+        self.reacquire_fits = 0
+        self._lost, self._boxes = -1, np.zeros((0, 4))
+        t0 = time.perf_counter()
+        total = max(len(order), 1)
+        for count, i in enumerate(order):
+            if count and abs(i - order[count - 1]) != 1:  # the forward leg after a backward one
+                prev = last_good = res.landmarks[order[0]].astype(float)
+                uncertain_run = 0
+            if ctx is not None and count % 25 == 0:
+                ctx.report(count / total, f"frame {i}")
+            edited = existing is not None and res.status[i] in EDITED and not self.opt.overwrite_edits
+            if edited and np.isfinite(res.landmarks[i]).all():
+                prev = last_good = res.landmarks[i].astype(float)
+                uncertain_run = 0
+                continue
+            img = frames.frame(i)
+            _check_frame(img, frame_hw, i)
+            if prev is not None:
+                tf = time.perf_counter()
+                r = self._fit(img, prev, tracking=True)
+                res.fit_seconds += time.perf_counter() - tf
+                res.fits += 1
+                det_iou = None
+                if self.opt.detect_every and count % self.opt.detect_every == 0:
+                    det_iou = self._agreement(img, r.shape)
+                code, bad = decide(r.error, ref.value(th.error_floor), r.mahalanobis / np.sqrt(self.k),
+                                   jump_fraction(r.shape, prev), det_iou, th)
+                uncertain_run = uncertain_run + 1 if code == STATUS["uncertain"] else 0
+                if uncertain_run > th.max_uncertain_run:
+                    code = STATUS["failed"]
+                if code != STATUS["failed"]:
+                    self._store(res, i, r, code, bad)
+                    if code == STATUS["tracked"]:
+                        ref.add(r.error)
+                        last_good = r.shape
+                    prev = r.shape
+                    continue
+                self._store(res, i, r, code, bad, keep_shape=False)
+                prev = None
+                uncertain_run = 0
+                continue
+            # lost: look for the face, re-initialise where the model converges
+            tf = time.perf_counter()
+            r, code, bad, found = self._reacquire(img, last_good, ref, th)
+            res.fit_seconds += time.perf_counter() - tf
+            res.fits += self.reacquire_fits
+            lost_frames += 1
+            black_frames += int(img.max() < 12)
+            if r is not None and code == STATUS["tracked"]:
+                self._store(res, i, r, code, bad)
+                ref.add(r.error)
+                prev = last_good = r.shape
+            else:
+                res.status[i] = STATUS["failed"] if found else STATUS["no_face"]
+                res.landmarks[i] = np.nan
+                res.fit_error[i] = np.nan if r is None else r.error
+                res.badness[i] = bad
+        res.seconds = time.perf_counter() - t0
+        if len(order) and black_frames == len(order):
+            raise InputError(f"all {len(order)} frames are black: no picture to track",
+                             hint="check the video file (lens cap, wrong stream, failed export)")
+        if ctx is not None:
+            ctx.report(1.0, "done")
+        return res
+
+    def _reacquire(self, img: np.ndarray, last_good: np.ndarray | None, ref: ErrorReference,
+                   th: Thresholds) -> tuple[FitResult | None, int, float, bool]:
+        """Try the detector's boxes and the last good shape; the best fit and its status (jump not judged)."""
+        self._lost = getattr(self, "_lost", -1) + 1
+        if self._lost % self.opt.detect_lost_every == 0:
+            self._boxes = self.detector.detect(img)
+        boxes = self._boxes if self._lost % self.opt.detect_lost_every == 0 else np.zeros((0, 4))
+        inits = [shape_from_box(self.model, b) for b in boxes[:3]]
+        if last_good is not None:
+            inits.append(last_good)
+        best: tuple[FitResult | None, int, float] = (None, STATUS["failed"], np.inf)
+        for init in inits:
+            r = self._fit(img, init, tracking=False)
+            code, bad = decide(r.error, ref.value(th.error_floor), r.mahalanobis / np.sqrt(self.k), 0.0, None, th)
+            if bad < best[2]:
+                best = (r, code, bad)
+        self.reacquire_fits = len(inits)
+        found = len(self._boxes) > 0
+        return best[0], best[1], float(best[2]) if np.isfinite(best[2]) else 9.0, found
+
+    def _agreement(self, img: np.ndarray, shape: np.ndarray) -> float | None:
+        """IoU of the detector's best box near the landmarks with their box (None if nothing detected)."""
+        lb = landmark_box(shape)
+        pad = lb[2:] * 0.6
+        x0, y0 = np.maximum((lb[:2] - pad).astype(int), 0)
+        x1, y1 = (lb[:2] + lb[2:] + pad).astype(int)
+        crop = img[y0:y1, x0:x1]
+        if crop.size == 0:
+            return 0.0
+        boxes = self.detector.detect(crop)
+        if len(boxes) == 0:
+            return None  # detectors miss faces; absence is not disagreement
+        boxes[:, :2] += [x0, y0]
+        expect = landmark_box(shape_from_box(self.model, boxes[0]))
+        return float(iou(lb, expect[None])[0])
+
+    @staticmethod
+    def _store(res: StreamResult, i: int, r: FitResult, code: int, bad: float, keep_shape: bool = True) -> None:
+        """Write one frame's outcome into the result arrays."""
+        res.status[i] = code
+        res.fit_error[i] = r.error
+        res.iterations[i] = r.iterations
+        res.badness[i] = bad
+        res.landmarks[i] = r.shape if keep_shape else np.nan
+        res.point_source[i] = code if keep_shape else STATUS["none"]
+
+
+def _empty(n_frames: int, n: int, existing: dict[str, np.ndarray] | None) -> StreamResult:
+    """Result arrays, starting from the stored ones where given (so edits and other ranges survive)."""
+    res = StreamResult(np.full((n_frames, n, 2), np.nan, np.float32), np.full(n_frames, np.nan, np.float32),
+                       np.zeros(n_frames, np.uint8), np.zeros(n_frames, np.uint16),
+                       np.zeros((n_frames, n), np.uint8), np.full(n_frames, np.nan, np.float32))
+    if existing:
+        for key in ("landmarks", "fit_error", "status", "iterations", "point_source", "badness"):
+            if key in existing and existing[key] is not None and len(existing[key]) == n_frames:
+                arr = getattr(res, key)
+                if arr.shape == existing[key].shape:
+                    arr[...] = existing[key]
+    return res
+
+
+def _check_frame(img: np.ndarray, frame_hw: tuple[int, int] | None, index: int) -> None:
+    """Refuse a frame of the wrong size (the model and calibration belong to one frame size)."""
+    if frame_hw is not None and tuple(img.shape[:2]) != tuple(frame_hw):
+        raise InputError(f"frame {index} is {img.shape[1]}x{img.shape[0]} px but the stream is "
+                         f"{frame_hw[1]}x{frame_hw[0]} px", hint="re-export the video at one frame size")
