@@ -20,8 +20,10 @@ from geometry.errors import InputError
 from geometry.procrustes import align
 from geometry.rotations import matrix_to_euler
 
-# 0-based iBUG 68-point indices of the default stable set: nose bridge (27, 28), inner eye corners (39, 42).
-IBUG68_STABLE = (27, 28, 39, 42)
+# 0-based iBUG 68-point indices of the default stable set: the thesis' least-deforming sites, the nose bridge
+# (27, 28) and inner eye corners (39, 42), plus the rest of the nasal ridge (29, 30) and the outer eye corners
+# (36, 45), which barely move in speech and widen the base so 2D tracking noise tilts the fit half as much.
+IBUG68_STABLE = (27, 28, 29, 30, 36, 39, 42, 45)
 
 
 @dataclass

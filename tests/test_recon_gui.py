@@ -36,7 +36,7 @@ def test_panel_shows_pose_points_and_reruns(qtbot, project) -> None:  # noqa: F8
     px, py = pts.getData()
     seat = truth["A"]["world"][30]  # subject A's seat frame is the world frame here
     np.testing.assert_allclose(px, seat[:, 0] - panel.data["seat_origin"][0], atol=0.05)
-    assert len(stable.getData()[0]) == 4
+    assert len(stable.getData()[0]) == 8
     # after rigid removal the stable points stay still over the span; before, they move with the head
     bx, _ = panel.before_curve.getData()
     ax_, _ = panel.after_curve.getData()
@@ -45,7 +45,7 @@ def test_panel_shows_pose_points_and_reruns(qtbot, project) -> None:  # noqa: F8
     # suggestions find the still neutral frames and mutually rigid points
     panel.suggest()
     assert panel.span_stop.value() <= NEUTRAL
-    assert len(panel.stable_indices()) == 4
+    assert len(panel.stable_indices()) == 8
     # re-run with 3 explicit stable points in the background; the store and the panel follow
     panel.stable_edit.setText("27,39,42")
     panel.rerun()

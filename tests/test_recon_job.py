@@ -93,7 +93,7 @@ def test_reconstruction_recovers_pose_deformation_and_points(project) -> None:
         assert np.abs(deformation - t["shapes_head"]).max() < 0.01
         assert p.store.array(f"/takes/T1/{s}/pca").shape == (FRAMES, 8)
         ref_attrs = p.store.attrs(f"/subjects/{s}/reference")
-        assert list(ref_attrs["stable_points"]) == [27, 28, 39, 42]
+        assert list(ref_attrs["stable_points"]) == [27, 28, 29, 30, 36, 39, 42, 45]
         span = rep["subjects"][s]["reference_span"]
         assert span["stop"] <= NEUTRAL and span["auto"]
         r = rep["takes"]["T1"][s]

@@ -14,7 +14,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("project", help="project folder")
     p.add_argument("--take", action="append", help="take to reconstruct (repeatable; default: all)")
     p.add_argument("--reference", help="neutral span START:END in the first take (default: settings / auto)")
-    p.add_argument("--stable", help="comma-separated stable point indices (default: settings / 27,28,39,42)")
+    p.add_argument("--stable", help="comma-separated stable point indices "
+                   "(default: settings, else 27,28,29,30,36,39,42,45)")
     p.add_argument("--smooth-hz", type=float, help="zero-phase low-pass cut-off in Hz (default off)")
     p.add_argument("--export", choices=("csv", "bvh", "c3d"), action="append",
                    help="also write exports/<take>_<subject>.<ext> (repeatable)")

@@ -8,7 +8,7 @@ Head frame. Pose is relative to the subject's neutral reference, expressed in th
 the axes of the subject's centre camera (x image-right = the subject's left, through the ears; y down; z from
 the camera into the head, so nod is about x, as thesis Fig. 6.1) with its origin at the neutral head centroid.
 Settings (project.toml [stages.reconstruction]): reference = "auto" | {subject: {take, start, stop}},
-reference_frames (10), stable = {subject: [indices]} (default iBUG 27, 28, 39, 42), pca_components (8),
+reference_frames (10), stable = {subject: [indices]} (default iBUG 27-30, 36, 39, 42, 45), pca_components (8),
 smoothing_hz (0 = off), refine_iterations, outlier_px.
 """
 
