@@ -3,8 +3,8 @@
 BVH: one root joint "Head" with six channels at the rig's frame rate (59.94 fps): Xposition Yposition
 Zposition (mm) then Zrotation Yrotation Xrotation (deg). BVH composes rotation channels in the order listed,
 R = Rz·Ry·Rx, which is exactly our convention (geometry.rotations). Frames without a pose hold the previous
-pose (BVH has no gaps) and are flagged in the CSV's `valid` column. C3D (via the `c3d` package) carries the 3D points, with
-residual -1 marking missing points, as the format defines.
+pose (BVH has no gaps) and are flagged in the CSV's `valid` column. C3D (via the `c3d` package) carries the
+3D points, with residual -1 marking missing points, as the format defines.
 """
 
 from __future__ import annotations
