@@ -144,7 +144,7 @@ def pairing_permutation_p(truths: list[np.ndarray], preds: list[np.ndarray],
     observed = score(truths, preds)
     if k < 2:
         return {"observed": observed, "p": float("nan"), "permutations": 0}
-    if k <= 6:
+    if k <= 5:
         perms = [p for p in itertools.permutations(range(k)) if p != tuple(range(k))]
     else:
         rng = np.random.default_rng(seed)
