@@ -53,6 +53,8 @@ class ViewRecord:
     reasons: list[str]
     rms_px: np.ndarray
     sharpness_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    frames: np.ndarray = field(default_factory=lambda: np.zeros(0, int))   # common frame index per view
+    detect_reasons: list[str] = field(default_factory=list)                 # verdict of detection alone
 
 
 def save_cameras(f: h5py.File, cameras: dict[str, Camera], pairs: dict[str, PairCalibration] | None = None,
@@ -106,6 +108,11 @@ def _write_views(g: h5py.Group, name: str, v: ViewRecord, params: dict) -> None:
     write_array(g, f"{base}/rms_px", np.asarray(v.rms_px, float), units="px", **kw)
     if len(v.sharpness_px):
         write_array(g, f"{base}/sharpness_px", np.asarray(v.sharpness_px, float), units="px", **kw)
+    if len(v.frames):
+        write_array(g, f"{base}/frame", np.asarray(v.frames, np.int64), units="frames", **kw)
+    if v.detect_reasons:
+        write_array(g, f"{base}/detect_reason", np.array(v.detect_reasons, dtype=object).astype(str_t),
+                    units="", **kw)
 
 
 def _write_pair(g: h5py.Group, p: PairCalibration, params: dict) -> None:
@@ -186,10 +193,16 @@ def load_views(store: Store, camera: str, calibration_id: str | None = None) -> 
         if f"{camera}/views" not in g:
             return None
         v = g[f"{camera}/views"]
-        dec = [s.decode() if isinstance(s, bytes) else str(s) for s in v["name"][()]]
-        rea = [s.decode() if isinstance(s, bytes) else str(s) for s in v["reason"][()]]
         sharp = v["sharpness_px"][()] if "sharpness_px" in v else np.zeros(0)
-        return ViewRecord(dec, v["corners"][()], v["used"][()], rea, v["rms_px"][()], sharp)
+        frames = v["frame"][()] if "frame" in v else np.zeros(0, int)
+        det = _strings(v["detect_reason"][()]) if "detect_reason" in v else []
+        return ViewRecord(_strings(v["name"][()]), v["corners"][()], v["used"][()], _strings(v["reason"][()]),
+                          v["rms_px"][()], sharp, frames, det)
+
+
+def _strings(a: np.ndarray) -> list[str]:
+    """HDF5 string array -> list of str."""
+    return [s.decode() if isinstance(s, bytes) else str(s) for s in a]
 
 
 def camera_stats(store: Store, calibration_id: str | None = None) -> dict[str, dict[str, float]]:

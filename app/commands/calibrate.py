@@ -1,0 +1,176 @@
+"""`headpose calibrate`: calibrate a project's rig from its footage, or standalone cameras from files.
+
+    headpose calibrate PROJECT [--json]
+    headpose calibrate --camera NAME=GLOB_OR_VIDEO ... --board COLSxROWS --square MM [--pairs A-B,...]
+                       [--out FILE.yaml|.toml] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from app.commands._common import cli_context, emit_json, open_project
+
+COMMAND = "calibrate"
+HELP = "chequerboard calibration: intrinsics, stereo pairs and the joint rig (project or standalone files)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("project", nargs="?", help="project folder (omit for the standalone form with --camera)")
+    p.add_argument("--camera", action="append", default=[], metavar="NAME=GLOB_OR_VIDEO",
+                   help="standalone: a camera's footage (quoted image glob, image folder or video); repeat")
+    p.add_argument("--board", metavar="COLSxROWS", help="standalone: INNER-corner counts, e.g. 9x6")
+    p.add_argument("--square", type=float, metavar="MM", help="standalone: square side in mm")
+    p.add_argument("--pairs", metavar="A-B,...", help="stereo pairs (standalone default: consecutive cameras)")
+    p.add_argument("--out", metavar="FILE", help="also write .yaml/.yml/.xml (per camera) or .toml (rig)")
+    p.add_argument("--import", dest="import_file", metavar="FILE",
+                   help="project: store cameras from a .yaml/.toml file instead of solving")
+    p.add_argument("--stride", type=int, help="detect in every N-th frame (default 1)")
+    p.add_argument("--max-views", type=int, help="views per camera / pair in the solve (default 30)")
+    p.add_argument("--fix-aspect", action="store_true", help="keep fy = fx")
+    p.add_argument("--skew", action="store_true", help="estimate skew (default: zero)")
+    p.add_argument("--dist-terms", type=int, choices=(0, 2, 4, 5),
+                   help="distortion terms: 4 = k1 k2 p1 p2 (default), 5 adds k3")
+    p.add_argument("--workers", type=int, help="detection processes (default: all cores)")
+    p.add_argument("--resolve", action="store_true",
+                   help="project: re-solve from the stored detections (after excluding views)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _options(args: argparse.Namespace, base):
+    """CalibOptions from the flags, on top of `base`."""
+    from dataclasses import replace
+
+    kw = {}
+    if args.fix_aspect:
+        kw["fix_aspect"] = True
+    if args.skew:
+        kw["zero_skew"] = False
+    if args.dist_terms is not None:
+        kw["dist_terms"] = args.dist_terms
+    return replace(base, **kw)
+
+
+def parse_board(text: str | None):
+    """'9x6' -> (9, 6) (InputError otherwise)."""
+    from geometry.errors import InputError
+
+    try:
+        cols, rows = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise InputError(f"--board {text!r} is not COLSxROWS", hint="give inner-corner counts, e.g. --board 9x6") \
+            from None
+    return cols, rows
+
+
+def parse_pairs(text: str | None, names: list[str]) -> list[tuple[str, str]]:
+    """'A-B,B-C' -> [(A, B), (B, C)]; default: consecutive cameras."""
+    from geometry.errors import InputError
+
+    if not text:
+        return list(zip(names[:-1], names[1:]))
+    out = []
+    for item in text.split(","):
+        a, sep, b = item.strip().partition("-")
+        if not sep or a not in names or b not in names or a == b:
+            raise InputError(f"--pairs: {item!r} is not A-B of two --camera names",
+                             hint=f"cameras are {', '.join(names)}")
+        out.append((a, b))
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.jobs import calibrate as job
+    from geometry.calibrate import CalibOptions
+    from geometry.errors import InputError
+
+    ctx, bar = cli_context(args.quiet or False)
+    try:
+        if args.project and args.camera:
+            raise InputError("give either a PROJECT or --camera footage, not both")
+        if args.project:
+            project = open_project(args.project)
+            if args.import_file:
+                return _import(project, args)
+            options = _options(args, job.options_from(job.settings(project)))
+            sol, det = job.calibrate_project(ctx, project, stride=args.stride, workers=args.workers,
+                                             max_views=args.max_views, options=options,
+                                             reuse_detections=args.resolve)
+        else:
+            if not args.camera:
+                raise InputError("nothing to calibrate", hint="give a PROJECT folder, or --camera NAME=FILES "
+                                 "(repeat per camera) with --board COLSxROWS --square MM")
+            if args.board is None or args.square is None:
+                raise InputError("the standalone form needs --board COLSxROWS (inner corners) and --square MM")
+            cols, rows = parse_board(args.board)
+            sources = []
+            for spec in args.camera:
+                name, sep, where = spec.partition("=")
+                if not sep or not name or not where:
+                    raise InputError(f"--camera {spec!r} is not NAME=GLOB_OR_VIDEO")
+                sources.append(job.source_from_spec(name, where))
+            names = [s.name for s in sources]
+            if len(set(names)) != len(names):
+                raise InputError("--camera names must be unique")
+            pairs = parse_pairs(args.pairs, names)
+            for a, b in pairs:
+                sa, sb = sources[names.index(a)], sources[names.index(b)]
+                if sa.count != sb.count:
+                    raise InputError(f"pair {a}-{b}: {sa.count} frames of {a} but {sb.count} of {b}",
+                                     path=sb.where(), hint="a pair needs the same moments in both cameras "
+                                     "(matching image lists or synchronised videos)")
+            sol, det = job.calibrate_sources(ctx, sources, cols, rows, float(args.square), pairs,
+                                             options=_options(args, CalibOptions()), stride=args.stride or 1,
+                                             max_views=args.max_views or 30, workers=args.workers)
+            if args.out:
+                from capture.calibration_io import write_any
+
+                write_any(args.out, sol.cameras, sol.rms_px, (cols, rows, float(args.square)))
+        if args.project and args.out:
+            from capture.calibration_io import write_any
+
+            b = project.config.board
+            write_any(args.out, sol.cameras, sol.rms_px, (b.inner_cols, b.inner_rows, b.square_mm))
+    finally:
+        if bar is not None:
+            bar.close()
+    out = job.summary(sol, det)
+    if args.json:
+        emit_json(out)
+    else:
+        _print(out)
+    return 0
+
+
+def _import(project, args: argparse.Namespace) -> int:
+    """Store cameras read from a calibration file as the project's calibration."""
+    from capture.calibration_io import read_any
+    from capture.calibration_store import save_cameras
+    from geometry.errors import InputError
+
+    cams = read_any(args.import_file)
+    rig_names = project.config.rig.camera_names()
+    unknown = [n for n in cams if n not in rig_names]
+    if unknown:
+        raise InputError(f"cameras {unknown} are not in the rig", path=args.import_file,
+                         hint=f"rename them to the rig's cameras: {', '.join(rig_names)}")
+    with project.store.transaction() as f:
+        cal_id = save_cameras(f, cams, provenance={"imported": project.relative(args.import_file)})
+    if args.json:
+        emit_json({"imported": sorted(cams), "calibration_id": cal_id})
+    else:
+        print(f"imported {', '.join(sorted(cams))} as calibration {cal_id}")
+    return 0
+
+
+def _print(out: dict) -> None:
+    """Human-readable results table."""
+    print(f"{'camera':<12} {'fx':>9} {'fy':>9} {'cx':>8} {'cy':>8} {'k1':>8} {'rms px':>7} {'used':>5} {'rejected':>8}")
+    for name, c in out["cameras"].items():
+        print(f"{name:<12} {c['fx']:9.2f} {c['fy']:9.2f} {c['cx']:8.2f} {c['cy']:8.2f} {c['dist'][0]:8.4f} "
+              f"{c['rms']:7.3f} {c['views_used']:5d} {len(c['views_rejected']):8d}")
+    for key, p in out["pairs"].items():
+        t = p["T"]
+        print(f"pair {key}: baseline {sum(v * v for v in t) ** 0.5:.2f} mm, T = [{t[0]:.2f}, {t[1]:.2f}, "
+              f"{t[2]:.2f}] mm, rms {p['rms']:.3f} px")

@@ -1,0 +1,426 @@
+"""The calibration stage as a job: detect the board in every camera's footage (in parallel), solve the rig,
+save it to the store (or a file), and score the demo rig against its ground truth.
+
+Used alike by `headpose calibrate` (project or standalone form), the Calibration panel and `headpose demo`.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from app.jobs.base import JobContext
+from geometry.board import DEFAULT_MAX_EDGE_WIDTH_PX, detect, guess_board_size, to_gray
+from geometry.calibrate import CalibOptions, RigSolution, pair_from_cameras, solve_rig
+from geometry.errors import InputError
+from geometry.rotations import angle_between_deg, matrix_to_rodrigues
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
+CHUNK_FRAMES = 24
+REJECTED = ("not found", "blurred", "partial", "outlier", "excluded")
+
+
+@dataclass
+class Source:
+    """One camera's calibration footage: a video or a list of images; common frame = local + offset."""
+
+    name: str
+    video: str | None = None
+    images: list[str] = field(default_factory=list)
+    offset: int = 0
+
+    def __post_init__(self) -> None:
+        self._size: tuple[int, int] | None = None
+        self._count: int | None = None
+
+    @property
+    def count(self) -> int:
+        """Number of frames."""
+        if self._count is None:
+            self._probe()
+        return int(self._count)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) px."""
+        if self._size is None:
+            self._probe()
+        return self._size
+
+    def _probe(self) -> None:
+        """Read the frame count and size once."""
+        if self.video is not None:
+            from capture.media import VideoReader
+
+            with VideoReader(self.video) as r:
+                self._count, self._size = len(r), tuple(r.size)
+        else:
+            img = read_image(self.images[0])
+            self._count, self._size = len(self.images), (img.shape[1], img.shape[0])
+
+    def label(self, local: int) -> str:
+        """Human name of a frame: the image's file name, or 'frame N' of the video."""
+        return Path(self.images[local]).name if self.video is None else f"frame {local}"
+
+    def where(self) -> str:
+        """The footage's path for messages."""
+        return self.video if self.video is not None else str(Path(self.images[0]).parent)
+
+
+def read_image(path: str) -> np.ndarray:
+    """Grey image from a file (InputError when unreadable)."""
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise InputError("not a readable image", path=path, hint="remove it or replace it with a PNG/JPEG")
+    return img
+
+
+def source_from_spec(name: str, spec: str) -> Source:
+    """A Source from a CLI spec: a glob, a folder of images, one image, or a video file."""
+    p = Path(spec)
+    if any(ch in spec for ch in "*?["):
+        files = sorted(f for f in glob.glob(spec) if Path(f).suffix.lower() in IMAGE_SUFFIXES)
+    elif p.is_dir():
+        files = sorted(str(f) for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+    elif p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES:
+        files = [str(p)]
+    elif p.is_file():
+        return Source(name, video=str(p))
+    else:
+        raise InputError(f"camera {name}: no such file or folder", path=spec,
+                         hint="give a video file, a folder of images or a quoted glob like 'left*.jpg'")
+    if not files:
+        raise InputError(f"camera {name}: no images match", path=spec, hint="check the pattern and the folder")
+    return Source(name, images=files)
+
+
+# -- detection, in parallel over chunks of frames -------------------------------------------------------
+
+def _detect_chunk(task: tuple) -> list[tuple[int, np.ndarray | None, float, str | None]]:
+    """Worker: detect the board in frames `locals_` of one source (sequential decoding inside a chunk)."""
+    video, images, locals_, cols, rows, max_edge = task
+    out = []
+    if video is not None:
+        from capture.media import VideoReader
+
+        with VideoReader(video) as reader:
+            for i in locals_:
+                d = detect(reader.frame(i), cols, rows, max_edge_width_px=max_edge)
+                out.append((i, d.corners, d.sharpness_px, d.reason))
+    else:
+        for i in locals_:
+            d = detect(read_image(images[i]), cols, rows, max_edge_width_px=max_edge)
+            out.append((i, d.corners, d.sharpness_px, d.reason))
+    return out
+
+
+@dataclass
+class Detections:
+    """Per camera, per common frame: corners (None when not found), sharpness, verdict, view label."""
+
+    frames: list[int]
+    corners: dict[str, list[np.ndarray | None]]
+    sharpness: dict[str, list[float]]
+    reasons: dict[str, list[str | None]]
+    labels: dict[str, list[str]]
+
+
+def detect_all(ctx: JobContext, sources: list[Source], cols: int, rows: int, *, stride: int = 1,
+               workers: int | None = None, max_edge_width_px: float = DEFAULT_MAX_EDGE_WIDTH_PX) -> Detections:
+    """Detect the board in every `stride`-th common frame of every source, on all cores, in a fixed order."""
+    tasks, owners = [], []
+    for s in sources:
+        local = [i for i in range(s.count) if (i + s.offset) % stride == 0]
+        for k in range(0, len(local), CHUNK_FRAMES):
+            tasks.append((s.video, s.images, local[k:k + CHUNK_FRAMES], cols, rows, max_edge_width_px))
+            owners.append(s.name)
+    n_workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
+    results: list[list] = [[] for _ in tasks]
+    ctx.report(0.0, f"detecting the board in {sum(len(t[2]) for t in tasks)} frames")
+    if n_workers == 1:
+        for k, t in enumerate(tasks):
+            results[k] = _detect_chunk(t)
+            ctx.report((k + 1) / len(tasks), f"detecting {owners[k]}")
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = [pool.submit(_detect_chunk, t) for t in tasks]
+            try:
+                for k, fut in enumerate(futures):
+                    results[k] = fut.result()
+                    ctx.report((k + 1) / len(tasks), f"detecting {owners[k]}")
+            except BaseException:
+                for fut in futures:
+                    fut.cancel()
+                raise
+    return _assemble(sources, owners, results)
+
+
+def _assemble(sources: list[Source], owners: list[str], results: list[list]) -> Detections:
+    """Put every camera's detections on the common frame axis (missing frames: 'not found')."""
+    per = {s.name: {} for s in sources}
+    for name, chunk in zip(owners, results):
+        per[name].update({i: r for i, *r in chunk})
+    offsets = {s.name: s.offset for s in sources}
+    frames = sorted({i + offsets[n] for n, d in per.items() for i in d})
+    det = Detections(frames, {}, {}, {}, {})
+    for s in sources:
+        d, o = per[s.name], s.offset
+        det.corners[s.name] = [d[f - o][0] if f - o in d else None for f in frames]
+        det.sharpness[s.name] = [d[f - o][1] if f - o in d else float("nan") for f in frames]
+        det.reasons[s.name] = [d[f - o][2] if f - o in d else "not found" for f in frames]
+        det.labels[s.name] = [s.label(f - o) if f - o in d else f"frame {f - o}" for f in frames]
+    return det
+
+
+def check_found(sources: list[Source], det: Detections, cols: int, rows: int) -> None:
+    """InputError for a camera that never saw the board (with the board size it seems to be instead)."""
+    for s in sources:
+        if any(c is not None for c in det.corners[s.name]):
+            continue
+        probe = np.linspace(0, s.count - 1, min(6, s.count)).astype(int)
+        guess = None
+        for i in probe:
+            img = read_image(s.images[i]) if s.video is None else _video_frame(s.video, int(i))
+            guess = guess_board_size(to_gray(img))
+            if guess:
+                break
+        guess = tuple(sorted(guess, reverse=True)) if guess else None
+        hint = (f"a {guess[0]}x{guess[1]} inner-corner board is visible: try --board {guess[0]}x{guess[1]}"
+                if guess and set(guess) != {cols, rows} else
+                "a wrong inner-corner count is the usual cause (count the inner corners, not the squares); "
+                "otherwise check that the footage shows the board")
+        raise InputError(f"camera {s.name}: the {cols}x{rows} inner-corner board was never found in frames "
+                         f"0-{s.count - 1}", path=s.where(), hint=hint)
+
+
+def _video_frame(path: str, i: int) -> np.ndarray:
+    """One frame of a video."""
+    from capture.media import VideoReader
+
+    with VideoReader(path) as r:
+        return r.frame(i)
+
+
+# -- solving and reporting ------------------------------------------------------------------------------
+
+def solve(ctx: JobContext, sources: list[Source], det: Detections, cols: int, rows: int, square_mm: float,
+          pairs: list[tuple[str, str]], *, options: CalibOptions | None = None, max_views: int = 30,
+          excluded: dict[str, list[int]] | None = None) -> RigSolution:
+    """Solve intrinsics, pairs and the rig from detections; `excluded` {camera: [common frames]} left out."""
+    reasons = {c: list(r) for c, r in det.reasons.items()}
+    for cam, frames in (excluded or {}).items():
+        for f in frames:
+            if cam in reasons and f in det.frames:
+                reasons[cam][det.frames.index(f)] = "excluded"
+    names = [s.name for s in sources]
+    for a, b in pairs:
+        for c in (a, b):
+            if c not in names:
+                raise InputError(f"pair {a}-{b} names camera {c!r}, which has no footage",
+                                 hint=f"cameras are {', '.join(names)}")
+    return solve_rig({n: det.corners[n] for n in names}, {n: reasons[n] for n in names},
+                     {s.name: s.size for s in sources}, cols, rows, square_mm, pairs, options=options,
+                     max_views=max_views, progress=ctx.report)
+
+
+def summary(sol: RigSolution, det: Detections) -> dict[str, Any]:
+    """The `--json` object: per camera intrinsics, RMS, views used / rejected; per pair R (Rodrigues), T, RMS."""
+    cams = {}
+    for name, cam in sol.cameras.items():
+        rejected = [{"view": det.labels[name][k], "reason": r} for k, r in enumerate(sol.verdicts[name])
+                    if r in REJECTED]
+        cams[name] = {"fx": float(cam.K[0, 0]), "fy": float(cam.K[1, 1]), "cx": float(cam.K[0, 2]),
+                      "cy": float(cam.K[1, 2]), "dist": [float(v) for v in cam.dist],
+                      "rms": float(sol.rms_px[name]), "views_used": int(sol.views_used[name]),
+                      "views_rejected": rejected}
+    pairs = {k: {"R": matrix_to_rodrigues(p.R).tolist(), "T": [float(v) for v in p.T], "rms": float(p.rms_px)}
+             for k, p in sol.pairs.items()}
+    return {"cameras": cams, "pairs": pairs}
+
+
+def calibrate_sources(ctx: JobContext, sources: list[Source], cols: int, rows: int, square_mm: float,
+                      pairs: list[tuple[str, str]], *, options: CalibOptions | None = None, stride: int = 1,
+                      max_views: int = 30, workers: int | None = None,
+                      excluded: dict[str, list[int]] | None = None) -> tuple[RigSolution, Detections]:
+    """Detect and solve (no saving): the standalone command's whole job."""
+    if cols < 2 or rows < 2:
+        raise InputError(f"board {cols}x{rows}: at least 2x2 inner corners are needed")
+    det = detect_all(ctx.sub(0.0, 0.7), sources, cols, rows, stride=stride, workers=workers)
+    check_found(sources, det, cols, rows)
+    sol = solve(ctx.sub(0.7, 1.0), sources, det, cols, rows, square_mm, pairs, options=options,
+                max_views=max_views, excluded=excluded)
+    return sol, det
+
+
+# -- the project form -----------------------------------------------------------------------------------
+
+def project_sources(project) -> list[Source]:
+    """Sources of a project's calibration footage (videos or image folders) on the rig's frame clock."""
+    media = project.config.calibration_media
+    if not media:
+        raise InputError("the project has no calibration footage", path=project.root / "project.toml",
+                         hint="add [calibration_media.<camera>] entries, or use the standalone form "
+                         "`headpose calibrate --camera NAME=FILES ...`")
+    offsets = {c: int(m.offset_frames) for c, m in media.items()}
+    tcs = {c: m.start_timecode for c, m in media.items() if m.start_timecode}
+    if not any(offsets.values()) and len(tcs) == len(media) and len(set(tcs.values())) > 1:
+        from capture.sync import timecode_offsets
+
+        offsets = timecode_offsets(tcs, project.config.rig.frame_rate, project.config.rig.drop_frame)
+    out = []
+    for cam in project.config.rig.camera_names():
+        if cam not in media:
+            continue
+        path = project.resolve(media[cam].path)
+        src = source_from_spec(cam, str(path))
+        src.offset = offsets.get(cam, 0)
+        out.append(src)
+    return out
+
+
+def settings(project) -> dict[str, Any]:
+    """The project's calibration stage settings (project.toml [stages.calibration])."""
+    return dict(project.config.stages.get("calibration", {}))
+
+
+def options_from(s: dict[str, Any]) -> CalibOptions:
+    """CalibOptions from stage settings (unknown keys ignored)."""
+    known = {k: s[k] for k in asdict(CalibOptions()) if k in s}
+    return CalibOptions(**known)
+
+
+def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, workers: int | None = None,
+                      max_views: int | None = None, options: CalibOptions | None = None,
+                      reuse_detections: bool = False) -> tuple[RigSolution, Detections]:
+    """Calibrate a project from its footage and save cameras, pairs and per-view verdicts to the store."""
+    st = settings(project)
+    board = project.config.board
+    cols, rows, sq = board.inner_cols, board.inner_rows, board.square_mm
+    stride = int(stride or st.get("stride", 1))
+    max_views = int(max_views or st.get("max_views", 30))
+    options = options or options_from(st)
+    excluded = {c: [int(f) for f in v] for c, v in st.get("excluded", {}).items()}
+    sources = project_sources(project)
+    pairs = [tuple(p) for p in project.config.rig.pairs
+             if p[0] in {s.name for s in sources} and p[1] in {s.name for s in sources}]
+    det = load_detections(project, sources) if reuse_detections else None
+    if det is None:
+        det = detect_all(ctx.sub(0.0, 0.7), sources, cols, rows, stride=stride, workers=workers)
+        check_found(sources, det, cols, rows)
+    sol = solve(ctx.sub(0.7, 0.97), sources, det, cols, rows, sq, pairs, options=options, max_views=max_views,
+                excluded=excluded)
+    save(project, sol, det, {"board": [cols, rows, sq], "stride": stride, "max_views": max_views,
+                             "options": asdict(options), "excluded": excluded,
+                             "footage": {s.name: project.relative(s.where()) for s in sources}})
+    ctx.report(1.0, "calibration saved")
+    return sol, det
+
+
+def save(project, sol: RigSolution, det: Detections, provenance: dict[str, Any]) -> str:
+    """Write a solution and its per-view records into the project's store; returns the calibration id."""
+    from capture.calibration_store import PairCalibration, ViewRecord, save_cameras
+
+    n_pts = next(len(c) for cs in det.corners.values() for c in cs if c is not None)
+    views = {}
+    for cam in sol.cameras:
+        corners = np.full((len(det.frames), n_pts, 2), np.nan, np.float32)
+        for k, c in enumerate(det.corners[cam]):
+            if c is not None:
+                corners[k] = c
+        verdict = sol.verdicts[cam]
+        views[cam] = ViewRecord(det.labels[cam], corners, np.array([v is None for v in verdict]),
+                                ["" if v is None else v for v in verdict], sol.view_rms_px[cam],
+                                np.array(det.sharpness[cam], float), np.array(det.frames),
+                                ["" if v is None else v for v in det.reasons[cam]])
+    pairs = {k: PairCalibration(p.a, p.b, p.R, p.T, p.E, p.F, p.rms_px) for k, p in sol.pairs.items()}
+    provenance = {**provenance, "references": sol.references}
+    with project.store.transaction() as f:
+        return save_cameras(f, sol.cameras, pairs, rms_px=sol.rms_px, views_used=sol.views_used, views=views,
+                            provenance=provenance)
+
+
+def load_detections(project, sources: list[Source]) -> Detections | None:
+    """Detections saved by the last calibration (for a re-solve after excluding views), or None."""
+    from capture.calibration_store import load_views
+
+    try:
+        recs = {s.name: load_views(project.store, s.name) for s in sources}
+    except InputError:
+        return None
+    if any(r is None or not len(r.frames) for r in recs.values()):
+        return None
+    frames = [int(f) for f in next(iter(recs.values())).frames]
+    if any([int(f) for f in r.frames] != frames for r in recs.values()):
+        return None
+    det = Detections(frames, {}, {}, {}, {})
+    for name, r in recs.items():
+        det.corners[name] = [None if np.isnan(c).any() else c.astype(np.float32) for c in r.corners]
+        det.sharpness[name] = [float(v) for v in r.sharpness_px]
+        det.reasons[name] = [v or None for v in r.detect_reasons]
+        det.labels[name] = list(r.names)
+    return det
+
+
+# -- the demo step ------------------------------------------------------------------------------------
+
+def score(project, sol: RigSolution) -> dict[str, float]:
+    """Calibration errors against the demo rig's ground truth (max over cameras / pairs)."""
+    from capture import groundtruth
+
+    gt = groundtruth.load(project.root).cameras
+    fx, cxcy, k1 = [], [], []
+    for name, cam in sol.cameras.items():
+        g = gt[name]
+        fx += [abs(cam.K[0, 0] / g.K[0, 0] - 1), abs(cam.K[1, 1] / g.K[1, 1] - 1)]
+        cxcy += [float(np.abs(cam.K[:2, 2] - g.K[:2, 2]).max())]
+        k1.append(abs(cam.dist[0] - g.dist[0]))
+    base, rot = [], []
+    for p in sol.pairs.values():
+        Rg, Tg = pair_from_cameras(gt[p.a], gt[p.b])
+        base.append(abs(np.linalg.norm(p.T) - np.linalg.norm(Tg)))
+        rot.append(float(angle_between_deg(p.R, Rg)))
+    return {"fx_rel_err_max": max(fx), "cxcy_err_px_max": max(cxcy), "k1_err_max": max(k1),
+            "baseline_err_mm_max": max(base, default=float("nan")),
+            "rotation_err_deg_max": max(rot, default=float("nan")),
+            "rms_px_max": max(sol.rms_px.values())}
+
+
+def fault_scores(project, sol: RigSolution, det: Detections) -> dict[str, float]:
+    """Fraction of ground-truth faulty calibration frames (glare, blur, ...) that were rejected."""
+    from capture import groundtruth
+
+    gt = groundtruth.load(project.root)
+    faults = getattr(gt, "calibration_faults", None)
+    if not faults:
+        return {}
+    hit = total = 0
+    for cam, per_frame in faults.items():
+        if cam not in sol.verdicts:
+            continue
+        for frame, kind in dict(per_frame).items():
+            if not kind or int(frame) not in det.frames:
+                continue
+            total += 1
+            hit += sol.verdicts[cam][det.frames.index(int(frame))] in REJECTED
+    return {"faulty_frames_rejected_frac": hit / total} if total else {}
+
+
+def demo_step(project, ctx: JobContext, state: dict) -> dict[str, float]:
+    """`headpose demo`: calibrate the demo rig from its footage and score it against ground truth."""
+    sol, det = calibrate_project(ctx, project)
+    state["calibration"] = {"rms_px": sol.rms_px}
+    out = score(project, sol)
+    try:
+        out.update(fault_scores(project, sol, det))
+    except (AttributeError, TypeError, KeyError, ValueError):
+        pass
+    return out

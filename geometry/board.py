@@ -1,0 +1,281 @@
+"""Chequerboard geometry, detection with sub-pixel corners, sharpness, and choice of well-spread views.
+
+Board coordinates: inner corner (i, j) at (j * square, i * square, 0) mm, rows of `cols` corners, the
+order OpenCV's detectors return. Detection uses the sector-based detector (cv2.findChessboardCornersSB),
+whose corners are sub-pixel by construction; sharpness is OpenCV's mean edge width in pixels (lower is
+sharper). A view's verdict is one of REASONS (None when usable).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from geometry.camera import Camera
+
+REASONS = ("not found", "blurred", "partial", "outlier", "excluded", "unselected")
+DEFAULT_MAX_EDGE_WIDTH_PX = 4.0
+DEFAULT_BORDER_PX = 2.0
+
+
+@dataclass
+class Detection:
+    """The board found (or not) in one view: corners (N x 2 px, float32) and the verdict."""
+
+    view: str
+    corners: np.ndarray | None
+    sharpness_px: float = float("nan")
+    reason: str | None = None
+
+    @property
+    def found(self) -> bool:
+        """Whether corners were detected (even if the view is later rejected)."""
+        return self.corners is not None
+
+    @property
+    def usable(self) -> bool:
+        """Whether the view may enter a solve."""
+        return self.corners is not None and self.reason is None
+
+
+def board_points(cols: int, rows: int, square_mm: float) -> np.ndarray:
+    """Inner-corner coordinates (cols*rows x 3, mm) on the board plane z = 0, row-major."""
+    j, i = np.meshgrid(np.arange(cols), np.arange(rows))
+    return np.stack([j.ravel() * square_mm, i.ravel() * square_mm, np.zeros(cols * rows)], axis=1)
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """8-bit single-channel copy of a grey or BGR image."""
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    if img.dtype != np.uint8:
+        img = np.clip(img, 0, 255).astype(np.uint8)
+    return img
+
+
+def find_corners(gray: np.ndarray, cols: int, rows: int, *, refine: bool = True,
+                 exhaustive: bool = False) -> np.ndarray | None:
+    """Sub-pixel inner corners (N x 2 px) of a cols x rows board, or None when not found.
+
+    The sector-based detector finds the grid; cv2.cornerSubPix then refines each corner with a window
+    scaled to the square size (on rendered boards it halves the detector's own ~0.1-0.2 px error).
+    """
+    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | (cv2.CALIB_CB_EXHAUSTIVE if exhaustive else 0)
+    ok, corners = cv2.findChessboardCornersSB(gray, (cols, rows), flags=flags)
+    if not ok or corners is None:
+        return None
+    c = corners.reshape(-1, 2).astype(np.float32)
+    if refine:
+        c = refine_corners(gray, c, cols, rows)
+    return _canonical_order(c, cols, rows)
+
+
+def refine_corners(gray: np.ndarray, corners: np.ndarray, cols: int, rows: int) -> np.ndarray:
+    """cv2.cornerSubPix with a half-window of ~30 % of the smallest square side (2..10 px)."""
+    g = corners.reshape(rows, cols, 2)
+    sides = [np.linalg.norm(np.diff(g, axis=a), axis=-1).min() for a in (0, 1) if g.shape[a] > 1]
+    half = int(np.clip(0.3 * min(sides), 2, 10)) if sides else 3
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
+    out = cv2.cornerSubPix(gray, corners.reshape(-1, 1, 2).copy(), (half, half), (-1, -1), crit)
+    return out.reshape(-1, 2)
+
+
+def _canonical_order(c: np.ndarray, cols: int, rows: int) -> np.ndarray:
+    """Flip the grid so corner 0 is the one nearest the image's top-left (stable across views of a pair).
+
+    A board with an even x even square count is symmetric, so the detector may return it rotated by
+    180 degrees between two cameras; fixing the order by image position keeps cameras of a pair consistent
+    for boards held roughly upright, as a calibration board is.
+    """
+    if c[0, 0] + c[0, 1] > c[-1, 0] + c[-1, 1]:
+        c = c[::-1].copy()
+    return c
+
+
+def grid_symmetries(cols: int, rows: int) -> list[np.ndarray]:
+    """Index permutations that map the corner grid onto itself (identity, 180 deg, both mirrors).
+
+    Any of them labels the same physical corners consistently, so a detector may return any; cameras
+    of a pair must agree, which the stereo solver enforces by picking, per view, the permutation that
+    fits the others.
+    """
+    idx = np.arange(cols * rows).reshape(rows, cols)
+    return [idx.ravel(), idx[::-1, ::-1].ravel(), idx[:, ::-1].ravel(), idx[::-1, :].ravel()]
+
+
+def sharpness_px(gray: np.ndarray, cols: int, rows: int, corners: np.ndarray) -> float:
+    """Edge width (px) of the board's squares, the worse of the two edge directions (motion blur is
+    directional): ~1.5-3 for sharp views, larger when blurred or defocused."""
+    c = np.asarray(corners, np.float32).reshape(-1, 1, 2)
+    widths = []
+    for vertical in (False, True):
+        try:
+            scal, _ = cv2.estimateChessboardSharpness(gray, (cols, rows), c, 0.8, vertical)
+        except cv2.error:
+            continue
+        if 0 < scal[0] < 1000:  # OpenCV reports 9999 when it cannot measure (e.g. steeply foreshortened)
+            widths.append(float(scal[0]))
+    return max(widths) if widths else float("nan")
+
+
+def touches_border(corners: np.ndarray, width: int, height: int, margin_px: float) -> bool:
+    """Whether the outer squares of the board may be cut by the frame (a corner within margin_px of it)."""
+    c = np.asarray(corners, float)
+    return bool((c[:, 0] < margin_px).any() or (c[:, 1] < margin_px).any()
+                or (c[:, 0] > width - 1 - margin_px).any() or (c[:, 1] > height - 1 - margin_px).any())
+
+
+def detect(image: np.ndarray, cols: int, rows: int, *, view: str = "", exhaustive: bool = False,
+           max_edge_width_px: float = DEFAULT_MAX_EDGE_WIDTH_PX,
+           border_squares: float = 0.5) -> Detection:
+    """Detect the board in one image and give the verdict: usable, 'not found', 'blurred' or 'partial'.
+
+    'partial' means the outer row of squares runs within `border_squares` square widths of the frame
+    edge, where the outermost corners are unreliable and an off-frame part of the board is likely.
+    """
+    gray = to_gray(image)
+    corners = find_corners(gray, cols, rows, exhaustive=exhaustive)
+    if corners is None:
+        return Detection(view, None, float("nan"), "not found")
+    sharp = sharpness_px(gray, cols, rows, corners)
+    square_px = _mean_square_px(corners, cols, rows)
+    h, w = gray.shape
+    if touches_border(corners, w, h, max(DEFAULT_BORDER_PX, border_squares * square_px)):
+        return Detection(view, corners, sharp, "partial")
+    if np.isfinite(sharp) and sharp > max_edge_width_px:
+        return Detection(view, corners, sharp, "blurred")
+    return Detection(view, corners, sharp, None)
+
+
+def _mean_square_px(corners: np.ndarray, cols: int, rows: int) -> float:
+    """Mean distance between neighbouring corners along rows (px)."""
+    g = corners.reshape(rows, cols, 2)
+    return float(np.linalg.norm(np.diff(g, axis=1), axis=-1).mean()) if cols > 1 else 1.0
+
+
+def guess_board_size(gray: np.ndarray) -> tuple[int, int] | None:
+    """The inner-corner count (cols, rows) of whatever chequerboard is in view, or None; for error hints."""
+    ok, corners = cv2.findChessboardCornersSB(to_gray(gray), (3, 3), flags=cv2.CALIB_CB_LARGER)
+    if not ok or corners is None:
+        return None
+    c = corners.reshape(-1, 2)
+    n = len(c)
+    step = np.linalg.norm(np.diff(c, axis=0), axis=1)
+    typical = np.median(step)
+    jumps = np.nonzero(step > 1.8 * typical)[0]
+    cols = int(jumps[0] + 1) if len(jumps) else n
+    if cols <= 0 or n % cols:
+        return None
+    return cols, n // cols
+
+
+# -- view descriptors and the well-spread subset --------------------------------------------------------
+
+def view_descriptor(corners: np.ndarray, cols: int, rows: int, width: int, height: int) -> np.ndarray:
+    """Coverage descriptor of a view: board centre (x, y in 0..1), size (0..1), two tilt terms.
+
+    Tilt terms are the board's foreshortening along its two axes, from the ratio of opposite edge
+    lengths (0 when fronto-parallel, signed by which side is nearer), so no intrinsics are needed.
+    """
+    g = np.asarray(corners, float).reshape(rows, cols, 2)
+    centre = g.reshape(-1, 2).mean(axis=0) / np.array([width, height])
+    tl, tr, bl, br = g[0, 0], g[0, -1], g[-1, 0], g[-1, -1]
+    d1, d2 = br - tl, tr - bl
+    area = 0.5 * abs(d1[0] * d2[1] - d1[1] * d2[0])
+    size = np.sqrt(area / (width * height))
+    top, bottom = np.linalg.norm(tr - tl), np.linalg.norm(br - bl)
+    left, right = np.linalg.norm(bl - tl), np.linalg.norm(br - tr)
+    tilt_a = (top - bottom) / (top + bottom)
+    tilt_b = (left - right) / (left + right)
+    return np.array([centre[0], centre[1], size, 4.0 * tilt_a, 4.0 * tilt_b])
+
+
+def tilt_deg(corners: np.ndarray, obj_mm: np.ndarray, width: int, height: int) -> float:
+    """Angle (deg) between board normal and optical axis under a guessed pinhole (f = image diagonal)."""
+    f = float(np.hypot(width, height))
+    K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1]])
+    H, _ = cv2.findHomography(obj_mm[:, :2], np.asarray(corners, float).reshape(-1, 2))
+    if H is None:
+        return 0.0
+    M = np.linalg.solve(K, H)
+    r1, r2 = M[:, 0] / np.linalg.norm(M[:, 0]), M[:, 1] / np.linalg.norm(M[:, 1])
+    n = np.cross(r1, r2)
+    n /= np.linalg.norm(n)
+    return float(np.degrees(np.arccos(min(1.0, abs(n[2])))))
+
+
+def select_spread(descriptors: np.ndarray, k: int, *, priority: np.ndarray | None = None) -> np.ndarray:
+    """Indices of k well-spread rows (greedy farthest-point sampling), deterministic, in ascending order.
+
+    Starts from the row farthest from the mean (ties: lowest priority value, then lowest index), then
+    repeatedly adds the row farthest from everything chosen so far.
+    """
+    d = np.asarray(descriptors, float)
+    n = len(d)
+    if n <= k:
+        return np.arange(n)
+    pr = np.zeros(n) if priority is None else np.asarray(priority, float)
+    start_score = np.linalg.norm(d - d.mean(axis=0), axis=1) - 1e-6 * pr
+    chosen = [int(np.argmax(start_score))]
+    dist = np.linalg.norm(d - d[chosen[0]], axis=1)
+    for _ in range(k - 1):
+        nxt = int(np.argmax(dist - 1e-6 * pr))
+        chosen.append(nxt)
+        dist = np.minimum(dist, np.linalg.norm(d - d[nxt], axis=1))
+    return np.sort(np.array(chosen))
+
+
+# -- synthetic views, for tests, benchmarks and the demo rig ---------------------------------------------
+
+def board_image(cols: int, rows: int, px_per_square: int, margin_squares: float = 1.0) -> tuple:
+    """Texture of the board (grey uint8, white margin) and its mm->texture-pixel scale and offset."""
+    sq = px_per_square
+    m = int(round(margin_squares * sq))
+    nx, ny = cols + 1, rows + 1
+    tex = np.full((ny * sq + 2 * m, nx * sq + 2 * m), 235, np.uint8)
+    yy, xx = np.mgrid[0:ny * sq, 0:nx * sq]
+    black = ((yy // sq) + (xx // sq)) % 2 == 0
+    tex[m:m + ny * sq, m:m + nx * sq][black] = 20
+    # texture pixel of board point (0, 0) (the first inner corner), in pixel-centre convention
+    offset = m + sq - 0.5
+    return tex, float(sq), offset
+
+
+def pixel_rays(camera: Camera, supersample: int = 2) -> np.ndarray:
+    """World ray directions (H*s x W*s x 3) through the sub-pixel sample centres; reuse across renders."""
+    w, h, s = camera.width, camera.height, supersample
+    u, v = np.meshgrid((np.arange(w * s) + 0.5) / s - 0.5, (np.arange(h * s) + 0.5) / s - 0.5)
+    return camera.rays(np.stack([u, v], axis=-1))
+
+
+def render_board(camera: Camera, R_board: np.ndarray, t_board_mm: np.ndarray, cols: int, rows: int,
+                 square_mm: float, *, supersample: int = 2, background: int = 110,
+                 rays: np.ndarray | None = None) -> np.ndarray:
+    """Grey image (H x W uint8) of the board seen by `camera` (distortion included, exact per pixel).
+
+    The board pose maps board points into the world: X = R_board @ p + t_board_mm. Every pixel's ray is
+    intersected with the board plane and the chequer texture sampled, with supersampling for
+    anti-aliased edges.
+    """
+    w, h, s = camera.width, camera.height, supersample
+    if rays is None:
+        rays = pixel_rays(camera, s)
+    origin = camera.centre_mm
+    Rb = np.asarray(R_board, float)
+    o_b = Rb.T @ (origin - np.asarray(t_board_mm, float))
+    d_b = rays @ Rb
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = -o_b[2] / d_b[..., 2]
+    p = o_b[:2] + lam[..., None] * d_b[..., :2]
+    px_sq = 64
+    tex, scale, offset = board_image(cols, rows, px_sq)
+    mx = (p[..., 0] / square_mm * scale + offset).astype(np.float32)
+    my = (p[..., 1] / square_mm * scale + offset).astype(np.float32)
+    bad = ~np.isfinite(lam) | (lam <= 0)
+    mx[bad] = -1e4
+    my[bad] = -1e4
+    img = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=background)
+    return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA) if s > 1 else img
