@@ -25,10 +25,11 @@ AUDIO_RATE_HZ = 16000
 
 
 class VideoReader:
-    """Frame-accurate random access to a video file's frames (BGR uint8, H x W x 3)."""
+    """Frame-accurate random access to a video file's frames (BGR uint8, H x W x 3; RGB when asked)."""
 
-    def __init__(self, path: str | os.PathLike, cache_frames: int = 32) -> None:
+    def __init__(self, path: str | os.PathLike, cache_frames: int = 32, pixel_format: str = "bgr24") -> None:
         self.path = Path(path)
+        self.pixel_format = pixel_format
         if not self.path.exists():
             raise InputError("video file not found", path=self.path, hint="check the path, or relink the take")
         try:
@@ -119,7 +120,7 @@ class VideoReader:
 
     # -- frames -----------------------------------------------------------------------------------
     def frame(self, index: int) -> np.ndarray:
-        """The frame at `index` (0-based), BGR uint8."""
+        """The frame at `index` (0-based), uint8 in the reader's pixel format (BGR by default)."""
         index = int(index)
         if not 0 <= index < len(self._pts):
             raise IndexError(f"{self.path}: frame {index} outside 0..{len(self._pts) - 1}")
@@ -152,7 +153,7 @@ class VideoReader:
             self._decoder = None
             raise InputError("video ended early (truncated or damaged file)", path=self.path) from None
         i = self._pts_to_index.get(int(fr.pts), -1) if fr.pts is not None else self._next_index
-        img = fr.to_ndarray(format="bgr24")
+        img = fr.to_ndarray(format=self.pixel_format)
         self._next_index = i + 1
         if i >= 0:
             self._cache[i] = img

@@ -49,15 +49,16 @@ def face_points_mm() -> np.ndarray:
     return np.asarray(pts, float)[:68]
 
 
-def rig_cameras(subject: str = "A") -> dict[str, Camera]:
+def rig_cameras(subject: str = "A", w: int = W, h: int = H) -> dict[str, Camera]:
     """Left, centre, right cameras 45° apart at 2 m, looking at the origin (portrait frames)."""
-    K = np.array([[900.0, 0, W / 2], [0, 900.0, H / 2], [0, 0, 1]])
+    f = 900.0 * w / W
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
     cams = {}
     for name, ang in (("left", -45), ("centre", 0), ("right", 45)):
         a = np.deg2rad(ang)
         centre = np.array([2000 * np.sin(a), 0.0, -2000 * np.cos(a)])
         R, t = look_at(centre, np.zeros(3), down=(0, 1, 0))
-        cams[f"{subject}_{name}"] = Camera(f"{subject}_{name}", K, np.array([-0.05, 0, 0, 0, 0]), R, t, W, H)
+        cams[f"{subject}_{name}"] = Camera(f"{subject}_{name}", K, np.array([-0.05, 0, 0, 0, 0]), R, t, w, h)
     return cams
 
 
@@ -69,9 +70,9 @@ def truth_motion(frames: int) -> tuple[np.ndarray, np.ndarray]:
     return ang, tr
 
 
-def draw(uv: np.ndarray) -> np.ndarray:
+def draw(uv: np.ndarray, w: int = W, h: int = H) -> np.ndarray:
     """A frame with a dot at each landmark on a textured grey background."""
-    yy, xx = np.mgrid[:H, :W]
+    yy, xx = np.mgrid[:h, :w]
     img = np.repeat((90 + 20 * np.sin(xx / 7.0) * np.cos(yy / 9.0)).astype(np.uint8)[..., None], 3, axis=2)
     for x, y in uv:
         if np.isfinite(x):
@@ -79,10 +80,10 @@ def draw(uv: np.ndarray) -> np.ndarray:
     return img
 
 
-def make_tracked_project(root: Path, frames: int = 120) -> Project:
+def make_tracked_project(root: Path, frames: int = 120, w: int = W, h: int = H) -> Project:
     """The project described in the module docstring; returns it open."""
-    project = Project.create(root, dyadic_rig(width=W, height=H), name="tracked")
-    cams = rig_cameras()
+    project = Project.create(root, dyadic_rig(width=w, height=h), name="tracked")
+    cams = rig_cameras(w=w, h=h)
     shape = face_points_mm()
     ang, tr = truth_motion(frames)
     world = shape[None] @ np.swapaxes(euler_to_matrix(ang), -1, -2) + tr[:, None]
@@ -93,7 +94,7 @@ def make_tracked_project(root: Path, frames: int = 120) -> Project:
         for name, cam in cams.items():
             uv = cam.project(world)
             rel = f"media/T01/{name}.mkv"
-            write_video(root / rel, (draw(u) for u in uv), RATE, codec="ffv1")
+            write_video(root / rel, (draw(u, w, h) for u in uv), RATE, codec="ffv1")
             take.cameras[name] = MediaRef(path=rel)
             lm = uv + rng.normal(scale=0.2, size=uv.shape)
             err = np.abs(rng.normal(1.0, 0.1, frames))

@@ -8,6 +8,7 @@ corrected or annotated by hand, and excluded spans, are left out.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,18 +30,21 @@ class QueueItem:
 
 def robust_z(x: np.ndarray) -> np.ndarray:
     """(x - median) / (1.4826 MAD), NaN-safe; 0 where the spread is nil."""
-    med = np.nanmedian(x) if np.isfinite(x).any() else 0.0
-    mad = 1.4826 * np.nanmedian(np.abs(x - med)) if np.isfinite(x).any() else 0.0
+    if not np.isfinite(x).any():
+        return np.zeros_like(x)
+    med = np.nanmedian(x)
+    mad = 1.4826 * np.nanmedian(np.abs(x - med))
     return np.nan_to_num((x - med) / mad if mad > 0 else np.zeros_like(x), nan=0.0)
 
 
 def jump_px_per_face(landmarks: np.ndarray) -> np.ndarray:
-    """Per frame, the mean landmark displacement from the previous frame divided by face size."""
-    size = np.nanmax(np.ptp(landmarks, axis=1), axis=-1) if landmarks.size else np.zeros(0)
-    d = np.full(len(landmarks), np.nan)
-    if len(landmarks) > 1:
-        d[1:] = np.nanmean(np.linalg.norm(np.diff(landmarks, axis=0), axis=-1), axis=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    """Per frame, the mean landmark displacement from the previous frame divided by face size (NaN if unknown)."""
+    with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)  # untracked frames are all-NaN: that is expected
+        size = np.nanmax(np.ptp(landmarks, axis=1), axis=-1) if landmarks.size else np.zeros(0)
+        d = np.full(len(landmarks), np.nan)
+        if len(landmarks) > 1:
+            d[1:] = np.nanmean(np.linalg.norm(np.diff(landmarks, axis=0), axis=-1), axis=-1)
         return d / size
 
 

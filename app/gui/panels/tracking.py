@@ -196,7 +196,7 @@ class Panel(PanelBase):
         edges = self._edges(session)
         for cam in session.cameras:
             if cam in take.cameras:
-                self.readers[cam] = VideoReader(session.project.resolve(take.cameras[cam].path))
+                self.readers[cam] = VideoReader(session.project.resolve(take.cameras[cam].path), pixel_format="rgb24")
             v = StreamView(cam)
             v.edges = edges
             v.points_moved.connect(self.on_points_moved)
@@ -308,6 +308,10 @@ class Panel(PanelBase):
             return
         src = self.current_camera
         sel = sorted(self.views[src].selected)
+        if not sel:  # overlays only follow a selection; stepping stays cheap
+            for v in self.views.values():
+                v.show_cross_view([], None)
+            return
         reproj, err = s.reproject(self.frame)
         for cam, v in self.views.items():
             if cam == src or cam not in s.calibration:
@@ -422,8 +426,9 @@ class Panel(PanelBase):
                                                        else "reset to fit"))
 
     def _frame_image(self, cam: str) -> np.ndarray:
+        """The current frame of a camera, BGR (as the tracking engine expects)."""
         local = self.frame - self.session.take.cameras[cam].offset_frames
-        return self.readers[cam].frame(local)
+        return self.readers[cam].frame(local)[..., ::-1]
 
     def rebuild(self) -> None:
         """Rebuild the current stream's AAM from its training set (a job), then report held-out error."""
@@ -462,7 +467,7 @@ class Panel(PanelBase):
         try:
             self._engine().inbetween(self.session, self.current_camera, span[0], span[1],
                                      lambda f: self.readers[self.current_camera].frame(
-                                         f - self.session.take.cameras[self.current_camera].offset_frames))
+                                         f - self.session.take.cameras[self.current_camera].offset_frames)[..., ::-1])
         except Exception as e:  # noqa: BLE001
             self.window_.show_error(e)
             return

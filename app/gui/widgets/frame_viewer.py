@@ -108,7 +108,8 @@ class FrameViewer(QWidget):
         take = self.project.take(take_name)
         self.take_name = take_name
         self.fps = self.project.config.rig.frame_rate
-        self.readers = {cam: VideoReader(self.project.resolve(ref.path)) for cam, ref in take.cameras.items()}
+        self.readers = {cam: VideoReader(self.project.resolve(ref.path), pixel_format="rgb24")
+                        for cam, ref in take.cameras.items()}
         self.frame_count = take.frames or max((len(r) for r in self.readers.values()), default=0)
         self.camera_box.blockSignals(True)
         self.camera_box.clear()
@@ -163,7 +164,7 @@ class FrameViewer(QWidget):
         local = index - ref.offset_frames
         if 0 <= local < len(reader):
             img = reader.frame(local)
-            self.image.setImage(img[..., ::-1], autoLevels=False, levels=(0, 255))
+            self.image.setImage(img, autoLevels=False, levels=None)
         changed = index != self.frame_index
         self.frame_index = index
         self.cursor.setValue(self.time_s)

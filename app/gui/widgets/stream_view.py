@@ -18,6 +18,15 @@ SOURCE_COLOURS = {
     STATUS["interpolated"]: (100, 220, 230),
 }
 SELECTED = (255, 255, 255)
+_BRUSHES: dict[int, object] = {}
+
+
+def brush_for(code: int, selected: bool = False):
+    """One shared QBrush per colour, so pyqtgraph renders each symbol once (not once per point)."""
+    key = -1 if selected else int(code)
+    if key not in _BRUSHES:
+        _BRUSHES[key] = pg.mkBrush(*(SELECTED if selected else SOURCE_COLOURS.get(key, (200, 200, 200))))
+    return _BRUSHES[key]
 
 
 def mesh_edges(triangles: np.ndarray) -> np.ndarray:
@@ -34,20 +43,21 @@ class LandmarkItem(pg.GraphItem):
         self.view = view
         self._drag: tuple[np.ndarray, np.ndarray, QPointF] | None = None
         self.pos_xy = np.zeros((0, 2))
+        self._pen = pg.mkPen((255, 255, 255, 90), width=1)
+        self._symbol_pen = pg.mkPen((20, 20, 20), width=1)
 
     def set_points(self, xy: np.ndarray, codes: np.ndarray, edges: np.ndarray | None, selected: set[int]) -> None:
         """Redraw the points (NaN ones hidden) with colours by provenance."""
         self.pos_xy = np.array(xy, float)  # a copy: dragging must not touch the session arrays
         ok = np.isfinite(self.pos_xy).all(axis=1)
         pos = np.where(ok[:, None], self.pos_xy, -1e6)
-        brushes = [pg.mkBrush(*(SELECTED if i in selected else SOURCE_COLOURS.get(int(c), (200, 200, 200))))
-                   for i, c in enumerate(codes)]
+        brushes = [brush_for(c, i in selected) for i, c in enumerate(codes)]
         adj = None
         if edges is not None and len(edges):
             keep = ok[edges[:, 0]] & ok[edges[:, 1]]
             adj = edges[keep]
-        self.setData(pos=pos, adj=adj, size=7, symbol="o", brush=brushes, pxMode=True,
-                     pen=pg.mkPen((255, 255, 255, 90), width=1))
+        self.setData(pos=pos, adj=adj, size=7, symbol="o", brush=brushes, pxMode=True, pen=self._pen,
+                     symbolPen=self._symbol_pen)
 
     def point_at(self, scene_pos) -> int | None:
         """Index of the landmark under a scene position, if any."""
@@ -147,12 +157,15 @@ class StreamView(QWidget):
         self.maximise_requested.emit(self.camera)
 
     def show(self, image: np.ndarray | None, xy: np.ndarray, codes: np.ndarray, status_text: str) -> None:
-        """Draw a frame (BGR or None), its landmarks coloured by per-point provenance, and a status line."""
+        """Draw a frame (RGB uint8, or None to keep the picture), its landmarks by provenance, and a status line."""
         if image is not None:
-            self.image.setImage(image[..., ::-1] if image.ndim == 3 else image, autoLevels=False, levels=(0, 255))
+            # uint8 RGB with no levels goes straight to a QImage (no per-frame rescale)
+            self.image.setImage(image, autoLevels=False, levels=None)
         self.codes = codes
         self.landmarks.set_points(xy, codes, self.edges, self.selected)
-        self.title.setText(f"{self.camera} — {status_text}")
+        text = f"{self.camera} — {status_text}"
+        if text != self.title.text():  # a label change re-lays out the widget: only when it changes
+            self.title.setText(text)
 
     def preview_move(self, group: np.ndarray, moved: np.ndarray) -> None:
         """Redraw during a drag (nothing is saved until release)."""
