@@ -1,0 +1,132 @@
+"""Standalone AAM jobs over annotated image files: build a model, fit it and score the normalised error.
+
+Landmark files are paired with images by name: `face.pts` belongs to `face.jpg`, and so do `face_00.pts`,
+`face_01.pts` (several faces in one image). NME is the mean point-to-point error over the distance of the
+outer eye corners (the markup's normaliser).
+"""
+
+from __future__ import annotations
+
+import glob
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from geometry.errors import InputError
+
+
+def _glob(pattern: str, what: str) -> list[Path]:
+    """Sorted files matching a glob, or a clear error when none do."""
+    files = sorted(Path(p) for p in glob.glob(pattern, recursive=True))
+    if not files:
+        raise InputError(f"no {what} match {pattern!r}", hint="check the glob (quote it so the shell leaves it)")
+    return files
+
+
+def pair(images: list[Path], landmarks: list[Path]) -> list[tuple[Path, Path]]:
+    """(image, landmark file) pairs: each landmark file goes to the image whose stem prefixes it."""
+    by_stem = {p.stem: p for p in images}
+    out = []
+    for lm in landmarks:
+        stem = lm.stem
+        img = by_stem.get(stem)
+        if img is None and "_" in stem:
+            img = by_stem.get(stem.rsplit("_", 1)[0])
+        if img is None:
+            raise InputError("no image matches this landmark file", path=lm,
+                             hint="name it like the image (face.pts or face_00.pts for face.jpg)")
+        out.append((img, lm))
+    return out
+
+
+def read_image(path: Path) -> np.ndarray:
+    """Read an image file (BGR), clear error if unreadable."""
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError("cannot read this image", path=path, hint="use PNG, JPEG, PPM or another OpenCV format")
+    return img
+
+
+def build_from_files(images: str, landmarks: str, out: str, **build_args: Any) -> dict[str, Any]:
+    """Build and save an AAM from image and landmark globs; returns a summary."""
+    from tracking.aam import model_io
+    from tracking.aam.build import build
+    from tracking.detect import calibrate_boxes
+    from tracking.markup import read_landmarks, scheme_for
+
+    t0 = time.perf_counter()
+    pairs = pair(_glob(images, "images"), _glob(landmarks, "landmark files"))
+    cache: dict[Path, np.ndarray] = {}
+    imgs = [cache.setdefault(i, read_image(i)) for i, _ in pairs]
+    shapes = [read_landmarks(lm) for _, lm in pairs]
+    counts = {len(s) for s in shapes}
+    if len(counts) > 1:
+        first = next(lm for (_, lm), s in zip(pairs, shapes, strict=True) if len(s) != len(shapes[0]))
+        raise InputError(f"landmark files mix point counts {sorted(counts)}", path=first,
+                         hint="one model needs one markup")
+    markup = scheme_for(len(shapes[0]))
+    model = build(imgs, np.stack(shapes), markup=markup, names=[str(lm) for _, lm in pairs],
+                  provenance={"images": [str(i) for i, _ in pairs], "landmarks": [str(lm) for _, lm in pairs]},
+                  **build_args)
+    matched = calibrate_boxes(model, imgs, np.stack(shapes))
+    model_io.save(model, out)
+    return {"model": str(out), "images": len(pairs), "markup": markup.name,
+            "shape_modes": int(len(model.shape_var)),
+            "appearance_modes": int(model.levels[0].modes.shape[0]), "detector_matched": matched,
+            "seconds": time.perf_counter() - t0}
+
+
+def fit_files(model_path: str, images: str, init: str, landmarks: str | None = None, *, perturb: float = 0.0,
+              seed: int = 0, iters: int = 30) -> dict[str, Any]:
+    """Fit a model to every (image, landmarks) pair; NME before/after, iterations, convergence, fits/s."""
+    from tracking.aam import model_io
+    from tracking.aam.fit import Fitter
+    from tracking.aam.fit import perturb as perturb_shape
+    from tracking.detect import FaceDetector, iou, landmark_box, shape_from_box
+    from tracking.markup import read_landmarks
+
+    model = model_io.load(model_path)
+    truth_glob = landmarks or (None if init == "detect" else init)
+    if truth_glob is None:
+        raise InputError("--init detect needs --landmarks to score against")
+    pairs = pair(_glob(images, "images"), _glob(truth_glob, "landmark files"))
+    inits = None
+    if init != "detect" and landmarks:
+        inits = {p.stem: p for p in _glob(init, "init landmark files")}
+    fitter = Fitter(model, max_iters=iters)
+    detector = FaceDetector(min_face_px=20) if init == "detect" else None
+    rng = np.random.default_rng(seed)
+    cache: dict[Path, np.ndarray] = {}
+    rows, fit_seconds = [], 0.0
+    for img_path, lm_path in pairs:
+        img = cache.setdefault(img_path, read_image(img_path))
+        gt = model.markup.check(read_landmarks(lm_path), path=lm_path)
+        if detector is not None:
+            boxes = detector.detect(img)
+            if len(boxes) == 0:
+                start = shape_from_box(model, landmark_box(gt) * [1, 1, 0, 0] + [0, 0, img.shape[1], img.shape[0]])
+            else:
+                start = shape_from_box(model, boxes[int(np.argmax(iou(landmark_box(gt), boxes)))])
+        else:
+            src = inits.get(lm_path.stem) if inits else lm_path
+            if src is None:
+                raise InputError("no init landmark file for this face", path=lm_path)
+            start = model.markup.check(read_landmarks(src), path=src)
+        if perturb > 0:
+            start = perturb_shape(start, perturb, rng)
+        t = time.perf_counter()
+        r = fitter.fit(img, start)
+        fit_seconds += time.perf_counter() - t
+        io = float(model.markup.interocular_px(gt))
+        rows.append({"image": str(img_path), "landmarks": str(lm_path),
+                     "nme_init": float(np.nanmean(np.linalg.norm(start - gt, axis=1)) / io),
+                     "nme": float(np.nanmean(np.linalg.norm(r.shape - gt, axis=1)) / io),
+                     "iterations": int(r.iterations), "converged": bool(r.converged)})
+    nme = np.array([r["nme"] for r in rows])
+    return {"images": rows, "summary": {
+        "nme_init_mean": float(np.mean([r["nme_init"] for r in rows])), "nme_mean": float(nme.mean()),
+        "nme_median": float(np.median(nme)), "converged_fraction": float(np.mean([r["converged"] for r in rows])),
+        "fits_per_s": len(rows) / max(fit_seconds, 1e-9)}}

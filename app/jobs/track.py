@@ -1,0 +1,230 @@
+"""The tracking stage over a project: one task per (take, camera) stream, through one executor interface.
+
+Workers open the video and the camera's AAM, track, and return arrays; only this process writes the store
+(one transaction per finished stream, keeping any frame edited meanwhile), so a worker that dies loses only
+its own stream. `demo_step` annotates a few extreme-pose frames per camera from the ground truth (standing in
+for a wrangler), builds one AAM per camera, tracks every stream and scores it against the ground truth.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from app.jobs.base import JobContext
+from capture.store import STATUS, write_array
+from geometry.errors import InputError
+
+STREAM_KEYS = ("landmarks", "fit_error", "status", "iterations", "point_source", "badness")
+UNITS = {"landmarks": "px", "fit_error": "relative RMS residual", "status": "capture.store.STATUS code",
+         "iterations": "count", "point_source": "capture.store.STATUS code", "badness": "1 = failure level"}
+
+
+def track_stream_task(task: dict[str, Any]) -> dict[str, Any]:
+    """Worker: track one stream (task: video, model, take, camera, frame_hw, existing, options) -> arrays."""
+    from capture.media import VideoReader
+    from tracking.aam import model_io
+    from tracking.tracker import Tracker, TrackOptions
+
+    model = model_io.load(task["model"])
+    opts = TrackOptions(overwrite_edits=bool(task.get("overwrite_edits", False)))
+    with VideoReader(task["video"]) as reader:
+        timed = _TimedFrames(reader)
+        try:
+            res = Tracker(model, opts).track(timed, start=int(task.get("start", 0)), stop=task.get("stop"),
+                                             existing=task.get("existing"), frame_hw=task.get("frame_hw"))
+        except InputError as e:
+            raise InputError(str(e), path=task["video"]) from None
+    out = {k: getattr(res, k) for k in STREAM_KEYS}
+    out.update(counts=res.counts(), seconds=res.seconds, fit_seconds=res.fit_seconds, fits=res.fits,
+               decode_seconds=timed.seconds, frames=len(reader))
+    return out
+
+
+class _TimedFrames:
+    """A frame source that measures time spent decoding."""
+
+    def __init__(self, reader) -> None:
+        self.reader = reader
+        self.seconds = 0.0
+
+    def __len__(self) -> int:
+        return len(self.reader)
+
+    def frame(self, index: int) -> np.ndarray:
+        """Decode frame `index` (timed)."""
+        t = time.perf_counter()
+        img = self.reader.frame(index)
+        self.seconds += time.perf_counter() - t
+        return img
+
+
+def stream_tasks(project, takes: list[str] | None = None, cameras: list[str] | None = None,
+                 overwrite_edits: bool = False) -> list[dict[str, Any]]:
+    """One task per (take, camera) with a video and an AAM; refuses unknown names and missing models."""
+    from tracking.annotations import model_path
+
+    all_takes = sorted(project.config.takes)
+    for t in takes or []:
+        project.take(t)
+    tasks = []
+    for take in takes or all_takes:
+        tk = project.take(take)
+        for cam in cameras or sorted(tk.cameras):
+            if cam not in tk.cameras:
+                raise InputError(f"take {take} has no camera {cam!r}", hint=f"cameras are {sorted(tk.cameras)}")
+            mpath = model_path(project, cam)
+            if not mpath.exists():
+                raise InputError(f"no AAM for camera {cam}", path=mpath,
+                                 hint="annotate frames and build it (`headpose aam build`, or the Tracking panel)")
+            spec = next((c for c in project.config.rig.cameras if c.name == cam), None)
+            g = f"takes/{take}/{cam}"
+            existing = {k: project.store.array(f"{g}/{k}") for k in STREAM_KEYS}
+            tasks.append({"take": take, "camera": cam, "video": str(project.resolve(tk.cameras[cam].path)),
+                          "model": str(mpath), "existing": existing, "overwrite_edits": overwrite_edits,
+                          "frame_hw": (spec.height, spec.width) if spec else None})
+    return tasks
+
+
+def write_stream(f, take: str, camera: str, result: dict[str, Any], overwrite_edits: bool = False,
+                 parameters: dict | None = None) -> None:
+    """Write one stream's arrays, keeping frames that were edited after the task was submitted."""
+    g = f"takes/{take}/{camera}"
+    arrays = {k: np.asarray(result[k]) for k in STREAM_KEYS}
+    if not overwrite_edits and f"{g}/status" in f and f"{g}/landmarks" in f:
+        cur_status = f[f"{g}/status"][()]
+        if len(cur_status) == len(arrays["status"]):
+            keep = np.isin(cur_status, (STATUS["annotated"], STATUS["corrected"]))
+            arrays["status"][keep] = cur_status[keep]
+            arrays["landmarks"][keep] = f[f"{g}/landmarks"][()][keep]
+            if f"{g}/point_source" in f:
+                arrays["point_source"][keep] = f[f"{g}/point_source"][()][keep]
+    for k, v in arrays.items():
+        ds = write_array(f, f"{g}/{k}", v, units=UNITS[k], stage="tracking", parameters=parameters or {})
+        if k == "status":
+            ds.attrs["codes"] = str(STATUS)
+
+
+def track_project(ctx: JobContext, project, *, takes: list[str] | None = None, cameras: list[str] | None = None,
+                  workers: int = 1, scheduler: str | None = None, overwrite_edits: bool = False) -> dict[str, Any]:
+    """Track every selected stream; returns per-stream counts, frames/s and any per-stream errors."""
+    from tracking.executor import make_executor
+
+    tasks = stream_tasks(project, takes, cameras, overwrite_edits)
+    executor = make_executor(workers, scheduler)
+    streams: list[dict[str, Any]] = []
+    errors: list[dict[str, str]] = []
+    t0 = time.perf_counter()
+
+    def on_result(task: dict[str, Any], result: Any, error: BaseException | None) -> None:
+        name = f"{task['take']}/{task['camera']}"
+        if error is not None:
+            errors.append({"take": task["take"], "camera": task["camera"], "error": str(error)})
+            ctx.event(stage="tracking", stream=name, error=str(error))
+        else:
+            with project.store.transaction() as f:
+                write_stream(f, task["take"], task["camera"], result, overwrite_edits,
+                             {"executor": executor.name, "model": project.relative(task["model"])})
+            c = result["counts"]
+            streams.append({"take": task["take"], "camera": task["camera"], "frames": int(result["frames"]),
+                            **{k: int(c.get(k, 0)) for k in ("tracked", "uncertain", "failed", "no_face",
+                                                              "annotated", "corrected")},
+                            "frames_per_s": result["frames"] / max(result["seconds"], 1e-9),
+                            "fits_per_s": result["fits"] / max(result["fit_seconds"], 1e-9),
+                            "fits": int(result["fits"]), "fit_seconds": float(result["fit_seconds"]),
+                            "track_seconds": float(result["seconds"]),
+                            "decode_seconds": float(result["decode_seconds"])})
+            ctx.event(stage="tracking", stream=name, counts=c)
+        ctx.report((len(streams) + len(errors)) / max(len(tasks), 1), f"tracked {name}")
+
+    ctx.report(0.0, f"tracking {len(tasks)} streams ({executor.name})")
+    executor.run(track_stream_task, tasks, on_result, check=ctx.check)
+    if errors and not streams:
+        raise InputError(f"every stream failed; first: {errors[0]['error']}")
+    return {"streams": sorted(streams, key=lambda s: (s["take"], s["camera"])), "errors": errors,
+            "executor": executor.name, "seconds": time.perf_counter() - t0}
+
+
+# -- demo ------------------------------------------------------------------------------------------
+
+def choose_training_frames(pose: np.ndarray, usable: np.ndarray, n: int = 8) -> list[int]:
+    """Frames at the extremes of nod, yaw and roll (and near neutral), among usable frames."""
+    idx = np.flatnonzero(usable)
+    if len(idx) == 0:
+        return []
+    chosen: list[int] = []
+    for axis in range(3):
+        for fn in (np.argmin, np.argmax):
+            f = int(idx[fn(pose[idx, axis])])
+            if f not in chosen:
+                chosen.append(f)
+    dist = np.linalg.norm(pose[idx, :3] - np.median(pose[idx, :3], 0), axis=1)
+    for f in idx[np.argsort(dist)]:
+        if len(chosen) >= n:
+            break
+        if all(abs(int(f) - c) > 5 for c in chosen):
+            chosen.append(int(f))
+    return sorted(chosen[:n])
+
+
+def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, float]:
+    """Annotate extreme poses from the ground truth, build one AAM per camera, track all, score."""
+    from capture import groundtruth
+    from tracking.annotations import annotate, build_camera_model
+
+    gt = groundtruth.load(project.root)
+    subject_of = {c.name: c.subject for c in project.config.rig.cameras}
+    takes = sorted(project.config.takes)
+    n_train = {"tiny": 6, "demo": 8, "full": 10}.get(state.get("size", "demo"), 8)
+    ctx.report(0.0, "annotating training frames")
+    cameras = sorted({c for t in takes for c in project.take(t).cameras})
+    for cam in cameras:
+        take = takes[0]
+        vis = gt.visible[take][cam].all(-1) & ~gt.occluded[take][cam]
+        frames = choose_training_frames(gt.pose[take][subject_of[cam]], vis, n_train)
+        for fr in frames:
+            annotate(project, take, cam, fr, gt.landmarks2d[take][cam][fr], project.take(take).frames)
+    project.checkpoint()
+    for i, cam in enumerate(cameras):
+        ctx.sub(0.05 + 0.25 * i / len(cameras), 0.05 + 0.25 * (i + 1) / len(cameras)).report(0, f"AAM {cam}")
+        build_camera_model(project, cam)
+    summary = track_project(ctx.sub(0.3, 0.95), project, workers=int(state.get("track_workers", 1)))
+    state["tracking"] = summary
+    return score(project, gt, summary)
+
+
+def score(project, gt, summary: dict[str, Any]) -> dict[str, float]:
+    """Landmark error on tracked frames, bad spans marked tracked, and the fit rate, against ground truth."""
+    errs: list[np.ndarray] = []
+    missed = spans = 0
+    for s in summary["streams"]:
+        take, cam = s["take"], s["camera"]
+        g = f"takes/{take}/{cam}"
+        lm = project.store.array(f"{g}/landmarks")
+        status = project.store.array(f"{g}/status")
+        truth = gt.landmarks2d[take][cam]
+        vis = gt.visible[take][cam]
+        n = min(len(lm), len(truth))
+        tracked = status[:n] == STATUS["tracked"]
+        d = np.linalg.norm(lm[:n] - truth[:n], axis=-1)
+        errs.append(d[tracked[:, None] & vis[:n]])
+        bad = gt.occluded[take][cam][:n] | ~gt.in_frame[take][cam][:n]
+        for a, b in _runs(bad):
+            spans += 1
+            missed += bool(tracked[a:b].any())
+    e = np.concatenate(errs) if errs else np.zeros(0)
+    fits = sum(s["fits"] for s in summary["streams"])
+    fit_s = sum(s["fit_seconds"] for s in summary["streams"])
+    return {"landmark_err_px_mean": float(e.mean()) if e.size else float("nan"),
+            "landmark_err_px_p95": float(np.percentile(e, 95)) if e.size else float("nan"),
+            "failure_spans_missed": float(missed), "failure_spans": float(spans),
+            "fits_per_s": fits / max(fit_s, 1e-9)}
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) of each run of True."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(d[0::2].tolist(), d[1::2].tolist(), strict=True))
