@@ -100,14 +100,17 @@ class UtteranceEditor:
         return self.rows[i]
 
     # -- edits ----------------------------------------------------------------------------------
-    def set(self, uid: str, subject: str, **changes: Any) -> int:
-        """Change columns of one row: journalled first, then applied in memory; returns the journal seq."""
+    def validate(self, uid: str, subject: str, **changes: Any) -> list[dict[str, Any]]:
+        """The rows after the edit, or InputError saying why it is refused (nothing is written)."""
         row = self.row(uid, subject)
         changes = clean_changes(changes)
         self._check_frames(row, changes)
-        args = {"id": uid, "subject": subject, "changes": changes}
-        new_rows = apply_to_rows(self.rows, args, self.fps)  # validates before anything is written
-        seq = self.project.journal.append("set_utterance", **args)
+        return apply_to_rows(self.rows, {"id": uid, "subject": subject, "changes": changes}, self.fps)
+
+    def set(self, uid: str, subject: str, **changes: Any) -> int:
+        """Change columns of one row: journalled first, then applied in memory; returns the journal seq."""
+        new_rows = self.validate(uid, subject, **changes)
+        seq = self.project.journal.append("set_utterance", id=uid, subject=subject, changes=clean_changes(changes))
         self.rows = new_rows
         self.dirty = True
         return seq
