@@ -1,0 +1,352 @@
+"""Training panel: pick corpus, model and hyper-parameters, run `headpose train` in a subprocess (a crash there
+cannot take the window down), stream metrics.jsonl into live loss curves, list runs, peek at a prediction."""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import pyqtgraph as pg
+from PySide6.QtCore import QProcess, Qt, QTimer
+from PySide6.QtWidgets import (
+    QComboBox,
+    QDoubleSpinBox,
+    QFileDialog,
+    QFormLayout,
+    QHBoxLayout,
+    QLabel,
+    QLineEdit,
+    QListWidget,
+    QPushButton,
+    QSpinBox,
+    QSplitter,
+    QVBoxLayout,
+    QWidget,
+)
+
+from app.gui.panels.base import PanelBase
+
+MODELS = {"blstm": "§6.4–6.5 speaker BLSTM 3×32", "cvae": "§5.5.3, §6.6 CVAE 128-64-32, latent 6",
+          "listener-blstm": "§7.3 listener BLSTM", "listener-cvae": "§7.4 listener CVAE",
+          "audio-pca": "§8.3 audio → PCA 256-128-64", "phone-pca": "§8.4 phones → PCA",
+          "pca-pose": "§8.5 PCA → pose 3×32", "joint": "§8.6 forked joint model (Adam)"}
+
+
+class Panel(PanelBase):
+    """Train models and watch them learn."""
+
+    title = "Training"
+
+    def __init__(self, window) -> None:
+        super().__init__(window)
+        self.proc: QProcess | None = None
+        self.run_dir: Path | None = None
+        self._epochs: list[dict] = []
+        self._best_mtime = 0.0
+        self.last_error = ""
+        self._build()
+        self.timer = QTimer(self)
+        self.timer.setInterval(300)
+        self.timer.timeout.connect(self.poll)
+
+    # -- layout ---------------------------------------------------------------------------------
+    def _build(self) -> None:
+        """Form on the left, curves and runs on the right."""
+        form = QFormLayout()
+        self.corpus_edit = QLineEdit()
+        browse = QPushButton("…")
+        browse.clicked.connect(self._browse)
+        row = QHBoxLayout()
+        row.addWidget(self.corpus_edit)
+        row.addWidget(browse)
+        form.addRow("Corpus", row)
+        self.model_box = QComboBox()
+        for i, (name, tip) in enumerate(MODELS.items()):
+            self.model_box.addItem(name)
+            self.model_box.setItemData(i, tip, Qt.ItemDataRole.ToolTipRole)
+        self.model_box.setToolTip("model kind (thesis section in each item's tooltip)")
+        form.addRow("Model", self.model_box)
+        self.subject_edit = QLineEdit()
+        self.subject_edit.setPlaceholderText("first subject")
+        self.subject_edit.setToolTip("§6.5: one speaker model per subject")
+        form.addRow("Subject", self.subject_edit)
+        self.features_box = QComboBox()
+        self.features_box.addItems(["logfbank", "phones", "pca"])
+        self.features_box.setToolTip("§4.1 LogfBank (standard) or §4.4 aligned phones")
+        form.addRow("Features", self.features_box)
+        self.epochs = self._spin(1, 10000, 100, "§8.3: 25–100 epochs")
+        form.addRow("Epochs", self.epochs)
+        self.window_steps = self._spin(29, 129, 129, "§5.7: window n in [29, 129], 129 used")
+        form.addRow("Window (frames)", self.window_steps)
+        self.batch = self._spin(1, 4096, 64, "windows per batch (not stated in the thesis)")
+        form.addRow("Batch size", self.batch)
+        self.patience = self._spin(1, 1000, 10, "§6.4: patience 10 epochs")
+        form.addRow("Patience", self.patience)
+        self.seed = self._spin(0, 2**31 - 1, 0, "random seed (runs are reproducible on CPU)")
+        form.addRow("Seed", self.seed)
+        self.lr = QDoubleSpinBox()
+        self.lr.setDecimals(6)
+        self.lr.setRange(1e-6, 1.0)
+        self.lr.setValue(1e-3)
+        self.lr.setToolTip("§6.4: RMSprop lr 1e-3 (§8.6: Adam lr 1e-3 for the joint model)")
+        form.addRow("Learning rate", self.lr)
+        self.dropout = QDoubleSpinBox()
+        self.dropout.setRange(0.0, 0.95)
+        self.dropout.setValue(0.5)
+        self.dropout.setToolTip("§5.6: dropout 0.5 between layers")
+        form.addRow("Dropout", self.dropout)
+        self.schedule = QComboBox()
+        self.schedule.addItems(["default", "early", "thesis"])
+        self.schedule.setToolTip("§6.4: 'thesis' reloads the best weights and divides lr by 10 down to 1e-5")
+        form.addRow("Schedule", self.schedule)
+        self.extra = QLineEdit()
+        self.extra.setToolTip("more `headpose train` options, e.g. --hidden 32,32,32 --max-windows 5000")
+        form.addRow("Extra options", self.extra)
+        self.out_edit = QLineEdit()
+        self.out_edit.setPlaceholderText("<project>/models/runs/<model>-<time>")
+        form.addRow("Run folder", self.out_edit)
+        self.start_btn = QPushButton("Start")
+        self.stop_btn = QPushButton("Stop")
+        self.resume_btn = QPushButton("Resume selected")
+        self.start_btn.clicked.connect(self.start)
+        self.stop_btn.clicked.connect(self.stop)
+        self.resume_btn.clicked.connect(self.resume_selected)
+        buttons = QHBoxLayout()
+        for b in (self.start_btn, self.stop_btn, self.resume_btn):
+            buttons.addWidget(b)
+        self.info = QLabel("idle")
+        left = QWidget()
+        lv = QVBoxLayout(left)
+        lv.addLayout(form)
+        lv.addLayout(buttons)
+        lv.addWidget(self.info)
+        self.runs_list = QListWidget()
+        self.runs_list.currentRowChanged.connect(self._show_run)
+        lv.addWidget(QLabel("Runs (best validation loss)"))
+        lv.addWidget(self.runs_list)
+
+        self.loss_plot = pg.PlotWidget(title="loss (standardised MSE)")
+        self.loss_plot.addLegend()
+        self.loss_plot.setLabel("bottom", "epoch")
+        self.train_curve = self.loss_plot.plot([], [], pen="c", name="train")
+        self.val_curve = self.loss_plot.plot([], [], pen="y", name="validation")
+        self.lr_lines: list[pg.InfiniteLine] = []
+        self.peek_plot = pg.PlotWidget(title="one validation utterance: truth (dashed) vs prediction")
+        self.peek_plot.setLabel("bottom", "frame")
+        self.peek_curves: list = []
+        right = QSplitter()
+        right.setOrientation(Qt.Orientation.Vertical)
+        right.addWidget(self.loss_plot)
+        right.addWidget(self.peek_plot)
+        split = QSplitter(self)
+        split.addWidget(left)
+        split.addWidget(right)
+        QVBoxLayout(self).addWidget(split)
+
+    def _spin(self, lo: int, hi: int, value: int, tip: str) -> QSpinBox:
+        """A spin box with a tooltip."""
+        s = QSpinBox()
+        s.setRange(lo, hi)
+        s.setValue(value)
+        s.setToolTip(tip)
+        return s
+
+    def _browse(self) -> None:
+        """Pick a corpus file."""
+        path, _ = QFileDialog.getOpenFileName(self, "Corpus", "", "Corpus (*.h5)")
+        if path:
+            self.corpus_edit.setText(path)
+
+    # -- project --------------------------------------------------------------------------------
+    def set_project(self, project) -> None:
+        """Default the corpus to the project's export and list its runs."""
+        if project is not None:
+            for cand in sorted(Path(project.root, "exports").glob("**/*.h5")):
+                self.corpus_edit.setText(str(cand))
+                break
+        self.refresh_runs()
+
+    def runs_root(self) -> Path:
+        """<project>/models/runs, or a folder beside the corpus without a project."""
+        project = getattr(self.window_, "project", None)
+        if project is not None:
+            return Path(project.root) / "models" / "runs"
+        return Path(self.corpus_edit.text() or ".").resolve().parent / "runs"
+
+    def refresh_runs(self) -> None:
+        """List run folders with their best validation loss."""
+        self.runs_list.clear()
+        self._runs = []
+        root = self.runs_root()
+        for d in sorted(root.glob("*/config.json")) if root.exists() else []:
+            best = _best_of(d.parent)
+            cfg = json.loads(d.read_text(encoding="utf-8"))
+            self._runs.append(d.parent)
+            self.runs_list.addItem(f"{d.parent.name}  {cfg.get('model')} {cfg.get('subject') or ''}  "
+                                   f"best {best:.4f}" if best is not None else f"{d.parent.name}  (no epoch)")
+
+    # -- running --------------------------------------------------------------------------------
+    def command(self, run_dir: Path) -> list[str]:
+        """The `headpose train` command line for the form's settings."""
+        args = ["-m", "app.cli", "train", self.corpus_edit.text(), "--model", self.model_box.currentText(),
+                "--out", str(run_dir), "--epochs", str(self.epochs.value()), "--window",
+                str(self.window_steps.value()), "--batch-size", str(self.batch.value()), "--patience",
+                str(self.patience.value()), "--seed", str(self.seed.value()), "--lr", repr(self.lr.value()),
+                "--dropout", repr(self.dropout.value()), "--json"]
+        if self.features_box.currentText() != "logfbank" or self.model_box.currentText() == "pca-pose":
+            feats = "pca" if self.model_box.currentText() == "pca-pose" else self.features_box.currentText()
+            args += ["--features", feats]
+        if self.subject_edit.text().strip():
+            args += ["--subject", self.subject_edit.text().strip()]
+        if self.schedule.currentText() != "default":
+            args += ["--schedule", self.schedule.currentText()]
+        return args + shlex.split(self.extra.text())
+
+    def start(self, run_dir: Path | None = None) -> None:
+        """Launch the trainer subprocess (a new run folder unless one is given)."""
+        if self.proc is not None:
+            self.window_.status("a training run is already going")
+            return
+        if not run_dir:
+            text = self.out_edit.text().strip()
+            run_dir = Path(text) if text else self.runs_root() / f"{self.model_box.currentText()}-" \
+                f"{time.strftime('%Y%m%d-%H%M%S')}"
+        self.run_dir = Path(run_dir)
+        self._reset_curves()
+        self.proc = QProcess(self)
+        self.proc.setProcessChannelMode(QProcess.ProcessChannelMode.SeparateChannels)
+        self.proc.finished.connect(self._finished)
+        self.proc.start(sys.executable, self.command(self.run_dir))
+        self.info.setText(f"training → {self.run_dir}")
+        self.timer.start()
+
+    def resume_selected(self) -> None:
+        """Resume the selected run with its own settings (the trainer continues from last.pt)."""
+        row = self.runs_list.currentRow()
+        if row < 0 or row >= len(self._runs):
+            self.window_.status("select a run to resume")
+            return
+        cfg = json.loads((self._runs[row] / "config.json").read_text(encoding="utf-8"))
+        self.corpus_edit.setText(cfg["corpus"])
+        self.model_box.setCurrentText(cfg["model"])
+        self.subject_edit.setText(cfg.get("subject") or "")
+        for w, key in ((self.window_steps, "window"), (self.batch, "batch_size"), (self.patience, "patience"),
+                       (self.seed, "seed")):
+            w.setValue(int(cfg[key]))
+        self.lr.setValue(float(cfg["lr"]))
+        self.dropout.setValue(float(cfg["dropout"]))
+        self.schedule.setCurrentText(cfg["schedule"])
+        self.extra.setText(f"--hidden {','.join(map(str, cfg['hidden']))}"
+                           + (f" --max-windows {cfg['max_windows']}" if cfg.get("max_windows") else "")
+                           + f" --val-stride {cfg['val_stride']}")
+        self.start(self._runs[row])
+
+    def stop(self) -> None:
+        """Stop the trainer (it can be resumed from its last checkpoint)."""
+        if self.proc is not None:
+            self.proc.kill()
+
+    def _finished(self, code: int, _status) -> None:
+        """Trainer exited: show the result or what went wrong, keep the window alive."""
+        proc, self.proc = self.proc, None
+        err = bytes(proc.readAllStandardError()).decode("utf-8", "replace") if proc else ""
+        self.poll()
+        self.timer.stop()
+        if code == 0:
+            self.info.setText(f"done: {self.run_dir}")
+        else:
+            lines = [ln for ln in err.splitlines() if "error" in ln.lower()] or err.splitlines()[-1:] or [""]
+            self.last_error = lines[-1].strip() or f"trainer stopped (exit {code})"
+            self.info.setText(f"stopped: {self.last_error}")
+            self.window_.status(self.last_error)
+        self.refresh_runs()
+
+    # -- live view ------------------------------------------------------------------------------
+    def _reset_curves(self) -> None:
+        """Clear curves and the log position."""
+        self._epochs, self._best_mtime = [], 0.0
+        self.train_curve.setData([], [])
+        self.val_curve.setData([], [])
+        for line in self.lr_lines:
+            self.loss_plot.removeItem(line)
+        self.lr_lines = []
+
+    def poll(self) -> None:
+        """Read new metrics.jsonl records, update curves, ETA, and the prediction peek."""
+        if self.run_dir is None:
+            return
+        path = self.run_dir / "metrics.jsonl"
+        if not path.exists():
+            return
+        records = []
+        for line in path.read_text(encoding="utf-8").splitlines():   # small: one line per epoch/checkpoint
+            try:
+                records.append(json.loads(line))
+            except ValueError:
+                continue                        # a line being written right now
+        self._epochs = []
+        for line in self.lr_lines:
+            self.loss_plot.removeItem(line)
+        self.lr_lines = []
+        for rec in records:
+            if rec.get("event") == "start":
+                self._epochs = []
+            if rec.get("event") == "epoch":
+                self._epochs.append(rec)
+                if rec.get("lr_step"):
+                    ln = pg.InfiniteLine(pos=len(self._epochs), angle=90,
+                                         pen=pg.mkPen("r", style=Qt.PenStyle.DashLine))
+                    self.loss_plot.addItem(ln)
+                    self.lr_lines.append(ln)
+        if self._epochs:
+            xs = list(range(1, len(self._epochs) + 1))
+            self.train_curve.setData(xs, [e["train_loss"] for e in self._epochs])
+            self.val_curve.setData(xs, [e["val_loss"] for e in self._epochs])
+            t = sum(e["epoch_time_s"] for e in self._epochs) / len(self._epochs)
+            left = max(self.epochs.value() - len(self._epochs), 0)
+            self.info.setText(f"epoch {len(self._epochs)}: val {self._epochs[-1]['val_loss']:.4f}, "
+                              f"{t:.1f} s/epoch, ETA ≤ {t * left:.0f} s, lr {self._epochs[-1]['lr']:g}")
+        self._peek()
+
+    def _peek(self) -> None:
+        """Predict one validation utterance with the current best weights (when they changed)."""
+        best = self.run_dir / "best.pt" if self.run_dir else None
+        if best is None or not best.exists() or best.stat().st_mtime <= self._best_mtime:
+            return
+        self._best_mtime = best.stat().st_mtime
+        try:
+            from learning.predict import load_run, predict_corpus
+
+            run = load_run(self.run_dir)
+            res = predict_corpus(run, run.config["corpus"], "val", samples=1)
+        except Exception as e:  # noqa: BLE001 - a half-written file or odd corpus must not break the panel
+            self.window_.status(f"prediction preview unavailable: {e}")
+            return
+        r = next(iter(res.values()))
+        pred = r["pred"][0] if r["pred"].ndim == 3 else r["pred"]
+        self.peek_plot.clear()
+        self.peek_curves = []
+        for j, colour in zip(range(min(3, pred.shape[1])), "rgb", strict=False):
+            dashed = pg.mkPen(colour, style=Qt.PenStyle.DashLine)
+            self.peek_curves.append(self.peek_plot.plot(r["truth"][:, j], pen=dashed))
+            self.peek_curves.append(self.peek_plot.plot(pred[:, j], pen=colour))
+
+    def _show_run(self, row: int) -> None:
+        """Show a listed run's curves."""
+        if 0 <= row < len(self._runs) and self.proc is None:
+            self.run_dir = self._runs[row]
+            self._reset_curves()
+            self.poll()
+
+
+def _best_of(run_dir: Path) -> float | None:
+    """Best validation loss of a run from its log."""
+    path = run_dir / "metrics.jsonl"
+    if not path.exists():
+        return None
+    vals = [json.loads(line).get("val_loss") for line in path.read_text(encoding="utf-8").splitlines()]
+    vals = [v for v in vals if v is not None]
+    return min(vals) if vals else None
