@@ -156,6 +156,7 @@ def fill_table(table: QTableWidget, header: list[str], rows: list[list[Any]], fm
     for i, r in enumerate(rows):
         for j, v in enumerate(r):
             table.setItem(i, j, _item(v, fmt))
+    table.resizeColumnsToContents()
 
 
 class Panel(PanelBase):
@@ -176,6 +177,7 @@ class Panel(PanelBase):
         self._gt: Any = False  # False: not looked up yet
         self.fps = 60000 / 1001
         self._build()
+        window.take_changed.connect(self._take_changed)
 
     # -- layout ---------------------------------------------------------------------------------
     def _build(self) -> None:
@@ -252,7 +254,10 @@ class Panel(PanelBase):
         self.wave_plot.addItem(self.region)
         self.phone_plot = pg.PlotWidget()
         self.phone_plot.setMaximumHeight(70)
-        self.phone_plot.hideAxis("left")
+        self.phone_plot.getAxis("left").setStyle(showValues=False)
+        self.phone_plot.getAxis("left").setTicks([[]])
+        for plot in (self.wave_plot, self.phone_plot):  # equal axis widths keep the two time axes aligned
+            plot.getAxis("left").setWidth(48)
         self.phone_plot.setXLink(self.wave_plot)
         self.phone_plot.setYRange(0, 1)
         self.phone_plot.setMouseEnabled(x=True, y=False)
@@ -303,7 +308,13 @@ class Panel(PanelBase):
         self.scatter_view = pg.GraphicsLayoutWidget()
         self.scatters: dict[tuple[str, str], pg.ScatterPlotItem] = {}
         self.stats_table = QTableWidget()
-        lay.addWidget(self.scatter_view, 3)
+        left = QVBoxLayout()
+        legend = QLabel("yaw across, nod up (deg); colour = roll: blue negative, red positive, linear within "
+                        "±2°, logarithmic beyond")
+        legend.setWordWrap(True)
+        left.addWidget(self.scatter_view, 1)
+        left.addWidget(legend)
+        lay.addLayout(left, 3)
         lay.addWidget(self.stats_table, 2)
         return w
 
@@ -370,6 +381,14 @@ class Panel(PanelBase):
         self.refresh_distribution()
         fill_table(self.corr_table, [], [])
         self._set_row_controls(None)
+
+    def _take_changed(self, take: str) -> None:
+        """Follow the project browser: show the first row of that take unless one is shown already."""
+        if self.current is not None and self.current["take"] == take:
+            return
+        row = next((r for r in self.table.rows() if r["take"] == take), None)
+        if row is not None:
+            self.table.select(row["id"], row["subject"], row["role"])
 
     def load_corpus(self, path: str | Path) -> None:
         """Read an exported corpus for the distribution view (a damaged file is reported, not fatal)."""
