@@ -172,6 +172,21 @@ def test_export_progress_splits_distribution_correlation(qtbot, panel, monkeypat
     assert planned == exported and "test" in exported.values()
     test_rows = [i for i in range(pn.split_table.rowCount()) if pn.split_table.item(i, 0).text() == "test (held out)"]
     assert sum(int(pn.split_table.item(i, 3).text()) for i in test_rows) == list(exported.values()).count("test")
+    # after the export the phone tier reads the TextGrid the job imported; the corpus one-hots agree with it
+    from app.gui.panels.corpus import corpus_phones
+    from app.jobs.corpus import settings, textgrid_path
+    from capture.textgrid import read_textgrid
+
+    row = pn.current
+    tg = read_textgrid(textgrid_path(w.project, row["take"], row["voice"], settings(w.project))).phones
+    lo, hi = pn.region.getRegion()
+    assert pn.phone_items == [(a, b, lab) for a, b, lab in tg if b > lo - 0.6 and a < hi + 0.6 and lab.strip()]
+    runs = corpus_phones(str(out), row["take"], row["voice"], FPS)
+    assert len(runs) >= 3
+    for a, b, lab in runs:
+        mid = (a + b) / 2
+        assert lab == next(p[2] for p in tg if p[0] <= mid < p[1]) or (lab == "sil" and not any(
+            p[2].strip() and p[0] <= mid < p[1] for p in tg))
     # Tables 6.1/6.2: per subject and role, max/min/mean/std of nod, yaw, roll over the corpus frames
     key = ("A", "speaker")
     pose = np.concatenate([p for uid, p in sorted(poses.items()) if subj[uid] == key])

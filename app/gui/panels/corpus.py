@@ -648,6 +648,9 @@ class Panel(PanelBase):
         if project is None or self.editor is None:
             return False
         out = Path(out) if out else project.root / "exports" / "corpus.h5"
+        if self.window_.jobs.busy:  # the flush below writes store.h5, which a running job may be reading
+            self.window_.status("Another job is running; cancel it first (Esc).")
+            return False
         try:
             self.editor.flush()
         except Exception as e:  # noqa: BLE001 - e.g. a full disk: say so, the journal still holds the edits

@@ -112,6 +112,7 @@ class UtteranceTable(QTableView):
             if r["id"] == uid and r["subject"] == subject and (role is None or r["role"] == role):
                 self.selectRow(i)
                 self.setCurrentIndex(self.proxy.index(i, 0))
+                self.scrollTo(self.proxy.index(i, 0))
                 return True
         return False
 
