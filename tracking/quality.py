@@ -23,6 +23,9 @@ class Thresholds:
     error_uncertain: float = 1.6
     error_failed: float = 2.5
     error_floor: float = 0.05  # reference errors below this are treated as this (near-perfect renders)
+    error_abs_uncertain: float = 0.45  # absolute limits (a flat or non-face patch scores ~1), always applied
+    error_abs_failed: float = 0.6
+    reference_min_frames: int = 5  # the running reference is used once this many frames were accepted
     maha_uncertain: float = 3.0
     maha_failed: float = 5.0
     jump_uncertain: float = 0.08
@@ -46,11 +49,11 @@ class ErrorReference:
         """Record the error of an accepted frame."""
         self.values.append(float(error))
 
-    def value(self, floor: float) -> float:
-        """The current reference error (median of recent accepted fits, else the initial guess)."""
-        if self.values:
+    def value(self, floor: float, min_frames: int = 1) -> float | None:
+        """The current reference error (median of recent accepted fits), None until min_frames were seen."""
+        if len(self.values) >= min_frames:
             return max(float(np.median(self.values)), floor)
-        return max(self.initial or floor, floor)
+        return None if self.initial is None else max(self.initial, floor)
 
 
 def face_size(shape: np.ndarray) -> float:
@@ -66,10 +69,16 @@ def jump_fraction(shape: np.ndarray, previous: np.ndarray | None) -> float:
     return float(np.mean(np.linalg.norm(shape - previous, axis=1)) / face_size(previous))
 
 
-def decide(error: float, reference: float, maha_per_mode: float, jump: float, det_iou: float | None,
+def decide(error: float, reference: float | None, maha_per_mode: float, jump: float, det_iou: float | None,
            th: Thresholds) -> tuple[int, float]:
     """Status code and a badness score (>= 1 means failed-level) from the four cues."""
-    ratio = error / max(reference, th.error_floor)
+    if reference is None:  # no reference yet: absolute limits only
+        ratio = 1.0 + (th.error_failed - 1) * error / th.error_abs_failed
+        if error <= th.error_abs_uncertain:
+            ratio = min(ratio, th.error_uncertain)
+    else:
+        ratio = error / max(reference, th.error_floor)
+        ratio = max(ratio, 1.0 + (th.error_failed - 1) * error / th.error_abs_failed)
     scores = [
         (ratio - 1) / (th.error_failed - 1),
         maha_per_mode / th.maha_failed,

@@ -144,7 +144,8 @@ class Tracker:
                 det_iou = None
                 if self.opt.detect_every and count % self.opt.detect_every == 0:
                     det_iou = self._agreement(img, r.shape)
-                code, bad = decide(r.error, ref.value(th.error_floor), r.mahalanobis / np.sqrt(self.k),
+                reference = ref.value(th.error_floor, th.reference_min_frames)
+                code, bad = decide(r.error, reference, r.mahalanobis / np.sqrt(self.k),
                                    jump_fraction(r.shape, prev), det_iou, th)
                 uncertain_run = uncertain_run + 1 if code == STATUS["uncertain"] else 0
                 if uncertain_run > th.max_uncertain_run:
@@ -197,7 +198,8 @@ class Tracker:
         best: tuple[FitResult | None, int, float] = (None, STATUS["failed"], np.inf)
         for init in inits:
             r = self._fit(img, init, tracking=False)
-            code, bad = decide(r.error, ref.value(th.error_floor), r.mahalanobis / np.sqrt(self.k), 0.0, None, th)
+            reference = ref.value(th.error_floor, th.reference_min_frames)
+            code, bad = decide(r.error, reference, r.mahalanobis / np.sqrt(self.k), 0.0, None, th)
             if bad < best[2]:
                 best = (r, code, bad)
         self.reacquire_fits = len(inits)

@@ -169,6 +169,21 @@ def choose_training_frames(pose: np.ndarray, usable: np.ndarray, n: int = 8) -> 
     return sorted(chosen[:n])
 
 
+def demo_annotation(gt, take: str, camera: str, subject: str) -> tuple[np.ndarray, np.ndarray]:
+    """All-68-point 'hand' labels (frames, 68, 2) and which frames are usable for training.
+
+    Visible points come from the 2D ground truth; self-occluded ones (side views) where a wrangler would
+    place them, i.e. the projection of the 3D truth. Usable: recorded, in frame, not occluded, >= 80 % visible.
+    """
+    truth = gt.landmarks2d[take][camera]
+    proj = gt.cameras[camera].project(gt.shape3d_world[take][subject].reshape(-1, 3)).reshape(truth.shape)
+    labels = np.where(np.isfinite(truth), truth, proj)
+    vis = gt.visible[take][camera]
+    usable = (gt.in_frame[take][camera] & ~gt.occluded[take][camera] & gt.recorded[take][camera]
+              & (vis.mean(-1) >= 0.8) & np.isfinite(labels).all((1, 2)))
+    return labels, usable
+
+
 def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, float]:
     """Annotate extreme poses from the ground truth, build one AAM per camera, track all, score."""
     from capture import groundtruth
@@ -180,17 +195,23 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
     n_train = {"tiny": 6, "demo": 8, "full": 10}.get(state.get("size", "demo"), 8)
     ctx.report(0.0, "annotating training frames")
     cameras = sorted({c for t in takes for c in project.take(t).cameras})
+    modelled = []
     for cam in cameras:
         take = takes[0]
-        vis = gt.visible[take][cam].all(-1) & ~gt.occluded[take][cam]
-        frames = choose_training_frames(gt.pose[take][subject_of[cam]], vis, n_train)
+        labels, usable = demo_annotation(gt, take, cam, subject_of[cam])
+        frames = choose_training_frames(gt.pose[take][subject_of[cam]], usable, n_train)
+        if len(frames) < 4:
+            continue  # a camera that never sees its subject well gets no model
+        off = int(gt.offsets[take].get(cam, 0))  # video frame = take-clock frame - offset
         for fr in frames:
-            annotate(project, take, cam, fr, gt.landmarks2d[take][cam][fr], project.take(take).frames)
+            annotate(project, take, cam, fr - off, labels[fr], len(labels) - off)
+        modelled.append(cam)
     project.checkpoint()
-    for i, cam in enumerate(cameras):
-        ctx.sub(0.05 + 0.25 * i / len(cameras), 0.05 + 0.25 * (i + 1) / len(cameras)).report(0, f"AAM {cam}")
+    for i, cam in enumerate(modelled):
+        ctx.sub(0.05 + 0.25 * i / len(modelled), 0.05 + 0.25 * (i + 1) / len(modelled)).report(0, f"AAM {cam}")
         build_camera_model(project, cam)
-    summary = track_project(ctx.sub(0.3, 0.95), project, workers=int(state.get("track_workers", 1)))
+    summary = track_project(ctx.sub(0.3, 0.95), project, cameras=modelled,
+                            workers=int(state.get("track_workers", 1)))
     state["tracking"] = summary
     return score(project, gt, summary)
 
@@ -204,13 +225,14 @@ def score(project, gt, summary: dict[str, Any]) -> dict[str, float]:
         g = f"takes/{take}/{cam}"
         lm = project.store.array(f"{g}/landmarks")
         status = project.store.array(f"{g}/status")
-        truth = gt.landmarks2d[take][cam]
-        vis = gt.visible[take][cam]
+        off = int(gt.offsets[take].get(cam, 0))  # ground truth is on the take clock, the stream starts at off
+        truth = gt.landmarks2d[take][cam][off:]
+        vis = gt.visible[take][cam][off:]
         n = min(len(lm), len(truth))
         tracked = status[:n] == STATUS["tracked"]
         d = np.linalg.norm(lm[:n] - truth[:n], axis=-1)
         errs.append(d[tracked[:, None] & vis[:n]])
-        bad = gt.occluded[take][cam][:n] | ~gt.in_frame[take][cam][:n]
+        bad = (gt.occluded[take][cam][off:][:n] | ~gt.in_frame[take][cam][off:][:n])
         for a, b in _runs(bad):
             spans += 1
             missed += bool(tracked[a:b].any())
