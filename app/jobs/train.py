@@ -53,6 +53,21 @@ def _train_distributed(ctx: JobContext, cfg: dict[str, Any], out: Path, nproc: i
     return json.loads((out / "summary.json").read_text(encoding="utf-8"))
 
 
+def _demo_subject(corpus: str | Path) -> tuple[str, int]:
+    """A subject with speaker utterances in train, val and test, and its shortest train/val utterance."""
+    from learning.corpus_reader import Corpus
+
+    with Corpus(corpus) as c:
+        for subject in c.subjects():
+            try:
+                uids = {s: c.select(s, role="speaker", subject=subject) for s in ("train", "val", "test")}
+            except InputError:
+                continue
+            return subject, min(c.utterances[u].frames for s in ("train", "val") for u in uids[s])
+    raise InputError("no subject has speaker utterances in train, val and test", path=corpus,
+                     hint="build a larger demo (--size demo)")
+
+
 def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str, float] | None:
     """Train a small speaker BLSTM and a CVAE on the demo corpus; score both on the held-out test split."""
     import torch
@@ -67,7 +82,14 @@ def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str,
     seed = int(state.get("seed", 0))
     root = Path(project.root) / "models" / "runs"
     runs = {"blstm": root / "demo-blstm", "cvae": root / "demo-cvae"}
-    blstm = train_job(ctx.sub(0.0, 0.5), corpus, "blstm", runs["blstm"], seed=seed, schedule="early", **opts)
+    try:
+        subject, shortest = _demo_subject(corpus)
+    except InputError as e:                     # e.g. the tiny demo: one utterance per split
+        ctx.event(stage="learning", skipped=str(e))
+        return None
+    opts.update(window=min(opts["window"], max(29, shortest)), pad=True)   # tiny corpora: short utterances
+    blstm = train_job(ctx.sub(0.0, 0.5), corpus, "blstm", runs["blstm"], seed=seed, schedule="early",
+                      subject=subject, **opts)
     cvae_opts = {**opts, "hidden": [64, 32, 16], "kl_warmup_epochs": 2}
     train_job(ctx.sub(0.5, 0.95), corpus, "cvae", runs["cvae"], seed=seed, **cvae_opts)
     state["runs"] = {k: str(v) for k, v in runs.items()}
