@@ -9,6 +9,7 @@ Modules not yet written are skipped.
 from __future__ import annotations
 
 import importlib
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,7 @@ def run_demo(ctx: JobContext, out: str | Path, *, size: str = "demo", seed: int 
     from capture.synthetic import generate
 
     out = Path(out)
+    _clear_previous_demo(out)
     steps = [s for s in available_steps() if stages is None or s[1] in stages]
     weight_gen = 0.3 if steps else 1.0
     project = generate(out, size=size, seed=seed, motion=motion, ctx=ctx.sub(0.0, weight_gen))
@@ -65,6 +67,20 @@ def run_demo(ctx: JobContext, out: str | Path, *, size: str = "demo", seed: int 
     ctx.report(1.0, "demo done")
     return {"project": str(project.root.resolve()), "scores": scores,
             **{k: v for k, v in state.items() if k in ("report",)}}
+
+
+def _clear_previous_demo(out: Path) -> None:
+    """Remove an earlier generated demo project at `out` (so the main job can be run again); refuse anything else."""
+    if not out.exists():
+        return
+    if (out / "project.toml").exists() and (out / "groundtruth" / "groundtruth.h5").exists():
+        shutil.rmtree(out)
+        return
+    if any(out.iterdir()):
+        from geometry.errors import InputError
+
+        raise InputError("the folder exists and is not a generated demo project", path=out,
+                         hint="choose another --out folder; only earlier demo projects are replaced")
 
 
 def _plain(v: Any) -> Any:

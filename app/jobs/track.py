@@ -31,39 +31,45 @@ def track_stream_task(task: dict[str, Any]) -> dict[str, Any]:
     model = model_io.load(task["model"])
     opts = TrackOptions(overwrite_edits=bool(task.get("overwrite_edits", False)))
     with VideoReader(task["video"]) as reader:
-        timed = _TimedFrames(reader)
+        offset = int(task.get("offset", 0))
+        timed = _TakeClockFrames(reader, offset, int(task.get("n_frames") or len(reader) + offset))
+        start = max(int(task.get("start", 0)), offset)  # only where the camera recorded
+        stop = min(int(task["stop"]) if task.get("stop") is not None else len(timed), offset + len(reader))
         try:
-            res = Tracker(model, opts).track(timed, start=int(task.get("start", 0)), stop=task.get("stop"),
-                                             existing=task.get("existing"), frame_hw=task.get("frame_hw"))
+            res = Tracker(model, opts).track(timed, start=start, stop=stop, existing=task.get("existing"),
+                                             frame_hw=task.get("frame_hw"))
         except InputError as e:
             raise InputError(str(e), path=task["video"]) from None
     out = {k: getattr(res, k) for k in STREAM_KEYS}
     out.update(counts=res.counts(), seconds=res.seconds, fit_seconds=res.fit_seconds, fits=res.fits,
-               decode_seconds=timed.seconds, frames=len(reader))
+               decode_seconds=timed.seconds, frames=max(stop - start, 0))
     return out
 
 
-class _TimedFrames:
-    """A frame source that measures time spent decoding."""
+class _TakeClockFrames:
+    """A camera's video on the take's frame clock (take frame = video frame + offset), timing the decoding."""
 
-    def __init__(self, reader) -> None:
-        self.reader = reader
+    def __init__(self, reader, offset: int, n_frames: int) -> None:
+        self.reader, self.offset, self.n = reader, offset, n_frames
         self.seconds = 0.0
 
     def __len__(self) -> int:
-        return len(self.reader)
+        return self.n
 
     def frame(self, index: int) -> np.ndarray:
-        """Decode frame `index` (timed)."""
+        """Decode take-clock frame `index` (timed); it must lie within the recording."""
         t = time.perf_counter()
-        img = self.reader.frame(index)
+        img = self.reader.frame(index - self.offset)
         self.seconds += time.perf_counter() - t
         return img
 
 
 def stream_tasks(project, takes: list[str] | None = None, cameras: list[str] | None = None,
-                 overwrite_edits: bool = False) -> list[dict[str, Any]]:
-    """One task per (take, camera) with a video and an AAM; refuses unknown names and missing models."""
+                 overwrite_edits: bool = False, start: int = 0, stop: int | None = None) -> list[dict[str, Any]]:
+    """One task per (take, camera) with a video and an AAM; refuses unknown names and missing models.
+
+    Streams are indexed on the take's frame clock ([start, stop) too); a camera is tracked where it recorded.
+    """
     from tracking.annotations import model_path
 
     all_takes = sorted(project.config.takes)
@@ -84,7 +90,9 @@ def stream_tasks(project, takes: list[str] | None = None, cameras: list[str] | N
             existing = {k: project.store.array(f"{g}/{k}") for k in STREAM_KEYS}
             tasks.append({"take": take, "camera": cam, "video": str(project.resolve(tk.cameras[cam].path)),
                           "model": str(mpath), "existing": existing, "overwrite_edits": overwrite_edits,
-                          "frame_hw": (spec.height, spec.width) if spec else None})
+                          "frame_hw": (spec.height, spec.width) if spec else None,
+                          "offset": int(tk.cameras[cam].offset_frames), "n_frames": int(tk.frames),
+                          "start": start, "stop": stop})
     return tasks
 
 
@@ -108,11 +116,13 @@ def write_stream(f, take: str, camera: str, result: dict[str, Any], overwrite_ed
 
 
 def track_project(ctx: JobContext, project, *, takes: list[str] | None = None, cameras: list[str] | None = None,
-                  workers: int = 1, scheduler: str | None = None, overwrite_edits: bool = False) -> dict[str, Any]:
-    """Track every selected stream; returns per-stream counts, frames/s and any per-stream errors."""
+                  workers: int = 1, scheduler: str | None = None, overwrite_edits: bool = False,
+                  start: int = 0, stop: int | None = None) -> dict[str, Any]:
+    """Track every selected stream (take-clock frames [start, stop)); per-stream counts, frames/s, errors."""
     from tracking.executor import make_executor
 
-    tasks = stream_tasks(project, takes, cameras, overwrite_edits)
+    project.checkpoint()  # journalled edits and annotations are anchors: they must be in the store first
+    tasks = stream_tasks(project, takes, cameras, overwrite_edits, start, stop)
     executor = make_executor(workers, scheduler)
     streams: list[dict[str, Any]] = []
     errors: list[dict[str, str]] = []
@@ -202,9 +212,8 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
         frames = choose_training_frames(gt.pose[take][subject_of[cam]], usable, n_train)
         if len(frames) < 4:
             continue  # a camera that never sees its subject well gets no model
-        off = int(gt.offsets[take].get(cam, 0))  # video frame = take-clock frame - offset
-        for fr in frames:
-            annotate(project, take, cam, fr - off, labels[fr], len(labels) - off)
+        for fr in frames:  # streams and annotations are on the take clock, as the ground truth is
+            annotate(project, take, cam, fr, labels[fr], len(labels))
         modelled.append(cam)
     project.checkpoint()
     for i, cam in enumerate(modelled):
@@ -225,14 +234,14 @@ def score(project, gt, summary: dict[str, Any]) -> dict[str, float]:
         g = f"takes/{take}/{cam}"
         lm = project.store.array(f"{g}/landmarks")
         status = project.store.array(f"{g}/status")
-        off = int(gt.offsets[take].get(cam, 0))  # ground truth is on the take clock, the stream starts at off
-        truth = gt.landmarks2d[take][cam][off:]
-        vis = gt.visible[take][cam][off:]
+        truth = gt.landmarks2d[take][cam]  # both on the take clock
+        vis = gt.visible[take][cam]
         n = min(len(lm), len(truth))
         tracked = status[:n] == STATUS["tracked"]
         d = np.linalg.norm(lm[:n] - truth[:n], axis=-1)
         errs.append(d[tracked[:, None] & vis[:n]])
-        bad = (gt.occluded[take][cam][off:][:n] | ~gt.in_frame[take][cam][off:][:n])
+        recorded = gt.recorded[take][cam][:n]
+        bad = (gt.occluded[take][cam][:n] | ~gt.in_frame[take][cam][:n]) & recorded
         for a, b in _runs(bad):
             spans += 1
             missed += bool(tracked[a:b].any())

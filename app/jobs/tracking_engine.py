@@ -1,37 +1,28 @@
 """The AAM engine behind the Tracking panel: fit one frame, rebuild from the annotation set, re-track.
 
-Models live at models/aam/<camera>.h5. A rebuild holds out every fifth annotated frame (at least one
-once there are three), builds on the rest to measure held-out error before/after, then builds the model
-it saves from all annotated frames. Re-tracking writes through one store transaction and keeps every
-manually edited frame unless asked otherwise.
+Models live at models/aam/<camera>.h5 (tracking.annotations). A rebuild holds out every fifth annotated
+frame (at least one once there are three), builds on the rest to measure held-out error before/after,
+then builds the model it saves from all annotated frames. Re-tracking goes through the tracking job
+(app.jobs.track), which keeps every manually edited frame unless asked otherwise.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from app.jobs.base import JobContext
+from app.jobs.track import track_project
 from app.jobs.tracking_session import TrackingSession
-from capture.edits import read_annotations, stream_group
-from capture.media import VideoReader
 from capture.project import Project
-from capture.store import STATUS, write_array
 from geometry.errors import InputError
 from tracking.aam import model_io
-from tracking.aam.build import build
 from tracking.aam.fit import Fitter
+from tracking.annotations import build_camera_model, build_model, collect, load_images, model_path
 from tracking.inbetween import inbetween as inbetween_shapes
-from tracking.tracker import Tracker, TrackOptions
 
 _FITTERS: dict[tuple[str, float], Fitter] = {}
-
-
-def model_path(project: Project, camera: str) -> Path:
-    """Where a camera stream's AAM is kept."""
-    return project.root / "models" / "aam" / f"{camera}.h5"
 
 
 def load_model(project: Project, camera: str):
@@ -63,39 +54,6 @@ def fit_frame(session: TrackingSession, camera: str, frame: int, image: np.ndarr
             raise InputError("no shape to start the fit from", hint="place the points roughly first")
         init = s.landmarks[ok[np.argmin(np.abs(ok - frame))]]
     return _fitter(session.project, camera).fit(image, init).shape
-
-
-class _TakeFrames:
-    """A camera stream read on the take's frame clock (black outside the file)."""
-
-    def __init__(self, project: Project, take, camera: str) -> None:
-        ref = take.cameras[camera]
-        self.reader = VideoReader(project.resolve(ref.path))
-        self.offset = int(ref.offset_frames)
-        self.n = int(take.frames) or len(self.reader) + self.offset
-
-    def __len__(self) -> int:
-        return self.n
-
-    def frame(self, index: int) -> np.ndarray:
-        local = index - self.offset
-        if 0 <= local < len(self.reader):
-            return self.reader.frame(local)
-        return np.zeros((self.reader.height, self.reader.width, 3), np.uint8)
-
-
-def training_set(project: Project, camera: str) -> tuple[list[str], list[np.ndarray], np.ndarray]:
-    """(keys, images, shapes) of a stream's annotation set, images read from each take's video."""
-    with project.store.read() as f:
-        keys, shapes = read_annotations(f, camera)
-    images = []
-    readers: dict[str, _TakeFrames] = {}
-    for key in keys:
-        take, frame = key.split(":")
-        if take not in readers:
-            readers[take] = _TakeFrames(project, project.take(take), camera)
-        images.append(readers[take].frame(int(frame)))
-    return keys, images, np.asarray(shapes, float)
 
 
 def heldout_error_px(model, images: list[np.ndarray], shapes: np.ndarray, seed: int = 0) -> float:
@@ -138,52 +96,39 @@ def rebuild(ctx: JobContext, session: TrackingSession, camera: str, **build_opti
     project = session.project
     project.checkpoint()
     ctx.report(0.05, "reading annotated frames")
-    keys, images, shapes = training_set(project, camera)
-    if len(keys) < 2:
-        raise InputError(f"{camera} has {len(keys)} annotated frame(s); an AAM needs at least 2",
+    aset = collect(project, camera)
+    n = len(aset.items)
+    if n < 2:
+        raise InputError(f"{camera} has {n} annotated frame(s); an AAM needs at least 2",
                          hint="add frames at extreme poses to the training set (A)")
-    held = list(range(2, len(keys), 5)) if len(keys) >= 3 else []
-    train = [i for i in range(len(keys)) if i not in held]
+    held = list(range(2, n, 5)) if n >= 3 else []
+    train = [i for i in range(n) if i not in held]
+    images = load_images(project, camera, [aset.items[i] for i in held])
     try:
         old = load_model(project, camera)
     except InputError:
         old = None
     ctx.report(0.2, "measuring the current model")
-    before = heldout_error_px(old, [images[i] for i in held], shapes[held]) if held else float("nan")
-    ctx.report(0.4, "building on the training split")
+    before = heldout_error_px(old, images, aset.landmarks[held]) if held else float("nan")
     after = float("nan")
     if held:
-        split = build([images[i] for i in train], shapes[train], **build_options)
-        after = heldout_error_px(split, [images[i] for i in held], shapes[held])
+        ctx.report(0.4, "building on the training split")
+        after = heldout_error_px(build_model(project, camera, items=train, **build_options), images,
+                                 aset.landmarks[held])
     ctx.report(0.7, "building on every annotated frame")
-    model = build(images, shapes, provenance={"annotations": keys, "camera": camera}, **build_options)
-    path = model_io.save(model, model_path(project, camera))
+    _, path = build_camera_model(project, camera, **build_options)
     ctx.report(1.0, "rebuilt")
-    return RebuildResult(camera, len(keys), len(held), before, after, str(path))
+    return RebuildResult(camera, n, len(held), before, after, str(path))
 
 
 def retrack(ctx: JobContext, session: TrackingSession, camera: str, start: int = 0, stop: int | None = None,
             overwrite_edits: bool = False) -> dict:
-    """Re-track frames [start, stop) of a stream with its model; manual edits are kept unless asked."""
-    project = session.project
-    project.checkpoint()
-    model = load_model(project, camera)
-    frames = _TakeFrames(project, session.take, camera)
-    key = stream_group(session.take.name, camera)
-    with project.store.read() as f:
-        g = f.get(key)
-        existing = {k: g[k][...] for k in ("landmarks", "fit_error", "status", "iterations", "point_source")
-                    if g is not None and k in g}
-    tracker = Tracker(model, TrackOptions(overwrite_edits=overwrite_edits))
-    res = tracker.track(frames, start, stop, existing=existing or None, ctx=ctx)
-    with project.store.transaction() as f:
-        params = {"start": start, "stop": stop, "overwrite_edits": overwrite_edits}
-        for name, data, units in (("landmarks", res.landmarks, "px"), ("fit_error", res.fit_error, "grey levels"),
-                                  ("status", res.status, "STATUS code"), ("iterations", res.iterations, "count"),
-                                  ("point_source", res.point_source, "STATUS code")):
-            write_array(f, f"{key}/{name}", data, units=units, stage="track", parameters=params,
-                        inputs={"model": str(model_path(project, camera))})
-    return {"camera": camera, "frames": int((stop or len(frames)) - start), **res.counts()}
+    """Re-track take-clock frames [start, stop) of a stream with its model; manual edits are kept unless asked."""
+    summary = track_project(ctx, session.project, takes=[session.take.name], cameras=[camera],
+                            overwrite_edits=overwrite_edits, start=start, stop=stop)
+    if summary["errors"]:
+        raise InputError(summary["errors"][0]["error"])
+    return summary["streams"][0]
 
 
 def inbetween(session: TrackingSession, camera: str, a: int, b: int, frame_image) -> int:
@@ -202,8 +147,3 @@ def inbetween(session: TrackingSession, camera: str, a: int, b: int, frame_image
     for i, shape in enumerate(shapes):
         seq = session.move_points(camera, a + 1 + i, list(range(len(shape))), shape, source="interpolated")
     return seq
-
-
-def status_counts(status: np.ndarray) -> dict[str, int]:
-    """Frames per status name (for reports)."""
-    return {k: int((status == v).sum()) for k, v in STATUS.items() if (status == v).any()}

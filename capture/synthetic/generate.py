@@ -282,7 +282,8 @@ def _render_all(project: Project, spec: Size, takes: list[TakeTruth], calib: dic
             frames = _take_frames(cams[c], faces[cam_subject[c]], seat[cam_subject[c]], bg, t, c, g)
             ref = project.config.takes[t.name].cameras[c]
             path, tc = project.resolve(ref.path), ref.start_timecode
-        media.write_video(path, frames, rate, codec=VIDEO_CODEC, start_timecode=tc)
+        audio = None if t is None else (_scratch_audio(t, t.cameras[c].offset_frames, fps), speech.RATE_HZ)
+        media.write_video(path, frames, rate, codec=VIDEO_CODEC, start_timecode=tc, audio=audio)
         done[0] += 1
 
     with ThreadPoolExecutor(max_workers=2) as pool:
@@ -315,6 +316,17 @@ def _calib_frames(cam, board: Board, bg: np.ndarray, clip: cf.BoardClip, name: s
         motion_px = corners[f].mean(0) - corners[max(f - 1, 0)].mean(0)
         img = cf.apply_faults(img, int(clip.faults[name][f]), motion_px, clip.glare[name][f], rng)
         yield add_noise(img, bank, f)
+
+
+def _scratch_audio(t: TakeTruth, offset_frames: int, fps: float) -> np.ndarray:
+    """A camera's scratch track: both voices as the room hears them, from the camera's first frame on."""
+    room = sum(0.5 * st.audio.astype(np.float64) for st in t.subjects.values())
+    start = int(round(offset_frames / fps * speech.RATE_HZ))
+    stop = int(round(t.frames / fps * speech.RATE_HZ))
+    track = np.zeros(max(stop - start, 1))
+    seg = room[start:stop]
+    track[: len(seg)] = seg
+    return (track + np.random.default_rng([t.index, offset_frames]).normal(0, 0.003, track.shape)).astype(np.float32)
 
 
 def _write_audio(project: Project, t: TakeTruth) -> None:
