@@ -39,7 +39,15 @@ def panel(qtbot, tracked):
     w.show_panel("Tracking")
     p = w.panels["Tracking"]
     qtbot.waitUntil(lambda: p.session is not None and len(p.views) == 3, timeout=10000)
+    activate(qtbot, w)
     return w, p
+
+
+def activate(qtbot, window) -> None:
+    """Make the window the active one, as the window manager does on a click (shortcuts need it)."""
+    window.activateWindow()
+    window.windowHandle().requestActivate()
+    qtbot.waitUntil(window.isActiveWindow, timeout=5000)
 
 
 def drag(view, start_xy, end_xy, steps: int = 6) -> None:

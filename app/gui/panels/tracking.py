@@ -62,6 +62,7 @@ class Panel(PanelBase):
         self.queue_items = []
         self.last_seq = 0
         self.draw_images = True
+        self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)  # keyboard first: the panel takes the focus
         self._build()
         window.take_changed.connect(self._take_changed)
 

@@ -60,9 +60,14 @@ class LandmarkItem(pg.GraphItem):
                      symbolPen=self._symbol_pen)
 
     def point_at(self, scene_pos) -> int | None:
-        """Index of the landmark under a scene position, if any."""
-        pts = self.scatter.pointsAt(self.mapFromScene(scene_pos))
-        return int(pts[0].index()) if len(pts) else None
+        """Index of the landmark under a scene position (the nearest one where several overlap), if any."""
+        p = self.mapFromScene(scene_pos)
+        pts = self.scatter.pointsAt(p)
+        if not len(pts):
+            return None
+        idx = np.array([int(q.index()) for q in pts])
+        d = np.linalg.norm(self.pos_xy[idx] - [p.x(), p.y()], axis=1)
+        return int(idx[np.argmin(d)])
 
     def mouseDragEvent(self, ev) -> None:  # noqa: N802 - pyqtgraph override
         if ev.button() != Qt.MouseButton.LeftButton:
@@ -145,7 +150,7 @@ class StreamView(QWidget):
         self.image = pg.ImageItem(axisOrder="row-major")
         self.box.addItem(self.image)
         self.landmarks = LandmarkItem(self)
-        self.box.addItem(self.landmarks)
+        self.box.addItem(self.landmarks, ignoreBounds=True)  # the frame sets the zoom, not the (maybe absent) points
         self.epipolar = pg.PlotCurveItem(pen=pg.mkPen((255, 200, 0), width=1), connect="finite")
         self.reprojected = pg.ScatterPlotItem(symbol="+", size=9, pen=pg.mkPen((0, 230, 255), width=1),
                                               brush=None)
@@ -160,7 +165,10 @@ class StreamView(QWidget):
         """Draw a frame (RGB uint8, or None to keep the picture), its landmarks by provenance, and a status line."""
         if image is not None:
             # uint8 RGB with no levels goes straight to a QImage (no per-frame rescale)
+            first = self.image.image is None
             self.image.setImage(image, autoLevels=False, levels=None)
+            if first:
+                self.box.autoRange(padding=0.02)
         self.codes = codes
         self.landmarks.set_points(xy, codes, self.edges, self.selected)
         text = f"{self.camera} — {status_text}"
