@@ -59,3 +59,10 @@ def make_small_project(root: Path, frames: int = 90, cameras: tuple[str, ...] = 
 def small_project(tmp_path: Path):
     """A freshly built small project (see make_small_project)."""
     return make_small_project(tmp_path / "small")
+
+
+def activate(qtbot, window) -> None:
+    """Make a window the active one, as the window manager does on a click (keyboard shortcuts need it)."""
+    window.activateWindow()
+    window.windowHandle().requestActivate()
+    qtbot.waitUntil(window.isActiveWindow, timeout=5000)

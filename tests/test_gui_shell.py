@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("PySide6")
+from conftest import activate  # noqa: E402
 from PySide6.QtCore import Qt  # noqa: E402
 
 from app.gui.main_window import MainWindow  # noqa: E402
@@ -30,6 +31,7 @@ def test_open_project_select_take_and_step_with_keyboard(window, qtbot, small_pr
     assert window.open_project(small_project.root)
     assert window.browser.take_names() == ["T01"]
     qtbot.waitUntil(lambda: window.current_take == "T01")
+    activate(qtbot, window)
     viewer = window.viewer
     viewer.setFocus()
     assert viewer.frame_index == 0

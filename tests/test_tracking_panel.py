@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("PySide6")
+from conftest import activate  # noqa: E402
 from PySide6.QtCore import QEvent, QPointF, Qt  # noqa: E402
 from PySide6.QtGui import QMouseEvent  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
@@ -41,13 +42,6 @@ def panel(qtbot, tracked):
     qtbot.waitUntil(lambda: p.session is not None and len(p.views) == 3, timeout=10000)
     activate(qtbot, w)
     return w, p
-
-
-def activate(qtbot, window) -> None:
-    """Make the window the active one, as the window manager does on a click (shortcuts need it)."""
-    window.activateWindow()
-    window.windowHandle().requestActivate()
-    qtbot.waitUntil(window.isActiveWindow, timeout=5000)
 
 
 def drag(view, start_xy, end_xy, steps: int = 6) -> None:

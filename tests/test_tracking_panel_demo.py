@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 pytest.importorskip("PySide6")
+from conftest import activate  # noqa: E402
 from PySide6.QtCore import Qt  # noqa: E402
-from test_tracking_panel import activate, drag  # noqa: E402
+from test_tracking_panel import drag  # noqa: E402
 
 from app.gui.main_window import MainWindow  # noqa: E402
 from capture.project import Project  # noqa: E402
