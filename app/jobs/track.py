@@ -9,6 +9,7 @@ for a wrangler), builds one AAM per camera, tracks every stream and scores it ag
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Any
 
 import numpy as np
@@ -228,7 +229,7 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
 def score(project, gt, summary: dict[str, Any]) -> dict[str, float]:
     """Landmark error on tracked frames, bad spans marked tracked, and the fit rate, against ground truth."""
     errs: list[np.ndarray] = []
-    missed = spans = 0
+    missed = spans = wrong = 0
     for s in summary["streams"]:
         take, cam = s["take"], s["camera"]
         g = f"takes/{take}/{cam}"
@@ -245,12 +246,18 @@ def score(project, gt, summary: dict[str, Any]) -> dict[str, float]:
         for a, b in _runs(bad):
             spans += 1
             missed += bool(tracked[a:b].any())
+            # a tracked frame in the span whose visible landmarks are off by > 3 px carried a wrong shape
+            err_in = np.where(vis[a:b], d[a:b], np.nan)
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                wrong += bool((tracked[a:b] & (np.nanmean(err_in, axis=1) > 3.0)).any())
     e = np.concatenate(errs) if errs else np.zeros(0)
     fits = sum(s["fits"] for s in summary["streams"])
     fit_s = sum(s["fit_seconds"] for s in summary["streams"])
     return {"landmark_err_px_mean": float(e.mean()) if e.size else float("nan"),
             "landmark_err_px_p95": float(np.percentile(e, 95)) if e.size else float("nan"),
             "failure_spans_missed": float(missed), "failure_spans": float(spans),
+            "failure_spans_wrong_shape": float(wrong),
             "fits_per_s": fits / max(fit_s, 1e-9)}
 
 
