@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+from PySide6.QtCore import Qt
+from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
 
 if TYPE_CHECKING:
@@ -29,6 +32,17 @@ class PanelBase(QWidget):
 
     def set_project(self, project: Project | None) -> None:
         """Called whenever a project is opened or closed."""
+
+    def add_shortcuts(self, keys: dict[str, Callable[[], object]]) -> list[QShortcut]:
+        """Keyboard shortcuts active while the focus is inside this panel (so panels never clash)."""
+        made = []
+        for key, fn in keys.items():
+            sc = QShortcut(QKeySequence(key), self)
+            sc.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
+            sc.activated.connect(fn)
+            made.append(sc)
+        self._shortcut_objects = getattr(self, "_shortcut_objects", []) + made
+        return made
 
 
 class PlaceholderPanel(PanelBase):

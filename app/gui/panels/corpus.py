@@ -19,7 +19,7 @@ import h5py
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
-from PySide6.QtGui import QColor, QKeySequence, QShortcut
+from PySide6.QtGui import QColor
 from PySide6.QtWidgets import (
     QComboBox,
     QDoubleSpinBox,
@@ -339,12 +339,7 @@ class Panel(PanelBase):
         keys = {"X": self.toggle_excluded, "Alt+Left": lambda: self.nudge(0, -1), "Alt+Right": lambda: self.nudge(0, 1),
                 "Alt+Shift+Left": lambda: self.nudge(1, -1), "Alt+Shift+Right": lambda: self.nudge(1, 1),
                 "Ctrl+F": self.search.setFocus, "Ctrl+E": self.export_dialog, "F1": self.show_help}
-        self._shortcut_objects = []
-        for k, fn in keys.items():
-            sc = QShortcut(QKeySequence(k), self)
-            sc.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
-            sc.activated.connect(fn)
-            self._shortcut_objects.append(sc)
+        self.add_shortcuts(keys)
 
     def show_help(self) -> QMessageBox:
         """The keyboard shortcuts."""

@@ -92,7 +92,7 @@ class Panel(PanelBase):
         self.eval_button = QPushButton("Evaluate")
         self.eval_button.setToolTip("Predict the split and score it beside every null (Ctrl+E)")
         self.eval_button.clicked.connect(self.evaluate_selected)
-        QShortcut(QKeySequence("Ctrl+E"), self, activated=self.evaluate_selected)
+        self.add_shortcuts({"Ctrl+E": self.evaluate_selected})
         for w in (QLabel("Run"), self.run_box, add, QLabel("Split"), self.split_box, QLabel("Samples"),
                   self.samples_spin, self.eval_button):
             top.addWidget(w)

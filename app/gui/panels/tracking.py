@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 from PySide6.QtCore import Qt
-from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import (
     QComboBox,
     QHBoxLayout,
@@ -151,12 +150,7 @@ class Panel(PanelBase):
             "E": self.exclude_marked, "G": self.inbetween, "M": self.toggle_maximise, "Tab": self.next_camera,
             "F1": self.show_help,
         }
-        self._shortcut_objects = []
-        for k, fn in keys.items():
-            sc = QShortcut(QKeySequence(k), self)
-            sc.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
-            sc.activated.connect(fn)
-            self._shortcut_objects.append(sc)
+        self.add_shortcuts(keys)
 
     # -- project / take -------------------------------------------------------------------------
     def set_project(self, project) -> None:
