@@ -8,6 +8,7 @@ for a wrangler), builds one AAM per camera, tracks every stream and scores it ag
 
 from __future__ import annotations
 
+import os
 import time
 import warnings
 from typing import Any
@@ -221,7 +222,7 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
         ctx.sub(0.05 + 0.25 * i / len(modelled), 0.05 + 0.25 * (i + 1) / len(modelled)).report(0, f"AAM {cam}")
         build_camera_model(project, cam)
     summary = track_project(ctx.sub(0.3, 0.95), project, cameras=modelled,
-                            workers=int(state.get("track_workers", 1)))
+                            workers=int(state.get("track_workers", min(os.cpu_count() or 1, 4))))
     state["tracking"] = summary
     return score(project, gt, summary)
 
