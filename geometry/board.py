@@ -28,6 +28,7 @@ class Detection:
     corners: np.ndarray | None
     sharpness_px: float = float("nan")
     reason: str | None = None
+    blur: float = float("nan")   # whole-frame blur score (0 sharp .. 1 blurred), measured when not found
 
     @property
     def found(self) -> bool:
@@ -139,15 +140,43 @@ def detect(image: np.ndarray, cols: int, rows: int, *, view: str = "", exhaustiv
     gray = to_gray(image)
     corners = find_corners(gray, cols, rows, exhaustive=exhaustive)
     if corners is None:
-        return Detection(view, None, float("nan"), "not found")
+        return Detection(view, None, float("nan"), "not found", blur_score(gray))
     sharp = sharpness_px(gray, cols, rows, corners)
     square_px = _mean_square_px(corners, cols, rows)
     h, w = gray.shape
-    if touches_border(corners, w, h, max(DEFAULT_BORDER_PX, border_squares * square_px)):
-        return Detection(view, corners, sharp, "partial")
     if np.isfinite(sharp) and sharp > max_edge_width_px:
         return Detection(view, corners, sharp, "blurred")
+    if touches_border(corners, w, h, max(DEFAULT_BORDER_PX, border_squares * square_px)):
+        return Detection(view, corners, sharp, "partial")
     return Detection(view, corners, sharp, None)
+
+
+def blur_score(gray: np.ndarray) -> float:
+    """No-reference blur of a whole frame, 0 (sharp) .. 1 (blurred): how little a 9-px box re-blur lowers
+    the neighbour differences (Crete-Roffet et al. 2007), the worse of the two directions, so motion blur
+    counts; used to tell a blurred frame from one where the board is simply absent."""
+    g = gray.astype(np.float32)
+    worst = 0.0
+    for axis, k in ((1, np.ones((1, 9), np.float32) / 9), (0, np.ones((9, 1), np.float32) / 9)):
+        d_img = np.abs(np.diff(g, axis=axis))
+        d_blur = np.abs(np.diff(cv2.filter2D(g, -1, k), axis=axis))
+        total = float(d_img.sum())
+        if total > 0:
+            worst = max(worst, (total - float(np.maximum(0, d_img - d_blur).sum())) / total)
+    return worst
+
+
+def mark_blurred(reasons: list[str | None], blur: list[float], found_blur: float | None = None,
+                 *, margin: float = 0.1, floor: float = 0.5) -> list[str | None]:
+    """Relabel 'not found' frames as 'blurred' when far blurrier than the camera's usable frames.
+
+    `found_blur` is the median blur score of frames where the board was found (computed from `blur`
+    where those are measured); a frame is blurred above max(floor, found_blur + margin).
+    """
+    if found_blur is None or not np.isfinite(found_blur):
+        return list(reasons)
+    thr = max(floor, found_blur + margin)
+    return ["blurred" if r == "not found" and np.isfinite(b) and b > thr else r for r, b in zip(reasons, blur)]
 
 
 def _mean_square_px(corners: np.ndarray, cols: int, rows: int) -> float:

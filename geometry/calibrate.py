@@ -18,7 +18,7 @@ from scipy.optimize import least_squares
 from scipy.optimize._numdiff import approx_derivative, group_columns
 from scipy.sparse import lil_matrix
 
-from geometry.board import grid_symmetries, tilt_deg
+from geometry.board import grid_symmetries, select_spread, tilt_deg
 from geometry.camera import Camera
 from geometry.errors import InputError
 from geometry.rotations import angle_between_deg, matrix_to_rodrigues, rodrigues_to_matrix
@@ -499,7 +499,7 @@ def solve_rig(corners: dict[str, list[np.ndarray | None]], reasons: dict[str, li
     `corners[cam][frame]` holds the N x 2 corners (None when not found) and `reasons[cam][frame]` the
     detection verdict (None = usable); frames are common (synchronised) indices across cameras.
     """
-    from geometry.board import board_points, select_spread, view_descriptor
+    from geometry.board import board_points, view_descriptor
 
     opt = options or CalibOptions()
     obj = board_points(cols, rows, square_mm)
@@ -558,8 +558,7 @@ def solve_rig(corners: dict[str, list[np.ndarray | None]], reasons: dict[str, li
         ext = chain_extrinsics(group, ref, gp)
         seeds = {c: Camera(c, intr[c].camera.K, intr[c].camera.dist, ext[c][0], ext[c][1], *sizes[c])
                  for c in group}
-        frames = sorted(set().union(*[set(chosen[c]) for c in group],
-                                    *[set(v) for k, v in pair_frames.items() if k[0] in group]))
+        frames = _rig_frames(group, chosen, pair_frames, max_views, desc)
         obs, poses = _seed_observations(group, frames, corners, verdicts, usable, seeds, obj, cols, rows)
         rig = bundle_adjust(seeds, obs, obj, poses, reference=ref, options=opt, skew=not opt.zero_skew)
         bad = rig.observation_rms_px > outlier_threshold(rig.observation_rms_px, opt)
@@ -591,6 +590,26 @@ def solve_rig(corners: dict[str, list[np.ndarray | None]], reasons: dict[str, li
     progress(1.0, "calibrated")
     return RigSolution(cameras, intr, {f"{a}-{b}": p for (a, b), p in pair_res.items()}, rms, used_count,
                        verdicts, view_rms, references)
+
+
+def _rig_frames(group: list[str], chosen: dict[str, list[int]], pair_frames: dict[tuple[str, str], list[int]],
+                max_views: int, desc) -> list[int]:
+    """Frames for a group's bundle adjustment: a well-spread set of up to 2 x max_views frames seen by
+    several cameras (they tie the rig together), plus up to max_views / 3 single-camera frames per camera
+    (they keep each camera's coverage), so the solve stays small however long the footage."""
+    shared = sorted(set().union(*[set(v) for k, v in pair_frames.items() if k[0] in group]))
+    if len(shared) > 2 * max_views:
+        d = np.array([np.concatenate([desc(c, f) if f in chosen[c] or any(f in v for k, v in pair_frames.items()
+                                                                          if c in k) else np.zeros(5)
+                                      for c in group]) for f in shared])
+        shared = [shared[i] for i in select_spread(d, 2 * max_views)]
+    out = set(shared)
+    for c in group:
+        own = [f for f in chosen[c] if f not in out]
+        if len(own) > max_views // 3:
+            own = [own[i] for i in select_spread(np.array([desc(c, f) for f in own]), max_views // 3)]
+        out |= set(own)
+    return sorted(out)
 
 
 def _seed_observations(group: list[str], frames: list[int], corners: dict, verdicts: dict, usable: dict,

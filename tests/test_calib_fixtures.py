@@ -8,7 +8,15 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from geometry.board import board_points, detect, grid_symmetries, pixel_rays, render_board
+from geometry.board import (
+    blur_score,
+    board_points,
+    detect,
+    grid_symmetries,
+    mark_blurred,
+    pixel_rays,
+    render_board,
+)
 from geometry.camera import Camera, look_at
 from geometry.rotations import euler_to_matrix
 
@@ -101,8 +109,10 @@ def test_detected_corners_match_projection():
 
 
 def test_faults_get_their_reasons():
-    rig = make_rig(n_frames=3, seed=5, faults={0: "glare", 1: "blur"})
-    reasons = {f: detect(rig.images["C"][f], COLS, ROWS).reason for f in range(3)}
-    assert reasons[0] == "not found"
-    assert reasons[1] == "blurred"
-    assert reasons[2] is None
+    rig = make_rig(n_frames=5, seed=5, faults={0: "glare", 1: "blur"})
+    dets = [detect(im, COLS, ROWS) for im in rig.images["C"]]
+    found_blur = np.median([blur_score(im) for im, d in zip(rig.images["C"], dets) if d.found])
+    reasons = mark_blurred([d.reason for d in dets], [d.blur for d in dets], found_blur)
+    assert reasons[0] == "not found"  # glare breaks the detection, and the frame is not blurred
+    assert reasons[1] == "blurred"  # by edge width when found, by the whole-frame score when not
+    assert reasons[2:4] == [None, None]

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from app.jobs.base import JobContext
-from geometry.board import DEFAULT_MAX_EDGE_WIDTH_PX, detect, guess_board_size, to_gray
+from geometry.board import DEFAULT_MAX_EDGE_WIDTH_PX, blur_score, detect, guess_board_size, mark_blurred, to_gray
 from geometry.calibrate import CalibOptions, RigSolution, pair_from_cameras, solve_rig
 from geometry.errors import InputError
 from geometry.rotations import angle_between_deg, matrix_to_rodrigues
@@ -111,14 +111,23 @@ def _detect_chunk(task: tuple) -> list[tuple[int, np.ndarray | None, float, str 
         from capture.media import VideoReader
 
         with VideoReader(video) as reader:
-            for i in locals_:
-                d = detect(reader.frame(i), cols, rows, max_edge_width_px=max_edge)
-                out.append((i, d.corners, d.sharpness_px, d.reason))
+            for k, i in enumerate(locals_):
+                img = reader.frame(i)
+                d = detect(img, cols, rows, max_edge_width_px=max_edge)
+                out.append((i, d.corners, d.sharpness_px, d.reason, _blur(d, img, k)))
     else:
-        for i in locals_:
-            d = detect(read_image(images[i]), cols, rows, max_edge_width_px=max_edge)
-            out.append((i, d.corners, d.sharpness_px, d.reason))
+        for k, i in enumerate(locals_):
+            img = read_image(images[i])
+            d = detect(img, cols, rows, max_edge_width_px=max_edge)
+            out.append((i, d.corners, d.sharpness_px, d.reason, _blur(d, img, k)))
     return out
+
+
+def _blur(d, img: np.ndarray, k: int) -> float:
+    """Whole-frame blur: measured for every not-found frame and every 4th found one (the reference)."""
+    if d.corners is None:
+        return d.blur
+    return blur_score(to_gray(img)) if k % 4 == 0 else float("nan")
 
 
 @dataclass
@@ -149,9 +158,7 @@ def detect_all(ctx: JobContext, sources: list[Source], cols: int, rows: int, *, 
             results[k] = _detect_chunk(t)
             ctx.report((k + 1) / len(tasks), f"detecting {owners[k]}")
     else:
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(n_workers, mp_context=_mp_context()) as pool:
             futures = [pool.submit(_detect_chunk, t) for t in tasks]
             try:
                 for k, fut in enumerate(futures):
@@ -162,6 +169,17 @@ def detect_all(ctx: JobContext, sources: list[Source], cols: int, rows: int, *, 
                     fut.cancel()
                 raise
     return _assemble(sources, owners, results)
+
+
+def _mp_context():
+    """fork when this process runs a single thread (fast, works from any script), spawn otherwise (safe
+    beside the GUI's or a job runner's threads)."""
+    import multiprocessing as mp
+    import threading
+
+    if "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
+        return mp.get_context("fork")
+    return mp.get_context("spawn")
 
 
 def _assemble(sources: list[Source], owners: list[str], results: list[list]) -> Detections:
@@ -176,9 +194,17 @@ def _assemble(sources: list[Source], owners: list[str], results: list[list]) -> 
         d, o = per[s.name], s.offset
         det.corners[s.name] = [d[f - o][0] if f - o in d else None for f in frames]
         det.sharpness[s.name] = [d[f - o][1] if f - o in d else float("nan") for f in frames]
-        det.reasons[s.name] = [d[f - o][2] if f - o in d else "not found" for f in frames]
+        reasons = [d[f - o][2] if f - o in d else "not found" for f in frames]
+        blur = [d[f - o][3] if f - o in d else float("nan") for f in frames]
+        ref = [b for b, c in zip(blur, det_corners(d, frames, o)) if c is not None and np.isfinite(b)]
+        det.reasons[s.name] = mark_blurred(reasons, blur, float(np.median(ref)) if ref else None)
         det.labels[s.name] = [s.label(f - o) if f - o in d else f"frame {f - o}" for f in frames]
     return det
+
+
+def det_corners(d: dict, frames: list[int], offset: int) -> list:
+    """Corners per common frame from one source's {local: result} map."""
+    return [d[f - offset][0] if f - offset in d else None for f in frames]
 
 
 def check_found(sources: list[Source], det: Detections, cols: int, rows: int) -> None:
@@ -394,24 +420,36 @@ def score(project, sol: RigSolution) -> dict[str, float]:
             "rms_px_max": max(sol.rms_px.values())}
 
 
+FAULT_BITS = {"blur": 1 | 2, "glare": 8}  # motion blur | defocus; specular glare (capture.synthetic flags)
+
+
 def fault_scores(project, sol: RigSolution, det: Detections) -> dict[str, float]:
-    """Fraction of ground-truth faulty calibration frames (glare, blur, ...) that were rejected."""
+    """Per fault kind, the fraction of ground-truth faulty views rejected; and clean views wrongly rejected."""
     from capture import groundtruth
 
-    gt = groundtruth.load(project.root)
-    faults = getattr(gt, "calibration_faults", None)
-    if not faults:
-        return {}
-    hit = total = 0
-    for cam, per_frame in faults.items():
-        if cam not in sol.verdicts:
+    truth = groundtruth.load(project.root).calibration
+    hits = {k: [0, 0] for k in FAULT_BITS}
+    clean = [0, 0]
+    for cam in sol.verdicts:
+        if cam not in truth or "faults" not in truth[cam]:
             continue
-        for frame, kind in dict(per_frame).items():
-            if not kind or int(frame) not in det.frames:
+        flags = np.asarray(truth[cam]["faults"]).astype(int)
+        in_view = np.asarray(truth[cam].get("in_view", np.ones(len(flags), bool)), bool)
+        for k, frame in enumerate(det.frames):
+            if frame >= len(flags):
                 continue
-            total += 1
-            hit += sol.verdicts[cam][det.frames.index(int(frame))] in REJECTED
-    return {"faulty_frames_rejected_frac": hit / total} if total else {}
+            rejected = sol.verdicts[cam][k] in REJECTED
+            for kind, bits in FAULT_BITS.items():
+                if flags[frame] & bits and in_view[frame]:
+                    hits[kind][0] += rejected
+                    hits[kind][1] += 1
+            if flags[frame] == 0 and in_view[frame]:
+                clean[0] += sol.verdicts[cam][k] in ("blurred", "outlier")
+                clean[1] += 1
+    out = {f"{kind}_rejected_frac": h / n for kind, (h, n) in hits.items() if n}
+    if clean[1]:
+        out["clean_rejected_frac"] = clean[0] / clean[1]
+    return out
 
 
 def demo_step(project, ctx: JobContext, state: dict) -> dict[str, float]:

@@ -1,0 +1,325 @@
+"""Calibration panel: run / re-solve the rig, per camera a strip of candidate views with corners and
+verdicts, per-view error bars, a coverage heat-map, include/exclude (undoable), an epipolar check per pair,
+and the results table."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import QSize, Qt
+from PySide6.QtGui import QIcon, QImage, QPixmap, QUndoCommand
+from PySide6.QtWidgets import (
+    QComboBox,
+    QHBoxLayout,
+    QLabel,
+    QListWidget,
+    QListWidgetItem,
+    QPushButton,
+    QSplitter,
+    QTableWidget,
+    QTableWidgetItem,
+    QVBoxLayout,
+    QWidget,
+)
+
+from app.gui.panels.base import PanelBase
+
+THUMBS = 48  # candidate views shown per camera (spread over the clip)
+COLOURS = {"": (60, 200, 60), "unselected": (160, 160, 160), "excluded": (200, 120, 0)}
+
+
+class ExcludeCommand(QUndoCommand):
+    """Include or exclude one view (project.toml [stages.calibration] excluded); undoable."""
+
+    def __init__(self, panel: Panel, camera: str, frame: int, exclude: bool) -> None:
+        super().__init__(f"{'exclude' if exclude else 'include'} {camera} frame {frame}")
+        self.panel, self.camera, self.frame, self.exclude = panel, camera, frame, exclude
+
+    def _apply(self, exclude: bool) -> None:
+        project = self.panel.window_.project
+        st = project.config.stages.setdefault("calibration", {})
+        ex = {k: list(v) for k, v in st.get("excluded", {}).items()}
+        frames = set(ex.get(self.camera, []))
+        frames = frames | {self.frame} if exclude else frames - {self.frame}
+        ex[self.camera] = sorted(frames)
+        st["excluded"] = {k: v for k, v in ex.items() if v}
+        project.save_config()
+        self.panel.refresh_strip()
+
+    def redo(self) -> None:
+        self._apply(self.exclude)
+
+    def undo(self) -> None:
+        self._apply(not self.exclude)
+
+
+class Panel(PanelBase):
+    """The Calibration panel."""
+
+    title = "Calibration"
+
+    def __init__(self, window) -> None:
+        super().__init__(window)
+        self.cameras: dict = {}
+        self.pairs: dict = {}
+        self.views = None
+        self._frame_cache: dict[tuple[str, int], np.ndarray] = {}
+        lay = QVBoxLayout(self)
+        bar = QHBoxLayout()
+        self.calibrate_btn = QPushButton("Calibrate")
+        self.calibrate_btn.setToolTip("Detect the board in every camera's footage and solve the rig (Ctrl+K)")
+        self.calibrate_btn.setShortcut("Ctrl+K")
+        self.resolve_btn = QPushButton("Re-solve")
+        self.resolve_btn.setToolTip("Solve again from the stored detections, honouring excluded views")
+        self.exclude_btn = QPushButton("Exclude view")
+        self.exclude_btn.setShortcut("X")
+        self.camera_box = QComboBox()
+        self.pair_box = QComboBox()
+        for w in (self.calibrate_btn, self.resolve_btn, QLabel("camera"), self.camera_box, self.exclude_btn,
+                  QLabel("pair"), self.pair_box):
+            bar.addWidget(w)
+        bar.addStretch(1)
+        lay.addLayout(bar)
+
+        self.strip = QListWidget()
+        self.strip.setViewMode(QListWidget.IconMode)
+        self.strip.setFlow(QListWidget.LeftToRight)
+        self.strip.setWrapping(False)
+        self.strip.setIconSize(QSize(72, 128))
+        self.strip.setFixedHeight(190)
+        lay.addWidget(self.strip)
+
+        split = QSplitter(Qt.Horizontal)
+        self.error_plot = pg.PlotWidget(title="per-view RMS (px)")
+        self.error_bars = pg.BarGraphItem(x=[], height=[], width=0.8, brush="g")
+        self.error_plot.addItem(self.error_bars)
+        self.coverage_plot = pg.PlotWidget(title="corner coverage")
+        self.coverage_plot.invertY(True)
+        self.coverage_plot.setAspectLocked(True)
+        self.coverage = pg.ImageItem()
+        self.coverage_plot.addItem(self.coverage)
+        epi = QWidget()
+        el = QHBoxLayout(epi)
+        self.epi_views = []
+        for side in ("a", "b"):
+            pw = pg.PlotWidget(title=side)
+            pw.invertY(True)
+            pw.setAspectLocked(True)
+            img = pg.ImageItem()
+            pw.addItem(img)
+            pts = pg.ScatterPlotItem(size=6, brush="r")
+            pw.addItem(pts)
+            el.addWidget(pw)
+            self.epi_views.append((pw, img, pts))
+        self.epi_curve = pg.PlotDataItem(pen=pg.mkPen("y", width=2))
+        self.epi_views[1][0].addItem(self.epi_curve)
+        self.epi_views[0][0].scene().sigMouseClicked.connect(self._epi_click)
+        for w in (self.error_plot, self.coverage_plot, epi):
+            split.addWidget(w)
+        lay.addWidget(split, 1)
+        self.table = QTableWidget(0, 9)
+        self.table.setHorizontalHeaderLabels(["camera", "fx", "fy", "cx", "cy", "k1", "rms px", "used",
+                                              "rejected"])
+        self.table.setMaximumHeight(200)
+        lay.addWidget(self.table)
+
+        self.calibrate_btn.clicked.connect(lambda: self.run(reuse=False))
+        self.resolve_btn.clicked.connect(lambda: self.run(reuse=True))
+        self.exclude_btn.clicked.connect(self.toggle_selected)
+        self.camera_box.currentTextChanged.connect(lambda _: self.refresh_strip())
+        self.pair_box.currentTextChanged.connect(lambda _: self.show_pair())
+
+    # -- project and results --------------------------------------------------------------------
+    def set_project(self, project) -> None:
+        """Load the stored calibration (if any) of a newly opened project."""
+        self._frame_cache.clear()
+        self.camera_box.blockSignals(True)
+        self.camera_box.clear()
+        if project is not None:
+            self.camera_box.addItems(project.config.rig.camera_names())
+        self.camera_box.blockSignals(False)
+        self.load_results()
+
+    def load_results(self) -> None:
+        """Read cameras, pairs and the table from the store."""
+        from capture.calibration_store import camera_stats, load_cameras, load_pairs
+        from geometry.errors import InputError
+
+        project = self.window_.project
+        self.cameras, self.pairs, stats = {}, {}, {}
+        if project is not None:
+            try:
+                self.cameras = load_cameras(project.store)
+                self.pairs = load_pairs(project.store)
+                stats = camera_stats(project.store)
+            except InputError:
+                pass
+        self.table.setRowCount(len(self.cameras))
+        for r, (name, cam) in enumerate(self.cameras.items()):
+            views = self._views(name)
+            rejected = sum(1 for v in (views.reasons if views else []) if v not in ("", "unselected"))
+            vals = [name, f"{cam.K[0, 0]:.2f}", f"{cam.K[1, 1]:.2f}", f"{cam.K[0, 2]:.2f}", f"{cam.K[1, 2]:.2f}",
+                    f"{cam.dist[0]:.4f}", f"{stats.get(name, {}).get('rms_px', float('nan')):.3f}",
+                    str(stats.get(name, {}).get("views_used", 0)), str(rejected)]
+            for c, v in enumerate(vals):
+                self.table.setItem(r, c, QTableWidgetItem(v))
+        self.pair_box.blockSignals(True)
+        self.pair_box.clear()
+        self.pair_box.addItems(sorted(self.pairs))
+        self.pair_box.blockSignals(False)
+        self.refresh_strip()
+        self.show_pair()
+
+    def _views(self, camera: str):
+        """Stored per-view record of a camera (None when absent)."""
+        from capture.calibration_store import load_views
+        from geometry.errors import InputError
+
+        try:
+            return load_views(self.window_.project.store, camera)
+        except (InputError, AttributeError):
+            return None
+
+    def run(self, reuse: bool) -> None:
+        """Calibrate (or re-solve) in the background; results reload when done."""
+        from app.jobs.calibrate import calibrate_project
+
+        project = self.window_.project
+        if project is None:
+            self.window_.status("Open a project first.")
+            return
+        self.window_.run_job(lambda ctx: calibrate_project(ctx, project, reuse_detections=reuse),
+                             title="calibration", on_done=lambda _r: self.load_results())
+
+    # -- strip, errors, coverage ----------------------------------------------------------------
+    def excluded(self, camera: str) -> set[int]:
+        """Common frames of a camera excluded by hand."""
+        project = self.window_.project
+        st = project.config.stages.get("calibration", {}) if project else {}
+        return set(st.get("excluded", {}).get(camera, []))
+
+    def refresh_strip(self) -> None:
+        """Redraw the candidate strip, error bars and coverage of the current camera."""
+        cam = self.camera_box.currentText()
+        self.strip.clear()
+        self.views = self._views(cam) if cam else None
+        v = self.views
+        if v is None:
+            self.error_bars.setOpts(x=[], height=[])
+            self.coverage.clear()
+            return
+        excluded = self.excluded(cam)
+        idx = np.unique(np.linspace(0, len(v.names) - 1, min(THUMBS, len(v.names))).astype(int))
+        for k in idx:
+            reason = "excluded" if int(v.frames[k]) in excluded else v.reasons[k]
+            label = f"{v.names[k]}\n{reason or 'used'}"
+            if not reason and np.isfinite(v.rms_px[k]):
+                label += f" {v.rms_px[k]:.2f}px"
+            item = QListWidgetItem(self._thumb(cam, int(k), reason), label)
+            item.setData(Qt.UserRole, int(k))
+            self.strip.addItem(item)
+        used = np.nonzero(v.used)[0]
+        self.error_bars.setOpts(x=np.arange(len(used)), height=np.nan_to_num(v.rms_px[used]), width=0.8)
+        self.coverage.setImage(self.coverage_map(cam), autoLevels=True)
+
+    def coverage_map(self, camera: str, cell_px: int = 16) -> np.ndarray:
+        """2D histogram (W/cell x H/cell) of the used views' corners over the image."""
+        v = self.views
+        cam = self.cameras.get(camera)
+        w, h = (cam.width, cam.height) if cam else (int(np.nanmax(v.corners[..., 0]) + 1),
+                                                    int(np.nanmax(v.corners[..., 1]) + 1))
+        pts = v.corners[np.asarray(v.used, bool)].reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        hist, _, _ = np.histogram2d(pts[:, 0], pts[:, 1], bins=[max(1, w // cell_px), max(1, h // cell_px)],
+                                    range=[[0, w], [0, h]])
+        return hist
+
+    def _frame(self, camera: str, k: int, views=None) -> np.ndarray | None:
+        """Grey frame of view k of a camera, from its calibration footage."""
+        views = views if views is not None else self.views
+        key = (camera, k)
+        if key not in self._frame_cache:
+            from app.jobs.calibrate import project_sources, read_image
+
+            try:
+                src = next(s for s in project_sources(self.window_.project) if s.name == camera)
+                local = int(views.frames[k]) - src.offset if views is not None else k
+                if src.video is not None:
+                    from capture.media import VideoReader
+
+                    with VideoReader(src.video) as r:
+                        img = cv2.cvtColor(r.frame(local), cv2.COLOR_BGR2GRAY)
+                else:
+                    img = read_image(src.images[local])
+            except Exception:  # noqa: BLE001 - footage moved: no thumbnail, nothing else breaks
+                return None
+            self._frame_cache[key] = img
+        return self._frame_cache[key]
+
+    def _thumb(self, camera: str, k: int, reason: str) -> QIcon:
+        """A small picture of a view with its corners drawn in the verdict's colour."""
+        img = self._frame(camera, k)
+        if img is None:
+            return QIcon()
+        rgb = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+        c = self.views.corners[k]
+        colour = COLOURS.get(reason, (220, 40, 40))
+        for x, y in c[np.isfinite(c).all(axis=1)]:
+            cv2.circle(rgb, (int(x), int(y)), max(2, img.shape[0] // 150), colour, -1)
+        scale = 128 / rgb.shape[0]
+        small = np.ascontiguousarray(cv2.resize(rgb, (max(1, int(rgb.shape[1] * scale)), 128)))
+        q = QImage(small.data, small.shape[1], small.shape[0], 3 * small.shape[1], QImage.Format_RGB888)
+        return QIcon(QPixmap.fromImage(q.copy()))
+
+    def toggle_selected(self) -> None:
+        """Exclude the selected view (or include it again when already excluded); undoable."""
+        item = self.strip.currentItem()
+        cam = self.camera_box.currentText()
+        if item is None or self.views is None:
+            self.window_.status("Select a view in the strip first.")
+            return
+        frame = int(self.views.frames[int(item.data(Qt.UserRole))])
+        self.window_.undo_stack.push(ExcludeCommand(self, cam, frame, frame not in self.excluded(cam)))
+        self.window_.status("Re-solve to apply the change.")
+
+    # -- epipolar check -------------------------------------------------------------------------
+    def show_pair(self) -> None:
+        """Show the pair's two views at the first frame both used."""
+        key = self.pair_box.currentText()
+        if key not in self.pairs:
+            return
+        a, b = key.split("-", 1)
+        va, vb = self._views(a), self._views(b)
+        if va is None or vb is None:
+            return
+        both = np.nonzero(np.asarray(va.used, bool) & np.asarray(vb.used, bool))[0]
+        k = int(both[0]) if len(both) else 0
+        for (_, img_item, pts), cam, v in zip(self.epi_views, (a, b), (va, vb)):
+            img = self._frame(cam, k, v)
+            if img is not None:
+                img_item.setImage(img.T, autoLevels=True)
+            c = v.corners[k]
+            pts.setData(c[:, 0], c[:, 1])
+        self.epi_curve.setData([], [])
+
+    def _epi_click(self, event) -> None:
+        """Mouse click in view a -> its epipolar curve in view b."""
+        pw = self.epi_views[0][0]
+        p = pw.plotItem.vb.mapSceneToView(event.scenePos())
+        self.epipolar_at(float(p.x()), float(p.y()))
+
+    def epipolar_at(self, x: float, y: float, depths_mm: tuple[float, float] = (200.0, 20000.0)) -> np.ndarray:
+        """The epipolar curve (K x 2 px) in camera b of pixel (x, y) of camera a, distortion included."""
+        key = self.pair_box.currentText()
+        a, b = key.split("-", 1)
+        ca, cb = self.cameras[a], self.cameras[b]
+        ray = ca.rays(np.array([[x, y]]))[0]
+        depth = np.geomspace(*depths_mm, 200)
+        pts = ca.centre_mm + depth[:, None] * ray
+        uv = cb.project(pts[cb.depth(pts) > 0])
+        inside = (uv[:, 0] > -cb.width) & (uv[:, 0] < 2 * cb.width) & (uv[:, 1] > -cb.height) & \
+                 (uv[:, 1] < 2 * cb.height)
+        uv = uv[inside]
+        self.epi_curve.setData(uv[:, 0], uv[:, 1])
+        return uv

@@ -1,0 +1,104 @@
+"""Benchmark: calibration detection frames/s and solve time on the demo footage, against a plain
+single-threaded OpenCV loop (findChessboardCorners + cornerSubPix, calibrateCamera, stereoCalibrate) run
+on the same frames in the same process.
+
+    .venv/bin/python bench/calibration.py [PROJECT] [--size tiny|demo] [--stride N] [--workers N]
+
+Without PROJECT a demo project is generated in a temporary folder first (not timed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.jobs.base import JobContext  # noqa: E402
+from app.jobs.calibrate import detect_all, project_sources, solve  # noqa: E402
+from capture.project import Project  # noqa: E402
+from geometry.board import board_points  # noqa: E402
+
+
+def plain_opencv(sources, cols: int, rows: int, square: float, pairs, stride: int) -> tuple[float, float, int]:
+    """The textbook loop: detect every frame in turn, calibrate each camera, then each pair."""
+    from capture.media import VideoReader
+
+    t0 = time.perf_counter()
+    found: dict[str, dict[int, np.ndarray]] = {}
+    frames = 0
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
+    for s in sources:
+        found[s.name] = {}
+        with VideoReader(s.video) as r:
+            for i in range(0, len(r), stride):
+                gray = cv2.cvtColor(r.frame(i), cv2.COLOR_BGR2GRAY)
+                ok, c = cv2.findChessboardCorners(gray, (cols, rows), flags=cv2.CALIB_CB_ADAPTIVE_THRESH
+                                                  | cv2.CALIB_CB_NORMALIZE_IMAGE)
+                if ok:
+                    found[s.name][i + s.offset] = cv2.cornerSubPix(gray, c, (5, 5), (-1, -1), crit).reshape(-1, 2)
+                frames += 1
+    t_detect = time.perf_counter() - t0
+    obj = board_points(cols, rows, square).astype(np.float32)
+    t1 = time.perf_counter()
+    K, D = {}, {}
+    for s in sources:
+        views = list(found[s.name].values())[:40]
+        if len(views) < 4:
+            continue
+        _, K[s.name], D[s.name], _, _ = cv2.calibrateCamera([obj] * len(views), views, s.size, None, None)
+    for a, b in pairs:
+        common = sorted(set(found.get(a, {})) & set(found.get(b, {})))[:40]
+        if a in K and b in K and len(common) >= 3:
+            cv2.stereoCalibrate([obj] * len(common), [found[a][f] for f in common], [found[b][f] for f in common],
+                                K[a], D[a], K[b], D[b], sources[0].size, flags=cv2.CALIB_FIX_INTRINSIC)
+    return t_detect, time.perf_counter() - t1, frames
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("project", nargs="?")
+    ap.add_argument("--size", default="tiny", choices=("tiny", "demo", "full"))
+    ap.add_argument("--stride", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=None)
+    args = ap.parse_args()
+    if args.project:
+        project = Project.open(args.project)
+    else:
+        from capture.synthetic import generate
+
+        project = generate(Path(tempfile.mkdtemp(prefix="bench-calib-")) / "demo", size=args.size)
+    b = project.config.board
+    sources = project_sources(project)
+    pairs = [tuple(p) for p in project.config.rig.pairs]
+    ctx = JobContext()
+
+    t0 = time.perf_counter()
+    det = detect_all(ctx, sources, b.inner_cols, b.inner_rows, stride=args.stride, workers=args.workers)
+    t_detect = time.perf_counter() - t0
+    n = sum(len(v) for v in det.corners.values())
+    t1 = time.perf_counter()
+    solve(ctx, sources, det, b.inner_cols, b.inner_rows, b.square_mm, pairs)
+    t_solve = time.perf_counter() - t1
+
+    p_detect, p_solve, p_frames = plain_opencv(sources, b.inner_cols, b.inner_rows, b.square_mm, pairs,
+                                               args.stride)
+    ours_fps, plain_fps = n / t_detect, p_frames / p_detect
+    print(f"frames: ours {n}, plain {p_frames} ({len(sources)} cameras)")
+    print(f"detection: ours {ours_fps:.1f} frames/s, plain single-threaded OpenCV {plain_fps:.1f} frames/s, "
+          f"ratio {ours_fps / plain_fps:.2f}x")
+    print(f"solve: ours {t_solve:.2f} s (intrinsics + pairs + robust joint refinement), plain {p_solve:.2f} s "
+          f"(calibrateCamera + stereoCalibrate), ratio {p_solve / t_solve:.2f}x")
+    print(f"total: ours {t_detect + t_solve:.2f} s, plain {p_detect + p_solve:.2f} s, "
+          f"ratio {(p_detect + p_solve) / (t_detect + t_solve):.2f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
