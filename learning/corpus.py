@@ -93,6 +93,9 @@ def export(path: str | os.PathLike, items: list[CorpusItem], *, seed: int, prove
         for name, a in it.streams.items():
             if len(a) != it.frames:
                 raise InputError(f"utterance {it.uid}: stream {name} has {len(a)} frames, expected {it.frames}")
+            if np.asarray(a).dtype.kind == "f" and not np.isfinite(a).all():
+                raise InputError(f"utterance {it.uid}: stream {name} has missing (NaN) frames",
+                                 hint="leave the utterance out or fill its gaps before export")
     scalers = fit_scalers(items)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")

@@ -402,6 +402,10 @@ def train(cfg: dict[str, Any], run_dir: str | Path, ctx: Progress | None = None,
                     checkpoint("batch")
             train_loss = state["loss_sum"] / max(state["loss_cnt"], 1.0)
             val_loss = _evaluate(net, objective, val_ws, cfg, epoch, rank, world, device)
+            if not (math.isfinite(val_loss) and math.isfinite(train_loss)):
+                raise InputError(f"training diverged: loss is {train_loss} (train) / {val_loss} (validation) "
+                                 f"at epoch {epoch + 1}", path=run_dir,
+                                 hint="check the corpus for missing values, or lower the learning rate")
             record = {"phase": phase, "epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
                       "lr": state["lr"], "epoch_time_s": time.monotonic() - t0, "lr_step": False}
             if val_loss < state["best"] - 1e-12:

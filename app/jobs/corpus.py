@@ -21,7 +21,7 @@ from geometry.errors import InputError
 
 STAGE = "corpus"
 DEFAULTS = {"preset": "thesis", "seed": 0, "test_fraction": 0.1, "val_fraction": 0.1,
-            "pose_source": "store", "roles": ["speaker", "listener"]}
+            "pose_source": "store", "roles": ["speaker", "listener"], "max_gap_frames": 12}
 
 
 def settings(project: Project, **overrides: Any) -> dict[str, Any]:
@@ -164,6 +164,7 @@ def build_items(project: Project, ctx: JobContext, st: dict[str, Any]) -> tuple[
             unmapped.update(bad)
     motion = {}
     items = []
+    dropped: list[str] = []
     for r in rows:
         key = (r["take"], r["subject"])
         if key not in motion:
@@ -175,16 +176,42 @@ def build_items(project: Project, ctx: JobContext, st: dict[str, Any]) -> tuple[
         a, b = max(0, a), min(n, b, len(pose))
         if b - a < 2:
             continue
+        seg_pose, ok_pose = fill_short_gaps(pose[a:b], int(st["max_gap_frames"]))
+        seg_pca, ok_pca = fill_short_gaps(pca[a:b], int(st["max_gap_frames"]))
+        if not (ok_pose and ok_pca):  # longer gaps in the reconstruction: never hand NaN downstream
+            dropped.append(r["id"] + "-" + r["subject"])
+            continue
         streams = {k: v[a:b] for k, v in feats[(r["take"], voice)].items()}
-        streams["pose"], streams["pca"] = pose[a:b], pca[a:b]
+        streams["pose"], streams["pca"] = seg_pose, seg_pca
         x = audio[(r["take"], voice)]
         s0, s1 = (int(round(t * 16000 * 1001 / 60000)) for t in (a, b))
         items.append(CorpusItem(f"{r['id']}-{r['subject']}-{r['role']}", r["id"], r["subject"], r["role"], voice,
                                 r["take"], a, b, r.get("transcript", ""), streams, x[s0:s1]))
     report = {"feature_frames_match": float(np.mean(match)) if match else 0.0,
               "phones_mapped_fraction": float(np.mean(mapped)) if mapped else 0.0,
-              "unmapped_phones": sorted(unmapped)}
+              "unmapped_phones": sorted(unmapped), "dropped_missing_pose": dropped}
+    if dropped:
+        ctx.event(stage=STAGE, dropped_missing_pose=dropped)
     return items, report
+
+
+def fill_short_gaps(x: np.ndarray, max_gap: int) -> tuple[np.ndarray, bool]:
+    """Linearly fill NaN runs of at most `max_gap` frames (per column); False when a longer gap or NaN end remains."""
+    x = np.array(x, np.float32, copy=True)
+    bad = ~np.isfinite(x).all(axis=1) if x.ndim == 2 else ~np.isfinite(x)
+    if not bad.any():
+        return x, True
+    if bad.all():
+        return x, False
+    edges = np.diff(np.concatenate([[0], bad.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    if (stops - starts).max() > max_gap or starts[0] == 0 or stops[-1] == len(x):
+        return x, False
+    good = np.flatnonzero(~bad)
+    t = np.arange(len(x))
+    for c in range(x.shape[1]):
+        x[bad, c] = np.interp(t[bad], good, x[good, c])
+    return x, True
 
 
 def _groundtruth(project: Project) -> Any:
@@ -209,7 +236,8 @@ def run(project: Project, ctx: JobContext, *, out: str | Path | None = None, **o
     ctx.report(0.85, "writing corpus")
     out = Path(out) if out else project.root / "exports" / "corpus.h5"
     provenance = {"stage": STAGE, "project": str(project.root), "pose_source": st["pose_source"],
-                  "preset": st["preset"], "seed": int(st["seed"]),
+                  "preset": st["preset"], "seed": int(st["seed"]), "max_gap_frames": int(st["max_gap_frames"]),
+                  "dropped_missing_pose": report["dropped_missing_pose"],
                   "test_fraction": st["test_fraction"], "val_fraction": st["val_fraction"]}
     export(out, items, seed=int(st["seed"]), provenance=provenance, fps=project.config.rig.fps)
     ctx.report(1.0, "corpus written")
@@ -225,5 +253,6 @@ def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[
     res = run(project, ctx, pose_source="store" if has_pose else "groundtruth", seed=state.get("seed", 0))
     state["corpus"] = res["corpus"]
     return {"utterances": float(res["utterances"]), "frames": float(res["frames"]),
+            "utterances_dropped_missing_pose": float(len(res["dropped_missing_pose"])),
             "feature_frames_match": res["feature_frames_match"],
             "phones_mapped_fraction": res["phones_mapped_fraction"]}

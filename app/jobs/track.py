@@ -181,6 +181,19 @@ def choose_training_frames(pose: np.ndarray, usable: np.ndarray, n: int = 8) -> 
     return sorted(chosen[:n])
 
 
+def anchor_frames(usable: np.ndarray, every: int, exclude=()) -> list[int]:
+    """One usable frame near each multiple of `every` (the frames a wrangler would correct to anchor tracking)."""
+    idx = np.flatnonzero(usable)
+    out = []
+    for target in range(0, len(usable), max(every, 1)):
+        if len(idx) == 0:
+            break
+        f = int(idx[np.argmin(np.abs(idx - target))])
+        if abs(f - target) < every // 2 and f not in out and f not in exclude:
+            out.append(f)
+    return out
+
+
 def demo_annotation(gt, take: str, camera: str, subject: str) -> tuple[np.ndarray, np.ndarray]:
     """All-68-point 'hand' labels (frames, 68, 2) and which frames are usable for training.
 
@@ -208,6 +221,8 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
     ctx.report(0.0, "annotating training frames")
     cameras = sorted({c for t in takes for c in project.take(t).cameras})
     modelled = []
+    anchors = 0
+    every = int(state.get("anchor_every_frames", 120))
     for cam in cameras:
         take = takes[0]
         labels, usable = demo_annotation(gt, take, cam, subject_of[cam])
@@ -217,6 +232,14 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
         for fr in frames:  # streams and annotations are on the take clock, as the ground truth is
             annotate(project, take, cam, fr, labels[fr], len(labels))
         modelled.append(cam)
+        # the wrangler also corrects one frame every `every` frames of each stream: anchors to track from
+        for tk in takes:
+            lab, use = demo_annotation(gt, tk, cam, subject_of[cam])
+            for fr in anchor_frames(use, every, exclude=frames if tk == take else []):
+                project.journal.append("set_points", take=tk, camera=cam, frame=int(fr),
+                                       points=list(range(lab.shape[1])), xy=lab[fr].tolist(),
+                                       n_points=lab.shape[1], frames=len(lab), source="corrected")
+                anchors += 1
     project.checkpoint()
     for i, cam in enumerate(modelled):
         ctx.sub(0.05 + 0.25 * i / len(modelled), 0.05 + 0.25 * (i + 1) / len(modelled)).report(0, f"AAM {cam}")
@@ -224,7 +247,7 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
     summary = track_project(ctx.sub(0.3, 0.95), project, cameras=modelled,
                             workers=int(state.get("track_workers", min(os.cpu_count() or 1, 4))))
     state["tracking"] = summary
-    return score(project, gt, summary)
+    return {**score(project, gt, summary), "anchor_frames": float(anchors)}
 
 
 def score(project, gt, summary: dict[str, Any]) -> dict[str, float]:
