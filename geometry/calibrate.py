@@ -383,7 +383,7 @@ def bundle_adjust(cameras: dict[str, Camera], observations: list[Observation], o
         return approx_derivative(residuals, x, method="2-point", sparsity=(sparse, groups)).toarray()
 
     sol = least_squares(residuals, x0, jac=jacobian, loss="soft_l1", f_scale=opt.robust_scale_px,
-                        x_scale="jac", method="trf", tr_solver="exact", max_nfev=100, xtol=1e-10, ftol=1e-10)
+                        x_scale="jac", method="trf", tr_solver="exact", max_nfev=40, xtol=1e-8, ftol=1e-8)
     Rc, tc, Rf, tf, intr = unpack(sol.x)
     res = sol.fun.reshape(len(obs), n_pts, 2)
     obs_rms = np.sqrt(np.mean(np.sum(res ** 2, axis=-1), axis=1))
