@@ -17,7 +17,7 @@ from scipy.interpolate import CubicSpline
 
 from capture.rig import Board
 from geometry.camera import Camera
-from geometry.rotations import euler_to_matrix
+from geometry.rotations import euler_to_matrix, matrix_to_euler
 
 FAULTS = {"blur": 1, "defocus": 2, "noise": 4, "glare": 8, "out_of_view": 16}
 
@@ -60,6 +60,74 @@ def trajectory(rng: np.random.Generator, n_frames: int, n_keys: int, seat_R: np.
     R = seat_R @ R_seat_board
     t = (pos - np.einsum("fij,j->fi", R_seat_board, centre_off)) @ seat_R.T + seat_t
     return R, t
+
+
+def sweep_keys(rng: np.random.Generator, camera: Camera, board: Board, n_keys: int,
+               fill: float = 0.4, max_tilt_deg: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
+    """Key poses (R k x 3 x 3 board -> world, centre k x 3 mm) sweeping one camera's whole frame.
+
+    The board faces the camera at a distance where it spans about `fill` of the image width, tilted by up
+    to `max_tilt_deg` about its own axes, its centre on a jittered grid over the frame (corners included),
+    pulled towards the middle only as far as needed to keep every inner corner in view.
+    """
+    s = board.square_mm
+    width_mm = (board.inner_cols + 1) * s
+    d = camera.K[0, 0] * width_mm / (fill * camera.width)
+    g = int(np.ceil(np.sqrt(n_keys)))
+    cells = [(i, j) for i in range(g) for j in range(g)]
+    order = rng.permutation(len(cells))[:n_keys]
+    centre_off = np.array([(board.inner_cols - 1) * s / 2, (board.inner_rows - 1) * s / 2, 0])
+    Rs, Cs = [], []
+    axes = camera.R.T  # columns: the camera's x, y, z in world; the board's +z points away from the camera
+    for k in order:
+        i, j = cells[k]
+        u = (i + rng.uniform(0.2, 0.8)) / g
+        v = (j + rng.uniform(0.2, 0.8)) / g
+        tilt = np.array([rng.uniform(-1, 1) * max_tilt_deg, rng.uniform(-1, 1) * max_tilt_deg,
+                         rng.uniform(-30, 30)])
+        if abs(tilt[0]) < 0.5 * max_tilt_deg and abs(tilt[1]) < 0.5 * max_tilt_deg:  # most views well tilted
+            tilt[int(rng.integers(2))] = rng.choice([-1, 1]) * rng.uniform(0.6, 1.0) * max_tilt_deg
+        R = axes @ euler_to_matrix(tilt)
+        for shrink in np.linspace(1.0, 0.0, 8):
+            px = np.array([camera.width * (0.5 + (u - 0.5) * shrink), camera.height * (0.5 + (v - 0.5) * shrink)])
+            ray = camera.rays(px[None])[0]
+            C = camera.centre_mm + ray * d / float(ray @ axes[:, 2])
+            t = C - R @ centre_off
+            uv, ok = corners_px(camera, board, R[None], t[None])
+            if ok[0] and (uv[0] > 6).all() and (uv[0, :, 0] < camera.width - 7).all() \
+                    and (uv[0, :, 1] < camera.height - 7).all():
+                break
+        Rs.append(R)
+        Cs.append(C)
+    return np.asarray(Rs), np.asarray(Cs)
+
+
+def rig_trajectory(rng: np.random.Generator, n_frames: int, n_keys: int, seat_R: np.ndarray, seat_t: np.ndarray,
+                   board: Board, cameras: list[Camera]) -> tuple[np.ndarray, np.ndarray]:
+    """The board path: near the head where all views overlap (stereo), then across each camera's whole frame
+    in turn (intrinsics coverage), back through the shared view between sweeps. Keys are splined in the seat
+    frame (position and Euler angles)."""
+    s = board.square_mm
+    centre_off = np.array([(board.inner_cols - 1) * s / 2, (board.inner_rows - 1) * s / 2, 0])
+    shared_R, shared_t = trajectory(rng, max(n_keys, 4), max(n_keys, 4), seat_R, seat_t, board)
+    shared = [(r, r @ centre_off + t) for r, t in zip(shared_R, shared_t)]
+    per_cam = max(4, n_keys // 2)
+    seq: list[tuple[np.ndarray, np.ndarray]] = shared[:2]
+    for i, cam in enumerate(cameras):
+        Rk, Ck = sweep_keys(rng, cam, board, per_cam)
+        seq += list(zip(Rk, Ck))
+        seq.append(shared[(2 + i) % len(shared)])
+    seq += shared[2 + len(cameras):]
+    R_seat = np.stack([seat_R.T @ r for r, _ in seq])
+    pos = np.stack([seat_R.T @ (c - seat_t) for _, c in seq])
+    ang = matrix_to_euler(R_seat)
+    u = np.linspace(0, 1, len(seq))
+    f = np.linspace(0, 1, n_frames)
+    pos_f = CubicSpline(u, pos, bc_type="natural")(f)
+    ang_f = CubicSpline(u, np.unwrap(np.deg2rad(ang), axis=0), bc_type="natural")(f)
+    R_f = seat_R @ euler_to_matrix(np.rad2deg(ang_f))
+    C_f = pos_f @ seat_R.T + seat_t
+    return R_f, C_f - np.einsum("fij,j->fi", R_f, centre_off)
 
 
 class BoardRenderer:

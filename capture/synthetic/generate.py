@@ -122,7 +122,8 @@ def _calibration(spec: Size, rng: np.random.Generator, rig, cams: dict, seat: di
     """Board trajectory per subject and per-camera truth (corners, in-view, faults, glare)."""
     out = {}
     for s in rig.subjects:
-        R, t = cf.trajectory(rng, spec.calibration_frames, spec.calibration_keys, *seat[s.name], board)
+        R, t = cf.rig_trajectory(rng, spec.calibration_frames, spec.calibration_keys, *seat[s.name], board,
+                                 [cams[c] for c in s.cameras])
         clip = cf.BoardClip(R, t, {}, {}, {}, {})
         for c in s.cameras:
             uv, inview = cf.corners_px(cams[c], board, R, t)
