@@ -161,12 +161,22 @@ def track_project(ctx: JobContext, project, *, takes: list[str] | None = None, c
 
 # -- demo ------------------------------------------------------------------------------------------
 
-def choose_training_frames(pose: np.ndarray, usable: np.ndarray, n: int = 8) -> list[int]:
-    """Frames at the extremes of nod, yaw and roll (and near neutral), among usable frames."""
+def choose_training_frames(pose: np.ndarray, usable: np.ndarray, n: int = 8,
+                           shapes: np.ndarray | None = None, n_mouth: int = 0) -> list[int]:
+    """Frames at the extremes of nod, yaw and roll (and near neutral), plus, given 68-point shapes, the
+    `n_mouth` widest-open mouths (speech shapes a pose-only set misses), among usable frames."""
     idx = np.flatnonzero(usable)
     if len(idx) == 0:
         return []
     chosen: list[int] = []
+    if shapes is not None and n_mouth and shapes.shape[1] == 68:
+        gap = np.linalg.norm(shapes[idx, 66] - shapes[idx, 62], axis=-1) / np.maximum(
+            np.linalg.norm(shapes[idx, 54] - shapes[idx, 48], axis=-1), 1e-6)
+        for f in idx[np.argsort(-gap)]:
+            if len(chosen) >= n_mouth:
+                break
+            if all(abs(int(f) - c) > 10 for c in chosen):
+                chosen.append(int(f))
     for axis in range(3):
         for fn in (np.argmin, np.argmax):
             f = int(idx[fn(pose[idx, axis])])
@@ -174,11 +184,11 @@ def choose_training_frames(pose: np.ndarray, usable: np.ndarray, n: int = 8) -> 
                 chosen.append(f)
     dist = np.linalg.norm(pose[idx, :3] - np.median(pose[idx, :3], 0), axis=1)
     for f in idx[np.argsort(dist)]:
-        if len(chosen) >= n:
+        if len(chosen) >= n + n_mouth:
             break
         if all(abs(int(f) - c) > 5 for c in chosen):
             chosen.append(int(f))
-    return sorted(chosen[:n])
+    return sorted(chosen[:n + n_mouth])
 
 
 def anchor_frames(usable: np.ndarray, every: int, exclude=()) -> list[int]:
@@ -226,7 +236,7 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
     for cam in cameras:
         take = takes[0]
         labels, usable = demo_annotation(gt, take, cam, subject_of[cam])
-        frames = choose_training_frames(gt.pose[take][subject_of[cam]], usable, n_train)
+        frames = choose_training_frames(gt.pose[take][subject_of[cam]], usable, n_train, labels, n_train // 2)
         if len(frames) < 4:
             continue  # a camera that never sees its subject well gets no model
         for fr in frames:  # streams and annotations are on the take clock, as the ground truth is
@@ -244,10 +254,65 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
     for i, cam in enumerate(modelled):
         ctx.sub(0.05 + 0.25 * i / len(modelled), 0.05 + 0.25 * (i + 1) / len(modelled)).report(0, f"AAM {cam}")
         build_camera_model(project, cam)
-    summary = track_project(ctx.sub(0.3, 0.95), project, cameras=modelled,
+    summary = track_project(ctx.sub(0.3, 0.9), project, cameras=modelled,
                             workers=int(state.get("track_workers", min(os.cpu_count() or 1, 4))))
+    summary["cross_view"] = cross_view_pass(ctx.sub(0.9, 1.0), project)
     state["tracking"] = summary
-    return {**score(project, gt, summary), "anchor_frames": float(anchors)}
+    cv = summary["cross_view"]
+    return {**score(project, gt, summary), "anchor_frames": float(anchors),
+            "cross_view_recovered": float(cv.get("recovered", 0)), "cross_view_tried": float(cv.get("tried", 0))}
+
+
+def cross_view_pass(ctx: JobContext, project, takes: list[str] | None = None) -> dict[str, Any]:
+    """Recover lost frames of each calibrated camera from the subject's other views (tracking.crossview)."""
+    from capture.calibration_store import load_cameras
+    from capture.media import VideoReader
+    from tracking.aam import model_io
+    from tracking.annotations import model_path
+    from tracking.crossview import recover_lost_views
+
+    try:
+        cameras = load_cameras(project.store)
+    except InputError:
+        return {"skipped": "no calibration"}
+    out: dict[str, Any] = {"tried": 0, "recovered": 0}
+    takes = takes or sorted(project.config.takes)
+    for i, take in enumerate(takes):
+        tk = project.take(take)
+        for subj in project.config.rig.subjects:
+            cams = [c for c in subj.cameras if c in tk.cameras and c in cameras and model_path(project, c).exists()]
+            streams = {}
+            for c in cams:
+                g = f"takes/{take}/{c}"
+                if project.store.exists(f"{g}/status"):
+                    streams[c] = {k: project.store.array(f"{g}/{k}") for k in
+                                  ("landmarks", "status", "fit_error", "point_source")}
+            if len(streams) < 3:
+                continue
+            models = {c: model_io.load(model_path(project, c)) for c in streams}
+            readers = {c: VideoReader(project.resolve(tk.cameras[c].path)) for c in streams}
+            frames = {c: _TakeClockFrames(readers[c], int(tk.cameras[c].offset_frames), int(tk.frames))
+                      for c in streams}
+            before = {c: v["status"].copy() for c, v in streams.items()}
+            rec = recover_lost_views(cameras, streams, models, frames)
+            for r in readers.values():
+                r.close()
+            with project.store.transaction() as f:
+                for c, v in streams.items():
+                    changed = v["status"] != before[c]
+                    if not changed.any():
+                        continue
+                    g = f"takes/{take}/{c}"
+                    cur = f[f"{g}/status"][()]
+                    changed &= cur == before[c]  # never overwrite a frame edited meanwhile
+                    for k in ("landmarks", "status", "fit_error", "point_source"):
+                        arr = f[f"{g}/{k}"][()]
+                        arr[changed] = v[k][changed]
+                        f[f"{g}/{k}"][...] = arr
+            out["tried"] += sum(rec.tried.values())
+            out["recovered"] += sum(rec.recovered.values())
+        ctx.report((i + 1) / len(takes), f"cross-view recovery {take}")
+    return out
 
 
 def score(project, gt, summary: dict[str, Any]) -> dict[str, float]:
