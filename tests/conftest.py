@@ -66,3 +66,39 @@ def activate(qtbot, window) -> None:
     window.activateWindow()
     window.windowHandle().requestActivate()
     qtbot.waitUntil(window.isActiveWindow, timeout=5000)
+
+
+@pytest.fixture(scope="session")
+def tracked_tiny_demo_base(tmp_path_factory):
+    """Tiny demo, subject A's cameras annotated at extreme poses, AAMs built, tracked (built once per session)."""
+    from app.jobs.base import JobContext
+    from app.jobs.track import choose_training_frames, demo_annotation, track_project
+    from capture import groundtruth
+    from capture.synthetic import generate
+    from tracking.annotations import annotate, build_camera_model
+
+    project = generate(tmp_path_factory.mktemp("demo") / "tiny", size="tiny", seed=0)
+    gt = groundtruth.load(project.root)
+    take = sorted(project.config.takes)[0]
+    cams = ["A_left", "A_centre", "A_right"]
+    for cam in cams:
+        labels, usable = demo_annotation(gt, take, cam, "A")
+        for fr in choose_training_frames(gt.pose[take]["A"], usable, 6):
+            annotate(project, take, cam, fr, labels[fr], len(labels))
+    project.checkpoint()
+    for cam in cams:
+        build_camera_model(project, cam)
+    track_project(JobContext(), project, cameras=cams)
+    return project.root
+
+
+@pytest.fixture
+def tracked_tiny_demo(tracked_tiny_demo_base, tmp_path):
+    """A private copy of the tracked tiny demo (tests may edit it)."""
+    import shutil
+
+    from capture.project import Project
+
+    root = tmp_path / "tiny"
+    shutil.copytree(tracked_tiny_demo_base, root)
+    return Project.open(root)

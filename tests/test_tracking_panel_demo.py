@@ -15,34 +15,9 @@ from app.gui.main_window import MainWindow  # noqa: E402
 from capture.project import Project  # noqa: E402
 from capture.store import STATUS  # noqa: E402
 
-CAMS = ["A_left", "A_centre", "A_right"]
 
-
-@pytest.fixture(scope="module")
-def tracked_demo(tmp_path_factory):
-    """Tiny demo, subject A's three cameras annotated at extreme poses, models built, tracked."""
-    from app.jobs.base import JobContext
-    from app.jobs.track import choose_training_frames, demo_annotation, track_project
-    from capture import groundtruth
-    from capture.synthetic import generate
-    from tracking.annotations import annotate, build_camera_model
-
-    project = generate(tmp_path_factory.mktemp("demo") / "tiny", size="tiny", seed=0)
-    gt = groundtruth.load(project.root)
-    take = sorted(project.config.takes)[0]
-    for cam in CAMS:
-        labels, usable = demo_annotation(gt, take, cam, "A")
-        for fr in choose_training_frames(gt.pose[take]["A"], usable, 6):
-            annotate(project, take, cam, fr, labels[fr], len(labels))
-    project.checkpoint()
-    for cam in CAMS:
-        build_camera_model(project, cam)
-    track_project(JobContext(), project, cameras=CAMS)
-    return project
-
-
-def test_retrain_loop_through_the_panel(qtbot, tracked_demo):
-    project = tracked_demo
+def test_retrain_loop_through_the_panel(qtbot, tracked_tiny_demo):
+    project = tracked_tiny_demo
     w = MainWindow()
     qtbot.addWidget(w)
     w.resize(1500, 950)
