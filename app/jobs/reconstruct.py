@@ -311,19 +311,66 @@ def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[
     gt2d = {t: {c: np.where(gt.visible[t][c][..., None], gt.landmarks2d[t][c], np.nan)
                 for c in gt.landmarks2d[t]} for t in project.config.takes}
     seats = _truth_seats(project, gt)
+    gauge = None if fallback is not None else calibration_gauge(project, gt)
     res_gt = _run_results(project, ctx.sub(0.0, 0.5), fallback, gt2d)
-    scores = {f"{k}_gt2d": v for k, v in score(res_gt, gt, seats).items()}
+    scores = {f"{k}_gt2d": v for k, v in score(to_truth_world(res_gt, gauge), gt, seats).items()}
     try:
         res_tr = _run_results(project, ctx.sub(0.5, 1.0), fallback, None)
     except InputError:  # nothing tracked (tracking stage absent): keep the ground-truth-2D result
         res_tr = None
     write_results(project, res_tr or res_gt, settings(project))
-    tracked = score(res_tr, gt, seats) if res_tr else dict.fromkeys(_SCORE_KEYS)
+    tracked = score(to_truth_world(res_tr, gauge), gt, seats) if res_tr else dict.fromkeys(_SCORE_KEYS)
     state["reconstruction"] = report(res_tr or res_gt)
     return {**tracked, **scores}
 
 
 _SCORE_KEYS = ("point_err_mm_mean", "pose_err_deg_max_axis", "translation_err_mm", "deformation_err_mm")
+
+
+def calibration_gauge(project: Project, gt: Any) -> dict[str, tuple[np.ndarray, float, np.ndarray]]:
+    """Per subject, the similarity (R, s, t) taking the calibrated rig's world onto the truth's world.
+
+    A calibration fixes its own world frame (each subject's centre camera); it is found by aligning the
+    calibrated camera centres and axes to the true ones, so the scores measure reconstruction error, not
+    the choice of coordinates.
+    """
+    from capture.calibration_store import load_cameras
+    from geometry.procrustes import align
+
+    est = load_cameras(project.store)
+    out = {}
+    for subj in project.config.rig.subjects:
+        names = [c for c in subj.cameras if c in est and c in gt.cameras]
+        if len(names) < 3:
+            continue
+        # centres plus a point 100 mm along each optical axis: well-conditioned even for near-collinear rigs
+        src = np.concatenate([[est[c].centre_mm, est[c].centre_mm + 100 * est[c].R[2]] for c in names])
+        dst = np.concatenate([[gt.cameras[c].centre_mm, gt.cameras[c].centre_mm + 100 * gt.cameras[c].R[2]]
+                              for c in names])
+        R, sc, t = align(src, dst, scale=True)
+        out[subj.name] = (np.asarray(R), float(sc), np.asarray(t))
+    return out
+
+
+def to_truth_world(results: dict[str, SubjectResult] | None,
+                   gauge: dict[str, tuple[np.ndarray, float, np.ndarray]] | None) -> dict[str, SubjectResult] | None:
+    """Results expressed in the truth's world (identity without a gauge): points, seat axes and origin, scale."""
+    from dataclasses import replace
+
+    if not results or not gauge:
+        return results
+    out = {}
+    for name, r in results.items():
+        if name not in gauge:
+            out[name] = r
+            continue
+        R, sc, t = gauge[name]
+        tri = {k: replace(v, points_mm=sc * v.points_mm @ R.T + t) for k, v in r.tri.items()}
+        pose = {k: replace(v, translation_mm=sc * v.translation_mm, deformation_mm=sc * v.deformation_mm)
+                for k, v in r.pose.items()}
+        out[name] = replace(r, seat_R=R @ r.seat_R, seat_origin_mm=sc * R @ r.seat_origin_mm + t, tri=tri, pose=pose,
+                            reference=sc * r.reference)
+    return out
 
 
 def _truth_seats(project: Project, gt: Any) -> dict[str, tuple[np.ndarray, np.ndarray]] | None:
