@@ -63,7 +63,7 @@ def trajectory(rng: np.random.Generator, n_frames: int, n_keys: int, seat_R: np.
 
 
 def sweep_keys(rng: np.random.Generator, camera: Camera, board: Board, n_keys: int,
-               fill: float = 0.4, max_tilt_deg: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
+               fill: float = 0.45, max_tilt_deg: float = 45.0) -> tuple[np.ndarray, np.ndarray]:
     """Key poses (R k x 3 x 3 board -> world, centre k x 3 mm) sweeping one camera's whole frame.
 
     The board faces the camera at a distance where it spans about `fill` of the image width, tilted by up
@@ -111,7 +111,7 @@ def rig_trajectory(rng: np.random.Generator, n_frames: int, n_keys: int, seat_R:
     centre_off = np.array([(board.inner_cols - 1) * s / 2, (board.inner_rows - 1) * s / 2, 0])
     shared_R, shared_t = trajectory(rng, max(n_keys, 4), max(n_keys, 4), seat_R, seat_t, board)
     shared = [(r, r @ centre_off + t) for r, t in zip(shared_R, shared_t)]
-    per_cam = max(4, n_keys // 2)
+    per_cam = max(4, (n_keys * 9) // 16)
     seq: list[tuple[np.ndarray, np.ndarray]] = shared[:2]
     for i, cam in enumerate(cameras):
         Rk, Ck = sweep_keys(rng, cam, board, per_cam)
