@@ -21,7 +21,8 @@ from geometry.errors import InputError
 
 STAGE = "corpus"
 DEFAULTS = {"preset": "thesis", "seed": 0, "test_fraction": 0.1, "val_fraction": 0.1,
-            "pose_source": "store", "roles": ["speaker", "listener"], "max_gap_frames": 12}
+            "pose_source": "store", "roles": ["speaker", "listener"], "max_gap_frames": 12,
+            "min_piece_frames": 60}
 
 
 def settings(project: Project, **overrides: Any) -> dict[str, Any]:
@@ -165,6 +166,7 @@ def build_items(project: Project, ctx: JobContext, st: dict[str, Any]) -> tuple[
     motion = {}
     items = []
     dropped: list[str] = []
+    split_up: list[str] = []
     for r in rows:
         key = (r["take"], r["subject"])
         if key not in motion:
@@ -176,23 +178,45 @@ def build_items(project: Project, ctx: JobContext, st: dict[str, Any]) -> tuple[
         a, b = max(0, a), min(n, b, len(pose))
         if b - a < 2:
             continue
-        seg_pose, ok_pose = fill_short_gaps(pose[a:b], int(st["max_gap_frames"]))
-        seg_pca, ok_pca = fill_short_gaps(pca[a:b], int(st["max_gap_frames"]))
-        if not (ok_pose and ok_pca):  # longer gaps in the reconstruction: never hand NaN downstream
+        gap = int(st["max_gap_frames"])
+        pieces = valid_pieces(pose[a:b], pca[a:b], gap, int(st["min_piece_frames"]))
+        if not pieces:  # no stretch of it was reconstructed: never hand NaN downstream
             dropped.append(r["id"] + "-" + r["subject"])
             continue
-        streams = {k: v[a:b] for k, v in feats[(r["take"], voice)].items()}
-        streams["pose"], streams["pca"] = seg_pose, seg_pca
         x = audio[(r["take"], voice)]
-        s0, s1 = (int(round(t * 16000 * 1001 / 60000)) for t in (a, b))
-        items.append(CorpusItem(f"{r['id']}-{r['subject']}-{r['role']}", r["id"], r["subject"], r["role"], voice,
-                                r["take"], a, b, r.get("transcript", ""), streams, x[s0:s1]))
+        for k, (pa, pb) in enumerate(pieces):
+            fa, fb = a + pa, a + pb
+            streams = {name: v[fa:fb] for name, v in feats[(r["take"], voice)].items()}
+            streams["pose"], _ = fill_short_gaps(pose[fa:fb], gap)
+            streams["pca"], _ = fill_short_gaps(pca[fa:fb], gap)
+            s0, s1 = (int(round(t * 16000 * 1001 / 60000)) for t in (fa, fb))
+            suffix = "" if len(pieces) == 1 and (pa, pb) == (0, b - a) else f"-p{k + 1}"
+            if suffix:
+                split_up.append(r["id"] + "-" + r["subject"])
+            items.append(CorpusItem(f"{r['id']}-{r['subject']}-{r['role']}{suffix}", r["id"], r["subject"],
+                                    r["role"], voice, r["take"], fa, fb, r.get("transcript", ""), streams, x[s0:s1]))
     report = {"feature_frames_match": float(np.mean(match)) if match else 0.0,
               "phones_mapped_fraction": float(np.mean(mapped)) if mapped else 0.0,
-              "unmapped_phones": sorted(unmapped), "dropped_missing_pose": dropped}
+              "unmapped_phones": sorted(unmapped), "dropped_missing_pose": dropped,
+              "split_at_missing_pose": sorted(set(split_up))}
     if dropped:
         ctx.event(stage=STAGE, dropped_missing_pose=dropped)
     return items, report
+
+
+def valid_pieces(pose: np.ndarray, pca: np.ndarray, max_gap: int, min_frames: int) -> list[tuple[int, int]]:
+    """[start, stop) stretches of an utterance whose pose and PCA are complete once gaps of <= max_gap frames
+    are filled, at least min_frames long: longer gaps cut the utterance rather than being made up."""
+    bad = ~(np.isfinite(pose).all(axis=1) & np.isfinite(pca).all(axis=1))
+    edges = np.diff(np.concatenate([[0], bad.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    long_gaps = [(a, b) for a, b in zip(starts, stops) if b - a > max_gap or a == 0 or b == len(bad)]
+    pieces, cursor = [], 0
+    for a, b in long_gaps + [(len(bad), len(bad))]:
+        if a - cursor >= min_frames:
+            pieces.append((cursor, a))
+        cursor = b
+    return pieces
 
 
 def fill_short_gaps(x: np.ndarray, max_gap: int) -> tuple[np.ndarray, bool]:
@@ -238,6 +262,7 @@ def run(project: Project, ctx: JobContext, *, out: str | Path | None = None, **o
     provenance = {"stage": STAGE, "project": str(project.root), "pose_source": st["pose_source"],
                   "preset": st["preset"], "seed": int(st["seed"]), "max_gap_frames": int(st["max_gap_frames"]),
                   "dropped_missing_pose": report["dropped_missing_pose"],
+                  "split_at_missing_pose": report["split_at_missing_pose"],
                   "test_fraction": st["test_fraction"], "val_fraction": st["val_fraction"]}
     export(out, items, seed=int(st["seed"]), provenance=provenance, fps=project.config.rig.fps)
     ctx.report(1.0, "corpus written")
@@ -250,9 +275,12 @@ def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[
     """Demo: export the demo corpus (pose from reconstruction when present, else ground truth)."""
     has_pose = all(project.store.exists(f"/takes/{t}/{s.name}/pose") for t in project.config.takes
                    for s in project.config.rig.subjects)
-    res = run(project, ctx, pose_source="store" if has_pose else "groundtruth", seed=state.get("seed", 0))
+    small = len(project.config.takes) * 4 < 60  # a demo-sized corpus: hold out a little more per split
+    res = run(project, ctx, pose_source="store" if has_pose else "groundtruth", seed=state.get("seed", 0),
+              test_fraction=0.15 if small else None, val_fraction=0.15 if small else None)
     state["corpus"] = res["corpus"]
     return {"utterances": float(res["utterances"]), "frames": float(res["frames"]),
             "utterances_dropped_missing_pose": float(len(res["dropped_missing_pose"])),
+            "utterances_split_at_missing_pose": float(len(res["split_at_missing_pose"])),
             "feature_frames_match": res["feature_frames_match"],
             "phones_mapped_fraction": res["phones_mapped_fraction"]}

@@ -53,18 +53,19 @@ def _train_distributed(ctx: JobContext, cfg: dict[str, Any], out: Path, nproc: i
     return json.loads((out / "summary.json").read_text(encoding="utf-8"))
 
 
-def _demo_subject(corpus: str | Path) -> tuple[str, int]:
-    """A subject with speaker utterances in train, val and test, and its shortest train/val utterance."""
+def _demo_subject(corpus: str | Path) -> tuple[str | None, int]:
+    """A subject with speaker utterances in train, val and test (the thesis trains one model per subject),
+    else None for both subjects pooled (a small demo corpus); and the shortest train/val utterance."""
     from learning.corpus_reader import Corpus
 
     with Corpus(corpus) as c:
-        for subject in c.subjects():
+        for subject in [*c.subjects(), None]:
             try:
                 uids = {s: c.select(s, role="speaker", subject=subject) for s in ("train", "val", "test")}
             except InputError:
                 continue
             return subject, min(c.utterances[u].frames for s in ("train", "val") for u in uids[s])
-    raise InputError("no subject has speaker utterances in train, val and test", path=corpus,
+    raise InputError("no speaker utterances in each of train, val and test", path=corpus,
                      hint="build a larger demo (--size demo)")
 
 

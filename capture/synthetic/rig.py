@@ -32,7 +32,7 @@ class Size:
 
 SIZES = {
     "tiny": Size("tiny", 180, 320, 1, (1, 2), 96, 8),
-    "demo": Size("demo", 360, 640, 3, (4, 7), 420, 16),
+    "demo": Size("demo", 360, 640, 5, (3, 5), 420, 16),
     "full": Size("full", 720, 1280, 3, (5, 9), 600, 24),
 }
 FOCAL_FULL_PX = 3400.0  # at 1280 px image height: ~0.75 m of height visible at 2 m
