@@ -188,7 +188,7 @@ def test_calibration_clip_corners_match_truth(tiny, gt):
         with VideoReader(tiny.resolve(tiny.config.calibration_media[cam].path)) as r:
             for f in clean[:: max(1, len(clean) // 4)][:4]:
                 g = cv2.cvtColor(r.frame(int(f)), cv2.COLOR_BGR2GRAY)
-                ok, cor = cv2.findChessboardCorners(g, (9, 5))
+                ok, cor = cv2.findChessboardCornersSB(g, (9, 5))
                 if ok:
                     d = np.linalg.norm(cor.reshape(-1, 1, 2) - c["corners"][f][None], axis=-1).min(1)
                     errs.append(d.mean())

@@ -208,6 +208,8 @@ def valid_pieces(pose: np.ndarray, pca: np.ndarray, max_gap: int, min_frames: in
     """[start, stop) stretches of an utterance whose pose and PCA are complete once gaps of <= max_gap frames
     are filled, at least min_frames long: longer gaps cut the utterance rather than being made up."""
     bad = ~(np.isfinite(pose).all(axis=1) & np.isfinite(pca).all(axis=1))
+    if not bad.any():
+        return [(0, len(bad))]  # complete: kept whole, however short
     edges = np.diff(np.concatenate([[0], bad.astype(np.int8), [0]]))
     starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
     long_gaps = [(a, b) for a, b in zip(starts, stops) if b - a > max_gap or a == 0 or b == len(bad)]

@@ -10,7 +10,6 @@ from fractions import Fraction
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt, QTimer, Signal
-from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import QComboBox, QHBoxLayout, QLabel, QPushButton, QSlider, QVBoxLayout, QWidget
 
 from capture.media import VideoReader, read_audio
@@ -83,13 +82,23 @@ class FrameViewer(QWidget):
         self.timer = QTimer(self)
         self.timer.timeout.connect(lambda: self.step(1, wrap=True))
         self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
-        for keys, fn in (("Right", lambda: self.step(1)), ("Left", lambda: self.step(-1)),
-                         ("Shift+Right", lambda: self.step(10)), ("Shift+Left", lambda: self.step(-10)),
-                         ("Home", lambda: self.show_frame(0)),
-                         ("End", lambda: self.show_frame(self.frame_count - 1)), ("Space", self.toggle_play)):
-            sc = QShortcut(QKeySequence(keys), self)
-            sc.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
-            sc.activated.connect(fn)
+
+    def keyPressEvent(self, event) -> None:  # noqa: N802 - Qt override
+        """Right/Left step a frame (Shift: ten), Home/End jump, Space plays; other keys go to the parent."""
+        shift = bool(event.modifiers() & Qt.KeyboardModifier.ShiftModifier)
+        key = event.key()
+        if key in (Qt.Key.Key_Right, Qt.Key.Key_Left):
+            self.step((10 if shift else 1) * (1 if key == Qt.Key.Key_Right else -1))
+        elif key == Qt.Key.Key_Home:
+            self.show_frame(0)
+        elif key == Qt.Key.Key_End:
+            self.show_frame(self.frame_count - 1)
+        elif key == Qt.Key.Key_Space:
+            self.toggle_play()
+        else:
+            super().keyPressEvent(event)
+            return
+        event.accept()
 
     # -- data -----------------------------------------------------------------------------------
     def set_project(self, project: Project | None) -> None:
