@@ -16,8 +16,8 @@ def stage_status(project: Project) -> dict[str, str]:
         cams = project.config.rig.camera_names()
         calib = [c for c in cams if f"calibration/{c}" in f]
         tracked = [(t, c) for t in takes for c in cams if f"takes/{t}/{c}/landmarks" in f]
-        posed = [t for t in takes if f"takes/{t}" in f and any(
-            k.startswith("pose") for k in f[f"takes/{t}"].keys())]
+        subjects = [s.name for s in project.config.rig.subjects]
+        posed = [t for t in takes if any(f"takes/{t}/{s}/pose" in f for s in subjects)]
         utter = "utterances" in f
     def level(have: int, total: int) -> str:
         return "not run" if have == 0 else ("done" if have >= total else "partial")

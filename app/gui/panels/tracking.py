@@ -242,11 +242,15 @@ class Panel(PanelBase):
         for cam, view in self.views.items():
             st = s.streams[cam]
             img = None
+            recording = True
             if self.draw_images and cam in self.readers:
                 local = self.frame - s.take.cameras[cam].offset_frames
-                if 0 <= local < len(self.readers[cam]):
+                recording = 0 <= local < len(self.readers[cam])
+                if recording:
                     img = self.readers[cam].frame(local)
-            status = STATUS_NAMES.get(int(st.status[self.frame]), "?")
+                else:
+                    view.image.clear()  # never leave another frame's picture up
+            status = STATUS_NAMES.get(int(st.status[self.frame]), "?") if recording else "not recording"
             extra = " · training" if self.frame in st.annotated else ""
             view.show(img, st.landmarks[self.frame], st.point_source[self.frame], status + extra)
             self.timelines[cam].set_frame(self.frame)
@@ -535,7 +539,9 @@ class Panel(PanelBase):
         st = self.window_.settings
         key = self._state_key()
         self.current_camera = st.value(f"{key}/camera", self.current_camera) or self.current_camera
-        frame = int(st.value(f"{key}/frame", 0) or 0)
+        stream = self.session.streams.get(self.current_camera)
+        seen = np.flatnonzero(np.isfinite(stream.landmarks).all(axis=(1, 2))) if stream is not None else []
+        frame = int(st.value(f"{key}/frame", seen[0] if len(seen) else 0) or 0)
         row = int(st.value(f"{key}/queue_row", -1) or -1)
         self.go(frame)
         if 0 <= row < self.queue_list.count():

@@ -129,7 +129,8 @@ class FrameViewer(QWidget):
         self.slider.setRange(0, max(0, self.frame_count - 1))
         self.slider.blockSignals(False)
         self.frame_index = -1
-        self.show_frame(0)
+        first = take.cameras[self.camera_box.currentText()].offset_frames if self.readers else 0
+        self.show_frame(max(0, int(first)))  # the first frame the shown camera recorded
 
     def _load_waveform(self, take) -> None:
         """Draw the envelope of the first subject's audio (or nothing when the take has none)."""
@@ -171,9 +172,12 @@ class FrameViewer(QWidget):
         reader = self.readers[cam]
         ref = self.project.take(self.take_name).cameras[cam]
         local = index - ref.offset_frames
-        if 0 <= local < len(reader):
+        recording = 0 <= local < len(reader)
+        if recording:
             img = reader.frame(local)
             self.image.setImage(img, autoLevels=False, levels=None)
+        else:  # never leave another frame's picture up
+            self.image.clear()
         changed = index != self.frame_index
         self.frame_index = index
         self.cursor.setValue(self.time_s)
@@ -181,7 +185,8 @@ class FrameViewer(QWidget):
         self.slider.setValue(index)
         self.slider.blockSignals(False)
         tc = from_frames(index, self.fps, self.project.config.rig.drop_frame)
-        self.position_label.setText(f"frame {index} / {self.frame_count - 1}   {self.time_s:7.3f} s   {tc}")
+        note = "" if recording else f"   ({cam} not recording)"
+        self.position_label.setText(f"frame {index} / {self.frame_count - 1}   {self.time_s:7.3f} s   {tc}{note}")
         if changed:
             self.frame_changed.emit(index)
 
