@@ -30,18 +30,23 @@ def tracked(tmp_path):
     return make_tracked_project(tmp_path / "tracked")
 
 
-@pytest.fixture
-def panel(qtbot, tracked):
+def open_tracking_panel(qtbot, root, size=(1400, 900)):
+    """A main window on `root` showing the Tracking panel with its three views loaded, window active."""
     w = MainWindow()
     qtbot.addWidget(w)
-    w.resize(1400, 900)
+    w.resize(*size)
     w.show()
-    w.open_project(tracked.root)
+    w.open_project(root)
     w.show_panel("Tracking")
     p = w.panels["Tracking"]
-    qtbot.waitUntil(lambda: p.session is not None and len(p.views) == 3, timeout=10000)
+    qtbot.waitUntil(lambda: p.session is not None and len(p.views) == 3, timeout=20000)
     activate(qtbot, w)
     return w, p
+
+
+@pytest.fixture
+def panel(qtbot, tracked):
+    return open_tracking_panel(qtbot, tracked.root)
 
 
 def drag(view, start_xy, end_xy, steps: int = 6) -> None:

@@ -7,28 +7,18 @@ import numpy as np
 import pytest
 
 pytest.importorskip("PySide6")
-from conftest import activate  # noqa: E402
 from PySide6.QtCore import Qt  # noqa: E402
-from test_tracking_panel import drag  # noqa: E402
+from test_tracking_panel import drag, open_tracking_panel  # noqa: E402
 
-from app.gui.main_window import MainWindow  # noqa: E402
 from capture.project import Project  # noqa: E402
 from capture.store import STATUS  # noqa: E402
 
 
 def test_retrain_loop_through_the_panel(qtbot, tracked_tiny_demo):
     project = tracked_tiny_demo
-    w = MainWindow()
-    qtbot.addWidget(w)
-    w.resize(1500, 950)
-    w.show()
-    w.open_project(project.root)
-    w.show_panel("Tracking")
-    p = w.panels["Tracking"]
-    qtbot.waitUntil(lambda: p.session is not None and len(p.views) == 3, timeout=20000)
+    w, p = open_tracking_panel(qtbot, project.root, (1500, 950))
     assert p.queue_items, "the tiny demo has occlusions: the queue cannot be empty"
     # jump to the worst frame of the queue with the keyboard
-    activate(qtbot, w)
     p.setFocus()
     qtbot.keyClick(p, Qt.Key.Key_N)
     worst = p.queue_items[0]
