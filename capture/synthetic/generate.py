@@ -58,6 +58,9 @@ def generate(out: str | os.PathLike, size: str = "demo", seed: int = 0, motion: 
     rig = dyadic_rig(spec.width, spec.height)
     fps = float(rig.frame_rate)
     project = Project.create(out, rig, name=f"demo-{size}", board=Board())
+    # the synthetic lenses have negligible tangential distortion (|p| ~ 2e-4): solve k1, k2 only, as one
+    # would for such lenses; it keeps the principal point from trading off against p1, p2
+    project.config.stages["calibration"] = {"dist_terms": 2}
     cams = make_cameras(rig, spec, r_rig)
     seat = seats(rig)
     cam_subject = {c.name: c.subject for c in rig.cameras}
