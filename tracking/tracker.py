@@ -86,7 +86,10 @@ class Tracker:
         self.model = model
         self.opt = options or TrackOptions()
         self.fitter = Fitter(model, max_iters=self.opt.reinit_iters)
-        self.detector = detector or FaceDetector(min_face_px=max(24, int(model.ref_width_px * 0.4)))
+        # re-detection runs on a 320 px copy of the frame: faces stay well above the cascades' 24 px minimum
+        self.detector = detector or FaceDetector(min_face_px=max(24, int(model.ref_width_px * 0.4)), max_side_px=320)
+        # the agreement check only needs a yes/no near a face it already has: frontal cascade, smaller image
+        self.agree_detector = FaceDetector(min_face_px=self.detector.min_face_px, max_side_px=240, profile=False)
         self.k = max(len(model.shape_var), 1)
 
     def _fit(self, img: np.ndarray, init: np.ndarray, tracking: bool) -> FitResult:
@@ -215,7 +218,7 @@ class Tracker:
         crop = img[y0:y1, x0:x1]
         if crop.size == 0:
             return 0.0
-        boxes = self.detector.detect(crop)
+        boxes = self.agree_detector.detect(crop)
         if len(boxes) == 0:
             return None  # detectors miss faces; absence is not disagreement
         boxes[:, :2] += [x0, y0]
