@@ -49,6 +49,25 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+@contextlib.contextmanager
+def new_h5(path: str | os.PathLike) -> Iterator[h5py.File]:
+    """Write a new HDF5 file atomically: into `<path>.tmp`, fsynced, renamed over `path` only on success."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    ok = False
+    try:
+        with h5py.File(tmp, "w") as f:
+            yield f
+        _fsync_file(tmp)
+        os.replace(tmp, path)
+        fsync_dir(path.parent)
+        ok = True
+    finally:
+        if not ok and tmp.exists():
+            tmp.unlink()
+
+
 class Store:
     """Handle on a project's store.h5; validates it on construction (damaged / newer files are refused)."""
 
@@ -60,8 +79,7 @@ class Store:
     def create(cls, path: str | os.PathLike) -> Store:
         """Write an empty store with the current schema version."""
         path = Path(path)
-        tmp = path.with_suffix(".h5.tmp")
-        with h5py.File(tmp, "w") as f:
+        with new_h5(path) as f:
             f.attrs["schema_version"] = SCHEMA_VERSION
             f.attrs["software"] = SOFTWARE
             f.attrs["software_version"] = software_version()
@@ -69,9 +87,6 @@ class Store:
             f.create_group("takes")
             f.create_group("calibration")
             f.create_group("annotations")
-        _fsync_file(tmp)
-        os.replace(tmp, path)
-        fsync_dir(path.parent)
         return cls(path)
 
     def validate(self) -> None:

@@ -19,6 +19,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from capture.store import new_h5
 from geometry.errors import InputError
 from learning.features.phones import PHONE_LABELS
 
@@ -97,9 +98,7 @@ def export(path: str | os.PathLike, items: list[CorpusItem], *, seed: int, prove
                 raise InputError(f"utterance {it.uid}: stream {name} has missing (NaN) frames",
                                  hint="leave the utterance out or fill its gaps before export")
     scalers = fit_scalers(items)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with h5py.File(tmp, "w") as f:
+    with new_h5(path) as f:
         f.attrs["schema_version"] = SCHEMA_VERSION
         f.attrs["fps"] = fps
         f.attrs["audio_rate_hz"] = audio_rate_hz
@@ -129,7 +128,6 @@ def export(path: str | os.PathLike, items: list[CorpusItem], *, seed: int, prove
             g.create_dataset("mean", data=m)
             g.create_dataset("std", data=sd)
         f.create_dataset("phone_labels", data=np.array(PHONE_LABELS, dtype=h5py.string_dtype()))
-    os.replace(tmp, path)
     return path
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from capture.store import new_h5
 from geometry.errors import InputError
 from tracking.aam.model import AAM, LevelAppearance
 from tracking.markup import Markup
@@ -25,9 +26,7 @@ FORMAT_VERSION = 1
 def save(model: AAM, path: str | os.PathLike) -> Path:
     """Write `model` to an HDF5 file atomically (temp file + rename)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with h5py.File(tmp, "w") as f:
+    with new_h5(path) as f:
         f.attrs["format"] = FORMAT
         f.attrs["format_version"] = FORMAT_VERSION
         f.attrs["markup"] = json.dumps(model.markup.to_dict())
@@ -47,7 +46,6 @@ def save(model: AAM, path: str | os.PathLike) -> Path:
             g.create_dataset("mean_image", data=lv.mean_image, compression="gzip")
             g.create_dataset("modes", data=lv.modes, compression="gzip")
             g.create_dataset("variances", data=lv.variances)
-    os.replace(tmp, path)
     return path
 
 
