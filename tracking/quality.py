@@ -4,6 +4,12 @@ Four cues, each relative so they carry across cameras and people: the fit error 
 running median of accepted fits (`ErrorReference`), the Mahalanobis distance of the non-rigid shape
 parameters per mode (plausibility), the landmark jump since the previous frame as a fraction of the face size,
 and, where the detector ran, the overlap of its box with the landmarks' box.
+
+Doubt is cheap and failure is expensive: an uncertain frame keeps its landmarks (and is queued for review),
+a failed one loses them and tracking stops until the face is found again. So the uncertain test is
+sensitive (1.6x the reference, with a low floor) and the failed test specific (3x the reference with a
+floor that keeps near-perfect synthetic fits from making every unmodelled mouth shape a failure, or an
+absolute error no face fit reaches).
 """
 
 from __future__ import annotations
@@ -21,8 +27,9 @@ class Thresholds:
     """Limits for the status decision (ratios of the reference error, per-mode Mahalanobis, face fractions)."""
 
     error_uncertain: float = 1.6
-    error_failed: float = 2.5
-    error_floor: float = 0.05  # reference errors below this are treated as this (near-perfect renders)
+    error_failed: float = 3.0
+    error_floor: float = 0.05  # for the uncertain test, reference errors below this count as this
+    error_floor_failed: float = 0.15  # for the failed test: a near-perfect reference must not make a fit "fail"
     error_abs_uncertain: float = 0.45  # absolute limits (a flat or non-face patch scores ~1), always applied
     error_abs_failed: float = 0.6
     reference_min_frames: int = 5  # the running reference is used once this many frames were accepted
@@ -31,7 +38,7 @@ class Thresholds:
     jump_uncertain: float = 0.08
     jump_failed: float = 0.25
     detector_iou_min: float = 0.3
-    max_uncertain_run: int = 5
+    max_uncertain_run: int = 120  # consecutive uncertain frames (2 s at 59.94 fps) before the run counts as lost
 
     def to_dict(self) -> dict:
         """Plain dict (stored as provenance)."""
@@ -72,20 +79,20 @@ def jump_fraction(shape: np.ndarray, previous: np.ndarray | None) -> float:
 def decide(error: float, reference: float | None, maha_per_mode: float, jump: float, det_iou: float | None,
            th: Thresholds) -> tuple[int, float]:
     """Status code and a badness score (>= 1 means failed-level) from the four cues."""
-    if reference is None:  # no reference yet: absolute limits only
-        ratio = 1.0 + (th.error_failed - 1) * error / th.error_abs_failed
-        if error <= th.error_abs_uncertain:
-            ratio = min(ratio, th.error_uncertain)
-    else:
-        ratio = error / max(reference, th.error_floor)
-        ratio = max(ratio, 1.0 + (th.error_failed - 1) * error / th.error_abs_failed)
+    # fit error against the stream's reference (two floors: sensitive for uncertain, specific for failed),
+    # and against the absolute limits that hold whatever the reference
+    err_uncertain = error > th.error_abs_uncertain
+    err_failed_level = error / th.error_abs_failed
+    if reference is not None:
+        err_uncertain |= error > th.error_uncertain * max(reference, th.error_floor)
+        err_failed_level = max(err_failed_level, error / (th.error_failed * max(reference, th.error_floor_failed)))
     scores = [
-        (ratio - 1) / (th.error_failed - 1),
+        err_failed_level,
         maha_per_mode / th.maha_failed,
         jump / th.jump_failed,
     ]
-    failed = ratio > th.error_failed or maha_per_mode > th.maha_failed or jump > th.jump_failed
-    uncertain = (ratio > th.error_uncertain or maha_per_mode > th.maha_uncertain or jump > th.jump_uncertain
+    failed = err_failed_level > 1.0 or maha_per_mode > th.maha_failed or jump > th.jump_failed
+    uncertain = (err_uncertain or maha_per_mode > th.maha_uncertain or jump > th.jump_uncertain
                  or (det_iou is not None and det_iou < th.detector_iou_min))
     badness = float(max(scores))
     if failed:

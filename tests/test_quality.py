@@ -1,0 +1,42 @@
+"""The per-frame status decision: sensitive to doubt, specific about failure."""
+
+from __future__ import annotations
+
+from capture.store import STATUS
+from tracking.quality import Thresholds, decide
+
+TH = Thresholds()
+
+
+def _code(error: float, reference: float | None, maha: float = 0.5, jump: float = 0.01) -> int:
+    return decide(error, reference, maha, jump, None, TH)[0]
+
+
+def test_near_perfect_reference_makes_a_fair_fit_uncertain_not_failed():
+    # demo renders fit to ~0.05; a mouth shape the model has not seen doubles or triples that
+    assert _code(0.05, 0.05) == STATUS["tracked"]
+    assert _code(0.2, 0.05) == STATUS["uncertain"]
+    assert _code(0.4, 0.05) == STATUS["uncertain"]
+
+
+def test_occlusion_level_errors_fail_whatever_the_reference():
+    assert _code(0.6, 0.05) == STATUS["failed"]
+    assert _code(0.7, 0.3) == STATUS["failed"]  # absolute limit
+    assert _code(0.95, None) == STATUS["failed"]
+
+
+def test_failure_scales_with_a_poor_reference():
+    # footage whose good fits score 0.2: 0.5 is still a plausible fit, 0.65 is not
+    assert _code(0.5, 0.2) != STATUS["failed"]
+    assert _code(0.65, 0.2) == STATUS["failed"]
+
+
+def test_shape_and_jump_cues():
+    assert _code(0.05, 0.05, maha=4.0) == STATUS["uncertain"]
+    assert _code(0.05, 0.05, maha=6.0) == STATUS["failed"]
+    assert _code(0.05, 0.05, jump=0.3) == STATUS["failed"]
+
+
+def test_badness_reaches_one_at_failure():
+    assert decide(0.61, 0.05, 0.5, 0.01, None, TH)[1] > 1.0
+    assert decide(0.1, 0.05, 0.5, 0.01, None, TH)[1] < 1.0
