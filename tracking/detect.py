@@ -1,6 +1,10 @@
 """Face detection for (re)initialisation and for skipping frames without a face: OpenCV's shipped Haar cascades.
 
 The frontal and profile cascades (profile also on the mirrored image) run on a reduced copy of the frame.
+When the caller knows how big the face is (a tracker that just lost it), `detect(image, face_px=...)` reduces
+the frame so that face's box spans ~56 px (the cascades' window is 24 px) and scans only box sizes near it,
+frontal cascade first and the profile ones only where it found nothing: several times cheaper than a search
+over every size, and sizes a seated subject cannot take are skipped anyway.
 Boxes are (x, y, w, h) px in the full frame. `shape_from_box` places the model's mean shape in a box using
 the box-to-landmarks relation the model learnt when it was built (`calibrate_boxes`).
 """
@@ -12,6 +16,9 @@ import numpy as np
 
 from tracking.aam.features import to_grey
 from tracking.aam.model import AAM
+
+SIZED_BOX_PX = 56.0  # box side (px) an expected face is reduced to (fewer hits below ~48 px)
+BOX_PER_FACE = 1.25  # Haar box width / landmark-box width, roughly (the exact relation is the model's)
 
 
 class FaceDetector:
@@ -26,29 +33,38 @@ class FaceDetector:
         self.max_side_px = max_side_px
         self.min_neighbors = min_neighbors
 
-    def detect(self, image: np.ndarray) -> np.ndarray:
-        """Face boxes (k, 4) (x, y, w, h) px, largest first (overlapping boxes merged)."""
+    def detect(self, image: np.ndarray, face_px: float | None = None) -> np.ndarray:
+        """Face boxes (k, 4) (x, y, w, h) px, largest first (overlapping boxes merged).
+
+        face_px: the expected width (px) of the face's landmarks; when given, only boxes of about that size
+        (0.6x to 1.8x the box such a face gets) are looked for, on a copy reduced to make them ~56 px.
+        """
         grey = to_grey(image)
         if grey.dtype != np.uint8:
             grey = np.clip(grey, 0, 255).astype(np.uint8)
-        f = min(1.0, self.max_side_px / max(grey.shape[:2]))
+        if face_px is not None and face_px > 0:
+            f = min(1.0, SIZED_BOX_PX / (BOX_PER_FACE * face_px))
+            lo, hi = 0.6 * BOX_PER_FACE * face_px * f, 1.8 * BOX_PER_FACE * face_px * f
+            sizes = (max(20, int(lo)), max(int(np.ceil(hi)), 21))
+        else:
+            f = min(1.0, self.max_side_px / max(grey.shape[:2]))
+            sizes = (max(12, int(self.min_face_px * f)), 0)
         small = cv2.resize(grey, None, fx=f, fy=f, interpolation=cv2.INTER_AREA) if f < 1 else grey
         small = cv2.equalizeHist(small)
-        ms = max(12, int(self.min_face_px * f))
-        boxes = [self._run(self.frontal, small, ms)]
-        if self.profile is not None:
-            boxes.append(self._run(self.profile, small, ms))
-            flipped = self._run(self.profile, small[:, ::-1].copy(), ms)
+        boxes = [self._run(self.frontal, small, sizes)]
+        if self.profile is not None and not (face_px and len(boxes[0])):  # sized: profiles if frontal missed
+            boxes.append(self._run(self.profile, small, sizes))
+            flipped = self._run(self.profile, small[:, ::-1].copy(), sizes)
             if len(flipped):
                 flipped[:, 0] = small.shape[1] - flipped[:, 0] - flipped[:, 2]
             boxes.append(flipped)
         allb = np.concatenate([b for b in boxes if len(b)], 0) if any(len(b) for b in boxes) else np.zeros((0, 4))
         return merge_boxes(allb / f)
 
-    def _run(self, cascade: cv2.CascadeClassifier, img: np.ndarray, min_size: int) -> np.ndarray:
-        """One cascade's boxes as a float array (k, 4)."""
+    def _run(self, cascade: cv2.CascadeClassifier, img: np.ndarray, sizes: tuple[int, int]) -> np.ndarray:
+        """One cascade's boxes as a float array (k, 4); sizes = (min, max) box side px (max 0: no limit)."""
         found = cascade.detectMultiScale(img, scaleFactor=1.2, minNeighbors=self.min_neighbors,
-                                         minSize=(min_size, min_size))
+                                         minSize=(sizes[0], sizes[0]), maxSize=(sizes[1], sizes[1]))
         return np.asarray(found, float).reshape(-1, 4)
 
 

@@ -86,9 +86,10 @@ class Tracker:
         self.model = model
         self.opt = options or TrackOptions()
         self.fitter = Fitter(model, max_iters=self.opt.reinit_iters)
-        # re-detection runs on a 320 px copy of the frame: faces stay well above the cascades' 24 px minimum
+        # re-detection looks for a face of the last good size on a reduced copy (any size on a 320 px copy
+        # now and then, and when no face was seen yet)
         self.detector = detector or FaceDetector(min_face_px=max(24, int(model.ref_width_px * 0.4)), max_side_px=320)
-        # the agreement check only needs a yes/no near a face it already has: frontal cascade, smaller image
+        # the agreement check only needs a yes/no near a face it already has: frontal cascade, that size only
         self.agree_detector = FaceDetector(min_face_px=self.detector.min_face_px, max_side_px=240, profile=False)
         self.k = max(len(model.shape_var), 1)
 
@@ -123,7 +124,7 @@ class Tracker:
         uncertain_run = 0
         lost_frames = black_frames = 0
         self.reacquire_fits = 0
-        self._lost, self._boxes = -1, np.zeros((0, 4))
+        self._lost_state = _Lost()
         t0 = time.perf_counter()
         total = max(len(order), 1)
         for count, i in enumerate(order):
@@ -175,6 +176,7 @@ class Tracker:
                 self._store(res, i, r, code, bad)
                 ref.add(r.error)
                 prev = last_good = r.shape
+                self._lost_state = _Lost()
             else:
                 res.status[i] = STATUS["failed"] if found else STATUS["no_face"]
                 res.landmarks[i] = np.nan
@@ -190,24 +192,55 @@ class Tracker:
 
     def _reacquire(self, img: np.ndarray, last_good: np.ndarray | None, ref: ErrorReference,
                    th: Thresholds) -> tuple[FitResult | None, int, float, bool]:
-        """Try the detector's boxes and the last good shape; the best fit and its status (jump not judged)."""
-        self._lost = getattr(self, "_lost", -1) + 1
-        if self._lost % self.opt.detect_lost_every == 0:
-            self._boxes = self.detector.detect(img)
-        boxes = self._boxes if self._lost % self.opt.detect_lost_every == 0 else np.zeros((0, 4))
-        inits = [shape_from_box(self.model, b) for b in boxes[:3]]
-        if last_good is not None:
-            inits.append(last_good)
+        """Look for the face again: the best fit, its status (jump not judged) and whether a face is there.
+
+        Fits come first, cheapest first: from the previous lost frame's best shape where the model nearly
+        explained it (finest level), then coarse to fine from the last good shape. A tracked fit ends the
+        search; an uncertain-level one (a face the model nearly explains) means the face is there and a
+        detector box would only start the same fit, so the detector is not run. Otherwise the detector runs
+        on every k-th lost frame (less often after repeated empty searches, at most every 4k-th), looking
+        for a face of the last good size (of any size while none was seen, and every 4th time once searches
+        keep coming back empty), and its boxes are fitted. Nothing found here is stored as a track unless
+        its own fit is judged tracked.
+        """
+        lost = self._lost_state
+        lost.frames += 1
+        reference = ref.value(th.error_floor, th.reference_min_frames)
         best: tuple[FitResult | None, int, float] = (None, STATUS["failed"], np.inf)
-        for init in inits:
-            r = self._fit(img, init, tracking=False)
-            reference = ref.value(th.error_floor, th.reference_min_frames)
-            code, bad = decide(r.error, reference, r.mahalanobis / np.sqrt(self.k), 0.0, None, th)
-            if bad < best[2]:
-                best = (r, code, bad)
-        self.reacquire_fits = len(inits)
-        found = len(self._boxes) > 0
+        self.reacquire_fits = 0
+        for init, tracking in ((lost.recent, True), (last_good, False)):
+            if init is None:
+                continue
+            r = self._judged_fit(img, init, reference, th, tracking)
+            if r[2] < best[2]:
+                best = r
+            if best[1] == STATUS["tracked"] or best[2] < 1.0:
+                lost.recent = best[0].shape if best[1] != STATUS["tracked"] else None
+                return best[0], best[1], best[2], True
+        lost.recent = None
+        if lost.frames >= lost.next_detect:
+            lost.detections += 1
+            sized = last_good is not None and not (lost.empty >= 2 and lost.detections % 4 == 0)
+            lost.boxes = self.detector.detect(img, face_px=float(np.ptp(last_good[:, 0])) if sized else None)
+            lost.empty = 0 if len(lost.boxes) else lost.empty + 1
+            every = self.opt.detect_lost_every
+            lost.next_detect = lost.frames + min(every * 2 ** (lost.empty // 2), 4 * every)
+            for box in lost.boxes[:3]:
+                r = self._judged_fit(img, shape_from_box(self.model, box), reference, th, False)
+                if r[2] < best[2]:
+                    best = r
+            if best[0] is not None and best[1] != STATUS["tracked"] and best[2] < 1.0:
+                lost.recent = best[0].shape
+        found = len(lost.boxes) > 0
         return best[0], best[1], float(best[2]) if np.isfinite(best[2]) else 9.0, found
+
+    def _judged_fit(self, img: np.ndarray, init: np.ndarray, reference: float | None, th: Thresholds,
+                    tracking: bool) -> tuple[FitResult, int, float]:
+        """A fit from `init` (finest level only when tracking) with its status and badness (jump not judged)."""
+        r = self._fit(img, init, tracking)
+        self.reacquire_fits += 1
+        code, bad = decide(r.error, reference, r.mahalanobis / np.sqrt(self.k), 0.0, None, th)
+        return r, code, bad
 
     def _agreement(self, img: np.ndarray, shape: np.ndarray) -> float | None:
         """IoU of the detector's best box near the landmarks with their box (None if nothing detected)."""
@@ -218,7 +251,7 @@ class Tracker:
         crop = img[y0:y1, x0:x1]
         if crop.size == 0:
             return 0.0
-        boxes = self.agree_detector.detect(crop)
+        boxes = self.agree_detector.detect(crop, face_px=float(lb[2]))
         if len(boxes) == 0:
             return None  # detectors miss faces; absence is not disagreement
         boxes[:, :2] += [x0, y0]
@@ -234,6 +267,18 @@ class Tracker:
         res.badness[i] = bad
         res.landmarks[i] = r.shape if keep_shape else np.nan
         res.point_source[i] = code if keep_shape else STATUS["none"]
+
+
+@dataclass
+class _Lost:
+    """Where the search for a lost face stands (reset whenever tracking resumes)."""
+
+    frames: int = -1  # lost frames so far, minus one
+    next_detect: int = 0  # lost frame count at which the detector runs next
+    detections: int = 0
+    empty: int = 0  # detector runs in a row that found nothing
+    boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    recent: np.ndarray | None = None  # the previous lost frame's best shape, where the model nearly explained it
 
 
 def _empty(n_frames: int, n: int, existing: dict[str, np.ndarray] | None) -> StreamResult:

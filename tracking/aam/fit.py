@@ -35,7 +35,6 @@ class _LevelBuffers:
 
     def __init__(self, lv: PreparedLevel) -> None:
         n = len(lv.s0)
-        T = len(lv.tri)
         self.sample = lv.warp.new_buffer(lv.channels)
         self.err = np.zeros(lv.warp.n_pixels * lv.channels, np.float32)
         self.dp = np.zeros(lv.n_params, np.float32)
@@ -43,13 +42,18 @@ class _LevelBuffers:
         self.p = np.zeros(lv.n_params)
         self.shape = np.zeros((n, 2))
         self.delta = np.zeros(2 * n)
-        self.work = np.zeros((T, 3, 2))
-        self.lin = np.zeros((T, 2, 2))
-        self.vlin = np.zeros((n, 4))
-        self.moved = np.zeros((n, 2, 1))
+        self.shapeT = np.zeros((2, n))
+        self.vlin = np.zeros((2, n, 2))
+        self.prod = np.zeros((2, n, 2))
+        self.moved = np.zeros((2, n))
         self.dpp = np.zeros(lv.n_params)
         self.flat = np.zeros(2 * n)
         self.s0flat = lv.s0.ravel().copy()
+        self.centred = np.zeros((lv.warp.n_pixels, lv.channels), np.float32)
+        self.resid = np.zeros(lv.warp.n_pixels * lv.channels, np.float32)
+        self.coef = np.zeros(len(lv.U_err32), np.float32)
+        self.proj = np.zeros_like(self.resid)
+        self.mean = np.zeros(lv.channels, np.float32)
 
 
 class Fitter:
@@ -69,8 +73,8 @@ class Fitter:
             max_iters: tuple[int, ...] | None = None) -> FitResult:
         """Fit from `init_shape` (n, 2) image px; start_level=None starts at the coarsest level."""
         model = self.model
-        feats, A = canvas(model, image, np.asarray(init_shape, float))
         top = len(self.levels) - 1 if start_level is None else min(start_level, len(self.levels) - 1)
+        feats, A = canvas(model, image, np.asarray(init_shape, float), n_levels=top + 1)
         iters = max_iters or self.max_iters
         s = apply_affine(A, np.asarray(init_shape, float)) / 2.0 ** top
         total = 0
@@ -115,13 +119,15 @@ class Fitter:
         W(.; dp)^-1 moves vertex i of s0 to s0_i - d_i (first order, d = Q dp); mapping that through the
         affine map of each triangle incident on i gives s_i - L_t d_i (the affine part maps s0_i to s_i
         exactly), so the composed vertex is s_i - M_i d_i with M_i the mean of the incident L_t.
+        M is linear in s, so all M_i come from one product with a precomputed matrix.
         Since s = s0 + Q p, the new parameters are p - Q^T (M d).
         """
         np.matmul(lv.Q, b.dp64, out=b.delta)
-        lv.warp.triangle_linear(b.shape, out=b.lin, work=b.work)
-        np.matmul(lv.avg, b.lin.reshape(-1, 4), out=b.vlin)
-        np.matmul(b.vlin.reshape(-1, 2, 2), b.delta.reshape(-1, 2, 1), out=b.moved)
-        np.matmul(lv.Q.T, b.moved.reshape(-1), out=b.dpp)
+        b.shapeT[...] = b.shape.T
+        np.matmul(b.shapeT, lv.vertex_lin, out=b.vlin.reshape(2, -1))  # vlin[a, i, b] = M_i[a, b]
+        np.multiply(b.vlin, b.delta.reshape(1, -1, 2), out=b.prod)
+        np.add(b.prod[..., 0], b.prod[..., 1], out=b.moved)  # moved[a, i] = (M_i d_i)[a]
+        np.matmul(lv.QT_xy, b.moved.reshape(-1), out=b.dpp)
         np.subtract(b.p, b.dpp, out=b.p)
         np.matmul(lv.Q, b.p, out=b.flat)
         np.add(b.flat, b.s0flat, out=b.shape.reshape(-1))
@@ -133,12 +139,17 @@ class Fitter:
         error unchanged while a flat patch (black frame, face out of the picture) scores about 1.
         """
         lv.warp.sample(img, b.shape, out=b.sample)
-        x = b.sample.reshape(-1, lv.channels).astype(np.float64)
-        x -= x.mean(0)
-        contrast = float(np.sqrt(np.mean(x * x)))
-        e = x.ravel() * (lv.a_scale / max(contrast, 1e-3 * lv.a_scale)) - lv.a0_centred
-        e -= lv.U_err.T @ (lv.U_err @ e)
-        return float(np.sqrt(np.mean(e * e)) / lv.a_scale)
+        x, e = b.centred, b.resid
+        np.mean(b.sample.reshape(x.shape), axis=0, out=b.mean)
+        np.subtract(b.sample.reshape(x.shape), b.mean, out=x)
+        flat = x.reshape(-1)
+        contrast = float(np.sqrt(np.dot(flat, flat) / len(flat)))
+        np.multiply(flat, lv.a_scale / max(contrast, 1e-3 * lv.a_scale), out=e)
+        np.subtract(e, lv.a0_centred32, out=e)
+        np.matmul(lv.U_err32, e, out=b.coef)
+        np.matmul(b.coef, lv.U_err32, out=b.proj)
+        e -= b.proj
+        return float(np.sqrt(np.dot(e, e) / len(e)) / lv.a_scale)
 
 
 def perturb(shape: np.ndarray, sigma: float, rng: np.random.Generator, size: float | None = None) -> np.ndarray:

@@ -129,6 +129,8 @@ class PreparedLevel:
         u, s, _ = np.linalg.svd(span_e.T, full_matrices=False)
         self.U_err = u[:, s > 1e-8 * s[0]].T.copy()
         self.a0_centred = (a0 - a0.mean(0)).ravel()
+        self.a0_centred32 = self.a0_centred.astype(np.float32)
+        self.U_err32 = self.U_err.astype(np.float32)
         # template gradient (finite differences over the canvas-sized mean image)
         gy, gx = np.gradient(app.mean_image.astype(np.float64), axis=(0, 1))  # (h, w, C)
         gxm, gym = gx[mask], gy[mask]  # (P, C)
@@ -150,6 +152,13 @@ class PreparedLevel:
         inc[tri.ravel(), np.repeat(np.arange(T), 3)] = 1.0
         self.avg = inc / inc.sum(1, keepdims=True).clip(min=1)  # (n, T): mean over incident triangles
         self.tri = tri
+        # the vertex-averaged linear parts are linear in the shape: M[a, i, b] = sum_v shape[v, a] C[v, i, b]
+        C = np.zeros((n, n, 2))
+        minv = self.warp.Minv_lin  # (T, 3, 2)
+        for j in range(3):
+            np.add.at(C, tri[:, j], self.avg.T[:, :, None] * minv[:, j, None, :])
+        self.vertex_lin = C.reshape(n, 2 * n)  # (n, 2n): shape^T (2, n) @ this -> M as (2, n, 2)
+        self.QT_xy = np.ascontiguousarray(np.concatenate([Q[0::2].T, Q[1::2].T], axis=1))  # (np, 2n): x then y
 
 
 def normalising_similarity(shape: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -172,8 +181,11 @@ def invert_affine(A: np.ndarray) -> np.ndarray:
     return cv2.invertAffineTransform(A)
 
 
-def canvas(model: AAM, image: np.ndarray, shape: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+def canvas(model: AAM, image: np.ndarray, shape: np.ndarray,
+           n_levels: int | None = None) -> tuple[list[np.ndarray], np.ndarray]:
     """Resample the region of `image` around `shape` into level canvases of features -> (levels, A img->canvas).
+
+    n_levels: how many levels to make, finest first (all by default; a fit that starts at level 0 needs one).
 
     Only a crop around the shape is touched: it is converted to grey, halved with pyrDown while the face is
     more than ~1.4x the reference size (anti-aliasing), then warped by the similarity taking `shape` onto
@@ -204,7 +216,7 @@ def canvas(model: AAM, image: np.ndarray, shape: np.ndarray) -> tuple[list[np.nd
     grey = cv2.warpAffine(crop.astype(np.float32), M[:2], (w, h), flags=cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     out = [fn(grey)]
-    for _ in range(1, model.n_levels):
+    for _ in range(1, model.n_levels if n_levels is None else n_levels):
         grey = cv2.pyrDown(grey)
         out.append(fn(grey))
     return out, A
