@@ -1,14 +1,18 @@
 """Benchmark: stepping through 1,000 frames in the Tracking panel (3 views, landmarks + mesh drawn).
 
 Prints ms per frame step (target < 16 ms) beside the peer: the plain Viewer stepping one stream with no
-overlays, on the same project in the same run, and their ratio.
+overlays, on the same project in the same run, and their ratio. Besides wall time it prints the CPU time per
+step of the whole process (decoder threads included) and of the GUI thread alone: on a shared machine the wall
+time depends on what else runs, the CPU times much less. --repeat N steps through the take N times (median).
 Run: QT_QPA_PLATFORM=offscreen .venv/bin/python bench/tracking_panel.py [--frames 1000] [--size 360x640]
+     [--repeat 3] [--project /tmp/bench_tracking]   (--project: build the footage once, reuse it next time)
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -22,6 +26,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--size", default="360x640", help="WxH of each camera frame")
+    ap.add_argument("--repeat", type=int, default=1, help="passes through the take per widget (median reported)")
+    ap.add_argument("--project", type=Path, default=None, help="folder to build the project in once and reuse")
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
     from PySide6.QtCore import Qt
@@ -31,35 +37,48 @@ def main() -> None:
 
     app = QApplication.instance() or QApplication([])
     from app.gui.main_window import MainWindow
+    from capture.project import Project
 
-    root = Path(tempfile.mkdtemp()) / "bench"
-    print(f"building a {args.frames}-frame, 3-camera {w}x{h} project ...", file=sys.stderr)
-    project = make_tracked_project(root, frames=args.frames, w=w, h=h)
+    root = args.project or Path(tempfile.mkdtemp()) / "bench"
+    built = root / f"f{args.frames}_{w}x{h}"
+    if (built / "project.toml").exists():
+        project = Project.open(built)
+    else:
+        print(f"building a {args.frames}-frame, 3-camera {w}x{h} project ...", file=sys.stderr)
+        project = make_tracked_project(built, frames=args.frames, w=w, h=h)
     win = MainWindow()
     win.resize(1600, 1000)
     win.show()
     win.open_project(project.root)
     app.processEvents()
 
-    def step_all(widget, label: str) -> float:
+    def one_pass(widget, reset) -> tuple[float, float, float]:
+        """(wall, process CPU, GUI-thread CPU) ms per step over one pass through the take."""
+        reset()
         widget.setFocus()
         app.processEvents()
-        t0 = time.perf_counter()
+        t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
         for _ in range(args.frames - 1):
             QTest.keyClick(widget, Qt.Key.Key_Right)
             app.processEvents()
-        ms = 1000 * (time.perf_counter() - t0) / (args.frames - 1)
-        print(f"{label:<40} {ms:7.2f} ms per frame step")
-        return ms
+        n = args.frames - 1
+        return (1000 * (time.perf_counter() - t0) / n, 1000 * (time.process_time() - c0) / n,
+                1000 * (time.thread_time() - m0) / n)
+
+    def step_all(widget, reset, label: str) -> float:
+        passes = [one_pass(widget, reset) for _ in range(args.repeat)]
+        wall, cpu, gui = (statistics.median(p[k] for p in passes) for k in range(3))
+        each = " ".join(f"{p[0]:.1f}" for p in passes)
+        print(f"{label:<42} {wall:7.2f} ms per frame step (cpu {cpu:.2f}, GUI thread {gui:.2f})"
+              + (f"  passes: {each}" if args.repeat > 1 else ""))
+        return wall
 
     win.show_panel("Viewer")
     viewer = win.viewer
-    viewer.show_frame(0)
-    peer = step_all(viewer, "Viewer (1 stream, no overlays)")
+    peer = step_all(viewer, lambda: viewer.show_frame(0), "Viewer (1 stream, no overlays)")
     win.show_panel("Tracking")
     panel = win.panels["Tracking"]
-    panel.go(0)
-    ours = step_all(panel, "Tracking panel (3 streams, 68 pts + mesh)")
+    ours = step_all(panel, lambda: panel.go(0), "Tracking panel (3 streams, 68 pts + mesh)")
     assert panel.frame == args.frames - 1, panel.frame
     print(f"ratio tracking/viewer: {ours / peer:.2f} (3x the streams); target < 16 ms per step: "
           f"{'met' if ours < 16 else 'NOT met'}")

@@ -27,6 +27,7 @@ from scipy.spatial import Delaunay
 
 from app.gui.commands import AnnotationCommand, ExclusionCommand, MovePointsCommand
 from app.gui.panels.base import PanelBase
+from app.gui.widgets.frame_prefetch import FramePrefetch
 from app.gui.widgets.frame_viewer import waveform_envelope
 from app.gui.widgets.stream_view import StreamView, mesh_edges
 from app.gui.widgets.timeline import Timeline
@@ -53,6 +54,7 @@ class Panel(PanelBase):
         super().__init__(window)
         self.session: TrackingSession | None = None
         self.readers: dict[str, VideoReader] = {}
+        self.source = FramePrefetch({})  # all reads of self.readers go through it (worker threads decode ahead)
         self.views: dict[str, StreamView] = {}
         self.timelines: dict[str, Timeline] = {}
         self.frame = 0
@@ -191,7 +193,8 @@ class Panel(PanelBase):
         edges = self._edges(session)
         for cam in session.cameras:
             if cam in take.cameras:
-                self.readers[cam] = VideoReader(session.project.resolve(take.cameras[cam].path), pixel_format="rgb24")
+                # BGRA is what the views draw without any conversion (QImage RGB32 over the decoder's buffer)
+                self.readers[cam] = VideoReader(session.project.resolve(take.cameras[cam].path), pixel_format="bgra")
             v = StreamView(cam)
             v.edges = edges
             v.points_moved.connect(self.on_points_moved)
@@ -204,10 +207,25 @@ class Panel(PanelBase):
             self.timeline_box.addWidget(t)
             self.timelines[cam] = t
             self._wave = wave
+        self.source = FramePrefetch(self.readers)
         self.current_camera = session.cameras[len(session.cameras) // 2]
+        self._fix_frame_label(session)
         self.refresh_timelines()
         self.refresh_queue()
         self._restore_state()
+
+    def _fix_frame_label(self, session: TrackingSession) -> None:
+        """Size the frame counter for its longest text once: a fixed-size label's setText never re-lays out
+        (and so never repaints) the window on a frame step."""
+        last = session.frames - 1
+        longest = self._frame_text(session.take.name, int("8" * len(str(last))), last, True)
+        fm = self.frame_label.fontMetrics()
+        self.frame_label.setFixedSize(fm.horizontalAdvance(longest) + 12, self.frame_label.sizeHint().height())
+
+    @staticmethod
+    def _frame_text(take: str, frame: int, last: int, excluded: bool) -> str:
+        """The frame counter's text."""
+        return f"take {take}  frame {frame} / {last}{' · EXCLUDED' if excluded else ''}"
 
     def _edges(self, session: TrackingSession) -> np.ndarray | None:
         for s in session.streams.values():
@@ -228,35 +246,34 @@ class Panel(PanelBase):
         return t * float(session.project.config.rig.frame_rate) - audio.offset_frames, a
 
     def _close_readers(self) -> None:
-        for r in self.readers.values():
-            r.close()
+        self.source.close()  # waits for background decodes, then closes the readers
         self.readers = {}
 
     # -- drawing --------------------------------------------------------------------------------
     def go(self, frame: int) -> None:
-        """Show frame `frame` in every view."""
+        """Show frame `frame` in every view (all views' pictures decoded in parallel), then read the next ahead."""
         if self.session is None:
             return
+        previous = self.frame
         self.frame = int(min(max(frame, 0), self.session.frames - 1))
         s = self.session
+        local = {cam: self.frame - s.take.cameras[cam].offset_frames for cam in self.readers}
+        recording = {cam: 0 <= i < self.source.frames_in(cam) for cam, i in local.items()}
+        images = self.source.get({c: i for c, i in local.items() if recording[c]}) if self.draw_images else {}
         for cam, view in self.views.items():
             st = s.streams[cam]
-            img = None
-            recording = True
-            if self.draw_images and cam in self.readers:
-                local = self.frame - s.take.cameras[cam].offset_frames
-                recording = 0 <= local < len(self.readers[cam])
-                if recording:
-                    img = self.readers[cam].frame(local)
-                else:
-                    view.image.clear()  # never leave another frame's picture up
-            status = STATUS_NAMES.get(int(st.status[self.frame]), "?") if recording else "not recording"
+            rec = recording.get(cam, True)
+            if self.draw_images and not rec:
+                view.image.clear()  # never leave another frame's picture up
+            status = STATUS_NAMES.get(int(st.status[self.frame]), "?") if rec else "not recording"
             extra = " · training" if self.frame in st.annotated else ""
-            view.show(img, st.landmarks[self.frame], st.point_source[self.frame], status + extra)
+            view.show(images.get(cam), st.landmarks[self.frame], st.point_source[self.frame], status + extra)
             self.timelines[cam].set_frame(self.frame)
-        excl = " · EXCLUDED" if s.excluded(self.frame) else ""
-        self.frame_label.setText(f"take {s.take.name}  frame {self.frame} / {s.frames - 1}{excl}")
+        self.frame_label.setText(self._frame_text(s.take.name, self.frame, s.frames - 1, s.excluded(self.frame)))
         self._cross_view()
+        if self.draw_images:
+            step = self.frame - previous if 0 < abs(self.frame - previous) <= 10 else 1
+            self.source.prefetch({c: i + step for c, i in local.items()})  # decoded while this frame paints
 
     def refresh_timelines(self) -> None:
         """Redraw every stream's timeline from the session arrays."""
@@ -424,10 +441,11 @@ class Panel(PanelBase):
                                                        self._notify, "fit from here" if what == "fit_frame"
                                                        else "reset to fit"))
 
-    def _frame_image(self, cam: str) -> np.ndarray:
-        """The current frame of a camera, BGR (as the tracking engine expects)."""
-        local = self.frame - self.session.take.cameras[cam].offset_frames
-        return self.readers[cam].frame(local)[..., ::-1]
+    def _frame_image(self, cam: str, frame: int | None = None) -> np.ndarray:
+        """A frame (default: the current one) of a camera, BGR (as the tracking engine expects)."""
+        frame = self.frame if frame is None else frame
+        local = frame - self.session.take.cameras[cam].offset_frames
+        return np.ascontiguousarray(self.source.read(cam, local)[..., :3])  # BGRA -> BGR
 
     def rebuild(self) -> None:
         """Rebuild the current stream's AAM from its training set (a job), then report held-out error."""
@@ -464,9 +482,8 @@ class Panel(PanelBase):
         if span is None or self.session is None or not self.current_camera:
             return
         try:
-            self._engine().inbetween(self.session, self.current_camera, span[0], span[1],
-                                     lambda f: self.readers[self.current_camera].frame(
-                                         f - self.session.take.cameras[self.current_camera].offset_frames)[..., ::-1])
+            cam = self.current_camera
+            self._engine().inbetween(self.session, cam, span[0], span[1], lambda f: self._frame_image(cam, f))
         except Exception as e:  # noqa: BLE001
             self.window_.show_error(e)
             return

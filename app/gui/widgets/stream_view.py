@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QPointF, Qt, Signal
-from PySide6.QtGui import QPolygonF
+from PySide6.QtCore import QPointF, QRectF, Qt, Signal
+from PySide6.QtGui import QColor, QImage, QPainter, QPainterPath, QPen, QPixmap, QPolygonF
 from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
 
 from capture.store import STATUS
@@ -18,15 +18,6 @@ SOURCE_COLOURS = {
     STATUS["interpolated"]: (100, 220, 230),
 }
 SELECTED = (255, 255, 255)
-_BRUSHES: dict[int, object] = {}
-
-
-def brush_for(code: int, selected: bool = False):
-    """One shared QBrush per colour, so pyqtgraph renders each symbol once (not once per point)."""
-    key = -1 if selected else int(code)
-    if key not in _BRUSHES:
-        _BRUSHES[key] = pg.mkBrush(*(SELECTED if selected else SOURCE_COLOURS.get(key, (200, 200, 200))))
-    return _BRUSHES[key]
 
 
 def mesh_edges(triangles: np.ndarray) -> np.ndarray:
@@ -35,39 +26,107 @@ def mesh_edges(triangles: np.ndarray) -> np.ndarray:
     return np.unique(np.sort(e, axis=1), axis=0)
 
 
-class LandmarkItem(pg.GraphItem):
-    """Landmarks + mesh edges; points are dragged with the mouse (a selected group moves together)."""
+class LandmarkItem(pg.GraphicsObject):
+    """Landmarks (dots coloured by provenance) + mesh edges, painted as one item: the mesh is one path, the dots
+    one drawPoints call per colour, so a frame step costs a few vectorised array copies and no item churn.
+    Points are dragged with the mouse (a selected group moves together)."""
+
+    DOT_PX = 7  # dot diameter on screen, whatever the zoom
+    HIT_PX = 4.5  # grab radius on screen
 
     def __init__(self, view: StreamView) -> None:
         super().__init__()
         self.view = view
         self._drag: tuple[np.ndarray, np.ndarray, QPointF] | None = None
         self.pos_xy = np.zeros((0, 2))
-        self._pen = pg.mkPen((255, 255, 255, 90), width=1)
-        self._symbol_pen = pg.mkPen((20, 20, 20), width=1)
+        self._ok = np.zeros(0, bool)
+        self._codes = np.zeros(0, np.uint8)
+        self._selected: set[int] = set()
+        self._mesh = QPainterPath()
+        self._groups: list[tuple[tuple[int, int, int], np.ndarray]] = []
+        self._rect = QRectF()
+        self._pad = 8.0  # bounding-rect margin in item units, refreshed from the zoom
+        self._mesh_pen = _cosmetic_pen(QColor(255, 255, 255, 90), 1)
 
     def set_points(self, xy: np.ndarray, codes: np.ndarray, edges: np.ndarray | None, selected: set[int]) -> None:
-        """Redraw the points (NaN ones hidden) with colours by provenance."""
+        """Redraw the points (NaN ones hidden) with colours by provenance, and the mesh between visible ones."""
         self.pos_xy = np.array(xy, float)  # a copy: dragging must not touch the session arrays
-        ok = np.isfinite(self.pos_xy).all(axis=1)
-        pos = np.where(ok[:, None], self.pos_xy, -1e6)
-        brushes = [brush_for(c, i in selected) for i, c in enumerate(codes)]
-        adj = None
+        self._ok = np.isfinite(self.pos_xy).all(axis=1)
+        self._codes = np.asarray(codes)
+        self._selected = set(selected)
+        self._mesh = QPainterPath()
         if edges is not None and len(edges):
-            keep = ok[edges[:, 0]] & ok[edges[:, 1]]
-            adj = edges[keep]
-        self.setData(pos=pos, adj=adj, size=7, symbol="o", brush=brushes, pxMode=True, pen=self._pen,
-                     symbolPen=self._symbol_pen)
+            e = edges[self._ok[edges[:, 0]] & self._ok[edges[:, 1]]]
+            if len(e):
+                seg = self.pos_xy[e.ravel()]
+                self._mesh = pg.arrayToQPath(seg[:, 0], seg[:, 1], connect="pairs", finiteCheck=False)
+        self._groups = self._colour_groups()
+        self._update_rect()
+
+    def _colour_groups(self) -> list[tuple[tuple[int, int, int], np.ndarray]]:
+        """One (colour, points) pair per provenance code present, selected points last (drawn on top)."""
+        key = np.where(self._ok, self._codes.astype(np.int16), -2)
+        if self._selected:
+            sel = np.fromiter(self._selected, int)
+            sel = sel[(sel >= 0) & (sel < len(key))]
+            key[sel[self._ok[sel]]] = -1
+        groups = []
+        for k in sorted(set(np.unique(key).tolist()) - {-2}, key=lambda v: (v == -1, v)):
+            rgb = SELECTED if k == -1 else SOURCE_COLOURS.get(k, (200, 200, 200))
+            groups.append((rgb, self.pos_xy[key == k]))
+        return groups
+
+    def _update_rect(self) -> None:
+        """Bounds of the visible points, padded by a dot's radius on screen."""
+        self.prepareGeometryChange()
+        if not self._ok.any():
+            self._rect = QRectF()
+            return
+        p = self.pos_xy[self._ok]
+        lo, hi = p.min(axis=0) - self._pad, p.max(axis=0) + self._pad
+        self._rect = QRectF(lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1])
+
+    def viewTransformChanged(self) -> None:  # noqa: N802 - pyqtgraph hook (zoom / resize)
+        super().viewTransformChanged()
+        px = self.pixelLength(pg.Point(1, 0))
+        if px:
+            self._pad = (self.DOT_PX + 4) * px
+            self._update_rect()
+
+    def boundingRect(self) -> QRectF:  # noqa: N802 - Qt override
+        return self._rect
+
+    def paint(self, painter, *args) -> None:
+        """The mesh as one path, then each dot as a pre-rendered stamp at its device position (constant size on
+        screen whatever the zoom; a blit per point instead of stroking a circle)."""
+        if not self._groups and self._mesh.isEmpty():
+            return
+        painter.setPen(self._mesh_pen)
+        painter.setBrush(Qt.BrushStyle.NoBrush)
+        painter.drawPath(self._mesh)
+        tr = painter.transform()
+        m = np.array([[tr.m11(), tr.m12()], [tr.m21(), tr.m22()]])
+        dpr = painter.device().devicePixelRatioF() if painter.device() is not None else 1.0
+        half = (self.DOT_PX + 2) / 2
+        painter.save()
+        painter.resetTransform()
+        for colour, xy in self._groups:
+            stamp = _dot_stamp(colour, self.DOT_PX, dpr)
+            dev = xy @ m + [tr.dx() - half, tr.dy() - half]
+            for x, y in dev.tolist():
+                painter.drawPixmap(QPointF(x, y), stamp)
+        painter.restore()
 
     def point_at(self, scene_pos) -> int | None:
         """Index of the landmark under a scene position (the nearest one where several overlap), if any."""
         p = self.mapFromScene(scene_pos)
-        pts = self.scatter.pointsAt(p)
-        if not len(pts):
+        px = self.pixelLength(pg.Point(1, 0)) or 1.0
+        if not self._ok.any():
             return None
-        idx = np.array([int(q.index()) for q in pts])
-        d = np.linalg.norm(self.pos_xy[idx] - [p.x(), p.y()], axis=1)
-        return int(idx[np.argmin(d)])
+        d = np.linalg.norm(self.pos_xy - [p.x(), p.y()], axis=1) / px
+        d[~self._ok] = np.inf
+        i = int(np.argmin(d))
+        return i if d[i] <= self.HIT_PX else None
 
     def mouseDragEvent(self, ev) -> None:  # noqa: N802 - pyqtgraph override
         if ev.button() != Qt.MouseButton.LeftButton:
@@ -98,6 +157,53 @@ class LandmarkItem(pg.GraphItem):
         ev.accept()
 
 
+def _cosmetic_pen(colour: QColor, width_px: float) -> QPen:
+    """A pen whose width is in screen pixels, whatever the zoom."""
+    pen = QPen(colour)
+    pen.setWidthF(width_px)
+    pen.setCosmetic(True)
+    return pen
+
+
+_STAMPS: dict[tuple[tuple[int, int, int], int, float], QPixmap] = {}
+
+
+def _dot_stamp(rgb: tuple[int, int, int], size_px: int, dpr: float) -> QPixmap:
+    """A dot of `size_px` with a 1 px dark ring, antialiased, drawn once per colour and reused for every point."""
+    key = (tuple(rgb), size_px, dpr)
+    pix = _STAMPS.get(key)
+    if pix is None:
+        full = size_px + 2
+        pix = QPixmap(round(full * dpr), round(full * dpr))
+        pix.setDevicePixelRatio(dpr)
+        pix.fill(Qt.GlobalColor.transparent)
+        p = QPainter(pix)
+        p.setRenderHint(QPainter.RenderHint.Antialiasing, True)
+        p.setPen(QPen(QColor(20, 20, 20), 1.0))
+        p.setBrush(QColor(*rgb))
+        p.drawEllipse(QRectF(0.5, 0.5, full - 1, full - 1))
+        p.end()
+        _STAMPS[key] = pix
+    return pix
+
+
+class FrameImage(pg.ImageItem):
+    """An ImageItem that shows BGRA uint8 frames (a decoder's native 32-bit layout) as a QImage.Format_RGB32
+    wrapping the array: no per-frame colour conversion, and Qt's raster painter draws RGB32 without converting."""
+
+    def render(self) -> None:
+        img = self.image
+        if img is None or img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 4 or self.axisOrder != "row-major":
+            super().render()
+            return
+        h, w = img.shape[:2]
+        buf, stride = _row_buffer(img)
+        self._qimage_buf = buf  # the QImage borrows this memory: keep it alive with the QImage
+        self.qimage = QImage(buf, w, h, stride, QImage.Format.Format_RGB32)
+        self._renderRequired = False
+        self._unrenderable = False
+
+
 class LassoViewBox(pg.ViewBox):
     """A ViewBox where Shift+drag draws a lasso that selects the landmarks inside it."""
 
@@ -125,6 +231,26 @@ class LassoViewBox(pg.ViewBox):
         super().mouseDragEvent(ev, axis)
 
 
+def _row_buffer(img: np.ndarray) -> tuple[object, int]:
+    """(buffer, bytes per row) holding `img`'s rows: the decoder's own padded plane when `img` is a view of it
+    (no copy), else `img` itself or a contiguous copy."""
+    if img.flags.c_contiguous:
+        return img, img.strides[0]
+    base = img.base
+    while isinstance(base, np.ndarray):  # ImageItem keeps a view of the decoder's array: walk to the buffer
+        base = base.base
+    if img.strides[1:] == (4, 1) and base is not None:
+        try:
+            flat = np.frombuffer(base, np.uint8)
+        except (TypeError, ValueError):
+            flat = None
+        if (flat is not None and flat.ctypes.data == img.ctypes.data
+                and flat.size >= img.strides[0] * (img.shape[0] - 1) + 4 * img.shape[1]):
+            return base, img.strides[0]
+    buf = np.ascontiguousarray(img)
+    return buf, buf.strides[0]
+
+
 class StreamView(QWidget):
     """A camera's frame, landmarks and overlays; emits points_moved(camera, indices, xy) on drag release."""
 
@@ -139,15 +265,16 @@ class StreamView(QWidget):
         self.selected: set[int] = set()
         self.edges: np.ndarray | None = None
         self.codes = np.zeros(0, np.uint8)
-        lay = QVBoxLayout(self)
-        lay.setContentsMargins(1, 1, 1, 1)
-        self.title = QLabel(camera)
+        self.title = QLabel(camera, self)  # placed by hand (not in the layout): a new text never re-lays out
         self.title.setToolTip("Double-click to maximise / restore this view")
-        lay.addWidget(self.title)
+        self.title.setAutoFillBackground(True)  # opaque: a text change repaints only the label
+        self._title_h = self.title.sizeHint().height()
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(1, 2 + self._title_h, 1, 1)
         self.canvas = pg.GraphicsLayoutWidget()
         self.box = LassoViewBox(self)
         self.canvas.addItem(self.box)
-        self.image = pg.ImageItem(axisOrder="row-major")
+        self.image = FrameImage(axisOrder="row-major")
         self.box.addItem(self.image)
         self.landmarks = LandmarkItem(self)
         self.box.addItem(self.landmarks, ignoreBounds=True)  # the frame sets the zoom, not the (maybe absent) points
@@ -156,15 +283,22 @@ class StreamView(QWidget):
                                               brush=None)
         self.box.addItem(self.epipolar, ignoreBounds=True)
         self.box.addItem(self.reprojected, ignoreBounds=True)
+        self._cross_shown = False
         lay.addWidget(self.canvas)
+
+    def resizeEvent(self, ev) -> None:  # noqa: N802 - Qt override
+        """Keep the hand-placed title across the top; a fixed size means setText never asks for a layout."""
+        super().resizeEvent(ev)
+        self.title.setGeometry(1, 1, max(1, self.width() - 2), self._title_h)
+        self.title.setFixedSize(max(1, self.width() - 2), self._title_h)
 
     def mouseDoubleClickEvent(self, ev) -> None:  # noqa: N802 - Qt override
         self.maximise_requested.emit(self.camera)
 
     def show(self, image: np.ndarray | None, xy: np.ndarray, codes: np.ndarray, status_text: str) -> None:
-        """Draw a frame (RGB uint8, or None to keep the picture), its landmarks by provenance, and a status line."""
+        """Draw a frame (BGRA or RGB uint8, or None to keep the picture), its landmarks by provenance, a status line."""
         if image is not None:
-            # uint8 RGB with no levels goes straight to a QImage (no per-frame rescale)
+            # uint8 with no levels goes straight to a QImage (BGRA: wrapped as RGB32, no conversion at all)
             first = self.image.image is None
             self.image.setImage(image, autoLevels=False, levels=None)
             if first:
@@ -172,7 +306,7 @@ class StreamView(QWidget):
         self.codes = codes
         self.landmarks.set_points(xy, codes, self.edges, self.selected)
         text = f"{self.camera} — {status_text}"
-        if text != self.title.text():  # a label change re-lays out the widget: only when it changes
+        if text != self.title.text():
             self.title.setText(text)
 
     def preview_move(self, group: np.ndarray, moved: np.ndarray) -> None:
@@ -196,6 +330,13 @@ class StreamView(QWidget):
 
     def show_cross_view(self, curves: list[np.ndarray], reprojected: np.ndarray | None) -> None:
         """Epipolar curves (each K x 2, joined with NaN breaks) and reprojected points from the other views."""
+        if not curves and (reprojected is None or not len(reprojected)):
+            if self._cross_shown:  # clearing what is already clear would still cost two item updates per step
+                self.epipolar.setData([], [])
+                self.reprojected.setData([])
+                self._cross_shown = False
+            return
+        self._cross_shown = True
         if curves:
             joined = np.concatenate([np.vstack([c, [[np.nan, np.nan]]]) for c in curves if len(c)] or
                                     [np.zeros((0, 2))])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Signal
-from PySide6.QtWidgets import QWidget
+from PySide6.QtWidgets import QGraphicsItem, QWidget
 
 from app.gui.widgets.stream_view import SOURCE_COLOURS
 from capture.store import STATUS
@@ -17,6 +17,11 @@ def status_rgba(status: np.ndarray) -> np.ndarray:
     for code, rgb in SOURCE_COLOURS.items():
         lut[code] = (*rgb, 255)
     return lut[np.asarray(status, np.uint8)][None]
+
+
+def _cache(item: QGraphicsItem) -> None:
+    """Paint `item` from a device-pixel cache (redrawn only when the item or the zoom changes)."""
+    item.setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
 
 
 class Timeline(pg.PlotWidget):
@@ -40,6 +45,11 @@ class Timeline(pg.PlotWidget):
         self.cursor = pg.InfiniteLine(pos=0, angle=90, pen=pg.mkPen((230, 60, 60), width=2))
         self.addItem(self.cursor)
         self.regions: list[pg.LinearRegionItem] = []
+        # everything but the cursor is static while stepping: cached as device pixmaps, a cursor move repaints
+        # its strip by blitting them instead of re-stroking curves and re-playing the axes
+        for item in (self.error_curve.curve, self.wave_curve.curve, self.band, self.marks,
+                     *(a["item"] for a in self.getPlotItem().axes.values())):
+            _cache(item)
         self.scene().sigMouseClicked.connect(self._clicked)
 
     def set_data(self, fit_error: np.ndarray, status: np.ndarray, edited: np.ndarray,
@@ -55,6 +65,7 @@ class Timeline(pg.PlotWidget):
         self.band.setRect(0, -0.35, n, 0.25)
         frames = np.flatnonzero(edited)
         self.marks.setData(frames, np.full(len(frames), 1.3))
+        self.marks.setVisible(len(frames) > 0)  # an empty scatter still costs a paint per cursor move
         if waveform is not None:
             x, a = waveform
             peak = np.max(np.abs(a)) or 1.0
@@ -64,11 +75,13 @@ class Timeline(pg.PlotWidget):
         self.regions = []
         for start, end, _ in utterances:
             r = pg.LinearRegionItem((start, end), movable=False, brush=pg.mkBrush(80, 200, 120, 30))
+            _cache(r)
             self.addItem(r)
             self.regions.append(r)
         if exclusions is not None:
             for a, b in np.asarray(exclusions).reshape(-1, 2):
                 r = pg.LinearRegionItem((a, b), movable=False, brush=pg.mkBrush(200, 60, 60, 50))
+                _cache(r)
                 self.addItem(r)
                 self.regions.append(r)
         self.setXRange(0, n, padding=0.01)
