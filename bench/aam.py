@@ -1,15 +1,20 @@
 """Benchmark: AAM fits/s (tracking setting) and tracking cost vs decoding, against a reference fitter.
 
-On a generated demo project (tiny by default; --size demo for the demo resolution) one AAM is built for a
-camera from ground-truth labels of extreme-pose frames, as the demo does. Then, on one core:
+On a generated demo project (tiny by default; --size demo for the demo resolution, 360x640; --size full for
+the real footage's 720x1280: the demo stream upscaled 2x and re-encoded with the generator's codec, labels
+scaled with it) one AAM is built for a camera from ground-truth labels of extreme-pose and open-mouth frames,
+as the demo does. Then, on one core:
   * ours: tracking.aam.fit.Fitter, finest level only, initialised from the previous frame's truth;
   * reference: the same model fitted the straightforward way — skimage's PiecewiseAffineTransform +
     skimage.transform.warp each iteration and a least-squares solve of the projected steepest-descent
     images each iteration (no precomputed inverse Hessian), additive parameter update;
-  * the whole stream tracked by tracking.tracker.Tracker vs decoding the same video (twice is the budget).
+  * the whole stream tracked end to end as the tracking job does it (app.jobs.track.open_video +
+    tracking.tracker.Tracker, decoding included) vs decoding the same video to BGR, as every other stage
+    reads it (twice is the budget); decoding to grey, which tracking does, is printed beside it. The three
+    runs alternate, three rounds, and each one's best round is kept (the machine is shared).
 Prints fits/s of both, their ratio, and mean landmark error of both against the truth (a fast fit that
-lands elsewhere would not count).
-Run: .venv/bin/python bench/aam.py [--size tiny|demo] [--frames 200]
+lands elsewhere would not count), then the stream's statuses and its tracked frames' error.
+Run: .venv/bin/python bench/aam.py [--size tiny|demo|full] [--frames 200] [--project DIR]
 """
 
 from __future__ import annotations
@@ -61,37 +66,81 @@ def reference_fit(model, level, image_canvas: np.ndarray, init_canvas: np.ndarra
     return s0 + (lv.Q @ p).reshape(-1, 2)
 
 
+def upscaled(reader, labels: np.ndarray, out: Path, factor: int = 2):
+    """The stream re-encoded `factor` times larger (H.264, as generated) and its labels scaled to match."""
+    import cv2
+
+    from capture.media import VideoReader, write_video
+
+    frames = (cv2.resize(reader.frame(i), None, fx=factor, fy=factor, interpolation=cv2.INTER_CUBIC)
+              for i in range(len(reader)))
+    write_video(out, frames, reader.fps, codec="h264")
+    # pixel centres: x_big = factor * x + (factor - 1) / 2
+    return VideoReader(out), labels * factor + (factor - 1) / 2.0
+
+
+def best_of(rounds: int, runs: dict):
+    """Each named run's shortest wall and CPU times (s) over `rounds` alternating rounds, and its last result.
+
+    CPU time is the process's (all its threads: the decoder's frame threads too), the fairer measure of cost
+    on a shared machine; wall time is what a user waits.
+    """
+    wall = {k: np.inf for k in runs}
+    cpu = {k: np.inf for k in runs}
+    results = {}
+    for _ in range(rounds):
+        for k, fn in runs.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            results[k] = fn()
+            wall[k] = min(wall[k], time.perf_counter() - t0)
+            cpu[k] = min(cpu[k], time.process_time() - c0)
+    return wall, cpu, results
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--size", default="tiny", choices=("tiny", "demo"))
+    ap.add_argument("--size", default="tiny", choices=("tiny", "demo", "full"))
     ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--project", help="an existing generated demo project (skips generation)")
     args = ap.parse_args()
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from app.jobs.track import choose_training_frames, demo_annotation
+    from app.jobs.track import choose_training_frames, demo_annotation, open_video
     from capture import groundtruth
     from capture.media import VideoReader
     from capture.project import Project
+    from capture.store import STATUS
     from capture.synthetic import generate
     from tracking.aam.build import build
     from tracking.aam.fit import Fitter
     from tracking.aam.model import apply_affine, canvas
+    from tracking.detect import calibrate_boxes
     from tracking.tracker import Tracker
 
+    tmp = Path(tempfile.mkdtemp())
     if args.project:
         project = Project.open(args.project)
     else:
-        out = Path(tempfile.mkdtemp()) / "bench"
-        print(f"generating the {args.size} demo project ...", file=sys.stderr)
-        project = generate(out, size=args.size, seed=0)
+        size = "demo" if args.size == "full" else args.size
+        print(f"generating the {size} demo project ...", file=sys.stderr)
+        project = generate(tmp / "bench", size=size, seed=0)
     gt = groundtruth.load(project.root)
     take, cam = sorted(project.config.takes)[0], "A_centre"
     ref = project.take(take).cameras[cam]
     labels, usable = demo_annotation(gt, take, cam, "A")
-    train = choose_training_frames(gt.pose[take]["A"], usable, 8)
-    reader = VideoReader(project.resolve(ref.path))
+    truth = gt.landmarks2d[take][cam]
+    video = project.resolve(ref.path)
+    reader = VideoReader(video)
+    if args.size == "full" and reader.height < 1280:
+        print("upscaling the stream to 720x1280 ...", file=sys.stderr)
+        reader, labels = upscaled(reader, labels, tmp / "full.mkv")
+        truth = truth * 2 + 0.5
+        video = tmp / "full.mkv"
+    train = choose_training_frames(gt.pose[take]["A"], usable, 8, labels, 4)
     off = int(ref.offset_frames)
-    model = build([reader.frame(f - off) for f in train], labels[train])
+    train_images = [reader.frame(f - off) for f in train]
+    model = build(train_images, labels[train])
+    calibrate_boxes(model, train_images, labels[train])
     frames = [f for f in np.flatnonzero(usable) if f - 1 >= off and usable[f - 1]][: args.frames]
     images = {f: reader.frame(f - off) for f in frames}
     fitter = Fitter(model)
@@ -122,29 +171,48 @@ def main() -> None:
     print(f"ratio ours/reference: {fps_ours / fps_ref:.1f}x; target >= 300 fits/s: "
           f"{'met' if fps_ours >= 300 else 'NOT met'}; thesis 10 fps -> {fps_ours / 10:.0f}x")
 
+    n = len(reader)
+
+    def decode(pixel_format: str):
+        """Decode every frame of a freshly opened reader."""
+        with VideoReader(video, pixel_format=pixel_format) as r:
+            for i in range(n):
+                r.frame(i)
+
     class Stream:
-        def __len__(self):
-            return len(reader)
+        """The video on the take clock (frames before the camera started are never asked for)."""
 
-        def frame(self, i):
-            return reader.frame(i)
+        def __init__(self, r) -> None:
+            self.r = r
 
-    t0 = time.perf_counter()
-    for i in range(len(reader)):
-        reader.frame(i)
-    t_decode = time.perf_counter() - t0
-    reader2 = VideoReader(project.resolve(ref.path))
+        def __len__(self) -> int:
+            return n + off
 
-    class Fresh(Stream):
-        def frame(self, i):
-            return reader2.frame(i)
+        def frame(self, i: int) -> np.ndarray:
+            return self.r.frame(i - off)
 
-    init = labels[off]
-    t0 = time.perf_counter()
-    res = Tracker(model).track(Fresh(), init=init)
-    t_track = time.perf_counter() - t0
-    print(f"stream of {len(reader)} frames: decode {t_decode:.2f} s, track (decode included) {t_track:.2f} s "
-          f"= {t_track / t_decode:.2f}x decoding (budget 2x); {res.counts()}")
+    def track():
+        """Open, decode and track the whole stream as the tracking job does."""
+        with open_video(video) as r:
+            return Tracker(model).track(Stream(r), start=off, init=labels[off])
+
+    wall, cpu, results = best_of(args.rounds, {"bgr": lambda: decode("bgr24"), "grey": lambda: decode("gray"),
+                                               "track": track})
+    res = results["track"]
+    tracked = res.status[off:off + n] == STATUS["tracked"]
+    d = np.linalg.norm(res.landmarks[off:off + n] - truth[off:off + n], axis=-1)
+    err = d[tracked[:, None] & gt.visible[take][cam][off:off + n]]
+    bad = (gt.occluded[take][cam] | ~gt.in_frame[take][cam])[off:off + n]
+    ms = {k: {m: t[k] / n * 1e3 for m, t in (("wall", wall), ("cpu", cpu))} for k in wall}
+    print(f"stream of {n} frames {w}x{h}, ms/frame wall | cpu: decode to BGR {ms['bgr']['wall']:.2f} | "
+          f"{ms['bgr']['cpu']:.2f}, to grey {ms['grey']['wall']:.2f} | {ms['grey']['cpu']:.2f}; "
+          f"track end to end {ms['track']['wall']:.2f} | {ms['track']['cpu']:.2f}")
+    for m, t in (("cpu", cpu), ("wall", wall)):
+        print(f"tracking cost ({m} time) = {t['track'] / t['bgr']:.2f}x decoding to BGR (budget 2x: "
+              f"{'met' if t['track'] < 2 * t['bgr'] else 'NOT met'}), {t['track'] / t['grey']:.2f}x decoding to grey")
+    rate = res.fits / max(res.fit_seconds, 1e-9)
+    print(f"statuses {res.counts()}; tracked-frame error {err.mean():.3f} px mean; bad frames marked tracked: "
+          f"{int((tracked & bad).sum())} of {int(bad.sum())}; fits {res.fits} ({rate:.0f}/s)")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from fractions import Fraction
 from pathlib import Path
 
 import av
+import cv2
 import numpy as np
 import soundfile as sf
 from scipy.signal import resample_poly
@@ -153,7 +154,9 @@ class VideoReader:
             self._decoder = None
             raise InputError("video ended early (truncated or damaged file)", path=self.path) from None
         i = self._pts_to_index.get(int(fr.pts), -1) if fr.pts is not None else self._next_index
-        img = fr.to_ndarray(format=self.pixel_format)
+        img = luma(fr) if self.pixel_format == "gray" else None
+        if img is None:
+            img = fr.to_ndarray(format=self.pixel_format)
         self._next_index = i + 1
         if i >= 0:
             self._cache[i] = img
@@ -175,6 +178,25 @@ class VideoReader:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+_YUV8 = {"yuv420p", "yuv422p", "yuv444p", "yuv440p", "yuv411p", "yuv410p",
+         "yuvj420p", "yuvj422p", "yuvj444p", "yuvj440p"}
+
+
+def luma(fr: av.VideoFrame) -> np.ndarray | None:
+    """Full-range grey of an 8-bit planar YUV frame straight from its luma plane (None for other formats).
+
+    The same values as FFmpeg's conversion to "gray" (studio-range luma expanded to 0-255), without its
+    pass over the whole picture: about a third of the cost of decoding to BGR.
+    """
+    if fr.format.name not in _YUV8:
+        return None
+    plane = fr.planes[0]
+    y = np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)[:, : plane.width]
+    if fr.format.name.startswith("yuvj") or fr.color_range == 2:  # already full (JPEG) range
+        return y.copy()
+    return cv2.convertScaleAbs(cv2.subtract(y, 16), alpha=255 / 219)  # 16..235 -> 0..255, rounded, saturated
 
 
 def snap_rate(rate: Fraction) -> Fraction:

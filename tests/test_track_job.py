@@ -133,3 +133,30 @@ def test_missing_model_is_a_clear_error(project):
             stream_tasks(proj, cameras=["A_left"])
     finally:
         hidden.rename(path)
+
+
+@pytest.mark.parametrize("codec, suffix", [("h264", ".mkv"), ("mjpeg", ".avi")])
+def test_tracking_reader_gives_ffmpegs_grey(tmp_path, codec, suffix):
+    """The reader tracking decodes with (luma plane, range-expanded) returns exactly FFmpeg's grey conversion,
+    for studio-range (H.264) and full-range (MJPEG) video alike."""
+    import av
+
+    from app.jobs.track import open_video
+    from capture.media import luma, write_video
+
+    rng = np.random.default_rng(3)
+    frames = [cv2.GaussianBlur(rng.integers(0, 256, (48, 64, 3), dtype=np.uint8), (5, 5), 0) for _ in range(6)]
+    frames[2][:] = 0  # black and white frames exercise the range ends
+    frames[3][:] = 255
+    path = tmp_path / f"clip{suffix}"
+    write_video(path, frames, Fraction(30), codec=codec)
+    with av.open(str(path)) as c:
+        decoded = list(c.decode(video=0))
+        assert all(luma(f) is not None for f in decoded)  # the luma-plane path, not FFmpeg's conversion
+        expected = [f.to_ndarray(format="gray") for f in decoded]
+    with open_video(path) as r:
+        got = [r.frame(i) for i in range(len(r))]
+    assert len(got) == len(expected) == 6
+    for a, b in zip(got, expected, strict=True):
+        assert a.shape == b.shape == (48, 64)
+        np.testing.assert_array_equal(a, b)

@@ -11,6 +11,8 @@ the box-to-landmarks relation the model learnt when it was built (`calibrate_box
 
 from __future__ import annotations
 
+import threading
+
 import cv2
 import numpy as np
 
@@ -26,25 +28,26 @@ class FaceDetector:
 
     def __init__(self, min_face_px: int = 40, max_side_px: int = 480, profile: bool = True,
                  min_neighbors: int = 4) -> None:
-        root = cv2.data.haarcascades
-        self.frontal = cv2.CascadeClassifier(root + "haarcascade_frontalface_default.xml")
-        self.profile = cv2.CascadeClassifier(root + "haarcascade_profileface.xml") if profile else None
+        self.frontal = cascade("haarcascade_frontalface_default.xml")
+        self.profile = cascade("haarcascade_profileface.xml") if profile else None
         self.min_face_px = min_face_px
         self.max_side_px = max_side_px
         self.min_neighbors = min_neighbors
 
-    def detect(self, image: np.ndarray, face_px: float | None = None) -> np.ndarray:
+    def detect(self, image: np.ndarray, face_px: float | None = None,
+               spread: tuple[float, float] = (0.6, 1.8), profile: bool = True) -> np.ndarray:
         """Face boxes (k, 4) (x, y, w, h) px, largest first (overlapping boxes merged).
 
         face_px: the expected width (px) of the face's landmarks; when given, only boxes of about that size
-        (0.6x to 1.8x the box such a face gets) are looked for, on a copy reduced to make them ~56 px.
+        (`spread` times the box such a face gets) are looked for, on a copy reduced to make them ~56 px.
+        profile=False skips the profile cascades this time (a caller that knows the frontal one sees the face).
         """
         grey = to_grey(image)
         if grey.dtype != np.uint8:
             grey = np.clip(grey, 0, 255).astype(np.uint8)
         if face_px is not None and face_px > 0:
             f = min(1.0, SIZED_BOX_PX / (BOX_PER_FACE * face_px))
-            lo, hi = 0.6 * BOX_PER_FACE * face_px * f, 1.8 * BOX_PER_FACE * face_px * f
+            lo, hi = (x * BOX_PER_FACE * face_px * f for x in spread)
             sizes = (max(20, int(lo)), max(int(np.ceil(hi)), 21))
         else:
             f = min(1.0, self.max_side_px / max(grey.shape[:2]))
@@ -52,7 +55,7 @@ class FaceDetector:
         small = cv2.resize(grey, None, fx=f, fy=f, interpolation=cv2.INTER_AREA) if f < 1 else grey
         small = cv2.equalizeHist(small)
         boxes = [self._run(self.frontal, small, sizes)]
-        if self.profile is not None and not (face_px and len(boxes[0])):  # sized: profiles if frontal missed
+        if profile and self.profile is not None and not (face_px and len(boxes[0])):  # sized: if frontal missed
             boxes.append(self._run(self.profile, small, sizes))
             flipped = self._run(self.profile, small[:, ::-1].copy(), sizes)
             if len(flipped):
@@ -66,6 +69,17 @@ class FaceDetector:
         found = cascade.detectMultiScale(img, scaleFactor=1.2, minNeighbors=self.min_neighbors,
                                          minSize=(sizes[0], sizes[0]), maxSize=(sizes[1], sizes[1]))
         return np.asarray(found, float).reshape(-1, 4)
+
+
+_LOADED = threading.local()  # cascades parsed once per thread (a classifier is not shared between threads)
+
+
+def cascade(name: str) -> cv2.CascadeClassifier:
+    """One of OpenCV's shipped Haar cascades by file name, parsed once per thread (~10 ms a file)."""
+    cache = _LOADED.__dict__.setdefault("cascades", {})
+    if name not in cache:
+        cache[name] = cv2.CascadeClassifier(cv2.data.haarcascades + name)
+    return cache[name]
 
 
 def merge_boxes(boxes: np.ndarray, iou_min: float = 0.3) -> np.ndarray:

@@ -12,6 +12,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Protocol
 
+import cv2
 import numpy as np
 
 from capture.store import STATUS
@@ -51,8 +52,9 @@ class TrackOptions:
     """Tracker settings (iteration budgets per mode, detector cadence, thresholds)."""
 
     track_iters: int = 12  # finest level only, from the previous frame
+    track_tol_px: float = 0.1  # ... until the mesh moves less than this (RMS, px) in an iteration
     reinit_iters: tuple[int, ...] = (20, 20)  # coarse to fine, from a detection
-    detect_every: int = 15  # detector agreement check cadence on tracked frames (0: never)
+    detect_every: int = 30  # detector agreement check cadence on tracked frames (0: never), ~0.5 s
     detect_lost_every: int = 3  # while lost: run the detector on every k-th frame (the model every frame)
     overwrite_edits: bool = False
     thresholds: Thresholds = field(default_factory=Thresholds)
@@ -96,7 +98,8 @@ class Tracker:
     def _fit(self, img: np.ndarray, init: np.ndarray, tracking: bool) -> FitResult:
         """One fit: finest level only from the previous frame, coarse to fine from a (re)detection."""
         if tracking:
-            return self.fitter.fit(img, init, start_level=0, max_iters=(self.opt.track_iters,) * 8)
+            return self.fitter.fit(img, init, start_level=0, max_iters=(self.opt.track_iters,) * 8,
+                                   tol_px=self.opt.track_tol_px)
         return self.fitter.fit(img, init)
 
     def track(self, frames: FrameSource, start: int = 0, stop: int | None = None, *, backward: bool = False,
@@ -105,8 +108,20 @@ class Tracker:
         """Track frames [start, stop) (in reverse when backward) from `init` or the edited frames in `existing`.
 
         Forward runs that begin before the first edited frame first track back from it to `start`, so
-        the frames before an annotation are tracked from it too.
+        the frames before an annotation are tracked from it too. OpenCV runs single-threaded meanwhile:
+        its images here are small, so its thread pool only burns CPU time (streams run in parallel instead).
         """
+        threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+        try:
+            return self._track(frames, start, stop, backward, existing, frame_hw, init, ctx)
+        finally:
+            cv2.setNumThreads(threads)
+
+    def _track(self, frames: FrameSource, start: int, stop: int | None, backward: bool,
+               existing: dict[str, np.ndarray] | None, frame_hw: tuple[int, int] | None,
+               init: np.ndarray | None, ctx) -> StreamResult:
+        """The tracking loop of `track`."""
         n_frames = len(frames)
         stop = n_frames if stop is None else min(stop, n_frames)
         n = self.model.n_points
@@ -125,6 +140,7 @@ class Tracker:
         lost_frames = black_frames = 0
         self.reacquire_fits = 0
         self._lost_state = _Lost()
+        self._frontal_sees = False  # whether the last agreement check's frontal cascade found this face
         t0 = time.perf_counter()
         total = max(len(order), 1)
         for count, i in enumerate(order):
@@ -145,12 +161,14 @@ class Tracker:
                 r = self._fit(img, prev, tracking=True)
                 res.fit_seconds += time.perf_counter() - tf
                 res.fits += 1
-                det_iou = None
-                if self.opt.detect_every and count % self.opt.detect_every == 0:
-                    det_iou = self._agreement(img, r.shape)
                 reference = ref.value(th.error_floor, th.reference_min_frames)
-                code, bad = decide(r.error, reference, r.mahalanobis / np.sqrt(self.k),
-                                   jump_fraction(r.shape, prev), det_iou, th)
+                cues = (r.error, reference, r.mahalanobis / np.sqrt(self.k), jump_fraction(r.shape, prev))
+                code, bad = decide(*cues, None, th)
+                # the detector's agreement can only make a tracked frame uncertain: checked on those alone
+                if code == STATUS["tracked"] and self.opt.detect_every and count % self.opt.detect_every == 0:
+                    det_iou = self._agreement(img, r.shape)
+                    if det_iou is not None:
+                        code, bad = decide(*cues, det_iou, th)
                 uncertain_run = uncertain_run + 1 if code == STATUS["uncertain"] else 0
                 if uncertain_run > th.max_uncertain_run:
                     code = STATUS["failed"]
@@ -199,9 +217,9 @@ class Tracker:
         search; an uncertain-level one (a face the model nearly explains) means the face is there and a
         detector box would only start the same fit, so the detector is not run. Otherwise the detector runs
         on every k-th lost frame (less often after repeated empty searches, at most every 4k-th), looking
-        for a face of the last good size (of any size while none was seen, and every 4th time once searches
-        keep coming back empty), and its boxes are fitted. Nothing found here is stored as a track unless
-        its own fit is judged tracked.
+        for a face of about the last good size (0.6x to 1.8x; any size while none was seen; with the frontal
+        cascade only where it was seeing this face before it was lost), and its boxes are fitted. Nothing
+        found here is stored as a track unless its own fit is judged tracked.
         """
         lost = self._lost_state
         lost.frames += 1
@@ -220,8 +238,8 @@ class Tracker:
         lost.recent = None
         if lost.frames >= lost.next_detect:
             lost.detections += 1
-            sized = last_good is not None and not (lost.empty >= 2 and lost.detections % 4 == 0)
-            lost.boxes = self.detector.detect(img, face_px=float(np.ptp(last_good[:, 0])) if sized else None)
+            size = None if last_good is None else float(np.ptp(last_good[:, 0]))
+            lost.boxes = self.detector.detect(img, face_px=size, profile=not self._frontal_sees)
             lost.empty = 0 if len(lost.boxes) else lost.empty + 1
             every = self.opt.detect_lost_every
             lost.next_detect = lost.frames + min(every * 2 ** (lost.empty // 2), 4 * every)
@@ -251,7 +269,8 @@ class Tracker:
         crop = img[y0:y1, x0:x1]
         if crop.size == 0:
             return 0.0
-        boxes = self.agree_detector.detect(crop, face_px=float(lb[2]))
+        boxes = self.agree_detector.detect(crop, face_px=float(lb[2]), spread=(0.75, 1.35))
+        self._frontal_sees = len(boxes) > 0
         if len(boxes) == 0:
             return None  # detectors miss faces; absence is not disagreement
         boxes[:, :2] += [x0, y0]

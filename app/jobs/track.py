@@ -24,15 +24,22 @@ UNITS = {"landmarks": "px", "fit_error": "relative RMS residual", "status": "cap
          "iterations": "count", "point_source": "capture.store.STATUS code", "badness": "1 = failure level"}
 
 
+def open_video(path):
+    """The reader tracking decodes with: grey frames straight from the decoder (models and detector use luma
+    only; skipping the colour conversion saves a good part of the decoding)."""
+    from capture.media import VideoReader
+
+    return VideoReader(path, pixel_format="gray")
+
+
 def track_stream_task(task: dict[str, Any]) -> dict[str, Any]:
     """Worker: track one stream (task: video, model, take, camera, frame_hw, existing, options) -> arrays."""
-    from capture.media import VideoReader
     from tracking.aam import model_io
     from tracking.tracker import Tracker, TrackOptions
 
     model = model_io.load(task["model"])
     opts = TrackOptions(overwrite_edits=bool(task.get("overwrite_edits", False)))
-    with VideoReader(task["video"]) as reader:
+    with open_video(task["video"]) as reader:
         offset = int(task.get("offset", 0))
         timed = _TakeClockFrames(reader, offset, int(task.get("n_frames") or len(reader) + offset))
         start = max(int(task.get("start", 0)), offset)  # only where the camera recorded
@@ -266,7 +273,6 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
 def cross_view_pass(ctx: JobContext, project, takes: list[str] | None = None) -> dict[str, Any]:
     """Recover lost frames of each calibrated camera from the subject's other views (tracking.crossview)."""
     from capture.calibration_store import load_cameras
-    from capture.media import VideoReader
     from tracking.aam import model_io
     from tracking.annotations import model_path
     from tracking.crossview import recover_lost_views
@@ -290,7 +296,7 @@ def cross_view_pass(ctx: JobContext, project, takes: list[str] | None = None) ->
             if len(streams) < 3:
                 continue
             models = {c: model_io.load(model_path(project, c)) for c in streams}
-            readers = {c: VideoReader(project.resolve(tk.cameras[c].path)) for c in streams}
+            readers = {c: open_video(project.resolve(tk.cameras[c].path)) for c in streams}
             frames = {c: _TakeClockFrames(readers[c], int(tk.cameras[c].offset_frames), int(tk.frames))
                       for c in streams}
             before = {c: v["status"].copy() for c, v in streams.items()}

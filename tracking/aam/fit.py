@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from tracking.aam.model import AAM, PreparedLevel, apply_affine, canvas, invert_affine
@@ -30,12 +31,23 @@ class FitResult:
     mahalanobis: float  # sqrt(sum b^2 / var) of the non-rigid parameters
 
 
+_ROW = 1024  # remap maps are laid out as rows of this many pixels (OpenCV limits map sides to < 32767)
+
+
 class _LevelBuffers:
     """Preallocated working arrays for the iterations of one level."""
 
     def __init__(self, lv: PreparedLevel) -> None:
         n = len(lv.s0)
-        self.sample = lv.warp.new_buffer(lv.channels)
+        P, C = lv.warp.n_pixels, lv.channels
+        rows = -(-P // _ROW)
+        self.maps = np.full((2, rows * _ROW), -10.0, np.float32)  # padding samples fall outside the image
+        self.mapx, self.mapy = self.maps[0].reshape(rows, _ROW), self.maps[1].reshape(rows, _ROW)
+        self.vt32 = np.zeros((2, n), np.float32)
+        self.gathered = np.zeros((2, 3, P), np.float32)
+        self.sample_full = np.zeros((rows, _ROW) if C == 1 else (rows, _ROW, C), np.float32)
+        self.sample = self.sample_full.reshape(rows * _ROW, C)[:P, 0] if C == 1 else \
+            self.sample_full.reshape(rows * _ROW, C)[:P]
         self.err = np.zeros(lv.warp.n_pixels * lv.channels, np.float32)
         self.dp = np.zeros(lv.n_params, np.float32)
         self.dp64 = np.zeros(lv.n_params)
@@ -70,8 +82,11 @@ class Fitter:
         self._inv_sd = 1.0 / np.sqrt(np.maximum(model.shape_var, 1e-12)) if k else np.zeros(0)
 
     def fit(self, image: np.ndarray, init_shape: np.ndarray, *, start_level: int | None = None,
-            max_iters: tuple[int, ...] | None = None) -> FitResult:
-        """Fit from `init_shape` (n, 2) image px; start_level=None starts at the coarsest level."""
+            max_iters: tuple[int, ...] | None = None, tol_px: float | None = None) -> FitResult:
+        """Fit from `init_shape` (n, 2) image px; start_level=None starts at the coarsest level.
+
+        tol_px: convergence threshold (RMS mesh update, level-0 canvas px; the Fitter's own by default).
+        """
         model = self.model
         top = len(self.levels) - 1 if start_level is None else min(start_level, len(self.levels) - 1)
         feats, A = canvas(model, image, np.asarray(init_shape, float), n_levels=top + 1)
@@ -83,11 +98,12 @@ class Fitter:
             b = self.bufs[lv]
             b.shape[...] = s
             self._project(self.levels[lv], b)
-            it, converged = self._iterate(self.levels[lv], b, feats[lv], iters[lv])
+            it, converged = self._iterate(self.levels[lv], b, feats[lv], iters[lv],
+                                          self.tol_px if tol_px is None else tol_px)
             total += it
             s = b.shape * 2.0 if lv > 0 else b.shape
         lv0, b0 = self.levels[0], self.bufs[0]
-        error = self._error(lv0, b0, feats[0])
+        error = self._error(lv0, b0, feats[0], resample=not (converged and total))
         params = b0.p[4:].copy()
         maha = float(np.sqrt(np.sum((params * self._inv_sd) ** 2))) if len(params) else 0.0
         shape = apply_affine(invert_affine(A), b0.shape)
@@ -100,11 +116,12 @@ class Fitter:
         np.matmul(lv.Q, b.p, out=b.flat)
         np.add(b.flat, b.s0flat, out=b.shape.reshape(-1))
 
-    def _iterate(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, n_iter: int) -> tuple[int, bool]:
+    def _iterate(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, n_iter: int,
+                 tol_px: float) -> tuple[int, bool]:
         """Inverse compositional iterations at one level; returns (iterations, converged)."""
-        tol2 = (self.tol_px / 2.0 ** lv.level) ** 2 * len(lv.s0)
+        tol2 = (tol_px / 2.0 ** lv.level) ** 2 * len(lv.s0)
         for it in range(1, n_iter + 1):
-            lv.warp.sample(img, b.shape, out=b.sample)
+            self._sample(lv, b, img)
             np.subtract(b.sample.reshape(-1), lv.a0, out=b.err)
             np.matmul(lv.R, b.err, out=b.dp)
             b.dp64[...] = b.dp
@@ -132,13 +149,33 @@ class Fitter:
         np.matmul(lv.Q, b.p, out=b.flat)
         np.add(b.flat, b.s0flat, out=b.shape.reshape(-1))
 
-    def _error(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray) -> float:
+    def _sample(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray) -> None:
+        """Bilinear samples of the canvas `img` at the mesh pixels under b.shape, into b.sample (no allocation).
+
+        The same as the level's PiecewiseAffineWarp.sample, with the positions from the pixels' three
+        vertices (a small working set: the dense pixel-by-vertex matrix would be read every iteration).
+        """
+        P = lv.warp.n_pixels
+        b.vt32[...] = b.shape.T
+        np.take(b.vt32, lv.pix_vertex, axis=1, out=b.gathered)
+        np.multiply(b.gathered, lv.pix_bary, out=b.gathered)
+        pos = b.maps[:, :P]
+        np.add(b.gathered[:, 0], b.gathered[:, 1], out=pos)
+        np.add(pos, b.gathered[:, 2], out=pos)
+        src = img[..., 0] if img.ndim == 3 and img.shape[2] == 1 else img
+        cv2.remap(src, b.mapx, b.mapy, cv2.INTER_LINEAR, dst=b.sample_full, borderMode=cv2.BORDER_CONSTANT,
+                  borderValue=0.0)
+
+    def _error(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, resample: bool = True) -> float:
         """Residual of the contrast-normalised warped image outside the appearance modes, over the template spread.
 
         The warped image is brought to the template's mean and contrast first, so a gain change leaves the
         error unchanged while a flat patch (black frame, face out of the picture) scores about 1.
+        resample=False measures the samples of the last iteration (a converged fit: the mesh has moved less
+        than the tolerance since), saving a warp.
         """
-        lv.warp.sample(img, b.shape, out=b.sample)
+        if resample:
+            self._sample(lv, b, img)
         x, e = b.centred, b.resid
         np.mean(b.sample.reshape(x.shape), axis=0, out=b.mean)
         np.subtract(b.sample.reshape(x.shape), b.mean, out=x)

@@ -14,6 +14,7 @@ span(modes, a0, 1) so gain and bias changes of the lighting are absorbed too.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -159,16 +160,28 @@ class PreparedLevel:
             np.add.at(C, tri[:, j], self.avg.T[:, :, None] * minv[:, j, None, :])
         self.vertex_lin = C.reshape(n, 2 * n)  # (n, 2n): shape^T (2, n) @ this -> M as (2, n, 2)
         self.QT_xy = np.ascontiguousarray(np.concatenate([Q[0::2].T, Q[1::2].T], axis=1))  # (np, 2n): x then y
+        # the warp's pixels as barycentric combinations of their triangle's 3 vertices, (3, P) each: the
+        # positions under a shape are 3 gathers instead of a product with the dense (P, n) matrix (~1 MB)
+        self.pix_vertex = np.ascontiguousarray(self.warp.triangles[self.warp.tri_index].T).astype(np.intp)
+        self.pix_bary = np.ascontiguousarray(self.warp.bary.T).astype(np.float32)
 
 
 def normalising_similarity(shape: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """2x3 similarity A minimising |A [shape; 1] - target|^2 (2D, closed form, no reflection)."""
-    zs = shape[:, 0] + 1j * shape[:, 1]
-    zt = target[:, 0] + 1j * target[:, 1]
-    ms, mt = zs.mean(), zt.mean()
-    a = np.vdot(zs - ms, zt - mt) / max(np.vdot(zs - ms, zs - ms).real, 1e-12)
-    b = mt - a * ms
-    return np.array([[a.real, -a.imag, b.real], [a.imag, a.real, b.imag]])
+    """2x3 similarity A minimising |A [shape; 1] - target|^2 (2D, closed form, no reflection).
+
+    With u, v the centred points as complex numbers, the rotation-scale is a = sum(conj(u) v) / sum(|u|^2);
+    its real and imaginary parts come from the 2x2 cross-moment matrix of the centred points.
+    """
+    s = np.asarray(shape, float)
+    t = np.asarray(target, float)
+    ms, mt = s.mean(0), t.mean(0)
+    cs = s - ms
+    m = cs.T @ (t - mt)
+    den = max(float(np.vdot(cs, cs)), 1e-12)
+    a_re, a_im = (m[0, 0] + m[1, 1]) / den, (m[0, 1] - m[1, 0]) / den
+    b_re = mt[0] - (a_re * ms[0] - a_im * ms[1])
+    b_im = mt[1] - (a_im * ms[0] + a_re * ms[1])
+    return np.array([[a_re, -a_im, b_re], [a_im, a_re, b_im]])
 
 
 def apply_affine(A: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -192,12 +205,17 @@ def canvas(model: AAM, image: np.ndarray, shape: np.ndarray,
     the mean shape. Returns feature images per level (finest first) and the 2x3 image->canvas map.
     """
     A = normalising_similarity(shape, model.mean_shape)
-    scale = float(np.hypot(A[0, 0], A[1, 0]))
+    (a, b, tx), (c, d, ty) = A.tolist()
+    scale = float(np.hypot(a, c))
     h, w = model.canvas_hw
-    inv = invert_affine(A)
-    corners = apply_affine(inv, np.array([[0, 0], [w, 0], [0, h], [w, h]], float))
-    x0, y0 = np.floor(corners.min(0)).astype(int) - 2
-    x1, y1 = np.ceil(corners.max(0)).astype(int) + 3
+    # the canvas corners in the image (inverse map, in plain floats: this runs once per fit)
+    det = a * d - b * c
+    ia, ib, ic, id_ = d / det, -b / det, -c / det, a / det
+    itx, ity = -(ia * tx + ib * ty), -(ic * tx + id_ * ty)
+    xs = [ia * u + ib * v + itx for u, v in ((0, 0), (w, 0), (0, h), (w, h))]
+    ys = [ic * u + id_ * v + ity for u, v in ((0, 0), (w, 0), (0, h), (w, h))]
+    x0, y0 = math.floor(min(xs)) - 2, math.floor(min(ys)) - 2
+    x1, y1 = math.ceil(max(xs)) + 3, math.ceil(max(ys)) + 3
     H, W = image.shape[:2]
     cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     fn, _ = feature_fn(model.features)
@@ -211,9 +229,9 @@ def canvas(model: AAM, image: np.ndarray, shape: np.ndarray,
         crop = cv2.pyrDown(crop)
         k += 1
     # canvas = A (image), image = 2^k * small + crop offset  (pyrDown: small i <-> full 2i)
-    S = np.array([[2.0 ** k, 0, cx0], [0, 2.0 ** k, cy0], [0, 0, 1]])
-    M = np.vstack([A, [0, 0, 1]]) @ S
-    grey = cv2.warpAffine(crop.astype(np.float32), M[:2], (w, h), flags=cv2.INTER_LINEAR,
+    f = 2.0 ** k
+    M = np.array([[a * f, b * f, a * cx0 + b * cy0 + tx], [c * f, d * f, c * cx0 + d * cy0 + ty]])
+    grey = cv2.warpAffine(crop.astype(np.float32), M, (w, h), flags=cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     out = [fn(grey)]
     for _ in range(1, model.n_levels if n_levels is None else n_levels):
