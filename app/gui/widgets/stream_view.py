@@ -283,7 +283,7 @@ class StreamView(QWidget):
                                               brush=None)
         self.box.addItem(self.epipolar, ignoreBounds=True)
         self.box.addItem(self.reprojected, ignoreBounds=True)
-        self._cross_shown = False
+        self._set_cross_visible(False)
         lay.addWidget(self.canvas)
 
     def resizeEvent(self, ev) -> None:  # noqa: N802 - Qt override
@@ -334,9 +334,9 @@ class StreamView(QWidget):
             if self._cross_shown:  # clearing what is already clear would still cost two item updates per step
                 self.epipolar.setData([], [])
                 self.reprojected.setData([])
-                self._cross_shown = False
+                self._set_cross_visible(False)
             return
-        self._cross_shown = True
+        self._set_cross_visible(True)
         if curves:
             joined = np.concatenate([np.vstack([c, [[np.nan, np.nan]]]) for c in curves if len(c)] or
                                     [np.zeros((0, 2))])
@@ -348,6 +348,12 @@ class StreamView(QWidget):
             self.reprojected.setData(pos=reprojected[ok])
         else:
             self.reprojected.setData([])
+
+    def _set_cross_visible(self, on: bool) -> None:
+        """Hide the cross-view overlays while empty (an empty scatter still paints on every frame step)."""
+        self._cross_shown = on
+        self.epipolar.setVisible(on)
+        self.reprojected.setVisible(on)
 
     def view_range(self) -> list[list[float]]:
         """Current zoom (x range, y range) in image pixels."""
