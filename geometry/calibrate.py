@@ -30,7 +30,7 @@ class CalibOptions:
 
     fix_aspect: bool = False          # fy / fx fixed at 1
     zero_skew: bool = True            # skew estimated (in the bundle adjustment) only when False
-    dist_terms: int = 4               # 0, 2 (k1 k2), 4 (k1 k2 p1 p2) or 5 (+ k3; for wide-angle lenses)
+    dist_terms: int = 4               # 0, 1 (k1: long lenses), 2 (k1 k2), 4 (+ p1 p2) or 5 (+ k3: wide angle)
     fix_principal_point: bool = False
     min_views: int = 4
     min_tilt_deg: float = 10.0        # below this for every view the focal length is unconstrained
@@ -87,7 +87,9 @@ def _flags(opt: CalibOptions) -> int:
     if opt.dist_terms < 4:
         f |= cv2.CALIB_ZERO_TANGENT_DIST
     if opt.dist_terms < 2:
-        f |= cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2
+        f |= cv2.CALIB_FIX_K2
+    if opt.dist_terms < 1:
+        f |= cv2.CALIB_FIX_K1
     return f
 
 
@@ -291,7 +293,7 @@ def _free_intrinsics(opt: CalibOptions, skew: bool) -> list[str]:
         free += ["cx", "cy"]
     if skew:
         free.append("skew")
-    free += {0: [], 2: ["k1", "k2"], 4: ["k1", "k2", "p1", "p2"]}.get(opt.dist_terms,
+    free += {0: [], 1: ["k1"], 2: ["k1", "k2"], 4: ["k1", "k2", "p1", "p2"]}.get(opt.dist_terms,
                                                                       ["k1", "k2", "p1", "p2", "k3"])
     return free
 

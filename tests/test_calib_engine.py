@@ -94,6 +94,19 @@ def test_options_fix_aspect_and_skew():
     assert abs(skew.camera.K[0, 0] / cam.K[0, 0] - 1) < 0.005
 
 
+def test_distortion_terms_option():
+    cam = make_cameras(2)["C"]
+    views = _projected_views(_poses(15, seed=4), cam)
+    obj = board_points(COLS, ROWS, SQUARE)
+    k1_only = calibrate_intrinsics(views, obj, (W, H), options=CalibOptions(dist_terms=1)).camera
+    assert np.all(k1_only.dist[1:] == 0)  # k2, p1, p2, k3 held at zero (a long lens: only k1 is observable)
+    assert abs(k1_only.dist[0] - cam.dist[0]) < 0.02
+    four = calibrate_intrinsics(views, obj, (W, H), options=CalibOptions(dist_terms=4)).camera
+    assert four.dist[4] == 0 and np.any(four.dist[1:4] != 0)
+    none = calibrate_intrinsics(views, obj, (W, H), options=CalibOptions(dist_terms=0)).camera
+    assert np.all(none.dist == 0)
+
+
 def test_too_few_views_is_an_input_error():
     cam = make_cameras(2)["C"]
     with pytest.raises(InputError, match="too few usable board views"):

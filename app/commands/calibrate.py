@@ -29,8 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-views", type=int, help="views per camera / pair in the solve (default 30)")
     p.add_argument("--fix-aspect", action="store_true", help="keep fy = fx")
     p.add_argument("--skew", action="store_true", help="estimate skew (default: zero)")
-    p.add_argument("--dist-terms", type=int, choices=(0, 2, 4, 5),
-                   help="distortion terms: 4 = k1 k2 p1 p2 (default), 5 adds k3")
+    p.add_argument("--dist-terms", type=int, choices=(0, 1, 2, 4, 5),
+                   help="distortion terms: 4 = k1 k2 p1 p2 (default), 1 = k1 only (long lenses), 5 adds k3")
     p.add_argument("--workers", type=int, help="detection processes (default: all cores)")
     p.add_argument("--resolve", action="store_true",
                    help="project: re-solve from the stored detections (after excluding views)")

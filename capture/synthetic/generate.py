@@ -58,9 +58,10 @@ def generate(out: str | os.PathLike, size: str = "demo", seed: int = 0, motion: 
     rig = dyadic_rig(spec.width, spec.height)
     fps = float(rig.frame_rate)
     project = Project.create(out, rig, name=f"demo-{size}", board=Board())
-    # the synthetic lenses have negligible tangential distortion (|p| ~ 2e-4): solve k1, k2 only, as one
-    # would for such lenses; it keeps the principal point from trading off against p1, p2
-    project.config.stages["calibration"] = {"dist_terms": 2}
+    # the demo lenses are long (~12 deg across the 360 px width): k2 and p1, p2 move a corner by < 0.03 px
+    # there, too little to estimate, so solve k1 only, as one would for such lenses; free, they trade off
+    # against the principal point and the focal length (and so the stereo baseline)
+    project.config.stages["calibration"] = {"dist_terms": 1}
     cams = make_cameras(rig, spec, r_rig)
     seat = seats(rig)
     cam_subject = {c.name: c.subject for c in rig.cameras}
