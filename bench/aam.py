@@ -10,7 +10,8 @@ as the demo does. Then, on one core:
     images each iteration (no precomputed inverse Hessian), additive parameter update;
   * the whole stream tracked end to end as the tracking job does it (app.jobs.track.open_video +
     tracking.tracker.Tracker, decoding included) vs decoding the same video to BGR, as every other stage
-    reads it (twice is the budget); decoding to grey, which tracking does, is printed beside it. The three
+    reads it (twice is the budget); decoding as tracking does (the luma plane, no conversion) is printed
+    beside it. The three
     runs alternate, three rounds, and each one's best round is kept (the machine is shared).
 Prints fits/s of both, their ratio, and mean landmark error of both against the truth (a fast fit that
 lands elsewhere would not count), then the stream's statuses and its tracked frames' error.
@@ -174,8 +175,8 @@ def main() -> None:
     n = len(reader)
 
     def decode(pixel_format: str):
-        """Decode every frame of a freshly opened reader."""
-        with VideoReader(video, pixel_format=pixel_format) as r:
+        """Decode every frame of a freshly opened reader (as tracking opens it for "luma")."""
+        with (open_video(video) if pixel_format == "luma" else VideoReader(video, pixel_format=pixel_format)) as r:
             for i in range(n):
                 r.frame(i)
 
@@ -188,6 +189,10 @@ def main() -> None:
         def __len__(self) -> int:
             return n + off
 
+        @property
+        def grey_levels(self) -> tuple[int, int]:
+            return self.r.grey_levels
+
         def frame(self, i: int) -> np.ndarray:
             return self.r.frame(i - off)
 
@@ -196,7 +201,7 @@ def main() -> None:
         with open_video(video) as r:
             return Tracker(model).track(Stream(r), start=off, init=labels[off])
 
-    wall, cpu, results = best_of(args.rounds, {"bgr": lambda: decode("bgr24"), "grey": lambda: decode("gray"),
+    wall, cpu, results = best_of(args.rounds, {"bgr": lambda: decode("bgr24"), "grey": lambda: decode("luma"),
                                                "track": track})
     res = results["track"]
     tracked = res.status[off:off + n] == STATUS["tracked"]
@@ -205,11 +210,11 @@ def main() -> None:
     bad = (gt.occluded[take][cam] | ~gt.in_frame[take][cam])[off:off + n]
     ms = {k: {m: t[k] / n * 1e3 for m, t in (("wall", wall), ("cpu", cpu))} for k in wall}
     print(f"stream of {n} frames {w}x{h}, ms/frame wall | cpu: decode to BGR {ms['bgr']['wall']:.2f} | "
-          f"{ms['bgr']['cpu']:.2f}, to grey {ms['grey']['wall']:.2f} | {ms['grey']['cpu']:.2f}; "
+          f"{ms['bgr']['cpu']:.2f}, to luma {ms['grey']['wall']:.2f} | {ms['grey']['cpu']:.2f}; "
           f"track end to end {ms['track']['wall']:.2f} | {ms['track']['cpu']:.2f}")
     for m, t in (("cpu", cpu), ("wall", wall)):
         print(f"tracking cost ({m} time) = {t['track'] / t['bgr']:.2f}x decoding to BGR (budget 2x: "
-              f"{'met' if t['track'] < 2 * t['bgr'] else 'NOT met'}), {t['track'] / t['grey']:.2f}x decoding to grey")
+              f"{'met' if t['track'] < 2 * t['bgr'] else 'NOT met'}), {t['track'] / t['grey']:.2f}x decoding to luma")
     rate = res.fits / max(res.fit_seconds, 1e-9)
     print(f"statuses {res.counts()}; tracked-frame error {err.mean():.3f} px mean; bad frames marked tracked: "
           f"{int((tracked & bad).sum())} of {int(bad.sum())}; fits {res.fits} ({rate:.0f}/s)")

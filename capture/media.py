@@ -29,8 +29,12 @@ class VideoReader:
     """Frame-accurate random access to a video file's frames (BGR uint8, H x W x 3; RGB when asked)."""
 
     def __init__(self, path: str | os.PathLike, cache_frames: int = 32, pixel_format: str = "bgr24") -> None:
+        """pixel_format: any of FFmpeg's ("bgr24", "rgb24", "gray", ...), or "luma": the decoder's own luma
+        plane, uncopied and unconverted, with its levels in `grey_levels` (for readers that only look at
+        parts of each frame and can map those few pixels themselves)."""
         self.path = Path(path)
         self.pixel_format = pixel_format
+        self.grey_levels = (0, 255)  # black and white levels of "luma" frames (studio range: 16, 235)
         if not self.path.exists():
             raise InputError("video file not found", path=self.path, hint="check the path, or relink the take")
         try:
@@ -154,7 +158,11 @@ class VideoReader:
             self._decoder = None
             raise InputError("video ended early (truncated or damaged file)", path=self.path) from None
         i = self._pts_to_index.get(int(fr.pts), -1) if fr.pts is not None else self._next_index
-        img = luma(fr) if self.pixel_format == "gray" else None
+        img = None
+        if self.pixel_format == "luma":
+            img, self.grey_levels = luma_plane(fr) or (fr.to_ndarray(format="gray"), (0, 255))
+        elif self.pixel_format == "gray":
+            img = luma(fr)
         if img is None:
             img = fr.to_ndarray(format=self.pixel_format)
         self._next_index = i + 1
@@ -184,17 +192,28 @@ _YUV8 = {"yuv420p", "yuv422p", "yuv444p", "yuv440p", "yuv411p", "yuv410p",
          "yuvj420p", "yuvj422p", "yuvj444p", "yuvj440p"}
 
 
-def luma(fr: av.VideoFrame) -> np.ndarray | None:
-    """Full-range grey of an 8-bit planar YUV frame straight from its luma plane (None for other formats).
-
-    The same values as FFmpeg's conversion to "gray" (studio-range luma expanded to 0-255), without its
-    pass over the whole picture: about a third of the cost of decoding to BGR.
-    """
+def luma_plane(fr: av.VideoFrame) -> tuple[np.ndarray, tuple[int, int]] | None:
+    """An 8-bit planar YUV frame's luma plane as it is (no copy) and its (black, white) levels: (16, 235) for
+    studio range, (0, 255) for full (JPEG) range; None for other formats."""
     if fr.format.name not in _YUV8:
         return None
     plane = fr.planes[0]
     y = np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)[:, : plane.width]
-    if fr.format.name.startswith("yuvj") or fr.color_range == 2:  # already full (JPEG) range
+    full = fr.format.name.startswith("yuvj") or fr.color_range == 2
+    return y, ((0, 255) if full else (16, 235))
+
+
+def luma(fr: av.VideoFrame) -> np.ndarray | None:
+    """Full-range grey of an 8-bit planar YUV frame straight from its luma plane (None for other formats).
+
+    The same values as FFmpeg's conversion to "gray" (studio-range luma expanded to 0-255), without its
+    pass over the whole picture: cheaper than decoding to BGR.
+    """
+    found = luma_plane(fr)
+    if found is None:
+        return None
+    y, levels = found
+    if levels == (0, 255):
         return y.copy()
     return cv2.convertScaleAbs(cv2.subtract(y, 16), alpha=255 / 219)  # 16..235 -> 0..255, rounded, saturated
 

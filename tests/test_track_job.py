@@ -137,12 +137,12 @@ def test_missing_model_is_a_clear_error(project):
 
 @pytest.mark.parametrize("codec, suffix", [("h264", ".mkv"), ("mjpeg", ".avi")])
 def test_tracking_reader_gives_ffmpegs_grey(tmp_path, codec, suffix):
-    """The reader tracking decodes with (luma plane, range-expanded) returns exactly FFmpeg's grey conversion,
-    for studio-range (H.264) and full-range (MJPEG) video alike."""
+    """Grey from the luma plane equals FFmpeg's grey conversion, for studio-range (H.264) and full-range (MJPEG)
+    video alike: exactly for the reader's "gray", and once mapped by its levels for tracking's "luma" reader."""
     import av
 
     from app.jobs.track import open_video
-    from capture.media import luma, write_video
+    from capture.media import VideoReader, luma, write_video
 
     rng = np.random.default_rng(3)
     frames = [cv2.GaussianBlur(rng.integers(0, 256, (48, 64, 3), dtype=np.uint8), (5, 5), 0) for _ in range(6)]
@@ -154,9 +154,15 @@ def test_tracking_reader_gives_ffmpegs_grey(tmp_path, codec, suffix):
         decoded = list(c.decode(video=0))
         assert all(luma(f) is not None for f in decoded)  # the luma-plane path, not FFmpeg's conversion
         expected = [f.to_ndarray(format="gray") for f in decoded]
+    with VideoReader(path, pixel_format="gray") as r:
+        grey = [r.frame(i) for i in range(len(r))]
     with open_video(path) as r:
-        got = [r.frame(i) for i in range(len(r))]
-    assert len(got) == len(expected) == 6
-    for a, b in zip(got, expected, strict=True):
-        assert a.shape == b.shape == (48, 64)
-        np.testing.assert_array_equal(a, b)
+        raw = [r.frame(i) for i in range(len(r))]
+        black, white = r.grey_levels
+    assert (black, white) == ((16, 235) if codec == "h264" else (0, 255))
+    assert len(grey) == len(raw) == len(expected) == 6
+    for g, y, e in zip(grey, raw, expected, strict=True):
+        assert g.shape == y.shape == e.shape == (48, 64)
+        np.testing.assert_array_equal(g, e)
+        mapped = np.clip((y.astype(float) - black) * 255 / (white - black), 0, 255)
+        assert np.abs(mapped - e).max() <= 0.5 + 1e-9

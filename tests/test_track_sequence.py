@@ -89,3 +89,21 @@ def test_black_stream_and_wrong_frame_size_are_clear_errors(sequence):
         Tracker(model).track(ListFrames(black))
     with pytest.raises(InputError, match="px"):
         Tracker(model).track(ListFrames(frames[:3]), init=shapes[0], frame_hw=(720, 1280))
+
+
+def test_studio_range_luma_tracks_as_full_range_grey(sequence):
+    """Frames given as studio-range luma (16-235, as a video decoder stores them) with their levels declared
+    track to the same statuses and shapes as the full-range grey frames."""
+    frames, shapes, model = sequence
+
+    class Studio(ListFrames):
+        grey_levels = (16, 235)
+
+    studio = [np.round(16 + f.astype(float) * 219 / 255).astype(np.uint8) for f in frames]
+    full = Tracker(model).track(ListFrames(frames), existing=_existing(shapes))
+    res = Tracker(model).track(Studio(studio), existing=_existing(shapes))
+    np.testing.assert_array_equal(res.status, full.status)
+    ok = np.isfinite(full.landmarks).all(axis=(1, 2))
+    assert np.abs(res.landmarks[ok] - full.landmarks[ok]).max() < 0.05
+    with pytest.raises(InputError, match="black"):  # studio black is 16: still recognised as black
+        Tracker(model).track(Studio([np.full((240, 300), 16, np.uint8)] * 4))

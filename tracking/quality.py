@@ -59,13 +59,15 @@ class ErrorReference:
     def value(self, floor: float, min_frames: int = 1) -> float | None:
         """The current reference error (median of recent accepted fits), None until min_frames were seen."""
         if len(self.values) >= min_frames:
-            return max(float(np.median(self.values)), floor)
+            v = sorted(self.values)  # the median of <= 60 floats: far cheaper than np.median's machinery
+            k = len(v) // 2
+            return max(v[k] if len(v) % 2 else (v[k - 1] + v[k]) / 2.0, floor)
         return None if self.initial is None else max(self.initial, floor)
 
 
 def face_size(shape: np.ndarray) -> float:
     """Face size in px: the square root of the landmarks' bounding-box area."""
-    span = np.nanmax(shape, 0) - np.nanmin(shape, 0)
+    span = np.ptp(shape, 0) if np.isfinite(shape).all() else np.nanmax(shape, 0) - np.nanmin(shape, 0)
     return float(np.sqrt(max(span[0] * span[1], 1e-9)))
 
 

@@ -26,7 +26,11 @@ EDITED = (STATUS["annotated"], STATUS["corrected"])
 
 
 class FrameSource(Protocol):
-    """Anything with a length and random access to frames (capture.media.VideoReader, ListFrames)."""
+    """Anything with a length and random access to frames (capture.media.VideoReader, ListFrames).
+
+    Grey frames may be studio-range luma: a source with a `grey_levels` attribute (black, white) says so,
+    and the tracker maps the pixels it fits to 0-255 (none means 0-255 already).
+    """
 
     def __len__(self) -> int: ...
 
@@ -55,7 +59,8 @@ class TrackOptions:
     track_tol_px: float = 0.1  # ... until the mesh moves less than this (RMS, px) in an iteration
     reinit_iters: tuple[int, ...] = (20, 20)  # coarse to fine, from a detection
     detect_every: int = 30  # detector agreement check cadence on tracked frames (0: never), ~0.5 s
-    detect_lost_every: int = 3  # while lost: run the detector on every k-th frame (the model every frame)
+    detect_lost_every: int = 3  # while lost: the detector on every k-th frame, fits from the last good shape
+    lost_every_other: int = 12  # on every frame, and on every other one after this many lost frames
     overwrite_edits: bool = False
     thresholds: Thresholds = field(default_factory=Thresholds)
 
@@ -99,8 +104,8 @@ class Tracker:
         """One fit: finest level only from the previous frame, coarse to fine from a (re)detection."""
         if tracking:
             return self.fitter.fit(img, init, start_level=0, max_iters=(self.opt.track_iters,) * 8,
-                                   tol_px=self.opt.track_tol_px)
-        return self.fitter.fit(img, init)
+                                   tol_px=self.opt.track_tol_px, grey_levels=self._levels)
+        return self.fitter.fit(img, init, grey_levels=self._levels)
 
     def track(self, frames: FrameSource, start: int = 0, stop: int | None = None, *, backward: bool = False,
               existing: dict[str, np.ndarray] | None = None, frame_hw: tuple[int, int] | None = None,
@@ -141,6 +146,7 @@ class Tracker:
         self.reacquire_fits = 0
         self._lost_state = _Lost()
         self._frontal_sees = False  # whether the last agreement check's frontal cascade found this face
+        self._levels = (0, 255)  # the frames' black and white grey levels (studio-range luma: 16, 235)
         t0 = time.perf_counter()
         total = max(len(order), 1)
         for count, i in enumerate(order):
@@ -155,6 +161,7 @@ class Tracker:
                 uncertain_run = 0
                 continue
             img = frames.frame(i)
+            self._levels = getattr(frames, "grey_levels", (0, 255))
             _check_frame(img, frame_hw, i)
             if prev is not None:
                 tf = time.perf_counter()
@@ -189,7 +196,8 @@ class Tracker:
             res.fit_seconds += time.perf_counter() - tf
             res.fits += self.reacquire_fits
             lost_frames += 1
-            black_frames += int(img.max() < 12)
+            black, white = self._levels
+            black_frames += int(img.max() < black + 12 * (white - black) / 255)
             if r is not None and code == STATUS["tracked"]:
                 self._store(res, i, r, code, bad)
                 ref.add(r.error)
@@ -213,20 +221,23 @@ class Tracker:
         """Look for the face again: the best fit, its status (jump not judged) and whether a face is there.
 
         Fits come first, cheapest first: from the previous lost frame's best shape where the model nearly
-        explained it (finest level), then coarse to fine from the last good shape. A tracked fit ends the
-        search; an uncertain-level one (a face the model nearly explains) means the face is there and a
-        detector box would only start the same fit, so the detector is not run. Otherwise the detector runs
-        on every k-th lost frame (less often after repeated empty searches, at most every 4k-th), looking
-        for a face of about the last good size (0.6x to 1.8x; any size while none was seen; with the frontal
-        cascade only where it was seeing this face before it was lost), and its boxes are fitted. Nothing
-        found here is stored as a track unless its own fit is judged tracked.
+        explained it (finest level), then coarse to fine from the last good shape (on every other frame once
+        the face has been lost for a while: a long occlusion costs half, resuming one frame late at most).
+        A tracked fit ends the search; an uncertain-level one (a face the model nearly explains) means the
+        face is there and a detector box would only start the same fit, so the detector is not run.
+        Otherwise the detector runs on every k-th lost frame (less often after repeated empty searches, at
+        most every 4k-th), looking for a face of about the last good size (0.6x to 1.8x; any size while none
+        was seen; with the frontal cascade only where it was seeing this face before it was lost), and its
+        boxes are fitted. Nothing found here is stored as a track unless its own fit is judged tracked.
         """
         lost = self._lost_state
         lost.frames += 1
         reference = ref.value(th.error_floor, th.reference_min_frames)
         best: tuple[FitResult | None, int, float] = (None, STATUS["failed"], np.inf)
         self.reacquire_fits = 0
-        for init, tracking in ((lost.recent, True), (last_good, False)):
+        # after `lost_every_other` lost frames the last good shape is tried on every other frame only
+        retry = lost.frames < self.opt.lost_every_other or lost.frames % 2 == 0
+        for init, tracking in ((lost.recent, True), (last_good if retry else None, False)):
             if init is None:
                 continue
             r = self._judged_fit(img, init, reference, th, tracking)

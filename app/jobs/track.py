@@ -25,11 +25,11 @@ UNITS = {"landmarks": "px", "fit_error": "relative RMS residual", "status": "cap
 
 
 def open_video(path):
-    """The reader tracking decodes with: grey frames straight from the decoder (models and detector use luma
-    only; skipping the colour conversion saves a good part of the decoding)."""
+    """The reader tracking decodes with: the decoder's luma plane as it is (models and detector use grey only;
+    no conversion pass over whole frames: the tracker maps the few pixels it fits, see `grey_levels`)."""
     from capture.media import VideoReader
 
-    return VideoReader(path, pixel_format="gray")
+    return VideoReader(path, pixel_format="luma")
 
 
 def track_stream_task(task: dict[str, Any]) -> dict[str, Any]:
@@ -64,6 +64,11 @@ class _TakeClockFrames:
 
     def __len__(self) -> int:
         return self.n
+
+    @property
+    def grey_levels(self) -> tuple[int, int]:
+        """The reader's black and white levels (studio-range luma frames: 16, 235)."""
+        return getattr(self.reader, "grey_levels", (0, 255))
 
     def frame(self, index: int) -> np.ndarray:
         """Decode take-clock frame `index` (timed); it must lie within the recording."""
@@ -273,6 +278,7 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
 def cross_view_pass(ctx: JobContext, project, takes: list[str] | None = None) -> dict[str, Any]:
     """Recover lost frames of each calibrated camera from the subject's other views (tracking.crossview)."""
     from capture.calibration_store import load_cameras
+    from capture.media import VideoReader
     from tracking.aam import model_io
     from tracking.annotations import model_path
     from tracking.crossview import recover_lost_views
@@ -296,7 +302,7 @@ def cross_view_pass(ctx: JobContext, project, takes: list[str] | None = None) ->
             if len(streams) < 3:
                 continue
             models = {c: model_io.load(model_path(project, c)) for c in streams}
-            readers = {c: open_video(project.resolve(tk.cameras[c].path)) for c in streams}
+            readers = {c: VideoReader(project.resolve(tk.cameras[c].path), pixel_format="gray") for c in streams}
             frames = {c: _TakeClockFrames(readers[c], int(tk.cameras[c].offset_frames), int(tk.frames))
                       for c in streams}
             before = {c: v["status"].copy() for c, v in streams.items()}

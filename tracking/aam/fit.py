@@ -82,14 +82,16 @@ class Fitter:
         self._inv_sd = 1.0 / np.sqrt(np.maximum(model.shape_var, 1e-12)) if k else np.zeros(0)
 
     def fit(self, image: np.ndarray, init_shape: np.ndarray, *, start_level: int | None = None,
-            max_iters: tuple[int, ...] | None = None, tol_px: float | None = None) -> FitResult:
+            max_iters: tuple[int, ...] | None = None, tol_px: float | None = None,
+            grey_levels: tuple[int, int] = (0, 255)) -> FitResult:
         """Fit from `init_shape` (n, 2) image px; start_level=None starts at the coarsest level.
 
         tol_px: convergence threshold (RMS mesh update, level-0 canvas px; the Fitter's own by default).
+        grey_levels: the image's black and white levels (16, 235 for studio-range luma; see `canvas`).
         """
         model = self.model
         top = len(self.levels) - 1 if start_level is None else min(start_level, len(self.levels) - 1)
-        feats, A = canvas(model, image, np.asarray(init_shape, float), n_levels=top + 1)
+        feats, A = canvas(model, image, np.asarray(init_shape, float), n_levels=top + 1, grey_levels=grey_levels)
         iters = max_iters or self.max_iters
         s = apply_affine(A, np.asarray(init_shape, float)) / 2.0 ** top
         total = 0
@@ -177,7 +179,8 @@ class Fitter:
         if resample:
             self._sample(lv, b, img)
         x, e = b.centred, b.resid
-        np.mean(b.sample.reshape(x.shape), axis=0, out=b.mean)
+        np.add.reduce(b.sample.reshape(x.shape), axis=0, out=b.mean)
+        b.mean *= 1.0 / len(x)
         np.subtract(b.sample.reshape(x.shape), b.mean, out=x)
         flat = x.reshape(-1)
         contrast = float(np.sqrt(np.dot(flat, flat) / len(flat)))

@@ -174,7 +174,7 @@ def normalising_similarity(shape: np.ndarray, target: np.ndarray) -> np.ndarray:
     """
     s = np.asarray(shape, float)
     t = np.asarray(target, float)
-    ms, mt = s.mean(0), t.mean(0)
+    ms, mt = np.add.reduce(s, 0) / len(s), np.add.reduce(t, 0) / len(t)  # means (np.mean's overhead x 4)
     cs = s - ms
     m = cs.T @ (t - mt)
     den = max(float(np.vdot(cs, cs)), 1e-12)
@@ -194,11 +194,13 @@ def invert_affine(A: np.ndarray) -> np.ndarray:
     return cv2.invertAffineTransform(A)
 
 
-def canvas(model: AAM, image: np.ndarray, shape: np.ndarray,
-           n_levels: int | None = None) -> tuple[list[np.ndarray], np.ndarray]:
+def canvas(model: AAM, image: np.ndarray, shape: np.ndarray, n_levels: int | None = None,
+           grey_levels: tuple[int, int] = (0, 255)) -> tuple[list[np.ndarray], np.ndarray]:
     """Resample the region of `image` around `shape` into level canvases of features -> (levels, A img->canvas).
 
     n_levels: how many levels to make, finest first (all by default; a fit that starts at level 0 needs one).
+    grey_levels: the image's black and white levels (studio-range luma: 16, 235); the crop is mapped to
+    0-255 grey, as models are built from, so only the pixels the fit looks at are converted.
 
     Only a crop around the shape is touched: it is converted to grey, halved with pyrDown while the face is
     more than ~1.4x the reference size (anti-aliasing), then warped by the similarity taking `shape` onto
@@ -231,7 +233,11 @@ def canvas(model: AAM, image: np.ndarray, shape: np.ndarray,
     # canvas = A (image), image = 2^k * small + crop offset  (pyrDown: small i <-> full 2i)
     f = 2.0 ** k
     M = np.array([[a * f, b * f, a * cx0 + b * cy0 + tx], [c * f, d * f, c * cx0 + d * cy0 + ty]])
-    grey = cv2.warpAffine(crop.astype(np.float32), M, (w, h), flags=cv2.INTER_LINEAR,
+    crop = crop.astype(np.float32)
+    if tuple(grey_levels) != (0, 255):
+        black, white = grey_levels
+        crop = (crop - black) * (255.0 / (white - black))
+    grey = cv2.warpAffine(crop, M, (w, h), flags=cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     out = [fn(grey)]
     for _ in range(1, model.n_levels if n_levels is None else n_levels):
