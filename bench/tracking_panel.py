@@ -80,8 +80,28 @@ def main() -> None:
     panel = win.panels["Tracking"]
     ours = step_all(panel, lambda: panel.go(0), "Tracking panel (3 streams, 68 pts + mesh)")
     assert panel.frame == args.frames - 1, panel.frame
-    print(f"ratio tracking/viewer: {ours / peer:.2f} (3x the streams); target < 16 ms per step: "
-          f"{'met' if ours < 16 else 'NOT met'}")
+    floor = decode_only(project, list(panel.views), args.frames)
+    print(f"{'Decoding alone (3 streams, read-ahead)':<42} {floor[0]:7.2f} ms per frame step "
+          f"(cpu {floor[1]:.2f})")
+    print(f"ratio tracking/viewer: {ours / peer:.2f} (3x the streams); tracking/decoding: {ours / floor[0]:.2f}; "
+          f"target < 16 ms per step: {'met' if ours < 16 else 'NOT met'}")
+
+
+def decode_only(project, cameras: list[str], frames: int) -> tuple[float, float]:
+    """(wall, CPU) ms per step of just decoding the panel's streams the way the panel does: the floor."""
+    from app.gui.widgets.frame_prefetch import FramePrefetch
+    from capture.media import VideoReader
+
+    take = next(iter(project.config.takes.values()))
+    src = FramePrefetch({c: VideoReader(project.resolve(take.cameras[c].path), pixel_format="bgra") for c in cameras})
+    src.get({c: 0 for c in cameras})
+    t0, c0 = time.perf_counter(), time.process_time()
+    for i in range(1, frames):
+        src.get({c: i for c in cameras})
+        src.prefetch({c: i + 1 for c in cameras})
+    wall, cpu = 1000 * (time.perf_counter() - t0) / (frames - 1), 1000 * (time.process_time() - c0) / (frames - 1)
+    src.close()
+    return wall, cpu
 
 
 if __name__ == "__main__":
