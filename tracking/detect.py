@@ -27,12 +27,13 @@ class FaceDetector:
     """Haar-cascade face detector (frontal + profile), nothing downloaded: the cascades ship with OpenCV."""
 
     def __init__(self, min_face_px: int = 40, max_side_px: int = 480, profile: bool = True,
-                 min_neighbors: int = 4) -> None:
+                 min_neighbors: int = 4, scale_factor: float = 1.2) -> None:
         self.frontal = cascade("haarcascade_frontalface_default.xml")
         self.profile = cascade("haarcascade_profileface.xml") if profile else None
         self.min_face_px = min_face_px
         self.max_side_px = max_side_px
         self.min_neighbors = min_neighbors
+        self.scale_factor = scale_factor
 
     def detect(self, image: np.ndarray, face_px: float | None = None,
                spread: tuple[float, float] = (0.6, 1.8), profile: bool = True) -> np.ndarray:
@@ -66,7 +67,7 @@ class FaceDetector:
 
     def _run(self, cascade: cv2.CascadeClassifier, img: np.ndarray, sizes: tuple[int, int]) -> np.ndarray:
         """One cascade's boxes as a float array (k, 4); sizes = (min, max) box side px (max 0: no limit)."""
-        found = cascade.detectMultiScale(img, scaleFactor=1.2, minNeighbors=self.min_neighbors,
+        found = cascade.detectMultiScale(img, scaleFactor=self.scale_factor, minNeighbors=self.min_neighbors,
                                          minSize=(sizes[0], sizes[0]), maxSize=(sizes[1], sizes[1]))
         return np.asarray(found, float).reshape(-1, 4)
 

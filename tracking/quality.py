@@ -75,7 +75,8 @@ def jump_fraction(shape: np.ndarray, previous: np.ndarray | None) -> float:
     """Mean landmark displacement since the previous frame as a fraction of the face size (0 if none)."""
     if previous is None:
         return 0.0
-    return float(np.mean(np.linalg.norm(shape - previous, axis=1)) / face_size(previous))
+    d = shape - previous
+    return float(np.hypot(d[:, 0], d[:, 1]).sum() / len(d) / face_size(previous))
 
 
 def decide(error: float, reference: float | None, maha_per_mode: float, jump: float, det_iou: float | None,

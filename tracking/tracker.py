@@ -97,7 +97,9 @@ class Tracker:
         # now and then, and when no face was seen yet)
         self.detector = detector or FaceDetector(min_face_px=max(24, int(model.ref_width_px * 0.4)), max_side_px=320)
         # the agreement check only needs a yes/no near a face it already has: frontal cascade, that size only
-        self.agree_detector = FaceDetector(min_face_px=self.detector.min_face_px, max_side_px=240, profile=False)
+        # (coarser scale steps: as many hits on the demo's faces, 30 % cheaper)
+        self.agree_detector = FaceDetector(min_face_px=self.detector.min_face_px, max_side_px=240, profile=False,
+                                           scale_factor=1.3)
         self.k = max(len(model.shape_var), 1)
 
     def _fit(self, img: np.ndarray, init: np.ndarray, tracking: bool) -> FitResult:

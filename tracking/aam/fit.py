@@ -159,7 +159,7 @@ class Fitter:
         """
         P = lv.warp.n_pixels
         b.vt32[...] = b.shape.T
-        np.take(b.vt32, lv.pix_vertex, axis=1, out=b.gathered)
+        b.vt32.take(lv.pix_vertex, axis=1, out=b.gathered)
         np.multiply(b.gathered, lv.pix_bary, out=b.gathered)
         pos = b.maps[:, :P]
         np.add(b.gathered[:, 0], b.gathered[:, 1], out=pos)
