@@ -214,10 +214,11 @@ def canvas(model: AAM, image: np.ndarray, shape: np.ndarray, n_levels: int | Non
     det = a * d - b * c
     ia, ib, ic, id_ = d / det, -b / det, -c / det, a / det
     itx, ity = -(ia * tx + ib * ty), -(ic * tx + id_ * ty)
-    xs = [ia * u + ib * v + itx for u, v in ((0, 0), (w, 0), (0, h), (w, h))]
-    ys = [ic * u + id_ * v + ity for u, v in ((0, 0), (w, 0), (0, h), (w, h))]
-    x0, y0 = math.floor(min(xs)) - 2, math.floor(min(ys)) - 2
-    x1, y1 = math.ceil(max(xs)) + 3, math.ceil(max(ys)) + 3
+    ax, bx, ay, by = ia * w, ib * h, ic * w, id_ * h  # corner offsets from the canvas origin's image point
+    x0 = math.floor(itx + min(ax, 0.0) + min(bx, 0.0)) - 2
+    y0 = math.floor(ity + min(ay, 0.0) + min(by, 0.0)) - 2
+    x1 = math.ceil(itx + max(ax, 0.0) + max(bx, 0.0)) + 3
+    y1 = math.ceil(ity + max(ay, 0.0) + max(by, 0.0)) + 3
     H, W = image.shape[:2]
     cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     fn, _ = feature_fn(model.features)
