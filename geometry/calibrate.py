@@ -14,13 +14,13 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.optimize._numdiff import approx_derivative, group_columns
 from scipy.sparse import lil_matrix
 
 from geometry.board import grid_symmetries, select_spread, tilt_deg
 from geometry.camera import Camera
 from geometry.errors import InputError
+from geometry.robust_lm import robust_lm
 from geometry.rotations import angle_between_deg, matrix_to_rodrigues, rodrigues_to_matrix
 
 
@@ -381,11 +381,10 @@ def bundle_adjust(cameras: dict[str, Camera], observations: list[Observation], o
     sparse = sparsity.tocsc()
     groups = group_columns(sparse)
 
-    def jacobian(x: np.ndarray) -> np.ndarray:
-        return approx_derivative(residuals, x, method="2-point", sparsity=(sparse, groups)).toarray()
+    def jacobian(x: np.ndarray):
+        return approx_derivative(residuals, x, method="2-point", sparsity=(sparse, groups))
 
-    sol = least_squares(residuals, x0, jac=jacobian, loss="soft_l1", f_scale=opt.robust_scale_px,
-                        x_scale="jac", method="trf", tr_solver="exact", max_nfev=40, xtol=1e-8, ftol=1e-8)
+    sol = robust_lm(residuals, jacobian, x0, f_scale=opt.robust_scale_px, max_iter=40, ftol=1e-10, xtol=1e-10)
     Rc, tc, Rf, tf, intr = unpack(sol.x)
     res = sol.fun.reshape(len(obs), n_pts, 2)
     obs_rms = np.sqrt(np.mean(np.sum(res ** 2, axis=-1), axis=1))
