@@ -30,7 +30,7 @@ class Thresholds:
     error_failed: float = 3.0
     error_floor: float = 0.05  # for the uncertain test, reference errors below this count as this
     error_floor_failed: float = 0.15  # for the failed test: a near-perfect reference must not make a fit "fail"
-    error_abs_uncertain: float = 0.45  # absolute limits (a flat or non-face patch scores ~1), always applied
+    error_abs_uncertain: float = 0.25  # absolute limits (a flat or non-face patch scores ~1), always applied
     error_abs_failed: float = 0.6
     reference_min_frames: int = 5  # the running reference is used once this many frames were accepted
     maha_uncertain: float = 3.0

@@ -184,8 +184,8 @@ class Tracker:
                 if code != STATUS["failed"]:
                     self._store(res, i, r, code, bad)
                     if code == STATUS["tracked"]:
-                        ref.add(r.error)
                         last_good = r.shape
+                    ref.add(r.error)  # uncertain fits too: the reference follows slow appearance drift
                     prev = r.shape
                     continue
                 self._store(res, i, r, code, bad, keep_shape=False)
