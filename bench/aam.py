@@ -54,8 +54,7 @@ def reference_fit(model, level, image_canvas: np.ndarray, init_canvas: np.ndarra
     img = image_canvas.astype(np.float64)
     for _ in range(iters):
         shape = s0 + (lv.Q @ p).reshape(-1, 2)
-        tform = PiecewiseAffineTransform()
-        tform.estimate(s0, shape)  # maps reference coords -> image coords (skimage's inverse map)
+        tform = PiecewiseAffineTransform.from_estimate(s0, shape)  # reference -> image coords (skimage's inverse map)
         warped = warp(img, tform, output_shape=(h, w), order=1, preserve_range=True)
         sample = warped[mask].reshape(-1)
         err = sample - a0
