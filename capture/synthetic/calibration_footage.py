@@ -67,8 +67,9 @@ def sweep_keys(rng: np.random.Generator, camera: Camera, board: Board, n_keys: i
     """Key poses (R k x 3 x 3 board -> world, centre k x 3 mm) sweeping one camera's whole frame.
 
     The board faces the camera at a distance where it spans about `fill` of the image width, tilted by up
-    to `max_tilt_deg` about its own axes, its centre on a jittered grid over the frame (corners included),
-    pulled towards the middle only as far as needed to keep every inner corner in view.
+    to `max_tilt_deg` about its own axes, its centre on a jittered grid over the frame whose outer cells sit
+    on the frame's edges and corners, pulled towards the middle only as far as needed to keep every inner
+    corner in view.
     """
     s = board.square_mm
     width_mm = (board.inner_cols + 1) * s
@@ -81,14 +82,16 @@ def sweep_keys(rng: np.random.Generator, camera: Camera, board: Board, n_keys: i
     axes = camera.R.T  # columns: the camera's x, y, z in world; the board's +z points away from the camera
     for k in order:
         i, j = cells[k]
-        u = (i + rng.uniform(0.2, 0.8)) / g
-        v = (j + rng.uniform(0.2, 0.8)) / g
+        # edge cells push the board against the frame's edge (then pulled in just enough below): corners
+        # along every border are what pins the principal point of a long lens
+        u = 0.0 if i == 0 else 1.0 if i == g - 1 else (i + rng.uniform(0.2, 0.8)) / g
+        v = 0.0 if j == 0 else 1.0 if j == g - 1 else (j + rng.uniform(0.2, 0.8)) / g
         tilt = np.array([rng.uniform(-1, 1) * max_tilt_deg, rng.uniform(-1, 1) * max_tilt_deg,
                          rng.uniform(-30, 30)])
         if abs(tilt[0]) < 0.5 * max_tilt_deg and abs(tilt[1]) < 0.5 * max_tilt_deg:  # most views well tilted
             tilt[int(rng.integers(2))] = rng.choice([-1, 1]) * rng.uniform(0.6, 1.0) * max_tilt_deg
         R = axes @ euler_to_matrix(tilt)
-        for shrink in np.linspace(1.0, 0.0, 8):
+        for shrink in np.linspace(1.0, 0.0, 41):
             px = np.array([camera.width * (0.5 + (u - 0.5) * shrink), camera.height * (0.5 + (v - 0.5) * shrink)])
             ray = camera.rays(px[None])[0]
             C = camera.centre_mm + ray * d / float(ray @ axes[:, 2])

@@ -32,7 +32,7 @@ class Size:
 
 SIZES = {
     "tiny": Size("tiny", 180, 320, 1, (1, 2), 96, 8),
-    "demo": Size("demo", 360, 640, 5, (3, 5), 420, 16),
+    "demo": Size("demo", 360, 640, 5, (3, 5), 600, 24),
     "full": Size("full", 720, 1280, 3, (5, 9), 600, 24),
 }
 FOCAL_FULL_PX = 3400.0  # at 1280 px image height: ~0.75 m of height visible at 2 m
@@ -81,6 +81,8 @@ def make_cameras(rig: Rig, size: Size, rng: np.random.Generator) -> dict[str, Ca
                       [0, f * rng.uniform(0.998, 1.002), size.height / 2 - 0.5 + rng.normal(0, 0.01 * size.height)],
                       [0, 0, 1]])
         k1 = rng.choice([-1, 1]) * rng.uniform(0.05, 0.1)
-        dist = np.array([k1, rng.uniform(-0.05, 0.05), rng.normal(0, 2e-4), rng.normal(0, 2e-4), 0.0])
+        # decentering (p1, p2) of a well-centred lens: at this ~12 deg field of view a p of 4e-4 shifts the
+        # best-fitting principal point by ~3 px, so larger values would leave the true one ill-defined
+        dist = np.array([k1, rng.uniform(-0.05, 0.05), rng.normal(0, 5e-5), rng.normal(0, 5e-5), 0.0])
         cams[spec.name] = Camera(spec.name, K, dist, R_wc, t_wc, size.width, size.height)
     return cams
