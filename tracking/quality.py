@@ -14,6 +14,7 @@ absolute error no face fit reaches).
 
 from __future__ import annotations
 
+import statistics
 from collections import deque
 from dataclasses import asdict, dataclass
 
@@ -59,9 +60,7 @@ class ErrorReference:
     def value(self, floor: float, min_frames: int = 1) -> float | None:
         """The current reference error (median of recent accepted fits), None until min_frames were seen."""
         if len(self.values) >= min_frames:
-            v = sorted(self.values)  # the median of <= 60 floats: far cheaper than np.median's machinery
-            k = len(v) // 2
-            return max(v[k] if len(v) % 2 else (v[k - 1] + v[k]) / 2.0, floor)
+            return max(statistics.median(self.values), floor)  # <= 60 floats: cheaper than np.median
         return None if self.initial is None else max(self.initial, floor)
 
 
