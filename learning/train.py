@@ -88,16 +88,24 @@ def selections(cfg: dict[str, Any]) -> tuple[list[StreamSel], list[StreamSel]]:
     return [StreamSel(cfg["features"])], list(k.targets)
 
 
+ALL_SUBJECTS = "all"
+
+
 def data_filter(cfg: dict[str, Any], corpus: Corpus) -> tuple[str, str | None]:
-    """(role, subject) of the utterances a config trains on; per-subject models default to the first subject."""
+    """(role, subject) of the utterances a config trains on; per-subject models default to the first subject.
+
+    subject "all" pools every subject into one model (for corpora too small for one model per subject).
+    """
     k = registry.kind(cfg["model"])
     subject = cfg.get("subject")
+    if subject == ALL_SUBJECTS:
+        return k.role, None
     if k.per_subject and subject is None:
         subject = corpus.subjects()[0]
         cfg["subject"] = subject
     if subject is not None and subject not in corpus.subjects():
         raise InputError(f"subject '{subject}' is not in the corpus", path=corpus.path,
-                         hint=f"subjects: {', '.join(corpus.subjects())}")
+                         hint=f"subjects: {', '.join(corpus.subjects())}, or '{ALL_SUBJECTS}' for one pooled model")
     return k.role, subject
 
 

@@ -147,3 +147,19 @@ def test_corpus_cli_export_info_correlate(tmp_path, capsys):
     assert main(["corpus", "correlate", str(out), "--json"]) == 0
     cor = json.loads(capsys.readouterr().out)
     assert set(cor) == {"A", "B"} and set(cor["A"]["pearson"]["energy"]) == {"nod", "yaw", "roll"}
+
+
+def test_take_audio_is_on_the_take_clock(small_project):
+    """A lavalier file that starts before the take (ingest offset_s < 0) is cut, so features align with pose."""
+    from app.jobs.corpus import on_take_clock, take_audio
+
+    x = np.arange(10.0)
+    assert np.array_equal(on_take_clock(x, -0.25, rate_hz=4), x[1:])          # 0.25 s lead-in cut
+    assert np.array_equal(on_take_clock(x, 0.5, rate_hz=4), np.r_[0, 0, x])   # starts 0.5 s late: padded
+    raw = take_audio(small_project, "T01", "A")
+    onset = int(np.flatnonzero(np.abs(raw) > 0.05)[0])                         # the burst starts at 0.5 s
+    ref = small_project.config.takes["T01"].audio["A"]
+    ref.info["offset_s"] = -0.2                                               # file began 0.2 s before the take
+    shifted = take_audio(small_project, "T01", "A")
+    assert int(np.flatnonzero(np.abs(shifted) > 0.05)[0]) == onset - 3200     # 0.2 s at 16 kHz earlier
+    assert abs(onset - 8000) <= 16

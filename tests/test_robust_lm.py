@@ -39,7 +39,7 @@ def test_matches_scipy_soft_l1_solution():
     for outliers in (False, True):
         fun, jac, x0, truth = _problem(3, outliers)
         ours = robust_lm(fun, jac, x0, f_scale=0.05)
-        ref = least_squares(fun, x0, jac=lambda x: jac(x).toarray(), loss="soft_l1", f_scale=0.05,
+        ref = least_squares(fun, x0, jac=lambda x, jac=jac: jac(x).toarray(), loss="soft_l1", f_scale=0.05,
                             method="trf", xtol=1e-12, ftol=1e-12, gtol=1e-12)
         assert ours.converged
         assert np.allclose(ours.x, ref.x, atol=1e-5)

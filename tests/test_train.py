@@ -53,6 +53,24 @@ def test_run_folder_contents(blstm_run):
     assert abs(best["val_loss"] - min(e["val_loss"] for e in epochs)) < 1e-12
 
 
+def test_subject_all_pools_every_subject(corpus, tmp_path):
+    """subject "all": one model over both subjects' speaker utterances, predicting both subjects' test."""
+    from learning.corpus_reader import Corpus
+
+    out = tmp_path / "all"
+    train(make_config(corpus, "blstm", epochs=1, subject="all", schedule="early", **FAST), out)
+    run = load_run(out)
+    assert run.config["subject"] == "all"
+    got = predict_corpus(run, corpus, "test")
+    with Corpus(corpus) as c:
+        want = c.select("test", role="speaker")
+    assert sorted(got) == sorted(want) and {r["subject"] for r in got.values()} == {"A", "B"}
+    events = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    with Corpus(corpus) as c:
+        frames = sum(c.utterances[u].frames - FAST["window"] + 1 for u in c.select("train", role="speaker"))
+    assert events[0]["train_windows"] == frames
+
+
 def test_same_seed_same_curve_other_seed_differs(corpus, tmp_path, blstm_run):
     cfg = make_config(corpus, "blstm", epochs=3, schedule="early", **FAST)
     a = train(cfg, tmp_path / "a")["history"]

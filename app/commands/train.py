@@ -20,7 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("corpus", help="corpus HDF5 file (from `headpose corpus`)")
     p.add_argument("--model", required=True, choices=MODELS, help="model kind (see docs/models.md)")
     p.add_argument("--out", required=True, help="run folder (config.json, metrics.jsonl, last.pt, best.pt)")
-    p.add_argument("--subject", help="subject for per-subject models (default: the first)")
+    p.add_argument("--subject", help="subject for per-subject models (default: the first; 'all' pools every subject)")
     p.add_argument("--features", choices=["logfbank", "phones", "pca"], help="input stream")
     p.add_argument("--epochs", type=int, help="maximum epochs (default 100)")
     p.add_argument("--seed", type=int, help="random seed (default 0)")

@@ -41,11 +41,26 @@ def take_audio(project: Project, take: str, subject: str, gt: Any = None) -> np.
         return np.asarray(a, np.float32)
     ref = project.config.takes[take].audio.get(subject)
     if ref is not None:
-        return load_audio(project.resolve(ref.path)).samples
+        return on_take_clock(load_audio(project.resolve(ref.path)).samples, audio_offset_s(ref, project))
     if gt is not None and subject in gt.audio.get(take, {}):
         return np.asarray(gt.audio[take][subject], np.float32)
     raise InputError(f"take {take} has no audio for subject {subject}", path=project.root,
                      hint="add the lavalier file to the take (headpose ingest)")
+
+
+def audio_offset_s(ref: Any, project: Project) -> float:
+    """Take time (s) of the audio file's first sample: the ingest sync (info offset_s), else offset_frames."""
+    if "offset_s" in ref.info:
+        return float(ref.info["offset_s"])
+    return ref.offset_frames / float(project.config.rig.frame_rate)
+
+
+def on_take_clock(samples: np.ndarray, offset_s: float, rate_hz: int = 16000) -> np.ndarray:
+    """Audio re-based so sample 0 is take time 0: a lead-in (offset < 0) is cut, a late start padded with silence."""
+    skip = int(round(-offset_s * rate_hz))
+    if skip >= 0:
+        return np.ascontiguousarray(samples[skip:])
+    return np.concatenate([np.zeros(-skip, samples.dtype), samples])
 
 
 def textgrid_path(project: Project, take: str, subject: str, st: dict[str, Any]) -> Path:
@@ -277,9 +292,11 @@ def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[
     """Demo: export the demo corpus (pose from reconstruction when present, else ground truth)."""
     has_pose = all(project.store.exists(f"/takes/{t}/{s.name}/pose") for t in project.config.takes
                    for s in project.config.rig.subjects)
-    small = len(project.config.takes) * 4 < 60  # a demo-sized corpus: hold out a little more per split
+    # a demo-sized corpus (a few dozen utterances): hold out a quarter for testing, so the pooled scores and
+    # the permutation test rest on several held-out speaker utterances rather than one or two
+    small = len(project.config.takes) < 10
     res = run(project, ctx, pose_source="store" if has_pose else "groundtruth", seed=state.get("seed", 0),
-              test_fraction=0.15 if small else None, val_fraction=0.15 if small else None)
+              test_fraction=0.25 if small else None, val_fraction=0.15 if small else None)
     state["corpus"] = res["corpus"]
     return {"utterances": float(res["utterances"]), "frames": float(res["frames"]),
             "utterances_dropped_missing_pose": float(len(res["dropped_missing_pose"])),

@@ -14,12 +14,17 @@ import numpy as np
 from app.jobs.base import JobContext
 from geometry.errors import InputError
 
-# Small, fast settings per demo size: (epochs, window, max windows per epoch, hidden override or None).
+# Small, fast settings per demo size. The demo corpora hold a few hundred training windows (under a minute of
+# speech), so batches are small (enough updates per epoch), every window is used, early stopping on validation
+# picks the epoch, and the speaker BLSTM is 16-16 (~10 k weights) rather than the thesis' 3 x 32, which
+# memorises so little data (its validation loss rises from the second epoch).
 DEMO_SETTINGS: dict[str, dict[str, Any]] = {
-    "tiny": {"epochs": 6, "window": 59, "max_windows": 768, "val_stride": 8, "patience": 4},
-    "demo": {"epochs": 10, "window": 89, "max_windows": 1536, "val_stride": 8, "patience": 5},
+    "tiny": {"epochs": 8, "window": 59, "batch_size": 16, "max_windows": 768, "val_stride": 4, "patience": 4},
+    "demo": {"epochs": 40, "window": 89, "batch_size": 16, "max_windows": None, "val_stride": 2, "patience": 12,
+             "hidden": [16, 16]},
     "full": {"epochs": 40, "window": 129, "max_windows": None, "val_stride": 4, "patience": 10},
 }
+MIN_TEST_PER_SUBJECT = 6  # fewer held-out speaker utterances per subject than this: one model for all subjects
 
 
 def train_job(ctx: JobContext, corpus: str | Path, model: str, out: str | Path, *, nproc: int = 1,
@@ -53,18 +58,26 @@ def _train_distributed(ctx: JobContext, cfg: dict[str, Any], out: Path, nproc: i
     return json.loads((out / "summary.json").read_text(encoding="utf-8"))
 
 
-def _demo_subject(corpus: str | Path) -> tuple[str | None, int]:
-    """A subject with speaker utterances in train, val and test (the thesis trains one model per subject),
-    else None for both subjects pooled (a small demo corpus); and the shortest train/val utterance."""
+def _demo_subject(corpus: str | Path) -> str:
+    """The subject to train the demo's speaker model on.
+
+    The thesis trains one model per subject; that needs a subject with speaker utterances in train and val and
+    at least MIN_TEST_PER_SUBJECT in test. A demo corpus is usually smaller, so both subjects are pooled into
+    one model ("all"), which keeps every held-out speaker utterance in the test.
+    """
     from learning.corpus_reader import Corpus
+    from learning.train import ALL_SUBJECTS
 
     with Corpus(corpus) as c:
-        for subject in [*c.subjects(), None]:
+        for subject in [*c.subjects(), ALL_SUBJECTS]:
+            who = None if subject == ALL_SUBJECTS else subject
             try:
-                uids = {s: c.select(s, role="speaker", subject=subject) for s in ("train", "val", "test")}
+                uids = {s: c.select(s, role="speaker", subject=who) for s in ("train", "val", "test")}
             except InputError:
                 continue
-            return subject, min(c.utterances[u].frames for s in ("train", "val") for u in uids[s])
+            if subject != ALL_SUBJECTS and len(uids["test"]) < MIN_TEST_PER_SUBJECT:
+                continue
+            return subject
     raise InputError("no speaker utterances in each of train, val and test", path=corpus,
                      hint="build a larger demo (--size demo)")
 
@@ -84,11 +97,11 @@ def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str,
     root = Path(project.root) / "models" / "runs"
     runs = {"blstm": root / "demo-blstm", "cvae": root / "demo-cvae"}
     try:
-        subject, shortest = _demo_subject(corpus)
+        subject = _demo_subject(corpus)
     except InputError as e:                     # e.g. the tiny demo: one utterance per split
         ctx.event(stage="learning", skipped=str(e))
         return None
-    opts.update(window=min(opts["window"], max(29, shortest)), pad=True)   # tiny corpora: short utterances
+    opts.update(pad=True)   # an utterance shorter than the window is one window, its tail masked out
     blstm = train_job(ctx.sub(0.0, 0.5), corpus, "blstm", runs["blstm"], seed=seed, schedule="early",
                       subject=subject, **opts)
     cvae_opts = {**opts, "hidden": [64, 32, 16], "kl_warmup_epochs": 2}

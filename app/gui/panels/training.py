@@ -71,7 +71,7 @@ class Panel(PanelBase):
         form.addRow("Model", self.model_box)
         self.subject_edit = QLineEdit()
         self.subject_edit.setPlaceholderText("first subject")
-        self.subject_edit.setToolTip("§6.5: one speaker model per subject")
+        self.subject_edit.setToolTip("§6.5: one speaker model per subject; 'all' pools every subject")
         form.addRow("Subject", self.subject_edit)
         self.features_box = QComboBox()
         self.features_box.addItems(["logfbank", "phones", "pca"])
