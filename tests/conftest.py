@@ -83,7 +83,7 @@ def tracked_tiny_demo_base(tmp_path_factory):
     cams = ["A_left", "A_centre", "A_right"]
     for cam in cams:
         labels, usable = demo_annotation(gt, take, cam, "A")
-        for fr in choose_training_frames(gt.pose[take]["A"], usable, 6):
+        for fr in choose_training_frames(gt.pose[take]["A"], usable, 6, labels, 3):  # + open and shut mouths
             annotate(project, take, cam, fr, labels[fr], len(labels))
     project.checkpoint()
     for cam in cams:

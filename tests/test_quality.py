@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from capture.store import STATUS
 from tracking.quality import Thresholds, decide
 
@@ -40,3 +42,13 @@ def test_shape_and_jump_cues():
 def test_badness_reaches_one_at_failure():
     assert decide(0.61, 0.05, 0.5, 0.01, None, TH)[1] > 1.0
     assert decide(0.1, 0.05, 0.5, 0.01, None, TH)[1] < 1.0
+
+
+def test_landmarks_beyond_the_picture_are_flagged():
+    from tracking.quality import beyond_picture
+
+    shape = np.array([[10.0, 10.0], [630.0, 350.0]])
+    assert not beyond_picture(shape, (360, 640))
+    assert beyond_picture(shape + [10.0, 0.0], (360, 640))      # x = 640 > w - 1
+    assert beyond_picture(shape - [0.0, 10.5], (360, 640))      # y < 0
+    assert not beyond_picture(shape + 100, None)                 # no picture size: nothing to judge

@@ -166,3 +166,23 @@ def test_tracking_reader_gives_ffmpegs_grey(tmp_path, codec, suffix):
         np.testing.assert_array_equal(g, e)
         mapped = np.clip((y.astype(float) - black) * 255 / (white - black), 0, 255)
         assert np.abs(mapped - e).max() <= 0.5 + 1e-9
+
+
+def test_training_frames_span_the_mouth_from_shut_to_open():
+    """The demo wrangler's frames: pose extremes, near-neutral, the widest mouths and the most closed ones."""
+    from app.jobs.track import choose_training_frames
+
+    rng = np.random.default_rng(0)
+    n = 400
+    pose = rng.normal(0, 3, (n, 6))
+    shapes = np.tile(template68()[None].astype(float), (n, 1, 1))
+    gap = np.abs(np.sin(np.arange(n) / 15.0)) * 20 + 2       # lip gap, px
+    gap[[37, 140]] = 0.5                                      # two clearly shut mouths
+    shapes[:, 66, 1] = shapes[:, 62, 1] + gap
+    usable = np.ones(n, bool)
+    frames = choose_training_frames(pose, usable, 8, shapes, 4)
+    assert len(frames) == 8 + 4 + 2 and len(set(frames)) == len(frames)
+    assert {37, 140} <= set(frames)                           # the closed ones
+    assert sum(gap[f] > 19 for f in frames) >= 4              # the widest ones
+    for axis in range(3):
+        assert int(np.argmin(pose[:, axis])) in frames and int(np.argmax(pose[:, axis])) in frames

@@ -3,7 +3,8 @@
 Four cues, each relative so they carry across cameras and people: the fit error against the stream's own
 running median of accepted fits (`ErrorReference`), the Mahalanobis distance of the non-rigid shape
 parameters per mode (plausibility), the landmark jump since the previous frame as a fraction of the face size,
-and, where the detector ran, the overlap of its box with the landmarks' box.
+and, where the detector ran, the overlap of its box with the landmarks' box. A fit with landmarks beyond the
+picture's edge is at most uncertain (`beyond_picture`): those points are the model's guess, not a measurement.
 
 Doubt is cheap and failure is expensive: an uncertain frame keeps its landmarks (and is queued for review),
 a failed one loses them and tracking stops until the face is found again. So the uncertain test is
@@ -102,6 +103,15 @@ def decide(error: float, reference: float | None, maha_per_mode: float, jump: fl
     if uncertain:
         return STATUS["uncertain"], badness
     return STATUS["tracked"], badness
+
+
+def beyond_picture(shape: np.ndarray, frame_hw: tuple[int, int] | None) -> bool:
+    """Whether any landmark (x, y px) lies outside the picture [0, w-1] x [0, h-1] (False without a size)."""
+    if frame_hw is None:
+        return False
+    h, w = frame_hw
+    x, y = shape[:, 0], shape[:, 1]
+    return bool(((x < 0) | (x > w - 1) | (y < 0) | (y > h - 1)).any())
 
 
 def is_ok(code: int) -> bool:

@@ -20,7 +20,7 @@ from geometry.errors import InputError
 from tracking.aam.fit import FitResult, Fitter
 from tracking.aam.model import AAM
 from tracking.detect import FaceDetector, iou, landmark_box, shape_from_box
-from tracking.quality import ErrorReference, Thresholds, decide, jump_fraction
+from tracking.quality import ErrorReference, Thresholds, beyond_picture, decide, jump_fraction
 
 EDITED = (STATUS["annotated"], STATUS["corrected"])
 
@@ -178,6 +178,8 @@ class Tracker:
                     det_iou = self._agreement(img, r.shape)
                     if det_iou is not None:
                         code, bad = decide(*cues, det_iou, th)
+                if code == STATUS["tracked"] and beyond_picture(r.shape, img.shape[:2]):
+                    code = STATUS["uncertain"]
                 uncertain_run = uncertain_run + 1 if code == STATUS["uncertain"] else 0
                 if uncertain_run > th.max_uncertain_run:
                     code = STATUS["failed"]
@@ -201,7 +203,7 @@ class Tracker:
             black, white = self._levels
             black_frames += int(img.max() < black + 12 * (white - black) / 255)
             if r is not None and code == STATUS["tracked"]:
-                self._store(res, i, r, code, bad)
+                self._store(res, i, r, STATUS["uncertain"] if beyond_picture(r.shape, img.shape[:2]) else code, bad)
                 ref.add(r.error)
                 prev = last_good = r.shape
                 self._lost_state = _Lost()

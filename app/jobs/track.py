@@ -176,31 +176,39 @@ def track_project(ctx: JobContext, project, *, takes: list[str] | None = None, c
 def choose_training_frames(pose: np.ndarray, usable: np.ndarray, n: int = 8,
                            shapes: np.ndarray | None = None, n_mouth: int = 0) -> list[int]:
     """Frames at the extremes of nod, yaw and roll (and near neutral), plus, given 68-point shapes, the
-    `n_mouth` widest-open mouths (speech shapes a pose-only set misses), among usable frames."""
+    `n_mouth` widest-open mouths (speech shapes a pose-only set misses) and half as many closed ones (so the
+    model spans the mouth from shut to open, whatever the pose extremes happen to show), among usable frames."""
     idx = np.flatnonzero(usable)
     if len(idx) == 0:
         return []
     chosen: list[int] = []
+    n_closed = n_mouth // 2
     if shapes is not None and n_mouth and shapes.shape[1] == 68:
         gap = np.linalg.norm(shapes[idx, 66] - shapes[idx, 62], axis=-1) / np.maximum(
             np.linalg.norm(shapes[idx, 54] - shapes[idx, 48], axis=-1), 1e-6)
-        for f in idx[np.argsort(-gap)]:
-            if len(chosen) >= n_mouth:
-                break
-            if all(abs(int(f) - c) > 10 for c in chosen):
-                chosen.append(int(f))
+        for order, count in ((np.argsort(-gap), n_mouth), (np.argsort(gap), n_closed)):
+            picked = 0
+            for f in idx[order]:
+                if picked >= count:
+                    break
+                if all(abs(int(f) - c) > 10 for c in chosen):
+                    chosen.append(int(f))
+                    picked += 1
+    else:
+        n_closed = 0
     for axis in range(3):
         for fn in (np.argmin, np.argmax):
             f = int(idx[fn(pose[idx, axis])])
             if f not in chosen:
                 chosen.append(f)
     dist = np.linalg.norm(pose[idx, :3] - np.median(pose[idx, :3], 0), axis=1)
+    total = n + n_mouth + n_closed
     for f in idx[np.argsort(dist)]:
-        if len(chosen) >= n + n_mouth:
+        if len(chosen) >= total:
             break
         if all(abs(int(f) - c) > 5 for c in chosen):
             chosen.append(int(f))
-    return sorted(chosen[:n + n_mouth])
+    return sorted(chosen[:total])
 
 
 def anchor_frames(usable: np.ndarray, every: int, exclude=()) -> list[int]:
