@@ -13,7 +13,15 @@ from capture.groundtruth import GT_FILE, load
 from capture.media import VideoReader, read_audio
 from capture.project import Project
 from capture.synthetic import generate
-from capture.synthetic.motion import THESIS_STATS, backchannel_frames
+from capture.synthetic.motion import (
+    THESIS_STATS,
+    backchannel_frames,
+    band,
+    head_pose,
+    smooth_noise,
+    speech_level_db,
+    zscore_voiced,
+)
 from capture.textgrid import read_textgrid
 from capture.utterances import listener_rows, read_table
 
@@ -124,12 +132,35 @@ def test_pose_stats_in_thesis_ranges(tiny):
     assert speaking_a > speaking_b  # subject A is the more dynamic
 
 
-def test_yaw_and_roll_correlated(gt):
-    rows = gt.utterances
-    for s in gt.subjects:
-        m = groundtruth.role_frames(rows, "T01", s, "speaker", gt.frames["T01"])
-        p = gt.pose["T01"][s][m]
-        assert np.corrcoef(p[:, 1], p[:, 2])[0, 1] > 0.3
+def _long_speaking_take(seconds: float = 120.0, seed: int = 3):
+    """Pose of one subject over a long take of 3 s utterances with 1 s pauses, from made-up pitch and loudness."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * FPS)
+    t = np.arange(n) / FPS
+    speaking = (t % 4.0) < 3.0
+    voiced = speaking & (smooth_noise(rng, n, FPS, 4.0) > -0.5)
+    f0 = np.where(voiced, 120 * np.exp(0.15 * smooth_noise(rng, n, FPS, 2.0)), 0.0)
+    energy = np.where(speaking, np.exp(0.5 * smooth_noise(rng, n, FPS, 3.0)), 0.01)
+    off = np.zeros(n, bool)
+    pose, _ = head_pose(rng, FPS, "A", speaking, off, f0, energy, np.zeros(n), off, off, np.zeros(n))
+    inner = speaking & np.roll(speaking, 12) & np.roll(speaking, -12)  # away from the onsets and ends
+    loud = band(speech_level_db(energy, speaking), FPS)
+    pitch = band(zscore_voiced(f0), FPS)
+    return pose[inner], loud[inner], pitch[inner]
+
+
+def test_speaker_head_follows_own_voice():
+    """Speaking nod follows the band-passed loudness, roll the band-passed pitch (what the models can learn)."""
+    pose, loud, pitch = _long_speaking_take()
+    r = lambda a, b: np.corrcoef(a, b)[0, 1]  # noqa: E731
+    assert r(pose[:, 0], loud) > 0.85
+    assert r(pose[:, 2], pitch) > 0.25
+    assert abs(r(pose[:, 1], loud)) < 0.2 and abs(r(pose[:, 1], pitch)) < 0.2  # yaw is speech-independent
+
+
+def test_yaw_and_roll_correlated():
+    pose, _, _ = _long_speaking_take()
+    assert np.corrcoef(pose[:, 1], pose[:, 2])[0, 1] > 0.5
 
 
 def test_backchannel_rule():

@@ -109,7 +109,8 @@ def _takes(spec: Size, rng: np.random.Generator, faces: dict, cams: dict, cam_su
         if i == 2 and texts_first:
             texts = texts_first
         else:
-            texts = [speech.sentence(rng, int(rng.integers(spec.words[0], spec.words[1] + 1))) for _ in range(4)]
+            texts = [speech.sentence(rng, int(rng.integers(spec.words[0], spec.words[1] + 1)))
+                     for _ in range(spec.utterances)]
         texts_first = texts_first or texts
         offsets = {c: int(rng.integers(0, 12)) for c in cam_names}
         offsets[cam_names[int(rng.integers(len(cam_names)))]] = 0  # the take clock starts with one camera

@@ -1,10 +1,11 @@
-"""Head motion of a dyadic take: prosody-driven speaker pose, rule-based listener nods, face deformation.
+"""Head motion of a dyadic take: speech-locked speaker pose, rule-based listener nods, face deformation.
 
 Rigid pose per subject (nod, yaw, roll degrees; tx, ty, tz mm, seat frame) mixes a speaking component
-(pitch/energy driven plus smooth noise), a listening component (back-channel nods triggered by the other
-subject's pitch with the rule of thesis Algorithm 1, plus sway) and a quiet idle component. Each role's
-component is scaled so its per-take statistics match thesis Tables 6.1/6.2 (speaking) and 7.1/7.2
-(listening); yaw and roll share a noise source so they are correlated.
+(nod with the voice's loudness, roll with its pitch, plus a smaller free part; see speaking_parts), a
+listening component (back-channel nods triggered by the other subject's pitch with the rule of thesis
+Algorithm 1, plus sway) and a quiet idle component. Each role's component is scaled so its per-take
+statistics match thesis Tables 6.1/6.2 (speaking) and 7.1/7.2 (listening); yaw and roll share a noise
+source so they are correlated.
 """
 
 from __future__ import annotations
@@ -108,18 +109,55 @@ def mix_roles(parts: dict[str, np.ndarray], masks: dict[str, np.ndarray], envs: 
     return idle + sum(envs[r] * gains[r] * (parts[r] - offs[r]) for r in parts)
 
 
+SPEECH_BAND_S = (0.15, 0.45)  # band-pass of the speaking drivers: Gaussian sigmas (s) of the two smoothings
+SPEAKING_NOISE = 0.35        # weight of the speech-independent part of the speaking nod (driver weight 1)
+
+
+def band(x: np.ndarray, fps: float) -> np.ndarray:
+    """x band-passed to roughly 0.4-1.1 Hz (difference of two Gaussian smoothings): word-level, offset-free."""
+    lo, hi = SPEECH_BAND_S
+    return gaussian_filter1d(x, lo * fps) - gaussian_filter1d(x, hi * fps)
+
+
+def speech_level_db(energy: np.ndarray, speaking: np.ndarray, trim: int = 3) -> np.ndarray:
+    """Loudness (dB) while speaking; pauses and each run's first and last `trim` frames hold the median
+    speaking level, so utterance onsets and ends are no steps (only loudness inside speech drives motion)."""
+    db = 20 * np.log10(np.maximum(energy, 1e-6))
+    inner = speaking & np.roll(speaking, trim) & np.roll(speaking, -trim)
+    if inner.sum() < 2:
+        return np.zeros_like(db)
+    return np.where(inner, db, np.median(db[inner]))
+
+
+def speaking_parts(own_f0: np.ndarray, own_energy: np.ndarray, speaking: np.ndarray, noise: list[np.ndarray],
+                   fps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(nod, yaw, roll) of the speaking role before scaling: nod follows the voice's loudness, roll its pitch.
+
+    The demo speaker's head is speech-locked: the nod dips and rises with the band-passed loudness (the louder,
+    accented words), the roll tilts with band-passed F0, and a smaller speech-independent part is added.
+    Band-passing leaves no slow drift or per-utterance offset, so what a model can learn from the audio is most
+    of the motion (nod r ≈ 0.9), far more than in the thesis' recordings (Table 4.1), which a demo-sized corpus
+    needs.
+    """
+    def unit(v: np.ndarray) -> np.ndarray:
+        return v / (v[speaking].std() + 1e-9) if speaking.any() else v
+
+    loud = unit(band(speech_level_db(own_energy, speaking), fps))
+    pitch = unit(band(zscore_voiced(own_f0), fps))
+    free = [unit(band(v, fps)) for v in noise]
+    return (loud + SPEAKING_NOISE * free[0], free[1], 0.4 * pitch + 0.3 * free[2] + 0.7 * free[1])
+
+
 def head_pose(rng: np.random.Generator, fps: float, subject: str, speaking: np.ndarray, listening: np.ndarray,
               own_f0: np.ndarray, own_energy: np.ndarray, other_f0: np.ndarray, other_speaking: np.ndarray,
               still: np.ndarray, lean: np.ndarray) -> tuple[np.ndarray, list[int]]:
     """(pose T x 6, back-channel frames) of one subject over a take; `still` marks neutral holds."""
     n = len(speaking)
     stats = THESIS_STATS[subject]
-    prosody = zscore_voiced(own_f0) + 0.6 * (own_energy - own_energy.mean()) / (own_energy.std() + 1e-9)
-    prosody = gaussian_filter1d(prosody, 0.06 * fps)
     bc = backchannel_frames(other_f0, other_speaking, fps)
     pulses = nod_pulses(n, bc, fps)
     noise = [smooth_noise(rng, n, fps, c) for c in (1.2, 0.7, 1.0, 1.0, 0.6, 0.9, 0.5)]
-    speak_parts = (0.6 * prosody + 0.8 * noise[0], noise[1], 0.65 * noise[1] + 0.75 * noise[2])
+    speak_parts = speaking_parts(own_f0, own_energy, speaking, noise[:3], fps)
     listen_parts = (pulses + 0.35 * noise[3], noise[4], 0.6 * noise[4] + 0.8 * noise[5])
     masks = {"speaker": speaking, "listener": listening}
     envs = {"speaker": envelope(speaking, fps), "listener": envelope(listening, fps)}

@@ -19,7 +19,7 @@ from geometry.errors import InputError
 
 @dataclass(frozen=True)
 class Size:
-    """How big a synthetic session is: resolution, takes, utterance length, calibration clip."""
+    """How big a synthetic session is: resolution, takes, utterances and their length, calibration clip."""
 
     name: str
     width: int
@@ -28,11 +28,12 @@ class Size:
     words: tuple[int, int]  # words per utterance (min, max)
     calibration_frames: int
     calibration_keys: int
+    utterances: int = 4  # per take, alternating between the subjects
 
 
 SIZES = {
     "tiny": Size("tiny", 180, 320, 1, (1, 2), 96, 8),
-    "demo": Size("demo", 360, 640, 5, (3, 5), 600, 24),
+    "demo": Size("demo", 360, 640, 5, (5, 8), 600, 24, 5),
     "full": Size("full", 720, 1280, 3, (5, 9), 600, 24),
 }
 FOCAL_FULL_PX = 3400.0  # at 1280 px image height: ~0.75 m of height visible at 2 m

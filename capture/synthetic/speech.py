@@ -1,7 +1,8 @@
 """Speech-like audio for made-up sentences: CMU-dictionary phones, durations, pitch, a formant synthesiser.
 
 Source-filter model: a glottal pulse train at F0 (plus aspiration noise) through three time-varying
-formant resonators per phone, and band-passed noise for fricatives and bursts. Every phone's timing is
+formant resonators per phone, and band-passed noise for fricatives and bursts. About half the stressed
+vowels carry an accent: higher pitch and twice the amplitude at its peak. Every phone's timing is
 known, so the alignment (words and stress-marked ARPAbet phones) is exact ground truth.
 """
 
@@ -129,9 +130,23 @@ def synthesize(text: str, voice: Voice, rng: np.random.Generator) -> Utterance:
             t += d
         words.append((w0, t, w))
     n = int(np.ceil(t * RATE_HZ)) + 1
-    f0 = _pitch_contour(phones, n, voice, rng)
-    audio = _render(phones, f0, n, voice, rng)
+    accent = _accents(phones, n, rng)
+    f0 = _pitch_contour(phones, n, voice, accent, rng)
+    audio = _render(phones, f0, n, voice, rng) * (1 + ACCENT_LOUDNESS * accent)
     return Utterance(text, audio.astype(np.float32), words, phones, f0)
+
+
+ACCENT_LOUDNESS = 1.0  # amplitude gain at an accent's peak (x2, +6 dB): accented syllables are louder
+
+
+def _accents(phones: list, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Per-sample accent strength: a ~70 ms Gaussian of height 0.5..1 on some stressed vowels (about half)."""
+    t = np.arange(n) / RATE_HZ
+    out = np.zeros(n)
+    for s, e, p in phones:
+        if p.endswith("1") and rng.random() < 0.5:
+            out += rng.uniform(0.5, 1.0) * np.exp(-0.5 * ((t - 0.5 * (s + e)) / 0.07) ** 2)
+    return np.minimum(out, 1.0)
 
 
 def _targets(phones: list, n: int, voice: Voice) -> dict[str, np.ndarray]:
@@ -157,15 +172,11 @@ def _targets(phones: list, n: int, voice: Voice) -> dict[str, np.ndarray]:
     return out
 
 
-def _pitch_contour(phones: list, n: int, voice: Voice, rng: np.random.Generator) -> np.ndarray:
-    """F0 per sample: declination, accent peaks on some stressed vowels, a final fall; 0 when unvoiced."""
+def _pitch_contour(phones: list, n: int, voice: Voice, accent: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """F0 per sample: declination, peaks on the accents (+15..35 %), a final fall; 0 when unvoiced."""
     t = np.arange(n) / RATE_HZ
     dur = n / RATE_HZ
-    f0 = voice.f0_hz * (1.08 - 0.18 * t / dur)
-    for s, e, p in phones:
-        if p.endswith("1") and rng.random() < 0.45:
-            c = 0.5 * (s + e)
-            f0 *= 1 + rng.uniform(0.15, 0.35) * np.exp(-0.5 * ((t - c) / 0.07) ** 2)
+    f0 = voice.f0_hz * (1.08 - 0.18 * t / dur) * (1 + rng.uniform(0.15, 0.35) * accent)
     f0 *= 1 - 0.15 * np.clip((t - (dur - 0.35)) / 0.35, 0, 1)
     voicing = np.zeros(n)
     for s, e, p in phones:
