@@ -15,13 +15,11 @@ from app.jobs.base import JobContext
 from geometry.errors import InputError
 
 # Small, fast settings per demo size. The demo corpora hold a few hundred training windows (under a minute of
-# speech), so batches are small (enough updates per epoch), every window is used, early stopping on validation
-# picks the epoch, and the speaker BLSTM is 16-16 (~10 k weights) rather than the thesis' 3 x 32, which
-# memorises so little data (its validation loss rises from the second epoch).
+# speech), so batches are small (enough updates per epoch), every window is used, and early stopping on
+# validation picks the epoch; the speaker BLSTM keeps the thesis' 3 x 32 (a 16-16 one was no more robust).
 DEMO_SETTINGS: dict[str, dict[str, Any]] = {
     "tiny": {"epochs": 8, "window": 59, "batch_size": 16, "max_windows": 768, "val_stride": 4, "patience": 4},
-    "demo": {"epochs": 40, "window": 89, "batch_size": 16, "max_windows": None, "val_stride": 2, "patience": 12,
-             "hidden": [16, 16]},
+    "demo": {"epochs": 40, "window": 89, "batch_size": 16, "max_windows": None, "val_stride": 2, "patience": 12},
     "full": {"epochs": 40, "window": 129, "max_windows": None, "val_stride": 4, "patience": 10},
 }
 MIN_TEST_PER_SUBJECT = 6  # fewer held-out speaker utterances per subject than this: one model for all subjects
