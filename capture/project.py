@@ -35,6 +35,12 @@ class MediaRef:
     offset_frames: int = 0
     info: dict[str, Any] = field(default_factory=dict)  # size, duration, frames, rate, hash
 
+    def start_s(self, frame_rate: float) -> float:
+        """Take time (s) of the file's first sample: the ingest sync (info offset_s), else offset_frames."""
+        if "offset_s" in self.info:
+            return float(self.info["offset_s"])
+        return self.offset_frames / float(frame_rate)
+
 
 @dataclass
 class Take:

@@ -154,8 +154,8 @@ def test_take_audio_is_on_the_take_clock(small_project):
     from app.jobs.corpus import on_take_clock, take_audio
 
     x = np.arange(10.0)
-    assert np.array_equal(on_take_clock(x, -0.25, rate_hz=4), x[1:])          # 0.25 s lead-in cut
-    assert np.array_equal(on_take_clock(x, 0.5, rate_hz=4), np.r_[0, 0, x])   # starts 0.5 s late: padded
+    assert np.array_equal(on_take_clock(x, -0.25, 4), x[1:])          # 0.25 s lead-in cut
+    assert np.array_equal(on_take_clock(x, 0.5, 4), np.r_[0, 0, x])   # starts 0.5 s late: padded
     raw = take_audio(small_project, "T01", "A")
     onset = int(np.flatnonzero(np.abs(raw) > 0.05)[0])                         # the burst starts at 0.5 s
     ref = small_project.config.takes["T01"].audio["A"]

@@ -41,21 +41,15 @@ def take_audio(project: Project, take: str, subject: str, gt: Any = None) -> np.
         return np.asarray(a, np.float32)
     ref = project.config.takes[take].audio.get(subject)
     if ref is not None:
-        return on_take_clock(load_audio(project.resolve(ref.path)).samples, audio_offset_s(ref, project))
+        loaded = load_audio(project.resolve(ref.path))
+        return on_take_clock(loaded.samples, ref.start_s(project.config.rig.frame_rate), loaded.rate_hz)
     if gt is not None and subject in gt.audio.get(take, {}):
         return np.asarray(gt.audio[take][subject], np.float32)
     raise InputError(f"take {take} has no audio for subject {subject}", path=project.root,
                      hint="add the lavalier file to the take (headpose ingest)")
 
 
-def audio_offset_s(ref: Any, project: Project) -> float:
-    """Take time (s) of the audio file's first sample: the ingest sync (info offset_s), else offset_frames."""
-    if "offset_s" in ref.info:
-        return float(ref.info["offset_s"])
-    return ref.offset_frames / float(project.config.rig.frame_rate)
-
-
-def on_take_clock(samples: np.ndarray, offset_s: float, rate_hz: int = 16000) -> np.ndarray:
+def on_take_clock(samples: np.ndarray, offset_s: float, rate_hz: int) -> np.ndarray:
     """Audio re-based so sample 0 is take time 0: a lead-in (offset < 0) is cut, a late start padded with silence."""
     skip = int(round(-offset_s * rate_hz))
     if skip >= 0:

@@ -182,8 +182,9 @@ def choose_training_frames(pose: np.ndarray, usable: np.ndarray, n: int = 8,
     if len(idx) == 0:
         return []
     chosen: list[int] = []
-    n_closed = n_mouth // 2
-    if shapes is not None and n_mouth and shapes.shape[1] == 68:
+    has_mouths = shapes is not None and n_mouth > 0 and shapes.shape[1] == 68
+    n_closed = n_mouth // 2 if has_mouths else 0
+    if has_mouths:
         gap = np.linalg.norm(shapes[idx, 66] - shapes[idx, 62], axis=-1) / np.maximum(
             np.linalg.norm(shapes[idx, 54] - shapes[idx, 48], axis=-1), 1e-6)
         for order, count in ((np.argsort(-gap), n_mouth), (np.argsort(gap), n_closed)):
@@ -194,8 +195,6 @@ def choose_training_frames(pose: np.ndarray, usable: np.ndarray, n: int = 8,
                 if all(abs(int(f) - c) > 10 for c in chosen):
                     chosen.append(int(f))
                     picked += 1
-    else:
-        n_closed = 0
     for axis in range(3):
         for fn in (np.argmin, np.argmax):
             f = int(idx[fn(pose[idx, axis])])

@@ -140,9 +140,7 @@ class FrameViewer(QWidget):
         ref = take.audio[sorted(take.audio)[0]]
         samples, rate = read_audio(self.project.resolve(ref.path), 16000, mixdown=True)
         t, a = waveform_envelope(samples, rate)
-        from app.jobs.corpus import audio_offset_s
-
-        self.wave_curve.setData(t + audio_offset_s(ref, self.project), a)  # file time -> take time
+        self.wave_curve.setData(t + ref.start_s(self.fps), a)  # file time -> take time
         self.wave.setXRange(0, self.frame_count / float(self.fps), padding=0.01)
 
     def close_readers(self) -> None:
