@@ -45,9 +45,8 @@ def posed_points(shapes: np.ndarray, pose: np.ndarray) -> np.ndarray:
     return np.einsum("fij,fmj->fmi", R, s[: len(pose)]) + t[:, None, :]
 
 
-def front_camera(reference: np.ndarray, width: int, height: int, distance_mm: float = 700.0,
-                 fill: float = 0.75) -> Camera:
-    """A pinhole camera facing the reference shape (M × 3 mm) so that it fills `fill` of the image height."""
+def _facing(reference: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centroid, unit normal towards the face's front, unit image-down vector) of a shape (M x 3 mm)."""
     ref = np.asarray(reference, float)
     c = ref.mean(axis=0)
     _, _, Vt = np.linalg.svd(ref - c)
@@ -59,10 +58,28 @@ def front_camera(reference: np.ndarray, width: int, height: int, distance_mm: fl
     else:
         down = Vt[0] if abs(Vt[0][1]) > abs(Vt[1][1]) else Vt[1]
     down = down - (down @ normal) * normal
-    R, t = look_at(c + distance_mm * normal, c, down=down / np.linalg.norm(down))
-    extent = np.ptp((ref - c) @ np.stack([np.cross(down, normal), down]).T, axis=0).max() + 1e-9
-    f = fill * height * distance_mm / extent
-    K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+    return c, normal, down / np.linalg.norm(down)
+
+
+def front_camera(reference: np.ndarray, width: int, height: int, distance_mm: float = 700.0,
+                 fill: float = 0.75, extent_points: np.ndarray | None = None) -> Camera:
+    """A pinhole camera facing the reference shape (M x 3 mm), framed so the points fill `fill` of the image.
+
+    The framing is measured on `extent_points` (any N x 3 mm, e.g. every posed frame of a sequence) when
+    given, else on the reference: their projected box is centred and scaled to `fill` of the image.
+    """
+    c, normal, down = _facing(reference)
+    R, t = look_at(c + distance_mm * normal, c, down=down)
+    pts = np.asarray(reference if extent_points is None else extent_points, float).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    cam_pts = pts @ R.T + t
+    cam_pts = cam_pts[cam_pts[:, 2] > 1e-6]
+    xy = cam_pts[:, :2] / cam_pts[:, 2:3]           # normalised image coordinates
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    span = np.maximum(hi - lo, 1e-9)
+    f = fill * min(width / span[0], height / span[1])
+    centre = (lo + hi) / 2
+    K = np.array([[f, 0, width / 2 - f * centre[0]], [0, f, height / 2 - f * centre[1]], [0, 0, 1.0]])
     return Camera("animation", K, np.zeros(5), R, t, width, height)
 
 
@@ -112,11 +129,12 @@ def animation_frames(panels: list[Panel], reference: np.ndarray, size: tuple[int
     ref = np.asarray(reference, float)
     first = panels[0]
     cam_ref = posed_points(ref, np.mean(np.asarray(first.pose, float)[:n], axis=0, keepdims=True))[0]
-    cam = front_camera(cam_ref, w, h)
+    world = [posed_points(p.shapes, np.asarray(p.pose, float)[:n]) for p in panels]
+    cam = front_camera(cam_ref, w, h, extent_points=np.concatenate([x.reshape(-1, 3) for x in world]))
     if triangles is None:
         triangles = triangulation(cam.project(cam_ref))
     edges = _edges(np.asarray(triangles, int))
-    uv = [cam.project(posed_points(p.shapes, np.asarray(p.pose, float)[:n])) for p in panels]
+    uv = [cam.project(x) for x in world]
     titles = [p.title for p in panels]
     cols = [p.colour for p in panels]
     for i in range(n):
