@@ -212,3 +212,21 @@ def test_cli_pose_from_shapes(tmp_path, capsys) -> None:
     np.savez(bad, points=t["world"])
     assert main(["pose-from-shapes", str(bad), "--out", str(out)]) == 1
     assert "no 'shapes' array" in capsys.readouterr().err
+
+
+def test_one_subject_rerun_keeps_the_other_subjects_settings(project) -> None:
+    """The GUI re-runs reconstruction with subject A's span and stable points; B's own settings still hold."""
+    p = project.project
+    p.config.stages["reconstruction"] = {
+        "reference": {"A": {"take": "T1", "start": 0, "stop": 10}, "B": {"take": "T1", "start": 1, "stop": 11}},
+        "stable": {"B": [27, 28, 29, 30, 39, 42]}}
+    p.save_config()
+    rep = run(p, JobContext(), reference={"A": {"take": "T1", "start": 2, "stop": 12}},
+              stable={"A": [27, 28, 29, 30, 36, 45]})
+    b = rep["subjects"]["B"]["reference_span"]
+    assert (b["start"], b["stop"], b["auto"]) == (1, 11, False)
+    assert list(p.store.attrs("/subjects/B/reference")["stable_points"]) == [27, 28, 29, 30, 39, 42]
+    a = rep["subjects"]["A"]["reference_span"]
+    assert (a["start"], a["stop"]) == (2, 12)
+    assert list(p.store.attrs("/subjects/A/reference")["stable_points"]) == [27, 28, 29, 30, 36, 45]
+    assert Project.open(p.root).config.stages["reconstruction"]["stable"] == {"B": [27, 28, 29, 30, 39, 42]}

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from app.jobs.base import JobContext
+from app.jobs.settings import layered
 from capture.project import Project
 from geometry.errors import InputError
 
@@ -27,9 +28,7 @@ DEFAULTS = {"preset": "thesis", "seed": 0, "test_fraction": 0.1, "val_fraction":
 
 def settings(project: Project, **overrides: Any) -> dict[str, Any]:
     """Stage settings: defaults < project.toml [stages.corpus] < explicit overrides (None ignored)."""
-    st = {**DEFAULTS, **project.config.stages.get(STAGE, {})}
-    st.update({k: v for k, v in overrides.items() if v is not None})
-    return st
+    return layered(DEFAULTS, project.config.stages.get(STAGE, {}), overrides)
 
 
 def take_audio(project: Project, take: str, subject: str, gt: Any = None) -> np.ndarray:

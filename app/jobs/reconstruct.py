@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from app.jobs.base import JobContext
+from app.jobs.settings import layered
 from capture.project import Project
 from capture.store import STATUS, write_array
 from geometry.camera import Camera
@@ -62,10 +63,7 @@ class SubjectResult:
 
 def settings(project: Project, **overrides: Any) -> dict[str, Any]:
     """Stage settings: defaults, then project.toml's [stages.reconstruction], then explicit overrides."""
-    s = dict(DEFAULTS)
-    s.update(project.config.stages.get(STAGE, {}))
-    s.update({k: v for k, v in overrides.items() if v is not None})
-    return s
+    return layered(DEFAULTS, project.config.stages.get(STAGE, {}), overrides)
 
 
 def load_calibration(project: Project, cameras: list[str],
