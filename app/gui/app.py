@@ -17,6 +17,7 @@ def launch(project: str | None = None, *, panel: str | None = None, screenshot: 
     app = QApplication.instance() or QApplication(sys.argv[:1])
     app.setApplicationName("Head-pose workstation")
     window = MainWindow()
+    window.persist_layout = not screenshot
     if project:
         window.open_project(project)
     if panel and not window.show_panel(panel):

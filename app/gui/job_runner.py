@@ -43,6 +43,7 @@ class JobRunner(QWidget):
     job_started = Signal(str)
     job_finished = Signal(str, object)
     job_failed = Signal(str, object)
+    job_progress = Signal(str, float, str)     # title, fraction in [0, 1], message
 
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
@@ -116,6 +117,7 @@ class JobRunner(QWidget):
     @Slot(float, str)
     def _on_progress(self, fraction: float, message: str) -> None:
         self.bar.setValue(int(1000 * fraction))
+        self.job_progress.emit(self._title, fraction, message)
         if message:
             self.label.setText(f"{self._title}: {message}")
 

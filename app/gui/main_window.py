@@ -35,6 +35,7 @@ class MainWindow(QMainWindow):
         self.settings = QSettings("headpose", "workstation")
         self.undo_stack = QUndoStack(self)
         self.last_error = None
+        self.persist_layout = True      # False for screenshots: they must not change the next launch
         self._build()
         self._restore()
 
@@ -46,17 +47,21 @@ class MainWindow(QMainWindow):
         dock.setObjectName("projectDock")
         dock.setWidget(self.browser)
         self.addDockWidget(Qt.DockWidgetArea.LeftDockWidgetArea, dock)
+        self.project_dock = dock
+        self.jobs = JobRunner()
         self.tabs = QTabWidget()
+        self.panels = {}
+        self.pipeline = make_panel("pipeline", "Pipeline", self)
+        self.panels["Pipeline"] = self.pipeline
+        self.tabs.addTab(self.pipeline, "Pipeline")
         self.viewer = FrameViewer()
         self.viewer.frame_changed.connect(self.frame_changed)
         self.tabs.addTab(self.viewer, "Viewer")
-        self.panels = {}
         for module, title in PANELS:
             panel = make_panel(module, title, self)
             self.panels[title] = panel
             self.tabs.addTab(panel, title)
         self.setCentralWidget(self.tabs)
-        self.jobs = JobRunner()
         self.jobs.job_failed.connect(lambda title, e: self.show_error(e))
         self.jobs.job_finished.connect(lambda title, r: self.status(f"{title} finished"))
         self.statusBar().addPermanentWidget(self.jobs)
@@ -81,10 +86,59 @@ class MainWindow(QMainWindow):
         view = self.menuBar().addMenu("&View")
         for i in range(self.tabs.count()):
             name = self.tabs.tabText(i)
-            self._action(view, name, lambda i=i: self.tabs.setCurrentIndex(i), f"Ctrl+{i + 1}")
+            self._action(view, name, lambda i=i: self.tabs.setCurrentIndex(i), f"Ctrl+{i}" if i < 10 else None)
+        view.addSeparator()
+        toggle = self.project_dock.toggleViewAction()
+        toggle.setText("Project &browser")
+        toggle.setShortcut(QKeySequence("Ctrl+B"))
+        view.addAction(toggle)
         jobs = self.menuBar().addMenu("&Jobs")
+        from app.jobs.pipeline import STAGES
+
+        for stage in STAGES:
+            self._action(jobs, f"Run {stage.title.lower()}", lambda s=stage.name: self.run_stage(s))
+        jobs.addSeparator()
         self._action(jobs, "Cancel running job", self.jobs.cancel, "Esc")
+        help_menu = self.menuBar().addMenu("&Help")
+        self._action(help_menu, "&Keyboard shortcuts", self.show_shortcuts, "Ctrl+/")
+        self._action(help_menu, "&Documentation", self.show_docs)
+        self._action(help_menu, "&About", self.show_about)
         self._refresh_recent()
+
+    def run_stage(self, name: str) -> bool:
+        """Run a pipeline stage (menu or Pipeline page) as a background job."""
+        if self.project is None:
+            self.show_error("Open or create a project first.")
+            return False
+        self.tabs.setCurrentWidget(self.pipeline)
+        return self.pipeline.run_stage(name)
+
+    def show_shortcuts(self):
+        """The shortcut sheet of every menu action and panel key binding."""
+        from app.gui.help import ShortcutSheet
+
+        sheet = ShortcutSheet(self)
+        sheet.open()
+        return sheet
+
+    def show_docs(self) -> None:
+        """Open the docs folder (README and docs/*.md) in the system's viewer."""
+        from PySide6.QtCore import QUrl
+        from PySide6.QtGui import QDesktopServices
+
+        docs = Path(__file__).resolve().parents[2] / "docs"
+        QDesktopServices.openUrl(QUrl.fromLocalFile(str(docs)))
+        self.status(f"Documentation: {docs}")
+
+    def show_about(self):
+        """About: what this is, and the versions of the software it runs on."""
+        from app.gui.help import about_text
+
+        box = QMessageBox(self)
+        box.setWindowTitle("About the head-pose workstation")
+        box.setText(about_text())
+        box.open()
+        return box
 
     def _action(self, menu, text: str, fn: Callable[[], Any], shortcut=None) -> QAction:
         act = QAction(text, self)
@@ -235,9 +289,10 @@ class MainWindow(QMainWindow):
                 return
             self.jobs.cancel()
             self.jobs.wait()
-        self.settings.setValue("geometry", self.saveGeometry())
-        self.settings.setValue("window_state", self.saveState())
-        self.settings.setValue("tab", self.tabs.currentIndex())
+        if self.persist_layout:
+            self.settings.setValue("geometry", self.saveGeometry())
+            self.settings.setValue("window_state", self.saveState())
+            self.settings.setValue("tab", self.tabs.currentIndex())
         if self.project is not None:
             self.project.close()
         super().closeEvent(event)

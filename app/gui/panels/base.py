@@ -33,16 +33,32 @@ class PanelBase(QWidget):
     def set_project(self, project: Project | None) -> None:
         """Called whenever a project is opened or closed."""
 
-    def add_shortcuts(self, keys: dict[str, Callable[[], object]]) -> list[QShortcut]:
-        """Keyboard shortcuts active while the focus is inside this panel (so panels never clash)."""
+    def add_shortcuts(self, keys: dict[str, Callable[[], object]],
+                      descriptions: dict[str, str] | None = None) -> list[QShortcut]:
+        """Keyboard shortcuts active while the focus is inside this panel (so panels never clash).
+
+        Each binding is described (for the Help menu's shortcut sheet) by `descriptions[key]`, else by the
+        first line of its function's docstring.
+        """
         made = []
         for key, fn in keys.items():
             sc = QShortcut(QKeySequence(key), self)
             sc.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
             sc.activated.connect(fn)
+            sc.setWhatsThis((descriptions or {}).get(key) or _first_line(fn))
             made.append(sc)
         self._shortcut_objects = getattr(self, "_shortcut_objects", []) + made
         return made
+
+    def shortcut_rows(self) -> list[tuple[str, str]]:
+        """(key, what it does) of every shortcut this panel bound, as Qt reads the key."""
+        return [(sc.key().toString(), sc.whatsThis()) for sc in getattr(self, "_shortcut_objects", [])]
+
+
+def _first_line(fn: Callable[[], object]) -> str:
+    """The first docstring line of a bound function ('' for lambdas and undocumented ones)."""
+    doc = getattr(fn, "__doc__", None) or ""
+    return "" if getattr(fn, "__name__", "") == "<lambda>" else doc.strip().splitlines()[0] if doc.strip() else ""
 
 
 class PlaceholderPanel(PanelBase):

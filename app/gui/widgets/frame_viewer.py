@@ -83,6 +83,9 @@ class FrameViewer(QWidget):
         self.timer.timeout.connect(lambda: self.step(1, wrap=True))
         self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
 
+    KEYS: tuple[tuple[str, str], ...] = (("Right / Left", "step one frame"), ("Shift+Right / Shift+Left", "step ten"),
+                                         ("Home / End", "first / last frame"), ("Space", "play / pause"))
+
     def keyPressEvent(self, event) -> None:  # noqa: N802 - Qt override
         """Right/Left step a frame (Shift: ten), Home/End jump, Space plays; other keys go to the parent."""
         shift = bool(event.modifiers() & Qt.KeyboardModifier.ShiftModifier)

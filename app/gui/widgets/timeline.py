@@ -25,19 +25,36 @@ def _cache(item: QGraphicsItem) -> None:
 
 
 class Timeline(pg.PlotWidget):
-    """Click to jump; the red line is the current frame."""
+    """Click to jump; the red line is the current frame.
+
+    Left axis: the fit error (grey, in the fitter's units, clipped at 1.2x its 99th percentile); right axis:
+    the audio waveform (blue, peak 1). The band under the curve is each frame's status, triangles above it
+    mark edited frames, green spans are utterances and red spans exclusions (see widgets/legend.py).
+    """
 
     frame_clicked = Signal(int)
 
     def __init__(self, camera: str, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.camera = camera
-        self.setMaximumHeight(110)
+        self.setMaximumHeight(120)
         self.setMouseEnabled(y=False)
-        self.setLabel("left", camera)
+        self.setLabel("left", f"{camera}: fit error")
+        self.setLabel("bottom", "frame")
         self.hideButtons()
         self.error_curve = self.plot(pen=pg.mkPen((230, 230, 230), width=1))
-        self.wave_curve = self.plot(pen=pg.mkPen((90, 160, 230, 120), width=1))
+        # the audio gets its own axis (right), on a view box that shares this one's frames
+        self.wave_box = pg.ViewBox(enableMouse=False)
+        plot = self.getPlotItem()
+        plot.showAxis("right")
+        plot.scene().addItem(self.wave_box)
+        plot.getAxis("right").linkToView(self.wave_box)
+        plot.getAxis("right").setLabel("audio (peak 1)")
+        self.wave_box.setXLink(plot.vb)
+        self.wave_curve = pg.PlotCurveItem(pen=pg.mkPen((90, 160, 230, 120), width=1))
+        self.wave_box.addItem(self.wave_curve)
+        self.wave_box.setYRange(-1.1, 3.2, padding=0)      # the trace sits in the upper part of the strip
+        plot.vb.sigResized.connect(lambda: self.wave_box.setGeometry(plot.vb.sceneBoundingRect()))
         self.band = pg.ImageItem(axisOrder="row-major")
         self.addItem(self.band)
         self.marks = pg.ScatterPlotItem(symbol="t", size=8, brush=pg.mkBrush(*SOURCE_COLOURS[STATUS["corrected"]]))
@@ -47,7 +64,7 @@ class Timeline(pg.PlotWidget):
         self.regions: list[pg.LinearRegionItem] = []
         # everything but the cursor is static while stepping: cached as device pixmaps, a cursor move repaints
         # its strip by blitting them instead of re-stroking curves and re-playing the axes
-        for item in (self.error_curve.curve, self.wave_curve.curve, self.band, self.marks,
+        for item in (self.error_curve.curve, self.wave_curve, self.band, self.marks,
                      *(a["item"] for a in self.getPlotItem().axes.values())):
             _cache(item)
         self.scene().sigMouseClicked.connect(self._clicked)
@@ -60,16 +77,17 @@ class Timeline(pg.PlotWidget):
         err = np.nan_to_num(np.asarray(fit_error, float), nan=0.0)
         top = float(np.percentile(err, 99)) if err.any() else 1.0
         top = top if top > 0 else 1.0
-        self.error_curve.setData(np.arange(n), np.clip(err / top, 0, 1.2))
+        self.error_curve.setData(np.arange(n), np.minimum(err, 1.2 * top))   # the fit error in its own units
         self.band.setImage(status_rgba(status), autoLevels=False)
-        self.band.setRect(0, -0.35, n, 0.25)
+        self.band.setRect(0, -0.35 * top, n, 0.25 * top)
         frames = np.flatnonzero(edited)
-        self.marks.setData(frames, np.full(len(frames), 1.3))
+        self.marks.setData(frames, np.full(len(frames), 1.3 * top))
         self.marks.setVisible(len(frames) > 0)  # an empty scatter still costs a paint per cursor move
         if waveform is not None:
             x, a = waveform
             peak = np.max(np.abs(a)) or 1.0
-            self.wave_curve.setData(x, 0.5 + 0.45 * a / peak)
+            self.wave_curve.setData(x, a / peak)
+        self.wave_curve.setVisible(waveform is not None)
         for r in self.regions:
             self.removeItem(r)
         self.regions = []
@@ -85,7 +103,7 @@ class Timeline(pg.PlotWidget):
                 self.addItem(r)
                 self.regions.append(r)
         self.setXRange(0, n, padding=0.01)
-        self.setYRange(-0.4, 1.4, padding=0)
+        self.setYRange(-0.4 * top, 1.4 * top, padding=0)
 
     def set_frame(self, frame: int) -> None:
         """Move the cursor."""

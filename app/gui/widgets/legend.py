@@ -1,0 +1,46 @@
+"""Colour keys: what every status colour, marker and span in the tracking views and timelines means."""
+
+from __future__ import annotations
+
+from PySide6.QtWidgets import QHBoxLayout, QLabel, QWidget
+
+from app.gui.widgets.stream_view import SOURCE_COLOURS
+from capture.store import STATUS_NAMES
+
+TIMELINE_MARKS: tuple[tuple[str, str], ...] = (
+    ("▲", "edited frame (annotated or corrected)"), ("┃", "current frame (red)"),
+    ("▬", "utterance (green span)"), ("▬", "excluded span (red span)"),
+    ("—", "fit error, left axis (grey)"), ("—", "audio, right axis (blue)"))
+MARK_COLOURS = ("rgb(250,130,220)", "rgb(230,60,60)", "rgb(80,200,120)", "rgb(200,60,60)",
+                "rgb(150,150,150)", "rgb(90,160,230)")
+
+
+def status_key_html(codes: tuple[int, ...] | None = None) -> str:
+    """Rich text: a coloured swatch and the name of each status (frames in the band, points in the views)."""
+    codes = tuple(SOURCE_COLOURS) if codes is None else codes
+    items = []
+    for code in codes:
+        r, g, b = SOURCE_COLOURS[code]
+        items.append(f"<span style='color: rgb({r},{g},{b}); font-size: 14px'>■</span>&nbsp;"
+                     f"{STATUS_NAMES[code].replace('_', ' ')}")
+    return "&nbsp;&nbsp; ".join(items)
+
+
+def timeline_key_html() -> str:
+    """Rich text: the timeline's markers and spans."""
+    return "&nbsp;&nbsp; ".join(f"<span style='color: {c}; font-size: 14px'>{m}</span>&nbsp;{t}"
+                                for (m, t), c in zip(TIMELINE_MARKS, MARK_COLOURS, strict=True))
+
+
+class ColourKey(QWidget):
+    """Two lines under the timelines: the status colours (band and points) and the timeline's markers."""
+
+    def __init__(self, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        lay = QHBoxLayout(self)
+        lay.setContentsMargins(2, 0, 2, 0)
+        self.label = QLabel(f"status (band, points): {status_key_html()}<br>timeline: {timeline_key_html()}")
+        self.label.setWordWrap(True)
+        self.label.setToolTip("Status colours are the same in the timeline band and on the landmark points "
+                              "of the views: a point shows where its position came from.")
+        lay.addWidget(self.label)
