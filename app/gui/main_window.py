@@ -32,6 +32,7 @@ class MainWindow(QMainWindow):
         self.setWindowTitle("Head-pose workstation")
         self.project: Project | None = None
         self.current_take: str | None = None
+        self.frame = 0                  # the shared frame cursor, on the current take's clock
         self.settings = QSettings("headpose", "workstation")
         self.undo_stack = QUndoStack(self)
         self.last_error = None
@@ -55,7 +56,8 @@ class MainWindow(QMainWindow):
         self.panels["Pipeline"] = self.pipeline
         self.tabs.addTab(self.pipeline, "Pipeline")
         self.viewer = FrameViewer()
-        self.viewer.frame_changed.connect(self.frame_changed)
+        self.viewer.frame_changed.connect(self.set_frame)
+        self.frame_changed.connect(self._viewer_follows)
         self.tabs.addTab(self.viewer, "Viewer")
         for module, title in PANELS:
             panel = make_panel(module, title, self)
@@ -63,9 +65,11 @@ class MainWindow(QMainWindow):
             self.tabs.addTab(panel, title)
         self.setCentralWidget(self.tabs)
         self.jobs.job_failed.connect(lambda title, e: self.show_error(e))
+        self.jobs.job_finished.connect(lambda title, r: self.update_empty_states())
         self.jobs.job_finished.connect(lambda title, r: self.status(f"{title} finished"))
         self.statusBar().addPermanentWidget(self.jobs)
         self._menus()
+        self.update_empty_states()
         self.status("Open a project (Ctrl+O) or create the demo with `headpose demo`.")
 
     def _menus(self) -> None:
@@ -166,6 +170,7 @@ class MainWindow(QMainWindow):
             self.project.close()
         self.project = project
         self.current_take = None
+        self.frame = 0
         self.undo_stack.clear()
         self.viewer.set_project(project)
         self.browser.set_project(project)
@@ -175,6 +180,7 @@ class MainWindow(QMainWindow):
             except Exception as e:  # noqa: BLE001 - a panel failing must not stop the others
                 self.show_error(e)
         self.setWindowTitle(f"Head-pose workstation — {project.name}" if project else "Head-pose workstation")
+        self.update_empty_states()
         self.project_changed.emit(project)
         if project is not None:
             self.status(f"Opened {project.root}")
@@ -195,6 +201,47 @@ class MainWindow(QMainWindow):
         self.current_take = name
         self.settings.setValue(f"last_take/{self.project.root.resolve()}", name)
         self.take_changed.emit(name)
+
+    def update_empty_states(self) -> None:
+        """Cover each panel that has nothing to show with what is missing and the action that produces it."""
+        from app.jobs.pipeline import statuses
+
+        if self.project is None:
+            for title, panel in self.panels.items():
+                if title != "Pipeline":
+                    panel.show_empty("No project is open. Open one (Ctrl+O) or create one (Ctrl+N); the "
+                                     "Pipeline page lists recent projects and the demo.", "Open project…",
+                                     self.open_project_dialog)
+            return
+        try:
+            st = {k: v.state for k, v in statuses(self.project).items()}
+        except Exception:  # noqa: BLE001 - a store that cannot be read is reported when a panel reads it
+            st = {}
+        needs = {
+            "Calibration": ("calibration", "No calibration yet: run it on the project's chequerboard footage.",
+                            "Run calibration"),
+            "Reconstruction": ("reconstruction", "No reconstruction yet: it needs the rig calibrated and the "
+                               "streams tracked.", "Run reconstruction"),
+            "Training": ("corpus", "No corpus to train on yet: export one from the Corpus panel.", "Export corpus"),
+            "Review": ("training", "No trained run to review yet: train one in the Training panel.", "Train"),
+        }
+        for title, panel in self.panels.items():
+            stage, text, button = needs.get(title, (None, "", ""))
+            if stage is not None and st.get(stage) == "not run":
+                panel.show_empty(text, button, lambda s=stage: self.run_stage(s))
+            else:
+                panel.hide_empty()
+
+    def set_frame(self, frame: int) -> None:
+        """Move the shared frame cursor (take clock); every panel that is not locked follows."""
+        frame = int(frame)
+        if frame != self.frame:
+            self.frame = frame
+            self.frame_changed.emit(frame)
+
+    def _viewer_follows(self, frame: int) -> None:
+        if not self.viewer.lock.isChecked() and frame != self.viewer.frame_index:
+            self.viewer.show_frame(frame)
 
     def new_project_dialog(self) -> None:
         """Ask for an empty folder and create a project with the thesis rig there."""

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 from PySide6.QtCore import Qt
 from PySide6.QtGui import QKeySequence, QShortcut
-from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QCheckBox, QFrame, QLabel, QPushButton, QVBoxLayout, QWidget
 
 if TYPE_CHECKING:
     from app.gui.main_window import MainWindow
@@ -32,6 +32,72 @@ class PanelBase(QWidget):
 
     def set_project(self, project: Project | None) -> None:
         """Called whenever a project is opened or closed."""
+
+    # -- the empty state -----------------------------------------------------------------------------
+    def show_empty(self, text: str, button: str | None = None, action: Callable[[], object] | None = None) -> None:
+        """Cover the panel with a hint saying what is missing and, when given, a button that produces it."""
+        if getattr(self, "_empty", None) is None:
+            self._empty = QFrame(self)
+            self._empty.setObjectName("emptyState")
+            self._empty.setAutoFillBackground(True)
+            lay = QVBoxLayout(self._empty)
+            lay.addStretch(1)
+            self._empty_label = QLabel("")
+            self._empty_label.setWordWrap(True)
+            self._empty_label.setAlignment(Qt.AlignmentFlag.AlignCenter)
+            self._empty_button = QPushButton("")
+            lay.addWidget(self._empty_label)
+            lay.addWidget(self._empty_button, 0, Qt.AlignmentFlag.AlignHCenter)
+            lay.addStretch(2)
+            self._empty_action: Callable[[], object] | None = None
+            self._empty_button.clicked.connect(lambda: self._empty_action() if self._empty_action else None)
+        self._empty_label.setText(text)
+        self._empty_button.setText(button or "")
+        self._empty_button.setVisible(bool(button))
+        self._empty_action = action
+        self._empty.setGeometry(self.rect())
+        self._empty.raise_()
+        self._empty.show()
+
+    def hide_empty(self) -> None:
+        """Remove the empty-state cover (the panel has something to show)."""
+        if getattr(self, "_empty", None) is not None:
+            self._empty.hide()
+
+    @property
+    def empty_hint(self) -> str:
+        """The empty-state text shown now ('' when the panel shows its content)."""
+        e = getattr(self, "_empty", None)
+        return self._empty_label.text() if e is not None and not e.isHidden() else ""
+
+    def resizeEvent(self, event) -> None:  # noqa: N802 - Qt override
+        """Keep the empty-state cover over the whole panel."""
+        super().resizeEvent(event)
+        if getattr(self, "_empty", None) is not None:
+            self._empty.setGeometry(self.rect())
+
+    # -- the shared frame cursor ------------------------------------------------------------------
+    def frame_lock(self) -> QCheckBox:
+        """A 'lock frame' toggle: while checked this panel keeps its own frame (made once, placed by the panel)."""
+        if getattr(self, "_frame_lock", None) is None:
+            self._frame_lock = QCheckBox("lock frame")
+            self._frame_lock.setToolTip("keep this panel's own frame instead of following the shared cursor")
+        return self._frame_lock
+
+    @property
+    def frame_locked(self) -> bool:
+        """Whether this panel keeps its own frame."""
+        lock = getattr(self, "_frame_lock", None)
+        return bool(lock is not None and lock.isChecked())
+
+    def follow_frames(self, show: Callable[[int], object]) -> None:
+        """Call `show(frame)` whenever the shared frame cursor moves, unless this panel is locked."""
+        self.window_.frame_changed.connect(lambda f: None if self.frame_locked else show(int(f)))
+
+    def publish_frame(self, frame: int) -> None:
+        """Move the shared frame cursor to `frame` (a no-op while this panel is locked)."""
+        if not self.frame_locked:
+            self.window_.set_frame(int(frame))
 
     def add_shortcuts(self, keys: dict[str, Callable[[], object]],
                       descriptions: dict[str, str] | None = None) -> list[QShortcut]:

@@ -10,7 +10,16 @@ from fractions import Fraction
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt, QTimer, Signal
-from PySide6.QtWidgets import QComboBox, QHBoxLayout, QLabel, QPushButton, QSlider, QVBoxLayout, QWidget
+from PySide6.QtWidgets import (
+    QCheckBox,
+    QComboBox,
+    QHBoxLayout,
+    QLabel,
+    QPushButton,
+    QSlider,
+    QVBoxLayout,
+    QWidget,
+)
 
 from capture.media import VideoReader, read_audio
 from capture.project import Project
@@ -56,9 +65,12 @@ class FrameViewer(QWidget):
         self.play_button.setToolTip("Play / pause (Space)")
         self.play_button.clicked.connect(self.toggle_play)
         self.position_label = QLabel("no take")
+        self.lock = QCheckBox("lock frame")
+        self.lock.setToolTip("keep the viewer's own frame instead of following the shared cursor")
         top.addWidget(QLabel("Camera"))
         top.addWidget(self.camera_box)
         top.addWidget(self.play_button)
+        top.addWidget(self.lock)
         top.addStretch(1)
         top.addWidget(self.position_label)
         lay.addLayout(top)
