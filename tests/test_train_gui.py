@@ -53,3 +53,30 @@ def test_panel_trains_in_subprocess_and_survives_a_crash(qtbot, tmp_path):
     qtbot.waitUntil(lambda: panel.proc is None, timeout=60000)
     assert "corpus file not found" in panel.last_error
     assert win.messages
+
+
+def test_selecting_a_run_loads_its_settings_and_idle_buttons(qtbot, tmp_path):
+    """A listed run fills the form with its own settings; a finished run shows no ETA; Stop only while training."""
+    import json
+
+    corpus = make_corpus(tmp_path / "c.h5")
+    run = tmp_path / "runs" / "r1"
+    run.mkdir(parents=True)
+    cfg = {"corpus": str(corpus), "model": "blstm", "subject": "B", "window": 61, "batch_size": 12, "patience": 7,
+           "seed": 3, "lr": 0.002, "dropout": 0.25, "schedule": "thesis", "hidden": [8, 8], "val_stride": 2}
+    (run / "config.json").write_text(json.dumps(cfg), encoding="utf-8")
+    epochs = [{"event": "epoch", "train_loss": 1.0 - 0.1 * i, "val_loss": v, "epoch_time_s": 2.0, "lr": 0.002}
+              for i, v in enumerate((0.9, 0.7, 0.8))]
+    (run / "metrics.jsonl").write_text("\n".join(json.dumps(e) for e in epochs), encoding="utf-8")
+    win = StandIn()
+    qtbot.addWidget(win)
+    panel = Panel(win)
+    panel.corpus_edit.setText(str(corpus))
+    panel.refresh_runs()
+    assert not panel.stop_btn.isEnabled() and panel.start_btn.isEnabled() and not panel.resume_btn.isEnabled()
+    panel.runs_list.setCurrentRow(0)
+    assert panel.subject_edit.text() == "B" and panel.window_steps.value() == 61 and panel.batch.value() == 12
+    assert panel.schedule.currentText() == "thesis" and panel.lr.value() == pytest.approx(0.002)
+    assert "--hidden 8,8" in panel.extra.text()
+    assert "ETA" not in panel.info.text() and "best val 0.7000 at epoch 2" in panel.info.text()
+    assert panel.resume_btn.isEnabled() and not panel.stop_btn.isEnabled()

@@ -47,7 +47,9 @@ class Panel(PanelBase):
         self._epochs: list[dict] = []
         self._best_mtime = 0.0
         self.last_error = ""
+        self._runs: list[Path] = []
         self._build()
+        self.update_buttons()
         self.timer = QTimer(self)
         self.timer.setInterval(300)
         self.timer.timeout.connect(self.poll)
@@ -187,6 +189,8 @@ class Panel(PanelBase):
             self._runs.append(d.parent)
             self.runs_list.addItem(f"{d.parent.name}  {cfg.get('model')} {cfg.get('subject') or ''}  "
                                    f"best {best:.4f}" if best is not None else f"{d.parent.name}  (no epoch)")
+        if hasattr(self, "start_btn"):
+            self.update_buttons()
 
     # -- running --------------------------------------------------------------------------------
     def command(self, run_dir: Path) -> list[str]:
@@ -222,6 +226,7 @@ class Panel(PanelBase):
         self.proc.start(sys.executable, self.command(self.run_dir))
         self.info.setText(f"training → {self.run_dir}")
         self.timer.start()
+        self.update_buttons()
 
     def resume_selected(self) -> None:
         """Resume the selected run with its own settings (the trainer continues from last.pt)."""
@@ -229,7 +234,12 @@ class Panel(PanelBase):
         if row < 0 or row >= len(self._runs):
             self.window_.status("select a run to resume")
             return
-        cfg = json.loads((self._runs[row] / "config.json").read_text(encoding="utf-8"))
+        self.load_settings(self._runs[row])
+        self.start(self._runs[row])
+
+    def load_settings(self, run_dir: Path) -> None:
+        """Fill the form with a run's own settings (from its config.json)."""
+        cfg = json.loads((run_dir / "config.json").read_text(encoding="utf-8"))
         self.corpus_edit.setText(cfg["corpus"])
         self.model_box.setCurrentText(cfg["model"])
         self.subject_edit.setText(cfg.get("subject") or "")
@@ -242,7 +252,7 @@ class Panel(PanelBase):
         self.extra.setText(f"--hidden {','.join(map(str, cfg['hidden']))}"
                            + (f" --max-windows {cfg['max_windows']}" if cfg.get("max_windows") else "")
                            + f" --val-stride {cfg['val_stride']}")
-        self.start(self._runs[row])
+        self.out_edit.setText(str(run_dir))
 
     def stop(self) -> None:
         """Stop the trainer (it can be resumed from its last checkpoint)."""
@@ -263,6 +273,7 @@ class Panel(PanelBase):
             self.info.setText(f"stopped: {self.last_error}")
             self.window_.status(self.last_error)
         self.refresh_runs()
+        self.update_buttons()
 
     # -- live view ------------------------------------------------------------------------------
     def _reset_curves(self) -> None:
@@ -307,8 +318,14 @@ class Panel(PanelBase):
             self.val_curve.setData(xs, [e["val_loss"] for e in self._epochs])
             t = sum(e["epoch_time_s"] for e in self._epochs) / len(self._epochs)
             left = max(self.epochs.value() - len(self._epochs), 0)
-            self.info.setText(f"epoch {len(self._epochs)}: val {self._epochs[-1]['val_loss']:.4f}, "
-                              f"{t:.1f} s/epoch, ETA ≤ {t * left:.0f} s, lr {self._epochs[-1]['lr']:g}")
+            vals = [e["val_loss"] for e in self._epochs]
+            best = int(min(range(len(vals)), key=vals.__getitem__))
+            if self.proc is not None:
+                self.info.setText(f"epoch {len(self._epochs)}: val {vals[-1]:.4f}, {t:.1f} s/epoch, "
+                                  f"ETA ≤ {t * left:.0f} s, lr {self._epochs[-1]['lr']:g}")
+            else:
+                self.info.setText(f"{self.run_dir.name}: {len(self._epochs)} epochs, best val {vals[best]:.4f} "
+                                  f"at epoch {best + 1} ({t:.1f} s/epoch)")
         self._peek()
 
     def _peek(self) -> None:
@@ -335,11 +352,23 @@ class Panel(PanelBase):
             self.peek_curves.append(self.peek_plot.plot(pred[:, j], pen=colour))
 
     def _show_run(self, row: int) -> None:
-        """Show a listed run's curves."""
+        """Show a listed run's curves and load its settings into the form."""
         if 0 <= row < len(self._runs) and self.proc is None:
             self.run_dir = self._runs[row]
             self._reset_curves()
+            try:
+                self.load_settings(self.run_dir)
+            except (OSError, ValueError, KeyError) as e:
+                self.window_.status(f"{self.run_dir}: its settings cannot be read ({e})")
             self.poll()
+        self.update_buttons()
+
+    def update_buttons(self) -> None:
+        """Start and Resume only while idle (Resume with a run selected), Stop only while training."""
+        running = self.proc is not None
+        self.start_btn.setEnabled(not running)
+        self.stop_btn.setEnabled(running)
+        self.resume_btn.setEnabled(not running and 0 <= self.runs_list.currentRow() < len(self._runs))
 
 
 def _best_of(run_dir: Path) -> float | None:
