@@ -15,6 +15,7 @@ pytest.importorskip("PySide6")
 from PySide6.QtWidgets import QAbstractItemView, QApplication, QLabel, QTableWidget  # noqa: E402
 
 from app.gui.main_window import MainWindow  # noqa: E402
+from app.gui.widgets.tables import shows_full_text  # noqa: E402
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "screenshots"
 SIZES = ((1400, 900), (1024, 700))
@@ -33,7 +34,7 @@ def _clipped_without_tooltip(page) -> list[str]:
         if lab.fontMetrics().horizontalAdvance(lab.text()) > lab.contentsRect().width() + 1 and not lab.toolTip():
             bad.append(f"label {lab.text()!r}")
     for table in page.findChildren(QTableWidget):
-        if not table.isVisible():
+        if not table.isVisible() or shows_full_text(table):
             continue
         fm = table.fontMetrics()
         for r in range(min(table.rowCount(), 40)):

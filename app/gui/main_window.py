@@ -69,6 +69,10 @@ class MainWindow(QMainWindow):
         self.jobs.job_finished.connect(lambda title, r: self.status(f"{title} finished"))
         self.statusBar().addPermanentWidget(self.jobs)
         self._menus()
+        from app.gui.widgets.tables import fit_tables
+
+        for title, panel in self.panels.items():
+            fit_tables(panel, self.settings, title)
         self.update_empty_states()
         self.status("Open a project (Ctrl+O) or create the demo with `headpose demo`.")
 
