@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Signal
+from PySide6.QtGui import QFont
 from PySide6.QtWidgets import QGraphicsItem, QWidget
 
 from app.gui.widgets.stream_view import SOURCE_COLOURS
@@ -37,10 +38,8 @@ class Timeline(pg.PlotWidget):
     def __init__(self, camera: str, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.camera = camera
-        self.setMaximumHeight(120)
+        self.setMaximumHeight(130)
         self.setMouseEnabled(y=False)
-        self.setLabel("left", f"{camera}: fit error")
-        self.setLabel("bottom", "frame")
         self.hideButtons()
         self.error_curve = self.plot(pen=pg.mkPen((230, 230, 230), width=1))
         # the audio gets its own axis (right), on a view box that shares this one's frames
@@ -49,12 +48,25 @@ class Timeline(pg.PlotWidget):
         plot.showAxis("right")
         plot.scene().addItem(self.wave_box)
         plot.getAxis("right").linkToView(self.wave_box)
-        plot.getAxis("right").setLabel("audio (peak 1)")
         self.wave_box.setXLink(plot.vb)
         self.wave_curve = pg.PlotCurveItem(pen=pg.mkPen((90, 160, 230, 120), width=1))
         self.wave_box.addItem(self.wave_curve)
         self.wave_box.setYRange(-1.1, 3.2, padding=0)      # the trace sits in the upper part of the strip
         plot.vb.sigResized.connect(lambda: self.wave_box.setGeometry(plot.vb.sceneBoundingRect()))
+        small = QFont()
+        small.setPointSize(7)
+        for side in ("left", "right", "bottom"):
+            plot.getAxis(side).setStyle(tickFont=small, tickTextOffset=2)
+        # rotated axis labels do not fit a strip this low: a caption in the view's corner names both axes
+        self.caption = pg.TextItem(f"{camera} — fit error (left axis) · audio, peak 1 (right axis) · x: frame",
+                                   color=(200, 200, 200), anchor=(0, 0))
+        self.caption.setFont(small)
+        self.caption.setParentItem(plot.vb)     # in the view box's pixels, not its data coordinates
+        self.caption.setPos(4, 0)
+        plot.getAxis("left").setWidth(40)
+        plot.getAxis("right").setWidth(24)
+        plot.getAxis("right").setTicks([[(-1.0, "-1"), (0.0, "0"), (1.0, "1")]])
+        plot.getAxis("bottom").setHeight(16)
         self.band = pg.ImageItem(axisOrder="row-major")
         self.addItem(self.band)
         self.marks = pg.ScatterPlotItem(symbol="t", size=8, brush=pg.mkBrush(*SOURCE_COLOURS[STATUS["corrected"]]))
