@@ -41,12 +41,14 @@ def main() -> None:
 
     from learning.features import audio as A
 
-    x = _audio().astype(np.float64)
+    x32 = _audio().astype(np.float32)
+    x = x32.astype(np.float64)
     dur = len(x) / 16000
     rows = {
         "ours thesis": lambda: A.logfbank(x, A.PRESETS["thesis"]),
-        "ours greenwood2018": lambda: A.logfbank(x, A.PRESETS["greenwood2018"]),
-        "python_speech_features": lambda: psf_logfbank(x / np.abs(x).max(), 16000, 2 / 59.94, 1 / 59.94, 40, 1024,
+        "ours greenwood2018": lambda: A.logfbank(x32, A.PRESETS["greenwood2018"]),
+        # the thesis author's published front end, verbatim (signed maximum, float32)
+        "python_speech_features": lambda: psf_logfbank(x32 / x32.max(), 16000, 2 / 59.94, 1 / 59.94, 40, 1024,
                                                        preemph=0.97),
     }
     try:

@@ -5,11 +5,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from fractions import Fraction
 
+from capture.rates import RATES
 from geometry.errors import InputError
 
-SMPTE_RATES = {"23.976": Fraction(24000, 1001), "24": Fraction(24), "25": Fraction(25),
-               "29.97": Fraction(30000, 1001), "30": Fraction(30), "50": Fraction(50),
-               "59.94": Fraction(60000, 1001), "60": Fraction(60)}
+SMPTE_RATES = RATES  # one table of rates: capture/rates.py
 
 
 @dataclass

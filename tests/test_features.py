@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -91,29 +93,76 @@ def test_thesis_filterbank_matches_hand_computed_htk_triangles():
     assert abs(A.mel_to_hz(A.hz_to_mel(1000.0)) - 1000.0) < 1e-9 and abs(A.hz_to_mel(700.0) - 2595 * np.log10(2)) < 1e-9
 
 
-def _greenwood_reference(x: np.ndarray) -> np.ndarray:
+def _greenwood_reference(sig: np.ndarray, fps: float = 59.94, nfft: int = 1024) -> np.ndarray:
+    """The thesis author's released front end, verbatim: signed maximum, then python_speech_features."""
     from python_speech_features import logfbank
 
-    return logfbank(x / np.max(np.abs(x)), samplerate=16000, winlen=2 / 59.94, winstep=1 / 59.94,
-                    nfilt=40, nfft=1024, preemph=0.97)
+    sig = sig.astype(np.float32) / sig.max()
+    return logfbank(sig, samplerate=16000, winlen=2 / fps, winstep=1 / fps, nfilt=40, nfft=nfft, lowfreq=0,
+                    highfreq=None, preemph=0.97)
 
 
 def test_greenwood2018_matches_python_speech_features_synthetic():
-    x = _speechlike(2.0).astype(np.float64)
+    x = _speechlike(2.0)
     ours = A.logfbank(x, A.PRESETS["greenwood2018"])
     ref = _greenwood_reference(x)
     assert ours.shape == ref.shape and np.abs(ours - ref).max() < 1e-4
 
 
-@pytest.mark.skipif(not MFA.is_dir(), reason="../shared/data absent")
-@pytest.mark.parametrize("name", ["acoustic_corpus", "cold_corpus", "cold_corpus3"])
-def test_greenwood2018_matches_python_speech_features_real_speech(name):
-    x, sr = sf.read(MFA / f"{name}.wav")
-    assert sr == 16000
+def test_greenwood2018_divides_by_the_signed_maximum():
+    x = _speechlike(2.0)
+    x = x - 0.5 * x.max()  # the negative peak is now the larger one
+    assert -x.min() > x.max()
     ours = A.logfbank(x, A.PRESETS["greenwood2018"])
-    ref = _greenwood_reference(x)
+    assert np.abs(ours - _greenwood_reference(x)).max() < 1e-4
+    by_abs = A.logfbank(x / np.abs(x).max(), replace(A.PRESETS["greenwood2018"], peak="none"))
+    assert np.abs(by_abs - ours).max() > 0.1  # the abs-max variant would be off by a constant
+    with pytest.raises(InputError, match="no positive sample"):
+        A.logfbank(-np.abs(x), A.PRESETS["greenwood2018"])
+
+
+SHARED_WAVS = sorted(DATA.glob("**/*.wav")) if DATA.is_dir() else []
+
+
+@pytest.mark.skipif(not SHARED_WAVS, reason="../shared/data absent")
+@pytest.mark.parametrize("path", SHARED_WAVS, ids=lambda p: p.stem)
+def test_greenwood2018_matches_the_published_code_on_every_shared_wav(path):
+    from scipy.io import wavfile
+
+    rate, sig = wavfile.read(path)  # int16, as the author read it
+    assert rate == 16000 and sig.dtype == np.int16
+    ours = A.logfbank(load_audio(path).samples, A.PRESETS["greenwood2018"])
+    ref = _greenwood_reference(sig)
     assert ours.shape == ref.shape
     assert np.abs(ours - ref).max() < 1e-4
+
+
+@pytest.mark.skipif(not (MFA / "acoustic_corpus.wav").is_file(), reason="../shared/data absent")
+def test_greenwood2018_at_25_fps_matches_python_speech_features_there():
+    from scipy.io import wavfile
+
+    _, sig = wavfile.read(MFA / "acoustic_corpus.wav")
+    cfg = A.at_rate(A.PRESETS["greenwood2018"], Fraction(25))
+    assert (cfg.window_samples, cfg.nfft) == (1280, 2048)  # 2 frames of 25 fps; FFT grown to hold them
+    ours = A.logfbank(load_audio(MFA / "acoustic_corpus.wav").samples, cfg)
+    ref = _greenwood_reference(sig, fps=25, nfft=2048)
+    assert ours.shape == ref.shape and np.abs(ours - ref).max() < 1e-4
+
+
+@pytest.mark.parametrize("rate", ["23.976", "24", "25", "29.97", "30", "50", "59.94", "60"])
+def test_thesis_preset_gives_one_frame_per_video_frame_at_every_rate(rate):
+    from capture.rates import parse_rate
+
+    fps = parse_rate(rate)
+    cfg = A.at_rate(A.PRESETS["thesis"], fps)
+    x = _speechlike(3.3)
+    lf = A.logfbank(x, cfg)
+    assert len(lf) == int(np.ceil(len(x) * fps / 16000))
+    assert cfg.window_samples == round(2 * 16000 / fps) and cfg.nfft >= cfg.window_samples
+    # window centred on the middle of each video frame: starts advance by exactly one frame on average
+    starts = A.frame_starts(len(x), cfg)
+    assert abs((starts[-1] - starts[0]) / (len(starts) - 1) - 16000 / float(fps)) < 0.01
+    assert np.all(np.isfinite(lf))
 
 
 def test_f0_tracks_a_gliding_harmonic_tone_and_rejects_noise():

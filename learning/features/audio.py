@@ -1,5 +1,6 @@
-"""Speech features at the motion rate: framing on an exact 59.94 clock, power spectrum, mel filterbank,
-LogfBank, MFCC (all coefficients), RMS energy and deltas, vectorised over frames.
+"""Speech features at the motion rate: framing on an exact video clock (59.94 by default, any rate of
+capture/rates.py through `at_rate`), power spectrum, mel filterbank, LogfBank, MFCC (all coefficients),
+RMS energy and deltas, vectorised over frames.
 
 Alignment rule (clock "exact"): feature frame k belongs to video frame k, which is shown during
 [k/fps, (k+1)/fps). The analysis window (2 video frames long, 534 samples at 16 kHz) is centred on the
@@ -11,10 +12,17 @@ that start inside the audio, ceil(duration * fps); pass `n_frames` to match a ta
 Clock "psf" reproduces python_speech_features' framing instead (frame k starts at sample k * 267, frame
 count 1 + ceil((N - 534) / 267)), which the `greenwood2018` preset needs to match the published front end;
 its integer hop drifts by about 0.9 frames per minute against the video.
+
+The two presets: `thesis` = Hamming window, HTK triangles, exact centred clock, no normalisation;
+`greenwood2018` = the thesis author's released code, bit for bit in its choices:
+`sig = sig.astype(np.float32) / sig.max()` (the SIGNED maximum) then python_speech_features'
+`logfbank(sig, 16000, winlen=2/59.94, winstep=1/59.94, nfilt=40, nfft=1024, preemph=0.97)` (its own
+framing and frame count, float32 pre-emphasis, rectangular window, integer-bin triangles).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass, replace
 from fractions import Fraction
@@ -42,7 +50,7 @@ class FeatureConfig:
     low_hz: float = 0.0
     high_hz: float | None = None  # None = Nyquist
     preemph: float = 0.0
-    peak_normalise: bool = False  # divide the signal by its absolute maximum first
+    peak: str = "none"  # "none" | "signed_max": divide the float32 signal by its signed maximum first
     filterbank: str = "htk"  # "htk" (continuous triangles in Hz) | "psf" (integer FFT-bin triangles)
     clock: str = "exact"  # "exact" (59.94 rational clock, centred) | "psf" (integer hop from 0)
 
@@ -67,10 +75,21 @@ PRESETS: dict[str, FeatureConfig] = {
     # Hamming window, |DFT|^2, 40 HTK mel triangles, exact motion clock.
     "thesis": FeatureConfig(),
     # python_speech_features.logfbank(nfilt=40, nfft=1024, preemph=0.97, rectangular window,
-    # winlen=2/59.94, winstep=1/59.94) on the signal divided by its maximum.
-    "greenwood2018": FeatureConfig(window="rect", preemph=0.97, peak_normalise=True, filterbank="psf",
+    # winlen=2/59.94, winstep=1/59.94) on sig.astype(float32) / sig.max() (signed maximum).
+    "greenwood2018": FeatureConfig(window="rect", preemph=0.97, peak="signed_max", filterbank="psf",
                                    clock="psf"),
 }
+
+
+def at_rate(cfg: FeatureConfig, fps: Fraction) -> FeatureConfig:
+    """The same front end on another video clock: window 2 frames, hop 1 frame of `fps`.
+
+    The FFT grows to the next power of two when the window outgrows it (below ~31 fps at 16 kHz), so no
+    sample of the window is cut off.
+    """
+    out = replace(cfg, fps=Fraction(fps))
+    nfft = max(cfg.nfft, 1 << (out.window_samples - 1).bit_length())
+    return replace(out, nfft=nfft)
 
 
 def preset(name: str) -> FeatureConfig:
@@ -125,12 +144,24 @@ def frame_signal(x: np.ndarray, cfg: FeatureConfig, n_frames: int | None = None)
 
 
 def prepare_signal(x: np.ndarray, cfg: FeatureConfig) -> np.ndarray:
-    """Peak normalisation and pre-emphasis over the whole signal, as configured."""
+    """Peak normalisation and pre-emphasis over the whole signal, as configured.
+
+    "signed_max" follows the published code exactly: float32 samples over their (signed) maximum, then
+    python_speech_features' pre-emphasis, which stays in float32 for a float32 signal.
+    """
+    if cfg.peak == "signed_max":
+        x = np.asarray(x).astype(np.float32)
+        peak = x.max() if len(x) else np.float32(0)
+        if not peak > 0:
+            raise InputError("the signal has no positive sample, so it cannot be divided by its maximum",
+                             hint="use the 'thesis' preset for this audio")
+        x = x / peak
+        if cfg.preemph:
+            x = np.append(x[0], x[1:] - cfg.preemph * x[:-1])
+        return x.astype(np.float64)
+    if cfg.peak != "none":
+        raise InputError(f"unknown peak normalisation '{cfg.peak}'", hint="use 'none' or 'signed_max'")
     x = np.asarray(x, dtype=np.float64)
-    if cfg.peak_normalise:
-        peak = np.max(np.abs(x)) if len(x) else 0.0
-        if peak > 0:
-            x = x / peak
     if cfg.preemph:
         x = np.append(x[:1], x[1:] - cfg.preemph * x[:-1])
     return x
@@ -167,6 +198,14 @@ def mel_to_hz(mel: np.ndarray | float) -> np.ndarray:
     return 700.0 * (10.0 ** (np.asarray(mel, dtype=np.float64) / 2595.0) - 1.0)
 
 
+@functools.lru_cache(maxsize=32)
+def _filterbank_t32(cfg: FeatureConfig) -> np.ndarray:
+    """The filterbank transposed, float32, built once per configuration (it is reused for every file)."""
+    fb = mel_filterbank(cfg).T.astype(np.float32)
+    fb.flags.writeable = False
+    return fb
+
+
 def mel_filterbank(cfg: FeatureConfig) -> np.ndarray:
     """nfilt × (nfft/2+1) triangular filters equally spaced on the mel scale (unit peak)."""
     high = cfg.high_hz if cfg.high_hz is not None else cfg.sample_rate_hz / 2
@@ -194,7 +233,7 @@ def mel_filterbank(cfg: FeatureConfig) -> np.ndarray:
 def fbank(x: np.ndarray, cfg: FeatureConfig = PRESETS["thesis"], n_frames: int | None = None) -> np.ndarray:
     """Mel filterbank energies (frames × nfilt)."""
     frames = frame_signal(prepare_signal(x, cfg), cfg, n_frames)
-    return (power_spectrum(frames, cfg) @ mel_filterbank(cfg).T.astype(np.float32)).astype(np.float64)
+    return (power_spectrum(frames, cfg) @ _filterbank_t32(cfg)).astype(np.float64)
 
 
 def logfbank(x: np.ndarray, cfg: FeatureConfig = PRESETS["thesis"], n_frames: int | None = None) -> np.ndarray:

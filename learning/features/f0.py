@@ -26,7 +26,7 @@ def yin_f0(x: np.ndarray, cfg: FeatureConfig = PRESETS["thesis"], n_frames: int 
     W = tau_max  # integration window
     span = W + tau_max
     # a window of `span` samples centred on each feature frame's centre
-    wide = replace(cfg, window_frames=Fraction(span) * cfg.fps / sr, preemph=0.0, peak_normalise=False)
+    wide = replace(cfg, window_frames=Fraction(span) * cfg.fps / sr, preemph=0.0, peak="none")
     frames = frame_signal(np.asarray(x, np.float64), wide, n_frames)
     frames = frames - frames.mean(axis=1, keepdims=True)
     n = frames.shape[1]
