@@ -48,3 +48,28 @@ def test_align_command_names_oov_word_and_writes_textgrid(tmp_path, capsys):
     assert "flurbogastic" in cap.err and json.loads(cap.out)["oov"] == ["flurbogastic"]
     tg = read_textgrid(out)
     assert [w[2] for w in tg.words if w[2]][:3] == ["he", "was", "not"]
+
+
+def test_features_at_25_fps_give_one_frame_per_video_frame(tmp_path, capsys):
+    wav = tmp_path / "long.wav"
+    t = np.arange(int(26.7 * 16000)) / 16000
+    sf.write(wav, 0.3 * np.sin(2 * np.pi * 150 * t) * (1 + np.sin(2 * np.pi * 2 * t)) / 2, 16000)
+    out = tmp_path / "f.npy"
+    assert main(["features", str(wav), "--fps", "25", "--out", str(out), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["frames"] == 668 == len(np.load(out))  # ceil(26.7 s x 25)
+    assert rep["fps"] == "25" and rep["fps_exact"] == "25/1" and rep["window_samples"] == 1280
+    assert main(["features", str(wav), "--fps", "29.97", "--out", str(out), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["fps_exact"] == "30000/1001" and rep["frames"] == int(np.ceil(26.7 * 30000 / 1001))
+
+
+@pytest.mark.parametrize("argv, needle", [(["--fps", "26"], "frame rate '26' is not supported"),
+                                           (["--frames", "1e11"], "--frames 1e11"),
+                                           (["--frames", "ten"], "--frames ten")])
+def test_features_refuses_bad_rate_and_frame_count_in_one_line(tmp_path, capsys, argv, needle):
+    wav = tmp_path / "a.wav"
+    sf.write(wav, 0.3 * np.sin(2 * np.pi * 150 * np.arange(16000) / 16000), 16000)
+    assert main(["features", str(wav), "--out", str(tmp_path / "f.npy"), *argv]) == 1
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) <= 2

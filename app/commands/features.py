@@ -1,14 +1,15 @@
-"""`headpose features AUDIO --kind logfbank|mfcc|energy|f0 --out FILE.npy`: speech features at the motion rate."""
+"""`headpose features AUDIO --kind logfbank|mfcc|energy|f0 --fps RATE --out FILE.npy`: features at the motion rate."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from fractions import Fraction
 
 from app.commands._common import emit_json
 
 COMMAND = "features"
-HELP = "extract speech features (one frame per 59.94 video frame) from an audio file"
+HELP = "extract speech features (one frame per video frame, 59.94 fps unless --fps) from an audio file"
 KINDS = ("logfbank", "mfcc", "energy", "f0")
 
 
@@ -17,7 +18,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kind", choices=KINDS, default="logfbank")
     p.add_argument("--preset", choices=("thesis", "greenwood2018"), default="thesis")
     p.add_argument("--out", required=True, help="output .npy (frames x dims, float32)")
-    p.add_argument("--frames", type=int, default=None, help="emit exactly this many frames (the take's video)")
+    p.add_argument("--fps", default="59.94", help="video frame rate: window 2 frames, hop 1 frame "
+                   "(23.976, 24, 25, 29.97, 30, 50, 59.94, 60; default 59.94)")
+    p.add_argument("--frames", default=None, help="emit exactly this many frames (the take's video)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -26,21 +29,26 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
+    from capture.rates import parse_rate, rate_label
     from learning.features import audio as A
     from learning.features.f0 import yin_f0
     from learning.features.io import load_audio
 
+    fps = parse_rate(args.fps)
     a = load_audio(args.audio)
     for m in a.messages:
         print(f"headpose: note: {m}", file=sys.stderr)
-    cfg = A.preset(args.preset)
+    cfg = A.at_rate(A.preset(args.preset), fps)
+    n_frames = _frame_count(args.frames, A.video_frame_count(len(a.samples), cfg), fps)
     fn = {"logfbank": A.logfbank, "mfcc": A.mfcc, "energy": A.rms_energy, "f0": yin_f0}[args.kind]
     t0 = time.perf_counter()
-    feat = fn(a.samples, cfg, args.frames)
+    feat = fn(a.samples, cfg, n_frames)
     elapsed = max(time.perf_counter() - t0, 1e-9)
     np.save(args.out, np.asarray(feat, np.float32))
     out = {"out": args.out, "kind": args.kind, "preset": args.preset, "frames": int(feat.shape[0]),
-           "dims": int(feat.shape[1]), "fps": "59.94", "duration_s": a.duration_s,
+           "dims": int(feat.shape[1]), "fps": rate_label(fps),
+           "fps_exact": f"{fps.numerator}/{fps.denominator}", "window_samples": cfg.window_samples,
+           "duration_s": a.duration_s,
            "realtime_factor": a.duration_s / elapsed, "notes": a.messages}
     if args.json:
         emit_json(out)
@@ -48,3 +56,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"{out['frames']} frames x {out['dims']} {args.kind} -> {args.out} "
               f"({out['realtime_factor']:.0f}x real time)")
     return 0
+
+
+def _frame_count(text: str | None, audio_frames: int, fps: Fraction) -> int | None:
+    """--frames as a count between 1 and the audio's frames plus one minute (a take's video), else InputError."""
+    from geometry.errors import InputError
+
+    if text is None:
+        return None
+    limit = audio_frames + int(60 * fps)
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value.is_integer() and 1 <= value <= limit):
+        raise InputError(f"--frames {text} is not a frame count between 1 and {limit}",
+                         hint=f"the audio spans {audio_frames} frames; give the take's video frame count")
+    return int(value)
