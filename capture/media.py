@@ -348,20 +348,30 @@ def write_wav(path: str | os.PathLike, samples: np.ndarray, rate: int, subtype: 
 
 
 def extract_audio(path: str | os.PathLike) -> tuple[np.ndarray, int]:
-    """The first audio stream of a container (e.g. a camera's scratch track): (samples x channels, rate)."""
+    """The first audio stream of a container (MP4/MKV/MOV, MP3...): (samples x channels float32 in [-1, 1], rate)."""
     path = Path(path)
     try:
         with av.open(str(path)) as c:
             if not c.streams.audio:
-                raise InputError("the file has no audio stream", path=path)
+                raise InputError("the file has no audio stream", path=path, hint="give a file with a sound track")
             s = c.streams.audio[0]
-            chunks = [f.to_ndarray() for f in c.decode(s)]
+            chunks = [_frame_samples(f) for f in c.decode(s)]
             rate = s.rate
     except av.error.FFmpegError as e:
-        raise InputError(f"cannot decode the audio ({e})", path=path) from None
+        raise InputError(f"cannot decode the audio ({str(e)[:100]})", path=path,
+                         hint="use a WAV/FLAC/MP3 file or a video with an audio track") from None
     if not chunks:
-        raise InputError("the audio stream is empty", path=path)
-    data = np.concatenate(chunks, axis=-1)
-    if data.dtype.kind == "i":
-        data = data.astype(np.float32) / np.iinfo(data.dtype).max
-    return data.T.astype(np.float32), int(rate)
+        raise InputError("the audio stream is empty", path=path, hint="re-export the recording")
+    return np.concatenate(chunks, axis=0), int(rate)
+
+
+def _frame_samples(fr: av.AudioFrame) -> np.ndarray:
+    """One decoded audio frame as samples x channels float32 in [-1, 1] (planar or packed, int or float)."""
+    data = fr.to_ndarray()
+    channels = len(fr.layout.channels)
+    data = data if fr.format.is_planar else data.reshape(-1, channels).T
+    if data.dtype.kind in "iu":
+        half = (float(np.iinfo(data.dtype).max) - float(np.iinfo(data.dtype).min) + 1.0) / 2.0  # 32768 for s16
+        zero = half if data.dtype.kind == "u" else 0.0  # unsigned 8-bit is centred on 128
+        data = (data.astype(np.float64) - zero) / half
+    return np.ascontiguousarray(data.T, dtype=np.float32)

@@ -7,7 +7,8 @@ de-standardised with the run's own train scalers; the CVAE draws N samples per u
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,7 @@ from torch import nn
 from geometry.errors import InputError
 from learning import metrics
 from learning.corpus_reader import Corpus
+from learning.features.audio import SAMPLE_RATE_HZ, FeatureConfig, at_rate, preset
 from learning.models import registry
 from learning.train import data_filter, load_checkpoint, scalers_from, selections, target_widths
 from learning.windows import Scaler, read_streams
@@ -143,18 +145,100 @@ def _rotation_columns(run: Run) -> list[int]:
     raise InputError(f"model '{run.config['model']}' predicts no head rotation", hint="evaluate a pose model")
 
 
-def predict_audio_file(run: Run, path: str | Path, samples: int = 1, seed: int = 0) -> np.ndarray:
-    """Predict from an audio file, computing the run's input features with learning.features.audio."""
-    if run.config["features"] != "logfbank":
-        raise InputError(f"model reads '{run.config['features']}', which an audio file alone cannot give",
+@dataclass(frozen=True)
+class FrontEnd:
+    """The speech front end a run was trained on: feature kind, preset, clock and audio rate."""
+
+    feature: str
+    preset: str
+    config: FeatureConfig
+    fps: Fraction
+    audio_rate_hz: int
+    source: str  # where the settings came from (the run's corpus, or the defaults)
+
+
+def front_end(run: Run) -> FrontEnd:
+    """The run's feature settings and frame rate, read from its corpus (attrs fps, audio_rate_hz, provenance)."""
+    from capture.rates import parse_rate
+
+    feature = str(run.config["features"])
+    corpus = Path(str(run.config.get("corpus", "")))
+    preset_name, fps_text, rate_hz, source = "thesis", "59.94", SAMPLE_RATE_HZ, "defaults (run's corpus not found)"
+    if corpus.is_file():
+        with Corpus(corpus) as c:
+            prov = json.loads(c.provenance) if c.provenance.strip().startswith("{") else {}
+            preset_name, fps_text, rate_hz = prov.get("preset") or "thesis", c.fps or "59.94", c.audio_rate_hz
+        source = str(corpus)
+    fps = parse_rate(fps_text)
+    # the corpus job frames every preset on the exact video clock (one feature frame per video frame)
+    cfg = at_rate(replace(preset(preset_name), clock="exact", sample_rate_hz=int(rate_hz)), fps)
+    return FrontEnd(feature, preset_name, cfg, fps, int(rate_hz), source)
+
+
+def audio_features(run: Run, path: str | Path) -> tuple[np.ndarray, FrontEnd, list[str]]:
+    """The run's input features (frames × dims) for an audio file or a video's sound track, and its notes."""
+    from learning.features.extract import EXTRACTORS, extract
+    from learning.features.io import load_audio
+
+    fe = front_end(run)
+    if fe.feature not in EXTRACTORS:
+        raise InputError(f"model '{run.config['model']}' reads '{fe.feature}', which audio alone cannot give",
                          path=path, hint="predict on a corpus that holds those features")
-    try:
-        from learning.features import audio as feats
-    except ImportError:
-        raise InputError("audio feature extraction is not installed", path=path,
-                         hint="predict on a corpus file instead") from None
-    fn = getattr(feats, "logfbank_from_file", None)
-    if fn is None:
-        raise InputError("audio feature extraction offers no logfbank_from_file()", path=path,
-                         hint="predict on a corpus file instead")
-    return run.predict(np.asarray(fn(path), np.float32), samples=samples, seed=seed)
+    a = load_audio(path, fe.audio_rate_hz)
+    return extract(fe.feature, a.samples, fe.config), fe, a.messages
+
+
+def predict_audio_file(run: Run, path: str | Path, samples: int = 1, seed: int = 0) -> np.ndarray:
+    """Predict from an audio file at the run's own front end and frame rate (T × Dy, or N × T × Dy for a CVAE)."""
+    x, _, _ = audio_features(run, path)
+    return run.predict(x, samples=samples, seed=seed)
+
+
+UNITS = {"rotation": "deg (nod, yaw, roll), frames x 3", "translation": "mm (tx, ty, tz), frames x 3",
+         "pca": "face deformation PCA weights (the subject's shape model units), frames x K",
+         "samples": "CVAE trajectories, samples x frames x 6 (rotation deg, translation mm)"}
+
+
+def named_outputs(run: Run, pred: np.ndarray) -> dict[str, np.ndarray]:
+    """Split a prediction (T × Dy, or N × T × Dy) into rotation / translation / pca (+ CVAE samples).
+
+    A CVAE's `rotation`/`translation` are its first sample (as `evaluate` scores it); `samples` holds all.
+    """
+    pred = np.asarray(pred, np.float32)
+    first = pred[0] if pred.ndim == 3 else pred
+    out: dict[str, np.ndarray] = {}
+    start = 0
+    k = registry.kind(run.config["model"])
+    for sel, width in zip(k.targets, run.config["target_widths"], strict=True):
+        block = first[:, start:start + int(width)]
+        if sel.stream == "pose":
+            out["rotation"] = block[:, :3]
+            if block.shape[1] >= 6:
+                out["translation"] = block[:, 3:6]
+        else:
+            out[sel.stream] = block
+        start += int(width)
+    if pred.ndim == 3:
+        out["samples"] = pred
+    return out
+
+
+def predict_audio_arrays(run: Run, path: str | Path, samples: int = 1, seed: int = 0
+                         ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The npz arrays of `headpose predict RUN AUDIO` (named outputs, units, clock) and a JSON summary."""
+    from capture.rates import rate_label
+
+    x, fe, notes = audio_features(run, path)
+    if run.arch != "cvae" and samples > 1:
+        notes.append(f"model '{run.config['model']}' is deterministic: --samples {samples} ignored")
+    pred = run.predict(x, samples=samples, seed=seed)
+    arrays = named_outputs(run, pred)
+    frames = len(x)
+    info = {"source": str(path), "frames": frames, "fps": rate_label(fe.fps),
+            "fps_exact": f"{fe.fps.numerator}/{fe.fps.denominator}", "duration_s": frames / float(fe.fps),
+            "features": fe.feature, "preset": fe.preset, "settings_from": fe.source,
+            "arrays": {k: list(v.shape) for k, v in arrays.items()}}
+    units = {k: UNITS[k] for k in arrays if k in UNITS}
+    arrays.update(uids=np.array([Path(path).stem]), fps=np.array(info["fps_exact"]), frames=np.array(frames),
+                  units=np.array(json.dumps(units)), model=np.array(str(run.config["model"])))
+    return arrays, {**info, "notes": notes}

@@ -10,7 +10,7 @@ from app.commands._common import emit_json
 
 COMMAND = "features"
 HELP = "extract speech features (one frame per video frame, 59.94 fps unless --fps) from an audio file"
-KINDS = ("logfbank", "mfcc", "energy", "f0")
+KINDS = ("logfbank", "mfcc", "energy", "f0")  # learning.features.extract.EXTRACTORS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
 
     from capture.rates import parse_rate, rate_label
     from learning.features import audio as A
-    from learning.features.f0 import yin_f0
+    from learning.features.extract import extract
     from learning.features.io import load_audio
 
     fps = parse_rate(args.fps)
@@ -40,9 +40,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"headpose: note: {m}", file=sys.stderr)
     cfg = A.at_rate(A.preset(args.preset), fps)
     n_frames = _frame_count(args.frames, A.video_frame_count(len(a.samples), cfg), fps)
-    fn = {"logfbank": A.logfbank, "mfcc": A.mfcc, "energy": A.rms_energy, "f0": yin_f0}[args.kind]
     t0 = time.perf_counter()
-    feat = fn(a.samples, cfg, n_frames)
+    feat = extract(args.kind, a.samples, cfg, n_frames)
     elapsed = max(time.perf_counter() - t0, 1e-9)
     np.save(args.out, np.asarray(feat, np.float32))
     out = {"out": args.out, "kind": args.kind, "preset": args.preset, "frames": int(feat.shape[0]),

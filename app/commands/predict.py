@@ -1,4 +1,9 @@
-"""`headpose predict RUN_DIR AUDIO_OR_CORPUS --out FILE.npz`: whole-utterance predictions in real units."""
+"""`headpose predict RUN_DIR AUDIO_OR_CORPUS --out FILE.npz`: whole-utterance predictions in real units.
+
+From audio (WAV/FLAC/MP3, or a video's sound track) the run's own front end and frame rate are used; the
+npz holds `rotation` (frames × 3 deg), `translation` (frames × 3 mm), `pca` and CVAE `samples` as the
+model predicts them, with `units`, `fps` and `frames` (docs/models.md).
+"""
 
 from __future__ import annotations
 
@@ -13,8 +18,9 @@ HELP = "predict head pose / face PCA for a corpus split or an audio file with a 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run_dir", help="run folder from `headpose train` (uses best.pt)")
-    p.add_argument("source", help="corpus .h5 (predicts a split) or an audio file (.wav/.flac)")
-    p.add_argument("--out", required=True, help="output .npz")
+    p.add_argument("source", help="corpus .h5 (predicts a split), or audio: WAV/FLAC/MP3 or a video with sound")
+    p.add_argument("--out", required=True, help="output .npz (an existing file is kept unless --force)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     p.add_argument("--samples", type=int, default=1, help="CVAE: trajectories per utterance (thesis: 100)")
     p.add_argument("--split", default="test", help="corpus split to predict (default test)")
     p.add_argument("--seed", type=int, default=0, help="seed of the CVAE samples")
@@ -22,28 +28,53 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
     import numpy as np
 
-    from learning.predict import load_run, predict_audio_file, predict_corpus
+    from learning.predict import load_run, predict_audio_arrays, predict_corpus
 
     run_ = load_run(args.run_dir)
     src = Path(args.source)
-    arrays: dict[str, np.ndarray] = {}
+    out = _checked_out(Path(args.out), [src, Path(args.run_dir), Path(str(run_.config.get("corpus", "")))],
+                       args.force)
+    if args.samples < 1:
+        from geometry.errors import InputError
+
+        raise InputError(f"--samples {args.samples} must be at least 1", hint="e.g. --samples 100 for a CVAE")
+    summary = {"out": str(out), "model": run_.config["model"], "samples": args.samples}
     if src.suffix.lower() in (".h5", ".hdf5"):
+        arrays: dict[str, np.ndarray] = {}
         res = predict_corpus(run_, src, args.split, samples=args.samples, seed=args.seed)
         for uid, r in res.items():
             arrays[f"pred:{uid}"] = r["pred"]
             arrays[f"truth:{uid}"] = r["truth"]
-        uids = list(res)
+        arrays["uids"] = np.array(list(res))
+        summary["utterances"] = len(res)
     else:
-        arrays["pred:audio"] = predict_audio_file(run_, src, samples=args.samples, seed=args.seed)
-        uids = ["audio"]
-    arrays["uids"] = np.array(uids)
-    np.savez_compressed(args.out, **arrays)
-    summary = {"out": str(args.out), "utterances": len(uids), "model": run_.config["model"],
-               "samples": args.samples}
+        arrays, info = predict_audio_arrays(run_, src, samples=args.samples, seed=args.seed)
+        for note in info.pop("notes"):
+            print(f"headpose: note: {note}", file=sys.stderr)
+        summary.update(utterances=1, **info)
+    np.savez_compressed(out, **arrays)
     if args.json:
         emit_json(summary)
     else:
-        print(f"wrote {len(uids)} predictions to {args.out}")
+        print(f"wrote {summary['utterances']} prediction(s) to {out}")
     return 0
+
+
+def _checked_out(out: Path, inputs: list[Path], force: bool) -> Path:
+    """--out as given: an .npz that is none of the inputs, and new unless --force."""
+    from geometry.errors import InputError
+
+    if out.suffix.lower() != ".npz":
+        raise InputError("--out must end in .npz", path=out, hint="e.g. --out pred.npz")
+    resolved = out.resolve()
+    for p in inputs:
+        if str(p) and (resolved == p.resolve() or (p.is_dir() and p.resolve() in resolved.parents)):
+            raise InputError("--out would overwrite an input (the audio, the corpus or the run folder)",
+                             path=out, hint="write the predictions somewhere else")
+    if out.exists() and not force:
+        raise InputError("--out already exists", path=out, hint="pass --force to overwrite it, or pick a new name")
+    return out

@@ -1,5 +1,6 @@
-"""Audio in for feature extraction: any rate resampled to 16 kHz (polyphase), several channels
-down-mixed with a message, empty or silent files refused with the file named."""
+"""Audio in for feature extraction: WAV/FLAC/MP3 or a container's audio track (PyAV), any rate resampled
+to 16 kHz (polyphase), several channels down-mixed with a message, empty or silent files refused with the
+file named."""
 
 from __future__ import annotations
 
@@ -30,8 +31,26 @@ class LoadedAudio:
         return len(self.samples) / self.rate_hz
 
 
+def _read_any(path: Path) -> tuple[np.ndarray, int]:
+    """Samples x channels float32 and rate: soundfile (WAV/FLAC/MP3/OGG), else a container's first audio track."""
+    from capture.media import extract_audio
+
+    try:
+        data, rate = sf.read(str(path), dtype="float32", always_2d=True)
+        return data, int(rate)
+    except Exception as e:  # noqa: BLE001 - libsndfile raises several types
+        first = str(e)[:100]
+    try:
+        return extract_audio(path)
+    except InputError as e:
+        if "no audio stream" in str(e):
+            raise
+        raise InputError(f"not a readable audio file ({first})", path=path,
+                         hint="use a WAV, FLAC or MP3 file, or a video with an audio track") from None
+
+
 def load_audio(path: str | os.PathLike, rate_hz: int = SAMPLE_RATE_HZ, *, mixdown: bool = True) -> LoadedAudio:
-    """Read a WAV/FLAC (or headerless .raw 16 kHz int16) file as mono float32 at `rate_hz`."""
+    """Read a WAV/FLAC/MP3 file or a video's audio track (or headerless .raw 16 kHz int16) as mono float32."""
     from capture.media import resample
 
     path = Path(path)
@@ -41,11 +60,7 @@ def load_audio(path: str | os.PathLike, rate_hz: int = SAMPLE_RATE_HZ, *, mixdow
         data = np.fromfile(path, dtype="<i2").astype(np.float32)[:, None] / 32768.0
         rate = SAMPLE_RATE_HZ
     else:
-        try:
-            data, rate = sf.read(str(path), dtype="float32", always_2d=True)
-        except Exception as e:  # noqa: BLE001 - libsndfile raises several types
-            raise InputError(f"not a readable audio file ({str(e)[:100]})", path=path,
-                             hint="use a WAV or FLAC file") from None
+        data, rate = _read_any(path)
     messages = []
     channels = data.shape[1]
     if channels > 1:
