@@ -14,7 +14,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from learning import metrics as M
-from learning.nulls import NULL_HOW, NULL_NAMES, NullFactory, circular_shift_p, margin, pairing_permutation_p
+from learning.nulls import (
+    NULL_HOW,
+    NULL_NAMES,
+    SINGLE_NULL_NAMES,
+    NullFactory,
+    circular_shift_p,
+    equals_truth,
+    margin,
+    pairing_permutation_p,
+)
+
+SMALL_SAMPLE_UTTERANCES = 10   # fewer held-out utterances than this, or
+SMALL_SAMPLE_SECONDS = 60.0    # less motion than this, and the scores are flagged as unreliable
 
 HOW = {
     "rmse_deg": "root-mean-square error of nod/yaw/roll in degrees over all frames and axes; pooled = over "
@@ -118,9 +130,11 @@ def _null_predictions(pairs: list[Pair], truths: list[np.ndarray], refs: dict[st
                       fps: float, seed: int) -> dict[str, list[np.ndarray]]:
     """Every null's prediction for every utterance (same length and dims as the truth).
 
-    refs None = no training reference: each utterance's nulls are built from the OTHER utterances' truths.
+    refs None = no training reference: each utterance's nulls are built from the OTHER utterances' truths;
+    a lone utterance gets `circular_shift` in place of `other_utterance`, which would be itself.
     """
-    out: dict[str, list[np.ndarray]] = {k: [] for k in NULL_NAMES}
+    names = SINGLE_NULL_NAMES if refs is None and len(pairs) == 1 else NULL_NAMES
+    out: dict[str, list[np.ndarray]] = {k: [] for k in names}
     factories: dict[str, NullFactory] = {}
     for i, (p, t) in enumerate(zip(pairs, truths, strict=True)):
         others = [truths[j] for j in range(len(pairs)) if j != i and pairs[j].subject == p.subject]
@@ -132,9 +146,32 @@ def _null_predictions(pairs: list[Pair], truths: list[np.ndarray], refs: dict[st
             if subj not in factories:
                 factories[subj] = NullFactory(refs[subj], fps, seed=seed + len(factories))
             fac = factories[subj]
-        for name in NULL_NAMES:
+        for name in names:
             out[name].append(fac.make(name, t, others)[:, : t.shape[1]])
     return out
+
+
+def _drop_nulls_equal_to_truth(nulls: dict[str, list[np.ndarray]], truths: list[np.ndarray], uids: list[str]
+                               ) -> list[str]:
+    """Remove (in place) every null that reproduces some utterance's truth; notes saying which."""
+    notes = []
+    for name in list(nulls):
+        hit = [u for u, q, t in zip(uids, nulls[name], truths, strict=True) if equals_truth(q, t)]
+        if hit:
+            del nulls[name]
+            notes.append(f"null {name} left out: it equals the truth of {', '.join(hit[:3])}")
+    return notes
+
+
+def small_sample(n_utterances: int, n_frames: int, fps: float) -> dict | None:
+    """A warning (counts and message) when too few utterances or seconds are scored to trust the numbers."""
+    seconds = n_frames / fps
+    if n_utterances >= SMALL_SAMPLE_UTTERANCES and seconds >= SMALL_SAMPLE_SECONDS:
+        return None
+    return {"n_utterances": int(n_utterances), "n_frames": int(n_frames), "duration_s": float(seconds),
+            "message": f"small sample: {n_utterances} utterance(s), {n_frames} frames ({seconds:.1f} s); scores, "
+                       f"margins and p-values are unreliable below {SMALL_SAMPLE_UTTERANCES} utterances and "
+                       f"{SMALL_SAMPLE_SECONDS:.0f} s"}
 
 
 def chance_cca_per_utterance(truths: list[np.ndarray], refs: list[np.ndarray], fps: float,
@@ -160,6 +197,10 @@ def evaluate_pairs(pairs: list[Pair], *, fps: float = 59.94, audio_rate_hz: floa
     if refs is None:
         notes.append("no training reference given: nulls use the other utterances' truths (leave-one-out)")
     nulls = _null_predictions(pairs, truths, refs, fps, seed)
+    notes += _drop_nulls_equal_to_truth(nulls, truths, [p.uid for p in pairs])
+    if "circular_shift" in nulls:
+        notes.append("one utterance and no reference: other_utterance replaced by circular_shift, and the other "
+                     "nulls use this utterance's own statistics")
 
     utts = []
     for i, (p, (t, q, n)) in enumerate(zip(pairs, cut, strict=True)):
@@ -172,7 +213,7 @@ def evaluate_pairs(pairs: list[Pair], *, fps: float = 59.94, audio_rate_hz: floa
             m["diversity_across_samples"] = M.diversity_across_samples(s)
             m["sample_std_deg"] = float(s.std(axis=0).mean())
         m.update(p.extras.get("metrics", {}))
-        nm = {k: _utterance_metrics(t, nulls[k][i], fps, audio, audio_rate_hz) for k in NULL_NAMES}
+        nm = {k: _utterance_metrics(t, nulls[k][i], fps, audio, audio_rate_hz) for k in nulls}
         if audio is not None:
             onsets = M.audio_onsets_s(audio, audio_rate_hz, fps)
             m["beat_alignment_truth"] = M.beat_alignment(M.motion_beats_s(t[:, :3], fps), onsets)
@@ -195,7 +236,7 @@ def evaluate_pairs(pairs: list[Pair], *, fps: float = 59.94, audio_rate_hz: floa
         summary["cca_train_projection"] = M.cca_fixed_projection(
             [c[0][:, :3] for c in tc], [c[1][:, :3] for c in tc], [t[:, :3] for t in truths],
             [q[:, :3] for q in preds])["r"]
-    summary["nulls"] = {k: _set_scores(truths, nulls[k], fps) for k in NULL_NAMES}
+    summary["nulls"] = {k: _set_scores(truths, nulls[k], fps) for k in nulls}
     ref_all = [r for v in refs.values() for r in v] if refs else truths
     summary["smooth_random_cca_per_utterance"] = chance_cca_per_utterance(truths, ref_all, fps, seed=seed)
     summary["margins"] = _margins(summary)
@@ -207,8 +248,12 @@ def evaluate_pairs(pairs: list[Pair], *, fps: float = 59.94, audio_rate_hz: floa
     }
     summary["beats_every_null"] = {k: bool(v["margin"] > 0) for k, v in summary["margins"].items()
                                    if np.isfinite(v["margin"])}
+    n_frames = int(sum(c[2] for c in cut))
+    small = small_sample(len(pairs), n_frames, fps)
+    if small:
+        notes.append(small["message"])
     return {"model": model, "fps": fps, "utterances": utts, "summary": summary, "how": HOW, "notes": notes,
-            "n_utterances": len(pairs), "n_frames": int(sum(c[2] for c in cut))}
+            "n_utterances": len(pairs), "n_frames": n_frames, "small_sample": small}
 
 
 def _margins(summary: dict) -> dict:
@@ -234,7 +279,9 @@ def compact(result: dict) -> dict:
                      "metrics": {k: u["metrics"][k] for k in keep if k in u["metrics"]},
                      "nulls": {n: {k: m[k] for k in keep if k in m} for n, m in u["nulls"].items()}})
     return json_safe({"model": result["model"], "utterances": utts, "summary": result["summary"],
-                      "repeats": result.get("repeats", []), "notes": result["notes"], "how": result["how"]})
+                      "repeats": result.get("repeats", []), "notes": result["notes"], "how": result["how"],
+                      "n_utterances": result["n_utterances"], "n_frames": result["n_frames"],
+                      "small_sample": result.get("small_sample")})
 
 
 def json_safe(o):

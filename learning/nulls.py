@@ -6,11 +6,14 @@ A model's score means something only beside what chance achieves on the same utt
 - mean_pose: the reference's mean pose, held constant;
 - smooth_random: Gaussian motion with the reference's per-axis power spectrum, mean and variance;
 - other_utterance: the ground truth of a different utterance (the audio shuffled);
+- circular_shift: with a single utterance and no reference (nothing else to borrow), other_utterance is
+  replaced by this utterance's truth circularly shifted by 25-75 % of its length;
 - time_reversed: this utterance's ground truth played backwards;
 - sinusoid_1hz, linear_ramp: the thesis' sanity signals, scaled to the reference's per-axis mean ± std.
 
 The reference should be training-split motion of the same subject; without one (sequence files only),
-the other utterances given are used, never the utterance being scored.
+the other utterances given are used, never the utterance being scored. No null may equal the truth:
+evaluation leaves out any null that does (e.g. every null of a motionless utterance).
 """
 
 from __future__ import annotations
@@ -22,12 +25,17 @@ import numpy as np
 from scipy import signal
 
 NULL_NAMES = ("mean_pose", "smooth_random", "other_utterance", "time_reversed", "sinusoid_1hz", "linear_ramp")
+# one utterance and no reference: there is no other utterance, so its own truth is shifted instead
+SINGLE_NULL_NAMES = tuple("circular_shift" if n == "other_utterance" else n for n in NULL_NAMES)
+MIN_SHIFT_FRACTION = 0.25
 
 NULL_HOW = {
     "mean_pose": "the reference (training) mean pose repeated for every frame",
     "smooth_random": "Gaussian noise shaped to the reference's per-axis Welch power spectrum, scaled to its "
                      "per-axis mean and std (new draw per utterance)",
     "other_utterance": "ground truth of a different test utterance, cut or mirror-extended to this length",
+    "circular_shift": "this utterance's own ground truth circularly shifted by 25-75 % of its length (used "
+                      "instead of other_utterance when a single utterance is evaluated without a reference)",
     "time_reversed": "this utterance's own ground truth played backwards",
     "sinusoid_1hz": "sin(2π·1 Hz·t) on every axis, scaled to the reference mean ± √2·std",
     "linear_ramp": "a ramp from −1 to 1 on every axis, scaled to the reference mean ± √2·std",
@@ -40,6 +48,21 @@ def _fit_length(x: np.ndarray, n: int) -> np.ndarray:
     while len(x) < n:
         x = np.concatenate([x, x[::-1]])
     return x[:n]
+
+
+def circular_shift(x: np.ndarray, rng: np.random.Generator, min_fraction: float = MIN_SHIFT_FRACTION
+                   ) -> np.ndarray:
+    """x rolled along frames by a random shift between min_fraction and 1 - min_fraction of its length."""
+    n = len(x)
+    lo, hi = int(np.ceil(min_fraction * n)), int(np.floor((1 - min_fraction) * n))
+    shift = int(rng.integers(max(lo, 1), max(hi, lo, 1) + 1)) if n > 1 else 0
+    return np.roll(np.asarray(x, float), shift, axis=0)
+
+
+def equals_truth(null: np.ndarray, truth: np.ndarray, atol: float = 1e-9) -> bool:
+    """True when a null reproduces the truth (then it is no baseline at all)."""
+    null, truth = np.asarray(null, float), np.asarray(truth, float)
+    return null.shape == truth.shape and bool(np.allclose(null, truth, rtol=0.0, atol=atol))
 
 
 def reference_stats(reference: list[np.ndarray]) -> dict[str, np.ndarray]:
@@ -113,6 +136,8 @@ class NullFactory:
             pool = others if others else self.reference
             pick = int(self.rng.integers(len(pool)))
             return _fit_length(pool[pick], n)
+        if name == "circular_shift":
+            return circular_shift(truth, self.rng)
         if name == "time_reversed":
             return np.asarray(truth, float)[::-1].copy()
         if name == "sinusoid_1hz":

@@ -41,6 +41,13 @@ def _pose(d: dict[str, np.ndarray], sl, path: Path) -> np.ndarray:
     return rot[keep]
 
 
+def _inner_nan_frames(d: dict[str, np.ndarray], sl) -> int:
+    """Non-finite rotation frames that are not trailing padding (a stacked file pads short utterances with NaN)."""
+    bad = ~np.all(np.isfinite(np.asarray(d["rotation"][sl], float).reshape(-1, 3)), axis=1)
+    last_good = np.flatnonzero(~bad)
+    return int(bad[: last_good[-1] + 1].sum()) if len(last_good) else int(bad.sum())
+
+
 def read_sequences(path: str | Path) -> list[dict]:
     """Utterances in one .npz: dicts uid, pose (frames × 3|6), audio, audio_rate_hz, samples, shapes."""
     path = Path(path)
@@ -56,16 +63,18 @@ def read_sequences(path: str | Path) -> list[dict]:
             raise InputError(f"'index' has {len(idx)} entries for {len(rot)} frames", path=str(path))
         labels = list(dict.fromkeys(idx.tolist()))
         return [{"uid": str(lab), "pose": _pose(d, np.asarray(idx) == lab, path), "audio": None,
-                 "audio_rate_hz": rate, "samples": None} for lab in labels]
+                 "audio_rate_hz": rate, "samples": None, "path": str(path),
+                 "nan_frames": _inner_nan_frames(d, np.asarray(idx) == lab)} for lab in labels]
     if rot.ndim == 3:
         uids = [str(u) for u in d["uids"]] if "uids" in d else [f"{path.stem}-{i}" for i in range(len(rot))]
         return [{"uid": uids[i], "pose": _pose(d, i, path), "audio": None, "audio_rate_hz": rate,
-                 "samples": None} for i in range(len(rot))]
+                 "samples": None, "path": str(path), "nan_frames": _inner_nan_frames(d, i)} for i in range(len(rot))]
     uid = str(d["uids"][0]) if "uids" in d else path.stem
     return [{"uid": uid, "pose": _pose(d, slice(None), path),
              "audio": np.asarray(d["audio"], float).reshape(-1) if "audio" in d else None,
              "audio_rate_hz": rate, "samples": np.asarray(d["samples"], float) if "samples" in d else None,
-             "shapes": np.asarray(d["shapes"], float) if "shapes" in d else None}]
+             "shapes": np.asarray(d["shapes"], float) if "shapes" in d else None, "path": str(path),
+             "nan_frames": _inner_nan_frames(d, slice(None))}]
 
 
 def read_many(paths: list[str | Path]) -> list[dict]:

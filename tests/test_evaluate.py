@@ -92,3 +92,33 @@ def test_cli_bad_input(tmp_path, capsys):
     assert main(["evaluate", "--truth", str(tmp_path / "t.npz"), "--pred", str(tmp_path / "t.npz")]) == 1
     assert "rotation" in capsys.readouterr().err
     assert main(["evaluate", "--truth", str(tmp_path / "missing.npz"), "--pred", str(tmp_path / "t.npz")]) == 1
+
+
+def test_cli_one_clip_has_no_perfect_null_and_says_the_sample_is_small(tmp_path, capsys):
+    rng = np.random.default_rng(7)
+    t = _motion(240, rng)
+    p = t + 0.5 * _motion(240, rng)
+    np.savez(tmp_path / "t.npz", rotation=t[:, :3], translation=t[:, 3:])
+    np.savez(tmp_path / "p.npz", rotation=p[:, :3], translation=p[:, 3:])
+    assert main(["evaluate", "--truth", str(tmp_path / "t.npz"), "--pred", str(tmp_path / "p.npz"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    nulls = out["summary"]["nulls"]
+    assert "other_utterance" not in nulls and "circular_shift" in nulls
+    assert min(v["rmse_deg"] for v in nulls.values()) > 1.0
+    assert max(v["cca_pooled"] for v in nulls.values()) < 0.99
+    assert out["small_sample"]["n_utterances"] == 1 and out["small_sample"]["n_frames"] == 240
+    assert main(["evaluate", "--truth", str(tmp_path / "t.npz"), "--pred", str(tmp_path / "p.npz")]) == 0
+    assert "WARNING: small sample: 1 utterance(s), 240 frames" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("case, needle", [("nan", "NaN or inf"), ("one", "has 1 frame(s)"),
+                                          ("short", "has 50 frames but its truth")])
+def test_cli_refuses_nan_single_frame_and_length_mismatch(tmp_path, capsys, case, needle):
+    rng = np.random.default_rng(8)
+    t = _motion(200, rng)[:, :3]
+    p = {"nan": np.where(np.arange(200)[:, None] == 70, np.nan, t), "one": t[:1], "short": t[:50]}[case]
+    np.savez(tmp_path / "t.npz", rotation=t)
+    np.savez(tmp_path / "p.npz", rotation=p)
+    assert main(["evaluate", "--truth", str(tmp_path / "t.npz"), "--pred", str(tmp_path / "p.npz")]) == 1
+    err = capsys.readouterr().err
+    assert needle in err and "p.npz" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1

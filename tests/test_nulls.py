@@ -81,3 +81,44 @@ def test_permutation_p_values():
         return M.cca_score(p, t)["r"]
 
     assert N.circular_shift_p(truths[0], good[0], r1, fps=60.0) < 0.05
+
+
+@pytest.mark.parametrize("k", [1, 2, 7])
+def test_no_null_is_ever_the_truth(k):
+    from learning.evaluate import Pair, evaluate_pairs
+
+    rng = np.random.default_rng(10 + k)
+    pairs = []
+    for i in range(k):
+        t = _ar_motion(int(rng.integers(150, 260)), rng)
+        pairs.append(Pair(uid=f"u{i}", truth=t, pred=t + rng.normal(scale=0.5, size=t.shape), subject="A"))
+    res = evaluate_pairs(pairs, fps=59.94)
+    names = set(res["summary"]["nulls"])
+    assert names == set(N.SINGLE_NULL_NAMES if k == 1 else N.NULL_NAMES)
+    for name, v in res["summary"]["nulls"].items():
+        assert v["rmse_deg"] > 0.5, name              # never zero error
+        assert v["cca_pooled"] < 0.999, name           # and never a perfect correlation
+    for u in res["utterances"]:
+        assert all(m["rmse_deg"] > 0.5 for m in u["nulls"].values())
+    small = res["small_sample"]
+    assert small is not None and small["n_utterances"] == k and small["n_frames"] == res["n_frames"]
+    assert any(n.startswith("small sample") for n in res["notes"])
+
+
+def test_circular_shift_moves_at_least_a_quarter():
+    rng = np.random.default_rng(4)
+    x = np.arange(200.0)[:, None] * [1.0, 2.0, 3.0]
+    for _ in range(50):
+        y = N.circular_shift(x, rng)
+        shift = int(np.argmin(np.abs(y[:, 0])))  # where frame 0 went
+        assert 50 <= shift <= 150 and np.array_equal(np.roll(y, -shift, axis=0), x)
+
+
+def test_a_null_equal_to_the_truth_is_left_out():
+    from learning.evaluate import Pair, evaluate_pairs
+
+    flat = np.ones((120, 3)) * [1.0, 2.0, 3.0]  # a motionless head: mean pose, reversal, shift all reproduce it
+    moving = _ar_motion(120, np.random.default_rng(5))
+    res = evaluate_pairs([Pair("still", flat, flat + 0.1), Pair("moving", moving, moving)], fps=59.94)
+    assert "time_reversed" not in res["summary"]["nulls"]
+    assert any("time_reversed left out" in n for n in res["notes"])

@@ -89,6 +89,7 @@ def _from_files(args: argparse.Namespace) -> dict:
                          path=args.pred[0], hint="give the same utterances (same 'uids'/'index') on both sides")
     pairs = []
     for t, p in matched:
+        check_pair(t, p)
         extras = {}
         ts, ps = t.get("shapes"), p.get("shapes")
         if ts is not None and ps is not None:
@@ -102,12 +103,33 @@ def _from_files(args: argparse.Namespace) -> dict:
     return evaluate_pairs(pairs, fps=args.fps, audio_rate_hz=rate, seed=args.seed, model="prediction")
 
 
+def check_pair(truth: dict, pred: dict) -> None:
+    """Refuse a prediction with NaN, fewer than 2 frames, or a length off the truth's by more than 1 frame."""
+    from geometry.errors import InputError
+
+    uid, n_t, n_p = pred["uid"], len(truth["pose"]), len(pred["pose"])
+    if pred.get("nan_frames"):
+        raise InputError(f"prediction '{uid}' has {pred['nan_frames']} frame(s) with NaN or inf", path=pred["path"],
+                         hint="every predicted frame must be a number; re-run the prediction")
+    for what, d, n in (("prediction", pred, n_p), ("truth", truth, n_t)):
+        if n < 2:
+            raise InputError(f"{what} '{d['uid']}' has {n} frame(s); at least 2 are needed to score motion",
+                             path=d["path"], hint="give whole utterances")
+    if abs(n_t - n_p) > 1:
+        raise InputError(f"prediction '{uid}' has {n_p} frames but its truth ({truth['path']}) has {n_t}",
+                         path=pred["path"], hint="predict the same span at the truth's frame rate (--fps); "
+                         "sequences of different lengths are not cut silently")
+
+
 def print_summary(result: dict) -> None:
     """A short table of the model vs every null."""
     s = result["summary"]
     print(f"{result['n_utterances']} utterances, {result['n_frames']} frames")
+    if result.get("small_sample"):
+        print(f"WARNING: {result['small_sample']['message']}")
     for note in result["notes"]:
-        print(f"note: {note}")
+        if not note.startswith("small sample"):
+            print(f"note: {note}")
     cols = ("cca_pooled", "cca_per_utterance", "cca_leave_one_out", "rmse_deg", "rmse_deg_centred")
     print(f"{'':18}" + "".join(f"{c:>19}" for c in cols))
     print(f"{result['model']:18}" + "".join(f"{s.get(c, float('nan')):19.3f}" for c in cols))

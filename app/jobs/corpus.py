@@ -10,6 +10,7 @@ media/textgrids/<take>_<subject>.TextGrid); pose and PCA from reconstruction
 
 from __future__ import annotations
 
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -100,17 +101,17 @@ def take_phones(project: Project, take: str, subject: str, n_frames: int, st: di
     return one_hot(mapped, n_frames), frac, unmapped
 
 
-def take_features(audio: np.ndarray, n_frames: int, preset_name: str) -> dict[str, np.ndarray]:
-    """LogfBank, MFCC, energy and F0 with exactly n_frames rows (exact motion clock)."""
+def take_features(audio: np.ndarray, n_frames: int, preset_name: str, fps: Fraction = Fraction(60000, 1001)
+                  ) -> dict[str, np.ndarray]:
+    """LogfBank, MFCC, energy and F0 with exactly n_frames rows (exact clock of the rig's frame rate)."""
     from dataclasses import replace
 
     from learning.features import audio as A
-    from learning.features.f0 import yin_f0
+    from learning.features.extract import EXTRACTORS, extract
 
-    cfg = replace(A.preset(preset_name), clock="exact")
+    cfg = A.at_rate(replace(A.preset(preset_name), clock="exact"), fps)
     A.check_signal(audio)
-    return {"logfbank": A.logfbank(audio, cfg, n_frames), "mfcc": A.mfcc(audio, cfg, n_frames),
-            "energy": A.rms_energy(audio, cfg, n_frames), "f0": yin_f0(audio, cfg, n_frames)}
+    return {kind: extract(kind, audio, cfg, n_frames) for kind in EXTRACTORS}
 
 
 def take_motion(project: Project, take: str, subject: str, st: dict[str, Any], gt: Any
@@ -165,7 +166,7 @@ def build_items(project: Project, ctx: JobContext, st: dict[str, Any]) -> tuple[
         n = int(project.config.takes[take].frames)
         for s in subjects:
             x = take_audio(project, take, s, gt)
-            f = take_features(x, n, st["preset"])
+            f = take_features(x, n, st["preset"], project.config.rig.frame_rate)
             oh, frac, bad = take_phones(project, take, s, n, st)
             f["phones"] = oh
             feats[(take, s)], audio[(take, s)] = f, x
