@@ -122,3 +122,12 @@ def test_cli_refuses_nan_single_frame_and_length_mismatch(tmp_path, capsys, case
     assert main(["evaluate", "--truth", str(tmp_path / "t.npz"), "--pred", str(tmp_path / "p.npz")]) == 1
     err = capsys.readouterr().err
     assert needle in err and "p.npz" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_report_warns_about_a_small_sample(tmp_path):
+    from app.jobs.report import write_report
+
+    rng = np.random.default_rng(9)
+    one = evaluate_pairs(_pairs(rng, True, k=1), fps=FPS)
+    text = write_report(tmp_path / "r.html", {"one clip": one}).read_text(encoding="utf-8")
+    assert "Warning: small sample: 1 utterance(s)" in text and "circular_shift" in text

@@ -73,3 +73,11 @@ def test_study_session_records_answers(panel, tmp_path):
     assert text.count("\n") == 5
     assert np.isfinite(dlg.result["d_prime"]) and abs(dlg.result["d_prime"]) < 1e-9
     dlg.close()
+
+
+def test_small_sample_warning_is_visible(panel):
+    panel.window_.show()
+    assert panel.small_sample_label.isVisibleTo(panel) and "3 utterance(s)" in panel.small_sample_label.text()
+    big = dict(panel.results["blstm"], small_sample=None)
+    panel.load_result("big", big, panel.pairs["blstm"])
+    assert not panel.small_sample_label.isVisibleTo(panel)

@@ -213,11 +213,11 @@ def _utterance_table(r: dict) -> str:
     """Per utterance: the model's metrics and the smooth-random null's CCA beside them."""
     rows = []
     for u in r["utterances"]:
-        m, sr = u["metrics"], u["nulls"]["smooth_random"]
+        m, sr, tr = u["metrics"], u["nulls"].get("smooth_random", {}), u["nulls"].get("time_reversed", {})
         rows.append([html.escape(u["uid"]), str(u["frames"]), _f(m["rmse_deg"]), _f(m["rmse_deg_centred"]),
                      ", ".join(_f(v, 2) for v in m["pearson_r"]), _f(m["cca_per_utterance"]),
-                     _f(m.get("cca_p_wilks")), _f(m.get("cca_p_circular")), _f(sr["cca_per_utterance"]),
-                     _f(u["nulls"]["time_reversed"]["cca_per_utterance"])])
+                     _f(m.get("cca_p_wilks")), _f(m.get("cca_p_circular")), _f(sr.get("cca_per_utterance")),
+                     _f(tr.get("cca_per_utterance"))])
     return _table(["utterance", "frames", "RMSE deg", "RMSE centred", "r nod, yaw, roll", "CCA",
                    "p (Wilks)", "p (circular shift)", "CCA smooth-random null", "CCA time-reversed null"], rows)
 
@@ -254,6 +254,9 @@ def write_report(out: str | Path, results: dict[str, dict], pairs: dict[str, lis
                      f"{r['n_utterances']} utterances, {r['n_frames']} frames"
                      + (f", split <code>{html.escape(r['split'])}</code>" if "split" in r else "")
                      + (f", run <code>{html.escape(r['run'])}</code>" if "run" in r else "") + "</p>")
+        if r.get("small_sample"):
+            parts.append(f"<p class='warning' style='color:#b00000'><b>Warning: "
+                         f"{html.escape(r['small_sample']['message'])}</b></p>")
         parts.append("<h3>Against chance</h3>" + _margin_lines(s, name) + _null_table(s, name))
         if "cca_train_projection" in s:
             parts.append(f"<p>CCA with the projection fitted on the training split: "

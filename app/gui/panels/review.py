@@ -98,6 +98,12 @@ class Panel(PanelBase):
             top.addWidget(w)
         top.addStretch(1)
         lay.addLayout(top)
+        self.small_sample_label = QLabel("")
+        self.small_sample_label.setWordWrap(True)
+        self.small_sample_label.setStyleSheet("color: #b00000; font-weight: bold;")
+        self.small_sample_label.setToolTip("Few held-out utterances or seconds: the scores may not generalise")
+        self.small_sample_label.setVisible(False)
+        lay.addWidget(self.small_sample_label)
 
         split = QSplitter(Qt.Orientation.Horizontal)
         self.utt_list = QListWidget()
@@ -222,6 +228,9 @@ class Panel(PanelBase):
         return self.results[name], self.pairs[name][row]
 
     def _fill_utterances(self, name: str) -> None:
+        small = self.results[name].get("small_sample")
+        self.small_sample_label.setText(f"Warning: {small['message']}" if small else "")
+        self.small_sample_label.setVisible(bool(small))
         self.utt_list.clear()
         for u in self.results[name]["utterances"]:
             self.utt_list.addItem(f"{u['uid']}  ({u['frames']} frames)")
