@@ -148,6 +148,24 @@ def test_predict_from_a_videos_sound_track(suffix, runs, tmp_path, capsys):
     assert z["rotation"].shape == (summary["frames"], 3) and np.all(np.isfinite(z["rotation"]))
 
 
+@pytest.mark.parametrize("fmt, rate", [("FLAC", 44100), ("MP3", 22050)])
+def test_predict_from_flac_and_mp3_at_other_sample_rates(fmt, rate, runs, tmp_path, capsys):
+    from learning.predict import load_run, named_outputs, predict_audio_file
+
+    wav = _speech_wav(tmp_path / "speech.wav", 2.0, rate)
+    audio, _ = sf.read(wav, dtype="float32")
+    src = tmp_path / f"speech.{fmt.lower()}"
+    sf.write(src, audio, rate, format=fmt)
+    summary, z = _predict(runs["joint"], src, tmp_path / "p.npz", capsys)
+    n = int(np.ceil(2.0 * FPS))
+    assert abs(summary["frames"] - n) <= 1 and z["pca"].shape == (summary["frames"], 8)
+    assert np.all(np.isfinite(z["rotation"])) and np.all(np.isfinite(z["pca"]))
+    if fmt == "FLAC":  # lossless: the same prediction as from the WAV it was written from
+        run = load_run(runs["joint"])
+        np.testing.assert_allclose(z["rotation"], named_outputs(run, predict_audio_file(run, wav))["rotation"],
+                                   atol=1e-5)
+
+
 def test_predict_out_is_never_an_input_and_never_overwritten_silently(runs, tmp_path, capsys):
     wav = _speech_wav(tmp_path / "speech.wav", 1.0)
     out = tmp_path / "p.npz"
