@@ -14,7 +14,7 @@ KINDS = ("logfbank", "mfcc", "energy", "f0")  # learning.features.extract.EXTRAC
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("audio", help="WAV/FLAC file (any rate; resampled to 16 kHz, channels down-mixed)")
+    p.add_argument("audio", help="WAV/FLAC/MP3 or a video with sound (any rate; resampled to 16 kHz, down-mixed)")
     p.add_argument("--kind", choices=KINDS, default="logfbank")
     p.add_argument("--preset", choices=("thesis", "greenwood2018"), default="thesis")
     p.add_argument("--out", required=True, help="output .npy (frames x dims, float32)")
