@@ -184,3 +184,15 @@ def test_front_end_comes_from_the_runs_corpus(runs, corpus_25):
     fe = front_end(load_run(runs["blstm"]))
     assert fe.fps == Fraction(25) and fe.preset == "thesis" and fe.config.clock == "exact"
     assert fe.config.window_samples == 1280 and fe.config.nfft == 2048 and fe.source == str(corpus_25)
+
+
+def test_a_prediction_from_audio_is_scored_by_evaluate(runs, tmp_path, capsys):
+    wav = _speech_wav(tmp_path / "speech.wav", 3.0)
+    _, z = _predict(runs["cvae"], wav, tmp_path / "p.npz", capsys, "--samples", "4")
+    rng = np.random.default_rng(0)
+    truth = np.cumsum(rng.normal(size=z["rotation"].shape), axis=0)
+    np.savez(tmp_path / "t.npz", rotation=truth)
+    assert main(["evaluate", "--truth", str(tmp_path / "t.npz"), "--pred", str(tmp_path / "p.npz"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["n_frames"] == len(truth) and out["small_sample"]["n_utterances"] == 1
+    assert out["utterances"][0]["metrics"]["diversity_across_samples"] > 0  # the CVAE's 4 samples were read
