@@ -36,12 +36,12 @@ def run(args: argparse.Namespace) -> int:
 
     run_ = load_run(args.run_dir)
     src = Path(args.source)
-    out = _checked_out(Path(args.out), [src, Path(args.run_dir), Path(str(run_.config.get("corpus", "")))],
-                       args.force)
-    if args.samples < 1:
+    inputs = [src, Path(args.run_dir)] + ([Path(run_.config["corpus"])] if run_.config.get("corpus") else [])
+    out = _checked_out(Path(args.out), inputs, args.force)
+    if not 1 <= args.samples <= 1000:
         from geometry.errors import InputError
 
-        raise InputError(f"--samples {args.samples} must be at least 1", hint="e.g. --samples 100 for a CVAE")
+        raise InputError(f"--samples {args.samples} is outside 1..1000", hint="e.g. --samples 100 for a CVAE")
     summary = {"out": str(out), "model": run_.config["model"], "samples": args.samples}
     if src.suffix.lower() in (".h5", ".hdf5"):
         arrays: dict[str, np.ndarray] = {}
@@ -72,7 +72,7 @@ def _checked_out(out: Path, inputs: list[Path], force: bool) -> Path:
         raise InputError("--out must end in .npz", path=out, hint="e.g. --out pred.npz")
     resolved = out.resolve()
     for p in inputs:
-        if str(p) and (resolved == p.resolve() or (p.is_dir() and p.resolve() in resolved.parents)):
+        if resolved == p.resolve() or (p.is_dir() and p.resolve() in resolved.parents):
             raise InputError("--out would overwrite an input (the audio, the corpus or the run folder)",
                              path=out, hint="write the predictions somewhere else")
     if out.exists() and not force:
