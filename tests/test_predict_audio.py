@@ -196,3 +196,19 @@ def test_a_prediction_from_audio_is_scored_by_evaluate(runs, tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["n_frames"] == len(truth) and out["small_sample"]["n_utterances"] == 1
     assert out["utterances"][0]["metrics"]["diversity_across_samples"] > 0  # the CVAE's 4 samples were read
+
+
+def test_animate_a_prediction_from_audio(runs, tmp_path, capsys):
+    """`headpose animate` on a `predict` output: an mp4 with the audio, the face at least 20 % of the frame high."""
+    import av
+
+    wav = _speech_wav(tmp_path / "s.wav", 3.0)
+    _predict(runs["cvae"], wav, tmp_path / "p.npz", capsys, "--samples", "3")
+    out = tmp_path / "p.mp4"
+    assert main(["animate", str(tmp_path / "p.npz"), "--audio", str(wav), "--out", str(out)]) == 0
+    with av.open(str(out)) as c:
+        assert c.streams.audio and float(c.streams.video[0].average_rate) == pytest.approx(25)
+        frames = [f.to_ndarray(format="gray") for f in c.decode(video=0)]
+    assert len(frames) == int(np.ceil(3.0 * 25))
+    rows = np.nonzero((frames[len(frames) // 2][40:-30] < 235).any(axis=1))[0]
+    assert (rows.max() - rows.min() + 1) / frames[0].shape[0] >= 0.2

@@ -11,7 +11,7 @@ HELP = "render a prediction (or any pose + shape sequence) as the point-model an
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("motion", help=".npz from `headpose predict` (rotation_deg / pose / pred:<utterance>)")
+    p.add_argument("motion", help=".npz from `headpose predict` (rotation / pose / pred:<utterance>)")
     p.add_argument("--out", required=True, help="animation .mp4 to write")
     p.add_argument("--audio", help="audio file to mux in (the utterance's speech)")
     p.add_argument("--mesh", help=".npz with vertices (M x 3 mm) and optional triangles (default: average face)")

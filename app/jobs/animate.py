@@ -1,8 +1,8 @@
 """Render a pose sequence (a `headpose predict` output, or any pose + shape) as the point-model animation.
 
-Reads the motion from an .npz: `rotation_deg` (T x 3: nod, yaw, roll) with optional `translation_mm`
-(T x 3), or `pose` (T x 3 or T x 6), or a corpus prediction's `pred:<uid>` (and its `truth:<uid>`, drawn
-beside it). The shape is the average iBUG-68 face unless a mesh file gives `vertices` (M x 3 or T x M x 3
+Reads the motion from an .npz: `rotation` (T x 3 deg: nod, yaw, roll; as `headpose predict` writes it, or
+`rotation_deg`) with optional `translation` (T x 3 mm), or `pose` (T x 3 or T x 6), or a corpus
+prediction's `pred:<uid>` (and its `truth:<uid>`, drawn beside it). The shape is the average iBUG-68 face unless a mesh file gives `vertices` (M x 3 or T x M x 3
 mm, head frame) and optionally `triangles` (K x 3). The frame rate is the file's `fps`, or the caller's.
 """
 
@@ -43,6 +43,16 @@ def _as_pose(a: np.ndarray, path: Path, key: str) -> np.ndarray:
     return out
 
 
+def _rate(value: np.ndarray, path: Path) -> float:
+    """A frame rate stored as a number or as text ('25', '60000/1001'), in frames per second."""
+    try:
+        v = value.item() if hasattr(value, "item") else value
+        rate = float(Fraction(v.decode() if isinstance(v, bytes) else str(v)))
+    except (ValueError, ZeroDivisionError):
+        raise InputError(f"'fps' is {value!r}, not a frame rate", path=str(path), hint="pass --fps RATE") from None
+    return rate
+
+
 def read_motion(path: str | Path, utterance: str | None = None) -> Motion:
     """The pose sequences to animate from a prediction / pose .npz (see the module docstring)."""
     path = Path(path)
@@ -54,11 +64,13 @@ def read_motion(path: str | Path, utterance: str | None = None) -> Motion:
     except Exception as e:  # noqa: BLE001 - any unreadable file is the same user error
         raise InputError(f"not a readable .npz ({e.__class__.__name__})", path=str(path),
                          hint="give a .npz from headpose predict") from None
-    fps = float(z["fps"]) if "fps" in keys else None
-    if "rotation_deg" in keys:
-        pose = _as_pose(z["rotation_deg"], path, "rotation_deg")
-        if "translation_mm" in keys:
-            pose[:, 3:] = _as_pose(z["translation_mm"], path, "translation_mm")[: len(pose), :3]
+    fps = _rate(z["fps"], path) if "fps" in keys else None
+    rot = next((k for k in ("rotation", "rotation_deg") if k in keys), None)
+    if rot is not None:
+        pose = _as_pose(z[rot], path, rot)
+        tr = next((k for k in ("translation", "translation_mm") if k in keys), None)
+        if tr is not None:
+            pose[:, 3:] = _as_pose(z[tr], path, tr)[: len(pose), :3]
         return Motion({"prediction": pose}, fps)
     if "pose" in keys:
         return Motion({"pose": _as_pose(z["pose"], path, "pose")}, fps)
