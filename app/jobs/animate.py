@@ -2,8 +2,9 @@
 
 Reads the motion from an .npz: `rotation` (T x 3 deg: nod, yaw, roll; as `headpose predict` writes it, or
 `rotation_deg`) with optional `translation` (T x 3 mm), or `pose` (T x 3 or T x 6), or a corpus
-prediction's `pred:<uid>` (and its `truth:<uid>`, drawn beside it). The shape is the average iBUG-68 face unless a mesh file gives `vertices` (M x 3 or T x M x 3
-mm, head frame) and optionally `triangles` (K x 3). The frame rate is the file's `fps`, or the caller's.
+prediction's `pred:<uid>` (and its `truth:<uid>`, drawn beside it). The shape is the average iBUG-68 face
+unless a mesh file gives `vertices` (M x 3 or T x M x 3 mm, head frame) and optionally `triangles` (K x 3).
+The frame rate is the file's `fps` (a number or text such as '60000/1001'), or the caller's.
 """
 
 from __future__ import annotations
