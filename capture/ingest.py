@@ -13,6 +13,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import soundfile as sf
 
 from capture.media import VideoReader, extract_audio, read_audio, resample
@@ -99,11 +100,17 @@ def import_take(project: Project, name: str, cameras: dict[str, str], audio: dic
         if not p.exists():
             raise InputError("media file not found", path=p)
     vinfo = {cam: probe_video(vpaths[cam]) for cam in cameras}
-    ainfo = {subj: probe_audio(apaths[subj], rig.audio_rate_hz) for subj in audio}
+    tracks = {subj: container_audio(p) for subj, p in apaths.items() if is_container(p)}
+    ainfo = {subj: tracks[subj][1] if subj in tracks else probe_audio(apaths[subj], rig.audio_rate_hz)
+             for subj in audio}
     warnings = _rate_warnings(vinfo, rig.frame_rate)
     offsets, sync_warn = _video_offsets(vinfo, rig)
     warnings += sync_warn
-    aoff, aconf = _audio_offsets(vpaths, apaths, offsets, float(rig.frame_rate))
+    wav_paths = {k: v for k, v in apaths.items() if k not in tracks}
+    aoff, aconf = _audio_offsets(vpaths, wav_paths, offsets, float(rig.frame_rate))
+    for subj in tracks:
+        aoff[subj], aconf[subj] = _container_offset(apaths[subj], vpaths, offsets, tracks[subj][0],
+                                                    float(rig.frame_rate))
     frames = max(offsets[c] + vinfo[c]["frames"] for c in cameras)
     counts = {vinfo[c]["frames"] for c in cameras}
     if len(counts) > 1:
@@ -119,6 +126,8 @@ def import_take(project: Project, name: str, cameras: dict[str, str], audio: dic
         take.audio[subj] = MediaRef(path=rel, offset_frames=int(round(aoff.get(subj, 0.0) * float(rig.frame_rate))),
                                     info=info)
     project.add_take(take)
+    if tracks:
+        _store_tracks(project, name, {s: (tracks[s][0], aoff[s]) for s in tracks})
     return ImportReport(name, {c: int(o) for c, o in offsets.items()}, aoff, aconf, warnings)
 
 
@@ -154,14 +163,7 @@ def _audio_offsets(vpaths: dict[str, Path], apaths: dict[str, Path], video_offse
                    fps: float) -> tuple[dict[str, float], dict[str, float]]:
     """Offset (s, on the take clock) of each lavalier file, by cross-correlating with a camera's scratch audio."""
     offsets, conf = {}, {}
-    scratch = None
-    for cam in vpaths:
-        try:
-            data, rate = extract_audio(vpaths[cam])
-        except InputError:
-            continue
-        scratch = (cam, resample(data.mean(axis=1), rate, 16000))
-        break
+    scratch = _scratch_audio(vpaths) if apaths else None
     for subj in apaths:
         if scratch is None:
             offsets[subj], conf[subj] = 0.0, 0.0
@@ -172,6 +174,63 @@ def _audio_offsets(vpaths: dict[str, Path], apaths: dict[str, Path], video_offse
         offsets[subj] = float(res.lag_s + video_offsets[cam] / fps)
         conf[subj] = float(res.confidence)
     return offsets, conf
+
+
+def is_container(path: Path) -> bool:
+    """Whether an --audio file is a video container (its audio track is then the subject's voice)."""
+    return path.suffix.lower() in VIDEO_EXTENSIONS
+
+
+def container_audio(path: Path, rate_hz: int = 16000) -> tuple[np.ndarray, dict]:
+    """The first audio track of a video file, down-mixed to mono at 16 kHz (PyAV), and its probe info."""
+    data, rate = extract_audio(path)
+    mono = resample(data.mean(axis=1), rate, rate_hz).astype(np.float32)
+    info = {"kind": "audio", "container": True, "rate": int(rate), "channels": int(data.shape[1]),
+            "frames": int(data.shape[0]), "duration_s": data.shape[0] / rate, "size": path.stat().st_size,
+            "hash": fingerprint(path)}
+    if rate != rate_hz:
+        info["resampled_from"] = int(rate)
+    return mono, info
+
+
+def _container_offset(path: Path, vpaths: dict[str, Path], video_offsets: dict[str, int], track: np.ndarray,
+                      fps: float) -> tuple[float, float]:
+    """Take-clock start (s) of a container's audio: its camera's start when it is that camera's file, else by
+    cross-correlation with the first camera's scratch audio; (offset_s, confidence)."""
+    for cam, vp in vpaths.items():
+        if vp == path:
+            return video_offsets[cam] / fps, 1.0
+    scratch = _scratch_audio(vpaths)
+    if scratch is None:
+        return 0.0, 0.0
+    cam, ref = scratch
+    res = audio_offset(ref, track, 16000, max_lag_s=min(60.0, len(ref) / 16000))
+    return float(res.lag_s + video_offsets[cam] / fps), float(res.confidence)
+
+
+def _scratch_audio(vpaths: dict[str, Path]) -> tuple[str, np.ndarray] | None:
+    """(camera, 16 kHz mono scratch audio) of the first camera file with an audio track, else None."""
+    for cam, vp in vpaths.items():
+        try:
+            data, rate = extract_audio(vp)
+        except InputError:
+            continue
+        return cam, resample(data.mean(axis=1), rate, 16000)
+    return None
+
+
+def _store_tracks(project: Project, take: str, tracks: dict[str, tuple[np.ndarray, float]],
+                  rate_hz: int = 16000) -> None:
+    """Write decoded container audio on the take clock to /takes/<take>/audio/<subject> (read by the corpus)."""
+    with project.store.transaction() as f:
+        for subj, (samples, offset_s) in tracks.items():
+            skip = int(round(-offset_s * rate_hz))
+            x = samples[skip:] if skip >= 0 else np.concatenate([np.zeros(-skip, np.float32), samples])
+            key = f"takes/{take}/audio/{subj}"
+            if key in f:
+                del f[key]
+            ds = f.create_dataset(key, data=np.ascontiguousarray(x, np.float32))
+            ds.attrs.update(rate_hz=rate_hz, source="video container audio track, on the take clock")
 
 
 def _place(project: Project, src: Path, take: str, mode: str) -> str:
@@ -254,7 +313,7 @@ def search_and_relink(project: Project, folder: str | os.PathLike) -> list[dict]
 
 
 AUDIO_EXTENSIONS = {".wav", ".flac", ".bwf", ".aif", ".aiff"}
-VIDEO_EXTENSIONS = {".mov", ".mp4", ".mxf", ".avi", ".mkv", ".m4v", ".mts"}
+VIDEO_EXTENSIONS = {".mov", ".mp4", ".mxf", ".avi", ".mkv", ".m4v", ".mts", ".mpg", ".mpeg", ".webm"}
 
 
 def _tokens(name: str) -> set[str]:

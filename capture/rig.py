@@ -56,7 +56,7 @@ class Rig:
     @property
     def frame_rate(self) -> Fraction:
         """Exact frame rate (e.g. 60000/1001 for 59.94)."""
-        return SMPTE_RATES[self.fps]
+        return _parse_rate(self.fps)
 
     def camera(self, name: str) -> CameraSpec:
         """The camera called `name`."""
@@ -69,18 +69,32 @@ class Rig:
         """Camera names, optionally of one subject."""
         return [c.name for c in self.cameras if subject is None or c.subject == subject]
 
+    def seconds_to_frames(self, seconds: float) -> int:
+        """A duration in seconds as a whole number of frames at this rig's rate (at least 1)."""
+        return max(1, int(round(float(seconds) * float(self.frame_rate))))
+
     def validate(self) -> None:
         """Raise InputError when the rig is inconsistent."""
-        if self.fps not in SMPTE_RATES:
-            raise InputError(f"unknown frame rate {self.fps!r}", hint=f"use one of {sorted(SMPTE_RATES)}")
+        self.fps = rate_name(_parse_rate(self.fps))
         names = self.camera_names()
-        if len(set(names)) != len(names):
-            raise InputError("camera names must be unique")
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise InputError(f"camera {twice[0]!r} is named twice in the rig", hint="give every camera its own name")
+        owner = {c.name: c.subject for c in self.cameras}
         for a, b in self.pairs:
             if a not in names or b not in names:
-                raise InputError(f"stereo pair {a}-{b} names a camera not in the rig")
+                raise InputError(f"stereo pair {a}-{b} names a camera not in the rig",
+                                 hint=f"cameras are {names}")
+            if a == b:
+                raise InputError(f"stereo pair {a}-{b} pairs a camera with itself")
+            if owner[a] != owner[b]:
+                raise InputError(f"stereo pair {a}-{b} joins cameras of different subjects "
+                                 f"({owner[a]}, {owner[b]})", hint="pair only cameras that film the same person")
+        subject_names = [s.name for s in self.subjects]
+        if len(set(subject_names)) != len(subject_names):
+            raise InputError("subject names must be unique")
         for c in self.cameras:
-            if c.subject not in [s.name for s in self.subjects]:
+            if c.subject not in subject_names:
                 raise InputError(f"camera {c.name} belongs to unknown subject {c.subject!r}")
 
     def to_dict(self) -> dict:
@@ -96,6 +110,74 @@ class Rig:
                    cameras=[CameraSpec(**c) for c in d.get("cameras", [])],
                    pairs=[tuple(p) for p in d.get("pairs", [])], fps=str(d.get("fps", "59.94")),
                    drop_frame=bool(d.get("drop_frame", True)), audio_rate_hz=int(d.get("audio_rate_hz", 16000)))
+
+
+def _parse_rate(text: str | float | Fraction) -> Fraction:
+    """A frame rate from the table ('25', '29.97', '30000/1001', 25.0) as an exact Fraction; else InputError."""
+    raw = str(text).strip()
+    if raw in SMPTE_RATES:
+        return SMPTE_RATES[raw]
+    try:
+        value = Fraction(raw) if "/" in raw else Fraction(raw).limit_denominator(1001)
+    except (ValueError, ZeroDivisionError):
+        value = None
+    for rate in SMPTE_RATES.values():
+        if value is not None and abs(float(value) - float(rate)) < 5e-4:
+            return rate
+    raise InputError(f"frame rate {raw!r} is not one the rig supports",
+                     hint=f"use one of {', '.join(SMPTE_RATES)} fps")
+
+
+def rate_name(rate: Fraction) -> str:
+    """The table's name of an exact rate (60000/1001 -> '59.94')."""
+    return next(k for k, v in SMPTE_RATES.items() if v == rate)
+
+
+def is_ntsc(rate: Fraction) -> bool:
+    """Whether a rate is an NTSC x1000/1001 rate (drop-frame timecode applies to 29.97 and 59.94)."""
+    return rate.denominator == 1001
+
+
+def custom_rig(subjects: dict[str, list[str]], pairs: list[tuple[str, str]] | None = None, fps: str = "59.94",
+               width: int = 720, height: int = 1280) -> Rig:
+    """Any rig: subjects with 1..n cameras each; pairs default to neighbours in each subject's camera list."""
+    rig = Rig(fps=rate_name(_parse_rate(fps)))
+    rig.drop_frame = rig.fps in ("29.97", "59.94")
+    positions = {1: ("centre",), 2: ("left", "right"), 3: ("left", "centre", "right")}
+    for i, (name, cams) in enumerate(subjects.items()):
+        if not cams:
+            raise InputError(f"subject {name!r} has no cameras", hint="use --subject NAME=CAM[,CAM...]")
+        rig.subjects.append(Subject(name=name, cameras=list(cams), audio_channel=i))
+        pos = positions.get(len(cams), ("centre",) * len(cams))
+        rig.cameras += [CameraSpec(name=c, subject=name, position=p, width=width, height=height)
+                        for c, p in zip(cams, pos)]
+        if pairs is None:
+            rig.pairs += list(zip(cams[:-1], cams[1:]))
+    if pairs is not None:
+        rig.pairs = [tuple(p) for p in pairs]
+    rig.validate()
+    return rig
+
+
+def load_rig_file(path: str) -> Rig:
+    """A rig from a TOML file: fps, [[subjects]] name + cameras, optional pairs = [["a", "b"], ...]."""
+    import tomllib
+    from pathlib import Path
+
+    try:
+        d = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as e:
+        raise InputError(f"cannot read the rig file ({e.strerror})", path=path) from None
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"the rig file is not valid TOML ({e})", path=path) from None
+    d = d.get("rig", d)
+    try:
+        subjects = {str(s["name"]): [str(c) for c in s["cameras"]] for s in d["subjects"]}
+        pairs = [(str(a), str(b)) for a, b in d["pairs"]] if "pairs" in d else None
+    except (KeyError, TypeError, ValueError):
+        raise InputError("the rig file needs [[subjects]] tables with name and cameras", path=path,
+                         hint='e.g. fps = "25"  [[subjects]] name = "S1" cameras = ["cam"]') from None
+    return custom_rig(subjects, pairs, fps=str(d.get("fps", "59.94")))
 
 
 def dyadic_rig(width: int = 720, height: int = 1280, subjects: tuple[str, ...] = ("A", "B")) -> Rig:
