@@ -90,14 +90,24 @@ def apply_add_annotation(f: h5py.File, args: dict[str, Any]) -> None:
     g = _annotation_group(f, args["camera"], xy.shape[0])
     keys = [k.decode() if isinstance(k, bytes) else k for k in g["keys"][...]]
     key = annotation_key(args["take"], args["frame"])
+    kinds = _kinds(g, len(keys))
     if key in keys:
         g["landmarks"][keys.index(key)] = xy
+        kinds[keys.index(key)] = args.get("kind", "manual")
+        g.attrs["kinds"] = json.dumps(kinds)
         return
     n = len(keys)
     g["keys"].resize((n + 1,))
     g["landmarks"].resize((n + 1,) + g["landmarks"].shape[1:])
     g["keys"][n] = key
     g["landmarks"][n] = xy
+    g.attrs["kinds"] = json.dumps(kinds + [args.get("kind", "manual")])
+
+
+def _kinds(g: h5py.Group, n: int) -> list[str]:
+    """Per-key annotation kinds (manual, auto, accepted, corrected) of an annotation group; manual if unset."""
+    kinds = json.loads(g.attrs.get("kinds", "[]"))
+    return (kinds + ["manual"] * n)[:n]
 
 
 @applier("remove_annotation")
@@ -112,6 +122,8 @@ def apply_remove_annotation(f: h5py.File, args: dict[str, Any]) -> None:
     if key not in keys:
         return
     keep = [i for i, k in enumerate(keys) if k != key]
+    kinds = _kinds(g, len(keys))
+    g.attrs["kinds"] = json.dumps([kinds[i] for i in keep])
     lm = g["landmarks"][...][keep]
     g["keys"].resize((len(keep),))
     g["landmarks"].resize((len(keep),) + lm.shape[1:])
@@ -147,3 +159,11 @@ def read_annotations(f: h5py.File, camera: str) -> tuple[list[str], np.ndarray]:
     g = f[path]
     keys = [k.decode() if isinstance(k, bytes) else k for k in g["keys"][...]]
     return keys, g["landmarks"][...]
+
+
+def read_annotation_kinds(f: h5py.File, camera: str) -> list[str]:
+    """The kind of each key of read_annotations (manual, auto, accepted or corrected; manual when unrecorded)."""
+    path = f"annotations/{camera}"
+    if path not in f or "keys" not in f[path]:
+        return []
+    return _kinds(f[path], len(f[path]["keys"]))

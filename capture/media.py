@@ -146,7 +146,13 @@ class VideoReader:
         """Position the decoder at the keyframe at or before `index`."""
         keys = np.nonzero(self._key[: index + 1])[0]
         start = 0 if exact or keys.size == 0 else int(keys[-1])
-        self._container.seek(int(self._pts[start]), stream=self._stream, backward=True, any_frame=False)
+        if start == 0:  # from the top: reopen (a seek to 0 lands late in e.g. MPEG program streams)
+            self._container.close()
+            self._container = av.open(str(self.path))
+            self._stream = self._container.streams.video[0]
+            self._stream.thread_type = "AUTO"
+        else:
+            self._container.seek(int(self._pts[start]), stream=self._stream, backward=True, any_frame=False)
         self._decoder = self._container.decode(self._stream)
         self._next_index = start
 

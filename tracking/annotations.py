@@ -4,21 +4,26 @@ A frame joins a camera's set when a wrangler adds it (journal kind `add_annotati
 `/annotations/<camera>` as "take:frame" keys with their landmarks, frames on the take clock); its landmarks
 are also written to the stream with status annotated. `build_camera_model` reads their images, builds the
 AAM, learns the detector-box relation and saves it to models/aam/<camera>.h5.
+
+Each annotation has a kind: `manual` (placed by hand or imported), `auto` (proposed by the generic landmark
+model, not yet reviewed), `accepted` (an auto one a wrangler approved as it is) or `corrected` (an auto one a
+wrangler moved; its stream frame has status corrected, so re-tracking keeps it).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from capture.edits import read_annotations
+from capture.edits import read_annotation_kinds, read_annotations
 from capture.store import STATUS
 from geometry.errors import InputError
 from tracking.markup import IBUG68, Markup
 
 EDITED = (STATUS["annotated"], STATUS["corrected"])
+KINDS = ("manual", "auto", "accepted", "corrected")
 
 
 @dataclass
@@ -28,6 +33,7 @@ class AnnotationSet:
     camera: str
     items: list[tuple[str, int]]
     landmarks: np.ndarray
+    kinds: list[str] = field(default_factory=list)
 
 
 def model_path(project, camera: str) -> Path:
@@ -36,8 +42,10 @@ def model_path(project, camera: str) -> Path:
 
 
 def annotate(project, take: str, camera: str, frame: int, landmarks: np.ndarray, n_frames: int,
-             source: str = "annotated") -> int:
-    """Label all points of one take-clock frame by hand and add it to the camera's training set (journalled)."""
+             source: str = "annotated", kind: str = "manual") -> int:
+    """Label all points of one take-clock frame and add it to the camera's training set (journalled)."""
+    if kind not in KINDS:
+        raise InputError(f"unknown annotation kind {kind!r}", hint=f"use one of {', '.join(KINDS)}")
     pts = np.asarray(landmarks, float)
     if not np.isfinite(pts).all():
         raise InputError(f"annotation of {take}/{camera} frame {frame} has NaN points",
@@ -45,17 +53,37 @@ def annotate(project, take: str, camera: str, frame: int, landmarks: np.ndarray,
     project.journal.append("set_points", take=take, camera=camera, frame=int(frame),
                            points=list(range(len(pts))), xy=pts.tolist(), n_points=len(pts),
                            frames=int(n_frames), source=source)
-    return project.journal.append("add_annotation", take=take, camera=camera, frame=int(frame), xy=pts.tolist())
+    return project.journal.append("add_annotation", take=take, camera=camera, frame=int(frame), xy=pts.tolist(),
+                                  kind=kind)
 
 
-def collect(project, camera: str, takes: list[str] | None = None) -> AnnotationSet:
-    """A camera's training set from /annotations/<camera> (take-clock frames), optionally of some takes only."""
+def accept(project, take: str, camera: str, frame: int) -> int:
+    """Approve an auto annotation as it is (kind accepted); refuses frames that are not annotated."""
+    aset = collect(project, camera, [take])
+    if (take, int(frame)) not in aset.items:
+        raise InputError(f"frame {frame} of {take}/{camera} is not annotated", hint="propose or place it first")
+    pts = aset.landmarks[aset.items.index((take, int(frame)))]
+    return project.journal.append("add_annotation", take=take, camera=camera, frame=int(frame), xy=pts.tolist(),
+                                  kind="accepted")
+
+
+def correct(project, take: str, camera: str, frame: int, landmarks: np.ndarray, n_frames: int) -> int:
+    """Replace an annotation's points by a wrangler's (stream status corrected, kind corrected)."""
+    return annotate(project, take, camera, frame, landmarks, n_frames, source="corrected", kind="corrected")
+
+
+def collect(project, camera: str, takes: list[str] | None = None, exclude_auto: bool = False) -> AnnotationSet:
+    """A camera's training set from /annotations/<camera> (take-clock frames), optionally of some takes only
+    and without the unreviewed auto annotations."""
     with project.store.read() as f:
         keys, shapes = read_annotations(f, camera)
+        kinds = read_annotation_kinds(f, camera)
     items = [(k.split(":")[0], int(k.split(":")[1])) for k in keys]
-    keep = [i for i, (t, _) in enumerate(items) if takes is None or t in takes]
+    keep = [i for i, (t, _) in enumerate(items) if (takes is None or t in takes)
+            and not (exclude_auto and kinds[i] == "auto")]
     n = shapes.shape[1] if len(keys) else IBUG68.n_points
-    return AnnotationSet(camera, [items[i] for i in keep], np.asarray(shapes, float).reshape(-1, n, 2)[keep])
+    return AnnotationSet(camera, [items[i] for i in keep], np.asarray(shapes, float).reshape(-1, n, 2)[keep],
+                         [kinds[i] for i in keep])
 
 
 def load_images(project, camera: str, items: list[tuple[str, int]]) -> list[np.ndarray]:
@@ -81,22 +109,23 @@ def load_images(project, camera: str, items: list[tuple[str, int]]) -> list[np.n
 
 
 def build_camera_model(project, camera: str, markup: Markup = IBUG68, items: list[int] | None = None,
-                       **build_args):
+                       takes: list[str] | None = None, exclude_auto: bool = False, **build_args):
     """Build, calibrate and save a camera's AAM from its training set (or the subset `items`); (model, path)."""
     from tracking.aam import model_io
 
-    model = build_model(project, camera, markup, items, **build_args)
+    model = build_model(project, camera, markup, items, takes, exclude_auto, **build_args)
     path = model_path(project, camera)
     model_io.save(model, path)
     return model, path
 
 
-def build_model(project, camera: str, markup: Markup = IBUG68, items: list[int] | None = None, **build_args):
-    """An AAM (not saved) from a camera's training set, or from the entries `items` of it."""
+def build_model(project, camera: str, markup: Markup = IBUG68, items: list[int] | None = None,
+                takes: list[str] | None = None, exclude_auto: bool = False, **build_args):
+    """An AAM (not saved) from a camera's training set (of some takes, without auto ones), or entries `items`."""
     from tracking.aam.build import build
     from tracking.detect import calibrate_boxes
 
-    aset = collect(project, camera)
+    aset = collect(project, camera, takes, exclude_auto)
     chosen = list(range(len(aset.items))) if items is None else list(items)
     if len(chosen) < 2:
         raise InputError(f"camera {camera} has {len(chosen)} annotated frames; an AAM needs at least 2",

@@ -51,3 +51,25 @@ def suggest_frames(landmarks: np.ndarray, training: np.ndarray, status: np.ndarr
         dist = np.minimum(dist, np.linalg.norm(cand - cand[i], axis=-1))
         dist[i] = 0.0
     return out
+
+
+def appearance_frames(features: np.ndarray, k: int, seed: int = 0, dims: int = 16) -> list[int]:
+    """Indices of k rows of `features` (N, D) spread over their appearance: k-means (OpenCV) on the leading
+    principal components, the member nearest each centre (as SLEAP's image-feature suggestions do)."""
+    import cv2
+
+    x = np.asarray(features, np.float32)
+    if len(x) <= k:
+        return list(range(len(x)))
+    x = x - x.mean(0)
+    _, _, vt = np.linalg.svd(x, full_matrices=False)
+    z = np.ascontiguousarray(x @ vt[:dims].T, np.float32)
+    cv2.setRNGSeed(seed)
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
+    _, labels, centres = cv2.kmeans(z, k, None, crit, 4, cv2.KMEANS_PP_CENTERS)
+    chosen = []
+    for c in range(k):
+        members = np.flatnonzero(labels.ravel() == c)
+        if members.size:
+            chosen.append(int(members[np.argmin(np.linalg.norm(z[members] - centres[c], axis=1))]))
+    return sorted(set(chosen))

@@ -12,10 +12,15 @@ HELP = "build an active appearance model from annotated images, or fit one to im
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="aam_command", required=True)
-    b = sub.add_parser("build", help="build a model from images and .pts/.ljson landmarks")
-    b.add_argument("--images", required=True, help="glob of image files")
-    b.add_argument("--landmarks", required=True, help="glob of .pts or .ljson files (matched by name)")
-    b.add_argument("--out", required=True, help="model file to write (.h5)")
+    b = sub.add_parser("build", help="build a model from images and .pts/.ljson landmarks, or a project camera's "
+                                     "annotations (aam build PROJECT --camera C)")
+    b.add_argument("project", nargs="?", help="project folder: build the camera's AAM from its annotations")
+    b.add_argument("--camera", help="with PROJECT: the camera whose annotations to build from")
+    b.add_argument("--take", action="append", help="with PROJECT: only this take's annotations (repeat)")
+    b.add_argument("--exclude-auto", action="store_true", help="with PROJECT: leave out unreviewed auto ones")
+    b.add_argument("--images", help="glob of image files")
+    b.add_argument("--landmarks", help="glob of .pts or .ljson files (matched by name)")
+    b.add_argument("--out", help="model file to write (.h5)")
     b.add_argument("--levels", type=int, default=2, help="pyramid levels (default 2)")
     b.add_argument("--features", default="igo", choices=["grey", "igo"], help="image features (default igo)")
     b.add_argument("--ref-width", type=float, default=70.0, help="mean-shape width at the finest level, px")
@@ -35,8 +40,7 @@ def run(args: argparse.Namespace) -> int:
     from app.jobs import aam as job
 
     if args.aam_command == "build":
-        out = job.build_from_files(args.images, args.landmarks, args.out, levels=args.levels,
-                                   features=args.features, ref_width_px=args.ref_width)
+        out = _build(args)
         if args.json:
             emit_json(out)
         else:
@@ -55,3 +59,26 @@ def run(args: argparse.Namespace) -> int:
     print(f"mean nme {s['nme_init_mean']:.4f} -> {s['nme_mean']:.4f} (median {s['nme_median']:.4f}), "
           f"converged {100 * s['converged_fraction']:.0f} %, {s['fits_per_s']:.0f} fits/s")
     return 0
+
+
+def _build(args: argparse.Namespace) -> dict:
+    """`aam build`: from a project camera's annotations, or from image and landmark globs."""
+    from app.jobs import aam as job
+    from geometry.errors import InputError
+
+    opts = {"levels": args.levels, "features": args.features, "ref_width_px": args.ref_width}
+    if args.project:
+        from app.commands._common import cli_context, open_project
+        from app.jobs.annotate import build_from_project
+
+        if not args.camera:
+            raise InputError("aam build PROJECT needs --camera", hint="name the camera whose model to build")
+        project = open_project(args.project)
+        try:
+            return build_from_project(cli_context(quiet=True)[0], project, args.camera, args.take,
+                                      args.exclude_auto, **opts)
+        finally:
+            project.close()
+    if not (args.images and args.landmarks and args.out):
+        raise InputError("aam build needs PROJECT --camera C, or --images, --landmarks and --out")
+    return job.build_from_files(args.images, args.landmarks, args.out, **opts)

@@ -24,6 +24,24 @@ UNITS = {"landmarks": "px", "fit_error": "relative RMS residual", "status": "cap
          "iterations": "count", "point_source": "capture.store.STATUS code", "badness": "1 = failure level"}
 
 
+# The tracker's frame-count limits as durations (s): at 59.94 fps they are today's 30, 3, 12 and 120 frames.
+CADENCE_S = {"detect_every": 0.5, "detect_lost_every": 0.05, "lost_every_other": 0.2}
+MAX_UNCERTAIN_RUN_S = 2.0
+# The landmark-jump limits as face fractions per second (today's 0.08 and 0.25 per frame at 59.94 fps).
+JUMP_PER_S = {"jump_uncertain": 0.08 * 60000 / 1001, "jump_failed": 0.25 * 60000 / 1001}
+
+
+def track_options(fps: float, overwrite_edits: bool = False):
+    """TrackOptions with the tracker's limits converted from seconds to frames at the rig's rate."""
+    from tracking.quality import Thresholds
+    from tracking.tracker import TrackOptions
+
+    frames = {k: max(1, int(round(v * float(fps)))) for k, v in CADENCE_S.items()}
+    th = Thresholds(max_uncertain_run=max(1, int(round(MAX_UNCERTAIN_RUN_S * float(fps)))),
+                    **{k: v / float(fps) for k, v in JUMP_PER_S.items()})
+    return TrackOptions(overwrite_edits=overwrite_edits, thresholds=th, **frames)
+
+
 def open_video(path):
     """The reader tracking decodes with: the decoder's luma plane as it is (models and detector use grey only;
     no conversion pass over whole frames: the tracker maps the few pixels it fits, see `grey_levels`)."""
@@ -35,10 +53,10 @@ def open_video(path):
 def track_stream_task(task: dict[str, Any]) -> dict[str, Any]:
     """Worker: track one stream (task: video, model, take, camera, frame_hw, existing, options) -> arrays."""
     from tracking.aam import model_io
-    from tracking.tracker import Tracker, TrackOptions
+    from tracking.tracker import Tracker
 
     model = model_io.load(task["model"])
-    opts = TrackOptions(overwrite_edits=bool(task.get("overwrite_edits", False)))
+    opts = track_options(float(task.get("fps", 60000 / 1001)), bool(task.get("overwrite_edits", False)))
     with open_video(task["video"]) as reader:
         offset = int(task.get("offset", 0))
         timed = _TakeClockFrames(reader, offset, int(task.get("n_frames") or len(reader) + offset))
@@ -106,7 +124,7 @@ def stream_tasks(project, takes: list[str] | None = None, cameras: list[str] | N
                           "model": str(mpath), "existing": existing, "overwrite_edits": overwrite_edits,
                           "frame_hw": (spec.height, spec.width) if spec else None,
                           "offset": int(tk.cameras[cam].offset_frames), "n_frames": int(tk.frames),
-                          "start": start, "stop": stop})
+                          "start": start, "stop": stop, "fps": float(project.config.rig.frame_rate)})
     return tasks
 
 
