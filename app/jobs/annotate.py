@@ -152,11 +152,14 @@ def score_faces(images: list[Path], found: dict[Path, list], pattern: str) -> di
     """NME of detected faces against truth files (each truth matched to the detected face nearest it)."""
     from app.jobs.aam import _glob, pair
     from tracking.generic_landmarks import nme
-    from tracking.markup import read_landmarks
+    from tracking.markup import IBUG68, read_landmarks
 
-    rows, missed = [], 0
+    rows, missed, skipped = [], 0, []
     for img, lm in pair(images, _glob(pattern, "truth landmark files")):
         truth = read_landmarks(lm)
+        if len(truth) != IBUG68.n_points:  # another markup: not comparable point by point
+            skipped.append(str(lm))
+            continue
         faces = found.get(img, [])
         if not faces:
             missed += 1
@@ -164,7 +167,7 @@ def score_faces(images: list[Path], found: dict[Path, list], pattern: str) -> di
         best = min(faces, key=lambda f: np.linalg.norm(f.landmarks.mean(0) - truth.mean(0)))
         rows.append(float(nme(best.landmarks, truth)))
     e = np.asarray(rows)
-    return {"faces": len(rows) + missed, "detected": len(rows), "missed": missed,
+    return {"faces": len(rows) + missed, "detected": len(rows), "missed": missed, "not_ibug68": skipped,
             "nme_mean": float(e.mean()) if len(e) else float("nan"),
             "nme_median": float(np.median(e)) if len(e) else float("nan")}
 

@@ -214,6 +214,11 @@ def run(project: Project, ctx: JobContext, *, takes: list[str] | None = None,
     if not takes:
         raise InputError("the project has no takes", path=project.root, hint="ingest footage first")
     results: dict[str, SubjectResult] = {}
+    for s in rig.subjects:
+        if len(rig.camera_names(s.name)) < 2:
+            raise InputError(f"reconstruction needs two calibrated views of subject {s.name}; the rig gives it "
+                             f"{len(rig.camera_names(s.name))} camera ({', '.join(rig.camera_names(s.name))})",
+                             hint="use the 2D tracks (headpose export landmarks), or add a second camera")
     for i, s in enumerate(rig.subjects):
         names = rig.camera_names(s.name)
         cams = load_calibration(project, names, cameras)

@@ -122,10 +122,17 @@ def stream_tasks(project, takes: list[str] | None = None, cameras: list[str] | N
             existing = {k: project.store.array(f"{g}/{k}") for k in STREAM_KEYS}
             tasks.append({"take": take, "camera": cam, "video": str(project.resolve(tk.cameras[cam].path)),
                           "model": str(mpath), "existing": existing, "overwrite_edits": overwrite_edits,
-                          "frame_hw": (spec.height, spec.width) if spec else None,
+                          "frame_hw": _frame_hw(tk.cameras[cam].info, spec),
                           "offset": int(tk.cameras[cam].offset_frames), "n_frames": int(tk.frames),
                           "start": start, "stop": stop, "fps": float(project.config.rig.frame_rate)})
     return tasks
+
+
+def _frame_hw(info: dict, spec) -> tuple[int, int] | None:
+    """A stream's frame size (h, w) px: as the import probed the video, else the rig's camera spec."""
+    if info.get("width") and info.get("height"):
+        return int(info["height"]), int(info["width"])
+    return (spec.height, spec.width) if spec else None
 
 
 def write_stream(f, take: str, camera: str, result: dict[str, Any], overwrite_edits: bool = False,
