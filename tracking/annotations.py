@@ -57,9 +57,12 @@ def annotate(project, take: str, camera: str, frame: int, landmarks: np.ndarray,
                                   kind=kind)
 
 
-def accept(project, take: str, camera: str, frame: int) -> int:
-    """Approve an auto annotation as it is (kind accepted); refuses frames that are not annotated."""
-    aset = collect(project, camera, [take])
+def accept(project, take: str, camera: str, frame: int, aset: AnnotationSet | None = None) -> int:
+    """Approve an auto annotation as it is (kind accepted); refuses frames that are not annotated.
+    `aset`: the stream's current set, when the caller has it (else the journal is applied and it is read)."""
+    if aset is None:
+        project.checkpoint()
+        aset = collect(project, camera, [take])
     if (take, int(frame)) not in aset.items:
         raise InputError(f"frame {frame} of {take}/{camera} is not annotated", hint="propose or place it first")
     pts = aset.landmarks[aset.items.index((take, int(frame)))]

@@ -107,6 +107,7 @@ def propose(ctx: JobContext, project, take: str, camera: str, n_frames: int, see
     if n_frames < 1:
         raise InputError(f"--frames must be at least 1, got {n_frames}")
     tk, _ = _stream(project, take, camera)
+    project.checkpoint()
     done = {f for t, f in collect(project, camera, [take]).items}
     frames, shapes, looks = sample_faces(ctx, project, take, camera, max_samples)
     keep = [i for i, f in enumerate(frames) if f not in done]
@@ -196,9 +197,10 @@ def accept_auto(project, take: str, camera: str, frames: list[int] | None = None
     """Accept auto annotations of a stream as they are (the given frames, or every auto one)."""
     from tracking.annotations import accept, collect
 
+    project.checkpoint()
     aset = collect(project, camera, [take])
     auto = [f for (_, f), k in zip(aset.items, aset.kinds) if k == "auto"]
     chosen = auto if frames is None else [int(f) for f in frames]
     for f in chosen:
-        accept(project, take, camera, f)
+        accept(project, take, camera, f, aset)
     return {"take": take, "camera": camera, "frames": sorted(chosen)}
