@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from capture.calibration_store import load_cameras
-from capture.edits import read_annotations
+from capture.edits import read_annotation_kinds, read_annotations
 from capture.project import Project
 from capture.store import STATUS
 from geometry.camera import Camera
@@ -33,6 +33,7 @@ class Stream:
     fit_error: np.ndarray  # frames
     point_source: np.ndarray  # frames x P uint8
     annotated: set[int] = field(default_factory=set)
+    kinds: dict[int, str] = field(default_factory=dict)  # annotated frame -> manual / auto / accepted / corrected
 
 
 class TrackingSession:
@@ -72,8 +73,9 @@ class TrackingSession:
                 fe = np.full(self.frames, np.nan)
                 ps = np.zeros((self.frames, self.n_points), np.uint8)
             keys, _ = read_annotations(f, camera)
-        annotated = {int(k.split(":")[1]) for k in keys if k.split(":")[0] == self.take.name}
-        return Stream(camera, lm, st.copy(), fe, ps.copy(), annotated)
+            kinds = read_annotation_kinds(f, camera)
+        mine = {int(k.split(":")[1]): kind for k, kind in zip(keys, kinds) if k.split(":")[0] == self.take.name}
+        return Stream(camera, lm, st.copy(), fe, ps.copy(), set(mine), mine)
 
     def _load_exclusions(self) -> np.ndarray:
         arr = self.project.store.array(f"takes/{self.take.name}/exclusions")
@@ -98,7 +100,25 @@ class TrackingSession:
         s.landmarks[frame, idx] = xy
         s.point_source[frame, idx] = STATUS[source]
         s.status[frame] = STATUS[source]
+        if source == "corrected" and s.kinds.get(int(frame)) in ("auto", "accepted", "corrected"):
+            seq = self._set_annotation(camera, frame, "corrected")  # a proposal a wrangler moved
         return seq
+
+    def _set_annotation(self, camera: str, frame: int, kind: str) -> int:
+        """(Re-)add a frame's current landmarks to the training set as an annotation of `kind`."""
+        s = self.streams[camera]
+        seq = self.project.journal.append("add_annotation", take=self.take.name, camera=camera, frame=int(frame),
+                                          xy=s.landmarks[frame].tolist(), kind=kind)
+        s.annotated.add(int(frame))
+        s.kinds[int(frame)] = kind
+        return seq
+
+    def accept_annotation(self, camera: str, frame: int) -> int:
+        """Approve a proposed (auto) annotation as it is."""
+        if self.streams[camera].kinds.get(int(frame)) != "auto":
+            raise InputError(f"frame {frame} of {camera} has no proposed landmarks to accept",
+                             hint="propose landmarks first, or pick a frame listed as auto")
+        return self._set_annotation(camera, frame, "accepted")
 
     def restore_points(self, camera: str, frame: int, points: list[int], xy: np.ndarray,
                        sources: np.ndarray, frame_status: int) -> int:
@@ -123,6 +143,7 @@ class TrackingSession:
         seq = self.project.journal.append("add_annotation", take=self.take.name, camera=camera, frame=int(frame),
                                           xy=lm.tolist())
         self.streams[camera].annotated.add(int(frame))
+        self.streams[camera].kinds[int(frame)] = "manual"
         return seq
 
     def remove_annotation(self, camera: str, frame: int) -> int:
@@ -130,6 +151,7 @@ class TrackingSession:
         seq = self.project.journal.append("remove_annotation", take=self.take.name, camera=camera,
                                           frame=int(frame))
         self.streams[camera].annotated.discard(int(frame))
+        self.streams[camera].kinds.pop(int(frame), None)
         return seq
 
     def set_exclusion(self, start: int, stop: int, reason: str = "", excluded: bool = True) -> int:

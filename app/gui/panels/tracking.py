@@ -63,6 +63,8 @@ class Panel(PanelBase):
         self.queue_items = []
         self.last_seq = 0
         self.draw_images = True
+        self.propose_frames = 8  # frames the "Propose landmarks" button annotates, and how many it samples
+        self.propose_samples = 300
         self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)  # keyboard first: the panel takes the focus
         self._build()
         window.take_changed.connect(self._take_changed)
@@ -118,6 +120,20 @@ class Panel(PanelBase):
         self.suggest_list.itemClicked.connect(lambda it: self.go(it.data(Qt.ItemDataRole.UserRole)))
         sl.addWidget(QLabel("Frames most worth annotating"))
         sl.addWidget(self.suggest_list)
+        self.propose_button = QPushButton("Propose landmarks on suggested frames")
+        self.propose_button.setToolTip("generic 68-point landmarks on frames spread over the stream's appearance, "
+                                       "stored as auto annotations to accept or correct (extra: [landmarks])")
+        self.propose_button.clicked.connect(self.propose_landmarks)
+        sl.addWidget(self.propose_button)
+        sl.addWidget(QLabel("Training set (auto = proposed, not yet reviewed)"))
+        self.annotation_list = QListWidget()
+        self.annotation_list.itemClicked.connect(lambda it: self.go(it.data(Qt.ItemDataRole.UserRole)))
+        sl.addWidget(self.annotation_list)
+        self.accept_button = QPushButton("Accept proposed landmarks of this frame")
+        self.accept_button.setToolTip("approve this frame's auto annotation as it is; moving its points instead "
+                                      "makes it corrected")
+        self.accept_button.clicked.connect(self.accept_proposal)
+        sl.addWidget(self.accept_button)
         tabs.addTab(s, "Suggestions")
         a = QWidget()
         al = QVBoxLayout(a)
@@ -266,7 +282,8 @@ class Panel(PanelBase):
             if self.draw_images and not rec:
                 view.image.clear()  # never leave another frame's picture up
             status = STATUS_NAMES.get(int(st.status[self.frame]), "?") if rec else "not recording"
-            extra = " · training" if self.frame in st.annotated else ""
+            kind = st.kinds.get(self.frame, "manual")
+            extra = (" · training" + ("" if kind == "manual" else f" ({kind})")) if self.frame in st.annotated else ""
             view.show(images.get(cam), st.landmarks[self.frame], st.point_source[self.frame], status + extra)
             self.timelines[cam].set_frame(self.frame)
         self.frame_label.setText(self._frame_text(s.take.name, self.frame, s.frames - 1, s.excluded(self.frame)))
@@ -314,6 +331,48 @@ class Panel(PanelBase):
                 item = QListWidgetItem(f"{self.current_camera} frame {f}  novelty {d:.3f}")
                 item.setData(Qt.ItemDataRole.UserRole, f)
                 self.suggest_list.addItem(item)
+        self.refresh_annotations()
+
+    def refresh_annotations(self) -> None:
+        """List the current stream's training frames with their kind (auto ones first: they await review)."""
+        self.annotation_list.clear()
+        if self.session is None or not self.current_camera:
+            return
+        kinds = self.session.streams[self.current_camera].kinds
+        for f in sorted(kinds, key=lambda f: (kinds[f] != "auto", f)):
+            item = QListWidgetItem(f"{self.current_camera} frame {f}  {kinds[f]}")
+            item.setData(Qt.ItemDataRole.UserRole, f)
+            self.annotation_list.addItem(item)
+
+    def propose_landmarks(self) -> None:
+        """Generic landmarks on frames spread over the current stream's appearance, as a background job."""
+        from app.jobs.annotate import propose
+
+        if self.session is None or not self.current_camera:
+            return
+        self.window_.run_job(propose, self.session.project, self.session.take.name, self.current_camera,
+                             self.propose_frames, max_samples=self.propose_samples,
+                             title=f"propose landmarks {self.current_camera}", on_done=self._proposed)
+
+    def _proposed(self, result) -> None:
+        self.session.reload()
+        self.refresh_timelines()
+        self.refresh_queue()
+        self.result_label.setText(f"proposed landmarks on frames {result['frames']}: accept or correct each")
+        if result["frames"]:
+            self.go(result["frames"][0])
+
+    def accept_proposal(self) -> None:
+        """Accept the current frame's auto annotation as it is."""
+        if self.session is None or not self.current_camera:
+            return
+        try:
+            self.session.accept_annotation(self.current_camera, self.frame)
+        except Exception as e:  # noqa: BLE001
+            self.window_.show_error(e)
+            return
+        self.refresh_annotations()
+        self.go(self.frame)
 
     def _cross_view(self) -> None:
         """Epipolar curves of the selected points and the re-triangulated reprojections in the other views."""
