@@ -16,7 +16,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("project", help="project folder")
     p.add_argument("--take", required=True, help="take name, e.g. T01")
     p.add_argument("--camera", action="append", default=[], metavar="CAM=FILE", help="a camera's video file")
-    p.add_argument("--audio", action="append", default=[], metavar="SUBJECT=FILE", help="a subject's lavalier WAV")
+    p.add_argument("--audio", action="append", default=[], metavar="SUBJECT=FILE",
+                   help="a subject's lavalier WAV, or a video file whose audio track is their voice")
     p.add_argument("--scene", default="", help="scene id, e.g. A-01-0184")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--copy", action="store_const", const="copy", dest="mode", help="copy files into media/")
