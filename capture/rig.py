@@ -69,10 +69,6 @@ class Rig:
         """Camera names, optionally of one subject."""
         return [c.name for c in self.cameras if subject is None or c.subject == subject]
 
-    def seconds_to_frames(self, seconds: float) -> int:
-        """A duration in seconds as a whole number of frames at this rig's rate (at least 1)."""
-        return max(1, int(round(float(seconds) * float(self.frame_rate))))
-
     def validate(self) -> None:
         """Raise InputError when the rig is inconsistent."""
         self.fps = rate_name(_parse_rate(self.fps))
@@ -113,7 +109,9 @@ class Rig:
 
 
 def _parse_rate(text: str | float | Fraction) -> Fraction:
-    """A frame rate from the table ('25', '29.97', '30000/1001', 25.0) as an exact Fraction; else InputError."""
+    """A table rate ('25', '29.97', '30000/1001', 25.0) as an exact Fraction, else InputError.
+
+    To be joined with capture/rates.parse_rate (another branch) by the integrator."""
     raw = str(text).strip()
     if raw in SMPTE_RATES:
         return SMPTE_RATES[raw]

@@ -57,8 +57,8 @@ def test_rig_file(tmp_path, capsys):
     (("--subject", "A=a,a"), "named twice"),
     (("--subject", "A=a", "--subject", "B=a"), "named twice"),
     (("--subject", "A=a,b", "--subject", "B=c,d", "--pair", "a-c"), "different subjects"),
-    (("--fps", "26", "--subject", "A=a"), "not one the rig supports"),
-    (("--fps", "26"), "not one the rig supports"),
+    (("--fps", "26", "--subject", "A=a"), "23.976"),  # the refusal lists the rates there are
+    (("--fps", "26"), "23.976"),
     (("--subject", "A"), "NAME=CAM"),
     (("--subject", "A=a", "--pair", "a-x"), "not in the rig"),
 ])
