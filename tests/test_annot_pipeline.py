@@ -161,3 +161,18 @@ def test_two_camera_rig_runs_its_stages(tmp_path, capsys):
         assert has.mean() >= 0.9 and np.nanmean(err[has]) < 0.04
     rc, _, err = cli(capsys, "reconstruct", p)  # two views: it gets as far as asking for their calibration
     assert rc == 1 and "calibration" in err and "two calibrated views" not in err
+
+
+def test_annotation_import_and_build_refuse_bad_input_in_one_line(one_camera, capsys, tmp_path):
+    p, shapes = one_camera["project"], one_camera["shapes"]
+    late = write_labels(tmp_path / "late", np.concatenate([shapes, shapes]), frames=(3, 60))
+    rc, _, err = cli(capsys, "annotate", "import", p, "--take", "T01", "--camera", "cam", "--landmarks", late)
+    assert rc == 1 and "frame 60 is outside take T01" in err and len(err.strip().splitlines()) == 1
+    write_pts(tmp_path / "late" / "b_0003.pts", shapes[3])
+    rc, _, err = cli(capsys, "annotate", "import", p, "--take", "T01", "--camera", "cam",
+                     "--landmarks", tmp_path / "late" / "*_0003.pts")
+    assert rc == 1 and "two landmark files name frame 3" in err
+    rc, _, err = cli(capsys, "aam", "build", p, "--camera", "cam", "--take", "T09")
+    assert rc == 1 and "0 annotated frames" in err
+    rc, _, err = cli(capsys, "aam", "build", p)
+    assert rc == 1 and "--camera" in err
