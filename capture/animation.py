@@ -17,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from capture.rates import parse_rate
 from geometry.camera import Camera, look_at
 from geometry.errors import InputError
 from geometry.rotations import euler_to_matrix
@@ -152,9 +153,10 @@ def write_animation(path: str | Path, panels: list[Panel], reference: np.ndarray
         raise InputError("animations are written as .mp4", path=str(path), hint="name the file *.mp4")
     w, h = size
     size = (w + w % 2, h + h % 2)       # H.264 4:2:0 needs even sizes (panels side by side stay even)
-    rate = Fraction(fps).limit_denominator(1001)
-    if abs(float(rate) - 59.94) < 1e-3:
-        rate = Fraction(60000, 1001)
+    try:
+        rate = parse_rate(fps)                  # a table rate, exact (59.94 -> 60000/1001)
+    except InputError:
+        rate = Fraction(fps).limit_denominator(1001)
     n = min(len(p.pose) for p in panels)
     aud = None
     if audio is not None:

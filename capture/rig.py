@@ -6,6 +6,8 @@ from dataclasses import asdict, dataclass, field
 from fractions import Fraction
 
 from capture.rates import RATES
+from capture.rates import parse_rate as _parse_rate
+from capture.rates import rate_label as rate_name
 from geometry.errors import InputError
 
 SMPTE_RATES = RATES  # one table of rates: capture/rates.py
@@ -105,29 +107,6 @@ class Rig:
                    cameras=[CameraSpec(**c) for c in d.get("cameras", [])],
                    pairs=[tuple(p) for p in d.get("pairs", [])], fps=str(d.get("fps", "59.94")),
                    drop_frame=bool(d.get("drop_frame", True)), audio_rate_hz=int(d.get("audio_rate_hz", 16000)))
-
-
-def _parse_rate(text: str | float | Fraction) -> Fraction:
-    """A table rate ('25', '29.97', '30000/1001', 25.0) as an exact Fraction, else InputError.
-
-    To be joined with capture/rates.parse_rate (another branch) by the integrator."""
-    raw = str(text).strip()
-    if raw in SMPTE_RATES:
-        return SMPTE_RATES[raw]
-    try:
-        value = Fraction(raw) if "/" in raw else Fraction(raw).limit_denominator(1001)
-    except (ValueError, ZeroDivisionError):
-        value = None
-    for rate in SMPTE_RATES.values():
-        if value is not None and abs(float(value) - float(rate)) < 5e-4:
-            return rate
-    raise InputError(f"frame rate {raw!r} is not one the rig supports",
-                     hint=f"use one of {', '.join(SMPTE_RATES)} fps")
-
-
-def rate_name(rate: Fraction) -> str:
-    """The table's name of an exact rate (60000/1001 -> '59.94')."""
-    return next(k for k, v in SMPTE_RATES.items() if v == rate)
 
 
 def is_ntsc(rate: Fraction) -> bool:
