@@ -121,3 +121,35 @@ def test_cli_gui_screenshot(small_project, tmp_path):
                         "--screenshot", str(shot)], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert shot.stat().st_size > 1000
+
+
+def test_one_frame_cursor_across_panels_with_a_lock(window, qtbot, small_project):
+    assert window.open_project(small_project.root)
+    qtbot.waitUntil(lambda: window.current_take == "T01")
+    tracking, viewer = window.panels["Tracking"], window.viewer
+    qtbot.waitUntil(lambda: tracking.session is not None, timeout=10000)
+    tracking.go(5)                                             # step in the Tracking panel ...
+    assert window.frame == 5 and viewer.frame_index == 5       # ... the Viewer follows
+    viewer.show_frame(12)                                      # step in the Viewer ...
+    assert tracking.frame == 12                                # ... the Tracking panel follows
+    tracking.frame_lock().setChecked(True)
+    viewer.show_frame(20)
+    assert window.frame == 20 and tracking.frame == 12         # a locked panel keeps its own frame
+    tracking.go(30)
+    assert viewer.frame_index == 20                            # and does not move the others
+    tracking.frame_lock().setChecked(False)
+    viewer.show_frame(25)
+    assert tracking.frame == 25
+
+
+def test_close_project_clears_every_panel(window, qtbot, small_project):
+    assert window.open_project(small_project.root)
+    qtbot.waitUntil(lambda: window.panels["Tracking"].session is not None, timeout=10000)
+    assert window.panels["Tracking"].views
+    window.set_project(None)
+    tracking = window.panels["Tracking"]
+    assert tracking.session is None and not tracking.views and not tracking.timelines
+    assert tracking.frame_label.text() == "no take"
+    for title, panel in window.panels.items():
+        if title != "Pipeline":
+            assert "No project is open" in panel.empty_hint, title

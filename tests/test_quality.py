@@ -52,3 +52,13 @@ def test_landmarks_beyond_the_picture_are_flagged():
     assert beyond_picture(shape + [10.0, 0.0], (360, 640))      # x = 640 > w - 1
     assert beyond_picture(shape - [0.0, 10.5], (360, 640))      # y < 0
     assert not beyond_picture(shape + 100, None)                 # no picture size: nothing to judge
+
+
+def test_queue_spans_group_consecutive_frames_per_camera():
+    from tracking.review_queue import QueueItem, spans
+
+    items = [QueueItem("A", f, s, [r]) for f, s, r in ((10, 2.0, "jump"), (11, 5.0, "fit error"), (12, 1.0, "jump"),
+                                                       (40, 3.0, "no face"))]
+    items.append(QueueItem("B", 11, 9.0, ["reprojection"]))
+    got = [(s.camera, s.first, s.last, s.count, s.worst.reasons[0]) for s in spans(items)]
+    assert got == [("B", 11, 11, 1, "reprojection"), ("A", 10, 12, 3, "fit error"), ("A", 40, 40, 1, "no face")]

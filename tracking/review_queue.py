@@ -91,3 +91,33 @@ def bad_frames(streams: dict[str, dict[str, np.ndarray]], exclusions: np.ndarray
             items.append(QueueItem(cam, int(f), float(score[f]), why[f]))
     items.sort(key=lambda it: (-it.score, it.camera, it.frame))
     return items
+
+
+@dataclass
+class QueueSpan:
+    """Consecutive bad frames of one camera, shown as one row: where, how many, and the worst of them."""
+
+    camera: str
+    first: int
+    last: int
+    count: int
+    worst: QueueItem
+
+
+def spans(items: list[QueueItem], max_gap: int = 1) -> list[QueueSpan]:
+    """Group queue items into per-camera runs of frames at most `max_gap` apart, worst span first."""
+    by_cam: dict[str, list[QueueItem]] = {}
+    for it in items:
+        by_cam.setdefault(it.camera, []).append(it)
+    out: list[QueueSpan] = []
+    for cam, its in by_cam.items():
+        its.sort(key=lambda it: it.frame)
+        run = [its[0]]
+        for it in its[1:] + [None]:
+            if it is not None and it.frame - run[-1].frame <= max_gap:
+                run.append(it)
+                continue
+            out.append(QueueSpan(cam, run[0].frame, run[-1].frame, len(run), max(run, key=lambda r: r.score)))
+            run = [it] if it is not None else []
+    out.sort(key=lambda s: -s.worst.score)
+    return out

@@ -19,6 +19,8 @@ from PySide6.QtWidgets import (
     QMessageBox,
     QPushButton,
     QSplitter,
+    QTableWidget,
+    QTableWidgetItem,
     QTabWidget,
     QVBoxLayout,
     QWidget,
@@ -29,11 +31,13 @@ from app.gui.commands import AnnotationCommand, ExclusionCommand, MovePointsComm
 from app.gui.panels.base import PanelBase
 from app.gui.widgets.frame_prefetch import FramePrefetch
 from app.gui.widgets.frame_viewer import waveform_envelope
+from app.gui.widgets.legend import ColourKey
 from app.gui.widgets.stream_view import StreamView, mesh_edges
 from app.gui.widgets.timeline import Timeline
 from app.jobs.tracking_session import TrackingSession
 from capture.media import VideoReader, read_audio
 from capture.store import STATUS_NAMES
+from tracking.review_queue import spans
 
 SHORTCUTS = [
     ("Right / Left", "next / previous frame"), ("Shift+Right / Shift+Left", "±10 frames"),
@@ -68,6 +72,7 @@ class Panel(PanelBase):
         self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)  # keyboard first: the panel takes the focus
         self._build()
         window.take_changed.connect(self._take_changed)
+        self.follow_frames(self._follow)
 
     # -- layout ---------------------------------------------------------------------------------
     def _build(self) -> None:
@@ -85,6 +90,7 @@ class Panel(PanelBase):
         top.addWidget(self.subject_box)
         top.addWidget(self.frame_label, 1)
         top.addWidget(self.saved_label)
+        top.addWidget(self.frame_lock())
         top.addWidget(help_button)
         lay.addLayout(top)
         body = QSplitter(Qt.Orientation.Horizontal)
@@ -95,6 +101,8 @@ class Panel(PanelBase):
         self.left_lay.addWidget(self.view_row, 5)
         self.timeline_box = QVBoxLayout()
         self.left_lay.addLayout(self.timeline_box, 2)
+        self.colour_key = ColourKey()
+        self.left_lay.addWidget(self.colour_key)
         body.addWidget(left)
         body.addWidget(self._side())
         body.setStretchFactor(0, 5)
@@ -108,11 +116,16 @@ class Panel(PanelBase):
         q = QWidget()
         ql = QVBoxLayout(q)
         self.queue_count = QLabel("queue: –")
-        self.queue_list = QListWidget()
-        self.queue_list.itemActivated.connect(self._queue_jump)
-        self.queue_list.itemClicked.connect(self._queue_jump)
+        self.queue_table = QTableWidget(0, 4)
+        self.queue_table.setHorizontalHeaderLabels(["camera", "frames", "count", "worst reason"])
+        self.queue_table.verticalHeader().setVisible(False)
+        self.queue_table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
+        self.queue_table.setSelectionBehavior(QTableWidget.SelectionBehavior.SelectRows)
+        self.queue_table.cellClicked.connect(self._queue_jump)
+        self.queue_table.cellActivated.connect(self._queue_jump)
+        self.queue_table.setToolTip("runs of consecutive bad frames per camera, worst first; N / P step frame by frame")
         ql.addWidget(self.queue_count)
-        ql.addWidget(self.queue_list)
+        ql.addWidget(self.queue_table)
         tabs.addTab(q, "Bad frames")
         s = QWidget()
         sl = QVBoxLayout(s)
@@ -171,9 +184,26 @@ class Panel(PanelBase):
         self.add_shortcuts(keys)
 
     # -- project / take -------------------------------------------------------------------------
+    def _clear_views(self) -> None:
+        """Remove every stream's view and timeline (nothing of a closed project stays on screen)."""
+        for w in list(self.views.values()) + list(self.timelines.values()):
+            w.setParent(None)
+            w.deleteLater()
+        self.views, self.timelines = {}, {}
+
+    def _follow(self, frame: int) -> None:
+        """Follow the shared frame cursor."""
+        if self.session is not None and frame != self.frame:
+            self.go(frame)
+
     def set_project(self, project) -> None:
         self.session = None
         self._close_readers()
+        if project is None:
+            self._clear_views()
+            self.frame_label.setText("no take")
+            self.queue_table.setRowCount(0)
+            self.suggest_list.clear()
         self.subject_box.blockSignals(True)
         self.subject_box.clear()
         if project is not None:
@@ -200,10 +230,7 @@ class Panel(PanelBase):
         """Show a session: one view and one timeline per camera of its subject."""
         self._close_readers()
         self.session = session
-        for w in list(self.views.values()) + list(self.timelines.values()):
-            w.setParent(None)
-            w.deleteLater()
-        self.views, self.timelines = {}, {}
+        self._clear_views()
         take = session.take
         wave = self._waveform(session)
         edges = self._edges(session)
@@ -288,6 +315,7 @@ class Panel(PanelBase):
             self.timelines[cam].set_frame(self.frame)
         self.frame_label.setText(self._frame_text(s.take.name, self.frame, s.frames - 1, s.excluded(self.frame)))
         self._cross_view()
+        self.publish_frame(self.frame)
         if self.draw_images:
             step = self.frame - previous if 0 < abs(self.frame - previous) <= 10 else 1
             self.source.prefetch({c: i + step for c, i in local.items()})  # decoded while this frame paints
@@ -319,12 +347,18 @@ class Panel(PanelBase):
         if self.session is None:
             return
         self.queue_items = self.session.queue()
-        self.queue_list.clear()
-        for it in self.queue_items[:2000]:
-            item = QListWidgetItem(f"{it.camera} {it.frame:6d}  {it.score:5.1f}  {', '.join(it.reasons)}")
-            item.setData(Qt.ItemDataRole.UserRole, (it.camera, it.frame))
-            self.queue_list.addItem(item)
-        self.queue_count.setText(f"{len(self.queue_items)} frames to look at")
+        self._queue_pos = -1
+        self.queue_spans = spans(self.queue_items)
+        self.queue_table.setRowCount(min(len(self.queue_spans), 2000))
+        for row, sp in enumerate(self.queue_spans[:2000]):
+            frames = f"{sp.first}" if sp.first == sp.last else f"{sp.first}–{sp.last}"
+            reason = f"{', '.join(sp.worst.reasons)} (score {sp.worst.score:.1f} at {sp.worst.frame})"
+            for col, text in enumerate((sp.camera, frames, str(sp.count), reason)):
+                cell = QTableWidgetItem(text)
+                cell.setToolTip(text)
+                self.queue_table.setItem(row, col, cell)
+        self.queue_table.resizeColumnsToContents()
+        self.queue_count.setText(f"{len(self.queue_items)} frames in {len(self.queue_spans)} spans to look at")
         self.suggest_list.clear()
         if self.current_camera:
             for f, d in self.session.suggestions(self.current_camera, 10):
@@ -555,18 +589,22 @@ class Panel(PanelBase):
         if not self.queue_items:
             self.window_.status("No frames in the bad-frame queue.")
             return
-        row = self.queue_list.currentRow() + direction
-        row = min(max(row, 0), len(self.queue_items) - 1)
-        self.queue_list.setCurrentRow(row)
-        it = self.queue_items[row]
+        pos = min(max(getattr(self, "_queue_pos", -1) + direction, 0), len(self.queue_items) - 1)
+        self._queue_pos = pos
+        it = self.queue_items[pos]
+        for row, sp in enumerate(self.queue_spans[:2000]):
+            if sp.camera == it.camera and sp.first <= it.frame <= sp.last:
+                self.queue_table.selectRow(row)
+                break
         self.current_camera = it.camera
         self.go(it.frame)
-        self.queue_count.setText(f"{row + 1} of {len(self.queue_items)} frames to look at")
+        self.queue_count.setText(f"{pos + 1} of {len(self.queue_items)} frames to look at")
 
-    def _queue_jump(self, item: QListWidgetItem) -> None:
-        cam, frame = item.data(Qt.ItemDataRole.UserRole)
-        self.current_camera = cam
-        self.go(frame)
+    def _queue_jump(self, row: int, _col: int = 0) -> None:
+        """Jump to the worst frame of the clicked span."""
+        sp = self.queue_spans[row]
+        self.current_camera = sp.camera
+        self.go(sp.worst.frame)
 
     def next_camera(self) -> None:
         """Move the focus to the next camera's view."""
@@ -606,7 +644,7 @@ class Panel(PanelBase):
         key = self._state_key()
         st.setValue(f"{key}/frame", self.frame)
         st.setValue(f"{key}/camera", self.current_camera)
-        st.setValue(f"{key}/queue_row", self.queue_list.currentRow())
+        st.setValue(f"{key}/queue_row", getattr(self, "_queue_pos", -1))
         for cam, v in self.views.items():
             st.setValue(f"{key}/zoom/{cam}", v.view_range())
         st.sync()
@@ -620,8 +658,8 @@ class Panel(PanelBase):
         frame = int(st.value(f"{key}/frame", seen[0] if len(seen) else 0) or 0)
         row = int(st.value(f"{key}/queue_row", -1) or -1)
         self.go(frame)
-        if 0 <= row < self.queue_list.count():
-            self.queue_list.setCurrentRow(row)
+        if 0 <= row < len(self.queue_items):
+            self._queue_pos = row
         for cam, v in self.views.items():
             rng = st.value(f"{key}/zoom/{cam}")
             if rng:
