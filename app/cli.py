@@ -3,12 +3,18 @@
 Sub-commands are discovered: every module in app/commands/ that defines `COMMAND`, `HELP`,
 `add_arguments(parser)` and `run(args) -> int` becomes `headpose COMMAND`. A module may add nested
 sub-commands itself (e.g. `headpose aam build`).
+
+A module that changes a project sets `WRITES = True` (or a function of the parsed arguments): the command
+then runs holding the project's lock (capture/lock.py), so two writers never interleave. Anything that
+is not a user error still ends in one line (exit 70), with the traceback only under HEADPOSE_TRACEBACK=1.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
 import pkgutil
 import sys
 
@@ -28,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         p = sub.add_parser(mod.COMMAND, help=mod.HELP, description=mod.HELP)
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        p.set_defaults(_run=mod.run, _writes=getattr(mod, "WRITES", False))
     return parser
 
 
@@ -40,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return int(args._run(args) or 0)
+        with _writer_lock(args):
+            return int(args._run(args) or 0)
     except InputError as e:
         print(f"headpose: error: {e}", file=sys.stderr)
         return 1
@@ -51,6 +58,27 @@ def main(argv: list[str] | None = None) -> int:
         where = f"{e.filename}: " if getattr(e, "filename", None) else ""
         print(f"headpose: error: {where}{e.strerror or e}", file=sys.stderr)
         return 1
+    except Exception as e:  # noqa: BLE001 - a bug: still one line, never a traceback for the user
+        if os.environ.get("HEADPOSE_TRACEBACK"):
+            raise
+        first = str(e).splitlines()[0] if str(e) else ""
+        print(f"headpose: internal error: {type(e).__name__}: {first} (please report it; "
+              "HEADPOSE_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+        return 70
+
+
+def _writer_lock(args: argparse.Namespace) -> contextlib.AbstractContextManager:
+    """The project lock for a command that writes a project (WRITES), else a no-op."""
+    writes = args._writes(args) if callable(args._writes) else bool(args._writes)
+    project = getattr(args, "project", None)
+    if project and os.path.basename(project) == "project.toml":
+        project = os.path.dirname(project) or "."
+    if not writes or not project or not os.path.isfile(os.path.join(project, "project.toml")):
+        return contextlib.nullcontext()  # not a project: the command itself says so
+    from capture.lock import project_lock
+
+    command = " ".join(["headpose", args.command, *[a for a in (getattr(args, "action", None),) if a]])
+    return project_lock(project, command)
 
 
 if __name__ == "__main__":

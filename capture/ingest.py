@@ -10,13 +10,15 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import soundfile as sf
 
-from capture.media import VideoReader, extract_audio, read_audio, resample
+from capture.media import VideoReader, extract_audio, read_audio, resample, wav_truncation_warning
 from capture.project import MediaRef, Project, Take
+from capture.project_schema import check_name
 from capture.sync import audio_offset, timecode_offsets
 from geometry.errors import InputError
 
@@ -83,10 +85,19 @@ class ImportReport:
 
 
 def import_take(project: Project, name: str, cameras: dict[str, str], audio: dict[str, str] | None = None, *,
-                mode: str = "reference", scene: str = "") -> ImportReport:
-    """Probe, place and register one take; the project is left as it was when anything is wrong."""
+                mode: str = "reference", scene: str = "", replace: bool = False) -> ImportReport:
+    """Probe, place and register one take; the project is left as it was when anything is wrong.
+
+    An existing take of the same name is replaced only with `replace` (its streams are then those given)."""
     audio = audio or {}
     rig = project.config.rig
+    check_name("take", name)
+    if name in project.config.takes and not replace:
+        raise InputError(f"take {name!r} already exists", path=project.root / "project.toml",
+                         hint="pass --replace to replace it (its cameras and audio become the ones given), "
+                              "or choose another take name")
+    if mode not in ("reference", "copy", "link"):
+        raise InputError(f"unknown import mode {mode!r}", hint="use reference, copy or link")
     for cam in cameras:
         rig.camera(cam)
     subjects = {s.name for s in rig.subjects}
@@ -101,6 +112,8 @@ def import_take(project: Project, name: str, cameras: dict[str, str], audio: dic
     vinfo = {cam: probe_video(vpaths[cam]) for cam in cameras}
     ainfo = {subj: probe_audio(apaths[subj], rig.audio_rate_hz) for subj in audio}
     warnings = _rate_warnings(vinfo, rig.frame_rate)
+    warnings += [f"{subj}: {w}" for subj in audio if (w := wav_truncation_warning(apaths[subj]))]
+    dests = _destinations(project, name, [*vpaths.values(), *apaths.values()], mode, replace)
     offsets, sync_warn = _video_offsets(vinfo, rig)
     warnings += sync_warn
     aoff, aconf = _audio_offsets(vpaths, apaths, offsets, float(rig.frame_rate))
@@ -110,15 +123,15 @@ def import_take(project: Project, name: str, cameras: dict[str, str], audio: dic
         warnings.append(f"streams have different frame counts {sorted(counts)}; the take spans {frames} frames")
     take = Take(name=name, frames=int(frames), scene=scene)
     for cam in cameras:
-        rel = _place(project, vpaths[cam], name, mode)
+        rel = _place(project, vpaths[cam], dests.get(vpaths[cam]), mode)
         take.cameras[cam] = MediaRef(path=rel, start_timecode=vinfo[cam]["timecode"] or None,
                                      offset_frames=int(offsets[cam]), info=vinfo[cam])
     for subj in audio:
-        rel = _place(project, apaths[subj], name, mode)
+        rel = _place(project, apaths[subj], dests.get(apaths[subj]), mode)
         info = {**ainfo[subj], "offset_s": aoff.get(subj, 0.0), "sync_confidence": aconf.get(subj, 0.0)}
         take.audio[subj] = MediaRef(path=rel, offset_frames=int(round(aoff.get(subj, 0.0) * float(rig.frame_rate))),
                                     info=info)
-    project.add_take(take)
+    project.add_take(take, replace=replace)
     return ImportReport(name, {c: int(o) for c, o in offsets.items()}, aoff, aconf, warnings)
 
 
@@ -174,24 +187,53 @@ def _audio_offsets(vpaths: dict[str, Path], apaths: dict[str, Path], video_offse
     return offsets, conf
 
 
-def _place(project: Project, src: Path, take: str, mode: str) -> str:
-    """Reference, copy or link a media file; returns the path stored in project.toml."""
+def _destinations(project: Project, take: str, sources: list[Path], mode: str, replace: bool) -> dict[Path, Path]:
+    """Where copy/link puts each file (media/TAKE/NAME, checked to lie inside the project); an existing
+    different file there is refused unless `replace`. Checked before anything is written."""
     if mode == "reference":
+        return {}
+    dests = {src: project.inside(Path("media") / take / src.name) for src in sources}
+    if len(set(dests.values())) != len(dests):
+        raise InputError("two imported files have the same name", hint="rename one, or import by reference")
+    for src, dest in dests.items():
+        if dest.exists() and not _same_file(src, dest) and not replace:
+            raise InputError("a different file of this name is already in the project", path=dest,
+                             hint="pass --replace to replace it, or rename the file")
+    return dests
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether two existing paths are one file (same path or inode)."""
+    try:
+        return a.resolve() == b.resolve() or os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _place(project: Project, src: Path, dest: Path | None, mode: str) -> str:
+    """Reference, copy or link a media file (into a unique temp name, renamed over `dest`); returns the
+    path stored in project.toml."""
+    if mode == "reference" or dest is None:
         return project.relative(src)
-    dest = project.root / "media" / take / src.name
     dest.parent.mkdir(parents=True, exist_ok=True)
-    if dest.resolve() != src:
+    if _same_file(src, dest):
+        return project.relative(dest)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        tmp.unlink()
         if mode == "copy":
-            shutil.copy2(src, dest)
-        elif mode == "link":
-            if dest.exists():
-                dest.unlink()
-            try:
-                os.link(src, dest)
-            except OSError:
-                dest.symlink_to(src)
+            shutil.copy2(src, tmp)
         else:
-            raise InputError(f"unknown import mode {mode!r}", hint="use reference, copy or link")
+            try:
+                os.link(src, tmp)
+            except OSError:
+                tmp.symlink_to(src)
+        os.replace(tmp, dest)
+    finally:
+        if tmp.is_symlink() or tmp.exists():
+            tmp.unlink()
     return project.relative(dest)
 
 
@@ -222,9 +264,11 @@ def relink(project: Project, take_name: str, stream: str, new_path: str | os.Pat
         raise InputError(f"take {take_name} has no stream {stream!r}",
                          hint=f"streams are {sorted(take.cameras) + sorted(take.audio)}")
     new = Path(new_path).expanduser().resolve()
-    if not new.exists():
+    if not new.is_file():
         raise InputError("file not found", path=new)
     ref = refs[stream]
+    if force:  # a changed file is accepted, but it must still be media of the stream's kind
+        probe_video(new) if refs is take.cameras else probe_audio(new)
     if ref.info.get("hash") and fingerprint(new) != ref.info["hash"] and not force:
         raise InputError("this file's content differs from the one imported", path=new,
                          hint="pick the original file, or relink with --force to accept a changed file")

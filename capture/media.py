@@ -365,3 +365,28 @@ def extract_audio(path: str | os.PathLike) -> tuple[np.ndarray, int]:
     if data.dtype.kind == "i":
         data = data.astype(np.float32) / np.iinfo(data.dtype).max
     return data.T.astype(np.float32), int(rate)
+
+
+def wav_truncation_warning(path: str | os.PathLike) -> str | None:
+    """A warning when a RIFF/WAVE file holds fewer audio bytes than its header declares (a cut-off copy)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(12)
+            if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+                return None
+            size = path.stat().st_size
+            while True:
+                chunk = fh.read(8)
+                if len(chunk) < 8:
+                    return None
+                length = int.from_bytes(chunk[4:8], "little")
+                if chunk[:4] == b"data":
+                    have = size - fh.tell()
+                    if length != 0xFFFFFFFF and have < length:
+                        return (f"the WAV is truncated: {have} of {length} audio bytes are present "
+                                f"({100 * have / length:.0f} %); copy it again from the recorder")
+                    return None
+                fh.seek(length + (length & 1), 1)
+    except OSError:
+        return None

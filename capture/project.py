@@ -6,7 +6,9 @@ refuses damaged or newer files with one clear message naming the file (never rew
 
 from __future__ import annotations
 
+import contextlib
 import os
+import tempfile
 import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -16,6 +18,8 @@ import tomli_w
 
 from capture import edits, utterance_edits  # noqa: F401  (registers the journal's edit kinds)
 from capture.journal import Journal, replay_into
+from capture.lock import project_lock
+from capture.project_schema import check_name, check_project
 from capture.rig import Board, Rig
 from capture.store import Store, fsync_dir
 from geometry.errors import InputError
@@ -85,6 +89,18 @@ class ProjectConfig:
             "stages": self.stages,
         })
 
+    def validate(self) -> None:
+        """Raise InputError when the rig is inconsistent or a take, camera or subject name is unsafe."""
+        self.rig.validate()
+        for s in self.rig.subjects:
+            check_name("subject", s.name)
+        for c in self.rig.cameras:
+            check_name("camera", c.name)
+        for key, take in self.takes.items():
+            check_name("take", key)
+            if take.name != key:
+                raise InputError(f"take {key!r} is named {take.name!r} inside", hint="make the two names agree")
+
     @classmethod
     def from_dict(cls, d: dict) -> ProjectConfig:
         """Inverse of to_dict."""
@@ -113,11 +129,11 @@ class Project:
         if (root / PROJECT_FILE).exists():
             raise InputError("a project already exists here", path=root / PROJECT_FILE,
                              hint="open it, or choose an empty folder")
-        rig.validate()
+        config = ProjectConfig(name=name or root.name, rig=rig, board=board or Board())
+        config.validate()
         root.mkdir(parents=True, exist_ok=True)
         for sub in SUBFOLDERS:
             (root / sub).mkdir(exist_ok=True)
-        config = ProjectConfig(name=name or root.name, rig=rig, board=board or Board())
         _write_toml_atomic(root / PROJECT_FILE, config.to_dict())
         store = Store.create(root / STORE_FILE)
         return cls(root, config, store)
@@ -139,27 +155,29 @@ class Project:
                              hint="fix the syntax error; the file was left untouched") from None
         except UnicodeDecodeError:
             raise InputError("project.toml is not UTF-8 text", path=toml_path) from None
-        version = int(raw.get("schema_version", PROJECT_SCHEMA))
-        if version > PROJECT_SCHEMA:
+        version = raw.get("schema_version", PROJECT_SCHEMA)
+        if isinstance(version, int) and not isinstance(version, bool) and version > PROJECT_SCHEMA:
             raise InputError(f"written by a newer version (schema {version} > {PROJECT_SCHEMA})",
                              path=toml_path, hint="upgrade headpose-workstation to open it")
+        check_project(raw, str(toml_path))
         try:
             config = ProjectConfig.from_dict(raw)
-            config.rig.validate()
+            config.validate()
         except (TypeError, KeyError, ValueError) as e:
             if isinstance(e, InputError) and e.path:
                 raise
             raise InputError(f"project.toml has an invalid entry: {e}", path=toml_path) from None
         store = Store(root / STORE_FILE)
         project = cls(root, config, store)
-        if replay:
-            replay_into(project.journal, store)
+        if replay and project.pending_edits():
+            project.checkpoint()
         return project
 
     def save_config(self) -> None:
-        """Write project.toml atomically."""
-        self.config.rig.validate()
-        _write_toml_atomic(self.root / PROJECT_FILE, self.config.to_dict())
+        """Write project.toml atomically, holding the project lock (one writer at a time)."""
+        self.config.validate()
+        with project_lock(self.root):
+            _write_toml_atomic(self.root / PROJECT_FILE, self.config.to_dict())
 
     def close(self) -> None:
         """Release the journal handle."""
@@ -184,8 +202,21 @@ class Project:
         except ValueError:
             return str(p)
 
-    def add_take(self, take: Take) -> None:
-        """Register a take (replacing one of the same name) and save project.toml."""
+    def inside(self, path: str | os.PathLike) -> Path:
+        """`path` resolved, refused unless it lies inside the project folder (every path the project writes)."""
+        p = self.resolve(path).resolve()
+        root = self.root.resolve()
+        if p != root and root not in p.parents:
+            raise InputError("refusing to write outside the project folder", path=p,
+                             hint=f"the project writes only under {root}")
+        return p
+
+    def add_take(self, take: Take, *, replace: bool = False) -> None:
+        """Register a take and save project.toml; an existing take is replaced only with `replace`."""
+        check_name("take", take.name)
+        if take.name in self.config.takes and not replace:
+            raise InputError(f"take {take.name!r} already exists", path=self.root / PROJECT_FILE,
+                             hint="pass --replace to replace it, or choose another take name")
         self.config.takes[take.name] = take
         self.save_config()
 
@@ -196,19 +227,38 @@ class Project:
                              hint=f"takes are {sorted(self.config.takes)}")
         return self.config.takes[name]
 
+    def pending_edits(self) -> bool:
+        """Whether the journal holds edits the store has not applied yet (a read-only check)."""
+        done = int(self.store.attrs("/").get("journal_seq", 0))
+        return self.journal.last_seq > done
+
     def checkpoint(self) -> int:
-        """Apply journalled edits to store.h5 now (also done on open)."""
-        return replay_into(self.journal, self.store)
+        """Apply journalled edits to store.h5 now (also done on open), holding the project lock."""
+        if not self.pending_edits():
+            return 0
+        with project_lock(self.root):
+            try:
+                return replay_into(self.journal, self.store)
+            except (KeyError, TypeError, IndexError, AttributeError) as e:
+                raise InputError(f"a journal record has bad fields ({type(e).__name__}: {e})",
+                                 path=self.journal.path, hint="remove or fix that line; store.h5 was not changed"
+                                 ) from None
 
 
 def _write_toml_atomic(path: Path, data: dict) -> None:
-    """Write TOML to a temp file, fsync, rename over the target."""
-    tmp = path.with_suffix(".toml.tmp")
-    with open(tmp, "wb") as fh:
-        tomli_w.dump(data, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    """Write TOML to a uniquely named temp file beside it, fsync, rename over the target (temp removed on error)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            tomli_w.dump(data, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
     fsync_dir(path.parent)
 
 

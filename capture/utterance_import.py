@@ -16,6 +16,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+from capture.lock import project_lock
 from capture.project import Project
 from capture.textgrid import read_textgrid
 from capture.utterances import read_table, write_table
@@ -128,16 +129,37 @@ def validate(project: Project, rows: list[dict]) -> None:
                              hint="fix the in/out points so one subject's utterances do not overlap")
 
 
-def import_rows(project: Project, rows: list[dict]) -> list[dict]:
-    """Validate, number (take-u01, ...) and store rows, replacing the imported takes' rows; one transaction."""
+def import_rows(project: Project, rows: list[dict], *, replace: bool = False) -> list[dict]:
+    """Validate, number (take-u01, ...) and store rows in one transaction, holding the project lock.
+
+    Only the (take, subject) pairs the rows carry are touched: another subject's rows (speaker, neutral
+    and chatter alike) stay. Existing rows of a carried pair are replaced only with `replace`."""
     validate(project, rows)
-    takes = {r["take"] for r in rows}
-    kept = [r for r in read_table(project.store) if r["take"] not in takes]
+    scope = {(r["take"], r["subject"]) for r in rows}
+    with project_lock(project.root):
+        table = read_table(project.store)
+        hit = [r for r in table if (r["take"], r["subject"]) in scope]
+        if hit and not replace:
+            pairs = ", ".join(sorted({f"{r['take']}/{r['subject']}" for r in hit}))
+            raise InputError(f"{len(hit)} utterance rows already exist for {pairs}", path=rows[0].get("_source"),
+                             hint="pass --replace to replace those subjects' rows; nothing was changed")
+        kept = [r for r in table if (r["take"], r["subject"]) not in scope]
+        new = _numbered(rows, kept)
+        with project.store.transaction() as f:
+            write_table(f, kept + new)
+    return new
+
+
+def _numbered(rows: list[dict], kept: list[dict]) -> list[dict]:
+    """New rows with ids take-uNN in time order, skipping the ids that kept rows of the take still use."""
+    used = {r["id"] for r in kept}
     new = []
-    for take in sorted(takes):
+    for take in sorted({r["take"] for r in rows}):
         mine = sorted((r for r in rows if r["take"] == take), key=lambda r: (r["start_s"], r["subject"]))
-        for k, r in enumerate(mine, start=1):
+        k = 0
+        for r in mine:
+            k += 1
+            while f"{take}-u{k:02d}" in used:
+                k += 1
             new.append({**{key: v for key, v in r.items() if not key.startswith("_")}, "id": f"{take}-u{k:02d}"})
-    with project.store.transaction() as f:
-        write_table(f, kept + new)
     return new

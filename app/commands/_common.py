@@ -1,9 +1,16 @@
-"""Helpers shared by the CLI commands: JSON on stdout, progress on stderr, opening projects."""
+"""Helpers shared by the CLI commands: JSON on stdout, progress on stderr, opening projects, checked
+arguments (argparse `type=` helpers that refuse NaN and out-of-range numbers with one usage line) and
+output paths that never clobber an input."""
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
+import os
 import sys
+from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -33,8 +40,89 @@ def cli_context(quiet: bool = False) -> tuple[JobContext, TextProgressBar | None
     return JobContext(progress=bar), bar
 
 
-def open_project(path: str):
-    """Open a project for a command (errors become one-line messages in app.cli)."""
+def open_project(path: str, *, replay: bool = True):
+    """Open a project for a command (errors become one-line messages in app.cli); read-only commands pass
+    replay=False so they never write store.h5."""
     from capture.project import Project
 
-    return Project.open(path)
+    return Project.open(path, replay=replay)
+
+
+# -- argparse type helpers: each refuses bad text with argparse's one-line usage error (exit 2) --------
+def _number(text: str, kind: Callable[[str], float]) -> float:
+    """Parse `text` as int or float; NaN and infinities are refused."""
+    try:
+        value = kind(text)
+    except ValueError:
+        word = "a whole number" if kind is int else "a number"
+        raise argparse.ArgumentTypeError(f"{text!r} is not {word}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def bounded(kind: Callable[[str], float], lo: float | None = None, hi: float | None = None, *,
+            lo_open: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite int/float in [lo, hi] (or (lo, hi] with lo_open)."""
+    def parse(text: str) -> float:
+        value = _number(text, kind)
+        if lo is not None and (value < lo or (lo_open and value == lo)):
+            raise argparse.ArgumentTypeError(f"{text} must be {'>' if lo_open else '>='} {lo:g}")
+        if hi is not None and value > hi:
+            raise argparse.ArgumentTypeError(f"{text} must be <= {hi:g}")
+        return value
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
+
+
+positive_int = bounded(int, 1)
+nonneg_int = bounded(int, 0)
+positive_float = bounded(float, 0.0, lo_open=True)
+nonneg_float = bounded(float, 0.0)
+finite_float = bounded(float)
+unit_interval = bounded(float, 0.0, 1.0)
+
+
+def existing_file(text: str) -> str:
+    """An argparse type: a path to an existing regular file."""
+    p = Path(text).expanduser()
+    if p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a folder, not a file")
+    if not p.is_file():
+        raise argparse.ArgumentTypeError(f"{text}: no such file")
+    return text
+
+
+def check_output(out: str | os.PathLike, inputs: Iterable[str | os.PathLike | None], *, force: bool = False,
+                 what: str = "--out") -> Path:
+    """`out` as a Path once it is safe to write: never an input (same path or inode), never an existing
+    file unless `force`, and its folder must exist."""
+    from geometry.errors import InputError
+
+    p = Path(out).expanduser()
+    for src in inputs:
+        if src is not None and _same_file(p, Path(src).expanduser()):
+            raise InputError(f"{what} {out} is also an input; it would be overwritten",
+                             hint="write the result to another file")
+    if p.is_dir() and not force:
+        raise InputError(f"{what} {out} is a folder", hint="give a file name")
+    if p.exists() and not force:
+        raise InputError(f"{what} {out} already exists", hint="pass --force to overwrite it, or choose another name")
+    if not p.parent.resolve().is_dir():
+        raise InputError(f"{what} {out}: folder {p.parent} does not exist", hint="create it first")
+    return p
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name the same file (same resolved path, or the same inode via a link)."""
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def add_force(p: argparse.ArgumentParser) -> None:
+    """The --force flag of every command with --out."""
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out")

@@ -3,8 +3,18 @@
 from __future__ import annotations
 
 import argparse
+import glob
 
-from app.commands._common import emit_json
+from app.commands._common import (
+    add_force,
+    bounded,
+    check_output,
+    emit_json,
+    existing_file,
+    nonneg_float,
+    positive_float,
+    positive_int,
+)
 
 COMMAND = "aam"
 HELP = "build an active appearance model from annotated images, or fit one to images"
@@ -16,18 +26,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     b.add_argument("--images", required=True, help="glob of image files")
     b.add_argument("--landmarks", required=True, help="glob of .pts or .ljson files (matched by name)")
     b.add_argument("--out", required=True, help="model file to write (.h5)")
-    b.add_argument("--levels", type=int, default=2, help="pyramid levels (default 2)")
+    b.add_argument("--levels", type=bounded(int, 1, 8), default=2, help="pyramid levels (default 2)")
     b.add_argument("--features", default="igo", choices=["grey", "igo"], help="image features (default igo)")
-    b.add_argument("--ref-width", type=float, default=70.0, help="mean-shape width at the finest level, px")
+    b.add_argument("--ref-width", type=positive_float, default=70.0, help="mean-shape width at the finest level, px")
+    add_force(b)
     b.add_argument("--json", action="store_true", help="print one JSON object")
     f = sub.add_parser("fit", help="fit a model to images; NME against their landmarks")
-    f.add_argument("--model", required=True, help="model file (.h5)")
+    f.add_argument("--model", required=True, type=existing_file, help="model file (.h5)")
     f.add_argument("--images", required=True, help="glob of image files")
     f.add_argument("--init", required=True, help="glob of landmark files to start from, or 'detect'")
     f.add_argument("--landmarks", help="glob of ground-truth landmark files (default: the --init files)")
-    f.add_argument("--perturb", type=float, default=0.0, help="perturb the start by a similarity of SIGMA")
+    f.add_argument("--perturb", type=nonneg_float, default=0.0, help="perturb the start by a similarity of SIGMA")
     f.add_argument("--seed", type=int, default=0, help="random seed of --perturb")
-    f.add_argument("--iters", type=int, default=30, help="iterations per level (default 30)")
+    f.add_argument("--iters", type=positive_int, default=30, help="iterations per level (default 30)")
     f.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -35,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from app.jobs import aam as job
 
     if args.aam_command == "build":
+        check_output(args.out, [*glob.glob(args.images), *glob.glob(args.landmarks)], force=args.force)
         out = job.build_from_files(args.images, args.landmarks, args.out, levels=args.levels,
                                    features=args.features, ref_width_px=args.ref_width)
         if args.json:

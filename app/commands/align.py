@@ -5,23 +5,25 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.commands._common import emit_json
+from app.commands._common import add_force, check_output, emit_json, existing_file
 
 COMMAND = "align"
 HELP = "force-align audio to a transcript (words + stress-marked ARPAbet phones) as a TextGrid"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("audio", help="WAV/FLAC of one utterance or take")
-    p.add_argument("transcript", help="plain-text transcript (.lab/.txt)")
+    p.add_argument("audio", type=existing_file, help="WAV/FLAC of one utterance or take")
+    p.add_argument("transcript", type=existing_file, help="plain-text transcript (.lab/.txt)")
     p.add_argument("--out", required=True, help="TextGrid to write (words and phones tiers)")
     p.add_argument("--format", choices=("long", "short"), default="long", help="Praat text format")
+    add_force(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def run(args: argparse.Namespace) -> int:
     from learning.features.align import align_file, write_alignment
 
+    check_output(args.out, [args.audio, args.transcript], force=args.force)
     al = align_file(args.audio, args.transcript)
     write_alignment(al, args.out, args.format)
     for w in al.oov:

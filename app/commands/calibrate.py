@@ -9,9 +9,18 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import cli_context, emit_json, open_project
+from app.commands._common import (
+    add_force,
+    check_output,
+    cli_context,
+    emit_json,
+    open_project,
+    positive_float,
+    positive_int,
+)
 
 COMMAND = "calibrate"
+WRITES = True  # with a PROJECT (the standalone form has none, so no lock)
 HELP = "chequerboard calibration: intrinsics, stereo pairs and the joint rig (project or standalone files)"
 
 
@@ -20,20 +29,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", action="append", default=[], metavar="NAME=GLOB_OR_VIDEO",
                    help="standalone: a camera's footage (quoted image glob, image folder or video); repeat")
     p.add_argument("--board", metavar="COLSxROWS", help="standalone: INNER-corner counts, e.g. 9x6")
-    p.add_argument("--square", type=float, metavar="MM", help="standalone: square side in mm")
+    p.add_argument("--square", type=positive_float, metavar="MM", help="standalone: square side in mm")
     p.add_argument("--pairs", metavar="A-B,...", help="stereo pairs (standalone default: consecutive cameras)")
     p.add_argument("--out", metavar="FILE", help="also write .yaml/.yml/.xml (per camera) or .toml (rig)")
     p.add_argument("--import", dest="import_file", metavar="FILE",
                    help="project: store cameras from a .yaml/.toml file instead of solving")
-    p.add_argument("--stride", type=int, help="detect in every N-th frame (default 1)")
-    p.add_argument("--max-views", type=int, help="views per camera / pair in the solve (default 30)")
+    p.add_argument("--stride", type=positive_int, help="detect in every N-th frame (default 1)")
+    p.add_argument("--max-views", type=positive_int, help="views per camera / pair in the solve (default 30)")
     p.add_argument("--fix-aspect", action="store_true", help="keep fy = fx")
     p.add_argument("--skew", action="store_true", help="estimate skew (default: zero)")
     p.add_argument("--dist-terms", type=int, choices=(0, 1, 2, 4, 5),
                    help="distortion terms: 4 = k1 k2 p1 p2 (default), 1 = k1 only (long lenses), 5 adds k3")
-    p.add_argument("--workers", type=int, help="detection processes (default: all cores)")
+    p.add_argument("--workers", type=positive_int, help="detection processes (default: all cores)")
     p.add_argument("--resolve", action="store_true",
                    help="project: re-solve from the stored detections (after excluding views)")
+    add_force(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -61,6 +71,8 @@ def parse_board(text: str | None):
     except ValueError:
         raise InputError(f"--board {text!r} is not COLSxROWS", hint="give inner-corner counts, e.g. --board 9x6") \
             from None
+    if min(cols, rows) < 2:
+        raise InputError(f"--board {text!r}: a board needs at least 2 x 2 inner corners")
     return cols, rows
 
 
@@ -86,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
     from geometry.errors import InputError
 
     ctx, bar = cli_context(args.quiet or False)
+    if args.out:
+        check_output(args.out, [args.import_file], force=args.force)
     try:
         if args.project and args.camera:
             raise InputError("give either a PROJECT or --camera footage, not both")
@@ -145,11 +159,19 @@ def run(args: argparse.Namespace) -> int:
 
 def _import(project, args: argparse.Namespace) -> int:
     """Store cameras read from a calibration file as the project's calibration."""
+    import cv2
+
     from capture.calibration_io import read_any
     from capture.calibration_store import save_cameras
     from geometry.errors import InputError
 
-    cams = read_any(args.import_file)
+    try:
+        cams = read_any(args.import_file)
+    except InputError:
+        raise
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError, cv2.error) as e:
+        raise InputError(f"not a calibration file ({type(e).__name__}: {e})", path=args.import_file,
+                         hint="give an OpenCV .yaml/.yml/.xml or a rig .toml written by headpose calibrate") from None
     rig_names = project.config.rig.camera_names()
     unknown = [n for n in cams if n not in rig_names]
     if unknown:

@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import cli_context, emit_json, open_project
+from app.commands._common import add_force, check_output, cli_context, emit_json, existing_file, open_project
 
 COMMAND = "corpus"
 HELP = "export the curated corpus (HDF5) of a project, or summarise one"
+
+
+def WRITES(args: argparse.Namespace) -> bool:  # noqa: N802 - the CLI's per-module flag
+    """`corpus export` writes into the project (exports/) and may checkpoint the journal."""
+    return args.corpus_cmd == "export"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -19,13 +24,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     e.add_argument("--preset", choices=("thesis", "greenwood2018"), default=None)
     e.add_argument("--pose-source", choices=("store", "groundtruth"), default=None,
                    help="pose from reconstruction (store) or a demo's ground truth")
+    add_force(e)
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     i = sub.add_parser("info", help="counts per split/subject/role, durations, per-axis pose statistics")
-    i.add_argument("corpus", help="corpus.h5")
+    i.add_argument("corpus", type=existing_file, help="corpus.h5")
     i.add_argument("--json", action="store_true", help="print one JSON object")
     c = sub.add_parser("correlate", help="thesis Tables 4.1-4.3: Pearson and CCA of features vs rotation")
-    c.add_argument("corpus", help="corpus.h5")
+    c.add_argument("corpus", type=existing_file, help="corpus.h5")
     c.add_argument("--role", default="speaker")
     c.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -38,6 +44,8 @@ def _export(args: argparse.Namespace) -> int:
     from app.jobs.corpus import run as run_job
 
     project = open_project(args.project)
+    if args.out:
+        check_output(args.out, [project.store.path, project.root / "project.toml"], force=args.force)
     ctx, bar = cli_context(args.quiet or args.json)
     try:
         res = run_job(project, ctx, out=args.out, seed=args.seed, preset=args.preset,

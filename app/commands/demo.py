@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.commands._common import cli_context, emit_json
+from app.commands._common import cli_context, emit_json, existing_file
 
 COMMAND = "demo"
 HELP = "generate the synthetic demo project and run the whole pipeline on it (scored against ground truth)"
@@ -15,7 +15,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="demo-project", help="folder for the demo project (default: demo-project)")
     p.add_argument("--size", choices=("tiny", "demo", "full"), default="demo", help="how big a rig to render")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same project)")
-    p.add_argument("--motion", help="render this motion source (.npz: shapes, rotation, translation, audio)")
+    p.add_argument("--motion", type=existing_file,
+                   help="render this motion source (.npz: shapes, rotation, translation, audio)")
     p.add_argument("--stages", help="comma-separated score keys to run (default: all)")
     p.add_argument("--json", action="store_true", help='print {"project": PATH, "scores": {...}} as JSON')
 

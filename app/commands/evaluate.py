@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import cli_context, emit_json
+from app.commands._common import add_force, bounded, check_output, cli_context, emit_json, positive_int
 
 COMMAND = "evaluate"
 HELP = "score predictions (RMSE, Pearson r, CCA three ways, motion statistics) beside null baselines"
@@ -14,13 +14,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run_dir", nargs="?", help="a training run folder (config.json + best checkpoint)")
     p.add_argument("--corpus", help="corpus HDF5 the run is evaluated on (with RUN_DIR)")
     p.add_argument("--split", default="test", help="corpus split to score (default: test, the held-out set)")
-    p.add_argument("--samples", type=int, default=None, help="samples per utterance for generative models")
+    p.add_argument("--samples", type=positive_int, default=None, help="samples per utterance for generative models")
     p.add_argument("--truth", nargs="+", help="ground-truth .npz file(s): rotation (frames×3 deg), "
                    "optional translation, shapes, audio; stacked with 'index' or one file per utterance")
     p.add_argument("--pred", nargs="+", help="prediction .npz file(s), same layout, paired by uid or order")
-    p.add_argument("--fps", type=float, default=59.94, help="frame rate of the sequences (default 59.94)")
+    p.add_argument("--fps", type=bounded(float, 1.0, 1000.0), default=59.94,
+                   help="frame rate of the sequences (default 59.94)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random nulls and permutations")
     p.add_argument("--out", help="also write the full result as JSON here")
+    add_force(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -30,6 +32,8 @@ def run(args: argparse.Namespace) -> int:
     from geometry.errors import InputError
     from learning.evaluate import compact
 
+    if args.out:
+        check_output(args.out, [*(args.truth or []), *(args.pred or []), args.corpus], force=args.force)
     if args.truth or args.pred:
         if not (args.truth and args.pred):
             raise InputError("--truth and --pred go together", hint="give both sets of .npz files")

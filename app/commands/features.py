@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.commands._common import emit_json
+from app.commands._common import add_force, bounded, check_output, emit_json, existing_file
 
 COMMAND = "features"
 HELP = "extract speech features (one frame per 59.94 video frame) from an audio file"
@@ -13,11 +13,14 @@ KINDS = ("logfbank", "mfcc", "energy", "f0")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("audio", help="WAV/FLAC file (any rate; resampled to 16 kHz, channels down-mixed)")
+    p.add_argument("audio", type=existing_file,
+                   help="WAV/FLAC file (any rate; resampled to 16 kHz, channels down-mixed)")
     p.add_argument("--kind", choices=KINDS, default="logfbank")
     p.add_argument("--preset", choices=("thesis", "greenwood2018"), default="thesis")
     p.add_argument("--out", required=True, help="output .npy (frames x dims, float32)")
-    p.add_argument("--frames", type=int, default=None, help="emit exactly this many frames (the take's video)")
+    p.add_argument("--frames", type=bounded(int, 1, 10**8), default=None,
+                   help="emit exactly this many frames (the take's video)")
+    add_force(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -30,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from learning.features.f0 import yin_f0
     from learning.features.io import load_audio
 
+    check_output(args.out, [args.audio], force=args.force)
     a = load_audio(args.audio)
     for m in a.messages:
         print(f"headpose: note: {m}", file=sys.stderr)

@@ -23,4 +23,23 @@ def run(args: argparse.Namespace) -> int:
 
         raise InputError(f"the GUI needs PySide6 and pyqtgraph ({e})",
                          hint="pip install PySide6 pyqtgraph") from None
+    _check(args)
     return launch(args.project, panel=args.panel, screenshot=args.screenshot)
+
+
+def _check(args: argparse.Namespace) -> None:
+    """Refuse an unknown panel, a missing project or an unwritable screenshot before Qt starts."""
+    from pathlib import Path
+
+    from app.gui.panels import PANELS
+    from geometry.errors import InputError
+
+    names = ["Viewer", *(title for _, title in PANELS)]
+    if args.panel and args.panel.lower() not in {n.lower() for n in names}:
+        raise InputError(f"--panel {args.panel!r}: there is no such panel", hint=f"panels are {', '.join(names)}")
+    if args.project and not (Path(args.project) / "project.toml").is_file() \
+            and Path(args.project).name != "project.toml":
+        raise InputError("not a project folder (no project.toml)", path=args.project,
+                         hint="create one with `headpose new DIR` or `headpose demo`")
+    if args.screenshot and not Path(args.screenshot).expanduser().resolve().parent.is_dir():
+        raise InputError(f"--screenshot {args.screenshot}: its folder does not exist", hint="create it first")

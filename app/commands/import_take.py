@@ -9,6 +9,7 @@ from app.commands._common import cli_context, emit_json, open_project
 from geometry.errors import InputError
 
 COMMAND = "import"
+WRITES = True
 HELP = "import a take's camera files and lavalier audio (probed, fingerprinted, synced by timecode / audio)"
 
 
@@ -21,6 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--copy", action="store_const", const="copy", dest="mode", help="copy files into media/")
     mode.add_argument("--link", action="store_const", const="link", dest="mode", help="link files into media/")
+    p.add_argument("--replace", action="store_true", help="replace an existing take of this name")
     p.add_argument("--json", action="store_true", help="print the import report as JSON")
 
 
@@ -44,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
     audio = parse_pairs(args.audio, "audio")
     project = open_project(args.project)
     ctx, bar = cli_context(quiet=args.json)
-    report = run_import(ctx, project, args.take, cameras, audio, mode=args.mode or "reference", scene=args.scene)
+    report = run_import(ctx, project, args.take, cameras, audio, mode=args.mode or "reference", scene=args.scene,
+                        replace=args.replace)
     if bar:
         bar.close()
     if args.json:

@@ -19,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from app.jobs.info import summarize
 
-    project = open_project(args.project)
+    project = open_project(args.project, replay=False)  # read-only: never writes store.h5
     info = summarize(project)
     if args.json:
         emit_json(info)

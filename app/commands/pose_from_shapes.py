@@ -4,18 +4,20 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import emit_json
+from app.commands._common import add_force, check_output, emit_json, existing_file, positive_int
 
 COMMAND = "pose-from-shapes"
 HELP = "separate rigid head pose from deformation in a T x M x 3 shape sequence (.npz key 'shapes', mm)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("shapes", help=".npz file with key 'shapes' (T x M x 3, mm; NaN for missing points)")
+    p.add_argument("shapes", type=existing_file,
+                   help=".npz file with key 'shapes' (T x M x 3, mm; NaN for missing points)")
     p.add_argument("--reference", default="auto", help="neutral span START:END, or auto (lowest motion)")
-    p.add_argument("--reference-frames", type=int, default=10, help="length of the auto span (frames)")
+    p.add_argument("--reference-frames", type=positive_int, default=10, help="length of the auto span (frames)")
     p.add_argument("--stable", default="auto", help="comma-separated point indices, or auto (suggested)")
     p.add_argument("--out", required=True, help="output .npz: rotation, translation, deformation, reference, stable")
+    add_force(p)
     p.add_argument("--json", action="store_true", help="print a summary as one JSON object")
 
 
@@ -33,7 +35,7 @@ def load_shapes(path: str):
                 raise InputError(f"no 'shapes' array (keys: {', '.join(z.files) or 'none'})", path=path,
                                  hint="save the T x M x 3 sequence with np.savez(path, shapes=...)")
             shapes = np.asarray(z["shapes"], float)
-    except (OSError, ValueError, zipfile.BadZipFile) as e:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise InputError(f"cannot read as .npz ({e})", path=path) from None
     if shapes.ndim != 3 or shapes.shape[-1] != 3 or shapes.shape[1] < 3:
         raise InputError(f"'shapes' has shape {shapes.shape}, expected T x M x 3 with M >= 3", path=path)
@@ -52,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
         suggest_stable_points,
     )
 
+    check_output(args.out, [args.shapes], force=args.force)
     shapes = load_shapes(args.shapes)
     if args.reference == "auto":
         start, stop = suggest_neutral_span(shapes, min(args.reference_frames, len(shapes)))

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import cli_context, emit_json, open_project
+from app.commands._common import cli_context, emit_json, open_project, positive_float
 
 COMMAND = "reconstruct"
+WRITES = True
 HELP = "triangulate tracked landmarks, separate head pose from deformation, fit the shape PCA"
 
 
@@ -16,7 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reference", help="neutral span START:END in the first take (default: settings / auto)")
     p.add_argument("--stable", help="comma-separated stable point indices "
                    "(default: settings, else 27,28,29,30,36,39,42,45)")
-    p.add_argument("--smooth-hz", type=float, help="zero-phase low-pass cut-off in Hz (default off)")
+    p.add_argument("--smooth-hz", type=positive_float, help="zero-phase low-pass cut-off in Hz (default off)")
     p.add_argument("--export", choices=("csv", "bvh", "c3d"), action="append",
                    help="also write exports/<take>_<subject>.<ext> (repeatable)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")

@@ -8,6 +8,7 @@ from app.commands._common import emit_json, open_project
 from geometry.errors import InputError
 
 COMMAND = "relink"
+WRITES = True
 HELP = "list missing/changed media of a project and relink moved files"
 
 

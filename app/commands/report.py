@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import cli_context, emit_json
+from app.commands._common import add_force, check_output, cli_context, emit_json, positive_int
 
 COMMAND = "report"
 HELP = "write an HTML evaluation report (model vs nulls, published numbers, trajectory plots) for runs"
@@ -15,8 +15,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="report .html to write (PNG plots go in <name>_files/)")
     p.add_argument("--corpus", help="corpus HDF5 (default: the one each run was trained on)")
     p.add_argument("--split", default="test", help="corpus split to report (default: test)")
-    p.add_argument("--samples", type=int, default=None, help="samples per utterance for generative models")
+    p.add_argument("--samples", type=positive_int, default=None, help="samples per utterance for generative models")
     p.add_argument("--seed", type=int, default=0, help="seed of the random nulls and permutations")
+    add_force(p)
     p.add_argument("--json", action="store_true", help="print one JSON object (report path, headline scores)")
 
 
@@ -25,6 +26,7 @@ def run(args: argparse.Namespace) -> int:
 
     from app.jobs.report import report_runs
 
+    check_output(args.out, [*args.run_dirs, args.corpus], force=args.force)
     names: dict[str, str] = {}
     for rd in args.run_dirs:
         name = Path(rd).resolve().name

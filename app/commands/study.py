@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import emit_json
+from app.commands._common import add_force, check_output, emit_json, existing_file, positive_int, unit_interval
 
 COMMAND = "study"
 HELP = "real-vs-fake user study: build a randomised clip set, score responses (hit/FA, Z, d')"
@@ -13,19 +13,20 @@ HELP = "real-vs-fake user study: build a randomised clip set, score responses (h
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="study_command", metavar="SUBCOMMAND")
     s = sub.add_parser("score", help="score responses: counts, rates, Z scores, d' (equal-variance model)")
-    s.add_argument("responses", nargs="?", help="responses CSV (columns kind, response: real|fake)")
-    s.add_argument("--hit-rate", type=float, help="P('fake' | fake clip), instead of a CSV")
-    s.add_argument("--false-alarm-rate", type=float, help="P('fake' | real clip), instead of a CSV")
-    s.add_argument("--n-signal", type=int, help="number of fake trials (for the 0/1-rate correction)")
-    s.add_argument("--n-noise", type=int, help="number of real trials (for the 0/1-rate correction)")
+    s.add_argument("responses", nargs="?", type=existing_file, help="responses CSV (columns kind, response: real|fake)")
+    s.add_argument("--hit-rate", type=unit_interval, help="P('fake' | fake clip), instead of a CSV")
+    s.add_argument("--false-alarm-rate", type=unit_interval, help="P('fake' | real clip), instead of a CSV")
+    s.add_argument("--n-signal", type=positive_int, help="number of fake trials (for the 0/1-rate correction)")
+    s.add_argument("--n-noise", type=positive_int, help="number of real trials (for the 0/1-rate correction)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(_run=run_score)
     b = sub.add_parser("build", help="build a randomised study manifest from real and fake clips")
     b.add_argument("--real", nargs="+", required=True, help="ground-truth animation clips")
     b.add_argument("--fake", nargs="+", required=True, help="predicted animation clips")
     b.add_argument("--out", required=True, help="manifest JSON to write (study.json)")
-    b.add_argument("--repeats", type=int, default=1, help="times each clip is shown")
+    b.add_argument("--repeats", type=positive_int, default=1, help="times each clip is shown")
     b.add_argument("--seed", type=int, default=0, help="seed of the presentation order")
+    add_force(b)
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(_run=run_build)
 
@@ -77,7 +78,7 @@ def run_build(args: argparse.Namespace) -> int:
     for p in list(args.real) + list(args.fake):
         if not Path(p).is_file():
             raise InputError("clip not found", path=p, hint="render clips with the review panel or headpose report")
-    out = Path(args.out)
+    out = check_output(args.out, [*args.real, *args.fake], force=args.force)
     base = out.parent.resolve()
     rel = [str(Path(p).resolve().relative_to(base)) if Path(p).resolve().is_relative_to(base)
            else str(Path(p).resolve()) for p in args.real]

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 
-from app.commands._common import cli_context, emit_json
+from app.commands._common import bounded, cli_context, emit_json, nonneg_float, nonneg_int, positive_int
 
 COMMAND = "train"
 HELP = "train a head-pose / face model on a corpus (resumes RUN_DIR if it holds a checkpoint)"
@@ -22,24 +23,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="run folder (config.json, metrics.jsonl, last.pt, best.pt)")
     p.add_argument("--subject", help="subject for per-subject models (default: the first; 'all' pools every subject)")
     p.add_argument("--features", choices=["logfbank", "phones", "pca"], help="input stream")
-    p.add_argument("--epochs", type=int, help="maximum epochs (default 100)")
+    p.add_argument("--epochs", type=positive_int, help="maximum epochs (default 100)")
     p.add_argument("--seed", type=int, help="random seed (default 0)")
-    p.add_argument("--nproc", type=int, default=1, help="DistributedDataParallel processes via torchrun")
-    p.add_argument("--window", type=int, help="window length in frames, 29..129 (default 129)")
+    p.add_argument("--nproc", type=bounded(int, 1, 64), default=1,
+                   help="DistributedDataParallel processes via torchrun")
+    p.add_argument("--window", type=bounded(int, 29, 129), help="window length in frames, 29..129 (default 129)")
     p.add_argument("--pad", action="store_true", default=None, help="keep short utterances, padded + masked")
-    p.add_argument("--batch-size", type=int, help="windows per batch (default 64)")
-    p.add_argument("--lr", type=float, help="initial learning rate (default 1e-3)")
-    p.add_argument("--patience", type=int, help="epochs without validation gain before stopping (10)")
+    p.add_argument("--batch-size", type=positive_int, help="windows per batch (default 64)")
+    p.add_argument("--lr", type=bounded(float, 0.0, 10.0, lo_open=True), help="initial learning rate (default 1e-3)")
+    p.add_argument("--patience", type=positive_int, help="epochs without validation gain before stopping (10)")
     p.add_argument("--schedule", choices=["early", "thesis"], help="early stop, or reload best and lr/10")
-    p.add_argument("--dropout", type=float, help="dropout between layers (default 0.5)")
+    p.add_argument("--dropout", type=bounded(float, 0.0, 0.95), help="dropout between layers (default 0.5)")
     p.add_argument("--hidden", type=_ints, help="units per direction per layer, e.g. 32,32,32")
-    p.add_argument("--max-windows", type=int, help="random windows per epoch (default: all)")
-    p.add_argument("--val-stride", type=int, help="use every k-th validation window (default 1)")
-    p.add_argument("--checkpoint-every", type=int, help="also checkpoint every k batches (default: epochs)")
-    p.add_argument("--kl-weight", type=float, help="CVAE KL weight (default 1)")
-    p.add_argument("--kl-warmup-epochs", type=int, help="CVAE KL linear warm-up epochs (default 0)")
-    p.add_argument("--pretrain-epochs", type=int, help="joint model: epochs of PCA-route pre-training")
-    p.add_argument("--threads", type=int, help="torch CPU threads")
+    p.add_argument("--max-windows", type=positive_int, help="random windows per epoch (default: all)")
+    p.add_argument("--val-stride", type=positive_int, help="use every k-th validation window (default 1)")
+    p.add_argument("--checkpoint-every", type=positive_int, help="also checkpoint every k batches (default: epochs)")
+    p.add_argument("--kl-weight", type=nonneg_float, help="CVAE KL weight (default 1)")
+    p.add_argument("--kl-warmup-epochs", type=nonneg_int, help="CVAE KL linear warm-up epochs (default 0)")
+    p.add_argument("--pretrain-epochs", type=nonneg_int, help="joint model: epochs of PCA-route pre-training")
+    p.add_argument("--threads", type=bounded(int, 1, 1024), help="torch CPU threads")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], help="default: CUDA when present")
     p.add_argument("--json", action="store_true", help="print the run summary as one JSON object")
 
@@ -49,9 +51,28 @@ OPTIONS = ["subject", "features", "epochs", "seed", "window", "pad", "batch_size
            "kl_warmup_epochs", "pretrain_epochs", "threads", "device"]
 
 
+def _check_run_args(args: argparse.Namespace) -> None:
+    """Refuse what argparse cannot see: --out naming the corpus, a file as run folder, CUDA without a GPU."""
+    from pathlib import Path
+
+    from geometry.errors import InputError
+
+    out, corpus = Path(args.out), Path(args.corpus)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {args.out} is a file, not a run folder", hint="give a folder name")
+    if corpus.exists() and out.exists() and os.path.samefile(out, corpus):
+        raise InputError(f"--out {args.out} is the corpus", hint="give a run folder")
+    if args.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise InputError("--device cuda: no CUDA GPU is available here", hint="use --device cpu or auto")
+
+
 def run(args: argparse.Namespace) -> int:
     from app.jobs.train import train_job
 
+    _check_run_args(args)
     ctx, bar = cli_context()
     opts = {k: getattr(args, k) for k in OPTIONS if getattr(args, k) is not None}
     try:

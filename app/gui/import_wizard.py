@@ -196,10 +196,21 @@ class ImportWizard(QWizard):
         if not cams:
             self.window_.show_error("Assign at least one camera file before importing.")
             return
-        self.window_.run_job(run_import, self.project, self.take_edit.text().strip(), cams, audio, self.mode(),
-                             self.scene_edit.text().strip(), title=f"import {self.take_edit.text()}",
+        name = self.take_edit.text().strip()
+        replace = name in self.project.config.takes
+        if replace and not self.confirm_replace(name):
+            return
+        self.window_.run_job(run_import, self.project, name, cams, audio, self.mode(),
+                             self.scene_edit.text().strip(), replace=replace, title=f"import {name}",
                              on_done=self._imported)
         super().accept()
+
+    def confirm_replace(self, name: str) -> bool:
+        """Ask before replacing an existing take (its cameras and audio become the ones assigned here)."""
+        from PySide6.QtWidgets import QMessageBox
+
+        answer = QMessageBox.question(self, "Replace take", f"Take {name} already exists. Replace it?")
+        return answer == QMessageBox.StandardButton.Yes
 
     def _imported(self, report) -> None:
         self.report = report

@@ -7,6 +7,7 @@ someone called `ctx.cancel()`. `ctx.sub(lo, hi)` hands a sub-range of the progre
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import threading
@@ -98,6 +99,22 @@ class TextProgressBar:
         if self._tty:
             self.stream.write("\n")
             self.stream.flush()
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Worker-pool initializer: ask Linux to SIGKILL this worker when its parent dies (kill -9 included),
+    so no orphaned worker keeps running or keeps the project lock; exits at once if the parent is gone."""
+    import os
+    import signal
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
 
 
 def jsonl_logger(path: str) -> Callable[[dict[str, Any]], None]:

@@ -16,7 +16,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from app.jobs.base import JobContext
+from app.jobs.base import JobContext, die_with_parent
 from geometry.board import DEFAULT_MAX_EDGE_WIDTH_PX, blur_score, detect, guess_board_size, mark_blurred, to_gray
 from geometry.calibrate import CalibOptions, RigSolution, pair_from_cameras, solve_rig
 from geometry.errors import InputError
@@ -158,7 +158,8 @@ def detect_all(ctx: JobContext, sources: list[Source], cols: int, rows: int, *, 
             results[k] = _detect_chunk(t)
             ctx.report((k + 1) / len(tasks), f"detecting {owners[k]}")
     else:
-        with ProcessPoolExecutor(n_workers, mp_context=_mp_context()) as pool:
+        with ProcessPoolExecutor(n_workers, mp_context=_mp_context(), initializer=die_with_parent,
+                                 initargs=(os.getpid(),)) as pool:
             futures = [pool.submit(_detect_chunk, t) for t in tasks]
             try:
                 for k, fut in enumerate(futures):

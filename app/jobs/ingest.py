@@ -6,14 +6,17 @@ from typing import Any
 
 from app.jobs.base import JobContext
 from capture.ingest import ImportReport, import_take
+from capture.lock import project_lock
 from capture.project import Project
 
 
 def run_import(ctx: JobContext, project: Project, take: str, cameras: dict[str, str],
-               audio: dict[str, str] | None = None, mode: str = "reference", scene: str = "") -> ImportReport:
-    """Import one take (probing each file, syncing it) and report offsets and warnings."""
+               audio: dict[str, str] | None = None, mode: str = "reference", scene: str = "",
+               replace: bool = False) -> ImportReport:
+    """Import one take (probing each file, syncing it) and report offsets and warnings; holds the project lock."""
     ctx.report(0.0, f"importing {take}")
-    report = import_take(project, take, cameras, audio, mode=mode, scene=scene)
+    with project_lock(project.root, f"import {take}"):
+        report = import_take(project, take, cameras, audio, mode=mode, scene=scene, replace=replace)
     ctx.report(1.0, f"imported {take}")
     return report
 
@@ -30,7 +33,7 @@ def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[
         truth_audio = {s: r.info.get("truth_offset_s") for s, r in take.audio.items()}
         cams = {c: str(project.resolve(r.path)) for c, r in take.cameras.items()}
         audio = {s: str(project.resolve(r.path)) for s, r in take.audio.items()}
-        rep = import_take(project, take.name, cams, audio, scene=take.scene)
+        rep = import_take(project, take.name, cams, audio, scene=take.scene, replace=True)
         for c, off in rep.video_offsets.items():
             worst_video = max(worst_video, abs(off - truth_video[c]))
         for s, off in rep.audio_offsets_s.items():
