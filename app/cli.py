@@ -22,9 +22,17 @@ import app.commands
 from geometry.errors import InputError
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line on stderr (exit 2), naming the bad argument."""
+
+    def error(self, message: str):  # noqa: D401 - argparse override
+        """Print `prog: error: message (see prog --help)` and exit 2."""
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser with every discovered sub-command."""
-    parser = argparse.ArgumentParser(prog="headpose", description="Head-pose workstation: capture to models.")
+    parser = OneLineParser(prog="headpose", description="Head-pose workstation: capture to models.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(app.commands.__path__), key=lambda m: m.name):
         if info.name.startswith("_"):

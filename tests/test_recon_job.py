@@ -205,10 +205,10 @@ def test_cli_pose_from_shapes(tmp_path, capsys) -> None:
         assert np.abs(z["rotation"] - t["ang"]).max() < 1e-6
         assert np.abs(z["translation"] - t["trans"]).max() < 1e-6
         assert z["deformation"].shape == (FRAMES, 68, 3)
-    assert main(["pose-from-shapes", str(src), "--out", str(out)]) == 0  # auto reference and stable points
+    assert main(["pose-from-shapes", str(src), "--out", str(out), "--force"]) == 0  # auto reference and stable points
     with np.load(out) as z:
         assert np.abs(z["rotation"] - t["ang"]).max() < 1e-6
     bad = tmp_path / "bad.npz"
     np.savez(bad, points=t["world"])
-    assert main(["pose-from-shapes", str(bad), "--out", str(out)]) == 1
+    assert main(["pose-from-shapes", str(bad), "--out", str(out), "--force"]) == 1
     assert "no 'shapes' array" in capsys.readouterr().err

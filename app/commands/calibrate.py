@@ -169,7 +169,7 @@ def _import(project, args: argparse.Namespace) -> int:
         cams = read_any(args.import_file)
     except InputError:
         raise
-    except (ValueError, KeyError, TypeError, IndexError, AttributeError, cv2.error) as e:
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError, SystemError, cv2.error) as e:
         raise InputError(f"not a calibration file ({type(e).__name__}: {e})", path=args.import_file,
                          hint="give an OpenCV .yaml/.yml/.xml or a rig .toml written by headpose calibrate") from None
     rig_names = project.config.rig.camera_names()

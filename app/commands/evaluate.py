@@ -82,7 +82,7 @@ def _from_files(args: argparse.Namespace) -> dict:
     from learning.evaluate import Pair, evaluate_pairs
     from learning.sequences import read_many
 
-    truths, preds = read_many(args.truth), read_many(args.pred)
+    truths, preds = _read(read_many, args.truth), _read(read_many, args.pred)
     tmap = {t["uid"]: t for t in truths}
     if set(tmap) == {p["uid"] for p in preds}:
         matched = [(tmap[p["uid"]], p) for p in preds]
@@ -104,6 +104,26 @@ def _from_files(args: argparse.Namespace) -> dict:
                           audio=None if audio is None else np.asarray(audio, float), extras=extras))
     rate = matched[0][0]["audio_rate_hz"]
     return evaluate_pairs(pairs, fps=args.fps, audio_rate_hz=rate, seed=args.seed, model="prediction")
+
+
+def _read(read_many, paths: list[str]) -> list[dict]:
+    """Sequences from .npz files; an empty or damaged file is one line naming it."""
+    import zipfile
+
+    from geometry.errors import InputError
+
+    for p in paths:
+        try:
+            with open(p, "rb") as fh:
+                head = fh.read(4)
+        except OSError as e:
+            raise InputError(f"cannot read ({e.strerror})", path=p) from None
+        if head != b"PK\x03\x04":
+            raise InputError("not an .npz file (empty or damaged)", path=p, hint="save it with numpy.savez")
+    try:
+        return read_many(paths)
+    except (EOFError, zipfile.BadZipFile) as e:
+        raise InputError(f"cannot read the .npz files ({e})", path=paths[0]) from None
 
 
 def print_summary(result: dict) -> None:

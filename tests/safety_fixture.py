@@ -1,0 +1,79 @@
+"""Helpers of the data-safety tests: file digests of a folder, running the CLI in-process, bad input files."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+INTERNAL = {".lock"}  # the lock file holds the last writer's PID: not user data
+
+
+def digests(*folders: Path) -> dict[str, str]:
+    """sha256 of every file under the folders (the lock file aside), keyed by path."""
+    out = {}
+    for folder in folders:
+        for p in sorted(Path(folder).rglob("*")):
+            if p.is_file() and not p.is_symlink() and p.name not in INTERNAL:
+                out[str(p)] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def run_cli(argv: list[str]) -> tuple[int, str, str]:
+    """Run `headpose ARGV` in this process: (exit code, stdout, stderr)."""
+    from app.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main(argv)
+        except SystemExit as e:  # argparse usage errors
+            rc = e.code if isinstance(e.code, int) else 1
+    return rc, out.getvalue(), err.getvalue()
+
+
+def cli_process(*args: str, env: dict | None = None) -> subprocess.Popen:
+    """Start `headpose ARGS` as a real process (stdout/stderr captured as text)."""
+    full_env = {**os.environ, "PYTHONPATH": str(REPO), **(env or {})}
+    return subprocess.Popen([sys.executable, "-m", "app.cli", *args], cwd=REPO, env=full_env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def error_lines(stderr: str) -> list[str]:
+    """stderr without progress-bar lines (those are not messages)."""
+    return [ln for ln in stderr.splitlines() if ln.strip() and not ln.lstrip("\r").startswith("[")]
+
+
+def make_bad_inputs(d: Path) -> Path:
+    """A folder of damaged, empty, wrong-type and out-of-range input files used across the bad-input table."""
+    from capture.media import write_wav
+
+    d.mkdir(parents=True, exist_ok=True)
+    for name in ("empty.npz", "empty.wav", "empty.csv", "empty.TextGrid", "empty.h5"):
+        (d / name).write_bytes(b"")
+    (d / "text.txt").write_text("hello, not what you think\n")
+    (d / "notyaml.yaml").write_text("just words, then [an unclosed bracket\n")
+    (d / "text.h5").write_text("not an HDF5 file\n")
+    (d / "folder").mkdir(exist_ok=True)
+    sr = 16000
+    write_wav(d / "good.wav", 0.3 * np.sin(2 * np.pi * 220 * np.arange(sr) / sr), sr)
+    raw = (d / "good.wav").read_bytes()
+    (d / "truncated.wav").write_bytes(raw[: len(raw) // 3])
+    (d / "transcript.lab").write_text("hello world\n")
+    rng = np.random.default_rng(0)
+    truth = rng.normal(0, 3, (200, 3))
+    np.savez(d / "truth.npz", rotation=truth)
+    np.savez(d / "pred50.npz", rotation=truth[:50])
+    np.savez(d / "pred1.npz", rotation=truth[:1])
+    nan = truth.copy()
+    nan[10] = np.nan
+    np.savez(d / "prednan.npz", rotation=nan)
+    np.savez(d / "shapes2d.npz", shapes=np.zeros((10, 5, 2)))
+    return d

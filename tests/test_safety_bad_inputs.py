@@ -1,0 +1,202 @@
+"""Every command over a table of bad inputs: exit 1 or 2, one line on stderr, no traceback, no file changed.
+
+Bad inputs: missing, empty, truncated, wrong type, NaN, out of range, wrong shape, a folder for a file, a
+read-only folder (/proc: read-only even for root), and an --out that is one of the inputs. Runs in-process
+through app.cli.main; the small project of tests/conftest.py is hashed (sha256 of every file) before and
+after each row, together with the folder of bad inputs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+
+import pytest
+
+from app.cli import build_parser
+from conftest import make_small_project
+from safety_fixture import digests, error_lines, make_bad_inputs, run_cli
+
+# {P}: the small project, {D}: the folder of bad inputs.
+GUI = "gui"
+TABLE: dict[str, list[str]] = {
+    "aam build": [
+        "--images '{D}/none*.png' --landmarks '{D}/none*.pts' --out {D}/m.h5",
+        "--images '{D}/*.png' --landmarks '{D}/*.pts' --out {D}/m.h5 --levels 0",
+        "--images '{D}/*.png' --landmarks '{D}/*.pts' --out {D}/m.h5 --ref-width nan",
+        "--images '{D}/*.png' --landmarks '{D}/*.pts' --out {D}/text.txt",
+    ],
+    "aam fit": [
+        "--model {D}/missing.h5 --images '{D}/*.png' --init '{D}/*.pts'",
+        "--model {D}/folder --images '{D}/*.png' --init '{D}/*.pts'",
+        "--model {D}/text.h5 --images '{D}/*.png' --init '{D}/*.pts'",
+        "--model {D}/text.h5 --images '{D}/*.png' --init '{D}/*.pts' --iters -2",
+    ],
+    "align": [
+        "{D}/missing.wav {D}/transcript.lab --out {D}/a.TextGrid",
+        "{D}/empty.wav {D}/transcript.lab --out {D}/a.TextGrid",
+        "{D}/folder {D}/transcript.lab --out {D}/a.TextGrid",
+        "{D}/good.wav {D}/transcript.lab --out {D}/good.wav",
+    ],
+    "calibrate": [
+        "{P} --stride 0",
+        "{P} --workers -1",
+        "{P} --import {D}/notyaml.yaml",
+        "{P} --import {D}/text.txt",
+        "{P} --import {D}/missing.yaml",
+        "--camera X={D}/folder --board 9x6 --square big",
+        "--camera X={D}/folder --board 1x6 --square 20",
+        "{D}/folder",
+    ],
+    "corpus export": [
+        "{D}/folder",
+        "{P} --out {P}/store.h5",
+        "{P} --seed x",
+    ],
+    "corpus info": ["{D}/missing.h5", "{D}/empty.h5", "{D}/text.h5", "{D}/folder"],
+    "corpus correlate": ["{D}/missing.h5", "{D}/text.h5", "{D}/folder"],
+    "demo": ["--size huge", "--seed x", "--motion {D}/missing.npz", "--out {P}"],
+    "evaluate": [
+        "--truth {D}/truth.npz --pred {D}/prednan.npz",
+        "--truth {D}/truth.npz --pred {D}/pred1.npz",
+        "--truth {D}/truth.npz --pred {D}/pred50.npz",
+        "--truth {D}/truth.npz --pred {D}/truth.npz --fps 0",
+        "--truth {D}/truth.npz --pred {D}/truth.npz --fps nan",
+        "--truth {D}/truth.npz --pred {D}/truth.npz --out {D}/truth.npz",
+        "--truth {D}/missing.npz --pred {D}/truth.npz",
+        "--truth {D}/empty.npz --pred {D}/truth.npz",
+        "{D}/folder",
+    ],
+    "features": [
+        "{D}/missing.wav --out {D}/f.npy",
+        "{D}/empty.wav --out {D}/f.npy",
+        "{D}/folder --out {D}/f.npy",
+        "{D}/good.wav --out {D}/f.npy --frames 1e11",
+        "{D}/good.wav --out {D}/f.npy --frames 0",
+        "{D}/good.wav --out {D}/good.wav",
+        "{D}/good.wav --out /proc/headpose-features.npy",
+    ],
+    GUI: [
+        "--panel Nope --screenshot {D}/x.png",
+        "{D}/missing --screenshot {D}/x.png",
+        "{P} --screenshot {D}/nofolder/x.png",
+    ],
+    "import": [
+        "{P} --take ../../elsewhere --camera A_left={P}/media/T01/A_left.mkv --copy",
+        "{P} --take /tmp/abs --camera A_left={P}/media/T01/A_left.mkv --link",
+        "{P} --take T01 --camera A_left={P}/media/T01/A_left.mkv",
+        "{P} --take T02 --camera Nope={P}/media/T01/A_left.mkv",
+        "{P} --take T02 --camera A_left={D}/text.txt",
+        "{P} --take T02 --camera A_left={D}/folder",
+        "{P} --take T02 --camera A_left={D}/missing.mkv",
+        "{P} --take T02 --camera A_left={P}/media/T01/A_left.mkv --audio A={D}/empty.wav",
+        "{D}/folder --take T02 --camera A_left={P}/media/T01/A_left.mkv",
+    ],
+    "info": ["{D}/folder", "{D}/missing", "{D}/text.txt"],
+    "new": ["{P}", "{D}/newproject --fps 12", "/proc/headpose-new-project"],
+    "pose-from-shapes": [
+        "{D}/empty.npz --out {D}/o.npz",
+        "{D}/text.txt --out {D}/o.npz",
+        "{D}/shapes2d.npz --out {D}/o.npz",
+        "{D}/truth.npz --out {D}/truth.npz",
+        "{D}/truth.npz --out {D}/o.npz --reference-frames 0",
+        "{D}/folder --out {D}/o.npz",
+    ],
+    "predict": [
+        "{D}/folder {D}/good.wav --out {D}/p.npz",
+        "{D}/missing {D}/good.wav --out {D}/p.npz",
+    ],
+    "reconstruct": ["{P} --smooth-hz -1", "{P} --take Nope", "{D}/folder"],
+    "relink": [
+        "{P} {D}/text.txt --take T01 --stream A_left --force",
+        "{P} {D}/missing.mkv --take T01 --stream A_left",
+        "{P} {D}/folder --take T01 --stream A_left",
+        "{P} {P}/media/T01/A.wav --take T01 --stream Nope",
+    ],
+    "report": [
+        "{D}/folder --out {D}/r.html",
+        "{D}/folder --out {D}/text.txt",
+        "{D}/folder --out {D}/r.html --samples 0",
+    ],
+    "study score": [
+        "--hit-rate 1.5 --false-alarm-rate 0.2",
+        "--hit-rate nan --false-alarm-rate 0.2",
+        "--hit-rate 0.8 --false-alarm-rate 0.2 --n-signal 10 --n-noise -5",
+        "{D}/text.txt",
+        "{D}/missing.csv",
+        "{D}/empty.csv",
+    ],
+    "study build": [
+        "--real {D}/missing.mp4 --fake {D}/text.txt --out {D}/s.json",
+        "--real {D}/text.txt --fake {D}/transcript.lab --out {D}/text.txt",
+        "--real {D}/text.txt --fake {D}/transcript.lab --out {D}/s.json --repeats 0",
+    ],
+    "track": ["{P} --workers 0", "{P}", "{P} --take Nope", "{D}/folder"],
+    "train": [
+        "{D}/text.h5 --model blstm --out {D}/run",
+        "{D}/missing.h5 --model blstm --out {D}/run",
+        "{D}/text.h5 --model blstm --out {D}/run --lr -1",
+        "{D}/text.h5 --model blstm --out {D}/run --dropout 2",
+        "{D}/text.h5 --model blstm --out {D}/run --epochs 0",
+        "{D}/text.h5 --model blstm --out {D}/text.txt",
+    ],
+    "utterances import": [
+        "{P} {D}/text.txt --take T01",
+        "{P} {D}/missing.TextGrid --take T01",
+        "{P} {D}/empty.TextGrid --take T01",
+        "{P} {D}/folder --take T01",
+        "{P} {D}/empty.csv --offset-s nan",
+        "{P} {D}/empty.TextGrid",
+    ],
+    "utterances list": ["{D}/folder", "{D}/missing"],
+}
+
+
+def command_paths(parser: argparse.ArgumentParser, prefix: str = "") -> list[str]:
+    """Every command and nested sub-command of the CLI ('aam build', 'info', ...)."""
+    out = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                path = f"{prefix} {name}".strip()
+                nested = command_paths(sub, path)
+                out += nested or [path]
+    return out
+
+
+def test_the_table_covers_every_command():
+    assert sorted(command_paths(build_parser())) == sorted(TABLE)
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """The small project and the folder of bad inputs (shared by the rows; every row must leave them as they were)."""
+    base = tmp_path_factory.mktemp("safety")
+    project = make_small_project(base / "p")
+    project.close()
+    return base / "p", make_bad_inputs(base / "inputs")
+
+
+# Sequence checks inside learning/evaluate (NaN, too short, length mismatch) belong to the feat work of
+# issue 19; these rows pass once that lands (non-strict until then).
+LEARNING_ROWS = {"--truth {D}/truth.npz --pred {D}/prednan.npz", "--truth {D}/truth.npz --pred {D}/pred1.npz",
+                 "--truth {D}/truth.npz --pred {D}/pred50.npz"}
+ROWS = [pytest.param(cmd, row, id=f"{cmd}: {row}",
+                     marks=[pytest.mark.xfail(reason="checked in learning/ (feat, issue 19)", strict=False)]
+                     if row in LEARNING_ROWS else [])
+        for cmd, rows in TABLE.items() for row in rows]
+
+
+@pytest.mark.parametrize(("command", "row"), ROWS)
+def test_bad_input_is_one_line_and_changes_nothing(world, command, row, monkeypatch):
+    project, inputs = world
+    monkeypatch.setenv("QT_QPA_PLATFORM", "offscreen")
+    argv = command.split() + shlex.split(row.format(P=project, D=inputs))
+    before = digests(project, inputs)
+    rc, _, err = run_cli(argv)
+    lines = error_lines(err)
+    assert rc in (1, 2), (rc, err)
+    assert "Traceback" not in err
+    assert len(lines) == 1, err
+    assert "internal error" not in lines[0], lines[0]
+    assert digests(project, inputs) == before
