@@ -12,10 +12,10 @@ import argparse
 import shlex
 
 import pytest
-
-from app.cli import build_parser
 from conftest import make_small_project
 from safety_fixture import digests, error_lines, make_bad_inputs, run_cli
+
+from app.cli import build_parser
 
 # {P}: the small project, {D}: the folder of bad inputs.
 GUI = "gui"

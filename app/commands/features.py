@@ -34,7 +34,11 @@ def run(args: argparse.Namespace) -> int:
     from learning.features.io import load_audio
 
     check_output(args.out, [args.audio], force=args.force)
+    from capture.media import wav_truncation_warning
+
     a = load_audio(args.audio)
+    if truncated := wav_truncation_warning(args.audio):
+        print(f"headpose: warning: {args.audio}: {truncated}", file=sys.stderr)
     for m in a.messages:
         print(f"headpose: note: {m}", file=sys.stderr)
     cfg = A.preset(args.preset)
