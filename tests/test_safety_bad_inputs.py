@@ -139,6 +139,7 @@ TABLE: dict[str, list[str]] = {
         "{D}/text.h5 --model blstm --out {D}/run --dropout 2",
         "{D}/text.h5 --model blstm --out {D}/run --epochs 0",
         "{D}/text.h5 --model blstm --out {D}/text.txt",
+        "{D}/text.h5 --model blstm --out {D}/run --device cuda",  # no GPU: refused; with one: bad corpus
     ],
     "utterances import": [
         "{P} {D}/text.txt --take T01",
