@@ -26,8 +26,8 @@ class OneLineParser(argparse.ArgumentParser):
     """An argument parser whose usage errors are one line on stderr (exit 2), naming the bad argument."""
 
     def error(self, message: str):  # noqa: D401 - argparse override
-        """Print `prog: error: message (see prog --help)` and exit 2."""
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        """Print `prog: error: message (usage: prog --help)` and exit 2."""
+        self.exit(2, f"{self.prog}: error: {message} (usage: {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

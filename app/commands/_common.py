@@ -96,7 +96,7 @@ def existing_file(text: str) -> str:
 def check_output(out: str | os.PathLike, inputs: Iterable[str | os.PathLike | None], *, force: bool = False,
                  what: str = "--out") -> Path:
     """`out` as a Path once it is safe to write: never an input (same path or inode), never an existing
-    file unless `force`, and its folder must exist."""
+    file unless `force`."""
     from geometry.errors import InputError
 
     p = Path(out).expanduser()
@@ -108,8 +108,6 @@ def check_output(out: str | os.PathLike, inputs: Iterable[str | os.PathLike | No
         raise InputError(f"{what} {out} is a folder", hint="give a file name")
     if p.exists() and not force:
         raise InputError(f"{what} {out} already exists", hint="pass --force to overwrite it, or choose another name")
-    if not p.parent.resolve().is_dir():
-        raise InputError(f"{what} {out}: folder {p.parent} does not exist", hint="create it first")
     return p
 
 
