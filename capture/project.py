@@ -228,9 +228,10 @@ class Project:
         return self.config.takes[name]
 
     def pending_edits(self) -> bool:
-        """Whether the journal holds edits the store has not applied yet (a read-only check)."""
+        """Whether the journal holds edits the store has not applied yet (a read-only check; re-reads the
+        journal, which another process may have appended to)."""
         done = int(self.store.attrs("/").get("journal_seq", 0))
-        return self.journal.last_seq > done
+        return next(self.journal.records(after=done), None) is not None
 
     def checkpoint(self) -> int:
         """Apply journalled edits to store.h5 now (also done on open), holding the project lock."""
