@@ -9,7 +9,7 @@ from typing import Any
 from PySide6.QtCore import QObject, QThread, Signal, Slot
 from PySide6.QtWidgets import QHBoxLayout, QLabel, QProgressBar, QPushButton, QWidget
 
-from app.jobs.base import Cancelled, JobContext
+from app.jobs.base import Cancelled, JobContext, job_lock
 
 
 class _Worker(QObject):
@@ -28,7 +28,8 @@ class _Worker(QObject):
     def run(self) -> None:
         """Call the job; exactly one of finished / failed / cancelled is emitted."""
         try:
-            result = self.fn(self.ctx, *self.args, **self.kwargs)
+            with job_lock(self.args):  # a job on a project writes it: one writer at a time with the CLI
+                result = self.fn(self.ctx, *self.args, **self.kwargs)
         except Cancelled:
             self.cancelled.emit()
         except Exception as e:  # noqa: BLE001 - shown to the user as a dialog, never a traceback

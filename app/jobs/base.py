@@ -101,6 +101,16 @@ class TextProgressBar:
             self.stream.flush()
 
 
+def job_lock(args: tuple) -> contextlib.AbstractContextManager:
+    """The project lock for a job whose first argument is an open project (GUI jobs), else a no-op."""
+    root = getattr(args[0], "root", None) if args else None
+    if root is None or not (root / "project.toml").is_file():
+        return contextlib.nullcontext()
+    from capture.lock import project_lock
+
+    return project_lock(root, f"headpose gui job {getattr(args[0], 'name', '')}".strip())
+
+
 def die_with_parent(parent_pid: int) -> None:
     """Worker-pool initializer: ask Linux to SIGKILL this worker when its parent dies (kill -9 included),
     so no orphaned worker keeps running or keeps the project lock; exits at once if the parent is gone."""
