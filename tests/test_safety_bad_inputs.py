@@ -9,6 +9,7 @@ after each row, together with the folder of bad inputs.
 from __future__ import annotations
 
 import argparse
+import re
 import shlex
 
 import pytest
@@ -17,41 +18,42 @@ from safety_fixture import digests, error_lines, make_bad_inputs, run_cli
 
 from app.cli import build_parser
 
-# {P}: the small project, {D}: the folder of bad inputs.
+# {P}: the small project, {D}: the folder of bad inputs; "ROW => REGEX": the one error line must match REGEX
+# (so a range check is proven by its own message, not by an earlier error about another argument).
 GUI = "gui"
 TABLE: dict[str, list[str]] = {
     "aam build": [
         "--images '{D}/none*.png' --landmarks '{D}/none*.pts' --out {D}/m.h5",
-        "--images '{D}/*.png' --landmarks '{D}/*.pts' --out {D}/m.h5 --levels 0",
-        "--images '{D}/*.png' --landmarks '{D}/*.pts' --out {D}/m.h5 --ref-width nan",
-        "--images '{D}/*.png' --landmarks '{D}/*.pts' --out {D}/text.txt",
+        "--images '{D}/*.png' --landmarks '{D}/*.pts' --out {D}/m.h5 --levels 0 => --levels",
+        "--images '{D}/*.png' --landmarks '{D}/*.pts' --out {D}/m.h5 --ref-width nan => --ref-width",
+        "--images '{D}/*.png' --landmarks '{D}/*.pts' --out {D}/text.txt => already exists",
     ],
     "aam fit": [
         "--model {D}/missing.h5 --images '{D}/*.png' --init '{D}/*.pts'",
         "--model {D}/folder --images '{D}/*.png' --init '{D}/*.pts'",
         "--model {D}/text.h5 --images '{D}/*.png' --init '{D}/*.pts'",
-        "--model {D}/text.h5 --images '{D}/*.png' --init '{D}/*.pts' --iters -2",
+        "--model {D}/text.h5 --images '{D}/*.png' --init '{D}/*.pts' --iters -2 => --iters",
     ],
     "align": [
         "{D}/missing.wav {D}/transcript.lab --out {D}/a.TextGrid",
         "{D}/empty.wav {D}/transcript.lab --out {D}/a.TextGrid",
         "{D}/folder {D}/transcript.lab --out {D}/a.TextGrid",
-        "{D}/good.wav {D}/transcript.lab --out {D}/good.wav",
+        "{D}/good.wav {D}/transcript.lab --out {D}/good.wav => also an input",
     ],
     "calibrate": [
-        "{P} --stride 0",
-        "{P} --workers -1",
+        "{P} --stride 0 => --stride",
+        "{P} --workers -1 => --workers",
         "{P} --import {D}/notyaml.yaml",
         "{P} --import {D}/text.txt",
         "{P} --import {D}/missing.yaml",
-        "--camera X={D}/folder --board 9x6 --square big",
-        "--camera X={D}/folder --board 1x6 --square 20",
+        "--camera X={D}/folder --board 9x6 --square big => --square",
+        "--camera X={D}/folder --board 1x6 --square 20 => 2 x 2",
         "{D}/folder",
     ],
     "corpus export": [
         "{D}/folder",
-        "{P} --out {P}/store.h5",
-        "{P} --seed x",
+        "{P} --out {P}/store.h5 => also an input",
+        "{P} --seed x => --seed",
     ],
     "corpus info": ["{D}/missing.h5", "{D}/empty.h5", "{D}/text.h5", "{D}/folder"],
     "corpus correlate": ["{D}/missing.h5", "{D}/text.h5", "{D}/folder"],
@@ -60,9 +62,9 @@ TABLE: dict[str, list[str]] = {
         "--truth {D}/truth.npz --pred {D}/prednan.npz",
         "--truth {D}/truth.npz --pred {D}/pred1.npz",
         "--truth {D}/truth.npz --pred {D}/pred50.npz",
-        "--truth {D}/truth.npz --pred {D}/truth.npz --fps 0",
-        "--truth {D}/truth.npz --pred {D}/truth.npz --fps nan",
-        "--truth {D}/truth.npz --pred {D}/truth.npz --out {D}/truth.npz",
+        "--truth {D}/truth.npz --pred {D}/truth.npz --fps 0 => --fps",
+        "--truth {D}/truth.npz --pred {D}/truth.npz --fps nan => --fps",
+        "--truth {D}/truth.npz --pred {D}/truth.npz --out {D}/truth.npz => also an input",
         "--truth {D}/missing.npz --pred {D}/truth.npz",
         "--truth {D}/empty.npz --pred {D}/truth.npz",
         "{D}/folder",
@@ -71,20 +73,20 @@ TABLE: dict[str, list[str]] = {
         "{D}/missing.wav --out {D}/f.npy",
         "{D}/empty.wav --out {D}/f.npy",
         "{D}/folder --out {D}/f.npy",
-        "{D}/good.wav --out {D}/f.npy --frames 1e11",
-        "{D}/good.wav --out {D}/f.npy --frames 0",
-        "{D}/good.wav --out {D}/good.wav",
+        "{D}/good.wav --out {D}/f.npy --frames 1e11 => --frames",
+        "{D}/good.wav --out {D}/f.npy --frames 0 => --frames",
+        "{D}/good.wav --out {D}/good.wav => also an input",
         "{D}/good.wav --out /proc/headpose-features.npy",
     ],
     GUI: [
-        "--panel Nope --screenshot {D}/x.png",
-        "{D}/missing --screenshot {D}/x.png",
+        "--panel Nope --screenshot {D}/x.png => no such panel",
+        "{D}/missing --screenshot {D}/x.png => not a project",
         "{P} --screenshot {D}/nofolder/x.png",
     ],
     "import": [
-        "{P} --take ../../elsewhere --camera A_left={P}/media/T01/A_left.mkv --copy",
-        "{P} --take /tmp/abs --camera A_left={P}/media/T01/A_left.mkv --link",
-        "{P} --take T01 --camera A_left={P}/media/T01/A_left.mkv",
+        "{P} --take ../../elsewhere --camera A_left={P}/media/T01/A_left.mkv --copy => not allowed",
+        "{P} --take /tmp/abs --camera A_left={P}/media/T01/A_left.mkv --link => not allowed",
+        "{P} --take T01 --camera A_left={P}/media/T01/A_left.mkv => --replace",
         "{P} --take T02 --camera Nope={P}/media/T01/A_left.mkv",
         "{P} --take T02 --camera A_left={D}/text.txt",
         "{P} --take T02 --camera A_left={D}/folder",
@@ -93,61 +95,61 @@ TABLE: dict[str, list[str]] = {
         "{D}/folder --take T02 --camera A_left={P}/media/T01/A_left.mkv",
     ],
     "info": ["{D}/folder", "{D}/missing", "{D}/text.txt"],
-    "new": ["{P}", "{D}/newproject --fps 12", "/proc/headpose-new-project"],
+    "new": ["{P} => already exists", "{D}/newproject --fps 12 => frame rate", "/proc/headpose-new-project"],
     "pose-from-shapes": [
-        "{D}/empty.npz --out {D}/o.npz",
+        "{D}/empty.npz --out {D}/o.npz => cannot read",
         "{D}/text.txt --out {D}/o.npz",
         "{D}/shapes2d.npz --out {D}/o.npz",
-        "{D}/truth.npz --out {D}/truth.npz",
-        "{D}/truth.npz --out {D}/o.npz --reference-frames 0",
+        "{D}/truth.npz --out {D}/truth.npz => also an input",
+        "{D}/truth.npz --out {D}/o.npz --reference-frames 0 => --reference-frames",
         "{D}/folder --out {D}/o.npz",
     ],
     "predict": [
         "{D}/folder {D}/good.wav --out {D}/p.npz",
         "{D}/missing {D}/good.wav --out {D}/p.npz",
     ],
-    "reconstruct": ["{P} --smooth-hz -1", "{P} --take Nope", "{D}/folder"],
+    "reconstruct": ["{P} --smooth-hz -1 => --smooth-hz", "{P} --take Nope", "{D}/folder"],
     "relink": [
-        "{P} {D}/text.txt --take T01 --stream A_left --force",
+        "{P} {D}/text.txt --take T01 --stream A_left --force => text.txt",
         "{P} {D}/missing.mkv --take T01 --stream A_left",
         "{P} {D}/folder --take T01 --stream A_left",
         "{P} {P}/media/T01/A.wav --take T01 --stream Nope",
     ],
     "report": [
         "{D}/folder --out {D}/r.html",
-        "{D}/folder --out {D}/text.txt",
-        "{D}/folder --out {D}/r.html --samples 0",
+        "{D}/folder --out {D}/text.txt => already exists",
+        "{D}/folder --out {D}/r.html --samples 0 => --samples",
     ],
     "study score": [
-        "--hit-rate 1.5 --false-alarm-rate 0.2",
-        "--hit-rate nan --false-alarm-rate 0.2",
-        "--hit-rate 0.8 --false-alarm-rate 0.2 --n-signal 10 --n-noise -5",
+        "--hit-rate 1.5 --false-alarm-rate 0.2 => --hit-rate",
+        "--hit-rate nan --false-alarm-rate 0.2 => --hit-rate",
+        "--hit-rate 0.8 --false-alarm-rate 0.2 --n-signal 10 --n-noise -5 => --n-noise",
         "{D}/text.txt",
         "{D}/missing.csv",
         "{D}/empty.csv",
     ],
     "study build": [
         "--real {D}/missing.mp4 --fake {D}/text.txt --out {D}/s.json",
-        "--real {D}/text.txt --fake {D}/transcript.lab --out {D}/text.txt",
-        "--real {D}/text.txt --fake {D}/transcript.lab --out {D}/s.json --repeats 0",
+        "--real {D}/text.txt --fake {D}/transcript.lab --out {D}/text.txt => also an input",
+        "--real {D}/text.txt --fake {D}/transcript.lab --out {D}/s.json --repeats 0 => --repeats",
     ],
-    "track": ["{P} --workers 0", "{P}", "{P} --take Nope", "{D}/folder"],
+    "track": ["{P} --workers 0 => --workers", "{P}", "{P} --take Nope", "{D}/folder"],
     "train": [
         "{D}/text.h5 --model blstm --out {D}/run",
         "{D}/missing.h5 --model blstm --out {D}/run",
-        "{D}/text.h5 --model blstm --out {D}/run --lr -1",
-        "{D}/text.h5 --model blstm --out {D}/run --dropout 2",
-        "{D}/text.h5 --model blstm --out {D}/run --epochs 0",
-        "{D}/text.h5 --model blstm --out {D}/text.txt",
-        "{D}/text.h5 --model blstm --out {D}/run --device cuda",  # no GPU: refused; with one: bad corpus
+        "{D}/text.h5 --model blstm --out {D}/run --lr -1 => --lr",
+        "{D}/text.h5 --model blstm --out {D}/run --dropout 2 => --dropout",
+        "{D}/text.h5 --model blstm --out {D}/run --epochs 0 => --epochs",
+        "{D}/text.h5 --model blstm --out {D}/text.txt => is a file",
+        "{D}/text.h5 --model blstm --out {D}/run --device cuda => cuda|text.h5",
     ],
     "utterances import": [
         "{P} {D}/text.txt --take T01",
         "{P} {D}/missing.TextGrid --take T01",
         "{P} {D}/empty.TextGrid --take T01",
         "{P} {D}/folder --take T01",
-        "{P} {D}/empty.csv --offset-s nan",
-        "{P} {D}/empty.TextGrid",
+        "{P} {D}/empty.csv --offset-s nan => --offset-s",
+        "{P} {D}/empty.TextGrid => --take",
     ],
     "utterances list": ["{D}/folder", "{D}/missing"],
 }
@@ -192,6 +194,7 @@ ROWS = [pytest.param(cmd, row, id=f"{cmd}: {row}",
 def test_bad_input_is_one_line_and_changes_nothing(world, command, row, monkeypatch):
     project, inputs = world
     monkeypatch.setenv("QT_QPA_PLATFORM", "offscreen")
+    row, _, expected = row.partition(" => ")
     argv = command.split() + shlex.split(row.format(P=project, D=inputs))
     before = digests(project, inputs)
     rc, _, err = run_cli(argv)
@@ -200,4 +203,5 @@ def test_bad_input_is_one_line_and_changes_nothing(world, command, row, monkeypa
     assert "Traceback" not in err
     assert len(lines) == 1, err
     assert "internal error" not in lines[0], lines[0]
+    assert re.search(expected, lines[0]), (expected, lines[0])  # the right complaint, not an earlier one
     assert digests(project, inputs) == before
