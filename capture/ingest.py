@@ -196,14 +196,14 @@ def _destinations(project: Project, take: str, sources: list[Path], mode: str, r
     if len(set(dests.values())) != len(dests):
         raise InputError("two imported files have the same name", hint="rename one, or import by reference")
     for src, dest in dests.items():
-        if dest.exists() and not _same_file(src, dest) and not replace:
+        if dest.exists() and not same_file(src, dest) and not replace:
             raise InputError("a different file of this name is already in the project", path=dest,
                              hint="pass --replace to replace it, or rename the file")
     return dests
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    """Whether two existing paths are one file (same path or inode)."""
+def same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file (same resolved path, or the same inode through a link)."""
     try:
         return a.resolve() == b.resolve() or os.path.samefile(a, b)
     except OSError:
@@ -216,7 +216,7 @@ def _place(project: Project, src: Path, dest: Path | None, mode: str) -> str:
     if mode == "reference" or dest is None:
         return project.relative(src)
     dest.parent.mkdir(parents=True, exist_ok=True)
-    if _same_file(src, dest):
+    if same_file(src, dest):
         return project.relative(dest)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
     os.close(fd)

@@ -114,6 +114,8 @@ class ProjectConfig:
 class Project:
     """An open project folder."""
 
+    replay_on_open = True  # False for a read-only session (gui --screenshot): opening never writes store.h5
+
     def __init__(self, root: Path, config: ProjectConfig, store: Store) -> None:
         self.root = root
         self.config = config
@@ -169,7 +171,7 @@ class Project:
             raise InputError(f"project.toml has an invalid entry: {e}", path=toml_path) from None
         store = Store(root / STORE_FILE)
         project = cls(root, config, store)
-        if replay and project.pending_edits():
+        if replay and cls.replay_on_open and project.pending_edits():
             project.checkpoint()
         return project
 

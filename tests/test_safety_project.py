@@ -224,6 +224,11 @@ def test_info_never_writes_the_store_even_with_a_journal_naming_an_unknown_take(
 
 def test_gui_screenshot_never_writes_the_project(small, tmp_path):
     pytest.importorskip("PySide6")
+    from capture.journal import Journal
+
+    j = Journal(small / "journal")
+    j.append("set_exclusion", take="T01", start=0, stop=5, reason="pending", excluded=True)  # not yet replayed
+    j.close()
     before = digests(small)
     rc, _, err = run_cli(["gui", str(small), "--screenshot", str(tmp_path / "shot.png")])
     assert rc == 0, err and (tmp_path / "shot.png").stat().st_size > 0

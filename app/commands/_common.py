@@ -97,11 +97,12 @@ def check_output(out: str | os.PathLike, inputs: Iterable[str | os.PathLike | No
                  what: str = "--out") -> Path:
     """`out` as a Path once it is safe to write: never an input (same path or inode), never an existing
     file unless `force`."""
+    from capture.ingest import same_file
     from geometry.errors import InputError
 
     p = Path(out).expanduser()
     for src in inputs:
-        if src is not None and _same_file(p, Path(src).expanduser()):
+        if src is not None and same_file(p, Path(src).expanduser()):
             raise InputError(f"{what} {out} is also an input; it would be overwritten",
                              hint="write the result to another file")
     if p.is_dir() and not force:
@@ -109,16 +110,6 @@ def check_output(out: str | os.PathLike, inputs: Iterable[str | os.PathLike | No
     if p.exists() and not force:
         raise InputError(f"{what} {out} already exists", hint="pass --force to overwrite it, or choose another name")
     return p
-
-
-def _same_file(a: Path, b: Path) -> bool:
-    """Whether two paths name the same file (same resolved path, or the same inode via a link)."""
-    if a.resolve() == b.resolve():
-        return True
-    try:
-        return os.path.samefile(a, b)
-    except OSError:
-        return False
 
 
 def add_force(p: argparse.ArgumentParser) -> None:

@@ -24,7 +24,14 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"the GUI needs PySide6 and pyqtgraph ({e})",
                          hint="pip install PySide6 pyqtgraph") from None
     _check(args)
-    return launch(args.project, panel=args.panel, screenshot=args.screenshot)
+    from capture.project import Project
+
+    before = Project.replay_on_open
+    Project.replay_on_open = not args.screenshot  # a screenshot only looks: opening never writes store.h5
+    try:
+        return launch(args.project, panel=args.panel, screenshot=args.screenshot)
+    finally:
+        Project.replay_on_open = before
 
 
 def _check(args: argparse.Namespace) -> None:
