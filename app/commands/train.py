@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 
 from app.commands._common import bounded, cli_context, emit_json, nonneg_float, nonneg_int, positive_int
 
@@ -52,16 +51,15 @@ OPTIONS = ["subject", "features", "epochs", "seed", "window", "pad", "batch_size
 
 
 def _check_run_args(args: argparse.Namespace) -> None:
-    """Refuse what argparse cannot see: --out naming the corpus, a file as run folder, CUDA without a GPU."""
+    """Refuse what argparse cannot see: a file (the corpus, say) as run folder, CUDA without a GPU."""
     from pathlib import Path
 
     from geometry.errors import InputError
 
-    out, corpus = Path(args.out), Path(args.corpus)
+    out = Path(args.out)
     if out.exists() and not out.is_dir():
-        raise InputError(f"--out {args.out} is a file, not a run folder", hint="give a folder name")
-    if corpus.exists() and out.exists() and os.path.samefile(out, corpus):
-        raise InputError(f"--out {args.out} is the corpus", hint="give a run folder")
+        raise InputError(f"--out {args.out} is a file, not a run folder (a run resumes in its folder)",
+                         hint="give a folder name")
     if args.device == "cuda":
         import torch
 
