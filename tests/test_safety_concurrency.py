@@ -192,3 +192,15 @@ def test_kill_9_of_calibrate_leaves_no_worker_running(tmp_path):
                 os.kill(w, signal.SIGKILL)
         if proc.poll() is None:
             proc.kill()
+
+
+def test_the_lock_is_reentrant_in_a_process_and_released_by_the_outermost_hold(small):
+    from capture.lock import held, holder, project_lock
+
+    with project_lock(small, "outer"):
+        with project_lock(small, "inner"):  # a job inside a locked command: no self-deadlock
+            assert held(small)
+        assert held(small) and holder(small) == f"PID {os.getpid()} (outer)"
+    assert not held(small)
+    with project_lock(small, "again", timeout_s=0):  # released: free to take at once
+        assert held(small)
