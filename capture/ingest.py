@@ -267,8 +267,10 @@ def relink(project: Project, take_name: str, stream: str, new_path: str | os.Pat
     if not new.is_file():
         raise InputError("file not found", path=new)
     ref = refs[stream]
-    if force:  # a changed file is accepted, but it must still be media of the stream's kind
-        probe_video(new) if refs is take.cameras else probe_audio(new)
+    if force and refs is take.cameras:  # a changed file is accepted, but it must still be a readable video
+        probe_video(new)
+    elif force:
+        probe_audio(new)
     if ref.info.get("hash") and fingerprint(new) != ref.info["hash"] and not force:
         raise InputError("this file's content differs from the one imported", path=new,
                          hint="pick the original file, or relink with --force to accept a changed file")
