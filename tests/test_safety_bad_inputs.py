@@ -48,6 +48,7 @@ TABLE: dict[str, list[str]] = {
         "{P} --import {D}/missing.yaml",
         "--camera X={D}/folder --board 9x6 --square big => --square",
         "--camera X={D}/folder --board 1x6 --square 20 => 2 x 2",
+        "--camera X={D}/good.wav --board 9x6 --square 20 --out {D}/good.wav => also an input",
         "{D}/folder",
     ],
     "corpus export": [

@@ -108,6 +108,17 @@ def test_calibrate_and_utterances_import_at_once_keep_both(small, tmp_path):
     assert [p.name for p in small.iterdir() if p.name.endswith(".tmp")] == []
 
 
+def test_two_calibrations_at_once_both_succeed(small, tmp_path):
+    from capture.calibration_store import load_cameras
+
+    files = [_calibration_file(tmp_path / f"rig{i}.toml", ["A_left", "A_centre"]) for i in range(2)]
+    procs = [cli_process("calibrate", str(small), "--import", str(f), "--json") for f in files]
+    results = [p.communicate(timeout=180) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [r[1] for r in results]  # before: "unable to lock file"
+    assert sorted(load_cameras(Project.open(small).store)) == ["A_centre", "A_left"]
+    assert [p.name for p in small.iterdir() if p.name.endswith(".tmp")] == []
+
+
 def test_gui_edits_during_a_cli_track_are_all_kept(tracked_tiny_demo):
     from app.jobs.tracking_session import TrackingSession
     from capture.store import STATUS

@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
 
     ctx, bar = cli_context(args.quiet or False)
     if args.out:
-        check_output(args.out, [args.import_file], force=args.force)
+        check_output(args.out, [args.import_file, *(c.partition("=")[2] for c in args.camera)], force=args.force)
     try:
         if args.project and args.camera:
             raise InputError("give either a PROJECT or --camera footage, not both")
