@@ -67,15 +67,16 @@ def test_a_writer_waits_for_the_lock_then_succeeds(small):
     assert "T02" in tomllib.loads((small / "project.toml").read_text())["takes"]
 
 
-def test_two_imports_at_once_keep_both_takes(small):
+def test_imports_at_once_keep_every_take(small):
     video = small / "media/T01/A_left.mkv"
+    names = ("T02", "T03", "T04", "T05")  # four at once: without the lock, a take went missing most runs
     procs = [cli_process("import", str(small), "--take", take, "--camera", f"A_left={video}",
-                         "--audio", f"A={small}/media/T01/A.wav", "--json") for take in ("T02", "T03")]
-    results = [p.communicate(timeout=180) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], [r[1] for r in results]
+                         "--audio", f"A={small}/media/T01/A.wav", "--json") for take in names]
+    results = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0] * len(names), [r[1] for r in results]
     takes = tomllib.loads((small / "project.toml").read_text())["takes"]
-    assert {"T01", "T02", "T03"} <= set(takes)
-    for t in ("T02", "T03"):
+    assert set(takes) == {"T01", *names}
+    for t in names:
         assert sorted(takes[t]["cameras"]) == ["A_left"] and sorted(takes[t]["audio"]) == ["A"]
 
 
@@ -90,32 +91,23 @@ def _calibration_file(path: Path, names: list[str]) -> Path:
     return path
 
 
-def test_calibrate_and_utterances_import_at_once_keep_both(small, tmp_path):
+def test_calibrations_and_utterance_imports_at_once_keep_all(small, tmp_path):
     from capture.calibration_store import load_cameras
     from capture.textgrid import write_textgrid
     from capture.utterances import read_table
 
-    calib = _calibration_file(tmp_path / "rig.toml", ["A_left", "A_centre"])
-    tg = tmp_path / "T01.TextGrid"
-    write_textgrid(tg, {"A": [(0.0, 0.2, ""), (0.2, 1.0, "hello there"), (1.0, 1.4, "")]}, 1.4)
-    procs = [cli_process("calibrate", str(small), "--import", str(calib), "--json"),
-             cli_process("utterances", "import", str(small), str(tg), "--take", "T01", "--json")]
-    results = [p.communicate(timeout=180) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], [r[1] for r in results]
+    calibs = [_calibration_file(tmp_path / f"rig{i}.toml", ["A_left", "A_centre"]) for i in range(2)]
+    grids = []
+    for subject, words in (("A", "hello there"), ("B", "fine thanks")):
+        grids.append(tmp_path / f"{subject}.TextGrid")
+        write_textgrid(grids[-1], {subject: [(0.0, 0.2, ""), (0.2, 1.0, words), (1.0, 1.4, "")]}, 1.4)
+    procs = [*(cli_process("calibrate", str(small), "--import", str(c), "--json") for c in calibs),
+             *(cli_process("utterances", "import", str(small), str(g), "--take", "T01", "--json") for g in grids)]
+    results = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0] * 4, [r[1] for r in results]  # before: "unable to lock file"
     project = Project.open(small)
     assert sorted(load_cameras(project.store)) == ["A_centre", "A_left"]
-    assert [r["transcript"] for r in read_table(project.store)] == ["hello there"]
-    assert [p.name for p in small.iterdir() if p.name.endswith(".tmp")] == []
-
-
-def test_two_calibrations_at_once_both_succeed(small, tmp_path):
-    from capture.calibration_store import load_cameras
-
-    files = [_calibration_file(tmp_path / f"rig{i}.toml", ["A_left", "A_centre"]) for i in range(2)]
-    procs = [cli_process("calibrate", str(small), "--import", str(f), "--json") for f in files]
-    results = [p.communicate(timeout=180) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], [r[1] for r in results]  # before: "unable to lock file"
-    assert sorted(load_cameras(Project.open(small).store)) == ["A_centre", "A_left"]
+    assert sorted(r["transcript"] for r in read_table(project.store)) == ["fine thanks", "hello there"]
     assert [p.name for p in small.iterdir() if p.name.endswith(".tmp")] == []
 
 
