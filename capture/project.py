@@ -19,7 +19,7 @@ import tomli_w
 from capture import edits, utterance_edits  # noqa: F401  (registers the journal's edit kinds)
 from capture.journal import Journal, replay_into
 from capture.lock import project_lock
-from capture.project_schema import check_name, check_project
+from capture.project_schema import MEDIA, PROJECT, TAKE, bind, check_name, check_project
 from capture.rig import Board, Rig
 from capture.store import Store, fsync_dir
 from geometry.errors import InputError
@@ -246,6 +246,10 @@ class Project:
                 raise InputError(f"a journal record has bad fields ({type(e).__name__}: {e})",
                                  path=self.journal.path, hint="remove or fix that line; store.h5 was not changed"
                                  ) from None
+
+
+for _schema, _cls in ((MEDIA, MediaRef), (TAKE, Take), (PROJECT, ProjectConfig)):
+    bind(_schema, _cls)  # a field added to these classes is a known project.toml key
 
 
 def _write_toml_atomic(path: Path, data: dict) -> None:

@@ -8,11 +8,13 @@ and HDF5 group names, so no separators, no "..", nothing but letters, digits, "-
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from dataclasses import dataclass
 from typing import Any
 
+from capture.rig import Board, CameraSpec, Rig, Subject
 from geometry.errors import InputError
 
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
@@ -55,7 +57,24 @@ PROJECT = {"schema_version": Field("int", 1, None, required=True), "name": Field
            "rig": Field("table", items=RIG, required=True), "board": Field("table", items=BOARD),
            "takes": Field("table", items=TAKE, each=True),
            "calibration_media": Field("table", items=MEDIA, each=True), "stages": Field("table")}
+_BOUND: dict[int, type] = {}  # id(schema table) -> the dataclass it describes (its fields are known keys)
+
+
+def bind(schema: dict[str, Field], cls: type) -> None:
+    """Declare that `schema` describes dataclass `cls`: a field added to `cls` later is a known key too
+    (checked for nothing but presence), so a newer field never makes an older schema refuse a project."""
+    _BOUND[id(schema)] = cls
+
+
+def _known(schema: dict[str, Field]) -> set[str]:
+    """Keys a table may hold: those with a schema entry and the fields of its dataclass."""
+    cls = _BOUND.get(id(schema))
+    return set(schema) | ({f.name for f in dataclasses.fields(cls)} if cls else set())
+
+
 TYPES = {"int": int, "float": (int, float), "str": str, "bool": bool, "name": str, "table": dict, "list": list}
+for _schema, _cls in ((SUBJECT, Subject), (CAMERA, CameraSpec), (RIG, Rig), (BOARD, Board)):
+    bind(_schema, _cls)
 TYPE_WORDS = {"int": "a whole number", "float": "a number", "str": "text", "bool": "true or false",
               "name": "a name", "table": "a table", "list": "a list"}
 
@@ -70,10 +89,10 @@ def check_project(raw: dict, path: str) -> None:
 
 def _check_table(table: dict, schema: dict[str, Field], where: str, path: str) -> None:
     """Check every key of one table against its schema (unknown and missing keys included)."""
-    unknown = sorted(set(table) - set(schema))
+    unknown = sorted(set(table) - _known(schema))
     if unknown:
         raise InputError(f"unknown key {where}{unknown[0]} in project.toml", path=path,
-                         hint=f"remove it, or use one of {sorted(schema)}")
+                         hint=f"remove it, or use one of {sorted(_known(schema))}")
     for key, spec in schema.items():
         if key in table:
             _check_value(table[key], spec, f"{where}{key}", path)
