@@ -53,6 +53,8 @@ def error_lines(stderr: str) -> list[str]:
 
 def make_bad_inputs(d: Path) -> Path:
     """A folder of damaged, empty, wrong-type and out-of-range input files used across the bad-input table."""
+    import cv2
+
     from capture.media import write_wav
 
     d.mkdir(parents=True, exist_ok=True)
@@ -76,4 +78,7 @@ def make_bad_inputs(d: Path) -> Path:
     nan[10] = np.nan
     np.savez(d / "prednan.npz", rotation=nan)
     np.savez(d / "shapes2d.npz", shapes=np.zeros((10, 5, 2)))
+    cv2.imwrite(str(d / "face.png"), np.full((64, 48, 3), 128, np.uint8))
+    far = "\n".join(f"{1e9 if i == 0 else 10.0 + i} {20.0 + i}" for i in range(68))
+    (d / "far.pts").write_text(f"version: 1\nn_points: 68\n{{\n{far}\n}}\n")
     return d

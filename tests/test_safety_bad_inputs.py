@@ -27,12 +27,14 @@ TABLE: dict[str, list[str]] = {
         "--images '{D}/*.png' --landmarks '{D}/*.pts' --out {D}/m.h5 --levels 0 => --levels",
         "--images '{D}/*.png' --landmarks '{D}/*.pts' --out {D}/m.h5 --ref-width nan => --ref-width",
         "--images '{D}/*.png' --landmarks '{D}/*.pts' --out {D}/text.txt => already exists",
+        "--images '{D}/*.png' --landmarks '{D}/far.pts' --out {D}/m.h5 => beyond",
     ],
     "aam fit": [
-        "--model {D}/missing.h5 --images '{D}/*.png' --init '{D}/*.pts'",
-        "--model {D}/folder --images '{D}/*.png' --init '{D}/*.pts'",
-        "--model {D}/text.h5 --images '{D}/*.png' --init '{D}/*.pts'",
-        "--model {D}/text.h5 --images '{D}/*.png' --init '{D}/*.pts' --iters -2 => --iters",
+        "--model {D}/missing.h5 --images '{D}/*.png' --init '{D}/none*.pts'",
+        "--model {D}/folder --images '{D}/*.png' --init '{D}/none*.pts'",
+        "--model {D}/text.h5 --images '{D}/*.png' --init '{D}/none*.pts'",
+        "--model {D}/text.h5 --images '{D}/*.png' --init '{D}/none*.pts' --iters -2 => --iters",
+        "--model {D}/text.h5 --images '{D}/*.png' --init '{D}/far.pts' => beyond",
     ],
     "align": [
         "{D}/missing.wav {D}/transcript.lab --out {D}/a.TextGrid",

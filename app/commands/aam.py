@@ -42,11 +42,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     f.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+MAX_COORD_PX = 100_000.0  # no camera frame is this large: a coordinate beyond it is a broken file
+
+
+def check_landmarks(pattern: str | None) -> None:
+    """Refuse landmark files (a glob) with non-finite or absurd coordinates before any model work."""
+    import numpy as np
+
+    from geometry.errors import InputError
+    from tracking.markup import read_landmarks
+
+    for path in sorted(glob.glob(pattern or "")):
+        if path.lower().endswith((".pts", ".ljson")):
+            xy = read_landmarks(path)
+            if not np.isfinite(xy).all() or np.abs(xy).max(initial=0.0) > MAX_COORD_PX:
+                raise InputError(f"landmark coordinates are not finite or beyond {MAX_COORD_PX:.0f} px", path=path,
+                                 hint="fix the file: points are 0-based pixel positions in its image")
+
+
 def run(args: argparse.Namespace) -> int:
     from app.jobs import aam as job
 
     if args.aam_command == "build":
         check_output(args.out, [*glob.glob(args.images), *glob.glob(args.landmarks)], force=args.force)
+        check_landmarks(args.landmarks)
         out = job.build_from_files(args.images, args.landmarks, args.out, levels=args.levels,
                                    features=args.features, ref_width_px=args.ref_width)
         if args.json:
@@ -55,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"built {out['model']} from {out['images']} images: {out['shape_modes']} shape modes, "
                   f"{out['appearance_modes']} appearance modes, {out['seconds']:.1f} s")
         return 0
+    check_landmarks(args.landmarks or (None if args.init == "detect" else args.init))
     out = job.fit_files(args.model, args.images, args.init, args.landmarks, perturb=args.perturb,
                         seed=args.seed, iters=args.iters)
     if args.json:
