@@ -381,3 +381,28 @@ def _frame_samples(fr: av.AudioFrame) -> np.ndarray:
         zero = half if data.dtype.kind == "u" else 0.0  # unsigned 8-bit is centred on 128
         data = (data.astype(np.float64) - zero) / half
     return np.ascontiguousarray(data.T, dtype=np.float32)
+
+
+def wav_truncation_warning(path: str | os.PathLike) -> str | None:
+    """A warning when a RIFF/WAVE file holds fewer audio bytes than its header declares (a cut-off copy)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(12)
+            if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+                return None
+            size = path.stat().st_size
+            while True:
+                chunk = fh.read(8)
+                if len(chunk) < 8:
+                    return None
+                length = int.from_bytes(chunk[4:8], "little")
+                if chunk[:4] == b"data":
+                    have = size - fh.tell()
+                    if length != 0xFFFFFFFF and have < length:
+                        return (f"the WAV is truncated: {have} of {length} audio bytes are present "
+                                f"({100 * have / length:.0f} %); copy it again from the recorder")
+                    return None
+                fh.seek(length + (length & 1), 1)
+    except OSError:
+        return None

@@ -3,11 +3,26 @@
 from __future__ import annotations
 
 import argparse
+import glob
 
-from app.commands._common import emit_json
+from app.commands._common import (
+    add_force,
+    bounded,
+    check_output,
+    emit_json,
+    existing_file,
+    nonneg_float,
+    positive_float,
+    positive_int,
+)
 
 COMMAND = "aam"
 HELP = "build an active appearance model from annotated images, or fit one to images"
+
+
+def WRITES(args: argparse.Namespace) -> bool:  # noqa: N802 - the CLI's convention (a flag or a function)
+    """`aam build PROJECT --camera C` writes the project's model: it holds the project lock."""
+    return args.aam_command == "build" and bool(getattr(args, "project", None))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -21,19 +36,38 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     b.add_argument("--images", help="glob of image files")
     b.add_argument("--landmarks", help="glob of .pts or .ljson files (matched by name)")
     b.add_argument("--out", help="model file to write (.h5)")
-    b.add_argument("--levels", type=int, default=2, help="pyramid levels (default 2)")
+    b.add_argument("--levels", type=bounded(int, 1, 8), default=2, help="pyramid levels (default 2)")
     b.add_argument("--features", default="igo", choices=["grey", "igo"], help="image features (default igo)")
-    b.add_argument("--ref-width", type=float, default=70.0, help="mean-shape width at the finest level, px")
+    b.add_argument("--ref-width", type=positive_float, default=70.0, help="mean-shape width at the finest level, px")
+    add_force(b)
     b.add_argument("--json", action="store_true", help="print one JSON object")
     f = sub.add_parser("fit", help="fit a model to images; NME against their landmarks")
-    f.add_argument("--model", required=True, help="model file (.h5)")
+    f.add_argument("--model", required=True, type=existing_file, help="model file (.h5)")
     f.add_argument("--images", required=True, help="glob of image files")
     f.add_argument("--init", required=True, help="glob of landmark files to start from, or 'detect'")
     f.add_argument("--landmarks", help="glob of ground-truth landmark files (default: the --init files)")
-    f.add_argument("--perturb", type=float, default=0.0, help="perturb the start by a similarity of SIGMA")
+    f.add_argument("--perturb", type=nonneg_float, default=0.0, help="perturb the start by a similarity of SIGMA")
     f.add_argument("--seed", type=int, default=0, help="random seed of --perturb")
-    f.add_argument("--iters", type=int, default=30, help="iterations per level (default 30)")
+    f.add_argument("--iters", type=positive_int, default=30, help="iterations per level (default 30)")
     f.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+MAX_COORD_PX = 100_000.0  # no camera frame is this large: a coordinate beyond it is a broken file
+
+
+def check_landmarks(pattern: str | None) -> None:
+    """Refuse landmark files (a glob) with non-finite or absurd coordinates before any model work."""
+    import numpy as np
+
+    from geometry.errors import InputError
+    from tracking.markup import read_landmarks
+
+    for path in sorted(glob.glob(pattern or "")):
+        if path.lower().endswith((".pts", ".ljson")):
+            xy = read_landmarks(path)
+            if not np.isfinite(xy).all() or np.abs(xy).max(initial=0.0) > MAX_COORD_PX:
+                raise InputError(f"landmark coordinates are not finite or beyond {MAX_COORD_PX:.0f} px", path=path,
+                                 hint="fix the file: points are 0-based pixel positions in its image")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"built {out['model']} from {out['images']} images: {out['shape_modes']} shape modes, "
                   f"{out['appearance_modes']} appearance modes, {out['seconds']:.1f} s")
         return 0
+    check_landmarks(args.landmarks or (None if args.init == "detect" else args.init))
     out = job.fit_files(args.model, args.images, args.init, args.landmarks, perturb=args.perturb,
                         seed=args.seed, iters=args.iters)
     if args.json:
@@ -81,4 +116,6 @@ def _build(args: argparse.Namespace) -> dict:
             project.close()
     if not (args.images and args.landmarks and args.out):
         raise InputError("aam build needs PROJECT --camera C, or --images, --landmarks and --out")
+    check_output(args.out, [*glob.glob(args.images), *glob.glob(args.landmarks)], force=args.force)
+    check_landmarks(args.landmarks)
     return job.build_from_files(args.images, args.landmarks, args.out, **opts)

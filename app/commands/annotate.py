@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import cli_context, emit_json, open_project
+from app.commands._common import cli_context, emit_json, nonneg_int, open_project, positive_int
 
 COMMAND = "annotate"
 HELP = "add annotations to a stream: import landmark files, propose generic landmarks, accept proposals"
+WRITES = True  # every form adds journalled annotations: it runs holding the project lock
 
 
 def _stream_args(p: argparse.ArgumentParser) -> None:
@@ -24,12 +25,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     i.add_argument("--landmarks", required=True, help="glob of .pts or .ljson files (quote it)")
     a = sub.add_parser("auto", help="propose generic landmarks on N frames spread over the stream's appearance")
     _stream_args(a)
-    a.add_argument("--frames", type=int, required=True, help="how many frames to propose")
-    a.add_argument("--seed", type=int, default=0, help="k-means seed (default 0)")
-    a.add_argument("--samples", type=int, default=300, help="frames sampled for faces (default 300)")
+    a.add_argument("--frames", type=positive_int, required=True, help="how many frames to propose")
+    a.add_argument("--seed", type=nonneg_int, default=0, help="k-means seed (default 0)")
+    a.add_argument("--samples", type=positive_int, default=300, help="frames sampled for faces (default 300)")
     c = sub.add_parser("accept", help="accept auto annotations as they are (all of the stream, or --frame)")
     _stream_args(c)
-    c.add_argument("--frame", type=int, action="append", help="take-clock frame (repeat); default: every auto one")
+    c.add_argument("--frame", type=nonneg_int, action="append",
+                   help="take-clock frame (repeat); default: every auto one")
 
 
 def run(args: argparse.Namespace) -> int:

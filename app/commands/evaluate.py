@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import cli_context, emit_json
+from app.commands._common import add_force, bounded, check_output, cli_context, emit_json, positive_int
 
 COMMAND = "evaluate"
 HELP = "score predictions (RMSE, Pearson r, CCA three ways, motion statistics) beside null baselines"
@@ -14,13 +14,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run_dir", nargs="?", help="a training run folder (config.json + best checkpoint)")
     p.add_argument("--corpus", help="corpus HDF5 the run is evaluated on (with RUN_DIR)")
     p.add_argument("--split", default="test", help="corpus split to score (default: test, the held-out set)")
-    p.add_argument("--samples", type=int, default=None, help="samples per utterance for generative models")
+    p.add_argument("--samples", type=positive_int, default=None, help="samples per utterance for generative models")
     p.add_argument("--truth", nargs="+", help="ground-truth .npz file(s): rotation (frames×3 deg), "
                    "optional translation, shapes, audio; stacked with 'index' or one file per utterance")
     p.add_argument("--pred", nargs="+", help="prediction .npz file(s), same layout, paired by uid or order")
-    p.add_argument("--fps", type=float, default=59.94, help="frame rate of the sequences (default 59.94)")
+    p.add_argument("--fps", type=bounded(float, 1.0, 1000.0), default=59.94,
+                   help="frame rate of the sequences (default 59.94)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random nulls and permutations")
     p.add_argument("--out", help="also write the full result as JSON here")
+    add_force(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -30,6 +32,8 @@ def run(args: argparse.Namespace) -> int:
     from geometry.errors import InputError
     from learning.evaluate import compact
 
+    if args.out:
+        check_output(args.out, [*(args.truth or []), *(args.pred or []), args.corpus], force=args.force)
     if args.truth or args.pred:
         if not (args.truth and args.pred):
             raise InputError("--truth and --pred go together", hint="give both sets of .npz files")
@@ -78,7 +82,7 @@ def _from_files(args: argparse.Namespace) -> dict:
     from learning.evaluate import Pair, evaluate_pairs
     from learning.sequences import read_many
 
-    truths, preds = read_many(args.truth), read_many(args.pred)
+    truths, preds = _read(read_many, args.truth), _read(read_many, args.pred)
     tmap = {t["uid"]: t for t in truths}
     if set(tmap) == {p["uid"] for p in preds}:
         matched = [(tmap[p["uid"]], p) for p in preds]
@@ -119,6 +123,26 @@ def check_pair(truth: dict, pred: dict) -> None:
         raise InputError(f"prediction '{uid}' has {n_p} frames but its truth ({truth['path']}) has {n_t}",
                          path=pred["path"], hint="predict the same span at the truth's frame rate (--fps); "
                          "sequences of different lengths are not cut silently")
+
+
+def _read(read_many, paths: list[str]) -> list[dict]:
+    """Sequences from .npz files; an empty or damaged file is one line naming it."""
+    import zipfile
+
+    from geometry.errors import InputError
+
+    for p in paths:
+        try:
+            with open(p, "rb") as fh:
+                head = fh.read(4)
+        except OSError as e:
+            raise InputError(f"cannot read ({e.strerror})", path=p) from None
+        if head != b"PK\x03\x04":
+            raise InputError("not an .npz file (empty or damaged)", path=p, hint="save it with numpy.savez")
+    try:
+        return read_many(paths)
+    except (EOFError, zipfile.BadZipFile) as e:
+        raise InputError(f"cannot read the .npz files ({e})", path=paths[0]) from None
 
 
 def print_summary(result: dict) -> None:

@@ -24,7 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from app.jobs.export import export_landmarks
 
-    project = open_project(args.project)
+    project = open_project(args.project, replay=False)   # read-only: never writes the store
     try:
         out = export_landmarks(project, args.take, args.camera, args.out, force=args.force)
     finally:

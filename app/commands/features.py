@@ -6,7 +6,7 @@ import argparse
 import sys
 from fractions import Fraction
 
-from app.commands._common import emit_json
+from app.commands._common import add_force, check_output, emit_json, existing_file
 
 COMMAND = "features"
 HELP = "extract speech features (one frame per video frame, 59.94 fps unless --fps) from an audio file"
@@ -14,13 +14,15 @@ KINDS = ("logfbank", "mfcc", "energy", "f0")  # learning.features.extract.EXTRAC
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("audio", help="WAV/FLAC/MP3 or a video with sound (any rate; resampled to 16 kHz, down-mixed)")
+    p.add_argument("audio", type=existing_file,
+                   help="WAV/FLAC/MP3 or a video with sound (any rate; resampled to 16 kHz, down-mixed)")
     p.add_argument("--kind", choices=KINDS, default="logfbank")
     p.add_argument("--preset", choices=("thesis", "greenwood2018"), default="thesis")
     p.add_argument("--out", required=True, help="output .npy (frames x dims, float32)")
     p.add_argument("--fps", default="59.94", help="video frame rate: window 2 frames, hop 1 frame "
                    "(23.976, 24, 25, 29.97, 30, 50, 59.94, 60; default 59.94)")
     p.add_argument("--frames", default=None, help="emit exactly this many frames (the take's video)")
+    add_force(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -35,7 +37,12 @@ def run(args: argparse.Namespace) -> int:
     from learning.features.io import load_audio
 
     fps = parse_rate(args.fps)
+    check_output(args.out, [args.audio], force=args.force)
+    from capture.media import wav_truncation_warning
+
     a = load_audio(args.audio)
+    if truncated := wav_truncation_warning(args.audio):
+        print(f"headpose: warning: {args.audio}: {truncated}", file=sys.stderr)
     for m in a.messages:
         print(f"headpose: note: {m}", file=sys.stderr)
     cfg = A.at_rate(A.preset(args.preset), fps)
