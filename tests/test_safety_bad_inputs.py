@@ -36,6 +36,40 @@ TABLE: dict[str, list[str]] = {
         "--model {D}/text.h5 --images '{D}/*.png' --init '{D}/none*.pts' --iters -2 => --iters",
         "--model {D}/text.h5 --images '{D}/*.png' --init '{D}/far.pts' => beyond",
     ],
+    "animate": [
+        "{D}/missing.npz --out {D}/a.mp4 => no such motion file",
+        "{D}/text.txt --out {D}/a.mp4 => not a readable .npz",
+        "{D}/prednan.npz --out {D}/a.mp4 --fps 25 => NaN",
+        "{D}/truth.npz --out {D}/a.mp4 => frame rate",
+        "{D}/truth.npz --out {D}/a.mp4 --fps 0 => --fps",
+        "{D}/truth.npz --out {D}/a.avi --fps 25 => .mp4",
+        "{D}/truth.npz --out {D}/truth.npz --fps 25 => also an input",
+        "{D}/truth.npz --out {D}/a.mp4 --fps 25 --mesh {D}/text.txt => mesh",
+        "{D}/folder --out {D}/a.mp4",
+    ],
+    "annotate import": [
+        "{P} --take T01 --camera A_left --landmarks '{D}/none*.pts'",
+        "{P} --take Nope --camera A_left --landmarks '{D}/far.pts'",
+        "{P} --take T01 --camera A_left --landmarks '{D}/far.pts' => beyond|frame",
+        "{D}/folder --take T01 --camera A_left --landmarks '{D}/far.pts'",
+    ],
+    "annotate auto": [
+        "{P} --take T01 --camera A_left --frames 0 => --frames",
+        "{P} --take T01 --camera Nope --frames 4",
+        "{D}/missing --take T01 --camera A_left --frames 4",
+    ],
+    "annotate accept": ["{P} --take T01 --camera Nope", "{D}/missing --take T01 --camera A_left"],
+    "export landmarks": [
+        "{P} --take Nope --camera A_left --out {D}/l.npz",
+        "{P} --take T01 --camera Nope --out {D}/l.npz",
+        "{P} --take T01 --camera A_left --out {D}/l.txt => npz|csv",
+        "{P} --take T01 --camera A_left --out {D}/empty.csv => exists",
+        "{D}/folder --take T01 --camera A_left --out {D}/l.npz",
+    ],
+    "landmarks detect": [
+        "--images '{D}/none*.png' --out {D}/lm",
+        "--images '{D}/*.png' --out {D}/text.txt",
+    ],
     "align": [
         "{D}/missing.wav {D}/transcript.lab --out {D}/a.TextGrid",
         "{D}/empty.wav {D}/transcript.lab --out {D}/a.TextGrid",
@@ -183,14 +217,7 @@ def world(tmp_path_factory):
     return base / "p", make_bad_inputs(base / "inputs")
 
 
-# Sequence checks inside learning/evaluate (NaN, too short, length mismatch) belong to the feat work of
-# issue 19; these rows pass once that lands (non-strict until then).
-LEARNING_ROWS = {"--truth {D}/truth.npz --pred {D}/prednan.npz", "--truth {D}/truth.npz --pred {D}/pred1.npz",
-                 "--truth {D}/truth.npz --pred {D}/pred50.npz"}
-ROWS = [pytest.param(cmd, row, id=f"{cmd}: {row}",
-                     marks=[pytest.mark.xfail(reason="checked in learning/ (feat, issue 19)", strict=False)]
-                     if row in LEARNING_ROWS else [])
-        for cmd, rows in TABLE.items() for row in rows]
+ROWS = [pytest.param(cmd, row, id=f"{cmd}: {row}") for cmd, rows in TABLE.items() for row in rows]
 
 
 @pytest.mark.parametrize(("command", "row"), ROWS)

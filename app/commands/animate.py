@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import emit_json
+from app.commands._common import add_force, check_output, emit_json, positive_float
 
 COMMAND = "animate"
 HELP = "render a prediction (or any pose + shape sequence) as the point-model animation, with its audio"
@@ -15,24 +15,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="animation .mp4 to write")
     p.add_argument("--audio", help="audio file to mux in (the utterance's speech)")
     p.add_argument("--mesh", help=".npz with vertices (M x 3 mm) and optional triangles (default: average face)")
-    p.add_argument("--fps", type=float, help="frame rate when the motion file does not carry one")
+    p.add_argument("--fps", type=positive_float, help="frame rate when the motion file does not carry one")
     p.add_argument("--utterance", help="which utterance of a corpus prediction (default: the first)")
-    p.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    add_force(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from app.jobs.animate import animate
-    from geometry.errors import InputError
 
-    out = Path(args.out)
-    for src in (args.motion, args.audio, args.mesh):
-        if src and out.exists() and Path(src).exists() and out.resolve() == Path(src).resolve():
-            raise InputError("--out is one of the inputs", path=str(out), hint="choose another output file")
-    if out.exists() and not args.force:
-        raise InputError("already exists", path=str(out), hint="pass --force to overwrite it")
+    out = check_output(args.out, [args.motion, args.audio, args.mesh], force=args.force)
     info = animate(args.motion, out, audio=args.audio, mesh=args.mesh, fps=args.fps, utterance=args.utterance)
     if args.json:
         emit_json(info)

@@ -197,10 +197,14 @@ def accept_auto(project, take: str, camera: str, frames: list[int] | None = None
     """Accept auto annotations of a stream as they are (the given frames, or every auto one)."""
     from tracking.annotations import accept, collect
 
+    _stream(project, take, camera)
     project.checkpoint()
     aset = collect(project, camera, [take])
     auto = [f for (_, f), k in zip(aset.items, aset.kinds) if k == "auto"]
     chosen = auto if frames is None else [int(f) for f in frames]
+    if missing := sorted(set(chosen) - set(auto)):
+        raise InputError(f"frame {missing[0]} of {take}/{camera} has no auto annotation to accept",
+                         hint=f"auto annotations are at frames {auto[:12] or 'none'}")
     for f in chosen:
         accept(project, take, camera, f, aset)
     return {"take": take, "camera": camera, "frames": sorted(chosen)}
