@@ -59,7 +59,7 @@ def test_features_at_25_fps_give_one_frame_per_video_frame(tmp_path, capsys):
     rep = json.loads(capsys.readouterr().out)
     assert rep["frames"] == 668 == len(np.load(out))  # ceil(26.7 s x 25)
     assert rep["fps"] == "25" and rep["fps_exact"] == "25/1" and rep["window_samples"] == 1280
-    assert main(["features", str(wav), "--fps", "29.97", "--out", str(out), "--json"]) == 0
+    assert main(["features", str(wav), "--fps", "29.97", "--out", str(out), "--json", "--force"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["fps_exact"] == "30000/1001" and rep["frames"] == int(np.ceil(26.7 * 30000 / 1001))
 
