@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from geometry.errors import InputError
-from geometry.procrustes import align
+from geometry.procrustes import align, apply
 from geometry.rotations import matrix_to_euler
 
 # 0-based iBUG 68-point indices of the default stable set: the thesis' least-deforming sites, the nose bridge
@@ -119,76 +119,175 @@ def suggest_neutral_span(shapes: np.ndarray, length: int = 10,
     return start, start + length
 
 
-def relative_motion_mm(shapes: np.ndarray, max_frames: int = 2000) -> np.ndarray:
-    """(M, M) std over time (mm) of every inter-point distance: small = the two points move rigidly together.
+# -- stable points: still and well-conditioned ---------------------------------------------------------------
+NOISE_FLOOR_MM = 0.05  # residual floor: ties between perfectly still points go to the better-spread set
 
-    Uses at most `max_frames` evenly spaced frames; pairs never seen together are +inf.
+
+@dataclass
+class StableSet:
+    """Suggested stable points and how good they are.
+
+    indices: chosen point indices; residual_mm (M,): each point's RMS motion in the head frame after the
+    iterative re-weighted alignment (the ranking, +inf for points seen in fewer than 3 frames); rigidity_mm:
+    RMS misfit of the chosen points after aligning every frame on them; conditioning: largest / smallest
+    eigenvalue of the chosen points' rotational inertia (1 = equally well fixed about every axis, inf =
+    collinear); coverage: the chosen set's RMS lever arm about its weakest rotation axis over the whole
+    shape's (1 = as spread as the whole face); predicted_deg: the rotation error their residuals predict.
+    """
+
+    indices: list[int]
+    residual_mm: np.ndarray
+    rigidity_mm: float
+    conditioning: float
+    coverage: float
+    predicted_deg: float
+
+    def summary(self) -> dict:
+        """JSON-friendly description (for the CLI and the GUI)."""
+        return {"stable": self.indices, "rigidity_mm": round(self.rigidity_mm, 4),
+                "conditioning": round(self.conditioning, 3), "coverage": round(self.coverage, 3),
+                "predicted_deg": round(self.predicted_deg, 4)}
+
+
+def _inertia(p: np.ndarray, mask: np.ndarray | None = None, w: np.ndarray | None = None) -> np.ndarray:
+    """Rotational inertia sum_i w_i (|q_i|^2 I - q_i q_i^T) (..., 3, 3) of the points p (..., n, 3) that
+    `mask` (..., n) keeps, q about their centroid: how firmly those points pin a rotation about each axis."""
+    m = np.ones(p.shape[:-1]) if mask is None else np.asarray(mask, float)
+    c = (m[..., None, :] @ p) / np.maximum(m.sum(-1), 1.0)[..., None, None]
+    q = (p - c) * m[..., None]
+    w = m if w is None else w * m
+    S = np.swapaxes(q * w[..., None], -1, -2) @ q
+    return np.trace(S, axis1=-2, axis2=-1)[..., None, None] * np.eye(3) - S
+
+
+def rotation_conditioning(points_mm: np.ndarray) -> tuple[float, float]:
+    """(condition number, weakest RMS lever arm in mm) of the rotation fixed by points (n, 3)."""
+    p = np.asarray(points_mm, float)
+    ev = np.linalg.eigvalsh(_inertia(p))
+    cond = float(ev[-1] / ev[0]) if ev[0] > 1e-9 * max(ev[-1], 1e-300) else float("inf")
+    return cond, float(np.sqrt(max(ev[0], 0.0) / len(p)))
+
+
+def _predicted_error(p: np.ndarray, r_mm: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Linearised RMS rotation error (rad) about the worst axis of point sets p (..., n, 3) (those `mask`
+    keeps) whose points move independently by r_mm (n,) RMS: sqrt(lambda_max(J^-1 W J^-1)), J the
+    inertia and W the inertia weighted by the residuals' variance."""
+    rr = np.hypot(np.where(np.isfinite(r_mm), r_mm, 0.0), NOISE_FLOOR_MM)
+    J = _inertia(p, mask)
+    W = _inertia(p, mask, np.broadcast_to(rr ** 2 / 3.0, p.shape[:-1]))
+    ev, vec = np.linalg.eigh(J)
+    ok = ev[..., 0] > 1e-9 * ev[..., -1]
+    inv = (vec / np.where(ok[..., None], ev, 1.0)[..., None, :]) @ np.swapaxes(vec, -1, -2)
+    var = np.linalg.eigvalsh(inv @ W @ inv)[..., -1]
+    return np.where(ok, np.sqrt(np.maximum(var, 0.0)), np.inf)
+
+
+def _head_frame_residuals(sample: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Align every frame (t, M, 3) to a mean shape by weighted OPA, point weights (M,) (generalised
+    Procrustes from the most complete frame, three passes) -> (per-point RMS motion in that head frame (M,),
+    +inf for points seen in fewer than 3 frames; the mean shape (M, 3))."""
+    mean = sample[int(np.argmax(np.isfinite(sample).all(-1).sum(-1)))]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # points never seen -> NaN mean, inf residual
+        for _ in range(3):
+            R, _, t = align(sample, mean[None], weights=weights)
+            head = apply(R, 1.0, t, sample)
+            mean = np.nanmean(head, axis=0)
+        d2 = np.sum((head - mean) ** 2, -1)
+        r = np.sqrt(np.nanmean(d2, axis=0))
+    n = np.isfinite(d2).sum(0)
+    return np.where(n >= min(3, len(sample)), r, np.inf), mean
+
+
+def _best_prefix(order: np.ndarray, mean: np.ndarray, r_mm: np.ndarray, k_min: int, k_max: int) -> int:
+    """Size k in [k_min, k_max] of the prefix of `order` (stillest first) with the smallest predicted
+    rotation error."""
+    n = int(np.isfinite(r_mm[order]).sum())
+    sizes = np.arange(min(k_min, n), min(k_max, n) + 1)
+    if sizes.size <= 1:
+        return int(sizes[0]) if sizes.size else 0
+    idx = order[:n]
+    mask = np.arange(n)[None, :] < sizes[:, None]  # (sizes, n) prefix masks
+    errs = _predicted_error(mean[idx], r_mm[idx], mask)
+    return int(sizes[int(np.argmin(errs))])
+
+
+def _resize(chosen: list[int], pool: np.ndarray, mean: np.ndarray, r_mm: np.ndarray, k: int) -> list[int]:
+    """Grow or shrink `chosen` to k points, each step adding (from `pool`) or removing the point that leaves
+    the smallest predicted rotation error (so a fixed-size set stays spread, never a clump)."""
+    chosen = list(chosen)
+    while len(chosen) != k:
+        if len(chosen) > k:
+            cands = [chosen[:j] + chosen[j + 1:] for j in range(len(chosen))]
+        else:
+            rest = [int(c) for c in pool if c not in chosen]
+            if not rest:
+                break
+            cands = [chosen + [c] for c in rest]
+        idx = np.array(cands)
+        errs = _predicted_error(mean[idx], r_mm[idx])
+        lever = np.linalg.eigvalsh(_inertia(mean[idx]))[:, 0]  # tie-break (e.g. < 3 points): the widest
+        chosen = cands[int(np.lexsort((-lever, errs))[0])]
+    return chosen
+
+
+def choose_stable_points(shapes: np.ndarray, k: int | None = None, iterations: int = 10,
+                         max_frames: int = 2000) -> StableSet:
+    """Points that are both still and spread over the head, so they fix each frame's rotation well.
+
+    Iterative re-weighted ordinary Procrustes finds the head frame: align every frame on all points, weigh
+    each point by 1 / its RMS motion^2 in that frame, repeat until the weights settle. Then rank the points by
+    that motion and keep the stillest prefix whose linearised rotation error (residuals propagated through
+    the set's rotational inertia) is smallest, re-measuring on the set's own head frame until it settles.
+    A fixed k grows/shrinks that set by the same error measure. Uses at most `max_frames` frames.
     """
     shapes = _check_shapes(shapes)
-    T = shapes.shape[0]
-    idx = np.linspace(0, T - 1, min(T, max_frames)).round().astype(int) if T else np.zeros(0, int)
-    s = shapes[idx]
-    d = np.linalg.norm(s[:, :, None, :] - s[:, None, :, :], axis=-1)  # (t, M, M)
-    n = np.isfinite(d).sum(0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # pairs never seen together -> inf below
-        sd = np.nanstd(d, axis=0) if d.size else np.zeros(d.shape[1:])
-    return np.where(n >= 2, sd, np.inf)
-
-
-def suggest_stable_points(shapes: np.ndarray, k: int = 4) -> tuple[list[int], np.ndarray]:
-    """Suggest k mutually rigid points and rank all points by how little they move relative to the others.
-
-    Returns (chosen indices, ranking score per point (M,) in mm: median relative-distance std). The chosen
-    set is grown greedily from the most rigid pair, each time adding the point whose worst relative motion to
-    the set is smallest, skipping points that would leave the set (near-)collinear.
-    """
-    shapes = _check_shapes(shapes)
-    M = shapes.shape[1]
-    if M < 3:
-        raise InputError(f"pose needs at least 3 points per shape, got {M}")
-    k = int(min(max(k, 3), M))
-    sd = relative_motion_mm(shapes)
-    off = sd + np.diag(np.full(M, np.inf))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # points never seen give all-NaN rows -> inf below
-        score = np.nanmedian(np.where(np.isfinite(off), off, np.nan), axis=1)
-    score = np.where(np.isfinite(score), score, np.inf)
-    i, j = np.unravel_index(np.argmin(off), off.shape)
-    chosen = [int(i), int(j)]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        mean = np.nanmean(shapes, axis=0)
-    spread = np.linalg.norm(mean[chosen[0]] - mean[chosen[1]])
-    while len(chosen) < k:
-        nxt = _next_stable(off, chosen, mean, 0.05 * spread)
-        if nxt is None:
+    T, M, _ = shapes.shape
+    if M < 3 or T == 0:
+        raise InputError(f"choosing stable points needs frames of at least 3 points, got shape {shapes.shape}")
+    sample = shapes[np.linspace(0, T - 1, min(T, max_frames)).round().astype(int)]
+    seen = np.isfinite(sample).all(-1).sum(0) >= min(3, len(sample))
+    if seen.sum() < 3:
+        raise InputError(f"fewer than 3 points are reconstructed in enough frames ({int(seen.sum())} of {M})")
+    k_min = min(int(seen.sum()), 4)
+    w = seen.astype(float)
+    for _ in range(iterations):  # re-weighted OPA: each point weighs 1 / its head-frame motion variance
+        r, mean = _head_frame_residuals(sample, w)
+        w_new = np.where(np.isfinite(r), 1.0 / (r * r + NOISE_FLOOR_MM ** 2), 0.0)
+        if np.allclose(w_new, w, rtol=0.02):
             break
-        chosen.append(nxt)
-    return chosen, score
+        w = w_new
+    subset = np.nonzero(seen)[0]
+    for _ in range(iterations):  # then the best still, spread prefix, measured on its own head frame
+        order = np.argsort(r, kind="stable")
+        new = np.sort(order[:_best_prefix(order, mean, r, k_min, M)])
+        if np.array_equal(new, subset):
+            break
+        subset = new
+        r, mean = _head_frame_residuals(sample, np.isin(np.arange(M), subset).astype(float))
+    chosen = [int(i) for i in subset]
+    if k is not None and len(chosen) != k:
+        pool = order[: int(np.isfinite(r).sum())]
+        chosen = _resize(chosen, pool, mean, r, int(min(max(k, 3), pool.size)))
+    r, mean = _head_frame_residuals(sample, np.isin(np.arange(M), chosen).astype(float))
+    return _describe(chosen, r, mean)
 
 
-def _next_stable(off: np.ndarray, chosen: list[int], mean: np.ndarray, tol_mm: float) -> int | None:
-    """The point with the smallest worst relative motion to `chosen` that keeps the set non-collinear."""
-    worst = off[:, chosen].max(1)
-    worst[chosen] = np.inf
-    for c in np.argsort(worst):
-        if not np.isfinite(worst[c]):
-            return None
-        if len(chosen) == 2 and _collinear(mean[chosen + [int(c)]], tol_mm):
-            continue
-        return int(c)
-    return None
+def _describe(chosen: list[int], r_mm: np.ndarray, mean: np.ndarray) -> StableSet:
+    """The StableSet record of `chosen` given the head-frame residuals and mean shape."""
+    ok = np.isfinite(mean).all(-1)
+    cond, lever = rotation_conditioning(mean[chosen])
+    _, lever_all = rotation_conditioning(mean[ok])
+    idx = np.array(chosen)
+    pred = float(np.rad2deg(_predicted_error(mean[idx], r_mm[idx])))
+    return StableSet(sorted(chosen), r_mm, float(np.sqrt(np.mean(r_mm[idx] ** 2))), cond,
+                     lever / lever_all if lever_all > 0 else 0.0, pred)
 
 
-def _collinear(p: np.ndarray, tol_mm: float) -> bool:
-    """Whether 3 points (3, 3) lie within tol_mm of the line through the first two."""
-    a, b, c = p
-    u = b - a
-    n = np.linalg.norm(u)
-    if not np.isfinite(n) or n == 0:
-        return True
-    return bool(np.linalg.norm(np.cross(u / n, c - a)) < tol_mm)
+def suggest_stable_points(shapes: np.ndarray, k: int | None = None) -> tuple[list[int], np.ndarray]:
+    """(chosen indices, per-point head-frame motion in mm) of choose_stable_points (k=None: automatic size)."""
+    s = choose_stable_points(shapes, k)
+    return s.indices, s.residual_mm
 
 
 def separate(shapes: np.ndarray, reference: np.ndarray, stable: list[int] | np.ndarray) -> HeadPose:

@@ -14,7 +14,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("shapes", help=".npz file with key 'shapes' (T x M x 3, mm; NaN for missing points)")
     p.add_argument("--reference", default="auto", help="neutral span START:END, or auto (lowest motion)")
     p.add_argument("--reference-frames", type=int, default=10, help="length of the auto span (frames)")
-    p.add_argument("--stable", default="auto", help="comma-separated point indices, or auto (suggested)")
+    p.add_argument("--stable", default="auto",
+                   help="comma-separated point indices, or auto (still points spread over the head)")
     p.add_argument("--out", required=True, help="output .npz: rotation, translation, deformation, reference, stable")
     p.add_argument("--json", action="store_true", help="print a summary as one JSON object")
 
@@ -45,11 +46,11 @@ def run(args: argparse.Namespace) -> int:
 
     from geometry.errors import InputError
     from geometry.pose import (
+        choose_stable_points,
         neutral_reference,
         pose_statistics,
         separate,
         suggest_neutral_span,
-        suggest_stable_points,
     )
 
     shapes = load_shapes(args.shapes)
@@ -64,8 +65,10 @@ def run(args: argparse.Namespace) -> int:
         reference = neutral_reference(shapes, start, stop)
     except InputError as e:
         raise InputError(str(e), path=args.shapes) from None
+    choice = None
     if args.stable == "auto":
-        stable, _ = suggest_stable_points(shapes)
+        choice = choose_stable_points(shapes)
+        stable = choice.indices
     else:
         try:
             stable = [int(v) for v in args.stable.split(",")]
@@ -81,9 +84,12 @@ def run(args: argparse.Namespace) -> int:
     summary = {"frames": pose.counts, "reference_span": [start, stop], "stable": stable,
                "stable_residual_mm_mean": float(np.nanmean(pose.stable_residual_mm)) if pose.valid.any() else None,
                "pose": pose_statistics(pose.angles_deg, pose.translation_mm), "out": args.out}
+    if choice is not None:
+        summary["stable_choice"] = choice.summary()
     if args.json:
         emit_json(summary)
     else:
-        print(f"reference {start}:{stop}, stable points {stable}; {pose.counts['posed']}/{pose.counts['frames']} "
-              f"frames posed; wrote {args.out}")
+        rigid = f" (rigidity {choice.rigidity_mm:.2f} mm, coverage {choice.coverage:.2f})" if choice else ""
+        print(f"reference {start}:{stop}, stable points {stable}{rigid}; {pose.counts['posed']}/"
+              f"{pose.counts['frames']} frames posed; wrote {args.out}")
     return 0

@@ -184,8 +184,8 @@ def reconstruct_subject(project: Project, subject: str, takes: list[str], cams: 
     stable = (st.get("stable") or {}).get(subject)
     res.stable = [int(i) for i in stable] if stable else (list(IBUG68_STABLE) if M == 68 else [])
     if not res.stable:
-        from geometry.pose import suggest_stable_points
-        res.stable = suggest_stable_points(np.concatenate(list(seat.values())))[0]
+        from geometry.pose import choose_stable_points
+        res.stable = choose_stable_points(np.concatenate(list(seat.values()))).indices
     for take in takes:
         ctx.report(0.6 + 0.3 * takes.index(take) / max(len(takes), 1), f"pose {take} {subject}")
         res.pose[take] = separate(seat[take], res.reference, res.stable)

@@ -84,7 +84,7 @@ class Panel(PanelBase):
         self.stable_edit = QLineEdit()
         self.stable_edit.setPlaceholderText("stable point indices, e.g. 27,28,39,42")
         self.suggest_button = QPushButton("Suggest")
-        self.suggest_button.setToolTip("lowest-motion neutral span and the most mutually rigid points")
+        self.suggest_button.setToolTip("lowest-motion neutral span and still points spread over the head")
         self.suggest_button.clicked.connect(self.suggest)
         self.run_button = QPushButton("Re-run reconstruction")
         self.run_button.clicked.connect(self.rerun)
@@ -297,9 +297,10 @@ class Panel(PanelBase):
 
     # -- editing ------------------------------------------------------------------------------------
     def suggest(self) -> None:
-        """Fill in the lowest-motion neutral span and the most rigid points of the current take."""
+        """Fill in the lowest-motion neutral span and still, spread stable points of the current take (as many
+        as are typed in, else as many as fix the rotation best), showing their rigidity and spread."""
         from geometry.errors import InputError
-        from geometry.pose import suggest_neutral_span, suggest_stable_points
+        from geometry.pose import choose_stable_points, suggest_neutral_span
 
         if not self.data:
             self.window_.status("Reconstruct the take first; suggestions need its 3D points.")
@@ -307,14 +308,18 @@ class Panel(PanelBase):
         seat = self.data["seat"].astype(float)
         try:
             start, stop = suggest_neutral_span(seat, max(2, self.span_stop.value() - self.span_start.value()))
-            chosen, _ = suggest_stable_points(seat, k=max(3, len(self.stable_indices() or [0, 0, 0, 0])))
+            typed = self.stable_indices()
+            choice = choose_stable_points(seat, k=max(3, len(typed)) if typed else None)
         except InputError as e:
             self.window_.show_error(e)
             return
         self.span_start.setValue(start)
         self.span_stop.setValue(stop)
-        self.stable_edit.setText(",".join(str(i) for i in sorted(chosen)))
-        self.window_.status(f"suggested neutral span {start}:{stop} and stable points {sorted(chosen)}")
+        self.stable_edit.setText(",".join(str(i) for i in choice.indices))
+        text = (f"suggested neutral span {start}:{stop} and stable points {choice.indices}: rigidity "
+                f"{choice.rigidity_mm:.2f} mm, conditioning {choice.conditioning:.1f}, coverage {choice.coverage:.2f}")
+        self.info.setText(text)
+        self.window_.status(text)
 
     def stable_indices(self) -> list[int] | None:
         """The stable points typed in (None when the field is empty or not a list of integers)."""
