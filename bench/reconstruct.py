@@ -2,6 +2,8 @@
 
 Peers: cv2.undistortPoints + cv2.triangulatePoints called per frame (two views, linear only), and a
 per-frame Kabsch SVD + scipy.spatial.transform (Rotation.align_vectors) loop. One core (BLAS threads = 1).
+Triangulation rates are CPU time (process_time, best of 3), which a busy shared machine disturbs far less
+than wall time; the ratios compare runs of the same process.
 Usage: .venv/bin/python bench/reconstruct.py [--frames N]
 """
 
@@ -32,13 +34,13 @@ from geometry.rotations import euler_to_matrix  # noqa: E402
 from geometry.triangulate import triangulate  # noqa: E402
 
 
-def best_of(fn, repeats: int = 3) -> float:
-    """Fastest wall time of `repeats` calls (s)."""
+def best_of(fn, repeats: int = 3, clock=time.perf_counter) -> float:
+    """Fastest time of `repeats` calls (s) on `clock` (wall by default, time.process_time for CPU)."""
     best = np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best
 
 
@@ -96,19 +98,21 @@ def main() -> int:
     npts = args.frames * 68
 
     ours3 = triangulate(cams, uv)
-    t3 = best_of(lambda: triangulate(cams, uv))
-    t2 = best_of(lambda: triangulate(cams[:2], uv[:2]))
-    t2lin = best_of(lambda: triangulate(cams[:2], uv[:2], refine_iterations=0))
+    cpu = time.process_time
+    t3 = best_of(lambda: triangulate(cams, uv), clock=cpu)
+    t2 = best_of(lambda: triangulate(cams[:2], uv[:2]), clock=cpu)
+    t2lin = best_of(lambda: triangulate(cams[:2], uv[:2], refine_iterations=0), clock=cpu)
     peer_pts = cv2_pairwise(cams, uv)
-    tp = best_of(lambda: cv2_pairwise(cams, uv), 1)
+    tp = best_of(lambda: cv2_pairwise(cams, uv), 1, clock=cpu)
     ours2 = triangulate(cams[:2], uv[:2], refine_iterations=0).points_mm
-    print(f"triangulation, {npts} points ({args.frames} frames x 68), one core")
+    print(f"triangulation, {npts} points ({args.frames} frames x 68), one core, CPU time")
     print(f"  ours, 3 views + refinement + outlier test : {npts / t3:12.0f} points/s")
     print(f"  ours, 2 views + refinement                : {npts / t2:12.0f} points/s")
     print(f"  ours, 2 views linear                      : {npts / t2lin:12.0f} points/s")
     print(f"  cv2.undistortPoints+triangulatePoints/frame: {npts / tp:12.0f} points/s")
     print(f"  ratio ours(2 views, linear) / cv2 per frame: {tp / t2lin:8.1f}x")
     print(f"  ratio ours(3 views, refined) / cv2 per frame: {tp / t3:7.1f}x")
+    print(f"  ratio ours(3 views, refined) / ours(2 views, refined): {t2 / t3:5.2f} (cost of the third view)")
     e3 = np.linalg.norm(ours3.points_mm - world, axis=-1).mean()
     e_cv = np.linalg.norm(peer_pts - world, axis=-1).mean()
     print(f"  agreement ours(2, linear) vs cv2: {np.abs(ours2 - peer_pts).max():.2e} mm max; "

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from geometry.camera import Camera
+from geometry.camera import Camera, distort
 
 CHUNK = 8192  # points solved together: large enough to vectorise, small enough to stay in cache
 
@@ -40,25 +40,6 @@ class Triangulation:
     counts: dict[str, int] = field(default_factory=dict)
 
 
-def _solve3(M: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve batched symmetric 3x3 systems M x = b by the adjugate (closed form); NaN if singular."""
-    a, bb, c = M[..., 0, 0], M[..., 0, 1], M[..., 0, 2]
-    e, f, i = M[..., 1, 1], M[..., 1, 2], M[..., 2, 2]
-    A0 = e * i - f * f
-    A1 = c * f - bb * i
-    A2 = bb * f - c * e
-    B1 = a * i - c * c
-    B2 = bb * c - a * f
-    C2 = a * e - bb * bb
-    det = a * A0 + bb * A1 + c * A2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / np.where(np.abs(det) > 1e-300, det, np.nan)
-    x0 = (A0 * b[..., 0] + A1 * b[..., 1] + A2 * b[..., 2]) * inv
-    x1 = (A1 * b[..., 0] + B1 * b[..., 1] + B2 * b[..., 2]) * inv
-    x2 = (A2 * b[..., 0] + B2 * b[..., 1] + C2 * b[..., 2]) * inv
-    return np.stack([x0, x1, x2], axis=-1)
-
-
 def _extrinsics(cameras: Sequence[Camera]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Stacked R (V,3,3), t (V,3) and per-view focal lengths (V,2) in px."""
     R = np.stack([c.R for c in cameras])
@@ -67,99 +48,159 @@ def _extrinsics(cameras: Sequence[Camera]) -> tuple[np.ndarray, np.ndarray, np.n
     return R, t, f
 
 
-def _sym_accumulate(rows: list[tuple[np.ndarray, np.ndarray]],
-                    w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normal equations from weighted rows: sum_v w (a a^T) (N,3,3) and sum_v w a c (N,3).
-
-    rows: (a, c) pairs with a (3, V, N) the coefficient vector and c (V, N) the right-hand side.
-    """
-    N = w.shape[1]
-    M = np.empty((N, 3, 3))
-    b = np.zeros((N, 3))
-    for j in range(3):
-        for k in range(j, 3):
-            val = sum((w * a[j] * a[k]).sum(0) for a, _ in rows)
-            M[:, j, k] = val
-            M[:, k, j] = val
-        b[:, j] = sum((w * a[j] * c).sum(0) for a, c in rows)
-    return M, b
+_SYM = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the 6 distinct entries of a symmetric 3x3
 
 
-def linear(R: np.ndarray, t: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Linear (DLT, w=1) triangulation from ideal normalised coords xy (V, N, 2) with view weights w (V, N).
+def _outer_sym(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The 6 distinct entries (V, 6) of (a b^T + b a^T) / 2 for row vectors a, b (V, 3) (a a^T when a is b)."""
+    return np.stack([(a[:, j] * b[:, k] + b[:, j] * a[:, k]) * 0.5 for j, k in _SYM], -1)
 
-    xy must be finite: put any value (e.g. 0) where a view does not see the point and give it weight 0.
 
+def _solve_sym(m: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve 3x3 symmetric systems given as their 6 distinct entries m (6, N) (_SYM order) and right-hand
+    sides b (3, N), by the adjugate (closed form) -> (N, 3); NaN where singular."""
+    m00, m01, m02, m11, m12, m22 = m
+    A0 = m11 * m22 - m12 * m12
+    A1 = m02 * m12 - m01 * m22
+    A2 = m01 * m12 - m02 * m11
+    B1 = m00 * m22 - m02 * m02
+    B2 = m01 * m02 - m00 * m12
+    C2 = m00 * m11 - m01 * m01
+    det = m00 * A0 + m01 * A1 + m02 * A2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / np.where(np.abs(det) > 1e-300, det, np.nan)
+    b0, b1, b2 = b
+    return np.stack([(A0 * b0 + A1 * b1 + A2 * b2) * inv, (A1 * b0 + B1 * b1 + B2 * b2) * inv,
+                     (A2 * b0 + B2 * b1 + C2 * b2) * inv], axis=-1)
+
+
+def linear(R: np.ndarray, t: np.ndarray, x: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Linear (DLT, w=1) triangulation from ideal normalised coords x, y (V, N) with view weights w (V, N).
+
+    x, y must be finite: put any value (e.g. 0) where a view does not see the point and give it weight 0.
     R (V,3,3), t (V,3) are the cameras' world->camera extrinsics. Returns (N, 3); NaN where the system is
-    singular (fewer than two views with non-zero weight).
+    singular (fewer than two views with non-zero weight). The rows x P3 - P1 and y P3 - P2 give normal
+    equations that are, per view, fixed matrices of R, t weighted by w (x^2 + y^2), w x, w y and w, so all
+    points accumulate in one matrix product.
     """
-    x = xy[..., 0]  # (V, N), zeros where unseen (weight 0)
-    y = xy[..., 1]
-    Rv = R.transpose(1, 2, 0)[..., None]  # (3 rows, 3 cols, V, 1)
-    tv = t.T[..., None]  # (3, V, 1)
-    # rows x P3 - P1 and y P3 - P2: coefficient 3-vectors and constants (moved to the right-hand side)
-    a1 = x * Rv[2] - Rv[0]  # (3, V, N)
-    a2 = y * Rv[2] - Rv[1]
-    c1 = tv[0] - x * tv[2]
-    c2 = tv[1] - y * tv[2]
-    M, b = _sym_accumulate([(a1, c1), (a2, c2)], w)
-    return _solve3(M, b)
+    V, N = w.shape
+    r0, r1, r2 = R[:, 0], R[:, 1], R[:, 2]
+    t0, t1, t2 = t[:, 0:1], t[:, 1:2], t[:, 2:3]
+    F = np.empty((4, V, N))
+    np.multiply(w, x, out=F[1])
+    np.multiply(w, y, out=F[2])
+    F[3] = w
+    np.add(F[1] * x, F[2] * y, out=F[0])
+    C = np.concatenate([
+        np.hstack([_outer_sym(r2, r2), -t2 * r2]),
+        np.hstack([-2 * _outer_sym(r2, r0), t0 * r2 + t2 * r0]),
+        np.hstack([-2 * _outer_sym(r2, r1), t1 * r2 + t2 * r1]),
+        np.hstack([_outer_sym(r0, r0) + _outer_sym(r1, r1), -(t0 * r0 + t1 * r1)]),
+    ])  # (4V, 9)
+    S = C.T @ F.reshape(4 * V, N)
+    return _solve_sym(S[:6], S[6:])
 
 
-def refine(R: np.ndarray, t: np.ndarray, f: np.ndarray, xy: np.ndarray, w: np.ndarray, X: np.ndarray,
-           iterations: int = 2) -> np.ndarray:
-    """Gauss-Newton refinement of points X (N,3) minimising the reprojection error in ideal pixels."""
-    ox = xy[..., 0]
-    oy = xy[..., 1]
-    Rv = R.transpose(1, 2, 0)[..., None]  # (3, 3, V, 1)
-    tv = t.T[..., None]
-    fx, fy = f[:, 0:1], f[:, 1:2]
+def refine(R: np.ndarray, t: np.ndarray, f: np.ndarray, x: np.ndarray, y: np.ndarray, w: np.ndarray,
+           X: np.ndarray, iterations: int = 2) -> np.ndarray:
+    """Gauss-Newton refinement of points X (N,3) minimising the reprojection error in ideal pixels.
+
+    Per view the Jacobian rows are (f/z) (R_0 - u R_2) and (f/z) (R_1 - v R_2), so the normal equations are
+    fixed matrices of R weighted by per-point scalars and accumulate in two matrix products (as `linear`).
+    """
+    V, N = w.shape
+    r0, r1, r2 = R[:, 0], R[:, 1], R[:, 2]
+    fx2, fy2 = f[:, 0:1] ** 2, f[:, 1:2] ** 2
+    CH = np.concatenate([_outer_sym(r0, r0), -2 * _outer_sym(r0, r2), _outer_sym(r1, r1),
+                         -2 * _outer_sym(r1, r2), _outer_sym(r2, r2)])  # (5V, 6)
+    Cg = np.concatenate([r0, r1, r2])  # (3V, 3)
+    Rf = R.reshape(3 * V, 3)
+    H = np.empty((5, V, N))
+    g = np.empty((3, V, N))
     for _ in range(iterations):
-        Xt = X.T[:, None, :]  # (3, 1, N)
-        Xc = [Rv[i, 0] * Xt[0] + Rv[i, 1] * Xt[1] + Rv[i, 2] * Xt[2] + tv[i] for i in range(3)]  # 3 x (V, N)
+        Xc = (Rf @ X.T).reshape(V, 3, N) + t[:, :, None]  # (V, 3, N)
         with np.errstate(divide="ignore", invalid="ignore"):
-            iz = 1.0 / Xc[2]
-        u = Xc[0] * iz
-        v = Xc[1] * iz
-        # d(u, v)/dX = (1/z) [[1, 0, -u], [0, 1, -v]] R, scaled by the focal lengths; residual in ideal px
-        su, sv = iz * fx, iz * fy
-        Ju = (Rv[0] - u * Rv[2]) * su  # (3, V, N)
-        Jv = (Rv[1] - v * Rv[2]) * sv
-        ru = (ox - u) * fx
-        rv = (oy - v) * fy
-        H, g = _sym_accumulate([(Ju, ru), (Jv, rv)], w)
-        step = _solve3(H, g)
+            iz = 1.0 / Xc[:, 2]
+            u = Xc[:, 0] * iz
+            v = Xc[:, 1] * iz
+            wz = w * iz
+            np.multiply(wz * iz, fx2, out=H[0])  # w (fx/z)^2
+            np.multiply(wz * iz, fy2, out=H[2])  # w (fy/z)^2
+            np.multiply(H[0], u, out=H[1])
+            np.multiply(H[2], v, out=H[3])
+            np.add(H[1] * u, H[3] * v, out=H[4])
+            np.multiply(wz * fx2, x - u, out=g[0])  # w (fx/z) times the residual in ideal px fx (x - u)
+            np.multiply(wz * fy2, y - v, out=g[1])
+            np.negative(g[0] * u + g[1] * v, out=g[2])
+        step = _solve_sym(CH.T @ H.reshape(5 * V, N), Cg.T @ g.reshape(3 * V, N))
         X = X + np.where(np.isfinite(step), step, 0.0)
     return X
 
 
-def undistort_normalised(xy_d: np.ndarray, dist: np.ndarray, tol: float = 1e-13,
-                         max_iter: int = 30) -> np.ndarray:
-    """Ideal normalised coordinates from distorted ones (..., 2): the fixed-point iteration of
-    geometry.camera.undistort, stopped once every point moved less than `tol` (checked every 3 steps)."""
+def _undistort(xd: np.ndarray, yd: np.ndarray, dist: np.ndarray, tol: float = 1e-13,
+               max_iter: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Ideal normalised x, y from finite distorted ones xd, yd (...) by Newton's method on the Brown-Conrady
+    map of geometry.camera.distort (its symmetric 2x2 Jacobian in closed form), from the distorted point: the
+    root camera.undistort's fixed-point iteration finds. Newton converges quadratically, so it stops once the
+    largest step's square (times 10, the error it leaves) is below `tol`: 2-3 steps. dist (5,) or (5, ...)
+    broadcasting against xd (e.g. (5, V, 1) for views (V, N))."""
     k1, k2, p1, p2, k3 = np.asarray(dist, float)[:5]
+    x, y = xd, yd
+    if not np.any(dist):
+        return x.copy(), y.copy()
+    a1, a2, a6, b2, b6 = 2 * k1, 4 * k2, 6 * k3, 2 * p2, 6 * p2
+    q2, q6 = 2 * p1, 6 * p1
+    for it in range(max_iter):
+        xx, yy, xy2 = x * x, y * y, x * y
+        r2 = xx + yy
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dr = a1 + r2 * (a2 + a6 * r2)  # 2 d(radial)/d(r2)
+        ex = xd - x * radial - q2 * xy2 - p2 * (r2 + 2 * xx)
+        ey = yd - y * radial - p1 * (r2 + 2 * yy) - b2 * xy2
+        jxx = radial + xx * dr + q2 * y + b6 * x
+        jyy = radial + yy * dr + q6 * y + b2 * x
+        jxy = xy2 * dr + q2 * x + b2 * y
+        idet = 1.0 / (jxx * jyy - jxy * jxy)
+        dx = (jyy * ex - jxy * ey) * idet
+        dy = (jxx * ey - jxy * ex) * idet
+        x = x + dx
+        y = y + dy
+        if it and 10 * max(np.abs(dx).max(initial=0.0), np.abs(dy).max(initial=0.0)) ** 2 < tol:
+            break
+    return x, y
+
+
+def undistort_normalised(xy_d: np.ndarray, dist: np.ndarray, tol: float = 1e-13) -> np.ndarray:
+    """Ideal normalised coordinates (..., 2) from distorted ones (..., 2), NaN staying NaN (see _undistort)."""
+    xy_d = np.asarray(xy_d, float)
     finite = np.isfinite(xy_d).all(-1)
-    xd = np.where(finite, xy_d[..., 0], 0.0)
-    yd = np.where(finite, xy_d[..., 1], 0.0)
-    x, y = xd.copy(), yd.copy()
-    if np.any(dist):
-        for it in range(max_iter):
-            r2 = x * x + y * y
-            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xn = (xd - (2 * p1 * x * y + p2 * (r2 + 2 * x * x))) / radial
-            yn = (yd - (p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)) / radial
-            done = it % 3 == 2 and max(np.abs(xn - x).max(initial=0.0), np.abs(yn - y).max(initial=0.0)) < tol
-            x, y = xn, yn
-            if done:
-                break
+    x, y = _undistort(np.where(finite, xy_d[..., 0], 0.0), np.where(finite, xy_d[..., 1], 0.0), dist, tol)
     out = np.stack([x, y], axis=-1)
     out[~finite] = np.nan
     return out
 
 
+def _project(R: np.ndarray, t: np.ndarray, K: np.ndarray, dist: np.ndarray,
+             X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distorted pixels u, v (V, N) of points X (N, 3) in every view at once (Camera.project, batched):
+    R (V,3,3), t (V,3), K (V,3,3), dist (V,5)."""
+    V = len(R)
+    Xc = (R.reshape(3 * V, 3) @ X.T).reshape(V, 3, -1) + t[:, :, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iz = 1.0 / Xc[:, 2]
+    d = distort(np.stack([Xc[:, 0] * iz, Xc[:, 1] * iz], -1), dist.T[:, :, None])  # coefficients per view
+    u = K[:, 0, 0, None] * d[..., 0] + K[:, 0, 1, None] * d[..., 1] + K[:, 0, 2, None]
+    v = K[:, 1, 1, None] * d[..., 1] + K[:, 1, 2, None]
+    return u, v
+
+
 def view_errors(cameras: Sequence[Camera], uv: np.ndarray, X: np.ndarray) -> np.ndarray:
     """Reprojection error (V, N) in px of points X (N,3) against uv (V, N, 2), with full distortion."""
-    return np.stack([np.linalg.norm(c.project(X) - uv[v], axis=-1) for v, c in enumerate(cameras)])
+    R, t, _ = _extrinsics(cameras)
+    K = np.stack([c.K for c in cameras])
+    dist = np.stack([c.dist[:5] for c in cameras])
+    u, v = _project(R, t, K, dist, X)
+    return np.hypot(u - uv[..., 0], v - uv[..., 1])
 
 
 def triangulate(cameras: Sequence[Camera], uv: np.ndarray, *, refine_iterations: int = 1,
@@ -199,38 +240,42 @@ def _chunk(cameras: Sequence[Camera], flat: np.ndarray, refine_iterations: int, 
            outlier_ratio: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, int]]:
     """Triangulate one chunk of points flat (V, N, 2): points, rms, per-view error, view bits, counts."""
     V = len(cameras)
-    xy = np.stack([undistort_normalised(c.pixels_to_normalised(flat[v]), c.dist)
-                   for v, c in enumerate(cameras)])
-    seen = np.isfinite(xy).all(-1)  # (V, N)
-    xy = np.where(seen[..., None], xy, 0.0)  # unseen views carry weight 0
     R, t, f = _extrinsics(cameras)
+    K = np.stack([c.K for c in cameras])[:, :, :, None]
+    yd = (flat[..., 1] - K[:, 1, 2]) / K[:, 1, 1]  # distorted normalised coordinates (V, N), all views at once
+    xd = (flat[..., 0] - K[:, 0, 2] - K[:, 0, 1] * yd) / K[:, 0, 0]
+    seen = np.isfinite(xd) & np.isfinite(yd)  # (V, N)
+    x, y = np.where(seen, xd, 0.0), np.where(seen, yd, 0.0)  # unseen views: any value, weight 0
+    for v, c in enumerate(cameras):  # view by view: scalar coefficients, arrays that stay in cache
+        x[v], y[v] = _undistort(x[v], y[v], c.dist)
     w = seen.astype(float)
     nseen = seen.sum(0)
-    X = _solve(R, t, f, xy, w, refine_iterations)
-    err = np.where(seen, view_errors(cameras, flat, X), np.nan)
+    X = _solve(R, t, f, x, y, w, refine_iterations)
+    err = view_errors(cameras, flat, X)  # NaN where the view does not see the point
+    used = seen
     rejected = 0
     if V >= 3:
-        drop = _leave_one_out(cameras, R, t, f, flat, xy, w, err, refine_iterations,
+        drop = _leave_one_out(cameras, R, t, f, flat, x, y, w, err, refine_iterations,
                               outlier_px, outlier_ratio)
         rejected = int(drop.sum())
         if rejected:
             cols = drop.any(0)
             w2 = np.where(drop[:, cols], 0.0, w[:, cols])
-            X[cols] = _solve(R, t, f, xy[:, cols], w2, refine_iterations)
+            X[cols] = _solve(R, t, f, x[:, cols], y[:, cols], w2, refine_iterations)
             w[:, cols] = w2
-            err[:, cols] = np.where(w2 > 0, view_errors(cameras, flat[:, cols], X[cols]), np.nan)
-    used = w > 0
-    nused = used.sum(0)
-    depth = (np.where(np.isfinite(X), X, 0.0) @ R[:, 2].T).T + t[:, 2:3]
+            err[:, cols] = view_errors(cameras, flat[:, cols], X[cols])
+            used = w > 0
+    nused = used.sum(0) if rejected else nseen
+    depth = (X @ R[:, 2].T).T + t[:, 2:3]  # NaN points compare False
     behind = (used & (depth <= 0)).any(0) & (nused >= 2)
     ok = (nused >= 2) & np.isfinite(X).all(-1) & ~behind
     X[~ok] = np.nan
-    err = np.where(ok[None] & used, err, np.nan)
-    sq = np.where(used, err, 0.0) ** 2
+    keep = used & ok
+    err = np.where(keep, err, np.nan)
+    sq = np.where(keep, err * err, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         rms = np.where(ok, np.sqrt(sq.sum(0) / nused), np.nan)
-    mask = (used & ok[None]).astype(np.uint8)
-    bits = (mask * (1 << np.arange(V, dtype=np.uint8))[:, None]).sum(0).astype(np.uint8)
+    bits = np.packbits(keep, axis=0, bitorder="little")[0]  # bit v = camera v (V <= 8)
     counts = {
         "points": int(ok.size), "reconstructed": int(ok.sum()), "missing": int((nseen == 0).sum()),
         "single_view": int((nseen == 1).sum()), "rejected_views": rejected,
@@ -239,34 +284,34 @@ def _chunk(cameras: Sequence[Camera], flat: np.ndarray, refine_iterations: int, 
     return X, rms, err, bits, counts
 
 
-def _solve(R: np.ndarray, t: np.ndarray, f: np.ndarray, xy: np.ndarray, w: np.ndarray,
+def _solve(R: np.ndarray, t: np.ndarray, f: np.ndarray, x: np.ndarray, y: np.ndarray, w: np.ndarray,
            refine_iterations: int) -> np.ndarray:
     """Linear solve, weighted to ideal-pixel units, followed by optional Gauss-Newton refinement."""
     wf = w * (f.mean(1) ** 2)[:, None]
-    X = linear(R, t, xy, wf)
+    X = linear(R, t, x, y, wf)
     if refine_iterations > 0:
-        X = refine(R, t, f, xy, w, X, refine_iterations)
+        X = refine(R, t, f, x, y, w, X, refine_iterations)
     return X
 
 
 def _leave_one_out(cameras: Sequence[Camera], R: np.ndarray, t: np.ndarray, f: np.ndarray, flat: np.ndarray,
-                   xy: np.ndarray, w: np.ndarray, err: np.ndarray, refine_iterations: int,
+                   x: np.ndarray, y: np.ndarray, w: np.ndarray, err: np.ndarray, refine_iterations: int,
                    outlier_px: float, ratio: float) -> np.ndarray:
     """(V, N) mask of one view to drop per point: for points seen by >= 3 views whose worst error exceeds
     `outlier_px`, re-solve without each view in turn; drop the view whose removal leaves the most consistent
     remainder, if that remainder's worst error is `ratio` times smaller than before."""
     V, N = w.shape
     drop = np.zeros((V, N), bool)
-    with np.errstate(invalid="ignore"):
-        worst = np.nanmax(np.where(w > 0, err, np.nan), axis=0, initial=0.0)
-    cand = np.nonzero(((w > 0).sum(0) >= 3) & (worst > outlier_px))[0]
+    seen = w > 0
+    worst = np.where(seen, err, 0.0).max(0, initial=0.0)  # NaN (no point) compares False below
+    cand = np.nonzero((seen.sum(0) >= 3) & (worst > outlier_px))[0]
     if cand.size == 0:
         return drop
     scores = np.full((V, cand.size), np.inf)
     for v in range(V):
         wv = w[:, cand].copy()
         wv[v] = 0.0
-        Xv = _solve(R, t, f, xy[:, cand], wv, refine_iterations)
+        Xv = _solve(R, t, f, x[:, cand], y[:, cand], wv, refine_iterations)
         ev = np.where(wv > 0, view_errors(cameras, flat[:, cand], Xv), np.nan)
         with np.errstate(invalid="ignore"):
             sc = np.nanmax(ev, axis=0, initial=0.0)
