@@ -73,8 +73,9 @@ def triangulation(points2d: np.ndarray) -> np.ndarray:
     return Delaunay(np.asarray(points2d, float)).simplices
 
 
-def _edges(tris: np.ndarray) -> np.ndarray:
-    """Unique undirected edges of triangles."""
+def mesh_edges(tris: np.ndarray) -> np.ndarray:
+    """Unique undirected edges (E, 2) of triangles (K, 3): the one copy (animation, tracking and
+    reconstruction views draw their meshes with it)."""
     e = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
     return np.unique(np.sort(e, axis=1), axis=0)
 
@@ -115,7 +116,7 @@ def animation_frames(panels: list[Panel], reference: np.ndarray, size: tuple[int
     cam = front_camera(cam_ref, w, h)
     if triangles is None:
         triangles = triangulation(cam.project(cam_ref))
-    edges = _edges(np.asarray(triangles, int))
+    edges = mesh_edges(np.asarray(triangles, int))
     uv = [cam.project(posed_points(p.shapes, np.asarray(p.pose, float)[:n])) for p in panels]
     titles = [p.title for p in panels]
     cols = [p.colour for p in panels]

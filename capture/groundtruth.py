@@ -18,8 +18,10 @@ from typing import Any
 import h5py
 import numpy as np
 
+from geometry import procrustes
 from geometry.camera import Camera
 from geometry.errors import InputError
+from geometry.pose import axis_statistics
 from geometry.rotations import angle_between_deg
 
 GT_FILE = Path("groundtruth") / "groundtruth.h5"
@@ -131,11 +133,8 @@ def role_frames(rows: list[dict[str, Any]], take: str, subject: str, role: str, 
 
 def axis_stats(values: np.ndarray) -> dict[str, dict[str, float]]:
     """min/max/mean/std per pose axis of frames x 6 values (NaN frames ignored)."""
-    v = values[np.all(np.isfinite(values), axis=1)]
-    if len(v) == 0:
-        return {}
-    return {a: {"min": float(v[:, i].min()), "max": float(v[:, i].max()), "mean": float(v[:, i].mean()),
-                "std": float(v[:, i].std())} for i, a in enumerate(AXES)}
+    v = values[np.all(np.isfinite(values), axis=1)][:, : len(AXES)]
+    return axis_statistics(v, AXES[: v.shape[1]]) if len(v) else {}
 
 
 def pose_stats(project: Any) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
@@ -235,21 +234,12 @@ def shape_errors(gt: GroundTruth, take: str, subject: str, shape3d: np.ndarray, 
     truth = truth[: len(est)]
     ok = np.all(np.isfinite(est), -1)
     if align and ok.sum() >= 3:
-        R, t = _kabsch(est[ok], truth[ok])
-        est = est @ R.T + t
+        R, _, t = procrustes.align(est[ok], truth[ok])
+        est = procrustes.apply(R, 1.0, t, est)
     d = np.linalg.norm(est - truth, axis=-1)[ok]
     nan = float("nan")
     return {"mean_mm": float(d.mean()) if d.size else nan, "rms_mm": float(np.sqrt((d ** 2).mean())) if d.size
             else nan, "max_mm": float(d.max()) if d.size else nan, "points": float(d.size)}
-
-
-def _kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation and translation minimising |R src + t - dst| (N x 3 each)."""
-    ms, md = src.mean(0), dst.mean(0)
-    U, _, Vt = np.linalg.svd((src - ms).T @ (dst - md))
-    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return R, md - R @ ms
 
 
 def pose_errors(gt: GroundTruth, take: str, subject: str, pose: np.ndarray, remove_mean: bool = False) -> dict:

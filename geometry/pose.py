@@ -323,17 +323,24 @@ def separate(shapes: np.ndarray, reference: np.ndarray, stable: list[int] | np.n
     return HeadPose(R, matrix_to_euler(R), t, deformation, resid, valid, counts)
 
 
-def pose_statistics(angles_deg: np.ndarray, translation_mm: np.ndarray | None = None) -> dict[str, dict]:
-    """Per-axis min, max, mean, std (as thesis Tables 6.1/6.2), ignoring frames without a pose."""
-    axes = {"nod_deg": 0, "yaw_deg": 1, "roll_deg": 2}
-    cols = [np.asarray(angles_deg, float)[:, i] for i in range(3)]
-    if translation_mm is not None:
-        axes.update({"tx_mm": 3, "ty_mm": 4, "tz_mm": 5})
-        cols += [np.asarray(translation_mm, float)[:, i] for i in range(3)]
+def axis_statistics(values: np.ndarray, names: tuple[str, ...] | list[str]) -> dict[str, dict]:
+    """{name: {min, max, mean, std}} of each column of values (frames, len(names)) over its finite entries
+    (as thesis Tables 6.1/6.2); None for a column without any. The one place pose statistics are computed."""
+    v = np.asarray(values, float)
     out = {}
-    for name, i in axes.items():
-        v = cols[i][np.isfinite(cols[i])]
-        out[name] = ({"min": float(v.min()), "max": float(v.max()), "mean": float(v.mean()),
-                      "std": float(v.std())} if v.size else
-                     {"min": None, "max": None, "mean": None, "std": None})
+    for i, name in enumerate(names):
+        c = v[np.isfinite(v[:, i]), i]
+        out[name] = ({"min": float(c.min()), "max": float(c.max()), "mean": float(c.mean()),
+                      "std": float(c.std())} if c.size else {"min": None, "max": None, "mean": None, "std": None})
     return out
+
+
+def pose_statistics(angles_deg: np.ndarray, translation_mm: np.ndarray | None = None) -> dict[str, dict]:
+    """Per-axis min, max, mean, std of nod/yaw/roll (deg) and optionally tx/ty/tz (mm), ignoring frames
+    without a pose."""
+    cols = [np.asarray(angles_deg, float).reshape(-1, 3)]
+    names = ["nod_deg", "yaw_deg", "roll_deg"]
+    if translation_mm is not None:
+        cols.append(np.asarray(translation_mm, float).reshape(-1, 3))
+        names += ["tx_mm", "ty_mm", "tz_mm"]
+    return axis_statistics(np.concatenate(cols, axis=1), names)

@@ -426,7 +426,7 @@ def score(results: dict[str, SubjectResult], gt: Any,
     estimated from the truth itself (which would hide a constant pose offset).
     """
     from geometry.procrustes import align, apply
-    from geometry.rotations import euler_to_matrix, matrix_to_euler
+    from geometry.rotations import euler_to_matrix, matrix_to_euler, mean_rotation
 
     pt, ang, tr, de = [], [], [], []
     for s, r in results.items():
@@ -439,7 +439,7 @@ def score(results: dict[str, SubjectResult], gt: Any,
             W, _, T = align(head, truth)  # truth: head -> world per frame
             gpose = np.asarray(gt.pose[take][s], float)
             S = (np.asarray(seats[s][0], float) if seats else
-                 _mean_rotation(W @ np.swapaxes(euler_to_matrix(gpose[:, :3]), -1, -2)))  # truth's seat axes
+                 mean_rotation(W @ np.swapaxes(euler_to_matrix(gpose[:, :3]), -1, -2)))  # truth's seat axes
             p = r.pose[take]
             Rw = r.seat_R @ p.rotation @ H  # our estimate of truth-head -> world
             ok = p.valid
@@ -457,11 +457,3 @@ def score(results: dict[str, SubjectResult], gt: Any,
         "translation_err_mm": float(np.sqrt(np.nanmean(np.concatenate(tr) ** 2))),
         "deformation_err_mm": float(np.sqrt(np.concatenate(de).mean())),
     }
-
-
-def _mean_rotation(Rs: np.ndarray) -> np.ndarray:
-    """The rotation nearest the mean of rotation matrices (F, 3, 3), ignoring NaN frames."""
-    m = np.nanmean(Rs.reshape(-1, 9), axis=0).reshape(3, 3)
-    U, _, Vt = np.linalg.svd(m)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt

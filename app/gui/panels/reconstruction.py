@@ -29,15 +29,10 @@ from PySide6.QtWidgets import (
 )
 
 from app.gui.panels.base import PanelBase
+from capture.animation import mesh_edges
 
 SPAN_FRAMES = 60  # frames either side of the current one in the motion plots
 AXES = ("nod_deg", "yaw_deg", "roll_deg", "tx_mm", "ty_mm", "tz_mm")
-
-
-def _edges(tri: np.ndarray) -> np.ndarray:
-    """Unique edges (E, 2) of triangles (K, 3)."""
-    e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
-    return np.unique(np.sort(e, axis=1), axis=0)
 
 
 def _segments(pts2: np.ndarray, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -232,7 +227,7 @@ class Panel(PanelBase):
         self.edges = np.zeros((0, 2), int)
         if ref is not None and np.isfinite(ref).all() and len(ref) >= 3:
             try:
-                self.edges = _edges(Delaunay(ref[:, :2]).simplices)
+                self.edges = mesh_edges(Delaunay(ref[:, :2]).simplices)
             except Exception:  # noqa: BLE001 - degenerate (collinear) markup: draw points only
                 pass
 

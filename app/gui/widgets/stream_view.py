@@ -8,6 +8,7 @@ from PySide6.QtCore import QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QColor, QImage, QPainter, QPainterPath, QPen, QPixmap, QPolygonF
 from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
 
+from capture.animation import mesh_edges  # noqa: F401 (re-exported for the panels)
 from capture.store import STATUS
 
 # colour per provenance / status code (tracked, uncertain, failed, annotated, corrected, interpolated ...)
@@ -18,12 +19,6 @@ SOURCE_COLOURS = {
     STATUS["interpolated"]: (100, 220, 230),
 }
 SELECTED = (255, 255, 255)
-
-
-def mesh_edges(triangles: np.ndarray) -> np.ndarray:
-    """Unique undirected edges (E, 2) of a triangulation (K, 3)."""
-    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
-    return np.unique(np.sort(e, axis=1), axis=0)
 
 
 class LandmarkItem(pg.GraphicsObject):
