@@ -200,3 +200,18 @@ def test_lowpass_is_zero_phase_and_keeps_gaps() -> None:
     assert np.isnan(y[300:305, 1]).all() and np.isfinite(y[:300, 1]).all()
     with pytest.raises(InputError, match="cut-off"):
         lowpass(x, 40.0, fps)
+
+
+def test_axis_statistics_match_numpy_on_finite_values() -> None:
+    from capture.groundtruth import axis_stats
+    from geometry.pose import axis_statistics
+
+    rng = np.random.default_rng(12)
+    v = rng.normal(size=(50, 6)) * [3, 5, 2, 10, 10, 10]
+    v[[3, 9], 1] = np.nan
+    s = axis_statistics(v, list("abcdef"))
+    assert s["b"]["mean"] == pytest.approx(np.nanmean(v[:, 1])) and s["b"]["std"] == pytest.approx(np.nanstd(v[:, 1]))
+    assert s["f"]["min"] == pytest.approx(v[:, 5].min()) and s["f"]["max"] == pytest.approx(v[:, 5].max())
+    assert axis_statistics(np.full((4, 1), np.nan), ["x"])["x"]["mean"] is None
+    g = axis_stats(v)  # ground-truth statistics drop whole frames with a NaN
+    assert g["nod"]["mean"] == pytest.approx(np.delete(v[:, 0], [3, 9]).mean())
