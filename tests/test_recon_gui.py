@@ -46,6 +46,11 @@ def test_panel_shows_pose_points_and_reruns(qtbot, project) -> None:  # noqa: F8
     panel.suggest()
     assert panel.span_stop.value() <= NEUTRAL
     assert len(panel.stable_indices()) == 8
+    # the suggestion's rigidity (mm) is shown: the chosen points' RMS motion in the head frame, well under 1 mm
+    # on this jitter-free rig, and the set is spread (coverage of the whole face's lever arm)
+    info = panel.info.text()
+    rigidity = float(info.split("rigidity ")[1].split(" mm")[0])
+    assert 0.0 <= rigidity < 1.0 and float(info.split("coverage ")[1]) > 0.3
     # re-run with 3 explicit stable points in the background; the store and the panel follow
     panel.stable_edit.setText("27,39,42")
     panel.rerun()
