@@ -100,6 +100,8 @@ def test_reconstruction_recovers_pose_deformation_and_points(project) -> None:
         assert r["reproj_err_px_mean"] < 0.01 and r["frames"]["no_pose"] == 0
         assert r["pose"]["yaw_deg"]["max"] == pytest.approx(t["ang"][:, 1].max(), abs=0.01)
         assert rep["subjects"][s]["pca_variance_kept"] > 0.999  # two deformation modes only
+        resid = p.store.array(f"/takes/T1/{s}/stable_residual_mm")
+        assert rep["subjects"][s]["stable_residual_mm_mean"] == pytest.approx(np.nanmean(resid), rel=1e-5)
     assert json.dumps(rep)  # the report is plain JSON
 
 

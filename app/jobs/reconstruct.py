@@ -281,8 +281,11 @@ def report(results: dict[str, SubjectResult]) -> dict[str, Any]:
     """Per take and subject: reprojection error (mean, p95 px), counts, per-axis pose statistics."""
     out: dict[str, Any] = {"takes": {}, "subjects": {}}
     for s, r in results.items():
+        resid = np.concatenate([p.stable_residual_mm for p in r.pose.values()] or [np.zeros(0)])
+        resid = resid[np.isfinite(resid)]
         out["subjects"][s] = {
             "reference_span": r.reference_span, "stable_points": r.stable,
+            "stable_residual_mm_mean": float(resid.mean()) if resid.size else None,
             "pca_components": 0 if r.pca is None else int(len(r.pca.std)),
             "pca_variance_kept": None if r.pca is None else r.pca.variance_kept,
             "pca_reconstruction_rms_mm": None if r.pca is None else r.pca_rms_mm,
