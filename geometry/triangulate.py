@@ -118,8 +118,8 @@ def refine(R: np.ndarray, t: np.ndarray, f: np.ndarray, x: np.ndarray, y: np.nda
     H = np.empty((5, V, N))
     g = np.empty((3, V, N))
     for _ in range(iterations):
-        Xc = (Rf @ X.T).reshape(V, 3, N) + t[:, :, None]  # (V, 3, N)
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):  # unsolved points (NaN) stay NaN, silently
+            Xc = (Rf @ X.T).reshape(V, 3, N) + t[:, :, None]  # (V, 3, N)
             iz = 1.0 / Xc[:, 2]
             u = Xc[:, 0] * iz
             v = Xc[:, 1] * iz
@@ -132,7 +132,7 @@ def refine(R: np.ndarray, t: np.ndarray, f: np.ndarray, x: np.ndarray, y: np.nda
             np.multiply(wz * fx2, x - u, out=g[0])  # w (fx/z) times the residual in ideal px fx (x - u)
             np.multiply(wz * fy2, y - v, out=g[1])
             np.negative(g[0] * u + g[1] * v, out=g[2])
-        step = _solve_sym(CH.T @ H.reshape(5 * V, N), Cg.T @ g.reshape(3 * V, N))
+            step = _solve_sym(CH.T @ H.reshape(5 * V, N), Cg.T @ g.reshape(3 * V, N))
         X = X + np.where(np.isfinite(step), step, 0.0)
     return X
 
@@ -185,10 +185,10 @@ def _project(R: np.ndarray, t: np.ndarray, K: np.ndarray, dist: np.ndarray,
     """Distorted pixels u, v (V, N) of points X (N, 3) in every view at once (Camera.project, batched):
     R (V,3,3), t (V,3), K (V,3,3), dist (V,5)."""
     V = len(R)
-    Xc = (R.reshape(3 * V, 3) @ X.T).reshape(V, 3, -1) + t[:, :, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # unsolved points (NaN) stay NaN
+        Xc = (R.reshape(3 * V, 3) @ X.T).reshape(V, 3, -1) + t[:, :, None]
         iz = 1.0 / Xc[:, 2]
-    d = distort(np.stack([Xc[:, 0] * iz, Xc[:, 1] * iz], -1), dist.T[:, :, None])  # coefficients per view
+        d = distort(np.stack([Xc[:, 0] * iz, Xc[:, 1] * iz], -1), dist.T[:, :, None])  # coefficients per view
     u = K[:, 0, 0, None] * d[..., 0] + K[:, 0, 1, None] * d[..., 1] + K[:, 0, 2, None]
     v = K[:, 1, 1, None] * d[..., 1] + K[:, 1, 2, None]
     return u, v
@@ -266,7 +266,8 @@ def _chunk(cameras: Sequence[Camera], flat: np.ndarray, refine_iterations: int, 
             err[:, cols] = view_errors(cameras, flat[:, cols], X[cols])
             used = w > 0
     nused = used.sum(0) if rejected else nseen
-    depth = (X @ R[:, 2].T).T + t[:, 2:3]  # NaN points compare False
+    with np.errstate(invalid="ignore"):
+        depth = (X @ R[:, 2].T).T + t[:, 2:3]  # NaN points compare False
     behind = (used & (depth <= 0)).any(0) & (nused >= 2)
     ok = (nused >= 2) & np.isfinite(X).all(-1) & ~behind
     X[~ok] = np.nan
