@@ -182,8 +182,8 @@ def reconstruct_subject(project: Project, subject: str, takes: list[str], cams: 
     stable = (st.get("stable") or {}).get(subject)
     res.stable = [int(i) for i in stable] if stable else (list(IBUG68_STABLE) if M == 68 else [])
     if not res.stable:
-        from geometry.pose import suggest_stable_points
-        res.stable = suggest_stable_points(np.concatenate(list(seat.values())))[0]
+        from geometry.pose import choose_stable_points
+        res.stable = choose_stable_points(np.concatenate(list(seat.values()))).indices
     for take in takes:
         ctx.report(0.6 + 0.3 * takes.index(take) / max(len(takes), 1), f"pose {take} {subject}")
         res.pose[take] = separate(seat[take], res.reference, res.stable)
@@ -284,8 +284,11 @@ def report(results: dict[str, SubjectResult]) -> dict[str, Any]:
     """Per take and subject: reprojection error (mean, p95 px), counts, per-axis pose statistics."""
     out: dict[str, Any] = {"takes": {}, "subjects": {}}
     for s, r in results.items():
+        resid = np.concatenate([p.stable_residual_mm for p in r.pose.values()] or [np.zeros(0)])
+        resid = resid[np.isfinite(resid)]
         out["subjects"][s] = {
             "reference_span": r.reference_span, "stable_points": r.stable,
+            "stable_residual_mm_mean": float(resid.mean()) if resid.size else None,
             "pca_components": 0 if r.pca is None else int(len(r.pca.std)),
             "pca_variance_kept": None if r.pca is None else r.pca.variance_kept,
             "pca_reconstruction_rms_mm": None if r.pca is None else r.pca_rms_mm,
@@ -429,7 +432,7 @@ def score(results: dict[str, SubjectResult], gt: Any,
     estimated from the truth itself (which would hide a constant pose offset).
     """
     from geometry.procrustes import align, apply
-    from geometry.rotations import euler_to_matrix, matrix_to_euler
+    from geometry.rotations import euler_to_matrix, matrix_to_euler, mean_rotation
 
     pt, ang, tr, de = [], [], [], []
     for s, r in results.items():
@@ -442,7 +445,7 @@ def score(results: dict[str, SubjectResult], gt: Any,
             W, _, T = align(head, truth)  # truth: head -> world per frame
             gpose = np.asarray(gt.pose[take][s], float)
             S = (np.asarray(seats[s][0], float) if seats else
-                 _mean_rotation(W @ np.swapaxes(euler_to_matrix(gpose[:, :3]), -1, -2)))  # truth's seat axes
+                 mean_rotation(W @ np.swapaxes(euler_to_matrix(gpose[:, :3]), -1, -2)))  # truth's seat axes
             p = r.pose[take]
             Rw = r.seat_R @ p.rotation @ H  # our estimate of truth-head -> world
             ok = p.valid
@@ -460,11 +463,3 @@ def score(results: dict[str, SubjectResult], gt: Any,
         "translation_err_mm": float(np.sqrt(np.nanmean(np.concatenate(tr) ** 2))),
         "deformation_err_mm": float(np.sqrt(np.concatenate(de).mean())),
     }
-
-
-def _mean_rotation(Rs: np.ndarray) -> np.ndarray:
-    """The rotation nearest the mean of rotation matrices (F, 3, 3), ignoring NaN frames."""
-    m = np.nanmean(Rs.reshape(-1, 9), axis=0).reshape(3, 3)
-    U, _, Vt = np.linalg.svd(m)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
