@@ -65,7 +65,7 @@ class Panel(PanelBase):
         self.tabs.addTab(self._pose_tab(), "Pose over time")
         self.tabs.addTab(self._scatter_tab(), "Distribution")
         window.take_changed.connect(self.set_take)
-        window.frame_changed.connect(self.set_frame)
+        self.follow_frames(self.set_frame)
 
     # -- layout -----------------------------------------------------------------------------------
     def _controls(self) -> QHBoxLayout:
@@ -88,6 +88,7 @@ class Panel(PanelBase):
                   self.span_stop, QLabel("stable"), self.stable_edit, self.suggest_button, self.run_button):
             row.addWidget(w)
         row.addWidget(self.info, 1)
+        row.addWidget(self.frame_lock())
         return row
 
     def _shape_tab(self) -> QWidget:
@@ -95,14 +96,22 @@ class Panel(PanelBase):
         grid = QGridLayout(w)
         self.views = {}
         for i, (name, ax) in enumerate((("front (x, y)", (0, 1)), ("side (z, y)", (2, 1)), ("top (x, z)", (0, 2)))):
-            plot = pg.PlotWidget(title=name)
+            plot = pg.PlotWidget(title=f"{name}, seat frame")
             plot.setAspectLocked(True)
             plot.invertY(ax[1] == 1)
-            mesh = plot.plot(pen=pg.mkPen((120, 120, 120), width=1), connect="finite")
-            pts = plot.plot(pen=None, symbol="o", symbolSize=5, symbolBrush=(60, 140, 230))
-            stable = plot.plot(pen=None, symbol="s", symbolSize=8, symbolBrush=(230, 80, 40))
+            plot.setLabel("bottom", "xyz"[ax[0]], units="mm")
+            plot.setLabel("left", "xyz"[ax[1]], units="mm")
+            for side in ("bottom", "left"):
+                plot.getAxis(side).enableAutoSIPrefix(False)      # millimetres stay millimetres
+            plot.addLegend(offset=(5, 5))
+            mesh = plot.plot(pen=pg.mkPen((120, 120, 120), width=1), connect="finite", name="mesh")
+            pts = plot.plot(pen=None, symbol="o", symbolSize=5, symbolBrush=(60, 140, 230), name="landmarks")
+            stable = plot.plot(pen=None, symbol="s", symbolSize=8, symbolBrush=(230, 80, 40), name="stable points")
             self.views[name] = (plot, ax, mesh, pts, stable)
             grid.addWidget(plot, 0, i)
+        self.frame_note = QLabel("")
+        self.frame_note.setWordWrap(True)
+        grid.addWidget(self.frame_note, 1, 0, 1, 3)
         return w
 
     def _motion_tab(self) -> QWidget:
@@ -135,7 +144,13 @@ class Panel(PanelBase):
         self.audio_curve = self.audio_plot.plot(pen=pg.mkPen((150, 150, 150), width=1))
         self.cursors = [p.addLine(x=0, pen=pg.mkPen((250, 200, 0), width=1))
                         for p in (self.angle_plot, self.trans_plot, self.audio_plot)]
-        self.audio_plot.setLabel("bottom", "time", units="s")
+        self.audio_plot.setLabel("bottom", "take time", units="s")
+        self.audio_plot.setLabel("left", "audio (peak 1)")
+        self.angle_plot.setLabel("left", "deg")
+        self.trans_plot.setLabel("left", "mm")
+        for p in (self.angle_plot, self.trans_plot, self.audio_plot):
+            p.getAxis("bottom").enableAutoSIPrefix(False)
+            p.getAxis("left").enableAutoSIPrefix(False)
         return self.pose_widget
 
     def _scatter_tab(self) -> QWidget:
@@ -146,6 +161,9 @@ class Panel(PanelBase):
         self.scatter_plot.setLabel("left", "nod (deg)")
         self.scatter = pg.ScatterPlotItem(size=4, pen=None)
         self.scatter_plot.addItem(self.scatter)
+        self.colour_bar = pg.ColorBarItem(values=(0.0, 1.0), colorMap=pg.colormap.get("viridis"),
+                                          label="roll (deg)", interactive=False)
+        self.scatter_plot.getPlotItem().layout.addItem(self.colour_bar, 2, 5)
         row.addWidget(self.scatter_plot, 2)
         self.stats_table = QTableWidget(len(AXES), 4)
         self.stats_table.setHorizontalHeaderLabels(["min", "max", "mean", "std"])
@@ -155,8 +173,10 @@ class Panel(PanelBase):
 
     # -- project / take / frame ---------------------------------------------------------------------
     def set_project(self, project) -> None:
-        """Show the subjects of a newly opened project."""
+        """Show the subjects of a newly opened project (nothing of a closed one stays drawn)."""
         self.project = project
+        if project is None:
+            self._clear()
         self.subject_box.blockSignals(True)
         self.subject_box.clear()
         if project is not None:
@@ -174,6 +194,18 @@ class Panel(PanelBase):
         """Follow the main window's frame."""
         self.frame = int(frame)
         self.draw_frame()
+
+    def _clear(self) -> None:
+        """Empty every plot and the statistics."""
+        self.data = {}
+        for c in [*self.angle_curves, *self.trans_curves, self.audio_curve, self.before_curve, self.after_curve]:
+            c.setData([], [])
+        for _plot, _ax, mesh, pts, stable in self.views.values():
+            for item in (mesh, pts, stable):
+                item.setData([], [])
+        self.scatter.setData([], [])
+        self.stats_table.clearContents()
+        self.info.setText("")
 
     @property
     def subject(self) -> str:
@@ -200,6 +232,8 @@ class Panel(PanelBase):
             d["seat_origin"] = f[f"{g}/seat_origin_mm"][()] if f"{g}/seat_origin_mm" in f else np.zeros(3)
             audio_key = f"/takes/{self.take}/audio/{self.subject}"
             d["audio"] = f[audio_key][()] if audio_key in f else None
+        if d["audio"] is None:
+            d["audio"] = self._take_audio()
         attrs = store.attrs(f"/subjects/{self.subject}/reference")
         d["stable"] = [int(i) for i in np.atleast_1d(attrs.get("stable_points", []))]
         d["span"] = attrs.get("reference_span") or {}
@@ -209,6 +243,18 @@ class Panel(PanelBase):
         self._triangulation()
         self.draw_pose()
         self.draw_frame()
+
+    def _take_audio(self) -> np.ndarray | None:
+        """The subject's audio on the take clock (16 kHz) from the take's media, or None without one."""
+        from app.jobs.corpus import take_audio
+
+        if self.subject not in self.project.take(self.take).audio:
+            return None
+        try:
+            return take_audio(self.project, self.take, self.subject)
+        except Exception as e:  # noqa: BLE001 - a missing or unreadable file: the strip says so
+            self.window_.status(f"no audio for {self.take} {self.subject}: {e}")
+            return None
 
     def _fill_controls(self) -> None:
         d = self.data
@@ -239,6 +285,9 @@ class Panel(PanelBase):
             return
         f = int(min(max(self.frame, 0), len(d["seat"]) - 1))
         shape = d["seat"][f]
+        posed = bool(np.isfinite(shape).any())
+        self.frame_note.setText("" if posed else f"frame {f} has no 3D shape (not tracked in two views, "
+                                                 f"excluded, or outside the take): its views are left empty")
         for _plot, ax, mesh, pts, stable in self.views.values():
             p2 = shape[:, list(ax)]
             if len(self.edges):
@@ -284,6 +333,8 @@ class Panel(PanelBase):
         cmap = pg.colormap.get("viridis")
         colours = cmap.map((roll - (roll.min() if roll.size else 0)) / span, mode="qcolor")
         self.scatter.setData(x=pose[ok, 1], y=pose[ok, 0], brush=list(colours))
+        if roll.size:
+            self.colour_bar.setLevels((float(roll.min()), float(roll.min() + span)))
         stats = pose_statistics(pose[:, :3], pose[:, 3:])
         for r, name in enumerate(AXES):
             for c, key in enumerate(("min", "max", "mean", "std")):
