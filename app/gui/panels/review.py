@@ -166,8 +166,16 @@ class Panel(PanelBase):
 
     # -- runs -----------------------------------------------------------------------------------
     def set_project(self, project) -> None:
-        """List the project's runs."""
+        """List the project's runs (and forget everything shown of the previous project)."""
         self.run_box.clear()
+        self.results.clear()
+        self.pairs.clear()
+        self.utt_list.clear()
+        self.metrics_table.clear()
+        self.metrics_table.setRowCount(0)
+        self.small_sample_label.setVisible(False)
+        self._stop_animation()
+        self._hint("No evaluation shown yet: pick a run above and press Evaluate (Ctrl+E).")
         if project is None:
             return
         root = Path(project.root) / "models" / "runs"
@@ -244,6 +252,9 @@ class Panel(PanelBase):
         self.plot.clear()
         self._stop_animation()
         if res is None:
+            self._hint("No evaluation shown yet: pick a run above and press Evaluate (Ctrl+E)."
+                       if self.run_box.count() else "No trained run in this project yet: train one in the "
+                       "Training panel, or add a run folder.")
             return
         fps = float(res["fps"])
         truth, pred = np.asarray(pair.truth, float), np.asarray(pair.pred, float)
@@ -258,26 +269,36 @@ class Panel(PanelBase):
             p.plot(tw, aw, pen=pg.mkPen((150, 150, 150)))
             p.setLabel("left", "audio")
             p.setMaximumHeight(90)
+            _plain_axes(p)
             first = p
         dims = min(truth.shape[1], 6 if self.show_translation.isChecked() else 3)
         for k in range(dims):
             p = self.plot.addPlot(row=k + 1, col=0)
             p.setLabel("left", AXES[k])
+            _plain_axes(p)
+            if k == 0:
+                p.addLegend(offset=(-5, 5), colCount=4)
             if pair.samples is not None and self.show_samples.isChecked() and len(pair.samples) > 1:
                 s = np.asarray(pair.samples, float)[:, :n, k]
                 lo = pg.PlotDataItem(t, s.mean(0) - 2 * s.std(0))
                 hi = pg.PlotDataItem(t, s.mean(0) + 2 * s.std(0))
                 p.addItem(pg.FillBetweenItem(lo, hi, brush=pg.mkBrush(230, 150, 60, 60)))
                 for j in range(min(len(s), 10)):
-                    p.plot(t, s[j], pen=pg.mkPen((230, 150, 60, 90), width=1))
+                    p.plot(t, s[j], pen=pg.mkPen((230, 150, 60, 90), width=1),
+                           name=f"samples ({min(len(s), 10)} of {len(s)}; band ±2σ)" if (k == 0 and j == 0) else None)
             p.plot(t, truth[:n, k], pen=pg.mkPen((30, 30, 30), width=2), name="ground truth")
             p.plot(t, pred[:n, k], pen=pg.mkPen((220, 80, 30), width=2), name="prediction")
             if first is not None:
                 p.setXLink(first)
             first = first or p
         if first is not None:
-            p.setLabel("bottom", "time (s)")
+            p.setLabel("bottom", "utterance time (s)")
         self._fill_metrics(res["utterances"][row])
+
+    def _hint(self, text: str) -> None:
+        """Say in the plot area what is missing (instead of blank white axes)."""
+        self.plot.clear()
+        self.plot.addLabel(text, row=0, col=0, color=(90, 90, 90))
 
     def plot_items(self) -> list:
         """The curves currently drawn (for tests)."""
@@ -572,3 +593,9 @@ class StudySession(QDialog):
         self.prompt.setText(f"Done. d' = {s['d_prime']:.2f} (hit {s['hit_rate']:.2f}, false alarm "
                             f"{s['false_alarm_rate']:.2f}); responses in {self.out.name}")
         self.view.setText(json.dumps(s["counts"]))
+
+
+def _plain_axes(p) -> None:
+    """Axes that show their values as they are (no '(x0.001)' rescaling of seconds, degrees or mm)."""
+    for side in ("bottom", "left"):
+        p.getAxis(side).enableAutoSIPrefix(False)
