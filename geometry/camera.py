@@ -96,27 +96,32 @@ class Camera:
                    width=int(d.get("width", 0)), height=int(d.get("height", 0)))
 
 
-def distort(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Apply Brown-Conrady distortion to ideal normalised coordinates (..., 2)."""
-    k1, k2, p1, p2, k3 = np.asarray(dist, float)[:5]
-    x, y = xy[..., 0], xy[..., 1]
+def _terms(x: np.ndarray, y: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Radial factor and tangential offsets (dx, dy) of the Brown-Conrady model at ideal (x, y).
+
+    `dist` is (5,) or (..., 5) broadcasting against x: one model for every camera, point and solver.
+    """
+    k1, k2, p1, p2, k3 = np.moveaxis(np.asarray(dist, float)[..., :5], -1, 0)
     r2 = x * x + y * y
     radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return np.stack([xd, yd], axis=-1)
+    dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return radial, dx, dy
+
+
+def distort(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Apply Brown-Conrady distortion to ideal normalised coordinates (..., 2); dist (5,) or (..., 5)."""
+    x, y = xy[..., 0], xy[..., 1]
+    radial, dx, dy = _terms(x, y, dist)
+    return np.stack([x * radial + dx, y * radial + dy], axis=-1)
 
 
 def undistort(xy_d: np.ndarray, dist: np.ndarray, iterations: int = 20) -> np.ndarray:
     """Invert the distortion by fixed-point iteration (as cv2.undistortPoints does), batched."""
-    k1, k2, p1, p2, k3 = np.asarray(dist, float)[:5]
     xd, yd = xy_d[..., 0], xy_d[..., 1]
     x, y = xd.copy(), yd.copy()
     for _ in range(iterations):
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        radial, dx, dy = _terms(x, y, dist)
         x = (xd - dx) / radial
         y = (yd - dy) / radial
     return np.stack([x, y], axis=-1)

@@ -267,10 +267,25 @@ def summary(sol: RigSolution, det: Detections) -> dict[str, Any]:
         cams[name] = {"fx": float(cam.K[0, 0]), "fy": float(cam.K[1, 1]), "cx": float(cam.K[0, 2]),
                       "cy": float(cam.K[1, 2]), "dist": [float(v) for v in cam.dist],
                       "rms": float(sol.rms_px[name]), "views_used": int(sol.views_used[name]),
-                      "views_rejected": rejected}
-    pairs = {k: {"R": matrix_to_rodrigues(p.R).tolist(), "T": [float(v) for v in p.T], "rms": float(p.rms_px)}
+                      "views_rejected": rejected, "std_px": std_px(sol.std.get(name, {})),
+                      "dist_std": {k: float(v) for k, v in sol.std.get(name, {}).items() if k in DIST_TERMS}}
+    pairs = {k: {"R": matrix_to_rodrigues(p.R).tolist(), "T": [float(v) for v in p.T], "rms": float(p.rms_px),
+                 "baseline_std_mm": _finite(p.baseline_std_mm), "rotation_std_deg": _finite(p.rotation_std_deg)}
              for k, p in sol.pairs.items()}
-    return {"cameras": cams, "pairs": pairs}
+    return {"cameras": cams, "pairs": pairs, "warnings": list(sol.warnings)}
+
+
+DIST_TERMS = ("k1", "k2", "p1", "p2", "k3")
+
+
+def std_px(std: dict[str, float]) -> dict[str, float]:
+    """σ of fx, fy, cx, cy (px; 0 for a parameter held fixed)."""
+    return {k: float(std.get(k, 0.0)) for k in ("fx", "fy", "cx", "cy")}
+
+
+def _finite(v: float) -> float | None:
+    """v, or None (JSON null) when it is not a number."""
+    return float(v) if np.isfinite(v) else None
 
 
 def calibrate_sources(ctx: JobContext, sources: list[Source], cols: int, rows: int, square_mm: float,
@@ -403,21 +418,28 @@ def score(project, sol: RigSolution) -> dict[str, float]:
     from capture import groundtruth
 
     gt = groundtruth.load(project.root).cameras
-    fx, cxcy, k1 = [], [], []
+    fx, cxcy, k1, cxcy_z = [], [], [], []
     for name, cam in sol.cameras.items():
         g = gt[name]
         fx += [abs(cam.K[0, 0] / g.K[0, 0] - 1), abs(cam.K[1, 1] / g.K[1, 1] - 1)]
-        cxcy += [float(np.abs(cam.K[:2, 2] - g.K[:2, 2]).max())]
+        err = np.abs(cam.K[:2, 2] - g.K[:2, 2])
+        cxcy += [float(err.max())]
+        sd = sol.std.get(name, {})
+        cxcy_z += [float(e / sd[k]) for e, k in zip(err, ("cx", "cy")) if sd.get(k, 0) > 0]
         k1.append(abs(cam.dist[0] - g.dist[0]))
-    base, rot = [], []
+    base, rot, base_z = [], [], []
     for p in sol.pairs.values():
         Rg, Tg = pair_from_cameras(gt[p.a], gt[p.b])
         base.append(abs(np.linalg.norm(p.T) - np.linalg.norm(Tg)))
         rot.append(float(angle_between_deg(p.R, Rg)))
+        if p.baseline_std_mm > 0:
+            base_z.append(base[-1] / p.baseline_std_mm)
     return {"fx_rel_err_max": max(fx), "cxcy_err_px_max": max(cxcy), "k1_err_max": max(k1),
             "baseline_err_mm_max": max(base, default=float("nan")),
             "rotation_err_deg_max": max(rot, default=float("nan")),
-            "rms_px_max": max(sol.rms_px.values())}
+            "rms_px_max": max(sol.rms_px.values()),
+            # error / reported σ: within 3 when the uncertainties are honest
+            "cxcy_z_max": max(cxcy_z, default=float("nan")), "baseline_z_max": max(base_z, default=float("nan"))}
 
 
 FAULT_BITS = {"blur": 1 | 2, "glare": 8}  # motion blur | defocus; specular glare (capture.synthetic flags)
