@@ -36,6 +36,8 @@ class PairCalibration:
     E: np.ndarray | None = None
     F: np.ndarray | None = None
     rms_px: float = float("nan")
+    baseline_std_mm: float = float("nan")   # σ from the joint solve (NaN when unknown, e.g. imported)
+    rotation_std_deg: float = float("nan")
 
     @property
     def key(self) -> str:
@@ -57,10 +59,18 @@ class ViewRecord:
     detect_reasons: list[str] = field(default_factory=list)                 # verdict of detection alone
 
 
+STD_NAMES = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
+STD_UNITS = "px (fx fy cx cy skew), 1 (k1 k2 p1 p2 k3); NaN where held fixed"
+
+
 def save_cameras(f: h5py.File, cameras: dict[str, Camera], pairs: dict[str, PairCalibration] | None = None,
                  *, rms_px: dict[str, float] | None = None, views_used: dict[str, int] | None = None,
-                 views: dict[str, ViewRecord] | None = None, provenance: dict[str, Any] | None = None) -> str:
-    """Write a calibration into an open writable store (inside Store.transaction); returns its id."""
+                 views: dict[str, ViewRecord] | None = None, provenance: dict[str, Any] | None = None,
+                 std: dict[str, dict[str, float]] | None = None, warnings: list[str] | None = None) -> str:
+    """Write a calibration into an open writable store (inside Store.transaction); returns its id.
+
+    `std` holds per camera the σ of each estimated intrinsic, `warnings` what the solve could not pin down.
+    """
     root = f.require_group("calibration")
     history = root.require_group("history")
     cal_id = f"{len(history):03d}"
@@ -76,8 +86,12 @@ def save_cameras(f: h5py.File, cameras: dict[str, Camera], pairs: dict[str, Pair
                           (views_used or {}).get(name, 0), params)
             if views and name in views:
                 _write_views(target, name, views[name], params)
+            if std and name in std:
+                vec = np.array([std[name].get(k, np.nan) for k in STD_NAMES], float)
+                write_array(target, f"{name}/std", vec, units=STD_UNITS, stage=STAGE, parameters=params)
         for pair in (pairs or {}).values():
             _write_pair(target, pair, params)
+        target.attrs["warnings"] = json.dumps(list(warnings or []))
     root.attrs["current"] = cal_id
     history[cal_id].attrs["created"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     history[cal_id].attrs["provenance"] = json.dumps(params, default=str)
@@ -125,7 +139,8 @@ def _write_pair(g: h5py.Group, p: PairCalibration, params: dict) -> None:
         write_array(g, f"{base}/E", p.E, units="mm", **kw)
     if p.F is not None:
         write_array(g, f"{base}/F", p.F, units="1/px", **kw)
-    g[base].attrs["rms_px"] = float(p.rms_px)
+    g[base].attrs.update({"rms_px": float(p.rms_px), "baseline_std_mm": float(p.baseline_std_mm),
+                          "rotation_std_deg": float(p.rotation_std_deg)})
 
 
 def current_id(store: Store) -> str | None:
@@ -182,8 +197,22 @@ def load_pairs(store: Store, calibration_id: str | None = None) -> dict[str, Pai
             p = g["pairs"][key]
             a, b = key.split("-", 1)
             out[key] = PairCalibration(a, b, p["R"][()], p["T"][()], p["E"][()] if "E" in p else None,
-                                       p["F"][()] if "F" in p else None, float(p.attrs.get("rms_px", np.nan)))
+                                       p["F"][()] if "F" in p else None, float(p.attrs.get("rms_px", np.nan)),
+                                       float(p.attrs.get("baseline_std_mm", np.nan)),
+                                       float(p.attrs.get("rotation_std_deg", np.nan)))
         return out
+
+
+def load_uncertainty(store: Store, calibration_id: str | None = None,
+                     ) -> tuple[dict[str, dict[str, float]], list[str]]:
+    """Per camera the σ of each estimated intrinsic ({} when not stored), and the solve's warnings."""
+    with store.read() as f:
+        g = _group(f, calibration_id, str(store.path))
+        std = {}
+        for n in camera_names(g):
+            if "std" in g[n]:
+                std[n] = {k: float(v) for k, v in zip(STD_NAMES, g[n]["std"][()]) if np.isfinite(v)}
+        return std, json.loads(g.attrs.get("warnings", "[]"))
 
 
 def load_views(store: Store, camera: str, calibration_id: str | None = None) -> ViewRecord | None:

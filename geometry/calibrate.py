@@ -359,11 +359,10 @@ def _intr_vector(cam: Camera) -> np.ndarray:
     return np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]], cam.dist])
 
 
-def project_points(obj_mm: np.ndarray, R_frame: np.ndarray, t_frame: np.ndarray, R_cam: np.ndarray,
-                   t_cam: np.ndarray, intr: np.ndarray) -> np.ndarray:
-    """Pixels (P x 2) of P board points, each through its own (frame pose, camera), vectorised."""
-    X = np.einsum("pij,pj->pi", R_frame, obj_mm) + t_frame
-    Xc = np.einsum("pij,pj->pi", R_cam, X) + t_cam
+def project_points(obj_mm: np.ndarray, R_board: np.ndarray, t_board: np.ndarray, intr: np.ndarray,
+                   ) -> np.ndarray:
+    """Pixels (P x 2) of P board points, each through its own board -> camera pose and intrinsics."""
+    Xc = np.einsum("pij,pj->pi", R_board, obj_mm) + t_board
     xy = distort(Xc[:, :2] / Xc[:, 2:3], intr[:, 5:10])
     fx, fy, cx, cy, s = intr[:, :5].T
     return np.stack([fx * xy[:, 0] + s * xy[:, 1] + cx, fy * xy[:, 1] + cy], axis=-1)
@@ -401,13 +400,10 @@ class _Problem:
         nc, nf = len(self.moving), len(self.frames)
         ce = x[: 6 * nc].reshape(nc, 6)
         fe = x[6 * nc: self.ext_cols].reshape(nf, 6)
-        Rc = np.stack([self.cameras[n].R for n in self.names])
-        tc = np.stack([self.cameras[n].t for n in self.names])
-        idx = [self.names.index(n) for n in self.moving]
+        Rc, tc, intr0 = self._fixed
+        Rc, tc, intr = Rc.copy(), tc.copy(), intr0.copy()
         if nc:
-            Rc[idx], tc[idx] = rodrigues_to_matrix(ce[:, :3]), ce[:, 3:]
-        intr0 = np.stack([_intr_vector(self.cameras[n]) for n in self.names])
-        intr = intr0.copy()
+            Rc[self._moving_idx], tc[self._moving_idx] = rodrigues_to_matrix(ce[:, :3]), ce[:, 3:]
         if self.ni:
             intr[:, self.free_idx] = x[self.ext_cols:].reshape(len(self.names), self.ni)
         if self.fix_aspect:
@@ -415,10 +411,12 @@ class _Problem:
         return Rc, tc, rodrigues_to_matrix(fe[:, :3]), fe[:, 3:], intr
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        """Reprojection residuals (2P,) px."""
+        """Reprojection residuals (2P,) px: board -> camera poses composed per observation, then per point."""
         Rc, tc, Rf, tf, intr = self.unpack(x)
-        c, f = self.cam_i[self.obs_i], self.frm_i[self.obs_i]
-        return (project_points(self.obj, Rf[f], tf[f], Rc[c], tc[c], intr[c]) - self.uv).ravel()
+        Ro = Rc[self.cam_i] @ Rf[self.frm_i]
+        to = np.einsum("oij,oj->oi", Rc[self.cam_i], tf[self.frm_i]) + tc[self.cam_i]
+        o = self.obs_i
+        return (project_points(self.obj, Ro[o], to[o], intr[self.cam_i][o]) - self.uv).ravel()
 
     def structure(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Non-zeros (rows, cols) of the Jacobian and a colouring of its columns: columns of one colour
@@ -459,6 +457,10 @@ class _Problem:
         return scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(len(f0), len(x)))
 
     def __post_init__(self) -> None:
+        self._fixed = (np.stack([self.cameras[n].R for n in self.names]),
+                       np.stack([self.cameras[n].t for n in self.names]),
+                       np.stack([_intr_vector(self.cameras[n]) for n in self.names]))
+        self._moving_idx = [self.names.index(n) for n in self.moving]
         self._structure = self.structure()
 
 

@@ -46,8 +46,10 @@ def test_panel_shows_results_and_excludes_views(qtbot, calibrated):
     assert w.open_project(project.root)
     panel = w.panels["Calibration"]
     assert panel.table.rowCount() == 2
-    fx = float(panel.table.item(1, 1).text())
+    fx = float(panel.table.item(1, 1).text().split()[0])
     assert abs(fx / rig.cameras[panel.table.item(1, 0).text()].K[0, 0] - 1) < 0.01
+    assert "±" in panel.table.item(1, 3).text()  # σ beside the principal point
+    assert "pair A_left-A_centre: baseline" in panel.notes.text() and " mm" in panel.notes.text()
     panel.camera_box.setCurrentText("A_centre")
     labels = [panel.strip.item(i).text() for i in range(panel.strip.count())]
     assert panel.strip.count() == 14 and "not found" in labels[2] and "used" in labels[0]

@@ -382,11 +382,27 @@ def save(project, sol: RigSolution, det: Detections, provenance: dict[str, Any])
                                 ["" if v is None else v for v in verdict], sol.view_rms_px[cam],
                                 np.array(det.sharpness[cam], float), np.array(det.frames),
                                 ["" if v is None else v for v in det.reasons[cam]])
-    pairs = {k: PairCalibration(p.a, p.b, p.R, p.T, p.E, p.F, p.rms_px) for k, p in sol.pairs.items()}
+    pairs = {k: PairCalibration(p.a, p.b, p.R, p.T, p.E, p.F, p.rms_px, p.baseline_std_mm, p.rotation_std_deg)
+             for k, p in sol.pairs.items()}
     provenance = {**provenance, "references": sol.references}
     with project.store.transaction() as f:
         return save_cameras(f, sol.cameras, pairs, rms_px=sol.rms_px, views_used=sol.views_used, views=views,
-                            provenance=provenance)
+                            provenance=provenance, std=sol.std, warnings=sol.warnings)
+
+
+def info_section(project) -> dict[str, Any] | None:
+    """`headpose info`'s calibration section: per camera σ of fx fy cx cy, per pair σ of the baseline and
+    rotation, and the solve's warnings; None when the project was never calibrated."""
+    from capture.calibration_store import current_id, load_pairs, load_uncertainty
+
+    if current_id(project.store) is None:
+        return None
+    std, warnings = load_uncertainty(project.store)
+    pairs = {k: {"baseline_mm": float(np.linalg.norm(p.T)), "baseline_std_mm": _finite(p.baseline_std_mm),
+                 "rotation_std_deg": _finite(p.rotation_std_deg)} for k, p in load_pairs(project.store).items()}
+    cams = {n: {"std_px": std_px(s), "dist_std": {k: v for k, v in s.items() if k in DIST_TERMS}}
+            for n, s in std.items()}
+    return {"cameras": cams, "pairs": pairs, "warnings": warnings}
 
 
 def load_detections(project, sources: list[Source]) -> Detections | None:
@@ -477,7 +493,7 @@ def fault_scores(project, sol: RigSolution, det: Detections) -> dict[str, float]
 def demo_step(project, ctx: JobContext, state: dict) -> dict[str, float]:
     """`headpose demo`: calibrate the demo rig from its footage and score it against ground truth."""
     sol, det = calibrate_project(ctx, project)
-    state["calibration"] = {"rms_px": sol.rms_px}
+    state["calibration"] = {"rms_px": sol.rms_px, "warnings": sol.warnings}
     out = score(project, sol)
     try:
         out.update(fault_scores(project, sol, det))

@@ -74,6 +74,11 @@ def summarize(project: Project) -> dict[str, Any]:
     from capture.ingest import check_media
 
     out["media_problems"] = check_media(project)
+    from app.jobs.calibrate import info_section
+
+    calibration = info_section(project)
+    if calibration is not None:
+        out["calibration"] = calibration
     stats = pose_stats(project)
     if stats:
         out["pose_stats"] = stats

@@ -29,6 +29,19 @@ THUMBS = 48  # candidate views shown per camera (spread over the clip)
 COLOURS = {"": (60, 200, 60), "unselected": (160, 160, 160), "excluded": (200, 120, 0)}
 
 
+def with_sigma(value: float, sigma: float | None, digits: int) -> str:
+    """'value ±σ' (σ left out when the solve did not estimate it)."""
+    text = f"{value:.{digits}f}"
+    return text if sigma is None or not np.isfinite(sigma) else f"{text} ±{sigma:.{digits}f}"
+
+
+def notes_text(pairs: dict, warnings: list[str]) -> str:
+    """Each pair's baseline and rotation with σ, then the solve's warnings (coverage gaps included)."""
+    lines = [f"pair {k}: baseline {with_sigma(float(np.linalg.norm(p.T)), p.baseline_std_mm, 2)} mm, rotation "
+             f"σ {p.rotation_std_deg:.3f} deg" for k, p in sorted(pairs.items())]
+    return "\n".join(lines + [f"⚠ {w}" for w in warnings])
+
+
 class ExcludeCommand(QUndoCommand):
     """Include or exclude one view (project.toml [stages.calibration] excluded); undoable."""
 
@@ -123,6 +136,10 @@ class Panel(PanelBase):
                                               "rejected"])
         self.table.setMaximumHeight(200)
         lay.addWidget(self.table)
+        self.notes = QLabel()  # pairs' baselines with σ, and what the solve could not pin down
+        self.notes.setWordWrap(True)
+        self.notes.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        lay.addWidget(self.notes)
 
         self.calibrate_btn.clicked.connect(lambda: self.run(reuse=False))
         self.resolve_btn.clicked.connect(lambda: self.run(reuse=True))
@@ -143,27 +160,31 @@ class Panel(PanelBase):
 
     def load_results(self) -> None:
         """Read cameras, pairs and the table from the store."""
-        from capture.calibration_store import camera_stats, load_cameras, load_pairs
+        from capture.calibration_store import camera_stats, load_cameras, load_pairs, load_uncertainty
         from geometry.errors import InputError
 
         project = self.window_.project
-        self.cameras, self.pairs, stats = {}, {}, {}
+        self.cameras, self.pairs, stats, std, warnings = {}, {}, {}, {}, []
         if project is not None:
             try:
                 self.cameras = load_cameras(project.store)
                 self.pairs = load_pairs(project.store)
                 stats = camera_stats(project.store)
+                std, warnings = load_uncertainty(project.store)
             except InputError:
                 pass
         self.table.setRowCount(len(self.cameras))
         for r, (name, cam) in enumerate(self.cameras.items()):
             views = self._views(name)
             rejected = sum(1 for v in (views.reasons if views else []) if v not in ("", "unselected"))
-            vals = [name, f"{cam.K[0, 0]:.2f}", f"{cam.K[1, 1]:.2f}", f"{cam.K[0, 2]:.2f}", f"{cam.K[1, 2]:.2f}",
-                    f"{cam.dist[0]:.4f}", f"{stats.get(name, {}).get('rms_px', float('nan')):.3f}",
-                    str(stats.get(name, {}).get("views_used", 0)), str(rejected)]
+            sd = std.get(name, {})
+            vals = [name] + [with_sigma(v, sd.get(k), digits) for v, k, digits in (
+                (cam.K[0, 0], "fx", 2), (cam.K[1, 1], "fy", 2), (cam.K[0, 2], "cx", 2), (cam.K[1, 2], "cy", 2),
+                (cam.dist[0], "k1", 4))] + [f"{stats.get(name, {}).get('rms_px', float('nan')):.3f}",
+                                            str(stats.get(name, {}).get("views_used", 0)), str(rejected)]
             for c, v in enumerate(vals):
                 self.table.setItem(r, c, QTableWidgetItem(v))
+        self.notes.setText(notes_text(self.pairs, warnings))
         self.pair_box.blockSignals(True)
         self.pair_box.clear()
         self.pair_box.addItems(sorted(self.pairs))
