@@ -2,9 +2,11 @@
 single-threaded OpenCV loop (findChessboardCorners + cornerSubPix, calibrateCamera, stereoCalibrate) run
 on the same frames in the same process.
 
-    .venv/bin/python bench/calibration.py [PROJECT] [--size tiny|demo] [--stride N] [--workers N]
+    .venv/bin/python bench/calibration.py [PROJECT] [--size tiny|demo] [--stride N] [--workers N] [--reuse]
 
-Without PROJECT a demo project is generated in a temporary folder first (not timed).
+Without PROJECT a demo project is generated in a temporary folder first (not timed). --reuse (with a
+calibrated PROJECT) takes the stored detections and times the solves only, the plain loop solving from the
+same corners.
 """
 
 from __future__ import annotations
@@ -26,13 +28,17 @@ from capture.project import Project  # noqa: E402
 from geometry.board import board_points  # noqa: E402
 
 
-def plain_opencv(sources, cols: int, rows: int, square: float, pairs, stride: int) -> tuple[float, float, int]:
-    """The textbook loop: detect every frame in turn, calibrate each camera, then each pair."""
+def plain_opencv(sources, cols: int, rows: int, square: float, pairs, stride: int,
+                 found: dict[str, dict[int, np.ndarray]] | None = None) -> tuple[float, float, int]:
+    """The textbook loop: detect every frame in turn (unless `found` is given), calibrate each camera,
+    then each pair."""
     from capture.media import VideoReader
 
     t0 = time.perf_counter()
-    found: dict[str, dict[int, np.ndarray]] = {}
     frames = 0
+    if found is not None:
+        return 0.0, plain_solve(found, sources, cols, rows, square, pairs), 0
+    found = {}
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
     for s in sources:
         found[s.name] = {}
@@ -45,6 +51,12 @@ def plain_opencv(sources, cols: int, rows: int, square: float, pairs, stride: in
                     found[s.name][i + s.offset] = cv2.cornerSubPix(gray, c, (5, 5), (-1, -1), crit).reshape(-1, 2)
                 frames += 1
     t_detect = time.perf_counter() - t0
+    return t_detect, plain_solve(found, sources, cols, rows, square, pairs), frames
+
+
+def plain_solve(found: dict[str, dict[int, np.ndarray]], sources, cols: int, rows: int, square: float,
+                pairs) -> float:
+    """Seconds for calibrateCamera per camera and stereoCalibrate per pair on up to 40 views each."""
     obj = board_points(cols, rows, square).astype(np.float32)
     t1 = time.perf_counter()
     K, D = {}, {}
@@ -58,7 +70,7 @@ def plain_opencv(sources, cols: int, rows: int, square: float, pairs, stride: in
         if a in K and b in K and len(common) >= 3:
             cv2.stereoCalibrate([obj] * len(common), [found[a][f] for f in common], [found[b][f] for f in common],
                                 K[a], D[a], K[b], D[b], sources[0].size, flags=cv2.CALIB_FIX_INTRINSIC)
-    return t_detect, time.perf_counter() - t1, frames
+    return time.perf_counter() - t1
 
 
 def main() -> int:
@@ -67,7 +79,10 @@ def main() -> int:
     ap.add_argument("--size", default="tiny", choices=("tiny", "demo", "full"))
     ap.add_argument("--stride", type=int, default=1)
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--reuse", action="store_true", help="PROJECT's stored detections: time the solves only")
     args = ap.parse_args()
+    if args.reuse:
+        return solve_only(Project.open(args.project))
     if args.project:
         project = Project.open(args.project)
     else:
@@ -97,6 +112,25 @@ def main() -> int:
           f"(calibrateCamera + stereoCalibrate), ratio {p_solve / t_solve:.2f}x")
     print(f"total: ours {t_detect + t_solve:.2f} s, plain {p_detect + p_solve:.2f} s, "
           f"ratio {(p_detect + p_solve) / (t_detect + t_solve):.2f}x")
+    return 0
+
+
+def solve_only(project: Project) -> int:
+    """Solve times from the stored detections: ours (intrinsics + pairs + joint) against the plain loop."""
+    from app.jobs.calibrate import load_detections
+
+    b = project.config.board
+    sources = project_sources(project)
+    pairs = [tuple(p) for p in project.config.rig.pairs]
+    det = load_detections(project, sources)
+    found = {n: {f: c for f, c in zip(det.frames, cs) if c is not None} for n, cs in det.corners.items()}
+    t1 = time.perf_counter()
+    solve(JobContext(), sources, det, b.inner_cols, b.inner_rows, b.square_mm, pairs,
+          max_views=int(project.config.stages.get("calibration", {}).get("max_views", 50)))
+    t_solve = time.perf_counter() - t1
+    p_solve = plain_solve(found, sources, b.inner_cols, b.inner_rows, b.square_mm, pairs)
+    print(f"solve: ours {t_solve:.2f} s (intrinsics + pairs + robust joint refinement), plain {p_solve:.2f} s "
+          f"(calibrateCamera + stereoCalibrate), ratio {p_solve / t_solve:.2f}x")
     return 0
 
 

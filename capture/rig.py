@@ -35,11 +35,23 @@ class Subject:
 
 @dataclass
 class Board:
-    """Chequerboard: inner-corner counts and square size in mm (thesis: 10x6 squares of 20 mm)."""
+    """Calibration board: inner-corner counts and square size in mm (thesis: 10x6 squares of 20 mm).
+
+    type "charuco" adds ArUco markers (marker_mm, OpenCV dictionary name) so partial views count;
+    `squares` [cols, rows], when given, sets the inner-corner counts to squares - 1.
+    """
 
     inner_cols: int = 9
     inner_rows: int = 5
     square_mm: float = 20.0
+    type: str = "chessboard"
+    marker_mm: float = 0.0
+    dictionary: str = "DICT_4X4_50"
+    squares: list[int] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.squares:
+            self.inner_cols, self.inner_rows = int(self.squares[0]) - 1, int(self.squares[1]) - 1
 
 
 @dataclass

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from geometry.camera import Camera
+from geometry.errors import InputError
 
 REASONS = ("not found", "blurred", "partial", "outlier", "excluded", "unselected")
 DEFAULT_MAX_EDGE_WIDTH_PX = 4.0
@@ -29,6 +30,7 @@ class Detection:
     sharpness_px: float = float("nan")
     reason: str | None = None
     blur: float = float("nan")   # whole-frame blur score (0 sharp .. 1 blurred), measured when not found
+    ids: np.ndarray | None = None  # ChArUco: which board points the corners are (None: all, in order)
 
     @property
     def found(self) -> bool:
@@ -39,6 +41,67 @@ class Detection:
     def usable(self) -> bool:
         """Whether the view may enter a solve."""
         return self.corners is not None and self.reason is None
+
+
+@dataclass(frozen=True)
+class Charuco:
+    """A ChArUco board: a chequerboard of cols x rows INNER corners (squares - 1) with ArUco markers in
+    its white squares, so every corner is identified and partial views count."""
+
+    cols: int
+    rows: int
+    square_mm: float
+    marker_mm: float
+    dictionary: str = "DICT_4X4_50"
+    min_corners: int = 6   # fewer identified corners than this: 'not found'
+
+    def board(self) -> cv2.aruco.CharucoBoard:
+        """The OpenCV board (its corner k is our board point k, offset by one square)."""
+        d = getattr(cv2.aruco, self.dictionary, None)
+        if d is None or not self.dictionary.startswith("DICT_"):
+            raise InputError(f"unknown ArUco dictionary {self.dictionary!r}",
+                             hint="use an OpenCV name such as DICT_4X4_50, DICT_5X5_100 or DICT_6X6_250")
+        if not 0 < self.marker_mm < self.square_mm:
+            raise InputError(f"ChArUco marker side {self.marker_mm} mm must be below the square side "
+                             f"{self.square_mm} mm", hint="give the marker size, e.g. 0.75 x the square")
+        return cv2.aruco.CharucoBoard((self.cols + 1, self.rows + 1), float(self.square_mm),
+                                      float(self.marker_mm), cv2.aruco.getPredefinedDictionary(d))
+
+
+def detect_charuco(image: np.ndarray, spec: Charuco, *, view: str = "") -> Detection:
+    """Identified ChArUco corners (sub-pixel, any subset of the board) and the verdict: usable, or
+    'not found' with fewer than spec.min_corners."""
+    gray = to_gray(image)
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(spec.board()).detectBoard(gray)
+    flat = ids.ravel() if ids is not None else np.zeros(0, int)
+    if (len(flat) < spec.min_corners or len(np.unique(flat // spec.cols)) < 2
+            or len(np.unique(flat % spec.cols)) < 2):  # too few, or all on one line: no pose from them
+        return Detection(view, None, float("nan"), "not found", blur_score(gray))
+    order = np.argsort(ids.ravel())
+    clear = (spec.square_mm - spec.marker_mm) / (2 * spec.square_mm)  # marker-free share around a corner
+    c = _refine_scattered(gray, corners.reshape(-1, 2)[order].astype(np.float32), clear)
+    return Detection(view, c, float("nan"), None, ids=ids.ravel()[order].astype(np.int64))
+
+
+def _refine_scattered(gray: np.ndarray, corners: np.ndarray, share: float = 0.5) -> np.ndarray:
+    """cv2.cornerSubPix on corners in no grid order, the half-window `share` of the nearest-neighbour
+    spacing (2..8 px): up to the markers, whose edges would pull a larger window off the corner."""
+    d = np.linalg.norm(corners[:, None] - corners[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    half = int(np.clip(share * d.min(), 2, 8)) if len(corners) > 1 else 3
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
+    return cv2.cornerSubPix(gray, corners.reshape(-1, 1, 2).copy(), (half, half), (-1, -1), crit).reshape(-1, 2)
+
+
+def charuco_texture(spec: Charuco, px_per_square: int, margin_squares: float = 1.0) -> tuple:
+    """Texture of a ChArUco board (grey uint8, white margin), its texture pixels per square and the
+    texture pixel of board point 0 (pixel-centre convention), as board_image gives for a chequerboard."""
+    sq = px_per_square
+    m = int(round(margin_squares * sq))
+    img = spec.board().generateImage(((spec.cols + 1) * sq, (spec.rows + 1) * sq), marginSize=0, borderBits=1)
+    tex = cv2.copyMakeBorder(img, m, m, m, m, cv2.BORDER_CONSTANT, value=255)
+    tex = (20 + tex.astype(np.float32) * (215 / 255)).astype(np.uint8)  # printed black / white paper
+    return tex, float(sq), m + sq - 0.5
 
 
 def board_points(cols: int, rows: int, square_mm: float) -> np.ndarray:
@@ -287,12 +350,12 @@ def pixel_rays(camera: Camera, supersample: int = 2) -> np.ndarray:
 
 def render_board(camera: Camera, R_board: np.ndarray, t_board_mm: np.ndarray, cols: int, rows: int,
                  square_mm: float, *, supersample: int = 2, background: int = 110,
-                 rays: np.ndarray | None = None) -> np.ndarray:
+                 rays: np.ndarray | None = None, texture: tuple | None = None) -> np.ndarray:
     """Grey image (H x W uint8) of the board seen by `camera` (distortion included, exact per pixel).
 
     The board pose maps board points into the world: X = R_board @ p + t_board_mm. Every pixel's ray is
     intersected with the board plane and the chequer texture sampled, with supersampling for
-    anti-aliased edges.
+    anti-aliased edges; `texture` (charuco_texture) replaces the plain chequerboard.
     """
     w, h, s = camera.width, camera.height, supersample
     if rays is None:
@@ -304,8 +367,7 @@ def render_board(camera: Camera, R_board: np.ndarray, t_board_mm: np.ndarray, co
     with np.errstate(divide="ignore", invalid="ignore"):
         lam = -o_b[2] / d_b[..., 2]
     p = o_b[:2] + lam[..., None] * d_b[..., :2]
-    px_sq = 64
-    tex, scale, offset = board_image(cols, rows, px_sq)
+    tex, scale, offset = texture or board_image(cols, rows, 64)
     mx = (p[..., 0] / square_mm * scale + offset).astype(np.float32)
     my = (p[..., 1] / square_mm * scale + offset).astype(np.float32)
     bad = ~np.isfinite(lam) | (lam <= 0)

@@ -21,6 +21,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="standalone: a camera's footage (quoted image glob, image folder or video); repeat")
     p.add_argument("--board", metavar="COLSxROWS", help="standalone: INNER-corner counts, e.g. 9x6")
     p.add_argument("--square", type=float, metavar="MM", help="standalone: square side in mm")
+    p.add_argument("--board-type", choices=("chessboard", "charuco"), default="chessboard",
+                   help="standalone: charuco = ArUco markers in the white squares (partial views count); "
+                   "--board then gives the SQUARES, e.g. 10x6")
+    p.add_argument("--marker", type=float, metavar="MM", help="standalone charuco: marker side in mm")
+    p.add_argument("--dictionary", default="DICT_4X4_50", help="standalone charuco: OpenCV ArUco dictionary")
     p.add_argument("--pairs", metavar="A-B,...", help="stereo pairs (standalone default: consecutive cameras)")
     p.add_argument("--out", metavar="FILE", help="also write .yaml/.yml/.xml (per camera) or .toml (rig)")
     p.add_argument("--import", dest="import_file", metavar="FILE",
@@ -104,6 +109,15 @@ def run(args: argparse.Namespace) -> int:
             if args.board is None or args.square is None:
                 raise InputError("the standalone form needs --board COLSxROWS (inner corners) and --square MM")
             cols, rows = parse_board(args.board)
+            charuco = None
+            if args.board_type == "charuco":
+                from geometry.board import Charuco
+
+                if args.marker is None:
+                    raise InputError("--board-type charuco needs --marker MM (the ArUco marker side)")
+                cols, rows = cols - 1, rows - 1
+                charuco = Charuco(cols, rows, float(args.square), float(args.marker), args.dictionary)
+                charuco.board()  # a clear error now for a bad dictionary or marker size
             sources = []
             for spec in args.camera:
                 name, sep, where = spec.partition("=")
@@ -122,7 +136,8 @@ def run(args: argparse.Namespace) -> int:
                                      "(matching image lists or synchronised videos)")
             sol, det = job.calibrate_sources(ctx, sources, cols, rows, float(args.square), pairs,
                                              options=_options(args, CalibOptions()), stride=args.stride or 1,
-                                             max_views=args.max_views or 30, workers=args.workers)
+                                             max_views=args.max_views or 30, workers=args.workers,
+                                             charuco=charuco)
             if args.out:
                 from capture.calibration_io import write_any
 

@@ -17,7 +17,16 @@ import cv2
 import numpy as np
 
 from app.jobs.base import JobContext
-from geometry.board import DEFAULT_MAX_EDGE_WIDTH_PX, blur_score, detect, guess_board_size, mark_blurred, to_gray
+from geometry.board import (
+    DEFAULT_MAX_EDGE_WIDTH_PX,
+    Charuco,
+    blur_score,
+    detect,
+    detect_charuco,
+    guess_board_size,
+    mark_blurred,
+    to_gray,
+)
 from geometry.calibrate import CalibOptions, RigSolution, pair_from_cameras, solve_rig
 from geometry.errors import InputError
 from geometry.rotations import angle_between_deg, matrix_to_rodrigues
@@ -105,22 +114,19 @@ def source_from_spec(name: str, spec: str) -> Source:
 
 def _detect_chunk(task: tuple) -> list[tuple[int, np.ndarray | None, float, str | None]]:
     """Worker: detect the board in frames `locals_` of one source (sequential decoding inside a chunk)."""
-    video, images, locals_, cols, rows, max_edge = task
-    out = []
+    video, images, locals_, cols, rows, max_edge, charuco = task
+
+    def one(img: np.ndarray, k: int, i: int) -> tuple:
+        d = (detect_charuco(img, charuco) if charuco is not None
+             else detect(img, cols, rows, max_edge_width_px=max_edge))
+        return i, d.corners, d.sharpness_px, d.reason, _blur(d, img, k), d.ids
+
     if video is not None:
         from capture.media import VideoReader
 
         with VideoReader(video) as reader:
-            for k, i in enumerate(locals_):
-                img = reader.frame(i)
-                d = detect(img, cols, rows, max_edge_width_px=max_edge)
-                out.append((i, d.corners, d.sharpness_px, d.reason, _blur(d, img, k)))
-    else:
-        for k, i in enumerate(locals_):
-            img = read_image(images[i])
-            d = detect(img, cols, rows, max_edge_width_px=max_edge)
-            out.append((i, d.corners, d.sharpness_px, d.reason, _blur(d, img, k)))
-    return out
+            return [one(reader.frame(i), k, i) for k, i in enumerate(locals_)]
+    return [one(read_image(images[i]), k, i) for k, i in enumerate(locals_)]
 
 
 def _blur(d, img: np.ndarray, k: int) -> float:
@@ -139,16 +145,19 @@ class Detections:
     sharpness: dict[str, list[float]]
     reasons: dict[str, list[str | None]]
     labels: dict[str, list[str]]
+    ids: dict[str, list[np.ndarray | None]] = field(default_factory=dict)  # ChArUco: board point ids
 
 
 def detect_all(ctx: JobContext, sources: list[Source], cols: int, rows: int, *, stride: int = 1,
-               workers: int | None = None, max_edge_width_px: float = DEFAULT_MAX_EDGE_WIDTH_PX) -> Detections:
-    """Detect the board in every `stride`-th common frame of every source, on all cores, in a fixed order."""
+               workers: int | None = None, max_edge_width_px: float = DEFAULT_MAX_EDGE_WIDTH_PX,
+               charuco: Charuco | None = None) -> Detections:
+    """Detect the board (a chequerboard, or `charuco`) in every `stride`-th common frame of every source,
+    on all cores, in a fixed order."""
     tasks, owners = [], []
     for s in sources:
         local = [i for i in range(s.count) if (i + s.offset) % stride == 0]
         for k in range(0, len(local), CHUNK_FRAMES):
-            tasks.append((s.video, s.images, local[k:k + CHUNK_FRAMES], cols, rows, max_edge_width_px))
+            tasks.append((s.video, s.images, local[k:k + CHUNK_FRAMES], cols, rows, max_edge_width_px, charuco))
             owners.append(s.name)
     n_workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
     results: list[list] = [[] for _ in tasks]
@@ -199,6 +208,7 @@ def _assemble(sources: list[Source], owners: list[str], results: list[list]) -> 
         ref = [b for b, c in zip(blur, det_corners(d, frames, o)) if c is not None and np.isfinite(b)]
         det.reasons[s.name] = mark_blurred(reasons, blur, float(np.median(ref)) if ref else None)
         det.labels[s.name] = [s.label(f - o) if f - o in d else f"frame {f - o}" for f in frames]
+        det.ids[s.name] = [d[f - o][4] if f - o in d else None for f in frames]
     return det
 
 
@@ -207,11 +217,16 @@ def det_corners(d: dict, frames: list[int], offset: int) -> list:
     return [d[f - offset][0] if f - offset in d else None for f in frames]
 
 
-def check_found(sources: list[Source], det: Detections, cols: int, rows: int) -> None:
+def check_found(sources: list[Source], det: Detections, cols: int, rows: int, charuco: Charuco | None = None,
+                ) -> None:
     """InputError for a camera that never saw the board (with the board size it seems to be instead)."""
     for s in sources:
         if any(c is not None for c in det.corners[s.name]):
             continue
+        if charuco is not None:
+            raise InputError(f"camera {s.name}: no ChArUco corner was identified in frames 0-{s.count - 1}",
+                             path=s.where(), hint="check the board's squares, marker size and dictionary "
+                             f"(now {charuco.cols + 1}x{charuco.rows + 1} squares, {charuco.dictionary})")
         probe = np.linspace(0, s.count - 1, min(6, s.count)).astype(int)
         guess = None
         for i in probe:
@@ -255,7 +270,14 @@ def solve(ctx: JobContext, sources: list[Source], det: Detections, cols: int, ro
                                  hint=f"cameras are {', '.join(names)}")
     return solve_rig({n: det.corners[n] for n in names}, {n: reasons[n] for n in names},
                      {s.name: s.size for s in sources}, cols, rows, square_mm, pairs, options=options,
-                     max_views=max_views, progress=ctx.report)
+                     max_views=max_views, progress=ctx.report, ids=_ids(det, names))
+
+
+def _ids(det: Detections, names: list[str]) -> dict[str, list[np.ndarray | None]] | None:
+    """The detections' ChArUco point ids per camera, or None for whole chequerboards."""
+    if not any(i is not None for n in names for i in det.ids.get(n, [])):
+        return None
+    return {n: det.ids.get(n, [None] * len(det.frames)) for n in names}
 
 
 def summary(sol: RigSolution, det: Detections) -> dict[str, Any]:
@@ -291,12 +313,13 @@ def _finite(v: float) -> float | None:
 def calibrate_sources(ctx: JobContext, sources: list[Source], cols: int, rows: int, square_mm: float,
                       pairs: list[tuple[str, str]], *, options: CalibOptions | None = None, stride: int = 1,
                       max_views: int = 30, workers: int | None = None,
-                      excluded: dict[str, list[int]] | None = None) -> tuple[RigSolution, Detections]:
+                      excluded: dict[str, list[int]] | None = None,
+                      charuco: Charuco | None = None) -> tuple[RigSolution, Detections]:
     """Detect and solve (no saving): the standalone command's whole job."""
     if cols < 2 or rows < 2:
         raise InputError(f"board {cols}x{rows}: at least 2x2 inner corners are needed")
-    det = detect_all(ctx.sub(0.0, 0.7), sources, cols, rows, stride=stride, workers=workers)
-    check_found(sources, det, cols, rows)
+    det = detect_all(ctx.sub(0.0, 0.7), sources, cols, rows, stride=stride, workers=workers, charuco=charuco)
+    check_found(sources, det, cols, rows, charuco)
     sol = solve(ctx.sub(0.7, 1.0), sources, det, cols, rows, square_mm, pairs, options=options,
                 max_views=max_views, excluded=excluded)
     return sol, det
@@ -346,6 +369,7 @@ def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, wo
     st = settings(project)
     board = project.config.board
     cols, rows, sq = board.inner_cols, board.inner_rows, board.square_mm
+    charuco = charuco_spec(board)
     stride = int(stride or st.get("stride", 1))
     max_views = int(max_views or st.get("max_views", 50))
     options = options or options_from(st)
@@ -355,8 +379,8 @@ def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, wo
              if p[0] in {s.name for s in sources} and p[1] in {s.name for s in sources}]
     det = load_detections(project, sources) if reuse_detections else None
     if det is None:
-        det = detect_all(ctx.sub(0.0, 0.7), sources, cols, rows, stride=stride, workers=workers)
-        check_found(sources, det, cols, rows)
+        det = detect_all(ctx.sub(0.0, 0.7), sources, cols, rows, stride=stride, workers=workers, charuco=charuco)
+        check_found(sources, det, cols, rows, charuco)
     sol = solve(ctx.sub(0.7, 0.97), sources, det, cols, rows, sq, pairs, options=options, max_views=max_views,
                 excluded=excluded)
     save(project, sol, det, {"board": [cols, rows, sq], "stride": stride, "max_views": max_views,
@@ -366,17 +390,24 @@ def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, wo
     return sol, det
 
 
+def charuco_spec(board) -> Charuco | None:
+    """The ChArUco spec of a project's board (project.toml board.type = "charuco"), None for a chequerboard."""
+    if getattr(board, "type", "chessboard") != "charuco":
+        return None
+    return Charuco(board.inner_cols, board.inner_rows, board.square_mm, board.marker_mm, board.dictionary)
+
+
 def save(project, sol: RigSolution, det: Detections, provenance: dict[str, Any]) -> str:
     """Write a solution and its per-view records into the project's store; returns the calibration id."""
     from capture.calibration_store import PairCalibration, ViewRecord, save_cameras
 
-    n_pts = next(len(c) for cs in det.corners.values() for c in cs if c is not None)
+    n_pts = project.config.board.inner_cols * project.config.board.inner_rows
     views = {}
     for cam in sol.cameras:
         corners = np.full((len(det.frames), n_pts, 2), np.nan, np.float32)
-        for k, c in enumerate(det.corners[cam]):
+        for k, (c, ids) in enumerate(zip(det.corners[cam], det.ids.get(cam, [None] * len(det.frames)))):
             if c is not None:
-                corners[k] = c
+                corners[k][slice(None) if ids is None else ids] = c
         verdict = sol.verdicts[cam]
         views[cam] = ViewRecord(det.labels[cam], corners, np.array([v is None for v in verdict]),
                                 ["" if v is None else v for v in verdict], sol.view_rms_px[cam],
@@ -420,7 +451,10 @@ def load_detections(project, sources: list[Source]) -> Detections | None:
         return None
     det = Detections(frames, {}, {}, {}, {})
     for name, r in recs.items():
-        det.corners[name] = [None if np.isnan(c).any() else c.astype(np.float32) for c in r.corners]
+        seen = [~np.isnan(c).any(axis=1) for c in r.corners]
+        det.corners[name] = [c[m].astype(np.float32) if m.any() and (m.all() or charuco_spec(project.config.board))
+                             else None for c, m in zip(r.corners, seen)]
+        det.ids[name] = [None if m.all() or not m.any() else np.nonzero(m)[0] for m in seen]
         det.sharpness[name] = [float(v) for v in r.sharpness_px]
         det.reasons[name] = [v or None for v in r.detect_reasons]
         det.labels[name] = list(r.names)
@@ -433,7 +467,12 @@ def score(project, sol: RigSolution) -> dict[str, float]:
     """Calibration errors against the demo rig's ground truth (max over cameras / pairs)."""
     from capture import groundtruth
 
-    gt = groundtruth.load(project.root).cameras
+    return score_cameras(groundtruth.load(project.root).cameras, sol)
+
+
+def score_cameras(gt: dict, sol: RigSolution) -> dict[str, float]:
+    """Calibration errors of a solution against true cameras {name: Camera} (max over cameras / pairs),
+    and the largest error / σ (cxcy_z_max, baseline_z_max)."""
     fx, cxcy, k1, cxcy_z = [], [], [], []
     for name, cam in sol.cameras.items():
         g = gt[name]

@@ -16,6 +16,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from capture.rig import Board
+from geometry.board import Charuco, charuco_texture, pixel_rays, render_board
 from geometry.camera import Camera
 from geometry.rotations import euler_to_matrix, matrix_to_euler
 
@@ -236,3 +237,24 @@ def apply_faults(img: np.ndarray, flags: int, motion_px: np.ndarray, glare: np.n
     if flags & FAULTS["noise"]:
         img = np.clip(img + rng.normal(0, 14, img.shape), 0, 255).astype(np.uint8)
     return img
+
+
+def board_frames(camera: Camera, board: Board, R: np.ndarray, t: np.ndarray, rng: np.random.Generator, *,
+                 charuco: Charuco | None = None, noise: float = 2.0) -> list[np.ndarray]:
+    """Grey frames (uint8) of a board path (R F x 3 x 3, t F x 3 mm, board -> world) through one camera,
+    ray-cast exactly through its distortion: the chequerboard, or the ChArUco board `charuco` printed at
+    the same squares, with sensor noise; for comparing board types on the same footage."""
+    rays = pixel_rays(camera)
+    texture = charuco_texture(charuco, 64) if charuco is not None else None
+    out = []
+    for Rk, tk in zip(R, t):
+        img = render_board(camera, Rk, tk, board.inner_cols, board.inner_rows, board.square_mm, rays=rays,
+                           texture=texture).astype(np.float32)
+        out.append(np.clip(img + rng.normal(0, noise, img.shape), 0, 255).astype(np.uint8))
+    return out
+
+
+def charuco_of(board: Board, marker_share: float = 0.75) -> Charuco:
+    """The ChArUco board with the squares of `board` and markers `marker_share` of a square."""
+    return Charuco(board.inner_cols, board.inner_rows, board.square_mm,
+                   board.marker_mm or marker_share * board.square_mm, board.dictionary)
