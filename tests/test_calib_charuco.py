@@ -14,8 +14,10 @@ from capture.synthetic.rig import SIZES, make_cameras, seats
 from geometry.board import board_points, detect, detect_charuco
 from geometry.calibrate import CalibOptions, solve_rig
 
+pytestmark = pytest.mark.slow  # renders 80 frames at demo resolution (~30 s on 2 cores)
+
 BOARD = Board()
-FRAMES = 30
+FRAMES = 40
 
 
 @pytest.fixture(scope="module")

@@ -80,3 +80,26 @@ def test_coverage_gaps_name_the_empty_parts():
     pts = np.random.default_rng(0).uniform([0, 0], [W / 2, H], (500, 2))  # left half only
     gaps = coverage_gaps([pts], W, H)
     assert set(gaps) == {"top-right corner", "right edge", "bottom-right corner"}
+
+
+def test_uncertainty_round_trips_through_the_store_into_info(tmp_path):
+    from app.jobs.calibrate import info_section
+    from capture.calibration_store import PairCalibration, save_cameras
+    from capture.project import Project
+    from capture.rig import dyadic_rig
+
+    project = Project.create(tmp_path / "p", dyadic_rig(W, H))
+    cams = make_cameras(1, ("A_left", "A_centre"))
+    std = {"A_left": {"fx": 1.5, "fy": 1.6, "cx": 3.1, "cy": 0.4, "k1": 0.01}, "A_centre": {"fx": 0.5, "cx": 0.2}}
+    pair = PairCalibration("A_left", "A_centre", np.eye(3), np.array([500.0, 0, 0]), baseline_std_mm=1.7,
+                           rotation_std_deg=0.05)
+    warning = "A_left's principal point is known to ±3.1 px: add board views near the top-left corner"
+    with project.store.transaction() as f:
+        save_cameras(f, cams, {"A_left-A_centre": pair}, std=std, warnings=[warning])
+    info = info_section(project)
+    assert info["cameras"]["A_left"]["std_px"] == {"fx": 1.5, "fy": 1.6, "cx": 3.1, "cy": 0.4}
+    assert info["cameras"]["A_left"]["dist_std"] == {"k1": 0.01}
+    assert info["cameras"]["A_centre"]["std_px"]["fy"] == 0.0  # not estimated (held fixed)
+    assert info["pairs"]["A_left-A_centre"]["baseline_std_mm"] == 1.7
+    assert info["pairs"]["A_left-A_centre"]["baseline_mm"] == 500.0
+    assert info["warnings"] == [warning]
