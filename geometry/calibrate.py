@@ -10,7 +10,7 @@ seeded by chaining the pairwise solutions. Everything is deterministic for the s
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -40,6 +40,8 @@ class CalibOptions:
     outlier_rounds: int = 2
     refine_intrinsics: bool = True    # free intrinsics in the joint rig refinement
     robust_scale_px: float = 1.0      # soft-L1 scale of the bundle adjustment
+    decentering_prior: float = 1e-4   # σ of p1, p2 when held at 0: they trade against the principal point,
+    #                                   so its σ must allow for them (0: the lens is known to be centred)
 
 
 @dataclass
@@ -476,23 +478,25 @@ def _problem(cameras: dict[str, Camera], obs: list[Observation], obj_mm: np.ndar
                     np.concatenate([np.asarray(o.corners, float).reshape(-1, 2) for o in obs]))
 
 
-def parameter_covariance(J: scipy.sparse.spmatrix, residuals: np.ndarray) -> np.ndarray:
+def parameter_covariance(J: scipy.sparse.spmatrix, residuals: np.ndarray, prior: np.ndarray | None = None,
+                         dof: int | None = None) -> np.ndarray:
     """(JᵀJ)⁻¹ · residual variance (Σr² / (m − n)): the parameters' covariance at a least-squares
-    solution, as OpenCV's calibrateCameraExtended reports it."""
+    solution, as OpenCV's calibrateCameraExtended reports it; `prior` adds Gaussian prior precisions
+    (1/σ², 0 = none) of parameters held by assumption."""
     m, n = J.shape
-    A = (J.T @ J).toarray()
-    var = float(residuals @ residuals) / max(1, m - n)
+    var = float(residuals @ residuals) / max(1, m - n if dof is None else dof)
+    A = (J.T @ J).toarray() / var + (np.diag(prior) if prior is not None else 0.0)
     d = np.sqrt(np.maximum(np.diag(A), 1e-300))
     inv = scipy.linalg.pinvh(A / np.outer(d, d))  # scaled for conditioning (px, mm and radians mix)
-    return inv / np.outer(d, d) * var
+    return inv / np.outer(d, d)
 
 
-def _intrinsics_std(p: _Problem, cov: np.ndarray) -> dict[str, dict[str, float]]:
-    """Per camera, σ of each free intrinsic (fy follows fx when the aspect is fixed)."""
+def _intrinsics_std(p: _Problem, cov: np.ndarray, names: list[str]) -> dict[str, dict[str, float]]:
+    """Per camera, σ of the intrinsics `names` (fy follows fx when the aspect is fixed)."""
     sd = np.sqrt(np.maximum(np.diag(cov), 0))
     out = {}
     for i, n in enumerate(p.names):
-        s = {_INTR[k]: float(sd[p.ext_cols + i * p.ni + j]) for j, k in enumerate(p.free_idx)}
+        s = {_INTR[k]: float(sd[p.ext_cols + i * p.ni + j]) for j, k in enumerate(p.free_idx) if _INTR[k] in names}
         if p.fix_aspect and "fx" in s:
             K = p.cameras[n].K
             s["fy"] = s["fx"] * K[1, 1] / K[0, 0]
@@ -551,13 +555,28 @@ def bundle_adjust(cameras: dict[str, Camera], observations: list[Observation], o
         + [np.stack([_intr_vector(cameras[n]) for n in p.names])[:, p.free_idx].ravel()])
     sol = robust_lm(p.residuals, p.jacobian, x0, f_scale=opt.robust_scale_px, max_iter=40, ftol=1e-10,
                     xtol=1e-10)
-    cov = parameter_covariance(p.jacobian(sol.x), sol.fun)
-    return _rig_result(p, sol.x, sol.fun, cov, observations, active, reference)
+    return _rig_result(p, sol.x, sol.fun, observations, active, reference, *_covariance(p, sol.x, sol.fun, opt))
 
 
-def _rig_result(p: _Problem, x: np.ndarray, r: np.ndarray, cov: np.ndarray, observations: list[Observation],
-                active: np.ndarray | None, reference: str) -> RigResult:
-    """Cameras, per-observation and per-camera RMS and uncertainties of a solved problem."""
+def _covariance(p: _Problem, x: np.ndarray, r: np.ndarray, opt: CalibOptions,
+                ) -> tuple[_Problem, np.ndarray, np.ndarray]:
+    """The solve's covariance (problem, parameters, covariance); decentering held at zero enters as free
+    with its prior σ (options.decentering_prior), so the principal point's σ allows for it."""
+    held = [_INTR.index(k) for k in ("p1", "p2") if _INTR.index(k) not in p.free_idx]
+    if not (held and p.ni and opt.decentering_prior > 0):
+        return p, x, parameter_covariance(p.jacobian(x), r)
+    q = replace(p, free_idx=p.free_idx + held)
+    xq = np.concatenate([x[:p.ext_cols], p.unpack(x)[4][:, q.free_idx].ravel()])
+    prior = np.zeros(len(xq))
+    prior[q.ext_cols:] = np.tile([0.0] * p.ni + [opt.decentering_prior ** -2] * len(held), len(p.names))
+    return q, xq, parameter_covariance(q.jacobian(xq), r, prior, dof=len(r) - len(x))
+
+
+def _rig_result(p: _Problem, x: np.ndarray, r: np.ndarray, observations: list[Observation],
+                active: np.ndarray | None, reference: str, q: _Problem, xq: np.ndarray, cov: np.ndarray,
+                ) -> RigResult:
+    """Cameras, per-observation and per-camera RMS of a solved problem p, and the uncertainties from the
+    covariance `cov` of problem q at xq (p, or p with held terms under their priors)."""
     Rc, tc, Rf, tf, intr = p.unpack(x)
     sq = np.sum(r.reshape(-1, 2) ** 2, axis=1)
     n_obs = len(p.cam_i)
@@ -574,7 +593,8 @@ def _rig_result(p: _Problem, x: np.ndarray, r: np.ndarray, cov: np.ndarray, obse
     full_rms[np.arange(len(observations)) if active is None else np.nonzero(active)[0]] = obs_rms
     poses = {f: (Rf[k], tf[k]) for k, f in enumerate(p.frames)}
     return RigResult(out_cams, reference, float(np.sqrt(np.mean(obs_rms ** 2))), cam_rms, full_rms,
-                     observations, [], poses, _intrinsics_std(p, cov), p, x, cov)
+                     observations, [], poses, _intrinsics_std(q, cov, [_INTR[k] for k in p.free_idx]), q, xq,
+                     cov)
 
 
 def components(cameras: list[str], pairs: list[tuple[str, str]]) -> list[list[str]]:

@@ -69,7 +69,7 @@ def test_poorly_pinned_camera_is_named_with_its_gap():
     corners = {"good": good, "poor": poor}
     reasons = {n: [None if c is not None else "not found" for c in v] for n, v in corners.items()}
     sol = solve_rig(corners, reasons, {n: (W, H) for n in corners}, COLS, ROWS, SQUARE, [],
-                    options=CalibOptions(dist_terms=2))
+                    options=CalibOptions(dist_terms=2, decentering_prior=0.0))
     assert sol.std["poor"]["cx"] > 1.0 > sol.std["good"]["cx"], sol.std
     text = [w for w in sol.warnings if w.startswith("poor's principal point")]
     assert len(text) == 1 and "right" in text[0], sol.warnings
