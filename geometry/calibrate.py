@@ -337,7 +337,7 @@ class RigResult:
     intrinsics_std: dict[str, dict[str, float]] = field(default_factory=dict)
     problem: _Problem | None = None
     x: np.ndarray | None = None
-    covariance: np.ndarray | None = None
+    covariance: np.ndarray | None = None  # of the moving cameras' extrinsics, then intrinsics (frames marginalised)
 
 
 _INTR = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
@@ -391,6 +391,11 @@ class _Problem:
     def ni(self) -> int:
         """Free intrinsics per camera."""
         return len(self.free_idx)
+
+    @property
+    def frame_cols(self) -> tuple[int, int]:
+        """Column range of the frames' board poses."""
+        return 6 * len(self.moving), self.ext_cols
 
     @property
     def ext_cols(self) -> int:
@@ -479,15 +484,30 @@ def _problem(cameras: dict[str, Camera], obs: list[Observation], obj_mm: np.ndar
 
 
 def parameter_covariance(J: scipy.sparse.spmatrix, residuals: np.ndarray, prior: np.ndarray | None = None,
-                         dof: int | None = None) -> np.ndarray:
+                         dof: int | None = None, frames: tuple[int, int] = (0, 0)) -> np.ndarray:
     """(JᵀJ)⁻¹ · residual variance (Σr² / (m − n)): the parameters' covariance at a least-squares
     solution, as OpenCV's calibrateCameraExtended reports it; `prior` adds Gaussian prior precisions
-    (1/σ², 0 = none) of parameters held by assumption."""
+    (1/σ², 0 = none) of parameters held by assumption. The board-pose columns frames[0]:frames[1] (6 per
+    frame, block-diagonal in JᵀJ) are marginalised out by the Schur complement, so the result covers the
+    other parameters, in order, at the cost of a small dense inverse however many frames."""
     m, n = J.shape
     var = float(residuals @ residuals) / max(1, m - n if dof is None else dof)
-    A = (J.T @ J).toarray() / var + (np.diag(prior) if prior is not None else 0.0)
-    d = np.sqrt(np.maximum(np.diag(A), 1e-300))
-    inv = scipy.linalg.pinvh(A / np.outer(d, d))  # scaled for conditioning (px, mm and radians mix)
+    A = (J.T @ J).tocsr() / var
+    if prior is not None:
+        A = A + scipy.sparse.diags(prior)
+    lo, hi = frames
+    keep = np.r_[0:lo, hi:n]
+    S = A[keep][:, keep].toarray()
+    if hi > lo:
+        nf = (hi - lo) // 6
+        ff = A[lo:hi, lo:hi].tocoo()
+        blocks = np.zeros((nf, 6, 6))
+        np.add.at(blocks, (ff.row // 6, ff.row % 6, ff.col % 6), ff.data)
+        cf = A[keep][:, lo:hi].toarray().reshape(len(keep), nf, 6)
+        T = np.einsum("kfi,fij->kfj", cf, np.linalg.inv(blocks))
+        S -= T.reshape(len(keep), -1) @ cf.reshape(len(keep), -1).T
+    d = np.sqrt(np.maximum(np.diag(S), 1e-300))
+    inv = scipy.linalg.pinvh(S / np.outer(d, d))  # scaled for conditioning (px, mm and radians mix)
     return inv / np.outer(d, d)
 
 
@@ -496,7 +516,8 @@ def _intrinsics_std(p: _Problem, cov: np.ndarray, names: list[str]) -> dict[str,
     sd = np.sqrt(np.maximum(np.diag(cov), 0))
     out = {}
     for i, n in enumerate(p.names):
-        s = {_INTR[k]: float(sd[p.ext_cols + i * p.ni + j]) for j, k in enumerate(p.free_idx) if _INTR[k] in names}
+        base = 6 * len(p.moving) + i * p.ni  # the covariance leaves out the frames' poses
+        s = {_INTR[k]: float(sd[base + j]) for j, k in enumerate(p.free_idx) if _INTR[k] in names}
         if p.fix_aspect and "fx" in s:
             K = p.cameras[n].K
             s["fy"] = s["fx"] * K[1, 1] / K[0, 0]
@@ -564,12 +585,12 @@ def _covariance(p: _Problem, x: np.ndarray, r: np.ndarray, opt: CalibOptions,
     with its prior σ (options.decentering_prior), so the principal point's σ allows for it."""
     held = [_INTR.index(k) for k in ("p1", "p2") if _INTR.index(k) not in p.free_idx]
     if not (held and p.ni and opt.decentering_prior > 0):
-        return p, x, parameter_covariance(p.jacobian(x), r)
+        return p, x, parameter_covariance(p.jacobian(x), r, frames=p.frame_cols)
     q = replace(p, free_idx=p.free_idx + held)
     xq = np.concatenate([x[:p.ext_cols], p.unpack(x)[4][:, q.free_idx].ravel()])
     prior = np.zeros(len(xq))
     prior[q.ext_cols:] = np.tile([0.0] * p.ni + [opt.decentering_prior ** -2] * len(held), len(p.names))
-    return q, xq, parameter_covariance(q.jacobian(xq), r, prior, dof=len(r) - len(x))
+    return q, xq, parameter_covariance(q.jacobian(xq), r, prior, dof=len(r) - len(x), frames=q.frame_cols)
 
 
 def _rig_result(p: _Problem, x: np.ndarray, r: np.ndarray, observations: list[Observation],
