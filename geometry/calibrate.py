@@ -920,15 +920,28 @@ _REGIONS = (("top-left corner", "top edge", "top-right corner"), ("left edge", "
             ("bottom-left corner", "bottom edge", "bottom-right corner"))
 
 
-def coverage_gaps(views: list[np.ndarray], width: int, height: int, min_share: float = 0.02) -> list[str]:
-    """Parts of the image (a 3 x 3 grid: corners, edges, centre) that hold under `min_share` of the
-    board points of the views used, i.e. where the solve saw too little of the board."""
+def _region_counts(views: list[np.ndarray], width: int, height: int) -> np.ndarray:
+    """Board points of the views per part of the image (3 x 3: rows top..bottom, columns left..right)."""
     pts = np.concatenate([np.asarray(v, float).reshape(-1, 2) for v in views]) if views else np.zeros((0, 2))
     ix = np.clip((pts[:, 0] * 3 // max(width, 1)).astype(int), 0, 2)
     iy = np.clip((pts[:, 1] * 3 // max(height, 1)).astype(int), 0, 2)
-    counts = np.bincount(iy * 3 + ix, minlength=9).reshape(3, 3)
+    return np.bincount(iy * 3 + ix, minlength=9).reshape(3, 3)
+
+
+def coverage_gaps(views: list[np.ndarray], width: int, height: int, min_share: float = 0.02) -> list[str]:
+    """Parts of the image (a 3 x 3 grid: corners, edges, centre) that hold under `min_share` of the
+    board points of the views used, i.e. where the solve saw too little of the board."""
+    counts = _region_counts(views, width, height)
     share = counts / max(1, counts.sum())
     return [_REGIONS[i][j] for i in range(3) for j in range(3) if share[i, j] < min_share]
+
+
+def least_covered(views: list[np.ndarray], width: int, height: int) -> list[str]:
+    """The corner or edge of the image (3 x 3 grid, centre left out) holding the fewest used board points."""
+    counts = _region_counts(views, width, height).astype(float)
+    counts[1, 1] = np.inf
+    i, j = np.unravel_index(int(np.argmin(counts)), counts.shape)
+    return [_REGIONS[i][j]]
 
 
 def calibration_warnings(sol: RigSolution, used_views: dict[str, list[np.ndarray]]) -> list[str]:
@@ -939,9 +952,9 @@ def calibration_warnings(sol: RigSolution, used_views: dict[str, list[np.ndarray
         s = sol.std.get(c, {})
         sd = max(s.get("cx", 0.0), s.get("cy", 0.0))
         if sd > PRINCIPAL_POINT_WARN_PX:
-            gaps = coverage_gaps(used_views.get(c, []), cam.width, cam.height)
-            where = (f"add board views near the {', '.join(gaps)}" if gaps else
-                     "add more board views, tilted, reaching every edge of the frame")
+            gaps = coverage_gaps(used_views.get(c, []), cam.width, cam.height) or \
+                least_covered(used_views.get(c, []), cam.width, cam.height)
+            where = f"add board views near the {', '.join(gaps)}, tilted"
             out.append(f"{c}'s principal point is known to ±{sd:.1f} px: {where}")
     for key, p in sol.pairs.items():
         if p.baseline_std_mm > BASELINE_WARN_MM:

@@ -54,11 +54,13 @@ def test_left_camera_matches_opencv_stored_calibration(stereo_run, stereo_dir):
 def test_stereo_baseline_and_json_shape(stereo_run):
     _, res, _ = stereo_run
     pair = res["pairs"]["left-right"]
-    assert set(pair) == {"R", "T", "rms"} and len(pair["R"]) == 3
+    assert set(pair) == {"R", "T", "rms", "baseline_std_mm", "rotation_std_deg"} and len(pair["R"]) == 3
+    assert 0 < pair["baseline_std_mm"] < 1.5 and 0 < pair["rotation_std_deg"] < 0.5
     assert abs(np.linalg.norm(pair["T"]) - 100.0) < 1.5  # Bouguet's published T = [-99.80, 1.12, 0.05] mm
     assert pair["rms"] < 0.5
     cam = res["cameras"]["right"]
-    assert set(cam) == {"fx", "fy", "cx", "cy", "dist", "rms", "views_used", "views_rejected"}
+    assert set(cam) == {"fx", "fy", "cx", "cy", "dist", "rms", "views_used", "views_rejected", "std_px", "dist_std"}
+    assert all(0 < cam["std_px"][k] < 3 for k in ("fx", "fy", "cx", "cy"))
     assert len(cam["dist"]) == 5
 
 
