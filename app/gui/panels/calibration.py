@@ -104,14 +104,21 @@ class Panel(PanelBase):
         lay.addWidget(self.strip)
 
         split = QSplitter(Qt.Horizontal)
-        self.error_plot = pg.PlotWidget(title="per-view RMS (px)")
+        self.error_plot = pg.PlotWidget(title="per-view reprojection RMS")
+        self.error_plot.setLabel("bottom", "used view (in solve order)")
+        self.error_plot.setLabel("left", "RMS", units="px")
         self.error_bars = pg.BarGraphItem(x=[], height=[], width=0.8, brush="g")
         self.error_plot.addItem(self.error_bars)
-        self.coverage_plot = pg.PlotWidget(title="corner coverage")
+        self.coverage_plot = pg.PlotWidget(title="corner coverage (corners per 16 px cell)")
         self.coverage_plot.invertY(True)
         self.coverage_plot.setAspectLocked(True)
+        self.coverage_plot.setLabel("bottom", "image x (16 px cells)")
+        self.coverage_plot.setLabel("left", "image y (16 px cells)")
         self.coverage = pg.ImageItem()
         self.coverage_plot.addItem(self.coverage)
+        self.coverage_bar = pg.ColorBarItem(values=(0, 1), colorMap=pg.colormap.get("viridis"),
+                                            label="corners per cell", interactive=False)
+        self.coverage_bar.setImageItem(self.coverage, insert_in=self.coverage_plot.getPlotItem())
         epi = QWidget()
         el = QHBoxLayout(epi)
         self.epi_views = []
@@ -242,7 +249,9 @@ class Panel(PanelBase):
             self.strip.addItem(item)
         used = np.nonzero(v.used)[0]
         self.error_bars.setOpts(x=np.arange(len(used)), height=np.nan_to_num(v.rms_px[used]), width=0.8)
-        self.coverage.setImage(self.coverage_map(cam), autoLevels=True)
+        cover = self.coverage_map(cam)
+        self.coverage.setImage(cover, autoLevels=False)
+        self.coverage_bar.setLevels((0.0, float(max(cover.max(), 1.0))))
 
     def coverage_map(self, camera: str, cell_px: int = 16) -> np.ndarray:
         """2D histogram (W/cell x H/cell) of the used views' corners over the image."""

@@ -51,6 +51,16 @@ class ProjectBrowser(QTreeWidget):
             QTreeWidgetItem(stages, [k, v])
         for item in (rig, self.takes_item, stages):
             item.setExpanded(True)
+        self._tooltips(self.invisibleRootItem())
+        self.resizeColumnToContents(0)
+
+    def _tooltips(self, item: QTreeWidgetItem) -> None:
+        """Every cell's whole text as its tooltip (a narrow dock cuts 'A_left-A_centre, …')."""
+        for i in range(item.childCount()):
+            child = item.child(i)
+            for col in range(child.columnCount()):
+                child.setToolTip(col, child.text(col))
+            self._tooltips(child)
 
     def take_names(self) -> list[str]:
         """Names of the listed takes, in order."""
