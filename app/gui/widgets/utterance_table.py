@@ -12,7 +12,7 @@ from PySide6.QtWidgets import QAbstractItemView, QTableView, QWidget
 FPS = 60000 / 1001
 COLUMNS: list[tuple[str, str]] = [
     ("id", "Id"), ("take", "Take"), ("subject", "Subject"), ("role", "Role"), ("voice", "Voice"),
-    ("start_frame", "In"), ("end_frame", "Out"), ("duration_s", "Dur (s)"), ("split", "Split"),
+    ("start_frame", "In (frame)"), ("end_frame", "Out (frame)"), ("duration_s", "Dur (s)"), ("split", "Split"),
     ("included", "In corpus"), ("transcript", "Transcript"),
 ]
 TEST_BRUSH = QBrush(QColor(255, 170, 60, 70))
