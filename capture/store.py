@@ -1,8 +1,16 @@
-"""store.h5: the project's derived arrays in HDF5, written atomically (see docs/store.md).
+"""The project's derived arrays in HDF5, sharded so that a write costs what it changes (see docs/store.md).
 
-Readers open the file read-only for each access. Writers go through `Store.transaction()`, which works
-on a copy and renames it over store.h5 only after it is flushed and fsynced, so a crash at any instant
-leaves either the old or the new store, both openable.
+Layout (schema 2): `store.h5` is the project-level file (root attrs, calibration, annotations, utterances,
+subjects); every child of a take, `/takes/<take>/<child>` (a camera stream, a subject's reconstruction,
+the take's audio, its exclusions), lives in its own shard `store/takes/<take>/<child>.h5`, which holds
+that subtree at its full path. `Store.read()` and `Store.transaction()` return an h5py-like facade that
+routes every path to its file, opening files only when a path reaches them.
+
+A transaction copies each file it touches to `<file>.tmp` (or starts it empty), writes there, fsyncs,
+then commits all of them at once: a manifest `store/commit.json` naming the files is written atomically
+(the commit point), each temp file is renamed over its target, and the manifest is removed. A store opened
+with a manifest present finishes those renames first (roll forward), so a kill -9 at any instant leaves
+either every file of a transaction old or every file new, each one openable.
 """
 
 from __future__ import annotations
@@ -21,8 +29,9 @@ import numpy as np
 
 from geometry.errors import InputError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 SOFTWARE = "headpose-workstation"
+MANIFEST = "commit.json"
 
 # Per-frame status codes of a tracked stream (/takes/<take>/<camera>/status).
 STATUS = {"none": 0, "tracked": 1, "uncertain": 2, "failed": 3, "no_face": 4, "occluded": 5,
@@ -68,72 +77,97 @@ def new_h5(path: str | os.PathLike) -> Iterator[h5py.File]:
             tmp.unlink()
 
 
-class Store:
-    """Handle on a project's store.h5; validates it on construction (damaged / newer files are refused)."""
+def split_key(key: str) -> list[str]:
+    """The components of an HDF5 path ('/takes/T01/A' -> ['takes', 'T01', 'A'])."""
+    return [p for p in str(key).split("/") if p and p != "."]
 
-    def __init__(self, path: str | os.PathLike) -> None:
+
+def shard_of(key: str) -> str | None:
+    """The shard name 'takes/<take>/<child>' holding `key`, or None when it lives in the project file."""
+    parts = split_key(key)
+    if len(parts) >= 3 and parts[0] == "takes":
+        if ".." in parts[1:3]:
+            raise InputError(f"invalid store path {key!r}")
+        return "/".join(parts[:3])
+    return None
+
+
+class Store:
+    """Handle on a project's store (store.h5 plus shards); validates it on construction.
+
+    Damaged and newer-schema files are refused untouched; a schema-1 store is migrated to schema 2 once
+    (capture.store_migrate; the old file is kept as store.v1.h5); an interrupted commit is rolled forward.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, migrate: bool = True) -> None:
         self.path = Path(path)
-        self.validate()
+        self.shard_dir = self.path.with_suffix("")
+        self.validate(migrate=migrate)
 
     @classmethod
     def create(cls, path: str | os.PathLike) -> Store:
         """Write an empty store with the current schema version."""
         path = Path(path)
+        shard_dir = path.with_suffix("")
+        if shard_dir.exists():
+            shutil.rmtree(shard_dir)
         with new_h5(path) as f:
-            f.attrs["schema_version"] = SCHEMA_VERSION
-            f.attrs["software"] = SOFTWARE
-            f.attrs["software_version"] = software_version()
-            f.attrs["journal_seq"] = 0
-            f.create_group("takes")
-            f.create_group("calibration")
-            f.create_group("annotations")
+            init_root(f)
+        (shard_dir / "takes").mkdir(parents=True, exist_ok=True)
         return cls(path)
 
-    def validate(self) -> None:
+    def validate(self, migrate: bool = True) -> None:
         """Refuse a missing, truncated, damaged or newer-schema store with one clear message."""
-        if not self.path.exists():
-            raise InputError("store file is missing", path=self.path,
-                             hint="restore it from a backup, or create the project again")
-        try:
-            with h5py.File(self.path, "r") as f:
-                version = int(f.attrs.get("schema_version", -1))
-        except OSError:
-            raise InputError("store is damaged or truncated and cannot be opened; it was left untouched",
-                             path=self.path, hint="restore store.h5 from a backup") from None
-        if version < 0:
-            raise InputError("not a head-pose workstation store (no schema_version)", path=self.path)
-        if version > SCHEMA_VERSION:
-            raise InputError(f"store was written by a newer version (schema {version} > {SCHEMA_VERSION})",
-                             path=self.path, hint="upgrade headpose-workstation to open it")
+        version = file_schema(self.path)
+        if version < SCHEMA_VERSION and migrate:
+            from capture.store_migrate import migrate_v1
+
+            migrate_v1(self)
+            version = file_schema(self.path)
+        if version < SCHEMA_VERSION:
+            raise InputError(f"store has schema {version}; open it with migration enabled", path=self.path)
+        roll_forward(self.shard_dir)
+
+    def shard_path(self, name: str) -> Path:
+        """The file of shard 'takes/<take>/<child>'."""
+        return self.shard_dir / f"{name}.h5"
+
+    def take_names(self) -> list[str]:
+        """Takes that have at least one shard on disk."""
+        d = self.shard_dir / "takes"
+        if not d.is_dir():
+            return []
+        return sorted(e.name for e in os.scandir(d) if e.is_dir() and any(_shard_files(Path(e.path))))
+
+    def child_names(self, take: str) -> list[str]:
+        """Children of /takes/<take> that have a shard on disk."""
+        return sorted(p.name[:-3] for p in _shard_files(self.shard_dir / "takes" / take))
 
     @contextlib.contextmanager
-    def read(self) -> Iterator[h5py.File]:
-        """Open the store read-only."""
-        with h5py.File(self.path, "r") as f:
-            yield f
-
-    @contextlib.contextmanager
-    def transaction(self) -> Iterator[h5py.File]:
-        """Open a writable copy; on success it atomically replaces store.h5, on error it is discarded."""
-        tmp = self.path.with_suffix(".h5.tmp")
-        shutil.copyfile(self.path, tmp)
-        ok = False
+    def read(self) -> Iterator[StoreView]:
+        """Open the store read-only; files are opened on first use and closed on exit."""
+        files = _Files(self, write=False)
         try:
-            with h5py.File(tmp, "r+") as f:
-                yield f
-                f.flush()
-            _fsync_file(tmp)
-            os.replace(tmp, self.path)
-            fsync_dir(self.path.parent)
-            ok = True
+            yield StoreView(files, "/")
         finally:
-            if not ok and tmp.exists():
-                tmp.unlink()
+            files.close()
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[StoreView]:
+        """A writable view; on success every touched file is replaced atomically, on error none is."""
+        files = _Files(self, write=True)
+        try:
+            yield StoreView(files, "/")
+        except BaseException:
+            files.discard()
+            raise
+        files.commit()
 
     def array(self, key: str) -> np.ndarray | None:
-        """The dataset at `key` as an array, or None when absent."""
+        """The dataset at `key` as an array, or None when absent (opens only the file holding it)."""
         with self.read() as f:
-            return f[key][()] if key in f else None
+            obj = f.get(key)
+            return obj[()] if isinstance(obj, h5py.Dataset) else None
 
     def attrs(self, key: str = "/") -> dict[str, Any]:
         """Attributes of a group or dataset (JSON strings decoded)."""
@@ -153,7 +187,340 @@ class Store:
             return key in f
 
 
-def write_array(f: h5py.File | h5py.Group, key: str, data: np.ndarray, *, units: str,
+def init_root(f: h5py.File) -> None:
+    """Root attributes and top-level groups of a new project file."""
+    f.attrs["schema_version"] = SCHEMA_VERSION
+    f.attrs["software"] = SOFTWARE
+    f.attrs["software_version"] = software_version()
+    f.attrs["journal_seq"] = 0
+    f.attrs["commit_seq"] = 0
+    for g in ("takes", "calibration", "annotations"):
+        f.require_group(g)
+
+
+def file_schema(path: Path, kind: str = "store") -> int:
+    """schema_version of an HDF5 store file; InputError when missing, damaged or newer."""
+    if not path.exists():
+        raise InputError(f"{kind} file is missing", path=path,
+                         hint="restore it from a backup, or create the project again")
+    try:
+        with h5py.File(path, "r") as f:
+            version = int(f.attrs.get("schema_version", -1))
+    except OSError:
+        raise InputError(f"{kind} is damaged or truncated and cannot be opened; it was left untouched",
+                         path=path, hint=f"restore {path.name} from a backup") from None
+    if version < 0:
+        raise InputError("not a head-pose workstation store (no schema_version)", path=path)
+    if version > SCHEMA_VERSION:
+        raise InputError(f"{kind} was written by a newer version (schema {version} > {SCHEMA_VERSION})",
+                         path=path, hint="upgrade headpose-workstation to open it")
+    return version
+
+
+def roll_forward(shard_dir: Path) -> None:
+    """Finish a commit that a crash interrupted after its manifest was written; drop stale temp files."""
+    manifest = shard_dir / MANIFEST
+    if manifest.exists():
+        try:
+            plan = json.loads(manifest.read_text(encoding="utf-8"))
+        except ValueError:
+            raise InputError("commit manifest is damaged; it was left untouched", path=manifest,
+                             hint="restore the store from a backup") from None
+        _apply_plan(shard_dir.parent, plan)
+        manifest.unlink()
+        fsync_dir(shard_dir)
+    for tmp in shard_dir.glob("takes/*/*.tmp"):
+        tmp.unlink()
+
+
+def _apply_plan(root: Path, plan: dict[str, Any]) -> None:
+    """Rename each committed temp file over its target and remove deleted shards (idempotent)."""
+    dirs = set()
+    for rel in plan.get("replace", []):
+        target = root / rel
+        tmp = target.with_suffix(target.suffix + ".tmp")
+        if tmp.exists():
+            os.replace(tmp, target)
+        dirs.add(target.parent)
+    for rel in plan.get("remove", []):
+        target = root / rel
+        if target.exists():
+            target.unlink()
+        dirs.add(target.parent)
+    for d in dirs:
+        if d.exists():
+            fsync_dir(d)
+
+
+def _shard_files(take_dir: Path) -> Iterator[Path]:
+    """Shard files (*.h5) of one take folder."""
+    if take_dir.is_dir():
+        for e in os.scandir(take_dir):
+            if e.name.endswith(".h5") and e.is_file():
+                yield Path(e.path)
+
+
+class _Files:
+    """The files one read or transaction has open: the project file and shards, each opened on first use."""
+
+    def __init__(self, store: Store, write: bool) -> None:
+        self.store = store
+        self.write = write
+        self.open: dict[str, h5py.File] = {}     # "" = project file, else shard name
+        self.removed: set[str] = set()           # shards deleted in this transaction
+
+    def target(self, name: str) -> Path:
+        """The committed file of `name` ("" is the project file)."""
+        return self.store.path if name == "" else self.store.shard_path(name)
+
+    def get(self, name: str, create: bool = False) -> h5py.File | None:
+        """The open file of `name`; None when a shard does not exist (and `create` is false)."""
+        if name in self.open:
+            return self.open[name]
+        target = self.target(name)
+        exists = target.exists() and name not in self.removed
+        if not exists and not (create and self.write):
+            return None
+        self.open[name] = self._open(name, target, exists)
+        return self.open[name]
+
+    def _open(self, name: str, target: Path, exists: bool) -> h5py.File:
+        """Open read-only, or (transaction) a temp copy / a new temp file; damaged shards are refused."""
+        if exists and name:
+            file_schema(target, "store shard")
+        if not self.write:
+            return h5py.File(target, "r")
+        tmp = target.with_suffix(".h5.tmp")
+        tmp.parent.mkdir(parents=True, exist_ok=True)
+        if exists:
+            shutil.copyfile(target, tmp)
+            return h5py.File(tmp, "r+")
+        f = h5py.File(tmp, "w")
+        f.attrs["schema_version"] = SCHEMA_VERSION
+        f.attrs["shard"] = name
+        self.removed.discard(name)
+        return f
+
+    def remove(self, name: str) -> None:
+        """Delete a whole shard in this transaction."""
+        f = self.open.pop(name, None)
+        if f is not None:
+            path = Path(f.filename)
+            f.close()
+            path.unlink()
+        self.removed.add(name)
+
+    def take_names(self) -> list[str]:
+        """Takes with shards (committed or in this transaction), plus take groups of the project file."""
+        names = {n.split("/")[1] for n in self.open if n} | set(self.store.take_names())
+        names = {t for t in names if self.child_names(t)}
+        return sorted(names | set(self.project_keys("/takes")))
+
+    def has_take(self, take: str) -> bool:
+        """Whether /takes/<take> exists (a shard or a project-file group)."""
+        return bool(self.child_names(take)) or take in self.project_keys("/takes")
+
+    def project_keys(self, group: str) -> list[str]:
+        """Members of a project-file group, without copying the project file into a transaction."""
+        if "" in self.open or not self.write:
+            proj = self.get("")
+            return list(proj[group].keys()) if group in proj else []
+        with h5py.File(self.store.path, "r") as proj:
+            return list(proj[group].keys()) if group in proj else []
+
+    def child_names(self, take: str) -> list[str]:
+        """Children of /takes/<take> in shards."""
+        disk = {f"takes/{take}/{c}" for c in self.store.child_names(take)}
+        mine = {n for n in self.open if n and n.split("/")[1] == take}
+        return sorted(n.split("/")[2] for n in (disk | mine) - self.removed)
+
+    def close(self) -> None:
+        """Close every open file."""
+        for f in self.open.values():
+            f.close()
+        self.open.clear()
+
+    def discard(self) -> None:
+        """Drop a failed transaction's temp files."""
+        tmps = [Path(f.filename) for f in self.open.values()]
+        self.close()
+        for t in tmps:
+            if t.exists():
+                t.unlink()
+
+    def commit(self) -> None:
+        """fsync every temp file, write the manifest (the commit point), rename each, remove the manifest."""
+        seq = time.time_ns()
+        names = list(self.open)
+        for f in self.open.values():
+            f.attrs["commit_seq"] = seq
+            f.flush()
+        tmps = [Path(f.filename) for f in self.open.values()]
+        self.close()
+        for t in tmps:
+            _fsync_file(t)
+        root = self.store.path.parent
+        plan = {"seq": seq, "replace": [os.path.relpath(self.target(n), root) for n in names],
+                "remove": [os.path.relpath(self.target(n), root) for n in sorted(self.removed)]}
+        if not plan["replace"] and not plan["remove"]:
+            return
+        if len(names) == 1 and not self.removed:
+            _apply_plan(root, plan)  # one file: its rename is the commit point
+            return
+        manifest = self.store.shard_dir / MANIFEST
+        manifest.parent.mkdir(parents=True, exist_ok=True)
+        _write_atomic(manifest, json.dumps(plan).encode())
+        _apply_plan(root, plan)
+        manifest.unlink()
+        fsync_dir(manifest.parent)
+
+
+class StoreView:
+    """An h5py-like group over the sharded store: `f[key]`, `in`, `get`, `create_dataset`, `require_group`,
+    `create_group`, `del`, `attrs`, `keys()`/iteration; paths inside a shard return real h5py objects."""
+
+    def __init__(self, files: _Files, path: str) -> None:
+        self._files = files
+        self.name = "/" + "/".join(split_key(path))
+
+    # -- routing ---------------------------------------------------------------------------------
+    def _abs(self, key: str) -> str:
+        """Absolute path of `key` relative to this view."""
+        key = str(key)
+        return "/" + "/".join(split_key(key if key.startswith("/") else f"{self.name}/{key}"))
+
+    def _virtual(self, path: str) -> bool:
+        """Whether `path` is one of the facade's own levels: /, /takes, /takes/<take>."""
+        parts = split_key(path)
+        return len(parts) == 0 or (parts[0] == "takes" and len(parts) <= 2)
+
+    def _file(self, path: str, create: bool = False) -> h5py.File | None:
+        """The file holding `path` (None: a shard that does not exist)."""
+        name = shard_of(path)
+        return self._files.get(name or "", create=create)
+
+    # -- h5py group protocol ---------------------------------------------------------------------
+    def __getitem__(self, key: str) -> Any:
+        path = self._abs(key)
+        if self._virtual(path):
+            if path not in self:
+                raise KeyError(f"{path} not in store")
+            return StoreView(self._files, path)
+        f = self._file(path)
+        if f is None or path not in f:
+            raise KeyError(f"{path} not in store")
+        return f[path]
+
+    def get(self, key: str, default: Any = None) -> Any:
+        """The object at `key`, or `default`."""
+        try:
+            return self[key]
+        except KeyError:
+            return default
+
+    def __contains__(self, key: str) -> bool:
+        path = self._abs(key)
+        parts = split_key(path)
+        if not parts:
+            return True
+        if parts == ["takes"]:
+            return True
+        if self._virtual(path):
+            return self._files.has_take(parts[1])
+        f = self._file(path)
+        return f is not None and path in f
+
+    def keys(self) -> list[str]:
+        """Member names."""
+        parts = split_key(self.name)
+        if not parts:
+            return sorted(set(self._files.project_keys("/")) | {"takes"})
+        if parts == ["takes"]:
+            return self._files.take_names()
+        return self._files.child_names(parts[1])
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.keys())
+
+    def __len__(self) -> int:
+        return len(self.keys())
+
+    def items(self) -> list[tuple[str, Any]]:
+        """(name, object) pairs."""
+        return [(k, self[k]) for k in self.keys()]
+
+    def values(self) -> list[Any]:
+        """Member objects."""
+        return [self[k] for k in self.keys()]
+
+    @property
+    def attrs(self) -> h5py.AttributeManager:
+        """Attributes: the project file's root or take group."""
+        proj = self._files.get("")
+        if self.name == "/":
+            return proj.attrs
+        if self._files.write:
+            return proj.require_group(self.name).attrs
+        return proj[self.name].attrs if self.name in proj else _EMPTY_ATTRS
+
+    def require_group(self, key: str) -> Any:
+        """The group at `key`, created when missing."""
+        path = self._abs(key)
+        if self._virtual(path):
+            return StoreView(self._files, path)
+        return self._file(path, create=True).require_group(path)
+
+    def create_group(self, key: str) -> Any:
+        """A new group at `key`."""
+        path = self._abs(key)
+        if self._virtual(path):
+            return StoreView(self._files, path)
+        return self._file(path, create=True).create_group(path)
+
+    def create_dataset(self, key: str, *args: Any, **kwargs: Any) -> h5py.Dataset:
+        """A new dataset at `key` (h5py arguments)."""
+        path = self._abs(key)
+        if self._virtual(path) and path.startswith("/takes"):
+            raise InputError(f"cannot store a dataset at {path}: use /takes/<take>/<name>")
+        return self._file(path, create=True).create_dataset(path, *args, **kwargs)
+
+    def __setitem__(self, key: str, value: Any) -> None:
+        path = self._abs(key)
+        if self._virtual(path) and path.startswith("/takes"):
+            raise InputError(f"cannot store a dataset at {path}: use /takes/<take>/<name>")
+        self._file(path, create=True)[path] = value
+
+    def __delitem__(self, key: str) -> None:
+        path = self._abs(key)
+        parts = split_key(path)
+        if self._virtual(path):
+            if len(parts) < 2:
+                raise InputError(f"cannot delete {path}")
+            for child in self._files.child_names(parts[1]):
+                self._files.remove(f"takes/{parts[1]}/{child}")
+            proj = self._files.get("")
+            if path in proj:
+                del proj[path]
+            return
+        if len(parts) == 3:
+            if path not in self:
+                raise KeyError(path)
+            self._files.remove(shard_of(path))
+            return
+        f = self._file(path)
+        if f is None:
+            raise KeyError(path)
+        del f[path]
+
+
+class _NoAttrs(dict):
+    """Attributes of a take group that has none (read-only view)."""
+
+
+_EMPTY_ATTRS = _NoAttrs()
+
+
+def write_array(f: Any, key: str, data: np.ndarray, *, units: str,
                 stage: str, parameters: dict | None = None, inputs: dict | None = None,
                 **attrs: Any) -> h5py.Dataset:
     """Replace the dataset at `key` with `data`, recording units and provenance as attributes."""
@@ -183,6 +550,17 @@ def _decode_attr(v: Any) -> Any:
     if isinstance(v, np.generic):
         return v.item()
     return v
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Write bytes to `path` via a fsynced temp file and a rename."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    fsync_dir(path.parent)
 
 
 def _fsync_file(path: Path) -> None:
