@@ -13,7 +13,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from capture.journal import applier
+from capture.journal import applier, batch_applier
 from capture.store import STATUS
 from geometry.errors import InputError
 
@@ -57,6 +57,32 @@ def apply_set_points(f: h5py.File, args: dict[str, Any]) -> None:
     src[idx] = code
     g["point_source"][frame] = src
     g["status"][frame] = code
+
+
+@batch_applier("set_points")
+def apply_set_points_run(f: h5py.File, runs: list[dict[str, Any]]) -> None:
+    """A run of set_points edits: per stream, the touched frames are read once, edited in order, written once."""
+    streams: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for args in runs:
+        streams.setdefault((args["take"], args["camera"]), []).append(args)
+    for edits in streams.values():
+        first = edits[0]
+        g = f.get(stream_group(first["take"], first["camera"]))
+        if g is None or "landmarks" not in g:
+            n_frames = int(first.get("frames", first["frame"] + 1))
+            g = ensure_stream(f, first["take"], first["camera"], n_frames, int(first["n_points"]))
+        n = g["landmarks"].shape[0]
+        frames = sorted({int(a["frame"]) for a in edits})
+        if frames[-1] >= n:
+            raise InputError(f"edit of frame {frames[-1]} is outside the stream ({n} frames)")
+        row = {fr: i for i, fr in enumerate(frames)}
+        lm, src, status = g["landmarks"][frames], g["point_source"][frames], g["status"][frames]
+        for a in edits:
+            i, idx, code = row[int(a["frame"])], np.asarray(a["points"], int), STATUS[a.get("source", "corrected")]
+            lm[i, idx] = np.asarray(a["xy"], np.float32).reshape(-1, 2)
+            src[i, idx] = code
+            status[i] = code
+        g["landmarks"][frames], g["point_source"][frames], g["status"][frames] = lm, src, status
 
 
 @applier("set_status")

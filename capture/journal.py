@@ -23,12 +23,22 @@ from geometry.errors import InputError
 JOURNAL_FILE = "edits.jsonl"
 Applier = Callable[[h5py.File, dict[str, Any]], None]
 APPLIERS: dict[str, Applier] = {}
+BatchApplier = Callable[[h5py.File, list[dict[str, Any]]], None]
+BATCH_APPLIERS: dict[str, BatchApplier] = {}
 
 
 def applier(op: str) -> Callable[[Applier], Applier]:
     """Register the function that applies journal records of kind `op` to an open store file."""
     def deco(fn: Applier) -> Applier:
         APPLIERS[op] = fn
+        return fn
+    return deco
+
+
+def batch_applier(op: str) -> Callable[[BatchApplier], BatchApplier]:
+    """Register a function that applies a run of consecutive `op` records at once (same result, fewer I/Os)."""
+    def deco(fn: BatchApplier) -> BatchApplier:
+        BATCH_APPLIERS[op] = fn
         return fn
     return deco
 
@@ -98,12 +108,28 @@ def replay_into(journal: Journal, store: Store) -> int:
     pending = list(journal.records(after=done))
     if not pending:
         return 0
-    with store.transaction() as f:
-        for rec in pending:
-            fn = APPLIERS.get(rec["op"])
-            if fn is None:
-                raise InputError(f"journal record {rec['seq']} has unknown kind {rec['op']!r}",
-                                 path=journal.path, hint="upgrade headpose-workstation")
-            fn(f, rec["args"])
+    for rec in pending:
+        if rec["op"] not in APPLIERS:
+            raise InputError(f"journal record {rec['seq']} has unknown kind {rec['op']!r}",
+                             path=journal.path, hint="upgrade headpose-workstation")
+    with store.transaction() as f:  # touches (copies) only the shards the records edit
+        for op, run in _runs(pending):
+            if op in BATCH_APPLIERS:
+                BATCH_APPLIERS[op](f, [r["args"] for r in run])
+            else:
+                for rec in run:
+                    APPLIERS[op](f, rec["args"])
         f.attrs["journal_seq"] = pending[-1]["seq"]
     return len(pending)
+
+
+def _runs(records: list[dict[str, Any]]) -> Iterator[tuple[str, list[dict[str, Any]]]]:
+    """Consecutive records of the same kind, in order."""
+    run: list[dict[str, Any]] = []
+    for rec in records:
+        if run and rec["op"] != run[0]["op"]:
+            yield run[0]["op"], run
+            run = []
+        run.append(rec)
+    if run:
+        yield run[0]["op"], run

@@ -502,7 +502,7 @@ class StoreView:
             if path in proj:
                 del proj[path]
             return
-        if len(parts) == 3:
+        if len(parts) == 3 and shard_of(path):
             if path not in self:
                 raise KeyError(path)
             self._files.remove(shard_of(path))

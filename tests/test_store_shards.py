@@ -239,3 +239,27 @@ def test_v1_store_migrates_bit_for_bit_and_keeps_the_old_file(tmp_path):
     assert got == want
     assert Project.open(tmp_path / "p").store.keys("/takes") == ["T01", "T02"]  # a second open does nothing
     assert _digest(tmp_path / "p" / "store.v1.h5") == digest_v1
+
+
+def test_batched_replay_matches_applying_each_edit_in_turn(tmp_path):
+    from capture.journal import APPLIERS, replay_into
+
+    p = Project.create(tmp_path / "p", dyadic_rig())
+    ref = Store.create(tmp_path / "ref.h5")
+    rng = np.random.default_rng(5)
+    for i in range(120):
+        args = {"take": "T01", "camera": ["A_left", "B_left"][i % 2], "frame": int(rng.integers(0, 6)),
+                "points": sorted(set(rng.integers(0, 68, 3).tolist())), "n_points": 68, "frames": 8,
+                "source": ["corrected", "annotated"][i % 3 == 0]}
+        args["xy"] = rng.normal(300, 50, (len(args["points"]), 2)).tolist()
+        op = "set_status" if i == 60 else "set_points"
+        if op == "set_status":
+            args = {"take": "T01", "camera": "A_left", "start": 1, "stop": 4, "status": "occluded"}
+        p.journal.append(op, **args)
+        with ref.transaction() as f:
+            APPLIERS[op](f, args)
+    assert replay_into(p.journal, p.store) == 120
+    for cam in ("A_left", "B_left"):
+        for key in ("landmarks", "point_source", "status"):
+            np.testing.assert_array_equal(p.store.array(f"takes/T01/{cam}/{key}"),
+                                          ref.array(f"takes/T01/{cam}/{key}"))

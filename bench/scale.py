@@ -1,0 +1,448 @@
+"""Benchmark: how the sharded store and the stages scale with the size of the shoot (no video needed).
+
+Builds synthetic projects of a given length (project.toml + store; media files absent, so `info` and the
+GUI report them missing): the dyadic rig's cameras from the demo rig's camera model, a face-like 68-point
+head nodding in front of them, projected into every camera as tracked landmarks (f32 frames x 68 x 2,
+status, fit error, point source: what tracking writes), 16 kHz noise audio per subject, speaker utterances
+of 3 s every 4 s, and a calibration. Takes are 6 minutes long, so a project grows by takes.
+
+Then, for each size, each operation in a fresh subprocess (time of the operation itself; peak RSS of the
+process from resource.getrusage): project open with a pending 100-record journal, one edit flush, one
+stream's re-track write, reconstruction of one take and of the whole corpus (app.jobs.reconstruct.run),
+corpus export (app.jobs.corpus.run; no TextGrids, so phones are empty), `headpose info`, and the GUI
+main window opening the project offscreen; plus the disk used. Prints a table and each operation's growth
+exponent (log-log slope against hours).
+
+--cluster: tracking-shaped tasks (per frame a warp, a projection onto appearance modes and a small solve,
+returning a stream's arrays, which the submitter writes to the store) through tracking.executor's Dask
+executor on a local cluster of 1, 2, 4 workers: throughput, and the projected wall time of the thesis
+corpus (7.8 M stream-frames) on 16 cores from the measured per-frame cost.
+
+Usage: .venv/bin/python bench/scale.py --hours 0.1 0.5 1.5 6 --cameras 6 --out DIR [--json]
+       .venv/bin/python bench/scale.py --hours 0.5 --out DIR --cluster
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import resource  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from capture.calibration_store import save_cameras  # noqa: E402
+from capture.project import MediaRef, Project, Take  # noqa: E402
+from capture.rig import Rig, dyadic_rig  # noqa: E402
+from capture.store import STATUS  # noqa: E402
+from capture.utterances import write_table  # noqa: E402
+from geometry.camera import Camera  # noqa: E402
+from geometry.rotations import euler_to_matrix  # noqa: E402
+
+TAKE_MIN = 6.0
+AUDIO_HZ = 16000
+UTT_S, UTT_EVERY_S = 3.0, 4.0
+THESIS_STREAM_FRAMES = 7.8e6
+OPS = ("open_journal", "edit_flush", "retrack", "info", "gui", "reconstruct_take", "reconstruct_all", "export")
+SMALL_OPS = ("open_journal", "edit_flush", "retrack")  # repeated: median of three fresh processes
+
+
+# -- building a synthetic project -----------------------------------------------------------------------
+def scale_rig(n_cameras: int) -> Rig:
+    """The dyadic rig with n_cameras (4 or 6: two or three per subject; pairs kept where both remain)."""
+    if n_cameras not in (4, 6):
+        raise SystemExit("--cameras must be 4 or 6 (two or three per subject, reconstruction needs two)")
+    rig = dyadic_rig()
+    keep = {c.name for c in rig.cameras if n_cameras == 6 or c.position != "right"}
+    rig.cameras = [c for c in rig.cameras if c.name in keep]
+    for s in rig.subjects:
+        s.cameras = [c for c in s.cameras if c in keep]
+    rig.pairs = [p for p in rig.pairs if set(p) <= keep]
+    return rig
+
+
+def face_mm() -> np.ndarray:
+    """68 face-like points (head frame, mm): the tracking tests' shape."""
+    sys.path.insert(0, str(REPO / "tests"))
+    from tracking_fixture import face_points_mm
+
+    return face_points_mm()
+
+
+def take_motion(frames: int, rng: np.random.Generator, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Smooth head motion: angles (frames, 3) deg and translations (frames, 3) mm."""
+    t = np.arange(frames) / fps
+    ph = rng.uniform(0, 2 * np.pi, 6)
+    ang = np.stack([8 * np.sin(2 * np.pi * 0.31 * t + ph[0]), 12 * np.sin(2 * np.pi * 0.13 * t + ph[1]),
+                    4 * np.sin(2 * np.pi * 0.21 * t + ph[2])], 1)
+    trans = np.stack([6 * np.sin(2 * np.pi * 0.05 * t + ph[3]), 4 * np.sin(2 * np.pi * 0.07 * t + ph[4]),
+                      10 * np.sin(2 * np.pi * 0.03 * t + ph[5])], 1)
+    return ang, trans
+
+
+def stream_result(lm: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Arrays shaped like one tracked stream (what app.jobs.track.write_stream writes)."""
+    n = len(lm)
+    return {"landmarks": lm.astype(np.float32), "fit_error": rng.uniform(0.02, 0.2, n).astype(np.float32),
+            "status": np.full(n, STATUS["tracked"], np.uint8), "iterations": np.full(n, 12, np.uint16),
+            "point_source": np.full(lm.shape[:2], STATUS["tracked"], np.uint8),
+            "badness": rng.uniform(0, 0.5, n).astype(np.float32)}
+
+
+def utterance_rows(take: str, frames: int, subjects: list[str], fps: float) -> list[dict[str, Any]]:
+    """Speaker rows of UTT_S seconds every UTT_EVERY_S, subjects alternating."""
+    rows = []
+    for k, start_s in enumerate(np.arange(0.5, frames / fps - UTT_S, UTT_EVERY_S)):
+        a, b = int(round(start_s * fps)), int(round((start_s + UTT_S) * fps))
+        s = subjects[k % len(subjects)]
+        rows.append({"id": f"{take}-u{k + 1:03d}", "take": take, "subject": s, "role": "speaker", "voice": s,
+                     "start_frame": a, "end_frame": b, "start_s": a / fps, "end_s": b / fps,
+                     "transcript": "synthetic", "scene": "", "excluded": False, "excluded_spans": [],
+                     "neutral": False})
+    return rows
+
+
+def build(out: Path, hours: float, n_cameras: int, seed: int = 0) -> dict[str, Any]:
+    """Write a synthetic project of `hours` of footage at `out` (replacing one there); returns its size."""
+    from app.jobs.track import write_stream
+    from capture.synthetic.rig import make_cameras, seats, size_spec
+
+    if out.exists():
+        shutil.rmtree(out)
+    rig = scale_rig(n_cameras)
+    project = Project.create(out, rig, name=f"scale-{hours}h")
+    rng = np.random.default_rng(seed)
+    cams: dict[str, Camera] = make_cameras(rig, size_spec("full"), rng)
+    seat = seats(rig)
+    with project.store.transaction() as f:
+        save_cameras(f, cams)
+    fps = float(rig.frame_rate)
+    take_frames = int(round(TAKE_MIN * 60 * fps))
+    total = int(round(hours * 3600 * fps))
+    head = face_mm()
+    rows: list[dict[str, Any]] = []
+    subjects = [s.name for s in rig.subjects]
+    k = 0
+    while k * take_frames < total:
+        name = f"S{k + 1:03d}"
+        frames = min(take_frames, total - k * take_frames)
+        take = Take(name, frames=frames,
+                    cameras={c.name: MediaRef(f"media/{name}/{c.name}.mkv", info={"frames": frames})
+                             for c in rig.cameras},
+                    audio={s: MediaRef(f"media/{name}/{s}.wav") for s in subjects})
+        project.config.takes[name] = take
+        for s in rig.subjects:
+            ang, trans = take_motion(frames, rng, fps)
+            R_s, t_s = seat[s.name]
+            shapes = np.einsum("fij,mj->fmi", euler_to_matrix(ang), head) + trans[:, None, :]
+            world = shapes @ R_s.T + t_s
+            for c in s.cameras:
+                lm = cams[c].project(world) + rng.normal(0, 0.3, world.shape[:2] + (2,))
+                with project.store.transaction() as f:
+                    write_stream(f, name, c, stream_result(lm, rng), parameters={"executor": "bench/scale.py"})
+        with project.store.transaction() as f:
+            for s in subjects:
+                audio = (rng.standard_normal(int(frames / fps * AUDIO_HZ), np.float32) * 0.05)
+                f.create_dataset(f"takes/{name}/audio/{s}", data=audio)
+        rows += utterance_rows(name, frames, subjects, fps)
+        k += 1
+    with project.store.transaction() as f:
+        write_table(f, rows)
+    project.save_config()
+    project.close()
+    return {"takes": k, "stream_frames": total * len(rig.cameras), "utterances": len(rows)}
+
+
+def disk_bytes(root: Path) -> int:
+    """Bytes of every file under root."""
+    return sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+
+
+# -- operations, each run in a fresh process (`--op NAME --project DIR`) --------------------------------
+def _journal_edits(project: Project, n: int, take: str | None = None) -> None:
+    """Append n set_points edits spread over the cameras of one take (as a session in the GUI makes them)."""
+    take = take or sorted(project.config.takes)[len(project.config.takes) // 2]
+    cams = project.config.rig.camera_names()
+    rng = np.random.default_rng(n)
+    for i in range(n):
+        project.journal.append("set_points", take=take, camera=cams[i % len(cams)], frame=int(rng.integers(0, 1000)),
+                               points=[int(i % 68)], xy=[[100.0 + i, 200.0]], n_points=68, source="corrected")
+
+
+def op_open_journal(root: Path) -> float:
+    """Project.open with 100 pending journal records (appended by the parent before this process)."""
+    t0 = time.perf_counter()
+    Project.open(root).close()
+    return time.perf_counter() - t0
+
+
+def op_edit_flush(root: Path) -> float:
+    """One journalled edit, applied to the store (append + checkpoint)."""
+    p = Project.open(root)
+    t0 = time.perf_counter()
+    _journal_edits(p, 1)
+    p.checkpoint()
+    return time.perf_counter() - t0
+
+
+def op_retrack(root: Path) -> float:
+    """One stream's re-track result written to the store (app.jobs.track.write_stream in a transaction)."""
+    from app.jobs.track import write_stream
+
+    p = Project.open(root)
+    take = sorted(p.config.takes)[-1]
+    cam = p.config.rig.camera_names()[0]
+    lm = p.store.array(f"takes/{take}/{cam}/landmarks")
+    result = stream_result(lm + 0.1, np.random.default_rng(1))
+    t0 = time.perf_counter()
+    with p.store.transaction() as f:
+        write_stream(f, take, cam, result, overwrite_edits=True)
+    return time.perf_counter() - t0
+
+
+def _reconstruct(root: Path, takes: list[str] | None) -> float:
+    """app.jobs.reconstruct.run over `takes` (None: all)."""
+    from app.jobs import reconstruct
+    from app.jobs.base import JobContext
+
+    p = Project.open(root)
+    t0 = time.perf_counter()
+    reconstruct.run(p, JobContext(), takes=takes)
+    return time.perf_counter() - t0
+
+
+def op_reconstruct_take(root: Path) -> float:
+    """Reconstruction of the first take."""
+    return _reconstruct(root, [sorted(Project.open(root, replay=False).config.takes)[0]])
+
+
+def op_reconstruct_all(root: Path) -> float:
+    """Reconstruction of every take."""
+    return _reconstruct(root, None)
+
+
+def op_export(root: Path) -> float:
+    """Corpus export (pose from the reconstruction) to exports/corpus.h5."""
+    from app.jobs import corpus
+    from app.jobs.base import JobContext
+
+    p = Project.open(root)
+    t0 = time.perf_counter()
+    corpus.run(p, JobContext(), pose_source="store")
+    return time.perf_counter() - t0
+
+
+def op_info(root: Path) -> float:
+    """`headpose info PROJECT --json`, in this process."""
+    import contextlib
+    import io
+
+    from app.cli import main
+
+    t0 = time.perf_counter()
+    with contextlib.redirect_stdout(io.StringIO()) as buf:
+        rc = main(["info", str(root), "--json"])
+    if rc != 0 or "missing" not in buf.getvalue():
+        raise SystemExit(f"info failed (rc {rc}) or did not report the missing media")
+    return time.perf_counter() - t0
+
+
+def op_gui(root: Path) -> float:
+    """The GUI's main window opening the project offscreen (events processed once)."""
+    os.environ["QT_QPA_PLATFORM"] = "offscreen"
+    from PySide6.QtWidgets import QApplication
+
+    from app.gui.main_window import MainWindow
+
+    app = QApplication.instance() or QApplication([])
+    win = MainWindow()
+    t0 = time.perf_counter()
+    ok = win.open_project(root)
+    app.processEvents()
+    dt = time.perf_counter() - t0
+    if not ok:
+        raise SystemExit(f"GUI did not open the project: {win.last_error}")
+    return dt
+
+
+def run_op(op: str, root: Path) -> dict[str, float]:
+    """Run one operation in a fresh interpreter; its seconds and peak RSS (MB)."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--op", op, "--project", str(root)]
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO,
+                       env={**os.environ, "PYTHONPATH": str(REPO), "QT_QPA_PLATFORM": "offscreen"})
+    if r.returncode != 0:
+        raise SystemExit(f"{op} failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def child(op: str, root: Path) -> None:
+    """Entry point of the per-operation process: prints {seconds, peak_rss_mb}."""
+    seconds = globals()[f"op_{op}"](root)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print(json.dumps({"seconds": seconds, "peak_rss_mb": peak_mb}))
+
+
+def measure(root: Path, ops: list[str]) -> dict[str, dict[str, float]]:
+    """Every requested operation on one project (small ones: median of three fresh processes)."""
+    out: dict[str, dict[str, float]] = {}
+    for op in ops:
+        runs = []
+        for _ in range(3 if op in SMALL_OPS else 1):
+            if op == "open_journal":
+                p = Project.open(root)
+                _journal_edits(p, 100)
+                p.close()
+            runs.append(run_op(op, root))
+        mid = sorted(runs, key=lambda r: r["seconds"])[len(runs) // 2]
+        out[op] = mid
+        print(f"  {op:18s} {mid['seconds']:9.3f} s  {mid['peak_rss_mb']:8.1f} MB", flush=True)
+    return out
+
+
+def slope(xs: list[float], ys: list[float]) -> float:
+    """Growth exponent: least-squares slope of log y against log x."""
+    ok = [(x, y) for x, y in zip(xs, ys) if x > 0 and y > 0]
+    if len(ok) < 2:
+        return float("nan")
+    lx, ly = np.log([x for x, _ in ok]), np.log([y for _, y in ok])
+    return float(np.polyfit(lx, ly, 1)[0])
+
+
+def table(results: dict[float, dict[str, Any]], ops: list[str]) -> str:
+    """Seconds and peak MB per operation and size, and the growth exponents."""
+    hours = sorted(results)
+    head = f"{'operation':18s}" + "".join(f"{h:>8g} h s / MB   " for h in hours) + "  exp(s)  exp(MB)"
+    lines = [head, "-" * len(head)]
+    for op in ops:
+        cells = []
+        for h in hours:
+            r = results[h]["ops"].get(op)
+            cells.append(f"{r['seconds']:9.3f} / {r['peak_rss_mb']:6.0f}   " if r else f"{'-':>17s}   ")
+        secs = [results[h]["ops"][op]["seconds"] for h in hours if op in results[h]["ops"]]
+        mbs = [results[h]["ops"][op]["peak_rss_mb"] for h in hours if op in results[h]["ops"]]
+        hs = [h for h in hours if op in results[h]["ops"]]
+        lines.append(f"{op:18s}" + "".join(cells) + f"  {slope(hs, secs):6.2f}  {slope(hs, mbs):6.2f}")
+    disk = [results[h]["disk_gb"] for h in hours]
+    lines.append(f"{'disk (GB)':18s}" + "".join(f"{d:17.2f}   " for d in disk) + f"  {slope(hours, disk):6.2f}")
+    lines.append(f"{'build (s)':18s}" + "".join(f"{results[h]['build_s']:17.1f}   " for h in hours))
+    return "\n".join(lines)
+
+
+# -- cluster ------------------------------------------------------------------------------------------
+def tracking_shaped_task(task: dict[str, Any]) -> dict[str, Any]:
+    """Per frame: warp a 96 x 96 patch, project it onto 20 appearance modes, solve a 6-parameter update (x3)."""
+    import cv2
+
+    rng = np.random.default_rng(task["seed"])
+    n = int(task["frames"])
+    image = rng.integers(0, 255, (320, 180), dtype=np.uint8)
+    modes = rng.standard_normal((20, 96 * 96)).astype(np.float32)
+    sd = rng.standard_normal((96 * 96, 6)).astype(np.float32)
+    hess_inv = np.linalg.inv(sd.T @ sd)
+    lm = np.zeros((n, 68, 2), np.float32)
+    t0 = time.perf_counter()
+    for i in range(n):
+        p = np.zeros(6, np.float32)
+        for _ in range(3):
+            M = np.float32([[1 + p[0], p[1], 40 + p[4]], [p[2], 1 + p[3], 100 + p[5]]])
+            patch = cv2.warpAffine(image, M, (96, 96), flags=cv2.WARP_INVERSE_MAP).reshape(-1).astype(np.float32)
+            err = patch - modes.T @ (modes @ patch) / 9216.0
+            p -= 1e-6 * (hess_inv @ (sd.T @ err)).astype(np.float32)
+        lm[i] = p[4]
+    out = stream_result(lm, rng)
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def cluster_bench(root: Path, workers_list: list[int], frames_per_task: int) -> dict[str, Any]:
+    """Throughput of tracking-shaped tasks through the Dask executor against the number of local workers."""
+    from dask.distributed import LocalCluster
+
+    from app.jobs.track import write_stream
+    from tracking.executor import DaskExecutor
+
+    project = Project.open(root)
+    takes = sorted(project.config.takes)
+    cams = project.config.rig.camera_names()
+    rows = []
+    for n in workers_list:
+        tasks = [{"take": takes[i % len(takes)], "camera": cams[i % len(cams)], "frames": frames_per_task, "seed": i}
+                 for i in range(max(2 * n, 4))]
+        busy: list[float] = []
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+            def on_result(task, result, error, busy=busy):
+                if error is not None:
+                    raise error
+                busy.append(result["seconds"])
+                with project.store.transaction() as f:  # the submitter writes, as the tracking job does
+                    write_stream(f, task["take"], task["camera"], result, overwrite_edits=True)
+            t0 = time.perf_counter()
+            DaskExecutor(cl.scheduler_address).run(tracking_shaped_task, tasks, on_result)
+            wall = time.perf_counter() - t0
+        frames = frames_per_task * len(tasks)
+        per_frame_s = float(np.sum(busy) / frames)
+        rows.append({"workers": n, "frames": frames, "wall_s": wall, "frames_per_s": frames / wall,
+                     "per_frame_cpu_s": per_frame_s})
+        print(f"  {n} workers: {frames / wall:8.1f} frames/s  ({frames} frames in {wall:.1f} s; "
+              f"{per_frame_s * 1e3:.2f} ms per frame in a worker)", flush=True)
+    one = rows[0]["per_frame_cpu_s"]
+    projected_h = THESIS_STREAM_FRAMES * one / 16 / 3600
+    print(f"  projection: {THESIS_STREAM_FRAMES / 1e6:.1f} M stream-frames x {one * 1e3:.2f} ms / 16 cores "
+          f"= {projected_h:.2f} h (per-frame cost measured with one worker; assumes 16 busy workers)")
+    return {"rows": rows, "projected_hours_16_cores": projected_h, "per_frame_s": one}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hours", type=float, nargs="+", default=[0.1, 0.5, 1.5, 6.0])
+    ap.add_argument("--cameras", type=int, default=6)
+    ap.add_argument("--out", type=Path, default=Path("/tmp/headpose-scale"))
+    ap.add_argument("--ops", nargs="+", default=list(OPS), choices=OPS)
+    ap.add_argument("--build-only", action="store_true", help="build the projects, measure nothing")
+    ap.add_argument("--keep-all", action="store_true", help="keep every size's project (default: the largest)")
+    ap.add_argument("--cluster", action="store_true", help="the Dask throughput run instead of the store run")
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
+    ap.add_argument("--frames-per-task", type=int, default=400)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--op", help=argparse.SUPPRESS)
+    ap.add_argument("--project", type=Path, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.op:
+        child(args.op, args.project)
+        return
+    results: dict[float, dict[str, Any]] = {}
+    hours = sorted(args.hours)
+    for h in hours:
+        root = args.out / f"{h:g}h"
+        t0 = time.perf_counter()
+        size = build(root, h, args.cameras)
+        results[h] = {**size, "build_s": time.perf_counter() - t0, "disk_gb": disk_bytes(root) / 1e9}
+        print(f"{h:g} h: {size['takes']} takes, {size['stream_frames']} stream-frames, "
+              f"{results[h]['disk_gb']:.2f} GB, built in {results[h]['build_s']:.1f} s", flush=True)
+        if args.cluster:
+            results[h]["cluster"] = cluster_bench(root, args.workers, args.frames_per_task)
+        elif not args.build_only:
+            results[h]["ops"] = measure(root, args.ops)
+        if h != hours[-1] and not args.keep_all:
+            shutil.rmtree(root)
+    if not args.cluster and not args.build_only:
+        print(table(results, args.ops))
+    if args.json:
+        print(json.dumps({str(h): r for h, r in results.items()}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
