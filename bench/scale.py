@@ -7,7 +7,7 @@ status, fit error, point source: what tracking writes), 16 kHz noise audio per s
 of 3 s every 4 s, and a calibration. Takes are 6 minutes long, so a project grows by takes.
 
 Then, for each size, each operation in a fresh subprocess (time of the operation itself; peak RSS of the
-process from resource.getrusage): project open with a pending 100-record journal, one edit flush, one
+process: VmHWM, see peak_rss_mb): project open with a pending 100-record journal, one edit flush, one
 stream's re-track write, reconstruction of one take and of the whole corpus (app.jobs.reconstruct.run),
 corpus export (app.jobs.corpus.run; no TextGrids, so phones are empty), `headpose info`, and the GUI
 main window opening the project offscreen; plus the disk used. Prints a table and each operation's growth
@@ -291,8 +291,19 @@ def run_op(op: str, root: Path) -> dict[str, float]:
 def child(op: str, root: Path) -> None:
     """Entry point of the per-operation process: prints {seconds, peak_rss_mb}."""
     seconds = globals()[f"op_{op}"](root)
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    print(json.dumps({"seconds": seconds, "peak_rss_mb": peak_mb}))
+    print(json.dumps({"seconds": seconds, "peak_rss_mb": peak_rss_mb()}))
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set (MB): VmHWM, which starts afresh at exec (ru_maxrss of an exec'd
+    child also counts the forking parent's pages), else ru_maxrss."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def measure(root: Path, ops: list[str]) -> dict[str, dict[str, float]]:

@@ -301,6 +301,19 @@ class _Files:
         self.removed.discard(name)
         return f
 
+    def contains(self, name: str, path: str) -> bool:
+        """Whether `path` exists in file `name`; a read peeks into a shard it has not opened and closes it
+        again (scanning every stream, as `info` does, keeps no file open and no memory)."""
+        if name and not self.write and name not in self.open:
+            target = self.target(name)
+            if not target.exists():
+                return False
+            file_schema(target, "store shard")
+            with h5py.File(target, "r") as f:
+                return path in f
+        f = self.get(name)
+        return f is not None and path in f
+
     def remove(self, name: str) -> None:
         """Delete a whole shard in this transaction."""
         f = self.open.pop(name, None)
@@ -427,8 +440,7 @@ class StoreView:
             return True
         if self._virtual(path):
             return self._files.has_take(parts[1])
-        f = self._file(path)
-        return f is not None and path in f
+        return self._files.contains(shard_of(path) or "", path)
 
     def keys(self) -> list[str]:
         """Member names."""

@@ -1,0 +1,42 @@
+"""bench/scale.py's builder: a tiny synthetic project (0.01 h) that opens, is shaped like tracking output
+and whose landmarks triangulate back to the rigid face they were projected from."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "bench"))
+
+import scale  # noqa: E402
+
+from capture.calibration_store import load_cameras  # noqa: E402
+from capture.project import Project  # noqa: E402
+from capture.utterances import read_table  # noqa: E402
+from geometry.triangulate import triangulate  # noqa: E402
+
+
+def test_builder_makes_an_openable_project_of_the_requested_size(tmp_path):
+    size = scale.build(tmp_path / "p", 0.01, 6)
+    p = Project.open(tmp_path / "p")
+    frames = int(round(0.01 * 3600 * float(p.config.rig.frame_rate)))
+    assert size == {"takes": 1, "stream_frames": 6 * frames, "utterances": len(read_table(p.store))}
+    take = next(iter(p.config.takes))
+    assert p.store.keys(f"/takes/{take}") == sorted(p.config.rig.camera_names() + ["audio"])
+    lm = p.store.array(f"/takes/{take}/A_left/landmarks")
+    assert lm.dtype == np.float32 and lm.shape == (frames, 68, 2)
+    assert p.store.array(f"/takes/{take}/A_left/status").dtype == np.uint8
+    assert len(p.store.array(f"/takes/{take}/audio/B")) == int(frames / float(p.config.rig.frame_rate) * 16000)
+    cams = load_cameras(p.store)
+    names = p.config.rig.camera_names("A")
+    uv = np.stack([p.store.array(f"/takes/{take}/{c}/landmarks")[:5] for c in names]).astype(float)
+    pts = triangulate([cams[c] for c in names], uv).points_mm
+    face = scale.face_mm()
+
+    def dists(x):
+        return np.linalg.norm(x[..., :, None, :] - x[..., None, :, :], axis=-1)
+
+    assert np.abs(dists(pts) - dists(face)).max() < 3.0  # the same rigid face, to within the 0.3 px noise
