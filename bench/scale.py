@@ -4,7 +4,8 @@ Builds synthetic projects of a given length (project.toml + store; media files a
 GUI report them missing): the dyadic rig's cameras from the demo rig's camera model, a face-like 68-point
 head nodding in front of them, projected into every camera as tracked landmarks (f32 frames x 68 x 2,
 status, fit error, point source: what tracking writes), 16 kHz noise audio per subject, speaker utterances
-of 3 s every 4 s, and a calibration. Takes are 6 minutes long, so a project grows by takes.
+of 3 s every 4 s, a calibration, and each subject's true pose (as reconstruction would write it, so the
+corpus export runs without the reconstruction). Takes are 6 minutes long, so a project grows by takes.
 
 Then, for each size, each operation in a fresh subprocess (time of the operation itself; peak RSS of the
 process: VmHWM, see peak_rss_mb): project open with a pending 100-record journal, one edit flush, one
@@ -102,6 +103,18 @@ def stream_result(lm: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndar
             "badness": rng.uniform(0, 0.5, n).astype(np.float32)}
 
 
+def write_pose(f: Any, take: str, subject: str, ang: np.ndarray, trans: np.ndarray,
+               rng: np.random.Generator) -> None:
+    """Reconstruction-shaped pose (the true motion) and 8 PCA coefficients, so corpus export can run on a
+    project whose reconstruction was not run (at 6 h it does not fit this machine's memory)."""
+    from capture.store import write_array
+
+    write_array(f, f"takes/{take}/{subject}/pose", np.hstack([ang, trans]).astype(np.float32),
+                units="nod, yaw, roll deg; tx, ty, tz mm", stage="bench/scale.py")
+    write_array(f, f"takes/{take}/{subject}/pca", rng.normal(0, 1, (len(ang), 8)).astype(np.float32),
+                units="whitened", stage="bench/scale.py")
+
+
 def utterance_rows(take: str, frames: int, subjects: list[str], fps: float) -> list[dict[str, Any]]:
     """Speaker rows of UTT_S seconds every UTT_EVERY_S, subjects alternating."""
     rows = []
@@ -144,8 +157,10 @@ def build(out: Path, hours: float, n_cameras: int, seed: int = 0) -> dict[str, A
                              for c in rig.cameras},
                     audio={s: MediaRef(f"media/{name}/{s}.wav") for s in subjects})
         project.config.takes[name] = take
+        motions = {}
         for s in rig.subjects:
             ang, trans = take_motion(frames, rng, fps)
+            motions[s.name] = (ang, trans)
             R_s, t_s = seat[s.name]
             shapes = np.einsum("fij,mj->fmi", euler_to_matrix(ang), head) + trans[:, None, :]
             world = shapes @ R_s.T + t_s
@@ -157,6 +172,7 @@ def build(out: Path, hours: float, n_cameras: int, seed: int = 0) -> dict[str, A
             for s in subjects:
                 audio = (rng.standard_normal(int(frames / fps * AUDIO_HZ), np.float32) * 0.05)
                 f.create_dataset(f"takes/{name}/audio/{s}", data=audio)
+                write_pose(f, name, s, *motions[s], rng)
         rows += utterance_rows(name, frames, subjects, fps)
         k += 1
     with project.store.transaction() as f:

@@ -302,11 +302,11 @@ class _Files:
         return f
 
     def contains(self, name: str, path: str) -> bool:
-        """Whether `path` exists in file `name`; a read peeks into a shard it has not opened and closes it
-        again (scanning every stream, as `info` does, keeps no file open and no memory)."""
-        if name and not self.write and name not in self.open:
+        """Whether `path` exists in file `name`; a shard not yet open is peeked into and closed again, so a
+        scan over every stream (as `info` does) keeps no file open, and a transaction copies nothing for it."""
+        if name and name not in self.open:
             target = self.target(name)
-            if not target.exists():
+            if not target.exists() or name in self.removed:
                 return False
             file_schema(target, "store shard")
             with h5py.File(target, "r") as f:

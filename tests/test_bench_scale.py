@@ -25,7 +25,7 @@ def test_builder_makes_an_openable_project_of_the_requested_size(tmp_path):
     frames = int(round(0.01 * 3600 * float(p.config.rig.frame_rate)))
     assert size == {"takes": 1, "stream_frames": 6 * frames, "utterances": len(read_table(p.store))}
     take = next(iter(p.config.takes))
-    assert p.store.keys(f"/takes/{take}") == sorted(p.config.rig.camera_names() + ["audio"])
+    assert p.store.keys(f"/takes/{take}") == sorted(p.config.rig.camera_names() + ["A", "B", "audio"])
     lm = p.store.array(f"/takes/{take}/A_left/landmarks")
     assert lm.dtype == np.float32 and lm.shape == (frames, 68, 2)
     assert p.store.array(f"/takes/{take}/A_left/status").dtype == np.uint8
