@@ -16,9 +16,11 @@ either every file of a transaction old or every file new, each one openable.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import os
 import shutil
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -32,6 +34,9 @@ from geometry.errors import InputError
 SCHEMA_VERSION = 2
 SOFTWARE = "headpose-workstation"
 MANIFEST = "commit.json"
+LOCK_FILE = "lock"
+_HELD: dict[str, list] = {}  # shard folder -> [RLock, depth, fd] of this process's writer lock
+_HELD_GUARD = threading.Lock()
 
 # Per-frame status codes of a tracked stream (/takes/<take>/<camera>/status).
 STATUS = {"none": 0, "tracked": 1, "uncertain": 2, "failed": 3, "no_face": 4, "occluded": 5,
@@ -154,14 +159,18 @@ class Store:
 
     @contextlib.contextmanager
     def transaction(self) -> Iterator[StoreView]:
-        """A writable view; on success every touched file is replaced atomically, on error none is."""
-        files = _Files(self, write=True)
-        try:
-            yield StoreView(files, "/")
-        except BaseException:
-            files.discard()
-            raise
-        files.commit()
+        """A writable view; on success every touched file is replaced atomically, on error none is.
+
+        Writers are serialised by an exclusive lock on store/lock (across processes; re-entrant within one
+        thread), so two transactions never share temp files and an open never recovers a live commit."""
+        with writer_lock(self.shard_dir):
+            files = _Files(self, write=True)
+            try:
+                yield StoreView(files, "/")
+            except BaseException:
+                files.discard()
+                raise
+            files.commit()
 
     def array(self, key: str) -> np.ndarray | None:
         """The dataset at `key` as an array, or None when absent (opens only the file holding it)."""
@@ -217,8 +226,55 @@ def file_schema(path: Path, kind: str = "store") -> int:
     return version
 
 
+@contextlib.contextmanager
+def writer_lock(shard_dir: Path, blocking: bool = True) -> Iterator[bool]:
+    """Hold the store's writer lock (flock on store/lock; a killed holder releases it); yields whether it
+    was taken (always, when blocking)."""
+    key = str(shard_dir.resolve())
+    with _HELD_GUARD:
+        entry = _HELD.setdefault(key, [threading.RLock(), 0, None])
+    if not entry[0].acquire(blocking=blocking):
+        yield False
+        return
+    try:
+        if not blocking and entry[1] > 0:  # this thread is inside its own transaction: not to be recovered
+            yield False
+            return
+        if entry[1] == 0:
+            shard_dir.mkdir(parents=True, exist_ok=True)
+            fd = os.open(shard_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+            except BlockingIOError:
+                os.close(fd)
+                yield False
+                return
+            entry[2] = fd
+        entry[1] += 1
+        try:
+            yield True
+        finally:
+            entry[1] -= 1
+            if entry[1] == 0:
+                os.close(entry[2])  # releases the flock
+                entry[2] = None
+    finally:
+        entry[0].release()
+
+
 def roll_forward(shard_dir: Path) -> None:
-    """Finish a commit that a crash interrupted after its manifest was written; drop stale temp files."""
+    """Finish a commit that a crash interrupted after its manifest was written; drop stale temp files.
+
+    Skipped while another writer holds the lock (its commit is alive, not interrupted)."""
+    if not shard_dir.is_dir():
+        return
+    with writer_lock(shard_dir, blocking=False) as mine:
+        if mine:
+            _recover(shard_dir)
+
+
+def _recover(shard_dir: Path) -> None:
+    """Roll an interrupted commit forward and delete temp files no commit refers to."""
     manifest = shard_dir / MANIFEST
     if manifest.exists():
         try:

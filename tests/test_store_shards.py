@@ -263,3 +263,24 @@ def test_batched_replay_matches_applying_each_edit_in_turn(tmp_path):
         for key in ("landmarks", "point_source", "status"):
             np.testing.assert_array_equal(p.store.array(f"takes/T01/{cam}/{key}"),
                                           ref.array(f"takes/T01/{cam}/{key}"))
+
+
+def test_concurrent_writers_are_serialised(tmp_path):
+    import threading
+
+    p = Project.create(tmp_path / "p", dyadic_rig())
+    with p.store.transaction() as f:
+        f["takes/T01/A/n"] = np.zeros(1, np.int64)
+
+    def bump():
+        for _ in range(15):
+            with Store(p.store.path).transaction() as f:  # read-modify-write of a shard and the root
+                f["takes/T01/A/n"][0] += 1
+                f.attrs["n"] = int(f.attrs.get("n", 0)) + 1
+
+    threads = [threading.Thread(target=bump) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert p.store.array("takes/T01/A/n")[0] == 30 and p.store.attrs("/")["n"] == 30
