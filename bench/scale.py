@@ -339,6 +339,24 @@ def measure(root: Path, ops: list[str]) -> dict[str, dict[str, float]]:
     return out
 
 
+def measure_interleaved(roots: dict[float, Path], ops: list[str], rounds: int) -> dict[float, dict[str, Any]]:
+    """Every operation on every size, sizes alternating within each round (a shared machine's load hits them
+    alike); the best round of each is kept."""
+    best: dict[float, dict[str, dict[str, float]]] = {h: {} for h in roots}
+    for _ in range(rounds):
+        for op in ops:
+            for h, root in roots.items():
+                if op == "open_journal":
+                    p = Project.open(root)
+                    _journal_edits(p, 100)
+                    p.close()
+                r = run_op(op, root)
+                if op not in best[h] or r["seconds"] < best[h][op]["seconds"]:
+                    best[h][op] = r
+                print(f"  {h:g} h {op:18s} {r['seconds']:9.3f} s  {r['peak_rss_mb']:8.1f} MB", flush=True)
+    return {h: {"ops": best[h]} for h in roots}
+
+
 def slope(xs: list[float], ys: list[float]) -> float:
     """Growth exponent: least-squares slope of log y against log x."""
     ok = [(x, y) for x, y in zip(xs, ys) if x > 0 and y > 0]
@@ -443,6 +461,9 @@ def main() -> None:
     ap.add_argument("--cluster", action="store_true", help="the Dask throughput run instead of the store run")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
     ap.add_argument("--frames-per-task", type=int, default=400)
+    ap.add_argument("--interleave", type=int, metavar="ROUNDS",
+                    help="build (or --reuse) every size first, then measure sizes alternately, best of ROUNDS")
+    ap.add_argument("--reuse", action="store_true", help="measure projects already built at OUT/<hours>h")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--op", help=argparse.SUPPRESS)
     ap.add_argument("--project", type=Path, help=argparse.SUPPRESS)
@@ -452,6 +473,18 @@ def main() -> None:
         return
     results: dict[float, dict[str, Any]] = {}
     hours = sorted(args.hours)
+    if args.interleave:
+        roots = {h: args.out / f"{h:g}h" for h in hours}
+        for h, root in roots.items():
+            if not (args.reuse and (root / "project.toml").exists()):
+                build(root, h, args.cameras)
+        results = measure_interleaved(roots, args.ops, args.interleave)
+        for h, root in roots.items():
+            results[h].update(disk_gb=disk_bytes(root) / 1e9, build_s=float("nan"))
+        print(table(results, args.ops))
+        if args.json:
+            print(json.dumps({str(h): r for h, r in results.items()}, indent=1))
+        return
     for h in hours:
         root = args.out / f"{h:g}h"
         t0 = time.perf_counter()
