@@ -212,18 +212,27 @@ def file_schema(path: Path, kind: str = "store") -> int:
     if not path.exists():
         raise InputError(f"{kind} file is missing", path=path,
                          hint="restore it from a backup, or create the project again")
+    with open_checked(path, "r", kind) as f:
+        return int(f.attrs.get("schema_version", -1))
+
+
+def open_checked(path: Path, mode: str = "r", kind: str = "store shard", shown: Path | None = None) -> h5py.File:
+    """Open an HDF5 store file, refusing (InputError naming `shown`, default `path`) a damaged, foreign or
+    newer-schema one; the caller closes it."""
+    shown = shown or path
     try:
-        with h5py.File(path, "r") as f:
-            version = int(f.attrs.get("schema_version", -1))
+        f = h5py.File(path, mode)
     except OSError:
         raise InputError(f"{kind} is damaged or truncated and cannot be opened; it was left untouched",
-                         path=path, hint=f"restore {path.name} from a backup") from None
-    if version < 0:
-        raise InputError("not a head-pose workstation store (no schema_version)", path=path)
-    if version > SCHEMA_VERSION:
+                         path=shown, hint=f"restore {shown.name} from a backup") from None
+    version = int(f.attrs.get("schema_version", -1))
+    if version < 0 or version > SCHEMA_VERSION:
+        f.close()
+        if version < 0:
+            raise InputError("not a head-pose workstation store (no schema_version)", path=shown)
         raise InputError(f"{kind} was written by a newer version (schema {version} > {SCHEMA_VERSION})",
-                         path=path, hint="upgrade headpose-workstation to open it")
-    return version
+                         path=shown, hint="upgrade headpose-workstation to open it")
+    return f
 
 
 @contextlib.contextmanager
@@ -342,15 +351,17 @@ class _Files:
 
     def _open(self, name: str, target: Path, exists: bool) -> h5py.File:
         """Open read-only, or (transaction) a temp copy / a new temp file; damaged shards are refused."""
-        if exists and name:
-            file_schema(target, "store shard")
         if not self.write:
-            return h5py.File(target, "r")
+            return open_checked(target) if name else h5py.File(target, "r")
         tmp = target.with_suffix(".h5.tmp")
         tmp.parent.mkdir(parents=True, exist_ok=True)
         if exists:
             shutil.copyfile(target, tmp)
-            return h5py.File(tmp, "r+")
+            try:
+                return open_checked(tmp, "r+", shown=target)
+            except InputError:
+                tmp.unlink()
+                raise
         f = h5py.File(tmp, "w")
         f.attrs["schema_version"] = SCHEMA_VERSION
         f.attrs["shard"] = name
@@ -364,8 +375,7 @@ class _Files:
             target = self.target(name)
             if not target.exists() or name in self.removed:
                 return False
-            file_schema(target, "store shard")
-            with h5py.File(target, "r") as f:
+            with open_checked(target) as f:
                 return path in f
         f = self.get(name)
         return f is not None and path in f
