@@ -188,7 +188,7 @@ def _project(R: np.ndarray, t: np.ndarray, K: np.ndarray, dist: np.ndarray,
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # unsolved points (NaN) stay NaN
         Xc = (R.reshape(3 * V, 3) @ X.T).reshape(V, 3, -1) + t[:, :, None]
         iz = 1.0 / Xc[:, 2]
-        d = distort(np.stack([Xc[:, 0] * iz, Xc[:, 1] * iz], -1), dist.T[:, :, None])  # coefficients per view
+        d = distort(np.stack([Xc[:, 0] * iz, Xc[:, 1] * iz], -1), dist[:, None, :])  # (V, 1, 5): per view
     u = K[:, 0, 0, None] * d[..., 0] + K[:, 0, 1, None] * d[..., 1] + K[:, 0, 2, None]
     v = K[:, 1, 1, None] * d[..., 1] + K[:, 1, 2, None]
     return u, v
