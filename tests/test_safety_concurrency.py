@@ -207,3 +207,32 @@ def test_the_lock_is_reentrant_in_a_process_and_released_by_the_outermost_hold(s
     assert not held(small)
     with project_lock(small, "again", timeout_s=0):  # released: free to take at once
         assert held(small)
+
+
+def test_two_calibration_resolves_at_once_both_land(tmp_path, shared_data):
+    """Two `calibrate PROJECT --resolve` together: each waits its turn and saves (once: 'unable to lock file')."""
+    from capture.calibration_store import current_id
+    from capture.project import MediaRef
+    from capture.rig import Board, custom_rig
+
+    stereo = shared_data / "calibration" / "opencv-stereo-left-right"
+    root = tmp_path / "p"
+    rig = custom_rig({"S": ["left", "right"]}, pairs=[("left", "right")], fps="30")
+    p = Project.create(root, rig, name="stereo", board=Board(inner_cols=9, inner_rows=6, square_mm=30.0))
+    for cam in ("left", "right"):
+        folder = root / "calib" / cam
+        folder.mkdir(parents=True)
+        for img in sorted(stereo.glob(f"{cam}*.jpg")):
+            (folder / img.name).symlink_to(img)
+        p.config.calibration_media[cam] = MediaRef(path=f"calib/{cam}")
+    p.save_config()
+    p.close()
+    first = cli_process("calibrate", str(root), "--json")
+    assert first.wait(timeout=240) == 0, first.stderr.read()
+    procs = [cli_process("calibrate", str(root), "--resolve", "--json") for _ in range(2)]
+    for proc in procs:
+        assert proc.wait(timeout=240) == 0, proc.stderr.read()
+    again = Project.open(root)
+    with again.store.read() as f:
+        assert len(f["calibration/history"]) == 3 and current_id(again.store) == "002"
+    again.close()
