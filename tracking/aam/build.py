@@ -16,6 +16,7 @@ import numpy as np
 from geometry import procrustes
 from geometry.errors import InputError
 from geometry.warp import PiecewiseAffineWarp, delaunay
+from tracking.aam import cascade
 from tracking.aam.model import AAM, LevelAppearance, apply_affine, canvas, shape_basis
 from tracking.markup import Markup, scheme_for
 
@@ -50,8 +51,13 @@ def build(images: Sequence[np.ndarray], shapes: np.ndarray, *, markup: Markup | 
           names: Sequence[str] | None = None, levels: int = 2, ref_width_px: float = 70.0,
           margin: float = 0.25, shape_variance: float = 0.98, max_shape_modes: int = 20,
           appearance_variance: float = 0.98, max_appearance_modes: int = 60, features: str = "grey",
-          triangles: np.ndarray | None = None, provenance: dict | None = None) -> AAM:
-    """An AAM from images (grey or BGR) and their landmarks (N, n, 2) (x, y) px."""
+          triangles: np.ndarray | None = None, provenance: dict | None = None,
+          cascade_stages: tuple[int, ...] = (3, 3), cascade_starts: int = 4, cascade_ridge: float = 3.0, cascade_method: str = "sdm", seed: int = 0) -> AAM:
+    """An AAM from images (grey or BGR) and their landmarks (N, n, 2) (x, y) px.
+
+    cascade_stages[lv]: learnt fitting steps at level lv (finest first; tracking.aam.cascade), each trained
+    from `cascade_starts` perturbed starts per image; zeros build a plain project-out model.
+    """
     shapes = np.asarray(shapes, float)
     markup = markup or scheme_for(shapes.shape[1] if shapes.ndim == 3 else 0)
     shapes = check_training_set(images, shapes, markup, names)
@@ -72,8 +78,15 @@ def build(images: Sequence[np.ndarray], shapes: np.ndarray, *, markup: Markup | 
                 provenance=provenance or {}, parameters={
                     "levels": levels, "margin": margin, "shape_variance": shape_variance,
                     "max_shape_modes": max_shape_modes, "appearance_variance": appearance_variance,
-                    "max_appearance_modes": max_appearance_modes, "features": features})
-    model.levels = appearance_levels(model, images, shapes, appearance_variance, max_appearance_modes)
+                    "max_appearance_modes": max_appearance_modes, "features": features,
+                    "cascade_stages": list(cascade_stages), "cascade_starts": cascade_starts})
+    model.levels = [None] * levels  # canvas() only needs the level count
+    canv = [canvas(model, img, s) for img, s in zip(images, shapes, strict=True)]
+    model.levels = appearance_levels(model, canv, shapes, appearance_variance, max_appearance_modes)
+    if any(cascade_stages):
+        model.cascade = cascade.train(model, canv, shapes, tuple(cascade_stages), cascade_starts,
+                                      ridge=cascade_ridge, method=cascade_method, seed=seed)
+        model.invalidate()
     return model
 
 
@@ -100,12 +113,10 @@ def _keep(var: np.ndarray, keep: float, max_modes: int) -> int:
     return max(0, min(k, max_modes, int((var > 1e-10 * var[0]).sum())))
 
 
-def appearance_levels(model: AAM, images: Sequence[np.ndarray], shapes: np.ndarray, keep: float,
+def appearance_levels(model: AAM, canv: list, shapes: np.ndarray, keep: float,
                       max_modes: int) -> list[LevelAppearance]:
-    """Per-level appearance: canvas-wide mean image and PCA modes over the mesh pixels."""
+    """Per-level appearance from the training canvases [(level features, A)]: mean image and PCA modes."""
     n_levels = int(model.parameters["levels"])
-    model.levels = [None] * n_levels  # canvas() only needs the level count
-    canv = [canvas(model, img, s) for img, s in zip(images, shapes, strict=True)]
     out = []
     for lv in range(n_levels):
         s0 = model.level_shape(lv)

@@ -1,12 +1,19 @@
-"""Project-out inverse compositional AAM fitting (Matthews & Baker 2004), coarse to fine.
+"""AAM fitting, coarse to fine: a learnt project-out cascade, then guarded project-out inverse compositional steps.
 
-Per iteration at a level: warp the canvas image onto the mean shape under the current shape (one remap),
-subtract the mean appearance, Δp = R e with R = H^-1 SD^T precomputed (SD: steepest-descent images with the
-appearance subspace projected out), compose the current warp with the inverse of the incremental one on the
-mesh vertices (each vertex mapped through the affine maps of its triangles, averaged), and project the
-result back onto the shape basis. All buffers belong to the `Fitter`, so the loop allocates nothing.
-The fit error is the RMS of the residual outside the appearance subspace relative to the warped image's
-contrast (unit-free: a few hundredths on a clean fit of a face like the training set's, ~1 off the face).
+Per level, the shape starts at that level's scale (the finer level's shape halved, or the start shape
+mapped into the canvas). Two kinds of steps share one residual, the contrast-normalised warped image minus
+the mean appearance with the appearance modes and per-channel constants projected out (the fit error is its
+RMS over the template spread: a few hundredths on a clean fit, ~1 off the face):
+  * cascade stages learnt at build time (`tracking.aam.cascade`, project-out cascaded regression): the
+    parameter update is a learnt linear map of the residual, dp = R e + c (additive, level canvas px);
+  * project-out inverse compositional iterations (Matthews & Baker 2004): dp = R e with R = H^-1 SD^T
+    precomputed, the warp composed with the inverse of the incremental one on the mesh vertices.
+Every candidate is scored by the fit error; a step that raises it is halved (up to `halvings` times) and then
+abandoned, so each level keeps its best iterate, and a fit whose final error is not below the error of the
+shape it was given returns that shape unchanged: no fit ends worse than its start by its own measure.
+A level converges when the error changes by less than `rel_tol` (relative) or the mesh moves less than
+`tol_px`; the result says whether the iteration cap was hit. All buffers belong to the `Fitter`, so the loop
+allocates nothing.
 """
 
 from __future__ import annotations
@@ -29,8 +36,14 @@ class FitResult:
     converged: bool
     params: np.ndarray  # non-rigid shape parameters at level 0 (level-0 canvas px)
     mahalanobis: float  # sqrt(sum b^2 / var) of the non-rigid parameters
+    start_error: float = float("nan")  # the fit error of the shape it was given
+    max_iterations: int = 0  # the iteration cap (cascade stages + iterations over the levels fitted)
+    hit_cap: bool = False  # the finest level used all its iterations without converging
+    kept_start: bool = False  # no step lowered the error: the shape given is returned unchanged
 
 
+import os
+_NOGUARD = bool(os.environ.get("NOGUARD"))
 _ROW = 1024  # remap maps are laid out as rows of this many pixels (OpenCV limits map sides to < 32767)
 
 
@@ -51,8 +64,11 @@ class _LevelBuffers:
         self.err = np.zeros(lv.warp.n_pixels * lv.channels, np.float32)
         self.dp = np.zeros(lv.n_params, np.float32)
         self.dp64 = np.zeros(lv.n_params)
+        self.dp_best = np.zeros(lv.n_params)
         self.p = np.zeros(lv.n_params)
+        self.p_best = np.zeros(lv.n_params)
         self.shape = np.zeros((n, 2))
+        self.shape_best = np.zeros((n, 2))
         self.delta = np.zeros(2 * n)
         self.shapeT = np.zeros((2, n))
         self.vlin = np.zeros((2, n, 2))
@@ -69,71 +85,151 @@ class _LevelBuffers:
 
 
 class Fitter:
-    """Fits one AAM to images; reusable (buffers are kept between fits). Not thread-safe."""
+    """Fits one AAM to images; reusable (buffers are kept between fits). Not thread-safe: one per worker."""
 
-    def __init__(self, model: AAM, max_iters: tuple[int, ...] | int = 20, tol_px: float = 0.05) -> None:
+    def __init__(self, model: AAM, max_iters: tuple[int, ...] | int = 20, tol_px: float = 0.05,
+                 rel_tol: float = 1e-3, halvings: int = 2, cascade: bool = True) -> None:
         self.model = model
         self.levels = model.prepared()
         self.bufs = [_LevelBuffers(lv) for lv in self.levels]
         n_lv = len(self.levels)
         self.max_iters = (max_iters,) * n_lv if isinstance(max_iters, int) else tuple(max_iters)
         self.tol_px = tol_px
+        self.rel_tol = rel_tol
+        self.halvings = halvings
+        self.stages = [[st for st in model.cascade if st.level == lv] for lv in range(n_lv)] if cascade \
+            else [[] for _ in range(n_lv)]
         k = len(model.shape_var)
         self._inv_sd = 1.0 / np.sqrt(np.maximum(model.shape_var, 1e-12)) if k else np.zeros(0)
 
     def fit(self, image: np.ndarray, init_shape: np.ndarray, *, start_level: int | None = None,
             max_iters: tuple[int, ...] | None = None, tol_px: float | None = None,
-            grey_levels: tuple[int, int] = (0, 255)) -> FitResult:
+            grey_levels: tuple[int, int] = (0, 255), cascade: bool = True) -> FitResult:
         """Fit from `init_shape` (n, 2) image px; start_level=None starts at the coarsest level.
 
         tol_px: convergence threshold (RMS mesh update, level-0 canvas px; the Fitter's own by default).
         grey_levels: the image's black and white levels (16, 235 for studio-range luma; see `canvas`).
+        cascade=False skips the learnt stages (the tracker's frame-to-frame fits need only a few steps).
         """
-        model = self.model
+        init = np.asarray(init_shape, float)
         top = len(self.levels) - 1 if start_level is None else min(start_level, len(self.levels) - 1)
-        feats, A = canvas(model, image, np.asarray(init_shape, float), n_levels=top + 1, grey_levels=grey_levels)
+        feats, A = canvas(self.model, image, init, n_levels=top + 1, grey_levels=grey_levels)
         iters = max_iters or self.max_iters
-        s = apply_affine(A, np.asarray(init_shape, float)) / 2.0 ** top
-        total = 0
+        tol = self.tol_px if tol_px is None else tol_px
+        start_c = apply_affine(A, init)
+        b0 = self.bufs[0]
+        b0.shape[...] = start_c
+        start_error = self._error(self.levels[0], b0, feats[0])
+        s = start_c / 2.0 ** top
+        total = cap = 0
         converged = False
+        error = start_error
         for lv in range(top, -1, -1):
             b = self.bufs[lv]
             b.shape[...] = s
             self._project(self.levels[lv], b)
-            it, converged = self._iterate(self.levels[lv], b, feats[lv], iters[lv],
-                                          self.tol_px if tol_px is None else tol_px)
-            total += it
+            error = self._error(self.levels[lv], b, feats[lv])
+            stages = self.stages[lv] if cascade else []
+            for st in stages:
+                error = self._stage(self.levels[lv], b, feats[lv], st, error)
+            it, converged, error = self._iterate(self.levels[lv], b, feats[lv], iters[lv], tol, error)
+            total += it + len(stages)
+            cap += iters[lv] + len(stages)
             s = b.shape * 2.0 if lv > 0 else b.shape
-        lv0, b0 = self.levels[0], self.bufs[0]
-        error = self._error(lv0, b0, feats[0], resample=not (converged and total))
+        hit_cap = not converged and iters[0] > 0
+        if not error < start_error and not _NOGUARD:  # nothing lowered the error: hand back the shape given
+            return FitResult(init.copy(), start_error, total, converged, *self._params(start_c),
+                             start_error, cap, hit_cap, True)
+        shape = apply_affine(invert_affine(A), b0.shape)
         params = b0.p[4:].copy()
         maha = float(np.sqrt(np.sum((params * self._inv_sd) ** 2))) if len(params) else 0.0
-        shape = apply_affine(invert_affine(A), b0.shape)
-        return FitResult(shape, error, total, converged, params, maha)
+        return FitResult(shape, error, total, converged, params, maha, start_error, cap, hit_cap, False)
+
+    def _params(self, shape_c: np.ndarray) -> tuple[np.ndarray, float]:
+        """Non-rigid parameters and their Mahalanobis distance for a level-0 canvas shape."""
+        lv = self.levels[0]
+        params = lv.Q.T[4:] @ (shape_c.ravel() - self.bufs[0].s0flat)
+        return params, float(np.sqrt(np.sum((params * self._inv_sd) ** 2))) if len(params) else 0.0
 
     def _project(self, lv: PreparedLevel, b: _LevelBuffers) -> None:
         """Replace b.shape by its projection onto the model: p = Q^T (s - s0), s = s0 + Q p."""
         np.subtract(b.shape.reshape(-1), b.s0flat, out=b.flat)
         np.matmul(lv.Q.T, b.flat, out=b.p)
+        self._shape_from_p(lv, b)
+
+    @staticmethod
+    def _shape_from_p(lv: PreparedLevel, b: _LevelBuffers) -> None:
+        """b.shape = s0 + Q b.p."""
         np.matmul(lv.Q, b.p, out=b.flat)
         np.add(b.flat, b.s0flat, out=b.shape.reshape(-1))
 
-    def _iterate(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, n_iter: int,
-                 tol_px: float) -> tuple[int, bool]:
-        """Inverse compositional iterations at one level; returns (iterations, converged)."""
+    @staticmethod
+    def _keep(b: _LevelBuffers) -> None:
+        """Remember the current iterate as the best one."""
+        b.p_best[...] = b.p
+        b.shape_best[...] = b.shape
+
+    @staticmethod
+    def _restore(b: _LevelBuffers) -> None:
+        """Go back to the best iterate."""
+        b.p[...] = b.p_best
+        b.shape[...] = b.shape_best
+
+    def _stage(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, st, error: float) -> float:
+        """One learnt cascade step from b.resid (the residual at b.shape); halved while it raises the error."""
+        np.matmul(st.R, b.resid, out=b.dp)
+        b.dp += st.bias
+        b.dp_best[...] = b.dp
+        self._keep(b)
+        step = 1.0
+        for _ in range(self.halvings + 1):
+            np.multiply(b.dp_best, step, out=b.dp64)
+            np.add(b.p_best, b.dp64, out=b.p)
+            self._shape_from_p(lv, b)
+            e = self._error(lv, b, img)
+            if e < error or _NOGUARD:
+                return e
+            step *= 0.5
+        self._restore(b)
+        self._error(lv, b, img)  # b.resid back at the best iterate for the next step
+        return error
+
+    def _iterate(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, n_iter: int, tol_px: float,
+                 error: float) -> tuple[int, bool, float]:
+        """Guarded inverse compositional iterations at one level from b.shape (sampled, with `error`).
+
+        Returns (iterations, converged, error of the best iterate, which b.shape holds).
+        """
         tol2 = (tol_px / 2.0 ** lv.level) ** 2 * len(lv.s0)
+        step, fresh = 1.0, True
         for it in range(1, n_iter + 1):
-            self._sample(lv, b, img)
-            np.subtract(b.sample.reshape(-1), lv.a0, out=b.err)
-            np.matmul(lv.R, b.err, out=b.dp)
-            b.dp64[...] = b.dp
+            if fresh:  # the samples in b.sample belong to the best iterate: a new descent direction
+                np.subtract(b.sample.reshape(-1), lv.a0, out=b.err)
+                np.matmul(lv.R, b.err, out=b.dp)
+                b.dp_best[...] = b.dp
+                self._keep(b)
+            np.multiply(b.dp_best, step, out=b.dp64)
             self._compose(lv, b)
-            if float(np.dot(b.delta, b.delta)) < tol2:
-                return it, True
-        return n_iter, False
+            moved2 = float(np.dot(b.delta, b.delta))
+            e = self._error(lv, b, img)
+            if e < error:
+                done = moved2 < tol2 or error - e < self.rel_tol * error
+                error, step, fresh = e, 1.0, True
+                if done:
+                    return it, True, error
+                continue
+            self._restore(b)
+            fresh = False
+            step *= 0.5
+            if step < 0.5 ** self.halvings or moved2 < tol2:  # no smaller step is worth trying: a minimum
+                self._error(lv, b, img)
+                return it, True, error
+        if not fresh:
+            self._error(lv, b, img)
+        return n_iter, False, error
 
     def _compose(self, lv: PreparedLevel, b: _LevelBuffers) -> None:
-        """W(x; p) <- W(x; p) o W(x; dp)^-1 on the vertices, projected onto the shape basis.
+        """W(x; p) <- W(x; p) o W(x; dp)^-1 on the vertices (dp in b.dp64), projected onto the shape basis.
 
         W(.; dp)^-1 moves vertex i of s0 to s0_i - d_i (first order, d = Q dp); mapping that through the
         affine map of each triangle incident on i gives s_i - L_t d_i (the affine part maps s0_i to s_i
@@ -148,8 +244,7 @@ class Fitter:
         np.add(b.prod[..., 0], b.prod[..., 1], out=b.moved)  # moved[a, i] = (M_i d_i)[a]
         np.matmul(lv.QT_xy, b.moved.reshape(-1), out=b.dpp)
         np.subtract(b.p, b.dpp, out=b.p)
-        np.matmul(lv.Q, b.p, out=b.flat)
-        np.add(b.flat, b.s0flat, out=b.shape.reshape(-1))
+        self._shape_from_p(lv, b)
 
     def _sample(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray) -> None:
         """Bilinear samples of the canvas `img` at the mesh pixels under b.shape, into b.sample (no allocation).
@@ -168,16 +263,14 @@ class Fitter:
         cv2.remap(src, b.mapx, b.mapy, cv2.INTER_LINEAR, dst=b.sample_full, borderMode=cv2.BORDER_CONSTANT,
                   borderValue=0.0)
 
-    def _error(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, resample: bool = True) -> float:
-        """Residual of the contrast-normalised warped image outside the appearance modes, over the template spread.
+    def _error(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray) -> float:
+        """Sample at b.shape; residual of the contrast-normalised warp outside the appearance modes (b.resid).
 
         The warped image is brought to the template's mean and contrast first, so a gain change leaves the
-        error unchanged while a flat patch (black frame, face out of the picture) scores about 1.
-        resample=False measures the samples of the last iteration (a converged fit: the mesh has moved less
-        than the tolerance since), saving a warp.
+        error unchanged while a flat patch (black frame, face out of the picture) scores about 1. Returns
+        the residual's RMS over the template spread; b.resid is what the cascade stages regress from.
         """
-        if resample:
-            self._sample(lv, b, img)
+        self._sample(lv, b, img)
         x, e = b.centred, b.resid
         np.add.reduce(b.sample.reshape(x.shape), axis=0, out=b.mean)
         b.mean *= 1.0 / len(x)
@@ -190,6 +283,13 @@ class Fitter:
         np.matmul(b.coef, lv.U_err32, out=b.proj)
         e -= b.proj
         return float(np.sqrt(np.dot(e, e) / len(e)) / lv.a_scale)
+
+    def residual(self, level: int, img: np.ndarray, shape: np.ndarray) -> tuple[np.ndarray, float]:
+        """The project-out residual (a view of the level's buffer) and fit error of a level-canvas shape."""
+        b = self.bufs[level]
+        b.shape[...] = shape
+        err = self._error(self.levels[level], b, img)
+        return b.resid, err
 
 
 def perturb(shape: np.ndarray, sigma: float, rng: np.random.Generator, size: float | None = None) -> np.ndarray:

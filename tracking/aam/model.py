@@ -35,6 +35,15 @@ class LevelAppearance:
 
 
 @dataclass
+class CascadeStage:
+    """One learnt fitting step at a level: dp = R e + bias from the project-out residual e (see fit)."""
+
+    level: int
+    R: np.ndarray  # (n_params, P*C) float32
+    bias: np.ndarray  # (n_params,) float32
+
+
+@dataclass
 class AAM:
     """An active appearance model (see module doc for the conventions)."""
 
@@ -51,6 +60,7 @@ class AAM:
     error_stats: dict = field(default_factory=dict)
     provenance: dict = field(default_factory=dict)
     parameters: dict = field(default_factory=dict)
+    cascade: list[CascadeStage] = field(default_factory=list)  # learnt steps, coarse level first
     _prepared: list | None = field(default=None, repr=False)
 
     @property

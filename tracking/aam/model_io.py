@@ -16,11 +16,11 @@ import numpy as np
 
 from capture.store import new_h5
 from geometry.errors import InputError
-from tracking.aam.model import AAM, LevelAppearance
+from tracking.aam.model import AAM, CascadeStage, LevelAppearance
 from tracking.markup import Markup
 
 FORMAT = "headpose-aam"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: learnt cascade stages (version 1 files load without them)
 
 
 def save(model: AAM, path: str | os.PathLike) -> Path:
@@ -46,6 +46,11 @@ def save(model: AAM, path: str | os.PathLike) -> Path:
             g.create_dataset("mean_image", data=lv.mean_image, compression="gzip")
             g.create_dataset("modes", data=lv.modes, compression="gzip")
             g.create_dataset("variances", data=lv.variances)
+        for i, st in enumerate(model.cascade):
+            g = f.create_group(f"cascade/{i}")
+            g.attrs["level"] = st.level
+            g.create_dataset("R", data=st.R)
+            g.create_dataset("bias", data=st.bias)
     return path
 
 
@@ -73,8 +78,21 @@ def load(path: str | os.PathLike) -> AAM:
                        box_to_shape=f["box_to_shape"][()],
                        error_stats=json.loads(f.attrs.get("error_stats", "{}")),
                        provenance=json.loads(f.attrs.get("provenance", "{}")),
-                       parameters=json.loads(f.attrs.get("parameters", "{}")))
+                       parameters=json.loads(f.attrs.get("parameters", "{}")),
+                       cascade=_cascade(f, levels, path))
     except OSError as e:
         raise InputError(f"model file is damaged or not HDF5 ({e})", path=path) from None
     except KeyError as e:
         raise InputError(f"model file lacks {e}", path=path, hint="rebuild the model") from None
+
+
+def _cascade(f: h5py.File, levels: list[LevelAppearance], path: Path) -> list[CascadeStage]:
+    """The stored cascade stages, each checked against its level's size (a mismatch is refused)."""
+    stages = []
+    for i in range(len(f["cascade"]) if "cascade" in f else 0):
+        g = f[f"cascade/{i}"]
+        lv, R, bias = int(g.attrs["level"]), g["R"][()], g["bias"][()]
+        if not 0 <= lv < len(levels) or R.ndim != 2 or R.shape[0] != len(bias):
+            raise InputError(f"model file has an inconsistent cascade stage {i}", path=path, hint="rebuild the model")
+        stages.append(CascadeStage(lv, R.astype(np.float32), bias.astype(np.float32)))
+    return stages
