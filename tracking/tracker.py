@@ -12,7 +12,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Protocol
 
-import cv2
 import numpy as np
 
 from capture.store import STATUS
@@ -102,12 +101,25 @@ class Tracker:
                                            scale_factor=1.3)
         self.k = max(len(model.shape_var), 1)
 
-    def _fit(self, img: np.ndarray, init: np.ndarray, tracking: bool) -> FitResult:
+    def _fit(self, run: _Run, img: np.ndarray, init: np.ndarray, tracking: bool) -> FitResult:
         """One fit: finest level only from the previous frame, coarse to fine from a (re)detection."""
         if tracking:
             return self.fitter.fit(img, init, start_level=0, max_iters=(self.opt.track_iters,) * 8,
-                                   tol_px=self.opt.track_tol_px, grey_levels=self._levels)
-        return self.fitter.fit(img, init, grey_levels=self._levels)
+                                   tol_px=self.opt.track_tol_px, grey_levels=run.levels, cascade=False)
+        return self.fitter.fit(img, init, grey_levels=run.levels)
+
+    def fit_frame(self, img: np.ndarray, init: np.ndarray, grey_levels: tuple[int, int] = (0, 255),
+                  tracking: bool = False) -> tuple[FitResult, int]:
+        """Fit one frame from `init` and judge it alone (no stream reference, no jump).
+
+        A failed fit (off the face, or no face) hands back `init` unchanged: a wrong shape never replaces it.
+        """
+        run = _Run(_empty(1, self.model.n_points, None), ErrorReference(self.model.error_stats.get(
+            "fit_error_median")), self.opt.thresholds, levels=grey_levels)
+        r, code, _ = self._judged_fit(run, img, np.asarray(init, float), run.reference(), tracking)
+        if code == STATUS["failed"]:
+            r.shape = np.asarray(init, float).copy()
+        return r, code
 
     def track(self, frames: FrameSource, start: int = 0, stop: int | None = None, *, backward: bool = False,
               existing: dict[str, np.ndarray] | None = None, frame_hw: tuple[int, int] | None = None,
@@ -115,113 +127,104 @@ class Tracker:
         """Track frames [start, stop) (in reverse when backward) from `init` or the edited frames in `existing`.
 
         Forward runs that begin before the first edited frame first track back from it to `start`, so
-        the frames before an annotation are tracked from it too. OpenCV runs single-threaded meanwhile:
-        its images here are small, so its thread pool only burns CPU time (streams run in parallel instead).
+        the frames before an annotation are tracked from it too. All per-run state lives in a `_Run`, so
+        one Tracker may run streams one after another (one Tracker per worker: its Fitter has buffers).
+        OpenCV's thread count is left as the process set it (the tracking job sets it per worker process).
         """
-        threads = cv2.getNumThreads()
-        cv2.setNumThreads(1)
-        try:
-            return self._track(frames, start, stop, backward, existing, frame_hw, init, ctx)
-        finally:
-            cv2.setNumThreads(threads)
-
-    def _track(self, frames: FrameSource, start: int, stop: int | None, backward: bool,
-               existing: dict[str, np.ndarray] | None, frame_hw: tuple[int, int] | None,
-               init: np.ndarray | None, ctx) -> StreamResult:
-        """The tracking loop of `track`."""
         n_frames = len(frames)
         stop = n_frames if stop is None else min(stop, n_frames)
-        n = self.model.n_points
-        res = _empty(n_frames, n, existing)
-        edited = np.flatnonzero(np.isin(res.status[start:stop], EDITED)) + start
-        if not backward and init is None and len(edited) and edited[0] > start:
-            a = int(edited[0])
-            order = list(range(a, start - 1, -1)) + list(range(a + 1, stop))
-        else:
-            order = range(stop - 1, start - 1, -1) if backward else range(start, stop)
-        th = self.opt.thresholds
-        ref = ErrorReference(self.model.error_stats.get("fit_error_median"))
-        prev: np.ndarray | None = None if init is None else np.asarray(init, float)
-        last_good: np.ndarray | None = prev
-        uncertain_run = 0
-        lost_frames = black_frames = 0
-        self.reacquire_fits = 0
-        self._lost_state = _Lost()
-        self._frontal_sees = False  # whether the last agreement check's frontal cascade found this face
-        self._levels = (0, 255)  # the frames' black and white grey levels (studio-range luma: 16, 235)
+        res = _empty(n_frames, self.model.n_points, existing)
+        order = _frame_order(res.status, start, stop, backward, init is None)
+        run = _Run(res, ErrorReference(self.model.error_stats.get("fit_error_median")), self.opt.thresholds)
+        run.prev = run.last_good = None if init is None else np.asarray(init, float)
         t0 = time.perf_counter()
         total = max(len(order), 1)
         for count, i in enumerate(order):
             if count and abs(i - order[count - 1]) != 1:  # the forward leg after a backward one
-                prev = last_good = res.landmarks[order[0]].astype(float)
-                uncertain_run = 0
+                run.prev = run.last_good = res.landmarks[order[0]].astype(float)
+                run.uncertain_run = 0
             if ctx is not None and count % 25 == 0:
                 ctx.report(count / total, f"frame {i}")
-            edited = existing is not None and res.status[i] in EDITED and not self.opt.overwrite_edits
-            if edited and np.isfinite(res.landmarks[i]).all():
-                prev = last_good = res.landmarks[i].astype(float)
-                uncertain_run = 0
+            if self._anchor(run, i, existing is not None):
                 continue
             img = frames.frame(i)
-            self._levels = getattr(frames, "grey_levels", (0, 255))
+            run.levels = getattr(frames, "grey_levels", (0, 255))
             _check_frame(img, frame_hw, i)
-            if prev is not None:
-                tf = time.perf_counter()
-                r = self._fit(img, prev, tracking=True)
-                res.fit_seconds += time.perf_counter() - tf
-                res.fits += 1
-                reference = ref.value(th.error_floor, th.reference_min_frames)
-                cues = (r.error, reference, r.mahalanobis / np.sqrt(self.k), jump_fraction(r.shape, prev))
-                code, bad = decide(*cues, None, th)
-                # the detector's agreement can only make a tracked frame uncertain: checked on those alone
-                if code == STATUS["tracked"] and self.opt.detect_every and count % self.opt.detect_every == 0:
-                    det_iou = self._agreement(img, r.shape)
-                    if det_iou is not None:
-                        code, bad = decide(*cues, det_iou, th)
-                if code == STATUS["tracked"] and beyond_picture(r.shape, img.shape[:2]):
-                    code = STATUS["uncertain"]
-                uncertain_run = uncertain_run + 1 if code == STATUS["uncertain"] else 0
-                if uncertain_run > th.max_uncertain_run:
-                    code = STATUS["failed"]
-                if code != STATUS["failed"]:
-                    self._store(res, i, r, code, bad)
-                    if code == STATUS["tracked"]:
-                        last_good = r.shape
-                    ref.add(r.error)  # uncertain fits too: the reference follows slow appearance drift
-                    prev = r.shape
-                    continue
-                self._store(res, i, r, code, bad, keep_shape=False)
-                prev = None
-                uncertain_run = 0
-                continue
-            # lost: look for the face, re-initialise where the model converges
-            tf = time.perf_counter()
-            r, code, bad, found = self._reacquire(img, last_good, ref, th)
-            res.fit_seconds += time.perf_counter() - tf
-            res.fits += self.reacquire_fits
-            lost_frames += 1
-            black, white = self._levels
-            black_frames += int(img.max() < black + 12 * (white - black) / 255)
-            if r is not None and code == STATUS["tracked"]:
-                self._store(res, i, r, STATUS["uncertain"] if beyond_picture(r.shape, img.shape[:2]) else code, bad)
-                ref.add(r.error)
-                prev = last_good = r.shape
-                self._lost_state = _Lost()
+            if run.prev is not None:
+                self._track_step(run, i, img, count)
             else:
-                res.status[i] = STATUS["failed"] if found else STATUS["no_face"]
-                res.landmarks[i] = np.nan
-                res.fit_error[i] = np.nan if r is None else r.error
-                res.badness[i] = bad
+                self._lost_step(run, i, img)
         res.seconds = time.perf_counter() - t0
-        if len(order) and black_frames == len(order):
+        if len(order) and run.black_frames == len(order):
             raise InputError(f"all {len(order)} frames are black: no picture to track",
                              hint="check the video file (lens cap, wrong stream, failed export)")
         if ctx is not None:
             ctx.report(1.0, "done")
         return res
 
-    def _reacquire(self, img: np.ndarray, last_good: np.ndarray | None, ref: ErrorReference,
-                   th: Thresholds) -> tuple[FitResult | None, int, float, bool]:
+    def _anchor(self, run: _Run, i: int, has_existing: bool) -> bool:
+        """Whether frame i is a kept manual edit (then tracking restarts from its shape)."""
+        res = run.res
+        if not (has_existing and res.status[i] in EDITED and not self.opt.overwrite_edits):
+            return False
+        if not np.isfinite(res.landmarks[i]).all():
+            return False
+        run.prev = run.last_good = res.landmarks[i].astype(float)
+        run.uncertain_run = 0
+        return True
+
+    def _track_step(self, run: _Run, i: int, img: np.ndarray, count: int) -> None:
+        """Fit frame i from the previous frame's shape and judge it; a failure starts the search."""
+        res, th = run.res, run.th
+        tf = time.perf_counter()
+        r = self._fit(run, img, run.prev, tracking=True)
+        res.fit_seconds += time.perf_counter() - tf
+        res.fits += 1
+        cues = (r.error, run.reference(), r.mahalanobis / np.sqrt(self.k), jump_fraction(r.shape, run.prev))
+        code, bad = decide(*cues, None, th)
+        # the detector's agreement can only make a tracked frame uncertain: checked on those alone
+        if code == STATUS["tracked"] and self.opt.detect_every and count % self.opt.detect_every == 0:
+            det_iou = self._agreement(run, img, r.shape)
+            if det_iou is not None:
+                code, bad = decide(*cues, det_iou, th)
+        if code == STATUS["tracked"] and beyond_picture(r.shape, img.shape[:2]):
+            code = STATUS["uncertain"]
+        run.uncertain_run = run.uncertain_run + 1 if code == STATUS["uncertain"] else 0
+        if run.uncertain_run > th.max_uncertain_run:
+            code = STATUS["failed"]
+        if code == STATUS["failed"]:
+            self._store(res, i, r, code, bad, keep_shape=False)
+            run.prev = None
+            run.uncertain_run = 0
+            return
+        self._store(res, i, r, code, bad)
+        if code == STATUS["tracked"]:
+            run.last_good = r.shape
+        run.ref.add(r.error)  # uncertain fits too: the reference follows slow appearance drift
+        run.prev = r.shape
+
+    def _lost_step(self, run: _Run, i: int, img: np.ndarray) -> None:
+        """Frame i while the face is lost: look for it, re-initialise where the model converges."""
+        res = run.res
+        tf = time.perf_counter()
+        r, code, bad, found = self._reacquire(run, img)
+        res.fit_seconds += time.perf_counter() - tf
+        res.fits += run.reacquire_fits
+        run.lost_frames += 1
+        black, white = run.levels
+        run.black_frames += int(img.max() < black + 12 * (white - black) / 255)
+        if r is not None and code == STATUS["tracked"]:
+            self._store(res, i, r, STATUS["uncertain"] if beyond_picture(r.shape, img.shape[:2]) else code, bad)
+            run.ref.add(r.error)
+            run.prev = run.last_good = r.shape
+            run.lost = _Lost()
+            return
+        res.status[i] = STATUS["failed"] if found else STATUS["no_face"]
+        res.landmarks[i] = np.nan
+        res.fit_error[i] = np.nan if r is None else r.error
+        res.badness[i] = bad
+
+    def _reacquire(self, run: _Run, img: np.ndarray) -> tuple[FitResult | None, int, float, bool]:
         """Look for the face again: the best fit, its status (jump not judged) and whether a face is there.
 
         Fits come first, cheapest first: from the previous lost frame's best shape where the model nearly
@@ -234,17 +237,17 @@ class Tracker:
         was seen; with the frontal cascade only where it was seeing this face before it was lost), and its
         boxes are fitted. Nothing found here is stored as a track unless its own fit is judged tracked.
         """
-        lost = self._lost_state
+        lost, last_good = run.lost, run.last_good
         lost.frames += 1
-        reference = ref.value(th.error_floor, th.reference_min_frames)
+        reference = run.reference()
         best: tuple[FitResult | None, int, float] = (None, STATUS["failed"], np.inf)
-        self.reacquire_fits = 0
+        run.reacquire_fits = 0
         # after `lost_every_other` lost frames the last good shape is tried on every other frame only
         retry = lost.frames < self.opt.lost_every_other or lost.frames % 2 == 0
         for init, tracking in ((lost.recent, True), (last_good if retry else None, False)):
             if init is None:
                 continue
-            r = self._judged_fit(img, init, reference, th, tracking)
+            r = self._judged_fit(run, img, init, reference, tracking)
             if r[2] < best[2]:
                 best = r
             if best[1] == STATUS["tracked"] or best[2] < 1.0:
@@ -254,12 +257,12 @@ class Tracker:
         if lost.frames >= lost.next_detect:
             lost.detections += 1
             size = None if last_good is None else float(np.ptp(last_good[:, 0]))
-            lost.boxes = self.detector.detect(img, face_px=size, profile=not self._frontal_sees)
+            lost.boxes = self.detector.detect(img, face_px=size, profile=not run.frontal_sees)
             lost.empty = 0 if len(lost.boxes) else lost.empty + 1
             every = self.opt.detect_lost_every
             lost.next_detect = lost.frames + min(every * 2 ** (lost.empty // 2), 4 * every)
             for box in lost.boxes[:3]:
-                r = self._judged_fit(img, shape_from_box(self.model, box), reference, th, False)
+                r = self._judged_fit(run, img, shape_from_box(self.model, box), reference, False)
                 if r[2] < best[2]:
                     best = r
             if best[0] is not None and best[1] != STATUS["tracked"] and best[2] < 1.0:
@@ -267,15 +270,15 @@ class Tracker:
         found = len(lost.boxes) > 0
         return best[0], best[1], float(best[2]) if np.isfinite(best[2]) else 9.0, found
 
-    def _judged_fit(self, img: np.ndarray, init: np.ndarray, reference: float | None, th: Thresholds,
+    def _judged_fit(self, run: _Run, img: np.ndarray, init: np.ndarray, reference: float | None,
                     tracking: bool) -> tuple[FitResult, int, float]:
         """A fit from `init` (finest level only when tracking) with its status and badness (jump not judged)."""
-        r = self._fit(img, init, tracking)
-        self.reacquire_fits += 1
-        code, bad = decide(r.error, reference, r.mahalanobis / np.sqrt(self.k), 0.0, None, th)
+        r = self._fit(run, img, init, tracking)
+        run.reacquire_fits += 1
+        code, bad = decide(r.error, reference, r.mahalanobis / np.sqrt(self.k), 0.0, None, run.th)
         return r, code, bad
 
-    def _agreement(self, img: np.ndarray, shape: np.ndarray) -> float | None:
+    def _agreement(self, run: _Run, img: np.ndarray, shape: np.ndarray) -> float | None:
         """IoU of the detector's best box near the landmarks with their box (None if nothing detected)."""
         lb = landmark_box(shape)
         pad = lb[2:] * 0.6
@@ -285,7 +288,7 @@ class Tracker:
         if crop.size == 0:
             return 0.0
         boxes = self.agree_detector.detect(crop, face_px=float(lb[2]), spread=(0.75, 1.35))
-        self._frontal_sees = len(boxes) > 0
+        run.frontal_sees = len(boxes) > 0
         if len(boxes) == 0:
             return None  # detectors miss faces; absence is not disagreement
         boxes[:, :2] += [x0, y0]
@@ -313,6 +316,37 @@ class _Lost:
     empty: int = 0  # detector runs in a row that found nothing
     boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     recent: np.ndarray | None = None  # the previous lost frame's best shape, where the model nearly explained it
+
+
+@dataclass
+class _Run:
+    """The state of one tracking run: results, the error reference and where the search for the face stands."""
+
+    res: StreamResult
+    ref: ErrorReference
+    th: Thresholds
+    levels: tuple[int, int] = (0, 255)  # the frames' black and white grey levels (studio-range luma: 16, 235)
+    prev: np.ndarray | None = None  # the shape the next frame starts from (None: lost)
+    last_good: np.ndarray | None = None  # the last tracked shape
+    uncertain_run: int = 0
+    lost_frames: int = 0
+    black_frames: int = 0
+    reacquire_fits: int = 0  # fits the last search made
+    frontal_sees: bool = False  # whether the last agreement check's frontal cascade found this face
+    lost: _Lost = field(default_factory=_Lost)
+
+    def reference(self) -> float | None:
+        """The stream's current reference fit error (None until enough frames were accepted)."""
+        return self.ref.value(self.th.error_floor, self.th.reference_min_frames)
+
+
+def _frame_order(status: np.ndarray, start: int, stop: int, backward: bool, from_edits: bool) -> list[int]:
+    """Frames in tracking order: a forward run from an edit after `start` first goes back from it."""
+    edited = np.flatnonzero(np.isin(status[start:stop], EDITED)) + start
+    if not backward and from_edits and len(edited) and edited[0] > start:
+        a = int(edited[0])
+        return list(range(a, start - 1, -1)) + list(range(a + 1, stop))
+    return list(range(stop - 1, start - 1, -1)) if backward else list(range(start, stop))
 
 
 def _empty(n_frames: int, n: int, existing: dict[str, np.ndarray] | None) -> StreamResult:

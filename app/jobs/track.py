@@ -34,9 +34,15 @@ def open_video(path):
 
 def track_stream_task(task: dict[str, Any]) -> dict[str, Any]:
     """Worker: track one stream (task: video, model, take, camera, frame_hw, existing, options) -> arrays."""
+    import multiprocessing
+
+    import cv2
+
     from tracking.aam import model_io
     from tracking.tracker import Tracker, TrackOptions
 
+    if multiprocessing.parent_process() is not None:  # a pool worker: its own process, streams run in parallel
+        cv2.setNumThreads(1)  # OpenCV's images here are small, its thread pool only burns CPU time
     model = model_io.load(task["model"])
     opts = TrackOptions(overwrite_edits=bool(task.get("overwrite_edits", False)))
     with open_video(task["video"]) as reader:

@@ -8,6 +8,8 @@ then builds the model it saves from all annotated frames. Re-tracking goes throu
 
 from __future__ import annotations
 
+import threading
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,8 +23,10 @@ from tracking.aam import model_io
 from tracking.aam.fit import Fitter
 from tracking.annotations import build_camera_model, build_model, collect, load_images, model_path
 from tracking.inbetween import inbetween as inbetween_shapes
+from tracking.tracker import Tracker
 
-_FITTERS: dict[tuple[str, float], Fitter] = {}
+# fitters hold working buffers: one per (thread, session, model file), never shared between threads
+_LOCAL = threading.local()
 
 
 def load_model(project: Project, camera: str):
@@ -34,18 +38,22 @@ def load_model(project: Project, camera: str):
     return model_io.load(path)
 
 
-def _fitter(project: Project, camera: str) -> Fitter:
-    """A cached fitter for the stream's model (re-made when the model file changes)."""
-    path = model_path(project, camera)
+def _tracker(session: TrackingSession, camera: str) -> Tracker:
+    """This thread's tracker (and fitter) for the session's stream model (re-made when the model file changes)."""
+    per_session = _LOCAL.__dict__.setdefault("trackers", weakref.WeakKeyDictionary())
+    cache = per_session.setdefault(session, {})
+    path = model_path(session.project, camera)
     key = (str(path), path.stat().st_mtime if path.exists() else 0.0)
-    if key not in _FITTERS:
-        _FITTERS.clear()
-        _FITTERS[key] = Fitter(load_model(project, camera))
-    return _FITTERS[key]
+    if key not in cache:
+        cache.clear()
+        cache[key] = Tracker(load_model(session.project, camera))
+    return cache[key]
 
 
 def fit_frame(session: TrackingSession, camera: str, frame: int, image: np.ndarray) -> np.ndarray:
-    """Fit the stream's model on one frame, seeded by its current (edited) shape or the nearest tracked one."""
+    """Fit the stream's model on one frame, seeded by its current (edited) shape or the nearest tracked one.
+
+    A fit that fails (started off the face) leaves the shape it started from."""
     s = session.streams[camera]
     init = s.landmarks[frame]
     if not np.isfinite(init).all():
@@ -53,7 +61,8 @@ def fit_frame(session: TrackingSession, camera: str, frame: int, image: np.ndarr
         if ok.size == 0:
             raise InputError("no shape to start the fit from", hint="place the points roughly first")
         init = s.landmarks[ok[np.argmin(np.abs(ok - frame))]]
-    return _fitter(session.project, camera).fit(image, init).shape
+    r, _ = _tracker(session, camera).fit_frame(image, init)
+    return r.shape  # a failed fit hands the shape it was given back
 
 
 def heldout_error_px(model, images: list[np.ndarray], shapes: np.ndarray, seed: int = 0) -> float:
@@ -138,7 +147,7 @@ def inbetween(session: TrackingSession, camera: str, a: int, b: int, frame_image
     if not (np.isfinite(ka).all() and np.isfinite(kb).all()):
         raise InputError(f"frames {a} and {b} need complete shapes to in-between", hint="correct both ends first")
     try:
-        fitter = _fitter(session.project, camera)
+        fitter = _tracker(session, camera).fitter
     except InputError:
         fitter = None
     fit = None if fitter is None else (lambda f, init: (fitter.fit(frame_image(f), init).shape, 0.0))

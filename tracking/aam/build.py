@@ -52,7 +52,8 @@ def build(images: Sequence[np.ndarray], shapes: np.ndarray, *, markup: Markup | 
           margin: float = 0.25, shape_variance: float = 0.98, max_shape_modes: int = 20,
           appearance_variance: float = 0.98, max_appearance_modes: int = 60, features: str = "grey",
           triangles: np.ndarray | None = None, provenance: dict | None = None,
-          cascade_stages: tuple[int, ...] = (3, 3), cascade_starts: int = 4, cascade_ridge: float = 3.0, cascade_method: str = "sdm", seed: int = 0) -> AAM:
+          cascade_stages: tuple[int, ...] = (3, 3), cascade_starts: int = 4, cascade_ridge: float = 3.0,
+          seed: int = 0) -> AAM:
     """An AAM from images (grey or BGR) and their landmarks (N, n, 2) (x, y) px.
 
     cascade_stages[lv]: learnt fitting steps at level lv (finest first; tracking.aam.cascade), each trained
@@ -85,7 +86,7 @@ def build(images: Sequence[np.ndarray], shapes: np.ndarray, *, markup: Markup | 
     model.levels = appearance_levels(model, canv, shapes, appearance_variance, max_appearance_modes)
     if any(cascade_stages):
         model.cascade = cascade.train(model, canv, shapes, tuple(cascade_stages), cascade_starts,
-                                      ridge=cascade_ridge, method=cascade_method, seed=seed)
+                                      ridge=cascade_ridge, seed=seed)
         model.invalidate()
     return model
 

@@ -1,14 +1,15 @@
-"""Learn the AAM's fitting cascade at build time: project-out cascaded regression (Tzimiropoulos, CVPR 2015).
+"""Learn the AAM's fitting cascade at build time: supervised descent on the project-out residual.
 
 Each training face is started from several perturbed shapes (a random similarity of a few per cent of the
 face size, half of them also with the non-rigid shape pulled towards the mean, as a detector start has it).
 At each stage the fitter's own residual e (the contrast-normalised warp minus the mean appearance, with the
-appearance subspace projected out) is measured at every current shape, and a linear model of it in the
-parameter error, e = c + J (p - p*), is fitted by least squares over all samples: an averaged, data-driven
-Jacobian instead of the mean template's gradient, which real faces (other people, light, pose) bend. The
-stage's step is the Gauss-Newton one on that model, dp = -(J^T J + l I)^-1 J^T (e - c), folded into R e + bias;
-the training shapes are moved by it and the next stage learns from where they land. Stages run coarse to fine.
-Fitting costs one matrix-vector product per stage, like a project-out iteration.
+appearance subspace projected out, as in project-out cascaded regression) is measured at every current
+shape, and the step to the truth's parameters is ridge-regressed on it over all samples, dp = R e + bias
+(dual form: the samples' Gram matrix, not the pixels'). The training shapes are moved by the learnt step
+and the next stage learns from where they land; stages run coarse to fine. Fitting costs one
+matrix-vector product per stage, like a project-out iteration.
+(Measured on 87 real AFW faces, model from 250: a learnt Jacobian with Gauss-Newton steps, e = c + J dp,
+reached NME 0.12 at best; the regression 0.044.)
 """
 
 from __future__ import annotations
@@ -16,9 +17,6 @@ from __future__ import annotations
 import numpy as np
 
 from tracking.aam.model import AAM, CascadeStage, apply_affine
-
-import os
-_DEBUG = bool(os.environ.get("CDEBUG"))
 
 
 def start_shapes(truth_c: np.ndarray, mean_c: np.ndarray, n_starts: int, sigma: tuple[float, float],
@@ -41,11 +39,14 @@ def _aligned(mean: np.ndarray, target: np.ndarray) -> np.ndarray:
     return apply_affine(normalising_similarity(mean, target), mean)
 
 
-def train(model: AAM, canvases: list, truths: np.ndarray, stages: tuple[int, ...], n_starts: int = 6,
-          sigma: tuple[float, float] = (0.02, 0.09), ridge: float = 1e-3, seed: int = 0, method: str = "sdm", max_samples: int = 2000) -> list[CascadeStage]:
+def train(model: AAM, canvases: list, truths: np.ndarray, stages: tuple[int, ...], n_starts: int = 4,
+          sigma: tuple[float, float] = (0.02, 0.09), ridge: float = 3.0, seed: int = 0,
+          max_samples: int = 2000) -> list[CascadeStage]:
     """Cascade stages for `model` from canvases [(level features, A)] and image-px truths (N, n, 2).
 
-    stages[lv]: how many stages to learn at level lv (finest first).
+    stages[lv]: how many stages to learn at level lv (finest first); ridge: the regression's penalty as a
+    fraction of the mean residual energy (3 measured best on real faces: 0.01 -> NME 0.100, 0.1 -> 0.063,
+    1 -> 0.046, 3 -> 0.044, 10 -> 0.050); each stage regresses from at most max_samples starts.
     """
     from tracking.aam.fit import Fitter
 
@@ -62,15 +63,10 @@ def train(model: AAM, canvases: list, truths: np.ndarray, stages: tuple[int, ...
         s0 = model.level_shape(lv).ravel()
         p_true = (truth_c[owner].reshape(len(owner), -1) / f - s0) @ Q
         p = (cur.reshape(len(owner), -1) / f - s0) @ Q
-        if _DEBUG:
-            print("start", lv, float(np.sqrt((((p - p_true) @ Q.T) ** 2).mean() * 2) * f))
         for _ in range(stages[lv] if lv < len(stages) else 0):
             E = residuals(fitter, lv, canvases, owner, (s0 + p @ Q.T).reshape(-1, n, 2))
-            R, bias = _stage_sdm(E, p - p_true, ridge, max_samples, rng) if method == "sdm" else \
-                _stage(E, p - p_true, ridge)
+            R, bias = _stage(E, p - p_true, ridge, max_samples, rng)
             p = p + E @ R.T.astype(np.float64) + bias
-            if _DEBUG:
-                print("stage", lv, float(np.sqrt((((p - p_true) @ Q.T) ** 2).mean() * 2) * f))
             out.append(CascadeStage(lv, R.astype(np.float32), bias.astype(np.float32)))
         cur = (s0 + p @ Q.T).reshape(-1, n, 2) * f
     return out
@@ -85,18 +81,7 @@ def residuals(fitter, level: int, canvases: list, owner: np.ndarray, shapes: np.
     return E
 
 
-def _stage(E: np.ndarray, delta: np.ndarray, ridge: float) -> tuple[np.ndarray, np.ndarray]:
-    """(R, bias) of one stage from residuals E (M, D) at parameter errors delta (M, k)."""
-    X = np.concatenate([delta, np.ones((len(delta), 1))], axis=1)
-    W = np.linalg.solve(X.T @ X + 1e-9 * np.eye(X.shape[1]), (X.T.astype(np.float32) @ E).astype(np.float64))
-    J, c = W[:-1].T, W[-1]  # (D, k), (D,)
-    H = J.T @ J
-    H += ridge * np.trace(H) / len(H) * np.eye(len(H))
-    R = -np.linalg.solve(H, J.T)  # (k, D)
-    return R, -R @ c
-
-
-def _stage_sdm(E: np.ndarray, delta: np.ndarray, ridge: float, max_samples: int,
+def _stage(E: np.ndarray, delta: np.ndarray, ridge: float, max_samples: int,
                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """(R, bias) of one stage by ridge regression of the step -delta on E (dual form, <= max_samples rows)."""
     rows = rng.choice(len(E), max_samples, replace=False) if len(E) > max_samples else np.arange(len(E))

@@ -42,8 +42,6 @@ class FitResult:
     kept_start: bool = False  # no step lowered the error: the shape given is returned unchanged
 
 
-import os
-_NOGUARD = bool(os.environ.get("NOGUARD"))
 _ROW = 1024  # remap maps are laid out as rows of this many pixels (OpenCV limits map sides to < 32767)
 
 
@@ -87,12 +85,16 @@ class _LevelBuffers:
 class Fitter:
     """Fits one AAM to images; reusable (buffers are kept between fits). Not thread-safe: one per worker."""
 
-    def __init__(self, model: AAM, max_iters: tuple[int, ...] | int = 20, tol_px: float = 0.05,
+    def __init__(self, model: AAM, max_iters: tuple[int, ...] | int | None = None, tol_px: float = 0.05,
                  rel_tol: float = 1e-3, halvings: int = 2, cascade: bool = True) -> None:
+        """max_iters: project-out iterations per level (finest first); by default 20, or none after a learnt
+        cascade (on real faces they lower the fit error while moving the landmarks away: NME 0.057 -> 0.078)."""
         self.model = model
         self.levels = model.prepared()
         self.bufs = [_LevelBuffers(lv) for lv in self.levels]
         n_lv = len(self.levels)
+        if max_iters is None:
+            max_iters = 0 if model.cascade and cascade else 20
         self.max_iters = (max_iters,) * n_lv if isinstance(max_iters, int) else tuple(max_iters)
         self.tol_px = tol_px
         self.rel_tol = rel_tol
@@ -137,7 +139,7 @@ class Fitter:
             cap += iters[lv] + len(stages)
             s = b.shape * 2.0 if lv > 0 else b.shape
         hit_cap = not converged and iters[0] > 0
-        if not error < start_error and not _NOGUARD:  # nothing lowered the error: hand back the shape given
+        if not error < start_error:  # nothing lowered the error: hand back the shape given
             return FitResult(init.copy(), start_error, total, converged, *self._params(start_c),
                              start_error, cap, hit_cap, True)
         shape = apply_affine(invert_affine(A), b0.shape)
@@ -187,7 +189,7 @@ class Fitter:
             np.add(b.p_best, b.dp64, out=b.p)
             self._shape_from_p(lv, b)
             e = self._error(lv, b, img)
-            if e < error or _NOGUARD:
+            if e < error:
                 return e
             step *= 0.5
         self._restore(b)
