@@ -16,6 +16,18 @@ as the demo does. Then, on one core:
 Prints fits/s of both, their ratio, and mean landmark error of both against the truth (a fast fit that
 lands elsewhere would not count), then the stream's statuses and its tracked frames' error.
 Run: .venv/bin/python bench/aam.py [--size tiny|demo|full] [--frames 200] [--project DIR]
+
+--real: the real in-the-wild faces of ../shared/data/faces/300w-afw (337 faces, manual iBUG 68 labels), in
+two folds (faces of one photo stay in one fold): a model is built from one fold plus its mirror images and
+fitted to the other fold, every fit started from the labels moved by a random similarity of 5 % of the face
+size (fixed seed), and once more from face detection alone (dlib's HOG detector when `import dlib` works,
+else the cascades: the model's mean shape in the box). NME is the mean point error over the outer-eye-corner
+distance (points 36 and 45). Side by side, on one core: ours (tracking.aam.fit.Fitter, learnt cascade),
+the plain project-out fitter (the same model without its cascade, 30 iterations a level, like menpofit's
+holistic project-out) and the straightforward reference fitter above (finest level, on the first
+--ref-faces faces of each fold). Then a build from 870 faces: the 337, their mirrors and similarity-jittered
+copies (rotation 5 deg, scale 5 %, shift 3 % of the face, random) to make up the number.
+Run: .venv/bin/python bench/aam.py --real [--ref-faces 15]
 """
 
 from __future__ import annotations
@@ -97,14 +109,153 @@ def best_of(rounds: int, runs: dict):
     return wall, cpu, results
 
 
+AFW = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "faces" / "300w-afw"
+
+
+def load_afw(root: Path = AFW) -> tuple[list[str], list[np.ndarray], np.ndarray]:
+    """Names, BGR images and (n, 68, 2) landmarks (0-based px) of the AFW faces."""
+    import cv2
+
+    from tracking.markup import read_pts
+
+    pts = sorted(root.glob("*.pts"))
+    return [p.stem for p in pts], [cv2.imread(str(p.with_suffix(".jpg"))) for p in pts], \
+        np.stack([read_pts(p) for p in pts])
+
+
+def jittered(images: list, shapes: np.ndarray, n: int, rng: np.random.Generator) -> tuple[list, np.ndarray]:
+    """n similarity-jittered copies (rotation 5 deg, scale 5 %, shift 3 % of the face, random) of random faces."""
+    import cv2
+
+    out_i, out_s = [], []
+    for j in rng.integers(0, len(images), n):
+        img, s = images[j], shapes[j]
+        c = s.mean(0)
+        size = float(np.ptp(s, axis=0).max())
+        A = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), rng.normal(0, 5), 1 + rng.normal(0, 0.05))
+        A[:, 2] += rng.normal(0, 0.03 * size, 2)
+        out_i.append(cv2.warpAffine(img, A, (img.shape[1], img.shape[0]), borderMode=cv2.BORDER_REFLECT))
+        out_s.append(s @ A[:, :2].T + A[:, 2])
+    return out_i, np.stack(out_s)
+
+
+def nme(shape: np.ndarray, truth: np.ndarray) -> float:
+    """Mean point error over the outer-eye-corner distance (iBUG points 36 and 45)."""
+    return float(np.linalg.norm(shape - truth, axis=1).mean() / np.linalg.norm(truth[36] - truth[45]))
+
+
+def score(fit, images: list, truths: np.ndarray, starts: list) -> dict:
+    """Fit every face from its start with fit(image, start) -> FitResult-like; NME, improvement, rate."""
+    rows = []
+    t0 = time.perf_counter()
+    for img, gt, st in zip(images, truths, starts, strict=True):
+        r = fit(img, st)
+        rows.append((nme(st, gt), nme(r.shape, gt), bool(getattr(r, "converged", False))))
+    dt = time.perf_counter() - t0
+    a = np.array(rows, float)
+    return {"n": len(rows), "nme_init": a[:, 0].mean(), "nme": a[:, 1].mean(), "nme_median": np.median(a[:, 1]),
+            "improved": float(np.mean(a[:, 1] < a[:, 0])), "converged": float(a[:, 2].mean()),
+            "fits_per_s": len(rows) / dt}
+
+
+class _RefResult:
+    """The reference fitter's outcome in the FitResult shape (no convergence report)."""
+
+    def __init__(self, shape: np.ndarray) -> None:
+        self.shape = shape
+
+
+def _reference(model, fitter):
+    """fit(image, start) with the straightforward reference fitter (finest level, 12 iterations)."""
+    from tracking.aam.model import apply_affine, canvas, invert_affine
+
+    def fit(img, start):
+        feats, A = canvas(model, img, start, n_levels=1)
+        f0 = feats[0][..., 0] if feats[0].shape[2] == 1 else feats[0]
+        return _RefResult(apply_affine(invert_affine(A), reference_fit(model, fitter.levels[0], f0,
+                                                                      apply_affine(A, start), 12)))
+    return fit
+
+
+def real_main(args) -> None:
+    """The real-face protocol (see the module doc): accuracy, rates and build times side by side."""
+    import zlib
+
+    import cv2
+
+    from tracking.aam.build import build, mirrored
+    from tracking.aam.fit import Fitter, perturb
+    from tracking.detect import calibrate_boxes, initial_detector, iou, landmark_box, shape_from_box
+    from tracking.markup import IBUG68
+
+    cv2.setNumThreads(1)
+    if not AFW.is_dir():
+        sys.exit(f"{AFW} is not present")
+    names, images, shapes = load_afw()
+    photo = np.array([zlib.crc32(n.rsplit("_", 1)[0].encode()) % 2 for n in names])
+    detector = initial_detector()
+    results: dict[str, list] = {}
+    builds = []
+    for fold in (0, 1):
+        tr, te = np.flatnonzero(photo != fold), np.flatnonzero(photo == fold)
+        m_img, m_s = mirrored([images[i] for i in tr], shapes[tr])
+        t0 = time.perf_counter()
+        model = build([images[i] for i in tr] + m_img, np.concatenate([shapes[tr], m_s]), markup=IBUG68,
+                      features="igo", levels=2)
+        builds.append((2 * len(tr), time.perf_counter() - t0))
+        calibrate_boxes(model, [images[i] for i in tr], shapes[tr], detector)
+        rng = np.random.default_rng(fold)
+        imgs, gts = [images[i] for i in te], shapes[te]
+        starts = [perturb(g, 0.05, rng) for g in gts]
+        ours, plain = Fitter(model), Fitter(model, max_iters=30, cascade=False)
+        k = min(args.ref_faces, len(te))
+        for name, fit, sel in (("ours", ours.fit, slice(None)), ("project-out", plain.fit, slice(None)),
+                               ("reference", _reference(model, ours), slice(0, k))):
+            results.setdefault(name, []).append(score(fit, imgs[sel], gts[sel], starts[sel]))
+        det_imgs, det_gts, det_starts = [], [], []
+        for img, g in zip(imgs, gts, strict=True):
+            boxes = detector.detect(img)
+            if len(boxes):
+                det_imgs.append(img)
+                det_gts.append(g)
+                det_starts.append(shape_from_box(model, boxes[int(np.argmax(iou(landmark_box(g), boxes)))],
+                                                 detector.name))
+        results.setdefault(f"ours, {detector.name} start", []).append(
+            score(ours.fit, det_imgs, np.array(det_gts), det_starts))
+    print(f"real faces: {len(names)} AFW faces in two folds; models from {builds[0][0]} and {builds[1][0]} faces "
+          f"(a fold and its mirror images), built in {builds[0][1]:.1f} s and {builds[1][1]:.1f} s")
+    print(f"{'fitter':24s} {'fits':>5s} {'nme_init':>8s} {'nme':>7s} {'median':>7s} {'improved':>8s} "
+          f"{'converged':>9s} {'fits/s':>7s}")
+    for name, folds in results.items():
+        n = sum(f["n"] for f in folds)
+        w = [f["n"] / n for f in folds]
+        avg = {k: sum(wi * f[k] for wi, f in zip(w, folds, strict=True)) for k in folds[0] if k != "n"}
+        print(f"{name:24s} {n:5d} {avg['nme_init']:8.4f} {avg['nme']:7.4f} {avg['nme_median']:7.4f} "
+              f"{100 * avg['improved']:7.0f}% {100 * avg['converged']:8.0f}% {avg['fits_per_s']:7.1f}")
+    rate = {k: np.mean([f["fits_per_s"] for f in v]) for k, v in results.items()}
+    print(f"ratio ours/reference fits/s: {rate['ours'] / rate['reference']:.0f}x; "
+          f"ours/project-out: {rate['ours'] / rate['project-out']:.1f}x")
+    m_img, m_s = mirrored(images, shapes)
+    j_img, j_s = jittered(images, shapes, 870 - 2 * len(images), np.random.default_rng(2))
+    t0 = time.perf_counter()
+    build(images + m_img + j_img, np.concatenate([shapes, m_s, j_s]), markup=IBUG68, features="igo", levels=2)
+    print(f"build from 870 faces (337 + mirrors + {len(j_img)} jittered copies): {time.perf_counter() - t0:.1f} s "
+          f"(target <= 60 s on 2 cores; OMP threads: {os.environ.get('OMP_NUM_THREADS')})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--real", action="store_true", help="the real-face protocol on ../shared/data/faces/300w-afw")
+    ap.add_argument("--ref-faces", type=int, default=15, help="--real: faces per fold the reference fitter fits")
     ap.add_argument("--size", default="tiny", choices=("tiny", "demo", "full"))
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--project", help="an existing generated demo project (skips generation)")
     args = ap.parse_args()
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    if args.real:
+        real_main(args)
+        return
     from app.jobs.track import choose_training_frames, demo_annotation, open_video
     from capture import groundtruth
     from capture.media import VideoReader

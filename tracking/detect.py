@@ -26,6 +26,8 @@ BOX_PER_FACE = 1.25  # Haar box width / landmark-box width, roughly (the exact r
 class FaceDetector:
     """Haar-cascade face detector (frontal + profile), nothing downloaded: the cascades ship with OpenCV."""
 
+    name = "haar"
+
     def __init__(self, min_face_px: int = 40, max_side_px: int = 480, profile: bool = True,
                  min_neighbors: int = 4, scale_factor: float = 1.2) -> None:
         self.frontal = cascade("haarcascade_frontalface_default.xml")
@@ -118,18 +120,76 @@ def landmark_box(shape: np.ndarray) -> np.ndarray:
     return np.array([lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]])
 
 
-def shape_from_box(model: AAM, box: np.ndarray) -> np.ndarray:
-    """Initial landmarks (n, 2) px: the mean shape placed in a detector box by the model's box relation."""
-    dx, dy, s = model.box_to_shape
+def shape_from_box(model: AAM, box: np.ndarray, detector: str = "haar") -> np.ndarray:
+    """Initial landmarks (n, 2) px: the mean shape placed in a detector box by the model's box relation.
+
+    detector: whose boxes these are ("haar", or "dlib-hog" where the model learnt that relation too).
+    """
+    rel = model.parameters.get("box_to_shape", {}).get(detector) if detector != "haar" else None
+    dx, dy, s = model.box_to_shape if rel is None else rel
     m = model.mean_shape - (model.mean_shape.min(0) + model.mean_shape.max(0)) / 2
     width = np.ptp(model.mean_shape[:, 0])
     centre = np.array([box[0] + box[2] / 2 + dx * box[2], box[1] + box[3] / 2 + dy * box[2]])
     return m * (s * box[2] / width) + centre
 
 
-def calibrate_boxes(model: AAM, images, shapes: np.ndarray, detector: FaceDetector | None = None) -> int:
-    """Learn the detector-box -> landmarks relation from training images; returns how many faces matched."""
-    detector = detector or FaceDetector()
+class DlibDetector:
+    """dlib's HOG frontal face detector (the optional `dlib` extra), boxes (x, y, w, h) px like FaceDetector's."""
+
+    name = "dlib-hog"
+
+    def __init__(self, upsample: int = 1) -> None:
+        import dlib
+
+        self._detector = dlib.get_frontal_face_detector()
+        self.upsample = upsample
+
+    def detect(self, image: np.ndarray, **_) -> np.ndarray:
+        """Face boxes (k, 4) (x, y, w, h) px, largest first."""
+        grey = to_grey(image)
+        if grey.dtype != np.uint8:
+            grey = np.clip(grey, 0, 255).astype(np.uint8)
+        rects = self._detector(np.ascontiguousarray(grey), self.upsample)
+        boxes = np.array([[r.left(), r.top(), r.width(), r.height()] for r in rects], float).reshape(-1, 4)
+        return boxes[np.argsort(-(boxes[:, 2] * boxes[:, 3]))]
+
+
+def initial_detector() -> DlibDetector | FaceDetector:
+    """The detector for starting fits from nothing: dlib's HOG one where `import dlib` works, else the cascades."""
+    try:
+        return DlibDetector()
+    except ImportError:
+        return FaceDetector(min_face_px=20)
+
+
+def calibrate_boxes(model: AAM, images, shapes: np.ndarray, detector: FaceDetector | None = None,
+                    max_images: int = 200) -> int:
+    """Learn the detector-box -> landmarks relation from training images; returns how many faces matched.
+
+    Without a detector: the cascades' relation (model.box_to_shape) and, where dlib imports, dlib's too
+    (model.parameters["box_to_shape"]). At most `max_images` evenly spread images are looked at (a median of
+    a few hundred boxes is settled; detection is most of a fast build's time otherwise).
+    """
+    if len(images) > max_images:
+        pick = np.linspace(0, len(images) - 1, max_images).round().astype(int)
+        images, shapes = [images[i] for i in pick], np.asarray(shapes)[pick]
+    if detector is None:
+        matched = calibrate_boxes(model, images, shapes, FaceDetector(), max_images)
+        init = initial_detector()
+        if init.name != "haar":
+            calibrate_boxes(model, images, shapes, init, max_images)
+        return matched
+    rel = _box_relations(detector, images, shapes)
+    if len(rel) >= 2:
+        if detector.name == "haar":
+            model.box_to_shape = np.median(np.array(rel), 0)
+        else:
+            model.parameters.setdefault("box_to_shape", {})[detector.name] = np.median(np.array(rel), 0).tolist()
+    return len(rel)
+
+
+def _box_relations(detector, images, shapes: np.ndarray) -> list[list[float]]:
+    """Per image whose best box overlaps its landmarks: (centre dx, dy, landmark width) over the box width."""
     rel = []
     for img, s in zip(images, shapes, strict=True):
         lb = landmark_box(s)
@@ -143,6 +203,4 @@ def calibrate_boxes(model: AAM, images, shapes: np.ndarray, detector: FaceDetect
         c_l = lb[:2] + lb[2:] / 2
         c_b = b[:2] + b[2:] / 2
         rel.append([(c_l[0] - c_b[0]) / b[2], (c_l[1] - c_b[1]) / b[2], lb[2] / b[2]])
-    if len(rel) >= 2:
-        model.box_to_shape = np.median(np.array(rel), 0)
-    return len(rel)
+    return rel

@@ -24,10 +24,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     f.add_argument("--model", required=True, help="model file (.h5)")
     f.add_argument("--images", required=True, help="glob of image files")
     f.add_argument("--init", required=True, help="glob of landmark files to start from, or 'detect'")
-    f.add_argument("--landmarks", help="glob of ground-truth landmark files (default: the --init files)")
+    f.add_argument("--landmarks", "--truth", dest="landmarks",
+                   help="glob of ground-truth landmark files to score against (default: the --init files)")
     f.add_argument("--perturb", type=float, default=0.0, help="perturb the start by a similarity of SIGMA")
     f.add_argument("--seed", type=int, default=0, help="random seed of --perturb")
-    f.add_argument("--iters", type=int, default=30, help="iterations per level (default 30)")
+    f.add_argument("--iters", type=int, default=None,
+                   help="project-out iterations per level after the learnt steps (default: 0 with a cascade, else 20)")
     f.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -49,9 +51,13 @@ def run(args: argparse.Namespace) -> int:
         emit_json(out)
         return 0
     for r in out["images"]:
+        if r["nme"] is None:
+            print(f"{r['image']}: no face detected")
+            continue
         print(f"{r['image']}: nme {r['nme_init']:.4f} -> {r['nme']:.4f}, {r['iterations']} iterations"
               f"{'' if r['converged'] else ' (not converged)'}")
     s = out["summary"]
     print(f"mean nme {s['nme_init_mean']:.4f} -> {s['nme_mean']:.4f} (median {s['nme_median']:.4f}), "
-          f"converged {100 * s['converged_fraction']:.0f} %, {s['fits_per_s']:.0f} fits/s")
+          f"improved {100 * s['improved_fraction']:.0f} %, converged {100 * s['converged_fraction']:.0f} %, "
+          f"{s['fits_per_s']:.0f} fits/s" + (f", no face detected in {s['missed']}" if s["missed"] else ""))
     return 0

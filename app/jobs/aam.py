@@ -80,36 +80,40 @@ def build_from_files(images: str, landmarks: str, out: str, **build_args: Any) -
 
 
 def fit_files(model_path: str, images: str, init: str, landmarks: str | None = None, *, perturb: float = 0.0,
-              seed: int = 0, iters: int = 30) -> dict[str, Any]:
-    """Fit a model to every (image, landmarks) pair; NME before/after, iterations, convergence, fits/s."""
+              seed: int = 0, iters: int | None = None) -> dict[str, Any]:
+    """Fit a model to every (image, landmarks) pair; NME before/after, iterations, convergence, fits/s.
+
+    init "detect": start from face detection alone (dlib's HOG detector where it imports, else the cascades),
+    the model's mean shape placed in the detected box that overlaps the scored face most; faces no box was
+    found for are listed with nme None and counted as missed.
+    """
     from tracking.aam import model_io
     from tracking.aam.fit import Fitter
     from tracking.aam.fit import perturb as perturb_shape
-    from tracking.detect import FaceDetector, iou, landmark_box, shape_from_box
     from tracking.markup import read_landmarks
 
     model = model_io.load(model_path)
     truth_glob = landmarks or (None if init == "detect" else init)
     if truth_glob is None:
-        raise InputError("--init detect needs --landmarks to score against")
+        raise InputError("--init detect needs --truth (ground-truth landmark files) to score against")
     pairs = pair(_glob(images, "images"), _glob(truth_glob, "landmark files"))
     inits = None
     if init != "detect" and landmarks:
         inits = {p.stem: p for p in _glob(init, "init landmark files")}
     fitter = Fitter(model, max_iters=iters)
-    detector = FaceDetector(min_face_px=20) if init == "detect" else None
+    detect = _detect_start(model) if init == "detect" else None
     rng = np.random.default_rng(seed)
     cache: dict[Path, np.ndarray] = {}
     rows, fit_seconds = [], 0.0
     for img_path, lm_path in pairs:
         img = cache.setdefault(img_path, read_image(img_path))
         gt = model.markup.check(read_landmarks(lm_path), path=lm_path)
-        if detector is not None:
-            boxes = detector.detect(img)
-            if len(boxes) == 0:
-                start = shape_from_box(model, landmark_box(gt) * [1, 1, 0, 0] + [0, 0, img.shape[1], img.shape[0]])
-            else:
-                start = shape_from_box(model, boxes[int(np.argmax(iou(landmark_box(gt), boxes)))])
+        row = {"image": str(img_path), "landmarks": str(lm_path), "nme_init": None, "nme": None}
+        rows.append(row)
+        if detect is not None:
+            start = detect(img, gt)
+            if start is None:
+                continue
         else:
             src = inits.get(lm_path.stem) if inits else lm_path
             if src is None:
@@ -121,12 +125,37 @@ def fit_files(model_path: str, images: str, init: str, landmarks: str | None = N
         r = fitter.fit(img, start)
         fit_seconds += time.perf_counter() - t
         io = float(model.markup.interocular_px(gt))
-        rows.append({"image": str(img_path), "landmarks": str(lm_path),
-                     "nme_init": float(np.nanmean(np.linalg.norm(start - gt, axis=1)) / io),
-                     "nme": float(np.nanmean(np.linalg.norm(r.shape - gt, axis=1)) / io),
-                     "iterations": int(r.iterations), "converged": bool(r.converged)})
-    nme = np.array([r["nme"] for r in rows])
-    return {"images": rows, "summary": {
-        "nme_init_mean": float(np.mean([r["nme_init"] for r in rows])), "nme_mean": float(nme.mean()),
-        "nme_median": float(np.median(nme)), "converged_fraction": float(np.mean([r["converged"] for r in rows])),
-        "fits_per_s": len(rows) / max(fit_seconds, 1e-9)}}
+        row.update(nme_init=float(np.nanmean(np.linalg.norm(start - gt, axis=1)) / io),
+                   nme=float(np.nanmean(np.linalg.norm(r.shape - gt, axis=1)) / io),
+                   iterations=int(r.iterations), converged=bool(r.converged), hit_cap=bool(r.hit_cap))
+    return {"images": rows, "summary": _fit_summary(rows, fit_seconds)}
+
+
+def _detect_start(model):
+    """start(image, truth) -> the mean shape in the detected box overlapping the truth most, or None."""
+    from tracking.detect import FaceDetector, initial_detector, iou, landmark_box, shape_from_box
+
+    detector = initial_detector()
+    if detector.name not in model.parameters.get("box_to_shape", {}):  # the model learnt the cascades' boxes only
+        detector = FaceDetector(min_face_px=20)
+
+    def start(img: np.ndarray, gt: np.ndarray) -> np.ndarray | None:
+        boxes = detector.detect(img)
+        if len(boxes) == 0:
+            return None
+        return shape_from_box(model, boxes[int(np.argmax(iou(landmark_box(gt), boxes)))], detector.name)
+    return start
+
+
+def _fit_summary(rows: list[dict], fit_seconds: float) -> dict[str, Any]:
+    """Means over the fitted faces: NME before/after, improved and converged fractions, fits/s, misses."""
+    done = [r for r in rows if r["nme"] is not None]
+    if not done:
+        raise InputError("no face was fitted (no face detected in any image)",
+                         hint="start from landmark files instead of --init detect")
+    nme = np.array([r["nme"] for r in done])
+    nme0 = np.array([r["nme_init"] for r in done])
+    return {"nme_init_mean": float(nme0.mean()), "nme_mean": float(nme.mean()), "nme_median": float(np.median(nme)),
+            "improved_fraction": float(np.mean(nme < nme0)),
+            "converged_fraction": float(np.mean([r["converged"] for r in done])),
+            "fits_per_s": len(done) / max(fit_seconds, 1e-9), "fits": len(done), "missed": len(rows) - len(done)}

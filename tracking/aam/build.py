@@ -136,3 +136,29 @@ def appearance_levels(model: AAM, canv: list, shapes: np.ndarray, keep: float,
         k = _keep(var, keep, max_modes)
         out.append(LevelAppearance(mean_img, vt[:k].astype(np.float32), var[:k]))
     return out
+
+
+def _ibug68_mirror() -> np.ndarray:
+    """Index permutation taking iBUG 68-point landmarks to those of the mirrored face (0-based)."""
+    pairs = [(i, 16 - i) for i in range(8)] + [(17 + i, 26 - i) for i in range(5)] + [(31, 35), (32, 34)]
+    pairs += [(36, 45), (37, 44), (38, 43), (39, 42), (40, 47), (41, 46), (48, 54), (49, 53), (50, 52),
+              (55, 59), (56, 58), (60, 64), (61, 63), (65, 67)]
+    perm = np.arange(68)
+    for a, b in pairs:
+        perm[a], perm[b] = b, a
+    return perm
+
+
+IBUG68_MIRROR = _ibug68_mirror()
+
+
+def mirrored(images: Sequence[np.ndarray], shapes: np.ndarray,
+             perm: np.ndarray = IBUG68_MIRROR) -> tuple[list[np.ndarray], np.ndarray]:
+    """Left-right mirrored copies of images and their landmarks (x -> w - 1 - x, points renumbered by perm)."""
+    out_img, out_s = [], []
+    for img, s in zip(images, np.asarray(shapes, float), strict=True):
+        out_img.append(np.ascontiguousarray(img[:, ::-1]))
+        m = s[perm].copy()
+        m[:, 0] = img.shape[1] - 1 - m[:, 0]
+        out_s.append(m)
+    return out_img, np.stack(out_s)
