@@ -145,13 +145,13 @@ def nme(shape: np.ndarray, truth: np.ndarray) -> float:
 
 
 def score(fit, images: list, truths: np.ndarray, starts: list) -> dict:
-    """Fit every face from its start with fit(image, start) -> FitResult-like; NME, improvement, rate."""
+    """Fit every face from its start with fit(image, start) -> FitResult-like; NME, improvement, fits per CPU s."""
     rows = []
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU time of this single-threaded process: one core's worth, on a shared machine
     for img, gt, st in zip(images, truths, starts, strict=True):
         r = fit(img, st)
         rows.append((nme(st, gt), nme(r.shape, gt), bool(getattr(r, "converged", False))))
-    dt = time.perf_counter() - t0
+    dt = time.process_time() - t0
     a = np.array(rows, float)
     return {"n": len(rows), "nme_init": a[:, 0].mean(), "nme": a[:, 1].mean(), "nme_median": np.median(a[:, 1]),
             "improved": float(np.mean(a[:, 1] < a[:, 0])), "converged": float(a[:, 2].mean()),
@@ -199,10 +199,10 @@ def real_main(args) -> None:
     for fold in (0, 1):
         tr, te = np.flatnonzero(photo != fold), np.flatnonzero(photo == fold)
         m_img, m_s = mirrored([images[i] for i in tr], shapes[tr])
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         model = build([images[i] for i in tr] + m_img, np.concatenate([shapes[tr], m_s]), markup=IBUG68,
                       features="igo", levels=2)
-        builds.append((2 * len(tr), time.perf_counter() - t0))
+        builds.append((2 * len(tr), time.process_time() - t0))
         calibrate_boxes(model, [images[i] for i in tr], shapes[tr], detector)
         rng = np.random.default_rng(fold)
         imgs, gts = [images[i] for i in te], shapes[te]
@@ -223,24 +223,24 @@ def real_main(args) -> None:
         results.setdefault(f"ours, {detector.name} start", []).append(
             score(ours.fit, det_imgs, np.array(det_gts), det_starts))
     print(f"real faces: {len(names)} AFW faces in two folds; models from {builds[0][0]} and {builds[1][0]} faces "
-          f"(a fold and its mirror images), built in {builds[0][1]:.1f} s and {builds[1][1]:.1f} s")
+          f"(a fold and its mirror images), built in {builds[0][1]:.1f} and {builds[1][1]:.1f} CPU s")
     print(f"{'fitter':24s} {'fits':>5s} {'nme_init':>8s} {'nme':>7s} {'median':>7s} {'improved':>8s} "
-          f"{'converged':>9s} {'fits/s':>7s}")
+          f"{'converged':>9s} {'fits/CPU s':>10s}")
     for name, folds in results.items():
         n = sum(f["n"] for f in folds)
         w = [f["n"] / n for f in folds]
         avg = {k: sum(wi * f[k] for wi, f in zip(w, folds, strict=True)) for k in folds[0] if k != "n"}
         print(f"{name:24s} {n:5d} {avg['nme_init']:8.4f} {avg['nme']:7.4f} {avg['nme_median']:7.4f} "
-              f"{100 * avg['improved']:7.0f}% {100 * avg['converged']:8.0f}% {avg['fits_per_s']:7.1f}")
+              f"{100 * avg['improved']:7.0f}% {100 * avg['converged']:8.0f}% {avg['fits_per_s']:10.1f}")
     rate = {k: np.mean([f["fits_per_s"] for f in v]) for k, v in results.items()}
     print(f"ratio ours/reference fits/s: {rate['ours'] / rate['reference']:.0f}x; "
           f"ours/project-out: {rate['ours'] / rate['project-out']:.1f}x")
     m_img, m_s = mirrored(images, shapes)
     j_img, j_s = jittered(images, shapes, 870 - 2 * len(images), np.random.default_rng(2))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     build(images + m_img + j_img, np.concatenate([shapes, m_s, j_s]), markup=IBUG68, features="igo", levels=2)
     print(f"build from 870 faces (337 + mirrors + {len(j_img)} jittered copies): {time.perf_counter() - t0:.1f} s "
-          f"(target <= 60 s on 2 cores; OMP threads: {os.environ.get('OMP_NUM_THREADS')})")
+          f"wall, {time.process_time() - c0:.1f} s CPU on one thread (target <= 60 s on 2 cores)")
 
 
 def main() -> None:

@@ -91,7 +91,8 @@ class Tracker:
                  detector: FaceDetector | None = None) -> None:
         self.model = model
         self.opt = options or TrackOptions()
-        self.fitter = Fitter(model, max_iters=self.opt.reinit_iters)
+        # re-initialisations refine with project-out steps, as before the cascade (both kinds are guarded)
+        self.fitter = Fitter(model, max_iters=self.opt.reinit_iters, refine="project-out")
         # re-detection looks for a face of the last good size on a reduced copy (any size on a 320 px copy
         # now and then, and when no face was seen yet)
         self.detector = detector or FaceDetector(min_face_px=max(24, int(model.ref_width_px * 0.4)), max_side_px=320)

@@ -21,14 +21,21 @@ from tracking.aam.model import AAM, CascadeStage, apply_affine
 
 def start_shapes(truth_c: np.ndarray, mean_c: np.ndarray, n_starts: int, sigma: tuple[float, float],
                  rng: np.random.Generator) -> np.ndarray:
-    """Perturbed starts (N * n_starts, n, 2) around canvas truths (N, n, 2): similarity + partial mean shape."""
+    """Perturbed starts (N * n_starts, n, 2) around canvas truths (N, n, 2).
+
+    Even starts: the truth moved by a random similarity of sigma[0] of the face size (up to twice that);
+    odd ones: the mean shape placed on the truth, as a detector start has it, moved by up to sigma[1].
+    """
     from tracking.aam.fit import perturb
 
     out = []
     for t in truth_c:
         for k in range(n_starts):
-            base = t if k % 2 == 0 else t + rng.uniform(0, 1) * (_aligned(mean_c, t) - t)
-            out.append(perturb(base, rng.uniform(*sigma), rng))
+            if k % 2 == 0:
+                out.append(perturb(t, rng.uniform(0.4, 2.0) * sigma[0], rng))
+            else:
+                base = t + rng.uniform(0.5, 1.0) * (_aligned(mean_c, t) - t)
+                out.append(perturb(base, rng.uniform(0.3, 1.0) * sigma[1], rng))
     return np.stack(out)
 
 
@@ -40,7 +47,7 @@ def _aligned(mean: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def train(model: AAM, canvases: list, truths: np.ndarray, stages: tuple[int, ...], n_starts: int = 4,
-          sigma: tuple[float, float] = (0.02, 0.09), ridge: float = 3.0, seed: int = 0,
+          sigma: tuple[float, float] = (0.045, 0.12), ridge: float = 3.0, seed: int = 0,
           max_samples: int = 2000) -> list[CascadeStage]:
     """Cascade stages for `model` from canvases [(level features, A)] and image-px truths (N, n, 2).
 
@@ -51,6 +58,7 @@ def train(model: AAM, canvases: list, truths: np.ndarray, stages: tuple[int, ...
     from tracking.aam.fit import Fitter
 
     rng = np.random.default_rng(seed)
+    n_starts = max(2, min(n_starts, -(-max_samples // len(truths))))  # ~max_samples samples in all, 2+ a face
     fitter = Fitter(model, cascade=False)
     truth_c = np.stack([apply_affine(A, t) for (_, A), t in zip(canvases, truths, strict=True)])
     owner = np.repeat(np.arange(len(truths)), n_starts)

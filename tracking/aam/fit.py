@@ -86,15 +86,22 @@ class Fitter:
     """Fits one AAM to images; reusable (buffers are kept between fits). Not thread-safe: one per worker."""
 
     def __init__(self, model: AAM, max_iters: tuple[int, ...] | int | None = None, tol_px: float = 0.05,
-                 rel_tol: float = 1e-3, halvings: int = 2, cascade: bool = True) -> None:
-        """max_iters: project-out iterations per level (finest first); by default 20, or none after a learnt
-        cascade (on real faces they lower the fit error while moving the landmarks away: NME 0.057 -> 0.078)."""
+                 rel_tol: float = 1e-3, halvings: int = 2, cascade: bool = True, refine: str = "auto") -> None:
+        """max_iters: refining iterations per level (finest first), 20 by default (10 after a cascade).
+
+        refine: what the iterations are: "project-out" inverse compositional steps, or "stage", repeats of the
+        level's last learnt stage (a learnt fixed point); "auto" is "stage" for a model with a cascade, as
+        project-out steps after it lower the fit error on real faces while moving the landmarks away
+        (AFW, 87 faces: NME 0.057 -> 0.078).
+        """
         self.model = model
         self.levels = model.prepared()
         self.bufs = [_LevelBuffers(lv) for lv in self.levels]
         n_lv = len(self.levels)
+        learnt = bool(model.cascade) and cascade
+        self.refine = ("stage" if learnt else "project-out") if refine == "auto" else refine
         if max_iters is None:
-            max_iters = 0 if model.cascade and cascade else 20
+            max_iters = 10 if learnt else 20
         self.max_iters = (max_iters,) * n_lv if isinstance(max_iters, int) else tuple(max_iters)
         self.tol_px = tol_px
         self.rel_tol = rel_tol
@@ -134,7 +141,10 @@ class Fitter:
             stages = self.stages[lv] if cascade else []
             for st in stages:
                 error = self._stage(self.levels[lv], b, feats[lv], st, error)
-            it, converged, error = self._iterate(self.levels[lv], b, feats[lv], iters[lv], tol, error)
+            if stages and self.refine == "stage":
+                it, converged, error = self._repeat(self.levels[lv], b, feats[lv], stages[-1], iters[lv], tol, error)
+            else:
+                it, converged, error = self._iterate(self.levels[lv], b, feats[lv], iters[lv], tol, error)
             total += it + len(stages)
             cap += iters[lv] + len(stages)
             s = b.shape * 2.0 if lv > 0 else b.shape
@@ -195,6 +205,19 @@ class Fitter:
         self._restore(b)
         self._error(lv, b, img)  # b.resid back at the best iterate for the next step
         return error
+
+    def _repeat(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, st, n_iter: int, tol_px: float,
+                error: float) -> tuple[int, bool, float]:
+        """Repeat a learnt stage until the error stops falling by rel_tol or the mesh moves less than tol_px."""
+        tol2 = (tol_px / 2.0 ** lv.level) ** 2 * len(lv.s0)
+        for it in range(1, n_iter + 1):
+            e = self._stage(lv, b, img, st, error)
+            np.subtract(b.shape.reshape(-1), b.shape_best.reshape(-1), out=b.delta)
+            done = not e < error or error - e < self.rel_tol * error or float(np.dot(b.delta, b.delta)) < tol2
+            error = e
+            if done:
+                return it, True, error
+        return n_iter, False, error
 
     def _iterate(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, n_iter: int, tol_px: float,
                  error: float) -> tuple[int, bool, float]:
