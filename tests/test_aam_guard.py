@@ -22,9 +22,9 @@ from tracking.tracker import ListFrames, Tracker  # noqa: E402
 
 @pytest.fixture(scope="module")
 def synth():
-    """24 rendered faces: a cascade model from 12, the other 12 to fit."""
+    """24 rendered faces: a cascade model from 12 (below the default's minimum: asked for), 12 to fit."""
     images, shapes = dataset(24, seed=5)
-    return images, shapes, build(images[:12], shapes[:12], markup=IBUG68, levels=2)
+    return images, shapes, build(images[:12], shapes[:12], markup=IBUG68, levels=2, cascade_stages=(3, 3))
 
 
 def _error_at(model, image, shape) -> float:
@@ -36,12 +36,14 @@ def test_fit_never_ends_worse_than_its_start_by_its_own_error(synth):
     """Over many random starts (the truth among them) the returned error is at most the start's, and the
     start's error is the one an independent zero-step fit measures; a shape is only replaced if it scores better."""
     images, shapes, model = synth
-    fitter = Fitter(model, max_iters=10)
+    plain = build(images[:12], shapes[:12], markup=IBUG68, levels=2)
+    assert not plain.cascade  # the default below CASCADE_MIN_IMAGES: project-out only
+    fitters = [Fitter(model, max_iters=10), Fitter(plain, max_iters=10)]
     rng = np.random.default_rng(4)
-    for k in range(40):
+    for k in range(60):
         j = 12 + k % 12
         init = shapes[j] if k < 12 else perturb(shapes[j], rng.uniform(0.0, 0.15), rng)
-        r = fitter.fit(images[j], init)
+        r = fitters[k % 2].fit(images[j], init)
         assert r.start_error == pytest.approx(_error_at(model, images[j], init), rel=1e-5)
         assert r.error <= r.start_error
         if r.kept_start:

@@ -47,18 +47,25 @@ def check_training_set(images: Sequence[np.ndarray], shapes: np.ndarray, markup:
     return np.stack(out)
 
 
+CASCADE_MIN_IMAGES = 50  # training images from which a model learns a fitting cascade by default
+
+
 def build(images: Sequence[np.ndarray], shapes: np.ndarray, *, markup: Markup | None = None,
           names: Sequence[str] | None = None, levels: int = 2, ref_width_px: float = 70.0,
           margin: float = 0.25, shape_variance: float = 0.98, max_shape_modes: int = 20,
           appearance_variance: float = 0.98, max_appearance_modes: int = 60, features: str = "grey",
           triangles: np.ndarray | None = None, provenance: dict | None = None,
-          cascade_stages: tuple[int, ...] = (3, 3), cascade_starts: int = 4, cascade_ridge: float = 3.0,
+          cascade_stages: tuple[int, ...] | None = None, cascade_starts: int = 4, cascade_ridge: float = 3.0,
           seed: int = 0) -> AAM:
     """An AAM from images (grey or BGR) and their landmarks (N, n, 2) (x, y) px.
 
     cascade_stages[lv]: learnt fitting steps at level lv (finest first; tracking.aam.cascade), each trained
-    from `cascade_starts` perturbed starts per image; zeros build a plain project-out model.
+    from `cascade_starts` perturbed starts per image; zeros build a plain project-out model. By default 3 a
+    level from CASCADE_MIN_IMAGES images on (many people, in the wild), none below (a handful of annotated
+    frames of one person: project-out fits those to a tenth of a pixel, a regression from so few overfits).
     """
+    if cascade_stages is None:
+        cascade_stages = (3,) * levels if len(images) >= CASCADE_MIN_IMAGES else ()
     shapes = np.asarray(shapes, float)
     markup = markup or scheme_for(shapes.shape[1] if shapes.ndim == 3 else 0)
     shapes = check_training_set(images, shapes, markup, names)
