@@ -22,7 +22,7 @@ from tracking.tracker import ListFrames, Tracker  # noqa: E402
 
 @pytest.fixture(scope="module")
 def synth():
-    """24 rendered faces: a cascade model from 12 (below the default's minimum: asked for), 12 to fit."""
+    """24 rendered faces: a cascade model from 12, the other 12 to fit."""
     images, shapes = dataset(24, seed=5)
     return images, shapes, build(images[:12], shapes[:12], markup=IBUG68, levels=2, cascade_stages=(3, 3))
 
@@ -36,8 +36,8 @@ def test_fit_never_ends_worse_than_its_start_by_its_own_error(synth):
     """Over many random starts (the truth among them) the returned error is at most the start's, and the
     start's error is the one an independent zero-step fit measures; a shape is only replaced if it scores better."""
     images, shapes, model = synth
-    plain = build(images[:12], shapes[:12], markup=IBUG68, levels=2)
-    assert not plain.cascade  # the default below CASCADE_MIN_IMAGES: project-out only
+    plain = build(images[:12], shapes[:12], markup=IBUG68, levels=2, cascade_stages=())
+    assert not plain.cascade  # project-out only
     fitters = [Fitter(model, max_iters=10), Fitter(plain, max_iters=10)]
     rng = np.random.default_rng(4)
     for k in range(60):

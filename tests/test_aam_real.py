@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tracking.aam.build import build, mirrored
+from tracking.aam.build import build
 from tracking.aam.fit import Fitter, perturb
 from tracking.markup import IBUG68, read_pts
 
@@ -55,24 +55,22 @@ def test_fit_improves_perturbed_ground_truth_on_90_percent_of_test_faces(dlib_fa
 
 @pytest.fixture(scope="module")
 def afw_faces():
-    """The first 110 AFW in-the-wild faces (image, 0-based landmarks), in name order."""
+    """The first 230 AFW in-the-wild faces (image, 0-based landmarks), in name order."""
     root = FACES / "300w-afw"
     if not root.is_dir():
         pytest.skip("../shared/data/faces/300w-afw is not present")
-    pts = sorted(root.glob("*.pts"))[:110]
+    pts = sorted(root.glob("*.pts"))[:230]
     return [cv2.imread(str(p.with_suffix(".jpg"))) for p in pts], np.stack([read_pts(p) for p in pts])
 
 
 def test_afw_fits_from_5_percent_starts_improve_and_land_close(afw_faces):
-    """A model from 80 real faces (and their mirror images) fitted to 30 others from 5 % similarity starts:
-    at least 85 % end better than they started and the mean NME (outer-eye-corner distance) is below 0.075
-    (the full bench, bench/aam.py --real, measures ~0.04 with models from ~340 faces)."""
+    """A model from 200 real faces fitted to 30 others from 5 % similarity starts: most end better than they
+    started and the mean NME (outer-eye-corner distance) falls well below the start's (the full bench,
+    bench/aam.py --real, measures ~0.045 and ~95 % improved with models from ~340 faces)."""
     images, shapes = afw_faces
-    train = [i for i in range(len(images)) if i % 11 >= 3]
-    test = [i for i in range(len(images)) if i % 11 < 3]
-    m_img, m_s = mirrored([images[i] for i in train], shapes[train])
-    model = build([images[i] for i in train] + m_img, np.concatenate([shapes[train], m_s]), markup=IBUG68,
-                  features="igo", levels=2)
+    train = [i for i in range(len(images)) if i % 23 >= 3]
+    test = [i for i in range(len(images)) if i % 23 < 3]
+    model = build([images[i] for i in train], shapes[train], markup=IBUG68, features="igo", levels=2)
     fitter = Fitter(model)
     rng = np.random.default_rng(0)
     before, after = [], []
@@ -85,6 +83,7 @@ def test_afw_fits_from_5_percent_starts_improve_and_land_close(afw_faces):
         before.append(np.linalg.norm(init - gt, axis=1).mean() / io)
         after.append(np.linalg.norm(r.shape - gt, axis=1).mean() / io)
     before, after = np.array(before), np.array(after)
+    print(f"improved {np.mean(after < before):.2f}, nme {before.mean():.4f} -> {after.mean():.4f}")
     assert np.mean(after < before) >= 0.85, np.mean(after < before)
     assert after.mean() < 0.075, after.mean()
     assert before.mean() > 0.09  # the starts were well off

@@ -47,7 +47,7 @@ def check_training_set(images: Sequence[np.ndarray], shapes: np.ndarray, markup:
     return np.stack(out)
 
 
-CASCADE_MIN_IMAGES = 50  # training images from which a model learns a fitting cascade by default
+CASCADE_MIN_IMAGES = 2  # training images from which a model learns a fitting cascade by default
 
 
 def build(images: Sequence[np.ndarray], shapes: np.ndarray, *, markup: Markup | None = None,
@@ -61,8 +61,8 @@ def build(images: Sequence[np.ndarray], shapes: np.ndarray, *, markup: Markup | 
 
     cascade_stages[lv]: learnt fitting steps at level lv (finest first; tracking.aam.cascade), each trained
     from `cascade_starts` perturbed starts per image; zeros build a plain project-out model. By default 3 a
-    level from CASCADE_MIN_IMAGES images on (many people, in the wild), none below (a handful of annotated
-    frames of one person: project-out fits those to a tenth of a pixel, a regression from so few overfits).
+    level (even a handful of one person's frames: the tracker's re-initialisations from far off recover
+    with the learnt steps where guarded project-out ones stall, tests/test_track_sequence.py).
     """
     if cascade_stages is None:
         cascade_stages = (3,) * levels if len(images) >= CASCADE_MIN_IMAGES else ()

@@ -23,19 +23,18 @@ def start_shapes(truth_c: np.ndarray, mean_c: np.ndarray, n_starts: int, sigma: 
                  rng: np.random.Generator) -> np.ndarray:
     """Perturbed starts (N * n_starts, n, 2) around canvas truths (N, n, 2).
 
-    Even starts: the truth moved by a random similarity of sigma[0] of the face size (up to twice that);
-    odd ones: the mean shape placed on the truth, as a detector start has it, moved by up to sigma[1].
+    Each start is moved by a random similarity of sigma[0] to sigma[1] of the face size; odd ones also have
+    their non-rigid shape pulled part of the way to the mean, as a detector start has it. (Measured on the
+    AFW folds: wider starts, up to 12 % and the whole way to the mean, or the mean upright in the image,
+    fitted detection starts a little better, 0.112 -> 0.101, but 5 % starts worse, 0.0475 -> 0.050.)
     """
     from tracking.aam.fit import perturb
 
     out = []
     for t in truth_c:
         for k in range(n_starts):
-            if k % 2 == 0:
-                out.append(perturb(t, rng.uniform(0.4, 2.0) * sigma[0], rng))
-            else:
-                base = t + rng.uniform(0.5, 1.0) * (_aligned(mean_c, t) - t)
-                out.append(perturb(base, rng.uniform(0.3, 1.0) * sigma[1], rng))
+            base = t if k % 2 == 0 else t + rng.uniform(0, 1) * (_aligned(mean_c, t) - t)
+            out.append(perturb(base, rng.uniform(*sigma), rng))
     return np.stack(out)
 
 
@@ -47,7 +46,7 @@ def _aligned(mean: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def train(model: AAM, canvases: list, truths: np.ndarray, stages: tuple[int, ...], n_starts: int = 4,
-          sigma: tuple[float, float] = (0.045, 0.12), ridge: float = 3.0, seed: int = 0,
+          sigma: tuple[float, float] = (0.02, 0.09), ridge: float = 3.0, seed: int = 0,
           max_samples: int = 2000) -> list[CascadeStage]:
     """Cascade stages for `model` from canvases [(level features, A)] and image-px truths (N, n, 2).
 

@@ -128,16 +128,20 @@ class Fitter:
         start_c = apply_affine(A, init)
         b0 = self.bufs[0]
         b0.shape[...] = start_c
-        start_error = self._error(self.levels[0], b0, feats[0])
+        self._project(self.levels[0], b0)
+        in_span = top == 0 and float(np.abs(b0.shape - start_c).max()) < 1e-4  # e.g. the previous frame's fit
+        b0.shape[...] = start_c
+        start_error = None if in_span else self._error(self.levels[0], b0, feats[0])  # None: the level's first
         s = start_c / 2.0 ** top
         total = cap = 0
         converged = False
-        error = start_error
+        error = np.inf
         for lv in range(top, -1, -1):
             b = self.bufs[lv]
             b.shape[...] = s
             self._project(self.levels[lv], b)
             error = self._error(self.levels[lv], b, feats[lv])
+            start_error = error if start_error is None else start_error
             stages = self.stages[lv] if cascade else []
             for st in stages:
                 error = self._stage(self.levels[lv], b, feats[lv], st, error)
