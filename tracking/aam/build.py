@@ -47,9 +47,6 @@ def check_training_set(images: Sequence[np.ndarray], shapes: np.ndarray, markup:
     return np.stack(out)
 
 
-CASCADE_MIN_IMAGES = 2  # training images from which a model learns a fitting cascade by default
-
-
 def build(images: Sequence[np.ndarray], shapes: np.ndarray, *, markup: Markup | None = None,
           names: Sequence[str] | None = None, levels: int = 2, ref_width_px: float = 70.0,
           margin: float = 0.25, shape_variance: float = 0.98, max_shape_modes: int = 20,
@@ -65,7 +62,7 @@ def build(images: Sequence[np.ndarray], shapes: np.ndarray, *, markup: Markup | 
     with the learnt steps where guarded project-out ones stall, tests/test_track_sequence.py).
     """
     if cascade_stages is None:
-        cascade_stages = (3,) * levels if len(images) >= CASCADE_MIN_IMAGES else ()
+        cascade_stages = (3,) * levels
     shapes = np.asarray(shapes, float)
     markup = markup or scheme_for(shapes.shape[1] if shapes.ndim == 3 else 0)
     shapes = check_training_set(images, shapes, markup, names)
@@ -87,7 +84,8 @@ def build(images: Sequence[np.ndarray], shapes: np.ndarray, *, markup: Markup | 
                     "levels": levels, "margin": margin, "shape_variance": shape_variance,
                     "max_shape_modes": max_shape_modes, "appearance_variance": appearance_variance,
                     "max_appearance_modes": max_appearance_modes, "features": features,
-                    "cascade_stages": list(cascade_stages), "cascade_starts": cascade_starts})
+                    "cascade_stages": list(cascade_stages), "cascade_starts": cascade_starts,
+                    "cascade_images": len(images)})
     model.levels = [None] * levels  # canvas() only needs the level count
     canv = [canvas(model, img, s) for img, s in zip(images, shapes, strict=True)]
     model.levels = appearance_levels(model, canv, shapes, appearance_variance, max_appearance_modes)

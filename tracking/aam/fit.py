@@ -42,6 +42,7 @@ class FitResult:
     kept_start: bool = False  # no step lowered the error: the shape given is returned unchanged
 
 
+STAGE_REFINE_MIN = 50  # training images from which "auto" refines with the learnt stage
 _ROW = 1024  # remap maps are laid out as rows of this many pixels (OpenCV limits map sides to < 32767)
 
 
@@ -90,18 +91,19 @@ class Fitter:
         """max_iters: refining iterations per level (finest first), 20 by default (10 after a cascade).
 
         refine: what the iterations are: "project-out" inverse compositional steps, or "stage", repeats of the
-        level's last learnt stage (a learnt fixed point); "auto" is "stage" for a model with a cascade, as
-        project-out steps after it lower the fit error on real faces while moving the landmarks away
-        (AFW, 87 faces: NME 0.057 -> 0.078).
+        level's last learnt stage (a learnt fixed point); "auto" is "stage" for a cascade learnt from
+        STAGE_REFINE_MIN images or more, as project-out steps after it lower the fit error on real faces
+        while moving the landmarks away (AFW, 87 faces: NME 0.057 -> 0.078); a handful of one person's
+        frames teach a rougher fixed point than project-out reaches (the tiny demo's cross-view recovery).
         """
         self.model = model
         self.levels = model.prepared()
         self.bufs = [_LevelBuffers(lv) for lv in self.levels]
         n_lv = len(self.levels)
-        learnt = bool(model.cascade) and cascade
+        learnt = bool(model.cascade) and cascade and model.parameters.get("cascade_images", 0) >= STAGE_REFINE_MIN
         self.refine = ("stage" if learnt else "project-out") if refine == "auto" else refine
         if max_iters is None:
-            max_iters = 10 if learnt else 20
+            max_iters = 10 if self.refine == "stage" else 20
         self.max_iters = (max_iters,) * n_lv if isinstance(max_iters, int) else tuple(max_iters)
         self.tol_px = tol_px
         self.rel_tol = rel_tol
