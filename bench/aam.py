@@ -28,6 +28,9 @@ holistic project-out) and the straightforward reference fitter above (finest lev
 --ref-faces faces of each fold). Then a build from 870 faces: the 337, their mirrors and similarity-jittered
 copies (rotation 5 deg, scale 5 %, shift 3 % of the face, random) to make up the number.
 Run: .venv/bin/python bench/aam.py --real [--ref-faces 15]
+Measured (shared 2-core machine, fits per CPU second of one thread): ours NME 0.115 -> 0.048 (median 0.036),
+95 % improved, 97 % converged, 137 fits/s; plain project-out 0.128, 32 % improved; reference 0.157 (16 fits),
+1 fit/s; from dlib boxes 0.177 -> 0.103; the 870-face build 14.5 CPU s.
 """
 
 from __future__ import annotations
