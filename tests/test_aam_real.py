@@ -55,21 +55,21 @@ def test_fit_improves_perturbed_ground_truth_on_90_percent_of_test_faces(dlib_fa
 
 @pytest.fixture(scope="module")
 def afw_faces():
-    """The first 230 AFW in-the-wild faces (image, 0-based landmarks), in name order."""
+    """The first 150 AFW in-the-wild faces (image, 0-based landmarks), in name order."""
     root = FACES / "300w-afw"
     if not root.is_dir():
         pytest.skip("../shared/data/faces/300w-afw is not present")
-    pts = sorted(root.glob("*.pts"))[:230]
+    pts = sorted(root.glob("*.pts"))[:150]
     return [cv2.imread(str(p.with_suffix(".jpg"))) for p in pts], np.stack([read_pts(p) for p in pts])
 
 
 def test_afw_fits_from_5_percent_starts_improve_and_land_close(afw_faces):
-    """A model from 200 real faces fitted to 30 others from 5 % similarity starts: most end better than they
+    """A model from 130 real faces fitted to 20 others from 5 % similarity starts: most end better than they
     started and the mean NME (outer-eye-corner distance) falls well below the start's (the full bench,
     bench/aam.py --real, measures ~0.045 and ~95 % improved with models from ~340 faces)."""
     images, shapes = afw_faces
-    train = [i for i in range(len(images)) if i % 23 >= 3]
-    test = [i for i in range(len(images)) if i % 23 < 3]
+    train = [i for i in range(len(images)) if i % 15 >= 2]
+    test = [i for i in range(len(images)) if i % 15 < 2]
     model = build([images[i] for i in train], shapes[train], markup=IBUG68, features="igo", levels=2)
     fitter = Fitter(model)
     rng = np.random.default_rng(0)

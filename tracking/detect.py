@@ -163,7 +163,7 @@ def initial_detector() -> DlibDetector | FaceDetector:
 
 
 def calibrate_boxes(model: AAM, images, shapes: np.ndarray, detector: FaceDetector | None = None,
-                    max_images: int = 200) -> int:
+                    max_images: int = 100) -> int:
     """Learn the detector-box -> landmarks relation from training images; returns how many faces matched.
 
     Without a detector: the cascades' relation (model.box_to_shape) and, where dlib imports, dlib's too
