@@ -102,3 +102,15 @@ def tracked_tiny_demo(tracked_tiny_demo_base, tmp_path):
     root = tmp_path / "tiny"
     shutil.copytree(tracked_tiny_demo_base, root)
     return Project.open(root)
+
+
+@pytest.fixture
+def window(qtbot):
+    """The main window, shown offscreen, that never saves its layout (tests must not change the next launch)."""
+    from app.gui.main_window import MainWindow
+
+    win = MainWindow()
+    win.persist_layout = False
+    qtbot.addWidget(win)
+    win.show()
+    return win

@@ -6,17 +6,7 @@ import pytest
 
 pytest.importorskip("PySide6")
 
-from app.gui.main_window import MainWindow  # noqa: E402
 from app.jobs.pipeline import statuses  # noqa: E402
-
-
-@pytest.fixture
-def window(qtbot):
-    w = MainWindow()
-    w.persist_layout = False
-    qtbot.addWidget(w)
-    w.show()
-    return w
 
 
 def test_welcome_page_without_a_project(window):

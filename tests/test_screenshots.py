@@ -14,7 +14,6 @@ import pytest
 pytest.importorskip("PySide6")
 from PySide6.QtWidgets import QAbstractItemView, QApplication, QLabel, QTableWidget  # noqa: E402
 
-from app.gui.main_window import MainWindow  # noqa: E402
 from app.gui.widgets.tables import shows_full_text  # noqa: E402
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "screenshots"
@@ -63,14 +62,6 @@ def _shoot(window, qtbot, state: str) -> list[str]:
             problems += [f"{name} {w}x{h}: {p}" for p in _clipped_without_tooltip(window.tabs.widget(i))]
     return problems
 
-
-@pytest.fixture
-def window(qtbot):
-    win = MainWindow()
-    win.persist_layout = False
-    qtbot.addWidget(win)
-    win.show()
-    return win
 
 
 def test_empty_panels_say_what_is_missing(window, qtbot):
