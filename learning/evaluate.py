@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from learning import diversity
 from learning import metrics as M
 from learning.nulls import NULL_HOW, NULL_NAMES, NullFactory, circular_shift_p, margin, pairing_permutation_p
 
@@ -46,6 +47,8 @@ HOW = {
     "margin": "model minus the best null (CCA, higher is better) or best null minus model (RMSE, lower is "
               "better): positive = ahead of every null",
     **{f"null:{k}": v for k, v in NULL_HOW.items()},
+    **{f"diversity:{k}": v for k, v in diversity.HOW.items()},
+    "diversity:rmse_deg_sample_mean": "pooled rotation RMSE (deg) of the mean over each utterance's samples",
 }
 
 
@@ -179,6 +182,7 @@ def evaluate_pairs(pairs: list[Pair], *, fps: float = 59.94, audio_rate_hz: floa
         utts.append({"uid": p.uid, "subject": p.subject, "frames": n, "metrics": m, "nulls": nm})
 
     summary = _set_scores(truths, preds, fps)
+    summary["diversity"] = _diversity(pairs, cut, fps)
     summary["truth"] = {"mean_angular_speed_deg_s": float(np.mean([M.mean_angular_speed_deg_s(t[:, :3], fps)
                                                                     for t in truths])),
                         "diversity_across_utterances": M.mean_pairwise_rmse([t[:, :3] for t in truths])}
@@ -209,6 +213,18 @@ def evaluate_pairs(pairs: list[Pair], *, fps: float = 59.94, audio_rate_hz: floa
                                    if np.isfinite(v["margin"])}
     return {"model": model, "fps": fps, "utterances": utts, "summary": summary, "how": HOW, "notes": notes,
             "n_utterances": len(pairs), "n_frames": int(sum(c[2] for c in cut))}
+
+
+def _diversity(pairs: list[Pair], cut: list[tuple[np.ndarray, np.ndarray, int]], fps: float) -> dict:
+    """Across-sample spread vs the truth's variation and Fréchet distances (learning.diversity)."""
+    truths, preds = [c[0] for c in cut], [c[1] for c in cut]
+    samples = [np.asarray(p.samples, float)[:, :n, : t.shape[1]] for p, (t, _, n) in zip(pairs, cut, strict=True)
+               if p.samples is not None and len(p.samples) > 1]
+    if len(samples) != len(pairs):
+        return diversity.spread(truths, preds, None, fps)
+    out = diversity.spread(truths, preds, samples, fps)
+    out["rmse_deg_sample_mean"] = _pooled_rmse(truths, [s.mean(axis=0) for s in samples], slice(0, 3))
+    return out
 
 
 def _margins(summary: dict) -> dict:

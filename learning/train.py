@@ -17,6 +17,7 @@ import pickle
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -289,172 +290,314 @@ def _evaluate(model: nn.Module, objective: Objective, ws: WindowSet, cfg: dict[s
     return tot / max(cnt, 1.0)
 
 
-def train(cfg: dict[str, Any], run_dir: str | Path, ctx: Progress | None = None,
-          on_epoch: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
-    """Train (or resume) the run in `run_dir`; returns the summary also written to summary.json."""
-    ctx = ctx or _Quiet()
-    run_dir = Path(run_dir)
-    rank, world = _dist()
-    if cfg.get("threads"):
-        torch.set_num_threads(int(cfg["threads"]))
-    device = _device(cfg, rank)
-    if rank == 0:
-        run_dir.mkdir(parents=True, exist_ok=True)
+@dataclass
+class LoopState:
+    """Where the loop is and how it has gone (checkpointed as a plain dict; names are the checkpoint's keys)."""
+
+    lr: float
+    phase: int = 0
+    epoch: int = 0
+    batch: int = 0
+    best: float = math.inf
+    best_epoch: int = -1
+    bad: int = 0
+    loss_sum: float = 0.0
+    loss_cnt: float = 0.0
+    history: list[dict[str, Any]] = field(default_factory=list)
+    stop: str = ""
+
+    def new_phase(self, lr: float) -> None:
+        """Start the next training phase from scratch (fresh lr, no best yet)."""
+        self.__dict__.update(LoopState(lr, phase=self.phase + 1).__dict__)
+
+
+@dataclass
+class Data:
+    """The windows a run trains and validates on, with the scalers that standardised them."""
+
+    train: WindowSet
+    val: WindowSet
+    x_scaler: Scaler
+    y_scaler: Scaler
+    widths: list[int]
+
+
+@dataclass
+class Where:
+    """The process: rank, world size, device, run folder."""
+
+    rank: int
+    world: int
+    device: torch.device
+    run_dir: Path
+
+
+@dataclass
+class Session:
+    """Everything one run's loop touches: config, data, model (and its DDP wrapper), optimiser, schedule, log."""
+
+    cfg: dict[str, Any]
+    where: Where
+    data: Data
+    model: nn.Module
+    net: nn.Module
+    opt: torch.optim.Optimizer
+    plateau: torch.optim.lr_scheduler.ReduceLROnPlateau
+    state: LoopState
+    log: _Log
+    phases: list[str]
+
+    @property
+    def phase(self) -> str:
+        """Name of the current phase (main | pca | both)."""
+        return self.phases[self.state.phase]
+
+    @property
+    def best_name(self) -> str:
+        """File of the current phase's best weights."""
+        return "pretrain_best.pt" if self.phase == "pca" else "best.pt"
+
+    @property
+    def max_epochs(self) -> int:
+        """Epoch budget of the current phase."""
+        return int(self.cfg["pretrain_epochs"] if self.phase == "pca" else self.cfg["epochs"])
+
+
+def _make_plateau(cfg: dict[str, Any], opt: torch.optim.Optimizer) -> torch.optim.lr_scheduler.ReduceLROnPlateau:
+    """The thesis' schedule as ReduceLROnPlateau (lr / 10 while it stays >= min_lr); early stopping = no cuts.
+
+    Keras counts `patience` bad epochs then acts; torch acts after patience + 1, hence patience - 1. Any
+    decrease of the validation loss is an improvement (absolute threshold 1e-12).
+    """
+    lr = float(opt.param_groups[0]["lr"])
+    cuts = math.floor(math.log10(lr / float(cfg["min_lr"])) + 1e-9) if cfg["schedule"] == "thesis" else 0
+    return torch.optim.lr_scheduler.ReduceLROnPlateau(
+        opt, mode="min", factor=0.1, patience=max(int(cfg["patience"]) - 1, 0), threshold=1e-12,
+        threshold_mode="abs", min_lr=lr * 10.0 ** -max(cuts, 0), eps=1e-12)
+
+
+def _resume_config(cfg: dict[str, Any], run_dir: Path) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """(config, last checkpoint or None): a resumed run keeps its saved settings (refusing changed ones)."""
     last = run_dir / "last.pt"
-    ckpt = load_checkpoint(last) if last.exists() else None
-    if ckpt is not None:
-        saved = json.loads(ckpt["config_json"])
-        free = ("epochs", "threads", "device", "target_widths")
-        changed = {k for k in saved if k not in free and cfg.get(k) is not None and saved.get(k) != cfg.get(k)}
-        if changed:
-            raise InputError(f"run folder was started with different settings ({sorted(changed)})",
-                             path=run_dir, hint="resume with the same options or use a new --out folder")
-        cfg = {**saved, "epochs": cfg["epochs"], "threads": cfg.get("threads"), "device": cfg.get("device")}
+    if not last.exists():
+        return cfg, None
+    ckpt = load_checkpoint(last)
+    saved = json.loads(ckpt["config_json"])
+    free = ("epochs", "threads", "device", "target_widths")
+    changed = {k for k in saved if k not in free and cfg.get(k) is not None and saved.get(k) != cfg.get(k)}
+    if changed:
+        raise InputError(f"run folder was started with different settings ({sorted(changed)})",
+                         path=run_dir, hint="resume with the same options or use a new --out folder")
+    return {**saved, "epochs": cfg["epochs"], "threads": cfg.get("threads"), "device": cfg.get("device")}, ckpt
+
+
+def _load_data(cfg: dict[str, Any]) -> Data:
+    """Standardised train and val windows of the config's utterances (sets cfg["subject"] when defaulted)."""
     with Corpus(cfg["corpus"]) as corpus:
         role, subject = data_filter(cfg, corpus)
         inputs, targets = selections(cfg)
         xs, ys = scaler_for(corpus, inputs), scaler_for(corpus, targets)
         n, pad = int(cfg["window"]), bool(cfg["pad"])
-        train_ws = build_windows(corpus, corpus.select("train", role=role, subject=subject), inputs, targets,
-                                 xs, ys, n=n, pad=pad)
-        val_ws = build_windows(corpus, corpus.select("val", role=role, subject=subject), inputs, targets,
-                               xs, ys, n=n, pad=pad)
-        widths = target_widths(cfg, corpus)
-    cfg["target_widths"] = widths
-    if rank == 0:
-        (run_dir / "config.json").write_text(json.dumps(cfg, indent=2), encoding="utf-8")
+        windows = {split: build_windows(corpus, corpus.select(split, role=role, subject=subject), inputs,
+                                        targets, xs, ys, n=n, pad=pad) for split in ("train", "val")}
+        return Data(windows["train"], windows["val"], xs, ys, target_widths(cfg, corpus))
 
+
+def _open_session(cfg: dict[str, Any], where: Where, ckpt: dict[str, Any] | None) -> Session:
+    """Build the model, optimiser, schedule and log; restore them from `ckpt` when resuming."""
+    data = _load_data(cfg)
+    cfg["target_widths"] = data.widths
+    if where.rank == 0:
+        (where.run_dir / "config.json").write_text(json.dumps(cfg, indent=2), encoding="utf-8")
     torch.manual_seed(int(cfg["seed"]))
-    model = registry.build(cfg, train_ws.x.shape[1], widths).to(device)
+    model = registry.build(cfg, data.train.x.shape[1], data.widths).to(where.device)
     phases = ["pca", "both"] if registry.kind(cfg["model"]).arch == "joint" else ["main"]
-    state = {"phase": 0, "epoch": 0, "batch": 0, "lr": float(cfg["lr"]), "best": math.inf, "best_epoch": -1,
-             "bad": 0, "loss_sum": 0.0, "loss_cnt": 0.0, "history": [], "stop": ""}
-    opt = _make_optimizer(cfg, model, state["lr"])
-    log_path = run_dir / "metrics.jsonl"
+    state = LoopState(lr=float(cfg["lr"]))
+    log_path = where.run_dir / "metrics.jsonl"
     if ckpt is not None:
         model.load_state_dict(ckpt["model"])
-        state.update(ckpt["state"])
-        opt = _make_optimizer(cfg, model, state["lr"])
-        opt.load_state_dict(ckpt["optimizer"])
-        torch.set_rng_state(ckpt["rng_torch"])
-        if rank == 0:
+        state = LoopState(**ckpt["state"])
+        if where.rank == 0:
             _truncate_lines(log_path, int(ckpt["metrics_lines"]))
-    elif rank == 0 and log_path.exists():
+    elif where.rank == 0 and log_path.exists():
         log_path.unlink()
-    log = _Log(log_path, rank == 0, int(ckpt["metrics_lines"]) if ckpt is not None else 0)
-    if ckpt is None:
-        log(event="start", config=cfg, train_windows=len(train_ws), val_windows=len(val_ws), world=world,
-            device=str(device))
+    opt = _make_optimizer(cfg, model, state.lr)
+    plateau = _make_plateau(cfg, opt)
+    if ckpt is not None:
+        opt.load_state_dict(ckpt["optimizer"])
+        _restore_plateau(plateau, ckpt, state)
+        torch.set_rng_state(ckpt["rng_torch"])
+    log = _Log(log_path, where.rank == 0, int(ckpt["metrics_lines"]) if ckpt is not None else 0)
+    return Session(cfg, where, data, model, _wrap_ddp(model, cfg, where), opt, plateau, state, log, phases)
+
+
+def _restore_plateau(plateau: torch.optim.lr_scheduler.ReduceLROnPlateau, ckpt: dict[str, Any],
+                     state: LoopState) -> None:
+    """Scheduler state from a checkpoint (older checkpoints without one: rebuilt from best / bad)."""
+    if "plateau" in ckpt:
+        plateau.load_state_dict(ckpt["plateau"])
     else:
-        log(event="resume", phase=phases[state["phase"]], epoch=state["epoch"], batch=state["batch"])
+        plateau.best, plateau.num_bad_epochs = state.best, state.bad
 
-    net: nn.Module = model
-    if world > 1:
-        from torch.nn.parallel import DistributedDataParallel as DDP
 
-        net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None,
-                  find_unused_parameters=registry.kind(cfg["model"]).arch == "joint")
+def _wrap_ddp(model: nn.Module, cfg: dict[str, Any], where: Where) -> nn.Module:
+    """The model itself, or its DistributedDataParallel wrapper when several ranks run."""
+    if where.world <= 1:
+        return model
+    from torch.nn.parallel import DistributedDataParallel as DDP
 
-    def checkpoint(kind_: str) -> None:
-        """Save last.pt (resume point) on rank 0."""
-        if rank != 0:
-            return
-        save_checkpoint(last, {"format": CHECKPOINT_FORMAT, "config_json": json.dumps(cfg),
-                               "model": model.state_dict(), "optimizer": opt.state_dict(),
-                               "rng_torch": torch.get_rng_state(), "state": dict(state),
-                               "metrics_lines": log.lines + 1, "scalers": _scalers_payload(xs, ys)})
-        log(event="checkpoint", kind=kind_, phase=phases[state["phase"]], epoch=state["epoch"],
-            batch=state["batch"])       # logged once saved: a reader seeing it can rely on the file
+    return DDP(model, device_ids=[where.device.index] if where.device.type == "cuda" else None,
+               find_unused_parameters=registry.kind(cfg["model"]).arch == "joint")
 
-    def save_best(name: str) -> None:
-        """Save the best weights with config and scalers on rank 0."""
-        if rank == 0:
-            save_checkpoint(run_dir / name, {"format": CHECKPOINT_FORMAT, "config_json": json.dumps(cfg),
-                                             "model": model.state_dict(), "scalers": _scalers_payload(xs, ys),
-                                             "epoch": state["best_epoch"], "val_loss": state["best"],
-                                             "phase": phases[state["phase"]]})
 
-    bs = int(cfg["batch_size"])
+def _save_last(s: Session, why: str) -> None:
+    """Save last.pt (the resume point) on rank 0, then log it (a reader seeing the record can rely on it)."""
+    if s.where.rank != 0:
+        return
+    save_checkpoint(s.where.run_dir / "last.pt", {
+        "format": CHECKPOINT_FORMAT, "config_json": json.dumps(s.cfg), "model": s.model.state_dict(),
+        "optimizer": s.opt.state_dict(), "plateau": s.plateau.state_dict(), "rng_torch": torch.get_rng_state(),
+        "state": asdict(s.state), "metrics_lines": s.log.lines + 1,
+        "scalers": _scalers_payload(s.data.x_scaler, s.data.y_scaler)})
+    s.log(event="checkpoint", kind=why, phase=s.phase, epoch=s.state.epoch, batch=s.state.batch)
+
+
+def _save_best(s: Session) -> None:
+    """Save the best weights with config and scalers on rank 0."""
+    if s.where.rank == 0:
+        save_checkpoint(s.where.run_dir / s.best_name, {
+            "format": CHECKPOINT_FORMAT, "config_json": json.dumps(s.cfg), "model": s.model.state_dict(),
+            "scalers": _scalers_payload(s.data.x_scaler, s.data.y_scaler), "epoch": s.state.best_epoch,
+            "val_loss": s.state.best, "phase": s.phase})
+
+
+def _train_epoch(s: Session, objective: Objective, ctx: Progress) -> float:
+    """Run (the rest of) one epoch's batches; returns the epoch's mean training loss."""
+    cfg, st, w = s.cfg, s.state, s.where
+    bs, seed, epoch = int(cfg["batch_size"]), int(cfg["seed"]), st.epoch
     limit = int(cfg["max_windows"]) if cfg.get("max_windows") else None
-    seed = int(cfg["seed"])
-    model.train()
-    while state["phase"] < len(phases):
-        phase = phases[state["phase"]]
-        objective = Objective(cfg, widths, phase)
-        best_name = "pretrain_best.pt" if phase == "pca" else "best.pt"
-        max_epochs = int(cfg["pretrain_epochs"] if phase == "pca" else cfg["epochs"])
-        while not state["stop"] and state["epoch"] < max_epochs:
-            epoch = state["epoch"]
-            t0 = time.monotonic()
-            order = train_ws.order(seed + 7919 * state["phase"], epoch, limit)
-            n_batches = max(math.ceil(len(order) / bs), 1)
-            while state["batch"] < n_batches:
-                ctx.check()
-                b = state["batch"]
-                idx = order[b * bs:(b + 1) * bs][rank::world]
-                torch.manual_seed(_batch_seed(seed, state["phase"], epoch, b, rank))
-                x, y, m = (t.to(device) for t in train_ws.batch(idx))
-                opt.zero_grad(set_to_none=True)
-                s, cnt = objective(net, x, y, m, epoch)
-                (s / cnt).backward()
-                opt.step()
-                tot, c = _allreduce([float(s.detach()), float(cnt)], world, device)
-                state["loss_sum"] += tot
-                state["loss_cnt"] += c
-                state["batch"] = b + 1
-                done = (epoch + (b + 1) / n_batches) / max(max_epochs, 1)
-                ctx.report(done, f"{phase} epoch {epoch + 1}/{max_epochs} batch {b + 1}/{n_batches} "
-                                 f"loss {state['loss_sum'] / max(state['loss_cnt'], 1):.4f}")
-                every = int(cfg["checkpoint_every"])
-                if every and (b + 1) % every == 0 and b + 1 < n_batches:
-                    checkpoint("batch")
-            train_loss = state["loss_sum"] / max(state["loss_cnt"], 1.0)
-            val_loss = _evaluate(net, objective, val_ws, cfg, epoch, rank, world, device)
-            if not (math.isfinite(val_loss) and math.isfinite(train_loss)):
-                raise InputError(f"training diverged: loss is {train_loss} (train) / {val_loss} (validation) "
-                                 f"at epoch {epoch + 1}", path=run_dir,
-                                 hint="check the corpus for missing values, or lower the learning rate")
-            record = {"phase": phase, "epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
-                      "lr": state["lr"], "epoch_time_s": time.monotonic() - t0, "lr_step": False}
-            if val_loss < state["best"] - 1e-12:
-                state.update(best=val_loss, best_epoch=epoch + 1, bad=0)
-                save_best(best_name)
-                record["best"] = True
-            else:
-                state["bad"] += 1
-            if state["bad"] >= int(cfg["patience"]):
-                if cfg["schedule"] == "thesis" and state["lr"] / 10 >= float(cfg["min_lr"]) * (1 - 1e-9):
-                    best_w = _best_weights(run_dir / best_name, rank, world)
-                    model.load_state_dict(best_w)
-                    state.update(lr=state["lr"] / 10, bad=0)
-                    for g in opt.param_groups:
-                        g["lr"] = state["lr"]
-                    record["lr_step"] = True
-                else:
-                    state["stop"] = "patience"
-            state["history"].append({k: record[k] for k in ("epoch", "train_loss", "val_loss", "lr")})
-            state.update(epoch=epoch + 1, batch=0, loss_sum=0.0, loss_cnt=0.0)
-            log(event="epoch", **record)
-            if on_epoch is not None and rank == 0:
-                on_epoch(record)
-            checkpoint("epoch")
-        if phase == "pca":
-            model.load_state_dict(_best_weights(run_dir / best_name, rank, world))
-            state.update(phase=state["phase"] + 1, epoch=0, batch=0, lr=float(cfg["lr"]), best=math.inf,
-                         best_epoch=-1, bad=0, stop="", history=[])
-            opt = _make_optimizer(cfg, model, state["lr"])
-            checkpoint("phase")
-        else:
-            state["phase"] += 1
-    summary = {"run_dir": str(run_dir), "model": cfg["model"], "subject": cfg.get("subject"),
-               "best_val_loss": state["best"], "best_epoch": state["best_epoch"],
-               "epochs_run": len(state["history"]), "stop_reason": state["stop"] or "epochs",
-               "history": state["history"], "world": world}
+    order = s.data.train.order(seed + 7919 * st.phase, epoch, limit)
+    n_batches = max(math.ceil(len(order) / bs), 1)
+    every = int(cfg["checkpoint_every"])
+    while st.batch < n_batches:
+        ctx.check()
+        b = st.batch
+        torch.manual_seed(_batch_seed(seed, st.phase, epoch, b, w.rank))
+        x, y, m = (t.to(w.device) for t in s.data.train.batch(order[b * bs:(b + 1) * bs][w.rank::w.world]))
+        s.opt.zero_grad(set_to_none=True)
+        total, cnt = objective(s.net, x, y, m, epoch)
+        (total / cnt).backward()
+        s.opt.step()
+        tot, c = _allreduce([float(total.detach()), float(cnt)], w.world, w.device)
+        st.loss_sum, st.loss_cnt, st.batch = st.loss_sum + tot, st.loss_cnt + c, b + 1
+        ctx.report((epoch + (b + 1) / n_batches) / max(s.max_epochs, 1),
+                   f"{s.phase} epoch {epoch + 1}/{s.max_epochs} batch {b + 1}/{n_batches} "
+                   f"loss {st.loss_sum / max(st.loss_cnt, 1):.4f}")
+        if every and (b + 1) % every == 0 and b + 1 < n_batches:
+            _save_last(s, "batch")
+    return st.loss_sum / max(st.loss_cnt, 1.0)
+
+
+def _step_schedule(s: Session, val_loss: float) -> dict[str, Any]:
+    """Best-checkpoint and plateau bookkeeping after an epoch: save best, or reload it and cut the lr, or stop."""
+    st = s.state
+    best_before = s.plateau.best
+    s.plateau.step(val_loss)
+    improved = bool(s.plateau.best < best_before)
+    lr_now = float(s.opt.param_groups[0]["lr"])
+    out = {"best": improved, "lr_step": lr_now < st.lr}
+    if improved:
+        st.best, st.best_epoch = val_loss, st.epoch + 1
+        _save_best(s)
+    elif out["lr_step"]:                                    # the thesis: reload the best weights, lr / 10
+        s.model.load_state_dict(_best_weights(s.where.run_dir / s.best_name, s.where.rank, s.where.world))
+    elif s.plateau.num_bad_epochs == 0:                     # plateau with no lr left to cut
+        st.stop = "patience"
+    st.lr, st.bad = lr_now, int(s.plateau.num_bad_epochs)
+    return out
+
+
+def _finish_epoch(s: Session, objective: Objective, train_loss: float, t0: float,
+                  on_epoch: Callable[[dict[str, Any]], None] | None) -> None:
+    """Validate, step the schedule, log the epoch record and checkpoint."""
+    st, w = s.state, s.where
+    val_loss = _evaluate(s.net, objective, s.data.val, s.cfg, st.epoch, w.rank, w.world, w.device)
+    if not (math.isfinite(val_loss) and math.isfinite(train_loss)):
+        raise InputError(f"training diverged: loss is {train_loss} (train) / {val_loss} (validation) "
+                         f"at epoch {st.epoch + 1}", path=w.run_dir,
+                         hint="check the corpus for missing values, or lower the learning rate")
+    record = {"phase": s.phase, "epoch": st.epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
+              "lr": st.lr, "epoch_time_s": time.monotonic() - t0}
+    flags = _step_schedule(s, val_loss)
+    record["lr_step"] = flags["lr_step"]
+    if flags["best"]:
+        record["best"] = True
+    st.history.append({k: record[k] for k in ("epoch", "train_loss", "val_loss", "lr")})
+    st.epoch, st.batch, st.loss_sum, st.loss_cnt = st.epoch + 1, 0, 0.0, 0.0
+    s.log(event="epoch", **record)
+    if on_epoch is not None and w.rank == 0:
+        on_epoch(record)
+    _save_last(s, "epoch")
+
+
+def _next_phase(s: Session) -> None:
+    """After pre-training: reload its best weights and start the joint phase with a fresh optimiser."""
+    st = s.state
+    if s.phase != "pca":
+        st.phase += 1
+        return
+    s.model.load_state_dict(_best_weights(s.where.run_dir / s.best_name, s.where.rank, s.where.world))
+    st.new_phase(float(s.cfg["lr"]))
+    s.opt = _make_optimizer(s.cfg, s.model, st.lr)
+    s.plateau = _make_plateau(s.cfg, s.opt)
+    _save_last(s, "phase")
+
+
+def _summary(s: Session) -> dict[str, Any]:
+    """The run summary (also summary.json and the log's done record on rank 0)."""
+    st = s.state
+    summary = {"run_dir": str(s.where.run_dir), "model": s.cfg["model"], "subject": s.cfg.get("subject"),
+               "best_val_loss": st.best, "best_epoch": st.best_epoch, "epochs_run": len(st.history),
+               "stop_reason": st.stop or "epochs", "history": st.history, "world": s.where.world}
+    if s.where.rank == 0:
+        s.log(event="done", best_val_loss=st.best, best_epoch=st.best_epoch, stop_reason=summary["stop_reason"])
+        (s.where.run_dir / "summary.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    return summary
+
+
+def _start(cfg: dict[str, Any], run_dir: Path) -> Session:
+    """Set up this process (rank, threads, device, run folder) and open (or resume) the session."""
+    rank, world = _dist()
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg["threads"]))
+    where = Where(rank, world, _device(cfg, rank), run_dir)
     if rank == 0:
-        log(event="done", best_val_loss=state["best"], best_epoch=state["best_epoch"],
-            stop_reason=summary["stop_reason"])
-        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
-    ctx.report(1.0, f"best val loss {state['best']:.4f} at epoch {state['best_epoch']}")
+        run_dir.mkdir(parents=True, exist_ok=True)
+    cfg, ckpt = _resume_config(cfg, run_dir)
+    s = _open_session(cfg, where, ckpt)
+    if ckpt is None:
+        s.log(event="start", config=s.cfg, train_windows=len(s.data.train), val_windows=len(s.data.val),
+              world=world, device=str(where.device))
+    else:
+        s.log(event="resume", phase=s.phase, epoch=s.state.epoch, batch=s.state.batch)
+    return s
+
+
+def train(cfg: dict[str, Any], run_dir: str | Path, ctx: Progress | None = None,
+          on_epoch: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Train (or resume) the run in `run_dir`; returns the summary also written to summary.json."""
+    ctx = ctx or _Quiet()
+    s = _start(cfg, Path(run_dir))
+    s.model.train()
+    while s.state.phase < len(s.phases):
+        objective = Objective(s.cfg, s.data.widths, s.phase)
+        while not s.state.stop and s.state.epoch < s.max_epochs:
+            t0 = time.monotonic()
+            train_loss = _train_epoch(s, objective, ctx)
+            _finish_epoch(s, objective, train_loss, t0, on_epoch)
+        _next_phase(s)
+    summary = _summary(s)
+    ctx.report(1.0, f"best val loss {s.state.best:.4f} at epoch {s.state.best_epoch}")
     return summary
 
 

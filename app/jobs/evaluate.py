@@ -35,8 +35,23 @@ def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str,
         "smooth_random_cca_per_utterance": s["smooth_random_cca_per_utterance"]["mean"],
         "permutation_p_cca_pooled": s["permutation"]["cca_pooled"]["p"],
     }
-    if "cvae" in res["results"]:
-        cs = res["results"]["cvae"]["summary"]
-        scores["cvae_pooled_cca"] = cs["cca_pooled"]
-        scores["cvae_diversity_across_samples_deg"] = cs.get("diversity_across_samples", float("nan"))
+    scores.update(_diversity_scores(res["results"]))
     return scores
+
+
+def _diversity_scores(results: dict[str, Any]) -> dict[str, float]:
+    """CVAE spread beside the truth's per-utterance std, Fréchet distances of CVAE and BLSTM, CVAE RMSE vs null."""
+    out: dict[str, float] = {}
+    if "blstm" in results:
+        out["blstm_frechet_pose_velocity"] = results["blstm"]["summary"]["diversity"]["frechet_pose_velocity"]
+    if "cvae" in results:
+        cs = results["cvae"]["summary"]
+        d = cs["diversity"]
+        out.update(cvae_pooled_cca=cs["cca_pooled"],
+                   cvae_diversity_across_samples_deg=cs.get("diversity_across_samples", float("nan")),
+                   cvae_sample_std_deg=d["sample_std_deg"], truth_utterance_std_deg=d["truth_std_deg"],
+                   cvae_spread_ratio=d["spread_ratio"], cvae_frechet_pose_velocity=d["frechet_pose_velocity"],
+                   cvae_frechet_sample_mean=d.get("frechet_sample_mean", float("nan")),
+                   cvae_rmse_deg=cs["rmse_deg"], cvae_rmse_deg_sample_mean=d.get("rmse_deg_sample_mean", float("nan")),
+                   cvae_mean_pose_null_rmse_deg=cs["nulls"]["mean_pose"]["rmse_deg"])
+    return out
