@@ -36,8 +36,8 @@ DEFAULTS: dict[str, Any] = {
     "subject": None, "features": None, "window": DEFAULT_STEPS, "pad": False, "batch_size": 64,
     "epochs": 100, "lr": 1e-3, "patience": 10, "min_lr": 1e-5, "dropout": 0.5, "schedule": None,
     "optimizer": None, "seed": 0, "max_windows": None, "val_stride": 1, "checkpoint_every": 0,
-    "kl_weight": 1.0, "kl_warmup_epochs": 0, "pretrain_epochs": None, "hidden": None, "decoder": None,
-    "latent": 6, "fork": None, "device": "auto", "threads": None,
+    "kl_weight": 1.0, "kl_warmup_epochs": 0, "kl_free_bits": 0.0, "pretrain_epochs": None, "hidden": None,
+    "decoder": None, "latent": 6, "fork": None, "device": "auto", "threads": None,
 }
 
 
@@ -167,10 +167,24 @@ class Objective:
         self.widths, self.phase, self.cfg = widths, phase, cfg
 
     def kl_beta(self, epoch: int) -> float:
-        """KL weight with optional linear warm-up over the first epochs."""
+        """KL weight with optional linear warm-up (annealing from ~0) over the first epochs."""
         w = float(self.cfg["kl_weight"])
         warm = int(self.cfg["kl_warmup_epochs"])
         return w * min(1.0, (epoch + 1) / warm) if warm > 0 else w
+
+    def kl_sum(self, mu: torch.Tensor, logvar: torch.Tensor, mask: torch.Tensor, width: int) -> torch.Tensor:
+        """KL of a batch on the loss-sum scale (nats per window, summed over windows), with free bits.
+
+        Each window's KL is rescaled to the batch's mean window size (a padded window's KL weighs per valid
+        value what a full one's does). Free bits: each latent dimension costs at least `kl_free_bits` nats
+        per window on average over the batch, so below that the KL has no pull and the encoder may use it.
+        """
+        from learning.models.cvae import kl_per_dim
+
+        elems = mask.to(mu.dtype).sum(dim=1).clamp(min=1) * width           # valid values per window (B,)
+        per_dim = kl_per_dim(mu, logvar) * (elems.mean() / elems)[:, None]  # (B, latent)
+        floor = float(self.cfg.get("kl_free_bits") or 0.0) * mask.shape[0]
+        return per_dim.sum(dim=0).clamp(min=floor).sum()
 
     def __call__(self, model: nn.Module, x: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,
                  epoch: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -178,11 +192,7 @@ class Objective:
         if self.arch == "cvae":
             pred, mu, logvar = model(x, y)
             sse, n = masked_mse(pred, y, mask)
-            from learning.models.cvae import kl_divergence
-
-            per_elem = mask.sum(dim=1).clamp(min=1) * y.shape[-1]
-            kl = (kl_divergence(mu, logvar) / per_elem).sum() * (n / mask.shape[0])
-            return sse + self.kl_beta(epoch) * kl, n
+            return sse + self.kl_beta(epoch) * self.kl_sum(mu, logvar, mask, y.shape[-1]), n
         pred = model(x)
         if self.arch == "joint":
             p = self.widths[0]

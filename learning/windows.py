@@ -16,26 +16,9 @@ import torch
 
 from geometry.errors import InputError
 from learning.corpus_reader import Corpus
+from learning.streams import StreamSel
 
 MIN_STEPS, MAX_STEPS, DEFAULT_STEPS = 29, 129, 129
-
-
-@dataclass(frozen=True)
-class StreamSel:
-    """A stream of the corpus and the columns of it a model uses (None = all)."""
-
-    stream: str
-    columns: tuple[int, ...] | None = None
-
-    def to_dict(self) -> dict:
-        """JSON form."""
-        return {"stream": self.stream, "columns": list(self.columns) if self.columns is not None else None}
-
-    @staticmethod
-    def from_dict(d: dict) -> StreamSel:
-        """Inverse of to_dict."""
-        cols = d.get("columns")
-        return StreamSel(d["stream"], tuple(cols) if cols is not None else None)
 
 
 @dataclass

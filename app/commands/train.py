@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 
 from app.commands._common import cli_context, emit_json
+from learning.models import registry
 
 COMMAND = "train"
 HELP = "train a head-pose / face model on a corpus (resumes RUN_DIR if it holds a checkpoint)"
-MODELS = ["blstm", "cvae", "listener-blstm", "listener-cvae", "audio-pca", "phone-pca", "pca-pose", "joint"]
 
 
 def _ints(text: str) -> list[int]:
@@ -18,7 +18,7 @@ def _ints(text: str) -> list[int]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("corpus", help="corpus HDF5 file (from `headpose corpus`)")
-    p.add_argument("--model", required=True, choices=MODELS, help="model kind (see docs/models.md)")
+    p.add_argument("--model", required=True, choices=registry.names(), help="model kind (see docs/models.md)")
     p.add_argument("--out", required=True, help="run folder (config.json, metrics.jsonl, last.pt, best.pt)")
     p.add_argument("--subject", help="subject for per-subject models (default: the first; 'all' pools every subject)")
     p.add_argument("--features", choices=["logfbank", "phones", "pca"], help="input stream")

@@ -45,6 +45,11 @@ class CVAE(nn.Module):
         return self.decode(x[None].expand(n, -1, -1), z)
 
 
+def kl_per_dim(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """KL(N(mu, σ²) || N(0, 1)) of each latent dimension, per sequence (B, latent)."""
+    return -0.5 * (1 + logvar - mu.pow(2) - logvar.exp())
+
+
 def kl_divergence(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
     """KL(N(mu, σ²) || N(0, I)) summed over the latent, per sequence (B,)."""
-    return -0.5 * torch.sum(1 + logvar - mu.pow(2) - logvar.exp(), dim=-1)
+    return kl_per_dim(mu, logvar).sum(dim=-1)

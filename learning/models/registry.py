@@ -1,16 +1,19 @@
-"""The model kinds the CLI and GUI offer: what each reads and predicts, its thesis sizes, how to build it."""
+"""The one list of model kinds: what each reads and predicts, its thesis sizes, how to build it.
+
+The CLI's --model choices, the GUI's model list and training all read KINDS; importing this module does not
+load torch (the networks are imported when one is built).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-
-from torch import nn
+from typing import TYPE_CHECKING
 
 from geometry.errors import InputError
-from learning.models.blstm import BLSTMRegressor
-from learning.models.cvae import CVAE
-from learning.models.joint import ForkedJoint
-from learning.windows import StreamSel
+from learning.streams import StreamSel
+
+if TYPE_CHECKING:
+    from torch import nn
 
 ROT = StreamSel("pose", (0, 1, 2))          # nod, yaw, roll (deg)
 POSE6 = StreamSel("pose", None)             # + tx, ty, tz (mm)
@@ -32,23 +35,38 @@ class ModelKind:
     schedule: str = "early"                 # "early" stopping, or "thesis" reload-best-and-divide-lr
     section: str = ""
     extra: dict = field(default_factory=dict)
+    title: str = ""                         # one line for menus and tooltips
+
+    @property
+    def label(self) -> str:
+        """'§6.4-6.5 speaker BLSTM 3×32': thesis section and title."""
+        return f"{self.section} {self.title}".strip()
 
 
 KINDS: dict[str, ModelKind] = {k.name: k for k in [
     ModelKind("blstm", "blstm", "speaker", True, ("logfbank", "phones"), (ROT,), (32, 32, 32),
-              schedule="thesis", section="§6.4-6.5"),
+              schedule="thesis", section="§6.4-6.5", title="speaker BLSTM 3×32"),
     ModelKind("cvae", "cvae", "speaker", False, ("logfbank", "phones"), (POSE6,), (128, 64, 32),
-              section="§5.5.3, §6.6", extra={"latent": 6}),
+              section="§5.5.3, §6.6", extra={"latent": 6}, title="CVAE 128-64-32, latent 6"),
     ModelKind("listener-blstm", "blstm", "listener", True, ("logfbank",), (ROT,), (32, 32, 32),
-              section="§7.3"),
+              section="§7.3", title="listener BLSTM"),
     ModelKind("listener-cvae", "cvae", "listener", False, ("logfbank",), (POSE6,), (128, 64, 32),
-              section="§7.4", extra={"latent": 6}),
-    ModelKind("audio-pca", "blstm", "speaker", True, ("logfbank",), (PCA,), (256, 128, 64), section="§8.3"),
-    ModelKind("phone-pca", "blstm", "speaker", True, ("phones",), (PCA,), (256, 128, 64), section="§8.4"),
-    ModelKind("pca-pose", "blstm", "speaker", True, ("pca",), (ROT,), (32, 32, 32), section="§8.5"),
+              section="§7.4", extra={"latent": 6}, title="listener CVAE"),
+    ModelKind("audio-pca", "blstm", "speaker", True, ("logfbank",), (PCA,), (256, 128, 64), section="§8.3",
+              title="audio → PCA 256-128-64"),
+    ModelKind("phone-pca", "blstm", "speaker", True, ("phones",), (PCA,), (256, 128, 64), section="§8.4",
+              title="phones → PCA"),
+    ModelKind("pca-pose", "blstm", "speaker", True, ("pca",), (ROT,), (32, 32, 32), section="§8.5",
+              title="PCA → pose 3×32"),
     ModelKind("joint", "joint", "speaker", True, ("logfbank", "phones"), (PCA, POSE6),
-              (256, 128, 96, 64, 32), optimizer="adam", section="§8.6", extra={"fork": [32, 32]}),
+              (256, 128, 96, 64, 32), optimizer="adam", section="§8.6", extra={"fork": [32, 32]},
+              title="forked joint model (Adam)"),
 ]}
+
+
+def names() -> list[str]:
+    """Every model kind's name, in menu order."""
+    return list(KINDS)
 
 
 def kind(name: str) -> ModelKind:
@@ -60,6 +78,10 @@ def kind(name: str) -> ModelKind:
 
 def build(config: dict, in_dim: int, out_dims: list[int]) -> nn.Module:
     """Instantiate the network a run config describes (in_dim inputs, target widths per target stream)."""
+    from learning.models.blstm import BLSTMRegressor
+    from learning.models.cvae import CVAE
+    from learning.models.joint import ForkedJoint
+
     k = kind(config["model"])
     hidden = list(config.get("hidden") or k.hidden)
     drop = float(config.get("dropout", 0.5))

@@ -28,11 +28,9 @@ from PySide6.QtWidgets import (
 )
 
 from app.gui.panels.base import PanelBase
+from learning.models import registry
 
-MODELS = {"blstm": "§6.4–6.5 speaker BLSTM 3×32", "cvae": "§5.5.3, §6.6 CVAE 128-64-32, latent 6",
-          "listener-blstm": "§7.3 listener BLSTM", "listener-cvae": "§7.4 listener CVAE",
-          "audio-pca": "§8.3 audio → PCA 256-128-64", "phone-pca": "§8.4 phones → PCA",
-          "pca-pose": "§8.5 PCA → pose 3×32", "joint": "§8.6 forked joint model (Adam)"}
+MODELS = {k.name: k.label for k in registry.KINDS.values()}
 
 
 class Panel(PanelBase):
