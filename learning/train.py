@@ -36,8 +36,8 @@ DEFAULTS: dict[str, Any] = {
     "subject": None, "features": None, "window": DEFAULT_STEPS, "pad": False, "batch_size": 64,
     "epochs": 100, "lr": 1e-3, "patience": 10, "min_lr": 1e-5, "dropout": 0.5, "schedule": None,
     "optimizer": None, "seed": 0, "max_windows": None, "val_stride": 1, "checkpoint_every": 0,
-    "kl_weight": 1.0, "kl_warmup_epochs": 0, "kl_free_bits": 0.0, "pretrain_epochs": None, "hidden": None,
-    "decoder": None, "latent": 6, "fork": None, "device": "auto", "threads": None,
+    "kl_weight": 1.0, "kl_warmup_epochs": 0, "kl_free_bits": 0.0, "val_samples": 0, "pretrain_epochs": None,
+    "hidden": None, "decoder": None, "latent": 6, "fork": None, "device": "auto", "threads": None,
 }
 
 
@@ -67,7 +67,7 @@ def make_config(corpus: str | Path, model: str, **overrides: Any) -> dict[str, A
     unknown = set(overrides) - set(DEFAULTS)
     if unknown:
         raise InputError(f"unknown training options {sorted(unknown)}", hint=f"known: {', '.join(DEFAULTS)}")
-    cfg = {**DEFAULTS, **{key: v for key, v in overrides.items() if v is not None}}
+    cfg = {**DEFAULTS, **k.defaults, **{key: v for key, v in overrides.items() if v is not None}}
     cfg.update(corpus=str(Path(corpus).resolve()), model=model)
     cfg["features"] = cfg["features"] or k.features[0]
     if cfg["features"] not in k.features:
@@ -166,11 +166,11 @@ class Objective:
         self.arch = registry.kind(cfg["model"]).arch
         self.widths, self.phase, self.cfg = widths, phase, cfg
 
-    def kl_beta(self, epoch: int) -> float:
-        """KL weight with optional linear warm-up (annealing from ~0) over the first epochs."""
+    def kl_beta(self, epoch: int | None) -> float:
+        """KL weight with optional linear warm-up (annealing from ~0) over the first epochs; None = full weight."""
         w = float(self.cfg["kl_weight"])
-        warm = int(self.cfg["kl_warmup_epochs"])
-        return w * min(1.0, (epoch + 1) / warm) if warm > 0 else w
+        warm = int(self.cfg.get("kl_warmup_epochs") or 0)
+        return w * min(1.0, (epoch + 1) / warm) if warm > 0 and epoch is not None else w
 
     def kl_sum(self, mu: torch.Tensor, logvar: torch.Tensor, mask: torch.Tensor, width: int) -> torch.Tensor:
         """KL of a batch on the loss-sum scale (nats per window, summed over windows), with free bits.
@@ -187,7 +187,7 @@ class Objective:
         return per_dim.sum(dim=0).clamp(min=floor).sum()
 
     def __call__(self, model: nn.Module, x: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,
-                 epoch: int) -> tuple[torch.Tensor, torch.Tensor]:
+                 epoch: int | None) -> tuple[torch.Tensor, torch.Tensor]:
         """(loss sum, element count) for a batch; loss = sum / count."""
         if self.arch == "cvae":
             pred, mu, logvar = model(x, y)
@@ -282,9 +282,43 @@ class _Log:
         self.lines += 1
 
 
-def _evaluate(model: nn.Module, objective: Objective, ws: WindowSet, cfg: dict[str, Any], epoch: int,
-              rank: int, world: int, device: torch.device) -> float:
-    """Mean validation loss over every val_stride-th window (sharded over ranks)."""
+def energy_score_sum(samples: torch.Tensor, y: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Sum over windows of the energy score of K sampled trajectories (K, B, T, D) against the truth (B, T, D).
+
+    ES = mean_k d(x_k, y) − ½ mean_{k≠l} d(x_k, x_l), d = RMS difference over the window's valid values. It is a
+    strictly proper score for a predictive distribution: a collapsed sampler (every sample the mean) and an
+    over-dispersed one both score worse than samples as spread as the truth's uncertainty.
+    """
+    m = mask[None, ..., None].to(samples.dtype)
+    n = m.sum(dim=(2, 3)).clamp(min=1) * 1.0                                 # (1, B) valid steps
+    width = samples.shape[-1]
+    to_truth = (((samples - y[None]) ** 2 * m).sum(dim=(2, 3)) / (n * width)).sqrt()        # (K, B)
+    diff = samples[:, None] - samples[None]                                  # (K, K, B, T, D)
+    between = ((diff ** 2 * m[None]).sum(dim=(3, 4)) / (n[None] * width)).clamp(min=1e-12).sqrt()
+    k = samples.shape[0]
+    spread = (between.sum(dim=(0, 1)) - between.diagonal(dim1=0, dim2=1).sum(dim=-1)) / max(k * (k - 1), 1)
+    return (to_truth.mean(dim=0) - 0.5 * spread).sum()
+
+
+def _val_batch(model: nn.Module, objective: Objective, x: torch.Tensor, y: torch.Tensor, m: torch.Tensor,
+               cfg: dict[str, Any], b: int) -> tuple[float, float]:
+    """(score sum, count) of one validation batch: the training loss, or for the CVAE the energy score of
+    `val_samples` prior samples per window (the quantity generation cares about: z ~ N(0, I), not the encoder)."""
+    k = int(cfg.get("val_samples") or 0)
+    net = getattr(model, "module", model)
+    if objective.arch != "cvae" or k < 2:
+        s, n = objective(model, x, y, m, None)
+        return float(s), float(n)
+    g = torch.Generator(device=x.device).manual_seed(int(cfg["seed"]) * 100003 + b)   # same z every epoch
+    z = torch.randn(k, x.shape[0], net.latent, generator=g, device=x.device)
+    samples = torch.stack([net.decode(x, z[i]) for i in range(k)])
+    return float(energy_score_sum(samples, y, m)), float(x.shape[0])
+
+
+def _evaluate(model: nn.Module, objective: Objective, ws: WindowSet, cfg: dict[str, Any], rank: int, world: int,
+              device: torch.device) -> float:
+    """Mean validation score over every val_stride-th window (sharded over ranks), on the final objective (full
+    KL weight: epochs during a KL warm-up are not favoured by their smaller weight); CVAE: see _val_batch."""
     model.eval()
     idx = np.arange(0, len(ws), max(int(cfg["val_stride"]), 1))[rank::world]
     tot, cnt = 0.0, 0.0
@@ -292,9 +326,9 @@ def _evaluate(model: nn.Module, objective: Objective, ws: WindowSet, cfg: dict[s
     with torch.no_grad():
         for b in range(0, len(idx), bs):
             x, y, m = (t.to(device) for t in ws.batch(idx[b:b + bs]))
-            s, n = objective(model, x, y, m, epoch)
-            tot += float(s)
-            cnt += float(n)
+            s, n = _val_batch(model, objective, x, y, m, cfg, b * world + rank)
+            tot += s
+            cnt += n
     tot, cnt = _allreduce([tot, cnt], world, device)
     model.train()
     return tot / max(cnt, 1.0)
@@ -531,7 +565,7 @@ def _finish_epoch(s: Session, objective: Objective, train_loss: float, t0: float
                   on_epoch: Callable[[dict[str, Any]], None] | None) -> None:
     """Validate, step the schedule, log the epoch record and checkpoint."""
     st, w = s.state, s.where
-    val_loss = _evaluate(s.net, objective, s.data.val, s.cfg, st.epoch, w.rank, w.world, w.device)
+    val_loss = _evaluate(s.net, objective, s.data.val, s.cfg, w.rank, w.world, w.device)
     if not (math.isfinite(val_loss) and math.isfinite(train_loss)):
         raise InputError(f"training diverged: loss is {train_loss} (train) / {val_loss} (validation) "
                          f"at epoch {st.epoch + 1}", path=w.run_dir,

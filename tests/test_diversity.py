@@ -108,3 +108,29 @@ def test_one_model_registry_feeds_cli_and_gui_without_torch():
 
     assert list(panel.MODELS) == registry.names()
     assert panel.MODELS["cvae"] == registry.kind("cvae").label
+
+
+def test_energy_score_matches_numpy_and_prefers_calibrated_spread():
+    from learning.train import energy_score_sum
+
+    rng = np.random.default_rng(3)
+    s, y = rng.normal(size=(4, 3, 10, 2)), rng.normal(size=(3, 10, 2))
+    mask = np.ones((3, 10), bool)
+    mask[1, 6:] = False
+    def d(a: np.ndarray, c: np.ndarray, v: np.ndarray) -> float:
+        """RMS difference over the valid steps."""
+        return float(np.sqrt(((a[v] - c[v]) ** 2).mean()))
+
+    expected = 0.0
+    for b in range(3):
+        v = mask[b]
+        expected += np.mean([d(s[k, b], y[b], v) for k in range(4)]) - 0.5 * np.mean(
+            [d(s[k, b], s[j, b], v) for k in range(4) for j in range(4) if k != j])
+    got = energy_score_sum(torch.from_numpy(s), torch.from_numpy(y), torch.from_numpy(mask))
+    assert float(got) == pytest.approx(expected, rel=1e-9)
+
+    truth = torch.from_numpy(rng.normal(size=(400, 20, 3)))     # truth ~ N(0, 1) around a zero mean
+    ones = torch.ones(400, 20, dtype=torch.bool)
+    noise = torch.from_numpy(rng.normal(size=(8, 400, 20, 3)))
+    score = {sd: float(energy_score_sum(sd * noise, truth, ones)) for sd in (0.0, 0.5, 1.0, 2.0)}
+    assert min(score, key=score.get) == 1.0                  # neither collapsed nor over-dispersed wins

@@ -37,7 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-stride", type=int, help="use every k-th validation window (default 1)")
     p.add_argument("--checkpoint-every", type=int, help="also checkpoint every k batches (default: epochs)")
     p.add_argument("--kl-weight", type=float, help="CVAE KL weight (default 1)")
-    p.add_argument("--kl-warmup-epochs", type=int, help="CVAE KL linear warm-up epochs (default 0)")
+    p.add_argument("--kl-warmup-epochs", type=int, help="CVAE KL linear warm-up epochs (CVAE default 10)")
+    p.add_argument("--kl-free-bits", type=float, help="CVAE free bits: nats per latent dim per window the KL "
+                                                        "does not penalise (see docs/models.md)")
     p.add_argument("--pretrain-epochs", type=int, help="joint model: epochs of PCA-route pre-training")
     p.add_argument("--threads", type=int, help="torch CPU threads")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], help="default: CUDA when present")
@@ -46,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 OPTIONS = ["subject", "features", "epochs", "seed", "window", "pad", "batch_size", "lr", "patience",
            "schedule", "dropout", "hidden", "max_windows", "val_stride", "checkpoint_every", "kl_weight",
-           "kl_warmup_epochs", "pretrain_epochs", "threads", "device"]
+           "kl_warmup_epochs", "kl_free_bits", "pretrain_epochs", "threads", "device"]
 
 
 def run(args: argparse.Namespace) -> int:

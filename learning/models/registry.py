@@ -36,6 +36,7 @@ class ModelKind:
     section: str = ""
     extra: dict = field(default_factory=dict)
     title: str = ""                         # one line for menus and tooltips
+    defaults: dict = field(default_factory=dict)   # training options this kind sets unlike learning.train.DEFAULTS
 
     @property
     def label(self) -> str:
@@ -43,15 +44,20 @@ class ModelKind:
         return f"{self.section} {self.title}".strip()
 
 
+# The CVAE picks its checkpoint by the energy score of 8 prior samples per validation window (docs/models.md).
+CVAE_TRAINING = {"val_samples": 8}
+
 KINDS: dict[str, ModelKind] = {k.name: k for k in [
     ModelKind("blstm", "blstm", "speaker", True, ("logfbank", "phones"), (ROT,), (32, 32, 32),
               schedule="thesis", section="§6.4-6.5", title="speaker BLSTM 3×32"),
     ModelKind("cvae", "cvae", "speaker", False, ("logfbank", "phones"), (POSE6,), (128, 64, 32),
-              section="§5.5.3, §6.6", extra={"latent": 6}, title="CVAE 128-64-32, latent 6"),
+              section="§5.5.3, §6.6", extra={"latent": 6}, title="CVAE 128-64-32, latent 6",
+              defaults=CVAE_TRAINING),
     ModelKind("listener-blstm", "blstm", "listener", True, ("logfbank",), (ROT,), (32, 32, 32),
               section="§7.3", title="listener BLSTM"),
     ModelKind("listener-cvae", "cvae", "listener", False, ("logfbank",), (POSE6,), (128, 64, 32),
-              section="§7.4", extra={"latent": 6}, title="listener CVAE"),
+              section="§7.4", extra={"latent": 6}, title="listener CVAE",
+              defaults=CVAE_TRAINING),
     ModelKind("audio-pca", "blstm", "speaker", True, ("logfbank",), (PCA,), (256, 128, 64), section="§8.3",
               title="audio → PCA 256-128-64"),
     ModelKind("phone-pca", "blstm", "speaker", True, ("phones",), (PCA,), (256, 128, 64), section="§8.4",
