@@ -543,8 +543,15 @@ def _train_epoch(s: Session, objective: Objective, ctx: Progress) -> float:
 
 
 def _step_schedule(s: Session, val_loss: float) -> dict[str, Any]:
-    """Best-checkpoint and plateau bookkeeping after an epoch: save best, or reload it and cut the lr, or stop."""
+    """Best-checkpoint and plateau bookkeeping after an epoch: save best, or reload it and cut the lr, or stop.
+
+    A CVAE is judged only once its KL warm-up is over (before, it is not yet the model it is trained to be).
+    """
     st = s.state
+    if st.epoch + 1 < int(s.cfg.get("kl_warmup_epochs") or 0) and registry.kind(s.cfg["model"]).arch == "cvae":
+        st.best, st.best_epoch = val_loss, st.epoch + 1   # still annealing the KL: keep the latest, judge nothing
+        _save_best(s)
+        return {"best": True, "lr_step": False}
     best_before = s.plateau.best
     s.plateau.step(val_loss)
     improved = bool(s.plateau.best < best_before)

@@ -102,7 +102,7 @@ def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str,
     opts.update(pad=True)   # an utterance shorter than the window is one window, its tail masked out
     blstm = train_job(ctx.sub(0.0, 0.5), corpus, "blstm", runs["blstm"], seed=seed, schedule="early",
                       subject=subject, **opts)
-    cvae_opts = {**opts, "hidden": [64, 32, 16], "kl_warmup_epochs": 2}
+    cvae_opts = {**opts, "hidden": [64, 32, 16]}   # KL warm-up, free bits, checkpoint choice: the kind's defaults
     train_job(ctx.sub(0.5, 0.95), corpus, "cvae", runs["cvae"], seed=seed, **cvae_opts)
     state["runs"] = {k: str(v) for k, v in runs.items()}
     from learning.predict import evaluate

@@ -44,8 +44,9 @@ class ModelKind:
         return f"{self.section} {self.title}".strip()
 
 
-# The CVAE picks its checkpoint by the energy score of 8 prior samples per validation window (docs/models.md).
-CVAE_TRAINING = {"val_samples": 8}
+# Against posterior collapse (docs/models.md): KL annealed over 10 epochs, 1 free nat per latent dimension, and
+# the checkpoint chosen after the warm-up by the energy score of 8 prior samples per validation window.
+CVAE_TRAINING = {"val_samples": 8, "kl_free_bits": 1.0, "kl_warmup_epochs": 10}
 
 KINDS: dict[str, ModelKind] = {k.name: k for k in [
     ModelKind("blstm", "blstm", "speaker", True, ("logfbank", "phones"), (ROT,), (32, 32, 32),
