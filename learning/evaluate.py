@@ -49,6 +49,8 @@ HOW = {
     **{f"null:{k}": v for k, v in NULL_HOW.items()},
     **{f"diversity:{k}": v for k, v in diversity.HOW.items()},
     "diversity:rmse_deg_sample_mean": "pooled rotation RMSE (deg) of the mean over each utterance's samples",
+    "diversity:rmse_deg_per_sample": "pooled rotation RMSE (deg) over every sample of every utterance (what one "
+                                     "sample is expected to score; the summary's rmse_deg scores the first)",
 }
 
 
@@ -224,6 +226,8 @@ def _diversity(pairs: list[Pair], cut: list[tuple[np.ndarray, np.ndarray, int]],
         return diversity.spread(truths, preds, None, fps)
     out = diversity.spread(truths, preds, samples, fps)
     out["rmse_deg_sample_mean"] = _pooled_rmse(truths, [s.mean(axis=0) for s in samples], slice(0, 3))
+    out["rmse_deg_per_sample"] = _pooled_rmse([t for t, s in zip(truths, samples, strict=True) for _ in s],
+                                              [x for s in samples for x in s], slice(0, 3))
     return out
 
 

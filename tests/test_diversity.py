@@ -68,6 +68,9 @@ def test_evaluate_pairs_reports_diversity_for_samples_and_points():
     assert d["sample_std_deg"] == pytest.approx(D.sample_std_deg(samples), rel=1e-12)
     mean_rmse = np.sqrt(np.mean(np.concatenate([(t[:, :3] - s.mean(0)[:, :3]) ** 2 for t, s in zip(truths, samples)])))
     assert d["rmse_deg_sample_mean"] == pytest.approx(mean_rmse, rel=1e-9)
+    sq = [((t[None, :, :3] - s[..., :3]) ** 2).ravel() for t, s in zip(truths, samples)]
+    per = np.sqrt(np.mean(np.concatenate(sq)))
+    assert d["rmse_deg_per_sample"] == pytest.approx(per, rel=1e-9)
     point = evaluate_pairs([Pair(p.uid, p.truth, p.pred, "A") for p in pairs], fps=FPS)["summary"]["diversity"]
     assert point["sample_std_deg"] == 0.0 and point["frechet_pose_velocity"] > 0
 

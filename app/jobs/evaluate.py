@@ -53,5 +53,6 @@ def _diversity_scores(results: dict[str, Any]) -> dict[str, float]:
                    cvae_spread_ratio=d["spread_ratio"], cvae_frechet_pose_velocity=d["frechet_pose_velocity"],
                    cvae_frechet_sample_mean=d.get("frechet_sample_mean", float("nan")),
                    cvae_rmse_deg=cs["rmse_deg"], cvae_rmse_deg_sample_mean=d.get("rmse_deg_sample_mean", float("nan")),
+                   cvae_rmse_deg_per_sample=d.get("rmse_deg_per_sample", float("nan")),
                    cvae_mean_pose_null_rmse_deg=cs["nulls"]["mean_pose"]["rmse_deg"])
     return out
