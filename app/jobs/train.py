@@ -102,7 +102,10 @@ def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str,
     opts.update(pad=True)   # an utterance shorter than the window is one window, its tail masked out
     blstm = train_job(ctx.sub(0.0, 0.5), corpus, "blstm", runs["blstm"], seed=seed, schedule="early",
                       subject=subject, **opts)
-    cvae_opts = {**opts, "hidden": [64, 32, 16]}   # KL warm-up, free bits, checkpoint choice: the kind's defaults
+    # KL warm-up, free bits and energy-score checkpoint choice are the kind's defaults; after the warm-up the CVAE
+    # overfits the demo's few hundred windows while its validation score stays flat, so it stops 3 epochs on
+    # (patience 12: best epoch 25, per-sample RMSE 3.60 deg; patience 3: epoch 13, 3.42 vs the null's 3.55)
+    cvae_opts = {**opts, "hidden": [64, 32, 16], "patience": 3}
     train_job(ctx.sub(0.5, 0.95), corpus, "cvae", runs["cvae"], seed=seed, **cvae_opts)
     state["runs"] = {k: str(v) for k, v in runs.items()}
     from learning.predict import evaluate
