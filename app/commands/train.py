@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 
 from app.commands._common import bounded, cli_context, emit_json, nonneg_float, nonneg_int, positive_int
+from learning.models import registry
 
 COMMAND = "train"
 HELP = "train a head-pose / face model on a corpus (resumes RUN_DIR if it holds a checkpoint)"
-MODELS = ["blstm", "cvae", "listener-blstm", "listener-cvae", "audio-pca", "phone-pca", "pca-pose", "joint"]
 
 
 def _ints(text: str) -> list[int]:
@@ -18,7 +18,7 @@ def _ints(text: str) -> list[int]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("corpus", help="corpus HDF5 file (from `headpose corpus`)")
-    p.add_argument("--model", required=True, choices=MODELS, help="model kind (see docs/models.md)")
+    p.add_argument("--model", required=True, choices=registry.names(), help="model kind (see docs/models.md)")
     p.add_argument("--out", required=True, help="run folder (config.json, metrics.jsonl, last.pt, best.pt)")
     p.add_argument("--subject", help="subject for per-subject models (default: the first; 'all' pools every subject)")
     p.add_argument("--features", choices=["logfbank", "phones", "pca"], help="input stream")
@@ -38,7 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-stride", type=positive_int, help="use every k-th validation window (default 1)")
     p.add_argument("--checkpoint-every", type=positive_int, help="also checkpoint every k batches (default: epochs)")
     p.add_argument("--kl-weight", type=nonneg_float, help="CVAE KL weight (default 1)")
-    p.add_argument("--kl-warmup-epochs", type=nonneg_int, help="CVAE KL linear warm-up epochs (default 0)")
+    p.add_argument("--kl-warmup-epochs", type=nonneg_int, help="CVAE KL linear warm-up epochs (CVAE default 10)")
+    p.add_argument("--kl-free-bits", type=nonneg_float, help="CVAE free bits: nats per latent dim per window the KL "
+                                                              "does not penalise (see docs/models.md)")
     p.add_argument("--pretrain-epochs", type=nonneg_int, help="joint model: epochs of PCA-route pre-training")
     p.add_argument("--threads", type=bounded(int, 1, 1024), help="torch CPU threads")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], help="default: CUDA when present")
@@ -47,7 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 OPTIONS = ["subject", "features", "epochs", "seed", "window", "pad", "batch_size", "lr", "patience",
            "schedule", "dropout", "hidden", "max_windows", "val_stride", "checkpoint_every", "kl_weight",
-           "kl_warmup_epochs", "pretrain_epochs", "threads", "device"]
+           "kl_warmup_epochs", "kl_free_bits", "pretrain_epochs", "threads", "device"]
 
 
 def _check_run_args(args: argparse.Namespace) -> None:
