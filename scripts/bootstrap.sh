@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Make or reuse the local virtual environment .venv and install the workstation (with test extras).
+# Make or reuse the local virtual environment .venv and install the workstation (with the test extras and the
+# optional generic face landmarks, so their tests run too).
 # torch is installed first at the CPU build that lies on this machine's disk (2.13.0), so the
 # project's torch range is already satisfied and pip never pulls a multi-GB CUDA build.
 set -euo pipefail
@@ -10,7 +11,7 @@ stamp=.venv/.installed-$(cat pyproject.toml scripts/bootstrap.sh | sha1sum | cut
 if [ ! -f "$stamp" ]; then
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -c "import torch" 2>/dev/null || .venv/bin/python -m pip install -q "torch==2.13.0"
-  .venv/bin/python -m pip install -q -e ".[test]"
+  .venv/bin/python -m pip install -q -e ".[test,landmarks]"
   rm -f .venv/.installed-*
   touch "$stamp"
 fi
