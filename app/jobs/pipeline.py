@@ -126,14 +126,16 @@ def run_corpus(ctx: JobContext, project: Project) -> dict[str, Any]:
 
 
 def run_training(ctx: JobContext, project: Project) -> dict[str, Any]:
-    """Train the thesis' speaker BLSTM on the exported corpus (models/runs/pipeline-blstm)."""
+    """Train the thesis' speaker BLSTM on the exported corpus (models/runs/pipeline-blstm), with any options
+    of project.toml's [stages.training] (e.g. epochs, hidden) over the thesis' defaults."""
     from app.jobs.train import train_job
     from geometry.errors import InputError
 
     corpus = project.root / CORPUS
     if not corpus.exists():
         raise InputError("no corpus yet", path=str(corpus), hint="run the Corpus stage first")
-    return train_job(ctx, corpus, "blstm", project.root / RUNS / SPEAKER_RUN, subject="all")
+    options = {"subject": "all", **project.config.stages.get("training", {})}
+    return train_job(ctx, corpus, "blstm", project.root / RUNS / SPEAKER_RUN, **options)
 
 
 def run_review(ctx: JobContext, project: Project) -> dict[str, Any]:
