@@ -10,7 +10,7 @@ HELP = "open the desktop workstation (optionally a project, a panel, or just sav
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("project", nargs="?", help="project folder to open")
-    p.add_argument("--panel", help="panel to show first (Viewer, Calibration, Tracking, Reconstruction, "
+    p.add_argument("--panel", help="panel to show first (Pipeline, Viewer, Calibration, Tracking, Reconstruction, "
                                    "Corpus, Training, Review)")
     p.add_argument("--screenshot", metavar="FILE.png", help="render the window offscreen, save it, exit")
 
@@ -41,7 +41,7 @@ def _check(args: argparse.Namespace) -> None:
     from app.gui.panels import PANELS
     from geometry.errors import InputError
 
-    names = ["Viewer", *(title for _, title in PANELS)]
+    names = ["Pipeline", "Viewer", *(title for _, title in PANELS)]
     if args.panel and args.panel.lower() not in {n.lower() for n in names}:
         raise InputError(f"--panel {args.panel!r}: there is no such panel", hint=f"panels are {', '.join(names)}")
     if args.project and not (Path(args.project) / "project.toml").is_file() \

@@ -96,6 +96,15 @@ def _file_status(path: Path, what: str) -> StageStatus:
     return StageStatus("done", str(path), time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(path.stat().st_mtime)))
 
 
+def _runs_status(project: Project) -> StageStatus:
+    """Done when any trained run lies in models/runs (the pipeline's own, or one trained elsewhere)."""
+    runs = sorted((project.root / RUNS).glob("*/config.json"), key=lambda p: p.stat().st_mtime)
+    if not runs:
+        return StageStatus("not run", "no trained run yet")
+    newest = _file_status(runs[-1], "trained run")
+    return StageStatus("done", f"{len(runs)} run(s), newest {runs[-1].parent.name}", newest.created)
+
+
 def run_calibration(ctx: JobContext, project: Project) -> dict[str, Any]:
     """Calibrate the rig from the project's calibration footage with its settings."""
     from app.jobs.calibrate import calibrate_project, summary
@@ -155,8 +164,7 @@ STAGES: list[Stage] = [
     Stage("reconstruction", "Reconstruction", ("calibration", "tracking"), run_reconstruction,
           reconstruction_status),
     Stage("corpus", "Corpus", ("reconstruction",), run_corpus, lambda p: _file_status(p.root / CORPUS, "corpus")),
-    Stage("training", "Training", ("corpus",), run_training,
-          lambda p: _file_status(p.root / RUNS / SPEAKER_RUN / "config.json", "trained run")),
+    Stage("training", "Training", ("corpus",), run_training, lambda p: _runs_status(p)),
     Stage("review", "Review", ("training",), run_review, lambda p: _file_status(p.root / REPORT, "report")),
 ]
 BY_NAME = {s.name: s for s in STAGES}

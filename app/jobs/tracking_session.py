@@ -7,6 +7,7 @@ checkpoints (before a rebuild or re-track, and when the project closes), and on 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -223,7 +224,8 @@ class TrackingSession:
         out = {}
         for v, (c, cam) in enumerate(zip(cams, cameras)):
             e = np.linalg.norm(cam.project(X) - uv[v], axis=-1)
-            with np.errstate(all="ignore"):
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)   # a frame no view saw: NaN, as meant
                 out[c] = np.nanmedian(np.where(np.isfinite(e), e, np.nan), axis=1)
         return out
 

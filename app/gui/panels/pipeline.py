@@ -90,7 +90,10 @@ class Panel(PanelBase):
         self.table.verticalHeader().setVisible(False)
         self.table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
         hdr = self.table.horizontalHeader()
-        hdr.setSectionResizeMode(2, QHeaderView.ResizeMode.Stretch)
+        self.table.setProperty("keep_columns", True)
+        for col, mode in enumerate((QHeaderView.ResizeMode.ResizeToContents, QHeaderView.ResizeMode.ResizeToContents,
+                                    QHeaderView.ResizeMode.Stretch, QHeaderView.ResizeMode.ResizeToContents)):
+            hdr.setSectionResizeMode(col, mode)
         self.run_buttons: dict[str, QPushButton] = {}
         for i, stage in enumerate(STAGES):
             self.table.setItem(i, 0, QTableWidgetItem(stage.title))
@@ -154,8 +157,6 @@ class Panel(PanelBase):
             self.table.setItem(i, 2, d)
             self.run_buttons[stage.name].setEnabled(self.running is None)
         self.cancel_button.setEnabled(self.running is not None)
-        self.table.resizeColumnToContents(0)
-        self.table.resizeColumnToContents(1)
 
     def state_of(self, name: str) -> str:
         """The status text shown for stage `name` (for tests and the status bar)."""
@@ -169,6 +170,10 @@ class Panel(PanelBase):
         if project is None:
             return False
         stage = next(s for s in STAGES if s.name == name)
+        if name in ("training", "review"):
+            # torch's first import must happen on the GUI thread: importing it first inside a worker thread
+            # can deadlock on its import-time initialisation (seen offscreen with the event loop waiting)
+            import torch  # noqa: F401
         self.failures.pop(name, None)
         started = self.window_.jobs.start(stage.run, project, title=stage.title,
                                           on_done=lambda _r: self._finished(name),

@@ -51,6 +51,8 @@ def fit_tables(root: QWidget, settings: QSettings, prefix: str) -> int:
     n = 0
     for i, view in enumerate(root.findChildren(QTableView)):
         view.setItemDelegate(ElidedToolTipDelegate(view))
+        if view.property("keep_columns"):          # a table that lays out its own columns
+            continue
         header = view.horizontalHeader()
         header.setSectionResizeMode(QHeaderView.ResizeMode.Interactive)
         header.setStretchLastSection(True)
