@@ -11,12 +11,13 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
 
 from app.jobs.base import JobContext, die_with_parent
+from app.jobs.stage import StageResult, StageSettings, read_record, save_record
 from geometry.board import (
     DEFAULT_MAX_EDGE_WIDTH_PX,
     Charuco,
@@ -352,9 +353,46 @@ def project_sources(project) -> list[Source]:
     return out
 
 
+@dataclass
+class Settings(StageSettings):
+    """project.toml [stages.calibration]: `excluded` is a per-camera table of common frames left out; the
+    solver's options (geometry.calibrate.CalibOptions fields: dist_terms, fix_aspect, ...) go in `extra`;
+    `reuse_detections` re-solves from the stored detections; `workers`: detection processes (None: all)."""
+
+    TABLE: ClassVar[str] = "calibration"
+    stride: int = 1
+    max_views: int = 50
+    excluded: dict[str, list[int]] = field(default_factory=dict)
+    workers: int | None = None
+    reuse_detections: bool = False
+
+
+@dataclass
+class Result(StageResult):
+    """Per camera intrinsics, RMS, views used and rejected, σ; per pair R (Rodrigues), T, RMS; warnings."""
+
+    cameras: dict[str, dict[str, Any]] = field(default_factory=dict)
+    pairs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+
+def run(ctx: JobContext, project, settings: Settings | None = None) -> Result:
+    """The stage contract: calibrate the project's rig from its footage and save it to the store."""
+    st = settings if settings is not None else Settings.for_project(project)
+    sol, det = calibrate_project(ctx, project, stride=st.stride, workers=st.workers, max_views=st.max_views,
+                                 options=options_from(st.to_dict()), reuse_detections=st.reuse_detections,
+                                 excluded=st.excluded)
+    return Result(**summary(sol, det))
+
+
+def load(project) -> Result | None:
+    """What the last calibration solved (None when the project was never calibrated from footage)."""
+    return read_record(project, "calibrate", Result)
+
+
 def settings(project) -> dict[str, Any]:
-    """The project's calibration stage settings (project.toml [stages.calibration])."""
-    return dict(project.config.stages.get("calibration", {}))
+    """The project's calibration stage settings (project.toml [stages.calibration]) as a dict."""
+    return Settings.for_project(project).to_dict()
 
 
 def options_from(s: dict[str, Any]) -> CalibOptions:
@@ -365,7 +403,8 @@ def options_from(s: dict[str, Any]) -> CalibOptions:
 
 def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, workers: int | None = None,
                       max_views: int | None = None, options: CalibOptions | None = None,
-                      reuse_detections: bool = False) -> tuple[RigSolution, Detections]:
+                      reuse_detections: bool = False, excluded: dict[str, list[int]] | None = None,
+                      ) -> tuple[RigSolution, Detections]:
     """Calibrate a project from its footage and save cameras, pairs and per-view verdicts to the store."""
     st = settings(project)
     board = project.config.board
@@ -374,7 +413,7 @@ def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, wo
     stride = int(stride or st.get("stride", 1))
     max_views = int(max_views or st.get("max_views", 50))
     options = options or options_from(st)
-    excluded = {c: [int(f) for f in v] for c, v in st.get("excluded", {}).items()}
+    excluded = {c: [int(f) for f in v] for c, v in (st.get("excluded", {}) if excluded is None else excluded).items()}
     sources = project_sources(project)
     pairs = [tuple(p) for p in project.config.rig.pairs
              if p[0] in {s.name for s in sources} and p[1] in {s.name for s in sources}]
@@ -387,6 +426,7 @@ def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, wo
     save(project, sol, det, {"board": [cols, rows, sq], "stride": stride, "max_views": max_views,
                              "options": asdict(options), "excluded": excluded,
                              "footage": {s.name: project.relative(s.where()) for s in sources}})
+    save_record(project, "calibrate", Result(**summary(sol, det)))
     ctx.report(1.0, "calibration saved")
     return sol, det
 

@@ -10,26 +10,84 @@ media/textgrids/<take>_<subject>.TextGrid); pose and PCA from reconstruction
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass, field
 from fractions import Fraction
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from app.jobs.base import JobContext
-from app.jobs.settings import layered
+from app.jobs.stage import StageResult, StageSettings, read_record, save_record
 from capture.project import Project
 from geometry.errors import InputError
 
 STAGE = "corpus"
-DEFAULTS = {"preset": "thesis", "seed": 0, "test_fraction": 0.1, "val_fraction": 0.1,
-            "pose_source": "store", "roles": ["speaker", "listener"], "max_gap_frames": 12,
-            "min_piece_frames": 60}
+CORPUS = Path("exports") / "corpus.h5"
+
+
+@dataclass
+class Settings(StageSettings):
+    """project.toml [stages.corpus]; `textgrids` is a per-take, per-subject table of TextGrid paths; `out`
+    the corpus file (None: <project>/exports/corpus.h5)."""
+
+    TABLE: ClassVar[str] = STAGE
+    preset: str = "thesis"
+    seed: int = 0
+    test_fraction: float = 0.1
+    val_fraction: float = 0.1
+    pose_source: str = "store"
+    roles: list[str] = field(default_factory=lambda: ["speaker", "listener"])
+    max_gap_frames: int = 12
+    min_piece_frames: int = 60
+    textgrids: dict[str, dict[str, str]] = field(default_factory=dict)
+    out: str | None = None
+
+
+@dataclass
+class Result(StageResult):
+    """The exported corpus file, its counts and splits, and how curation went."""
+
+    corpus: str = ""
+    utterances: int = 0
+    frames: int = 0
+    splits: dict[str, Any] = field(default_factory=dict)
+    feature_frames_match: float = 0.0
+    phones_mapped_fraction: float = 0.0
+    unmapped_phones: list[str] = field(default_factory=list)
+    dropped_missing_pose: list[str] = field(default_factory=list)
+    split_at_missing_pose: list[str] = field(default_factory=list)
+
+
+DEFAULTS = {k: v for k, v in asdict(Settings()).items() if k not in ("extra", "textgrids", "out")}
 
 
 def settings(project: Project, **overrides: Any) -> dict[str, Any]:
-    """Stage settings: defaults < project.toml [stages.corpus] < explicit overrides (None ignored)."""
-    return layered(DEFAULTS, project.config.stages.get(STAGE, {}), overrides)
+    """Stage settings as a dict: defaults < project.toml [stages.corpus] < explicit overrides (None ignored)."""
+    return Settings.for_project(project, **overrides).to_dict()
+
+
+def run(ctx: JobContext, project: Project, settings: Settings | None = None) -> Result:
+    """The stage contract: build and export the corpus (to settings.out, default exports/corpus.h5)."""
+    st = settings if settings is not None else Settings.for_project(project)
+    params = {k: v for k, v in st.to_dict().items() if k != "out"}
+    return Result(**export_corpus(project, ctx, out=st.out, **params))
+
+
+def load(project: Project) -> Result | None:
+    """The last export (None when none was made, or its file is gone)."""
+    res = read_record(project, "corpus", Result)
+    return res if res is not None and Path(res.corpus).exists() else None
+
+
+def corpus_file(project: Project) -> Path:
+    """The project's corpus for the stages after this one: the last export, else exports/corpus.h5
+    (InputError when there is none yet)."""
+    res = load(project)
+    path = Path(res.corpus) if res is not None else project.root / CORPUS
+    if not path.exists():
+        raise InputError("no corpus yet", path=str(path), hint="run the Corpus stage first")
+    return path
 
 
 def take_audio(project: Project, take: str, subject: str, gt: Any = None) -> np.ndarray:
@@ -258,8 +316,9 @@ def _groundtruth(project: Project) -> Any:
     return groundtruth.load(project.root)
 
 
-def run(project: Project, ctx: JobContext, *, out: str | Path | None = None, **overrides: Any) -> dict[str, Any]:
-    """Build and export the corpus; returns a JSON-ready report."""
+def export_corpus(project: Project, ctx: JobContext, *, out: str | Path | None = None,
+                  **overrides: Any) -> dict[str, Any]:
+    """Build and export the corpus; saves the stage's record; returns a JSON-ready report."""
     from learning.corpus import assign_splits, export, info
 
     st = settings(project, **overrides)
@@ -269,7 +328,7 @@ def run(project: Project, ctx: JobContext, *, out: str | Path | None = None, **o
     for it in items:
         it.split = splits[it.group]
     ctx.report(0.85, "writing corpus")
-    out = Path(out) if out else project.root / "exports" / "corpus.h5"
+    out = Path(out) if out else project.root / CORPUS
     provenance = {"stage": STAGE, "project": str(project.root), "pose_source": st["pose_source"],
                   "preset": st["preset"], "seed": int(st["seed"]), "max_gap_frames": int(st["max_gap_frames"]),
                   "dropped_missing_pose": report["dropped_missing_pose"],
@@ -278,8 +337,10 @@ def run(project: Project, ctx: JobContext, *, out: str | Path | None = None, **o
     export(out, items, seed=int(st["seed"]), provenance=provenance, fps=project.config.rig.fps)
     ctx.report(1.0, "corpus written")
     summary = info(out)
-    return {"corpus": str(out), "utterances": len(items), "frames": summary["frames"],
-            "splits": summary["splits"], **report}
+    res = {"corpus": str(out), "utterances": len(items), "frames": summary["frames"],
+           "splits": summary["splits"], **report}
+    save_record(project, "corpus", Result(**res))
+    return res
 
 
 def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[str, float]:
@@ -289,7 +350,7 @@ def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[
     # a demo-sized corpus (a few dozen utterances): hold out a quarter for testing, so the pooled scores and
     # the permutation test rest on several held-out speaker utterances rather than one or two
     small = len(project.config.takes) < 10
-    res = run(project, ctx, pose_source="store" if has_pose else "groundtruth", seed=state.get("seed", 0),
+    res = export_corpus(project, ctx, pose_source="store" if has_pose else "groundtruth", seed=state.get("seed", 0),
               test_fraction=0.25 if small else None, val_fraction=0.15 if small else None)
     state["corpus"] = res["corpus"]
     return {"utterances": float(res["utterances"]), "frames": float(res["frames"]),

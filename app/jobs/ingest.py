@@ -2,12 +2,58 @@
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 from app.jobs.base import JobContext
+from app.jobs.stage import StageResult, StageSettings, read_record, save_record
 from capture.ingest import ImportReport, import_take
 from capture.lock import project_lock
 from capture.project import Project
+
+
+@dataclass
+class Settings(StageSettings):
+    """One import: the take's name, {camera: video file}, {subject: audio file}, how files are placed
+    (reference | copy | link), the scene id, and whether an existing take of that name is replaced;
+    project.toml [stages.ingest] may set the mode."""
+
+    TABLE: ClassVar[str] = "ingest"
+    take: str = ""
+    cameras: dict[str, str] = field(default_factory=dict)
+    audio: dict[str, str] = field(default_factory=dict)
+    mode: str = "reference"
+    scene: str = ""
+    replace: bool = False
+
+
+@dataclass
+class Result(StageResult):
+    """What the last import found: per-stream offsets (frames), audio offsets (s) with confidence, warnings."""
+
+    take: str = ""
+    video_offsets: dict[str, int] = field(default_factory=dict)
+    audio_offsets_s: dict[str, float] = field(default_factory=dict)
+    audio_confidence: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+
+def run(ctx: JobContext, project: Project, settings: Settings | None = None) -> Result:
+    """The stage contract: import the settings' take (InputError when it names no take or camera)."""
+    from geometry.errors import InputError
+
+    st = settings if settings is not None else Settings.for_project(project)
+    if not st.take or not st.cameras:
+        raise InputError("an import needs a take name and at least one camera file",
+                         hint="give --take NAME --camera CAM=FILE")
+    report = run_import(ctx, project, st.take, st.cameras, st.audio, mode=st.mode, scene=st.scene,
+                        replace=st.replace)
+    return save_record(project, "ingest", Result(**report.to_dict()))
+
+
+def load(project: Project) -> Result | None:
+    """The last import's report (None when nothing was imported through the stage)."""
+    return read_record(project, "ingest", Result)
 
 
 def run_import(ctx: JobContext, project: Project, take: str, cameras: dict[str, str],

@@ -1,9 +1,10 @@
 """The project's stages in order, each with one way to run it and one way to read its status.
 
 Used by the GUI's Pipeline page (and usable from a batch script): `STAGES` lists calibration → tracking →
-reconstruction → corpus → training → review, each a `Stage` whose `run(ctx, project)` starts it with the
-project's own settings and whose `status(project)` says `not run`, `partial`, `done` or `stale` (an input
-stage wrote after it), with a reason. Stage outputs are dated by the `created` time in their provenance.
+reconstruction → corpus → training → review, each a `Stage` whose `run(ctx, project)` is its module's
+contract `run(ctx, project, Settings.for_project(project))` (app/jobs/stage.py) and whose `status(project)`
+says `not run`, `partial`, `done` or `stale` (an input stage wrote after it), with a reason. Stage outputs
+are dated by the `created` time in their provenance.
 """
 
 from __future__ import annotations
@@ -15,12 +16,10 @@ from pathlib import Path
 from typing import Any
 
 from app.jobs.base import JobContext
+from app.jobs.corpus import CORPUS
+from app.jobs.report import REPORT
+from app.jobs.train import RUNS
 from capture.project import Project
-
-CORPUS = Path("exports") / "corpus.h5"
-RUNS = Path("models") / "runs"
-SPEAKER_RUN = "pipeline-blstm"
-REPORT = Path("exports") / "report" / "report.html"
 
 
 @dataclass(frozen=True)
@@ -41,6 +40,7 @@ class Stage:
     needs: tuple[str, ...]
     run: Callable[[JobContext, Project], Any]
     status: Callable[[Project], StageStatus]
+    module: str = ""  # the app/jobs stage module whose contract run() and load() this row uses
 
 
 def _created(f, key: str) -> str:
@@ -105,67 +105,26 @@ def _runs_status(project: Project) -> StageStatus:
     return StageStatus("done", f"{len(runs)} run(s), newest {runs[-1].parent.name}", newest.created)
 
 
-def run_calibration(ctx: JobContext, project: Project) -> dict[str, Any]:
-    """Calibrate the rig from the project's calibration footage with its settings."""
-    from app.jobs.calibrate import calibrate_project, summary
+def _contract_run(module: str) -> Callable[[JobContext, Project], Any]:
+    """The stage's contract run with the project's own settings (app/jobs/stage.py)."""
+    def run(ctx: JobContext, project: Project) -> Any:
+        from app.jobs.stage import run_stage
 
-    sol, det = calibrate_project(ctx, project)
-    return summary(sol, det)
-
-
-def run_tracking(ctx: JobContext, project: Project) -> dict[str, Any]:
-    """Track every stream with the project's AAMs (manual edits are kept)."""
-    from app.jobs.track import track_project
-
-    return track_project(ctx, project)
-
-
-def run_reconstruction(ctx: JobContext, project: Project) -> dict[str, Any]:
-    """Triangulate, separate pose and deformation, fit the shape PCA, for every take."""
-    from app.jobs.reconstruct import run
-
-    return run(project, ctx)
-
-
-def run_corpus(ctx: JobContext, project: Project) -> dict[str, Any]:
-    """Export the corpus to exports/corpus.h5."""
-    from app.jobs.corpus import run
-
-    return run(project, ctx, out=project.root / CORPUS)
-
-
-def run_training(ctx: JobContext, project: Project) -> dict[str, Any]:
-    """Train the thesis' speaker BLSTM on the exported corpus (models/runs/pipeline-blstm), with any options
-    of project.toml's [stages.training] (e.g. epochs, hidden) over the thesis' defaults."""
-    from app.jobs.train import train_job
-    from geometry.errors import InputError
-
-    corpus = project.root / CORPUS
-    if not corpus.exists():
-        raise InputError("no corpus yet", path=str(corpus), hint="run the Corpus stage first")
-    options = {"subject": "all", **project.config.stages.get("training", {})}
-    return train_job(ctx, corpus, "blstm", project.root / RUNS / SPEAKER_RUN, **options)
-
-
-def run_review(ctx: JobContext, project: Project) -> dict[str, Any]:
-    """Score every trained run beside the nulls and write exports/report/report.html."""
-    from app.jobs.report import report_runs
-    from geometry.errors import InputError
-
-    runs = {p.parent.name: str(p.parent) for p in sorted((project.root / RUNS).glob("*/config.json"))}
-    if not runs:
-        raise InputError("no trained run yet", path=str(project.root / RUNS), hint="run the Training stage first")
-    return report_runs(ctx, runs, str(project.root / CORPUS), project.root / REPORT)
+        return run_stage(module, ctx, project)
+    run.__name__ = f"run_{module}"
+    return run
 
 
 STAGES: list[Stage] = [
-    Stage("calibration", "Calibration", (), run_calibration, calibration_status),
-    Stage("tracking", "Tracking", (), run_tracking, tracking_status),
-    Stage("reconstruction", "Reconstruction", ("calibration", "tracking"), run_reconstruction,
-          reconstruction_status),
-    Stage("corpus", "Corpus", ("reconstruction",), run_corpus, lambda p: _file_status(p.root / CORPUS, "corpus")),
-    Stage("training", "Training", ("corpus",), run_training, lambda p: _runs_status(p)),
-    Stage("review", "Review", ("training",), run_review, lambda p: _file_status(p.root / REPORT, "report")),
+    Stage("calibration", "Calibration", (), _contract_run("calibrate"), calibration_status, "calibrate"),
+    Stage("tracking", "Tracking", (), _contract_run("track"), tracking_status, "track"),
+    Stage("reconstruction", "Reconstruction", ("calibration", "tracking"), _contract_run("reconstruct"),
+          reconstruction_status, "reconstruct"),
+    Stage("corpus", "Corpus", ("reconstruction",), _contract_run("corpus"),
+          lambda p: _file_status(p.root / CORPUS, "corpus"), "corpus"),
+    Stage("training", "Training", ("corpus",), _contract_run("train"), lambda p: _runs_status(p), "train"),
+    Stage("review", "Review", ("training",), _contract_run("report"),
+          lambda p: _file_status(p.root / REPORT, "report"), "report"),
 ]
 BY_NAME = {s.name: s for s in STAGES}
 

@@ -14,13 +14,13 @@ smoothing_hz (0 = off), refine_iterations, outlier_px.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import asdict, dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
 from app.jobs.base import JobContext
-from app.jobs.settings import layered
+from app.jobs.stage import StageResult, StageSettings, read_record, save_record
 from capture.project import Project
 from capture.store import STATUS, write_array
 from geometry.camera import Camera
@@ -39,8 +39,38 @@ from geometry.smoothing import lowpass
 from geometry.triangulate import Triangulation, triangulate
 
 STAGE = "reconstruction"
-DEFAULTS: dict[str, Any] = {"reference": "auto", "reference_frames": 10, "stable": {}, "pca_components": 8,
-                            "smoothing_hz": 0.0, "refine_iterations": 1, "outlier_px": 4.0}
+
+
+@dataclass
+class Settings(StageSettings):
+    """project.toml [stages.reconstruction]; `reference` and `stable` are per-subject tables; `takes`: which
+    takes a run reconstructs (None: all)."""
+
+    TABLE: ClassVar[str] = STAGE
+    reference: str | dict[str, dict[str, Any]] = "auto"
+    reference_frames: int = 10
+    stable: dict[str, list[int]] = field(default_factory=dict)
+    pca_components: int = 8
+    smoothing_hz: float = 0.0
+    refine_iterations: int = 1
+    outlier_px: float = 4.0
+    takes: list[str] | None = None
+
+
+@dataclass
+class Result(StageResult):
+    """Per take and subject the reprojection error, counts and pose statistics; per subject the reference
+    span, stable points and shape PCA (see `report`)."""
+
+    takes: dict[str, dict[str, Any]] = field(default_factory=dict)
+    subjects: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def arrays(self, project: Project, take: str, subject: str) -> dict[str, Any] | None:
+        """The stored arrays of one take and subject (read_take), None when it was not reconstructed."""
+        return read_take(project, take, subject) if subject in self.takes.get(take, {}) else None
+
+
+DEFAULTS: dict[str, Any] = {k: v for k, v in asdict(Settings()).items() if k not in ("extra", "takes")}
 EXCLUDED = (STATUS["failed"], STATUS["no_face"], STATUS["occluded"])
 
 
@@ -62,8 +92,8 @@ class SubjectResult:
 
 
 def settings(project: Project, **overrides: Any) -> dict[str, Any]:
-    """Stage settings: defaults, then project.toml's [stages.reconstruction], then explicit overrides."""
-    return layered(DEFAULTS, project.config.stages.get(STAGE, {}), overrides)
+    """Stage settings as a dict: defaults, then project.toml's [stages.reconstruction], then overrides."""
+    return Settings.for_project(project, **overrides).to_dict()
 
 
 def load_calibration(project: Project, cameras: list[str],
@@ -194,8 +224,41 @@ def reconstruct_subject(project: Project, subject: str, takes: list[str], cams: 
     return res
 
 
-def run(project: Project, ctx: JobContext, *, takes: list[str] | None = None,
-        cameras: dict[str, Camera] | None = None, save: bool = True,
+def run(ctx: JobContext, project: Project, settings: Settings | None = None) -> Result:
+    """The stage contract: reconstruct the settings' takes (default all) for every subject, write the store."""
+    st = settings if settings is not None else Settings.for_project(project)
+    params = {k: v for k, v in st.to_dict().items() if k != "takes"}
+    return Result(**reconstruct_project(project, ctx, takes=st.takes, **params))
+
+
+def load(project: Project) -> Result | None:
+    """What the last reconstruction wrote (its report), None when the project was never reconstructed."""
+    return read_record(project, "reconstruct", Result)
+
+
+def read_take(project: Project, take: str, subject: str) -> dict[str, Any] | None:
+    """One take and subject's shape3d, pose, deformation, the subject's reference, seat frame, stable points
+    and neutral span, and the seat-frame shapes; None when that take has no pose."""
+    base, g = f"/takes/{take}/{subject}", f"/subjects/{subject}"
+    store = project.store
+    with store.read() as f:
+        if f"{base}/pose" not in f:
+            return None
+        d = {k: f[f"{base}/{k}"][()] for k in ("shape3d", "pose", "deformation") if f"{base}/{k}" in f}
+        d["reference"] = f[f"{g}/reference"][()] if f"{g}/reference" in f else None
+        d["seat_R"] = f[f"{g}/seat_R"][()] if f"{g}/seat_R" in f else np.eye(3)
+        d["seat_origin"] = f[f"{g}/seat_origin_mm"][()] if f"{g}/seat_origin_mm" in f else np.zeros(3)
+        audio_key = f"/takes/{take}/audio/{subject}"
+        d["audio"] = f[audio_key][()] if audio_key in f else None
+    attrs = store.attrs(f"{g}/reference")
+    d["stable"] = [int(i) for i in np.atleast_1d(attrs.get("stable_points", []))]
+    d["span"] = attrs.get("reference_span") or {}
+    d["seat"] = (d["shape3d"] - d["seat_origin"]) @ d["seat_R"]
+    return d
+
+
+def reconstruct_project(project: Project, ctx: JobContext, *, takes: list[str] | None = None,
+                        cameras: dict[str, Camera] | None = None, save: bool = True,
         landmarks: dict[str, dict[str, np.ndarray]] | None = None, **overrides: Any) -> dict[str, Any]:
     """Reconstruct `takes` (default all) for every subject; writes the store; returns the JSON report.
 
@@ -271,6 +334,7 @@ def write_results(project: Project, results: dict[str, SubjectResult], st: dict[
                 if r.pca is not None:
                     write_array(f, f"{b}/pca", r.pca.transform(pose.deformation_mm).astype(np.float32),
                                 units="whitened (std units)", stage=STAGE)
+    save_record(project, "reconstruct", Result(**report(results)))
 
 
 def _json(d: dict) -> str:

@@ -11,10 +11,89 @@ from __future__ import annotations
 import html
 import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
+
+from app.jobs.stage import StageResult, StageSettings, read_record, save_record
+
+REPORT = Path("exports") / "report" / "report.html"
+HEADLINE = ("cca_pooled", "rmse_deg", "cca_per_utterance")
+
+
+@dataclass
+class Settings(StageSettings):
+    """project.toml [stages.report]: run folders (empty: every run of the project), the corpus (None: the
+    project's; standalone: each run's own), the .html to write (None: exports/report/report.html), the split,
+    samples per utterance for generative models, the seed of the random nulls."""
+
+    TABLE: ClassVar[str] = "report"
+    runs: list[str] = field(default_factory=list)
+    corpus: str | None = None
+    out: str | None = None
+    split: str = "test"
+    samples: int | None = None
+    seed: int = 0
+
+
+@dataclass
+class Result(StageResult):
+    """The report written and each run's headline scores (pooled CCA, RMSE deg, per-utterance CCA)."""
+
+    report: str = ""
+    runs: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+def run(ctx, project: Any, settings: Settings | None = None) -> Result:
+    """The stage contract: evaluate every run beside the nulls and write the HTML report."""
+    from geometry.errors import InputError
+
+    st = settings if settings is not None else Settings.for_project(project)
+    names = run_names(st.runs, project)
+    corpus = st.corpus
+    if corpus is None and project is not None:
+        from app.jobs.corpus import corpus_file
+
+        corpus = str(corpus_file(project))
+    if st.out is None and project is None:
+        raise InputError("a report needs an output file", hint="give --out REPORT.html")
+    out = Path(st.out) if st.out else Path(project.root) / REPORT
+    res = report_runs(ctx, names, corpus, out, split=st.split, samples=st.samples, seed=st.seed)
+    heads = {n: {k: r["summary"].get(k) for k in HEADLINE} for n, r in res["results"].items()}
+    return save_record(project, "report", Result(report=res["report"], runs=heads))
+
+
+def load(project: Any) -> Result | None:
+    """The last report written through the stage (None when none, or its file is gone)."""
+    res = read_record(project, "report", Result)
+    return res if res is not None and Path(res.report).is_file() else None
+
+
+def run_names(run_dirs: list[str], project: Any) -> dict[str, str]:
+    """{name: folder} of the runs to score: the folders given (named by their folder, primed when two share
+    a name), else every run of the project (InputError when there is none)."""
+    from geometry.errors import InputError
+
+    if not run_dirs and project is not None:
+        from app.jobs.train import RUNS, runs
+
+        found = runs(project)
+        if not found:
+            raise InputError("no trained run yet", path=str(Path(project.root) / RUNS),
+                             hint="run the Training stage first")
+        return found
+    if not run_dirs:
+        raise InputError("no run to score", hint="give one or more RUN_DIR folders")
+    names: dict[str, str] = {}
+    for rd in run_dirs:
+        name = Path(rd).resolve().name
+        while name in names:
+            name += "'"
+        names[name] = str(rd)
+    return names
 
 # Published numbers (thesis Tables 6.3, 6.13, 8.12), each with how it was computed there.
 PUBLISHED = [

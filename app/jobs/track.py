@@ -11,11 +11,13 @@ from __future__ import annotations
 import os
 import time
 import warnings
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
 from app.jobs.base import JobContext
+from app.jobs.stage import StageResult, StageSettings, read_record, save_record
 from capture.store import STATUS, write_array
 from geometry.errors import InputError
 
@@ -160,6 +162,44 @@ def write_stream(f, take: str, camera: str, result: dict[str, Any], overwrite_ed
             ds.attrs["codes"] = str(STATUS)
 
 
+@dataclass
+class Settings(StageSettings):
+    """project.toml [stages.tracking]: which takes and cameras (None: all), worker processes or a Dask
+    scheduler address, whether annotated/corrected frames are re-tracked, the take-clock frames [start, stop)."""
+
+    TABLE: ClassVar[str] = "tracking"
+    takes: list[str] | None = None
+    cameras: list[str] | None = None
+    workers: int = 1
+    scheduler: str | None = None
+    overwrite_edits: bool = False
+    start: int = 0
+    stop: int | None = None
+
+
+@dataclass
+class Result(StageResult):
+    """Per stream counts, frames/s and fit timings; streams that failed with their error; the executor."""
+
+    streams: list[dict[str, Any]] = field(default_factory=list)
+    errors: list[dict[str, str]] = field(default_factory=list)
+    executor: str = ""
+    seconds: float = 0.0
+
+
+def run(ctx: JobContext, project, settings: Settings | None = None) -> Result:
+    """The stage contract: track the selected streams with their AAMs (manual edits kept unless asked)."""
+    st = settings if settings is not None else Settings.for_project(project)
+    return Result(**track_project(ctx, project, takes=st.takes, cameras=st.cameras, workers=st.workers,
+                                  scheduler=st.scheduler, overwrite_edits=st.overwrite_edits, start=st.start,
+                                  stop=st.stop))
+
+
+def load(project) -> Result | None:
+    """What the last tracking run produced (None when the project was never tracked)."""
+    return read_record(project, "track", Result)
+
+
 def track_project(ctx: JobContext, project, *, takes: list[str] | None = None, cameras: list[str] | None = None,
                   workers: int = 1, scheduler: str | None = None, overwrite_edits: bool = False,
                   start: int = 0, stop: int | None = None) -> dict[str, Any]:
@@ -198,8 +238,10 @@ def track_project(ctx: JobContext, project, *, takes: list[str] | None = None, c
     executor.run(track_stream_task, tasks, on_result, check=ctx.check)
     if errors and not streams:
         raise InputError(f"every stream failed; first: {errors[0]['error']}")
-    return {"streams": sorted(streams, key=lambda s: (s["take"], s["camera"])), "errors": errors,
-            "executor": executor.name, "seconds": time.perf_counter() - t0}
+    out = {"streams": sorted(streams, key=lambda s: (s["take"], s["camera"])), "errors": errors,
+           "executor": executor.name, "seconds": time.perf_counter() - t0}
+    save_record(project, "track", Result(**out))
+    return out
 
 
 # -- demo ------------------------------------------------------------------------------------------

@@ -6,13 +6,17 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from app.jobs.base import JobContext
+from app.jobs.stage import StageResult, StageSettings, read_record, save_record
 from geometry.errors import InputError
+
+RUNS = Path("models") / "runs"
 
 # Small, fast settings per demo size. The demo corpora hold a few hundred training windows (under a minute of
 # speech), so batches are small (enough updates per epoch), every window is used, and early stopping on
@@ -23,6 +27,57 @@ DEMO_SETTINGS: dict[str, dict[str, Any]] = {
     "full": {"epochs": 40, "window": 129, "max_windows": None, "val_stride": 4, "patience": 10},
 }
 MIN_TEST_PER_SUBJECT = 6  # fewer held-out speaker utterances per subject than this: one model for all subjects
+
+
+@dataclass
+class Settings(StageSettings):
+    """project.toml [stages.training]: the model kind, the subject ('all' pools every subject; None: the
+    corpus' first), the run folder's name under models/runs (or `out`, a folder anywhere), the corpus (None:
+    the project's), torchrun processes; every other key (epochs, hidden, window, ...) goes to
+    learning.train.make_config through `extra`."""
+
+    TABLE: ClassVar[str] = "training"
+    model: str = "blstm"
+    subject: str | None = "all"
+    run: str = "pipeline-blstm"
+    out: str | None = None
+    corpus: str | None = None
+    nproc: int = 1
+
+
+@dataclass
+class Result(StageResult):
+    """The run folder trained and its summary (best epoch and validation loss, stop reason, ...)."""
+
+    run_dir: str = ""
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def run(ctx: JobContext, project: Any, settings: Settings | None = None) -> Result:
+    """The stage contract: train (or resume) one model on the corpus; project None trains standalone from
+    settings.corpus into settings.out."""
+    st = settings if settings is not None else Settings.for_project(project)
+    if st.corpus is not None:
+        corpus = Path(st.corpus)
+    else:
+        from app.jobs.corpus import corpus_file
+
+        corpus = corpus_file(project)
+    out = Path(st.out) if st.out else Path(project.root) / RUNS / st.run
+    options = {**st.extra, **({"subject": st.subject} if st.subject is not None else {})}
+    summary = train_job(ctx, corpus, st.model, out, nproc=st.nproc, **options)
+    return save_record(project, "train", Result(run_dir=str(out), summary=summary))
+
+
+def load(project: Any) -> Result | None:
+    """The last run trained through the stage (None when none, or its folder is gone)."""
+    res = read_record(project, "train", Result)
+    return res if res is not None and Path(res.run_dir).is_dir() else None
+
+
+def runs(project: Any) -> dict[str, str]:
+    """Every trained run of the project (models/runs/<name> with a config.json), by name."""
+    return {p.parent.name: str(p.parent) for p in sorted((Path(project.root) / RUNS).glob("*/config.json"))}
 
 
 def train_job(ctx: JobContext, corpus: str | Path, model: str, out: str | Path, *, nproc: int = 1,
