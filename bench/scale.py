@@ -236,7 +236,7 @@ def _reconstruct(root: Path, takes: list[str] | None) -> float:
 
     p = Project.open(root)
     t0 = time.perf_counter()
-    reconstruct.run(p, JobContext(), takes=takes)
+    reconstruct.reconstruct_project(p, JobContext(), takes=takes)
     return time.perf_counter() - t0
 
 
@@ -257,7 +257,7 @@ def op_export(root: Path) -> float:
 
     p = Project.open(root)
     t0 = time.perf_counter()
-    corpus.run(p, JobContext(), pose_source="store")
+    corpus.export_corpus(p, JobContext(), pose_source="store")
     return time.perf_counter() - t0
 
 

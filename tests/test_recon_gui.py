@@ -12,7 +12,7 @@ from test_recon_job import FRAMES, NEUTRAL, project  # noqa: E402, F401 - the pr
 
 from app.gui.main_window import MainWindow  # noqa: E402
 from app.jobs.base import JobContext  # noqa: E402
-from app.jobs.reconstruct import run  # noqa: E402
+from app.jobs.reconstruct import reconstruct_project as run  # noqa: E402
 
 pytestmark = pytest.mark.gui
 

@@ -11,7 +11,8 @@ import pytest
 from test_recon_fixtures import face, rig, world_shapes
 
 from app.jobs.base import JobContext
-from app.jobs.reconstruct import run, score
+from app.jobs.reconstruct import reconstruct_project as run
+from app.jobs.reconstruct import score
 from capture.calibration_store import save_cameras
 from capture.project import Project, Take
 from capture.rig import dyadic_rig

@@ -40,6 +40,35 @@ def cli_context(quiet: bool = False) -> tuple[JobContext, TextProgressBar | None
     return JobContext(progress=bar), bar
 
 
+def run_job(fn: Callable[..., Any], *args: Any, quiet: bool = False, **kwargs: Any) -> Any:
+    """Call the job `fn(ctx, *args, **kwargs)` with a progress bar on stderr (none when quiet), the bar's
+    line ended whatever happens."""
+    ctx, bar = cli_context(quiet)
+    try:
+        return fn(ctx, *args, **kwargs)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def run_stage(name: str, project: Any, settings: Any, *, quiet: bool = False) -> Any:
+    """Start stage `name` through its contract `run(ctx, project, settings)` (app/jobs/stage.py) under the
+    progress bar; returns its Result."""
+    from app.jobs.stage import stage
+
+    return run_job(stage(name).module.run, project, settings, quiet=quiet)
+
+
+def emit(args: argparse.Namespace, obj: Any, text: Callable[[Any], None], code: int = 0) -> int:
+    """The command's output: `obj` as one JSON object with --json (a stage Result as its to_json()), else
+    `text(obj)`; returns the exit code."""
+    if getattr(args, "json", False):
+        emit_json(obj.to_json() if hasattr(obj, "to_json") else obj)
+    else:
+        text(obj)
+    return code
+
+
 def open_project(path: str, *, replay: bool = True):
     """Open a project for a command (errors become one-line messages in app.cli); read-only commands pass
     replay=False so they never write store.h5."""

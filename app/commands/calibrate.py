@@ -12,11 +12,13 @@ import argparse
 from app.commands._common import (
     add_force,
     check_output,
-    cli_context,
+    emit,
     emit_json,
     open_project,
     positive_float,
     positive_int,
+    run_job,
+    run_stage,
 )
 
 COMMAND = "calibrate"
@@ -53,18 +55,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _options(args: argparse.Namespace, base):
-    """CalibOptions from the flags, on top of `base`."""
-    from dataclasses import replace
-
-    kw = {}
+def _option_flags(args: argparse.Namespace) -> dict:
+    """The solver options (geometry.calibrate.CalibOptions fields) the flags set."""
+    kw: dict = {}
     if args.fix_aspect:
         kw["fix_aspect"] = True
     if args.skew:
         kw["zero_skew"] = False
     if args.dist_terms is not None:
         kw["dist_terms"] = args.dist_terms
-    return replace(base, **kw)
+    return kw
 
 
 def parse_board(text: str | None):
@@ -98,78 +98,87 @@ def parse_pairs(text: str | None, names: list[str]) -> list[tuple[str, str]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from geometry.errors import InputError
+
+    if args.out:
+        check_output(args.out, [args.import_file, *(c.partition("=")[2] for c in args.camera)], force=args.force)
+    if args.project and args.camera:
+        raise InputError("give either a PROJECT or --camera footage, not both")
+    if args.project:
+        project = open_project(args.project)
+        if args.import_file:
+            return _import(project, args)
+        out = _calibrate_project(project, args)
+    else:
+        out = _standalone(args)
+    return emit(args, out, _print)
+
+
+def _calibrate_project(project, args: argparse.Namespace) -> dict:
+    """The project form: the calibration stage's run with the flags over the project's settings."""
+    from app.jobs.calibrate import Settings
+
+    st = Settings.for_project(project, stride=args.stride, workers=args.workers, max_views=args.max_views,
+                              reuse_detections=args.resolve or None, **_option_flags(args))
+    res = run_stage("calibrate", project, st, quiet=args.quiet or False)
+    if args.out:
+        from capture.calibration_io import write_any
+        from capture.calibration_store import load_cameras
+
+        b = project.config.board
+        write_any(args.out, load_cameras(project.store), {n: c["rms"] for n, c in res.cameras.items()},
+                  (b.inner_cols, b.inner_rows, b.square_mm))
+    return res.to_json()
+
+
+def _standalone(args: argparse.Namespace) -> dict:
+    """The standalone form: cameras calibrated from files given on the command line (no project)."""
+    from dataclasses import replace
+
     from app.jobs import calibrate as job
     from geometry.calibrate import CalibOptions
     from geometry.errors import InputError
 
-    ctx, bar = cli_context(args.quiet or False)
+    if not args.camera:
+        raise InputError("nothing to calibrate", hint="give a PROJECT folder, or --camera NAME=FILES "
+                         "(repeat per camera) with --board COLSxROWS --square MM")
+    if args.board is None or args.square is None:
+        raise InputError("the standalone form needs --board COLSxROWS (inner corners) and --square MM")
+    cols, rows = parse_board(args.board)
+    charuco = None
+    if args.board_type == "charuco":
+        from geometry.board import Charuco
+
+        if args.marker is None:
+            raise InputError("--board-type charuco needs --marker MM (the ArUco marker side)")
+        cols, rows = cols - 1, rows - 1
+        charuco = Charuco(cols, rows, float(args.square), float(args.marker), args.dictionary)
+        charuco.board()  # a clear error now for a bad dictionary or marker size
+    sources = []
+    for spec in args.camera:
+        name, sep, where = spec.partition("=")
+        if not sep or not name or not where:
+            raise InputError(f"--camera {spec!r} is not NAME=GLOB_OR_VIDEO")
+        sources.append(job.source_from_spec(name, where))
+    names = [s.name for s in sources]
+    if len(set(names)) != len(names):
+        raise InputError("--camera names must be unique")
+    pairs = parse_pairs(args.pairs, names)
+    for a, b in pairs:
+        sa, sb = sources[names.index(a)], sources[names.index(b)]
+        if sa.count != sb.count:
+            raise InputError(f"pair {a}-{b}: {sa.count} frames of {a} but {sb.count} of {b}",
+                             path=sb.where(), hint="a pair needs the same moments in both cameras "
+                             "(matching image lists or synchronised videos)")
+    sol, det = run_job(job.calibrate_sources, sources, cols, rows, float(args.square), pairs,
+                       options=replace(CalibOptions(), **_option_flags(args)), stride=args.stride or 1,
+                       max_views=args.max_views or 30, workers=args.workers, charuco=charuco,
+                       quiet=args.quiet or False)
     if args.out:
-        check_output(args.out, [args.import_file, *(c.partition("=")[2] for c in args.camera)], force=args.force)
-    try:
-        if args.project and args.camera:
-            raise InputError("give either a PROJECT or --camera footage, not both")
-        if args.project:
-            project = open_project(args.project)
-            if args.import_file:
-                return _import(project, args)
-            options = _options(args, job.options_from(job.settings(project)))
-            sol, det = job.calibrate_project(ctx, project, stride=args.stride, workers=args.workers,
-                                             max_views=args.max_views, options=options,
-                                             reuse_detections=args.resolve)
-        else:
-            if not args.camera:
-                raise InputError("nothing to calibrate", hint="give a PROJECT folder, or --camera NAME=FILES "
-                                 "(repeat per camera) with --board COLSxROWS --square MM")
-            if args.board is None or args.square is None:
-                raise InputError("the standalone form needs --board COLSxROWS (inner corners) and --square MM")
-            cols, rows = parse_board(args.board)
-            charuco = None
-            if args.board_type == "charuco":
-                from geometry.board import Charuco
+        from capture.calibration_io import write_any
 
-                if args.marker is None:
-                    raise InputError("--board-type charuco needs --marker MM (the ArUco marker side)")
-                cols, rows = cols - 1, rows - 1
-                charuco = Charuco(cols, rows, float(args.square), float(args.marker), args.dictionary)
-                charuco.board()  # a clear error now for a bad dictionary or marker size
-            sources = []
-            for spec in args.camera:
-                name, sep, where = spec.partition("=")
-                if not sep or not name or not where:
-                    raise InputError(f"--camera {spec!r} is not NAME=GLOB_OR_VIDEO")
-                sources.append(job.source_from_spec(name, where))
-            names = [s.name for s in sources]
-            if len(set(names)) != len(names):
-                raise InputError("--camera names must be unique")
-            pairs = parse_pairs(args.pairs, names)
-            for a, b in pairs:
-                sa, sb = sources[names.index(a)], sources[names.index(b)]
-                if sa.count != sb.count:
-                    raise InputError(f"pair {a}-{b}: {sa.count} frames of {a} but {sb.count} of {b}",
-                                     path=sb.where(), hint="a pair needs the same moments in both cameras "
-                                     "(matching image lists or synchronised videos)")
-            sol, det = job.calibrate_sources(ctx, sources, cols, rows, float(args.square), pairs,
-                                             options=_options(args, CalibOptions()), stride=args.stride or 1,
-                                             max_views=args.max_views or 30, workers=args.workers,
-                                             charuco=charuco)
-            if args.out:
-                from capture.calibration_io import write_any
-
-                write_any(args.out, sol.cameras, sol.rms_px, (cols, rows, float(args.square)))
-        if args.project and args.out:
-            from capture.calibration_io import write_any
-
-            b = project.config.board
-            write_any(args.out, sol.cameras, sol.rms_px, (b.inner_cols, b.inner_rows, b.square_mm))
-    finally:
-        if bar is not None:
-            bar.close()
-    out = job.summary(sol, det)
-    if args.json:
-        emit_json(out)
-    else:
-        _print(out)
-    return 0
+        write_any(args.out, sol.cameras, sol.rms_px, (cols, rows, float(args.square)))
+    return job.summary(sol, det)
 
 
 def _import(project, args: argparse.Namespace) -> int:

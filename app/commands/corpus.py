@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import add_force, check_output, cli_context, emit_json, existing_file, open_project
+from app.commands._common import add_force, check_output, emit, emit_json, existing_file, open_project, run_stage
 
 COMMAND = "corpus"
 HELP = "export the curated corpus (HDF5) of a project, or summarise one"
@@ -41,24 +41,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from app.jobs.corpus import run as run_job
+    from app.jobs.corpus import Settings
 
     project = open_project(args.project)
     if args.out:
         check_output(args.out, [project.store.path, project.root / "project.toml"], force=args.force)
-    ctx, bar = cli_context(args.quiet or args.json)
-    try:
-        res = run_job(project, ctx, out=args.out, seed=args.seed, preset=args.preset,
-                      pose_source=args.pose_source)
-    finally:
-        if bar:
-            bar.close()
-    if args.json:
-        emit_json(res)
-    else:
-        print(f"{res['utterances']} utterances, {res['frames']} frames -> {res['corpus']} "
-              f"(splits {res['splits']})")
-    return 0
+    st = Settings.for_project(project, out=args.out, seed=args.seed, preset=args.preset, pose_source=args.pose_source)
+    res = run_stage("corpus", project, st, quiet=args.quiet or args.json)
+    return emit(args, res, lambda r: print(f"{r.utterances} utterances, {r.frames} frames -> {r.corpus} "
+                                           f"(splits {r.splits})"))
 
 
 def _info(args: argparse.Namespace) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.commands._common import cli_context, emit_json, existing_file
+from app.commands._common import emit, existing_file, run_job
 
 COMMAND = "demo"
 HELP = "generate the synthetic demo project and run the whole pipeline on it (scored against ground truth)"
@@ -24,14 +24,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from app.jobs.demo import run_demo
 
-    ctx, bar = cli_context()
     stages = args.stages.split(",") if args.stages else None
-    result = run_demo(ctx, args.out, size=args.size, seed=args.seed, motion=args.motion, stages=stages)
-    if bar:
-        bar.close()
-    if args.json:
-        emit_json(result)
-        return 0
+    result = run_job(run_demo, args.out, size=args.size, seed=args.seed, motion=args.motion, stages=stages)
+    return emit(args, result, _print)
+
+
+def _print(result: dict) -> None:
+    """The project folder and every stage's scores."""
     print(f"demo project: {result['project']}")
     for stage, scores in result["scores"].items():
         print(f"  {stage}:")
@@ -39,4 +38,3 @@ def run(args: argparse.Namespace) -> int:
             print(f"    {k:<28} {v:.4g}" if isinstance(v, float) else f"    {k:<28} {v}")
     if "report" in result:
         print(f"report: {result['report']}", file=sys.stdout)
-    return 0

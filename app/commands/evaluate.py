@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import add_force, bounded, check_output, cli_context, emit_json, positive_int
+from app.commands._common import add_force, bounded, check_output, emit_json, positive_int, run_stage
 
 COMMAND = "evaluate"
 HELP = "score predictions (RMSE, Pearson r, CCA three ways, motion statistics) beside null baselines"
@@ -41,15 +41,11 @@ def run(args: argparse.Namespace) -> int:
     elif args.run_dir:
         if not args.corpus:
             raise InputError("evaluating a run needs --corpus CORPUS.h5", path=args.run_dir)
-        from learning.evaluate import evaluate_run
+        from app.jobs.evaluate import Settings
 
-        ctx, bar = cli_context(quiet=False)
-        try:
-            result = evaluate_run(args.run_dir, args.corpus, split=args.split, samples=args.samples,
-                                  seed=args.seed, ctx=ctx)
-        finally:
-            if bar:
-                bar.close()
+        st = Settings(runs=[args.run_dir], corpus=args.corpus, split=args.split, samples=args.samples,
+                      seed=args.seed)
+        result = next(iter(run_stage("evaluate", None, st).results.values()))  # standalone: no project
     else:
         raise InputError("nothing to evaluate", hint="give RUN_DIR --corpus CORPUS.h5, or --truth T.npz --pred P.npz")
     if args.out:

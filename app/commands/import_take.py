@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.commands._common import cli_context, emit_json, open_project
+from app.commands._common import emit, open_project, run_stage
 from geometry.errors import InputError
 
 COMMAND = "import"
@@ -39,21 +39,20 @@ def parse_pairs(items: list[str], what: str) -> dict[str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.jobs.ingest import run_import
+    from app.jobs.ingest import Settings
 
     cameras = parse_pairs(args.camera, "camera")
     if not cameras:
         raise InputError("give at least one --camera CAM=FILE")
     audio = parse_pairs(args.audio, "audio")
     project = open_project(args.project)
-    ctx, bar = cli_context(quiet=args.json)
-    report = run_import(ctx, project, args.take, cameras, audio, mode=args.mode or "reference", scene=args.scene,
-                        replace=args.replace)
-    if bar:
-        bar.close()
-    if args.json:
-        emit_json(report.to_dict())
-        return 0
+    st = Settings.for_project(project, take=args.take, cameras=cameras, audio=audio, mode=args.mode,
+                              scene=args.scene, replace=args.replace)
+    return emit(args, run_stage("ingest", project, st, quiet=args.json), _print)
+
+
+def _print(report) -> None:
+    """Offsets per stream, warnings on stderr."""
     print(f"imported take {report.take}")
     for cam, off in report.video_offsets.items():
         print(f"  {cam:<12} starts at frame {off}")
@@ -61,4 +60,3 @@ def run(args: argparse.Namespace) -> int:
         print(f"  audio {subj:<6} offset {off * 1000:8.2f} ms  (confidence {report.audio_confidence[subj]:.2f})")
     for w in report.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    return 0

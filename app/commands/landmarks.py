@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.commands._common import cli_context, emit_json
+from app.commands._common import emit, run_job
 
 COMMAND = "landmarks"
 HELP = "generic face landmarks from a shipped 68-point model (optional extra: headpose-workstation[landmarks])"
@@ -23,18 +23,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from app.jobs.annotate import detect_images
 
-    ctx, bar = cli_context(quiet=args.json)
-    out = detect_images(ctx, args.images, args.out, args.score)
-    if bar:
-        bar.close()
-    if args.json:
-        emit_json(out)
-        return 0
-    print(f"{len(out['written'])} of {out['images']} images have a face; .pts files in {args.out}")
+    return emit(args, run_job(detect_images, args.images, args.out, args.score, quiet=args.json),
+                lambda out: _print(out, args.out))
+
+
+def _print(out: dict, folder: str) -> None:
+    """How many images had a face, which had none, and the score against the truth."""
+    print(f"{len(out['written'])} of {out['images']} images have a face; .pts files in {folder}")
     for path in out["no_face"]:
         print(f"no face: {path}", file=sys.stderr)
     if "score" in out:
         s = out["score"]
         print(f"nme mean {s['nme_mean']:.4f} (median {s['nme_median']:.4f}) over {s['detected']} of "
               f"{s['faces']} faces")
-    return 0

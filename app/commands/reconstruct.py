@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import cli_context, emit_json, open_project, positive_float
+from app.commands._common import emit, open_project, positive_float, run_stage
 
 COMMAND = "reconstruct"
 WRITES = True
@@ -48,22 +48,20 @@ def _overrides(args: argparse.Namespace, project) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.jobs.reconstruct import run as reconstruct
+    from app.jobs.reconstruct import Settings
 
     project = open_project(args.project)
-    ctx, bar = cli_context(quiet=False)
-    try:
-        rep = reconstruct(project, ctx, takes=args.take, **_overrides(args, project))
-    finally:
-        if bar:
-            bar.close()
+    rep = run_stage("reconstruct", project, Settings.for_project(project, takes=args.take,
+                                                                 **_overrides(args, project))).to_json()
     if args.export:
         from capture.motion_export import export_project
 
         rep["exports"] = [str(p) for p in export_project(project, args.export, takes=args.take)]
-    if args.json:
-        emit_json(rep)
-        return 0
+    return emit(args, rep, _print)
+
+
+def _print(rep: dict) -> None:
+    """The report as text: per take and subject, then per subject."""
     for take, subjects in rep["takes"].items():
         for s, r in subjects.items():
             pose = r["pose"]
@@ -80,4 +78,3 @@ def run(args: argparse.Namespace) -> int:
               f"(RMS {r['pca_reconstruction_rms_mm'] or float('nan'):.2f} mm)")
     for p in rep.get("exports", []):
         print(f"wrote {p}")
-    return 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import add_force, check_output, cli_context, emit_json, positive_int
+from app.commands._common import add_force, check_output, emit, positive_int, run_stage
 
 COMMAND = "report"
 HELP = "write an HTML evaluation report (model vs nulls, published numbers, trajectory plots) for runs"
@@ -22,28 +22,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from app.jobs.report import report_runs
+    from app.jobs.report import Settings
 
     check_output(args.out, [*args.run_dirs, args.corpus], force=args.force)
-    names: dict[str, str] = {}
-    for rd in args.run_dirs:
-        name = Path(rd).resolve().name
-        while name in names:
-            name += "'"
-        names[name] = rd
-    ctx, bar = cli_context(quiet=False)
-    try:
-        res = report_runs(ctx, names, args.corpus, args.out, split=args.split, samples=args.samples,
-                          seed=args.seed)
-    finally:
-        if bar:
-            bar.close()
-    heads = {n: {k: r["summary"].get(k) for k in ("cca_pooled", "rmse_deg", "cca_per_utterance")}
-             for n, r in res["results"].items()}
-    if args.json:
-        emit_json({"report": res["report"], "runs": heads})
-    else:
-        print(f"report written to {res['report']}")
-    return 0
+    st = Settings(runs=list(args.run_dirs), corpus=args.corpus, out=args.out, split=args.split,
+                  samples=args.samples, seed=args.seed)
+    res = run_stage("report", None, st)  # standalone: run folders in, one .html out, no project
+    return emit(args, res, lambda r: print(f"report written to {r.report}"))

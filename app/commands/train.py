@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import bounded, cli_context, emit_json, nonneg_float, nonneg_int, positive_int
+from app.commands._common import bounded, emit, nonneg_float, nonneg_int, positive_int, run_stage
 from learning.models import registry
 
 COMMAND = "train"
@@ -70,19 +70,17 @@ def _check_run_args(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.jobs.train import train_job
+    from app.jobs.train import Settings
 
     _check_run_args(args)
-    ctx, bar = cli_context()
-    opts = {k: getattr(args, k) for k in OPTIONS if getattr(args, k) is not None}
-    try:
-        summary = train_job(ctx, args.corpus, args.model, args.out, nproc=args.nproc, **opts)
-    finally:
-        if bar is not None:
-            bar.close()
-    if args.json:
-        emit_json(summary)
-    else:
-        print(f"{summary['model']}: best validation loss {summary['best_val_loss']:.5f} at epoch "
-              f"{summary['best_epoch']} ({summary['stop_reason']}); run in {summary['run_dir']}")
-    return 0
+    opts = {k: getattr(args, k) for k in OPTIONS if k != "subject" and getattr(args, k) is not None}
+    st = Settings(model=args.model, subject=args.subject, out=args.out, corpus=args.corpus, nproc=args.nproc,
+                  extra=opts)
+    res = run_stage("train", None, st)  # standalone: a corpus file in, a run folder out, no project
+    return emit(args, res.summary, _print)
+
+
+def _print(summary: dict) -> None:
+    """The run's best epoch and why it stopped."""
+    print(f"{summary['model']}: best validation loss {summary['best_val_loss']:.5f} at epoch "
+          f"{summary['best_epoch']} ({summary['stop_reason']}); run in {summary['run_dir']}")

@@ -1,8 +1,12 @@
-"""Undoable GUI actions (QUndoCommand): each does its work through the TrackingSession (journalled)."""
+"""GUI command objects: RunStageCommand starts a stage through its contract (every panel's run button and
+the Pipeline page use it); the undoable edits (QUndoCommand) do their work through the TrackingSession
+(journalled)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from PySide6.QtGui import QUndoCommand
@@ -10,6 +14,40 @@ from PySide6.QtGui import QUndoCommand
 from app.jobs.tracking_session import TrackingSession
 
 Notify = Callable[[str, int, int], None]  # (camera, frame, journal seq)
+TORCH_STAGES = ("train", "evaluate", "report")
+
+
+@dataclass
+class RunStageCommand:
+    """Run one stage (app/jobs/stage.py STAGES) as a background job: its module's run(ctx, project, settings)
+    on the window's JobRunner, with progress and cancel; `settings` None takes the project's own with
+    `overrides` laid over them (deep-merged: an override for subject A keeps subject B's settings)."""
+
+    stage: str
+    settings: Any = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    title: str = ""
+
+    def resolve(self, project: Any) -> Any:
+        """The settings the stage will run with."""
+        from app.jobs.stage import stage
+
+        mod = stage(self.stage).module
+        return self.settings if self.settings is not None else mod.Settings.for_project(project, **self.overrides)
+
+    def execute(self, runner: Any, project: Any, on_done: Callable[[Any], None] | None = None,
+                on_error: Callable[[Exception], None] | None = None) -> bool:
+        """Start it on `runner` (app.gui.job_runner.JobRunner); False when another job is running. `on_done`
+        gets the stage's Result (what its load() reads back afterwards)."""
+        from app.jobs.stage import stage
+
+        info = stage(self.stage)
+        if self.stage in TORCH_STAGES:
+            # torch's first import must happen on the GUI thread: importing it first inside a worker thread
+            # can deadlock on its import-time initialisation (seen offscreen with the event loop waiting)
+            import torch  # noqa: F401
+        return runner.start(info.module.run, project, self.resolve(project), title=self.title or info.title,
+                            on_done=on_done, on_error=on_error)
 
 
 class MovePointsCommand(QUndoCommand):

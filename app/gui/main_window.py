@@ -302,6 +302,16 @@ class MainWindow(QMainWindow):
             self.status("Another job is running; cancel it first (Esc).")
         return started
 
+    def start_stage(self, command: Any, on_done: Callable[[Any], None] | None = None) -> bool:
+        """Start a RunStageCommand (app/gui/commands.py) on the open project, off the GUI thread."""
+        if self.project is None:
+            self.status("Open a project first.")
+            return False
+        started = command.execute(self.jobs, self.project, on_done=on_done)
+        if not started:
+            self.status("Another job is running; cancel it first (Esc).")
+        return started
+
     def show_error(self, error: BaseException | str) -> None:
         """An error dialog that says what to do."""
         self.last_error = show_error(self, error)

@@ -12,7 +12,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from app.jobs.base import JobContext
-from app.jobs.stage import StageResult, StageSettings, read_record, save_record
+from app.jobs.stage import StageResult, StageSettings, plain, read_record, save_record
 
 EVALUATION = Path("exports") / "evaluation"
 
@@ -35,7 +35,7 @@ class Settings(StageSettings):
 
 @dataclass
 class Result(StageResult):
-    """Per run name: its full evaluation (learning.evaluate, JSON-safe) and where its files were written."""
+    """Per run name: its full evaluation (learning.evaluate, plain values) and where its files were written."""
 
     results: dict[str, dict[str, Any]] = field(default_factory=dict)
     files: dict[str, str] = field(default_factory=dict)
@@ -48,7 +48,7 @@ class Result(StageResult):
 def run(ctx: JobContext, project: Any, settings: Settings | None = None) -> Result:
     """The stage contract: evaluate each run on the corpus split; writes each run's result and sequences."""
     from app.jobs.report import run_names
-    from learning.evaluate import evaluate_run_pairs, json_safe
+    from learning.evaluate import evaluate_run_pairs
 
     st = settings if settings is not None else Settings.for_project(project)
     names = run_names(st.runs, project)
@@ -61,8 +61,8 @@ def run(ctx: JobContext, project: Any, settings: Settings | None = None) -> Resu
     res = Result()
     for i, (name, rd) in enumerate(names.items()):
         sub = ctx.sub(i / len(names), (i + 1) / len(names))
-        result, pairs = evaluate_run_pairs(rd, corpus or _own_corpus(rd), st.split, st.samples, st.seed, sub)
-        res.results[name] = json_safe(result)
+        result, pairs = evaluate_run_pairs(rd, corpus or run_corpus(rd), st.split, st.samples, st.seed, sub)
+        res.results[name] = plain(result)
         if out is not None:
             res.files[name] = str(write_pairs(out, name, res.results[name], pairs))
     return save_record(project, "evaluate", res)
@@ -73,8 +73,8 @@ def load(project: Any) -> Result | None:
     return read_record(project, "evaluate", Result)
 
 
-def _own_corpus(run_dir: str) -> str:
-    """The corpus a run was trained on."""
+def run_corpus(run_dir: str) -> str:
+    """The corpus a run was trained on (config.json 'corpus'; InputError naming the file otherwise)."""
     from app.jobs.report import _run_corpus
 
     return _run_corpus(run_dir)

@@ -10,27 +10,24 @@ from capture.project import Project
 
 
 def stage_status(project: Project) -> dict[str, str]:
-    """Per stage 'done' / 'partial' / 'not run', read from the store and the project folder."""
-    takes = list(project.config.takes)
+    """Per stage 'done' / 'partial' / 'stale' / 'not run' (app/jobs/pipeline.py statuses), and utterances."""
+    from app.jobs.pipeline import statuses
+
     with project.store.read() as f:
-        cams = project.config.rig.camera_names()
-        calib = [c for c in cams if f"calibration/{c}" in f]
-        tracked = [(t, c) for t in takes for c in cams if f"takes/{t}/{c}/landmarks" in f]
-        subjects = [s.name for s in project.config.rig.subjects]
-        posed = [t for t in takes if any(f"takes/{t}/{s}/pose" in f for s in subjects)]
         utter = "utterances" in f
-    def level(have: int, total: int) -> str:
-        return "not run" if have == 0 else ("done" if have >= total else "partial")
-    corpus = any((project.root / "exports").glob("*corpus*.h5"))
-    runs = any((project.root / "models").glob("runs/*/config.json"))
-    return {
-        "calibration": level(len(calib), len(cams)),
-        "tracking": level(len(tracked), len(takes) * len(cams)),
-        "reconstruction": level(len(posed), len(takes)),
-        "utterances": "done" if utter else "not run",
-        "corpus": "done" if corpus else "not run",
-        "training": "done" if runs else "not run",
-    }
+    out = {name: s.state for name, s in statuses(project).items()}
+    return {**out, "utterances": "done" if utter else "not run"}
+
+
+def stage_results(project: Project) -> dict[str, Any]:
+    """What each stage last produced, read through its contract load() (None where it never ran)."""
+    from app.jobs.stage import STAGES
+
+    out = {}
+    for s in STAGES:
+        res = s.module.load(project)
+        out[s.name] = None if res is None else res.to_json()
+    return out
 
 
 def utterance_rows(project: Project) -> list[dict[str, Any]]:
@@ -70,6 +67,7 @@ def summarize(project: Project) -> dict[str, Any]:
                       "audio": sorted(t.audio)} for n, t in project.config.takes.items()},
         "utterances": utt,
         "stages": stage_status(project),
+        "results": stage_results(project),
     }
     from capture.ingest import check_media
 

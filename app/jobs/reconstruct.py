@@ -66,8 +66,9 @@ class Result(StageResult):
     subjects: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def arrays(self, project: Project, take: str, subject: str) -> dict[str, Any] | None:
-        """The stored arrays of one take and subject (read_take), None when it was not reconstructed."""
-        return read_take(project, take, subject) if subject in self.takes.get(take, {}) else None
+        """The stored arrays of one take and subject (read_take; an earlier run may have written them), None
+        when it was never reconstructed."""
+        return read_take(project, take, subject)
 
 
 DEFAULTS: dict[str, Any] = {k: v for k, v in asdict(Settings()).items() if k not in ("extra", "takes")}
@@ -232,8 +233,16 @@ def run(ctx: JobContext, project: Project, settings: Settings | None = None) -> 
 
 
 def load(project: Project) -> Result | None:
-    """What the last reconstruction wrote (its report), None when the project was never reconstructed."""
-    return read_record(project, "reconstruct", Result)
+    """What the last reconstruction wrote (its report), None when the project was never reconstructed; a
+    store reconstructed before runs kept records gives the takes and subjects with a pose, without scores."""
+    res = read_record(project, "reconstruct", Result)
+    if res is not None:
+        return res
+    subjects = [s.name for s in project.config.rig.subjects]
+    with project.store.read() as f:
+        posed = {t: {s: {} for s in subjects if f"/takes/{t}/{s}/pose" in f} for t in project.config.takes}
+    posed = {t: v for t, v in posed.items() if v}
+    return Result(takes=posed) if posed else None
 
 
 def read_take(project: Project, take: str, subject: str) -> dict[str, Any] | None:

@@ -211,14 +211,10 @@ class Panel(PanelBase):
 
     def run(self, reuse: bool) -> None:
         """Calibrate (or re-solve) in the background; results reload when done."""
-        from app.jobs.calibrate import calibrate_project
+        from app.gui.commands import RunStageCommand
 
-        project = self.window_.project
-        if project is None:
-            self.window_.status("Open a project first.")
-            return
-        self.window_.run_job(lambda ctx: calibrate_project(ctx, project, reuse_detections=reuse),
-                             title="calibration", on_done=lambda _r: self.load_results())
+        self.window_.start_stage(RunStageCommand("calibrate", overrides={"reuse_detections": reuse}),
+                                 on_done=lambda _r: self.load_results())
 
     # -- strip, errors, coverage ----------------------------------------------------------------
     def excluded(self, camera: str) -> set[int]:

@@ -123,13 +123,6 @@ def correlations(ctx, path: str, role: str) -> dict[str, Any]:
     return out
 
 
-def export_job(ctx, project, out: str, overrides: dict[str, Any]) -> dict[str, Any]:
-    """The corpus export (app/jobs/corpus.py) as a job for the runner."""
-    from app.jobs import corpus as corpus_job
-
-    return corpus_job.run(project, ctx, out=out, **overrides)
-
-
 def default_pose_source(project) -> str:
     """"store" when every take has reconstructed pose, else "groundtruth" for a demo project."""
     from capture import groundtruth
@@ -655,16 +648,18 @@ class Panel(PanelBase):
         overrides = {"seed": self.seed_spin.value(), "test_fraction": self.test_spin.value(),
                      "val_fraction": self.val_spin.value(), "preset": self.preset_box.currentText(),
                      "pose_source": default_pose_source(project) if pose == "auto" else pose}
-        return self.window_.run_job(export_job, project, str(out), overrides, title="Export corpus",
-                                    on_done=self._exported)
+        from app.gui.commands import RunStageCommand
 
-    def _exported(self, result: dict[str, Any]) -> None:
-        self.load_corpus(result["corpus"])
+        return self.window_.start_stage(RunStageCommand("corpus", overrides={**overrides, "out": str(out)},
+                                                        title="Export corpus"), on_done=self._exported)
+
+    def _exported(self, result) -> None:
+        self.load_corpus(result.corpus)
         self._phones = {}
         self.refresh_distribution()
         if self.current is not None:
             self.show_row(self.current)
-        self.window_.status(f"corpus written: {result['utterances']} utterances -> {result['corpus']}")
+        self.window_.status(f"corpus written: {result.utterances} utterances -> {result.corpus}")
 
     def refresh_distribution(self) -> None:
         """Nod vs yaw coloured by roll per subject and role; Tables 6.1/6.2 statistics beside them."""

@@ -169,15 +169,13 @@ class Panel(PanelBase):
         project = self.window_.project
         if project is None:
             return False
+        from app.gui.commands import RunStageCommand
+
         stage = next(s for s in STAGES if s.name == name)
-        if name in ("training", "review"):
-            # torch's first import must happen on the GUI thread: importing it first inside a worker thread
-            # can deadlock on its import-time initialisation (seen offscreen with the event loop waiting)
-            import torch  # noqa: F401
         self.failures.pop(name, None)
-        started = self.window_.jobs.start(stage.run, project, title=stage.title,
-                                          on_done=lambda _r: self._finished(name),
-                                          on_error=lambda e: self._failed(name, e))
+        started = RunStageCommand(stage.module, title=stage.title).execute(
+            self.window_.jobs, project, on_done=lambda _r: self._finished(name),
+            on_error=lambda e: self._failed(name, e))
         if not started:
             self.window_.status("Another job is running; cancel it first (Esc).")
             return False

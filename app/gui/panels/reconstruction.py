@@ -219,25 +219,15 @@ class Panel(PanelBase):
             return
         if self.take not in self.project.config.takes and self.project.config.takes:
             self.take = next(iter(self.project.config.takes))
-        base = f"/takes/{self.take}/{self.subject}"
-        store = self.project.store
-        with store.read() as f:
-            if f"{base}/pose" not in f:
-                self.info.setText(f"{self.take} {self.subject}: not reconstructed yet — press Re-run")
-                return
-            d = {k: f[f"{base}/{k}"][()] for k in ("shape3d", "pose", "deformation") if f"{base}/{k}" in f}
-            g = f"/subjects/{self.subject}"
-            d["reference"] = f[f"{g}/reference"][()] if f"{g}/reference" in f else None
-            d["seat_R"] = f[f"{g}/seat_R"][()] if f"{g}/seat_R" in f else np.eye(3)
-            d["seat_origin"] = f[f"{g}/seat_origin_mm"][()] if f"{g}/seat_origin_mm" in f else np.zeros(3)
-            audio_key = f"/takes/{self.take}/audio/{self.subject}"
-            d["audio"] = f[audio_key][()] if audio_key in f else None
+        from app.jobs import reconstruct
+
+        res = reconstruct.load(self.project)
+        d = res.arrays(self.project, self.take, self.subject) if res is not None else None
+        if d is None:
+            self.info.setText(f"{self.take} {self.subject}: not reconstructed yet — press Re-run")
+            return
         if d["audio"] is None:
             d["audio"] = self._take_audio()
-        attrs = store.attrs(f"/subjects/{self.subject}/reference")
-        d["stable"] = [int(i) for i in np.atleast_1d(attrs.get("stable_points", []))]
-        d["span"] = attrs.get("reference_span") or {}
-        d["seat"] = (d["shape3d"] - d["seat_origin"]) @ d["seat_R"]
         self.data = d
         self._fill_controls()
         self._triangulation()
@@ -383,16 +373,12 @@ class Panel(PanelBase):
         if self.stable_edit.text().strip() and self.stable_indices() is None:
             self.window_.show_error("Stable points must be comma-separated integers, e.g. 27,28,39,42.")
             return
-        from app.jobs.reconstruct import run
+        from app.gui.commands import RunStageCommand
 
         overrides: dict[str, Any] = {
             "reference": {self.subject: {"take": self.take, "start": self.span_start.value(),
                                          "stop": self.span_stop.value()}}}
         if self.stable_indices():
             overrides["stable"] = {self.subject: self.stable_indices()}
-        project = self.project
-
-        def job(ctx):
-            return run(project, ctx, **overrides)
-
-        self.window_.run_job(job, title="reconstruction", on_done=lambda _: self.reload())
+        self.window_.start_stage(RunStageCommand("reconstruct", overrides=overrides),
+                                 on_done=lambda _: self.reload())

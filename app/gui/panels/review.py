@@ -178,9 +178,13 @@ class Panel(PanelBase):
         self._hint("No evaluation shown yet: pick a run above and press Evaluate (Ctrl+E).")
         if project is None:
             return
-        root = Path(project.root) / "models" / "runs"
-        for d in sorted(root.glob("*/config.json")) if root.exists() else []:
-            self.run_box.addItem(d.parent.name, str(d.parent))
+        from app.jobs import evaluate, train
+
+        for name, run_dir in train.runs(project).items():
+            self.run_box.addItem(name, run_dir)
+        last = evaluate.load(project)  # the project's last evaluation, shown again as it was
+        for name, result in (last.results if last is not None else {}).items():
+            self.load_result(name, result, last.pairs(name))
 
     def _add_run_dialog(self) -> None:
         d = QFileDialog.getExistingDirectory(self, "Run folder (with config.json)")
@@ -198,22 +202,23 @@ class Panel(PanelBase):
         if not run_dir:
             self.window_.status("No run: train one in the Training panel or add a run folder.")
             return
-        from app.jobs.report import _run_corpus
-        from learning.evaluate import evaluate_run_pairs
+        from app.gui.commands import RunStageCommand
+        from app.jobs import evaluate
 
         try:
-            corpus = _run_corpus(run_dir)
+            corpus = evaluate.run_corpus(run_dir)
         except Exception as e:  # noqa: BLE001 - shown as a dialog
             self.window_.show_error(e)
             return
         name = self.run_box.currentText()
-        split, samples = self.split_box.currentText(), self.samples_spin.value()
+        st = evaluate.Settings(runs=[run_dir], corpus=corpus, split=self.split_box.currentText(),
+                               samples=self.samples_spin.value())
 
-        def job(ctx):
-            return evaluate_run_pairs(run_dir, corpus, split, samples, 0, ctx)
+        def shown(res) -> None:
+            key = next(iter(res.results))
+            self.load_result(name, res.results[key], res.pairs(key))
 
-        self.window_.run_job(job, title=f"evaluate {name}",
-                             on_done=lambda res: self.load_result(name, res[0], res[1]))
+        self.window_.start_stage(RunStageCommand("evaluate", st, title=f"evaluate {name}"), on_done=shown)
 
     def load_result(self, name: str, result: dict, pairs: list) -> None:
         """Show an evaluation result (also used by tests and after the job)."""

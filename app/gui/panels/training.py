@@ -162,9 +162,13 @@ class Panel(PanelBase):
 
     # -- project --------------------------------------------------------------------------------
     def set_project(self, project) -> None:
-        """Default the corpus to the project's export and list its runs."""
+        """Default the corpus to the project's last export (the corpus stage's load(), else the first one in
+        exports/) and list its runs."""
         if project is not None:
-            for cand in sorted(Path(project.root, "exports").glob("**/*.h5")):
+            from app.jobs import corpus
+
+            last = corpus.load(project)
+            for cand in [last.corpus] if last is not None else sorted(Path(project.root, "exports").glob("**/*.h5")):
                 self.corpus_edit.setText(str(cand))
                 break
         self.refresh_runs()
