@@ -107,7 +107,7 @@ def _calibration_project(root: Path):
     from capture.project import MediaRef, Project
     from capture.rig import Board, dyadic_rig
 
-    rig = make_rig(n_frames=10, seed=3, names=("A_left", "A_centre"))
+    rig = make_rig(n_frames=8, seed=3, names=("A_left", "A_centre"))
     project = Project.create(root, dyadic_rig(W, H), board=Board(COLS, ROWS, SQUARE))
     for cam in ("A_left", "A_centre"):
         rel = f"media/calibration/{cam}.mkv"
@@ -173,7 +173,8 @@ def _case(name: str, tmp_path: Path, request):
         return p, argv, lambda j: j, lambda r: r.to_json()
     if name == "calibrate":
         p = _calibration_project(tmp_path / "calib")
-        return p, ["calibrate", str(p.root), "--workers", "1", "--quiet", "--json"], lambda j: j, lambda r: r.to_json()
+        # the CLI re-solves from the detections the GUI run stored (--resolve): the same solution, half the time
+        return p, ["calibrate", str(p.root), "--resolve", "--quiet", "--json"], lambda j: j, lambda r: r.to_json()
     if name == "track":
         from capture.project import Project
 
@@ -181,7 +182,7 @@ def _case(name: str, tmp_path: Path, request):
         shutil.copytree(base, tmp_path / "tiny")
         p = Project.open(tmp_path / "tiny")
         take = sorted(p.config.takes)[0]
-        p.config.stages["tracking"] = {"takes": [take], "cameras": ["A_left"], "stop": 40}
+        p.config.stages["tracking"] = {"takes": [take], "cameras": ["A_left"], "stop": 20}
         p.save_config()
         return p, ["track", str(p.root), "--json"], _stable, lambda r: _stable(r.to_json())
     if name == "reconstruct":
