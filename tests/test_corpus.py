@@ -93,7 +93,7 @@ def test_corpus_job_exports_the_common_schema(tmp_path):
     from learning.corpus_reader import Corpus
 
     p = _project(tmp_path)
-    res = job.run(p, JobContext(), seed=5)
+    res = job.run(JobContext(), p, job.Settings.for_project(p, seed=5)).to_json()
     assert res["feature_frames_match"] == 1.0 and res["phones_mapped_fraction"] == 1.0
     assert res["utterances"] == 2 * 7  # 7 non-excluded speaker rows, each with one listener row
     with h5py.File(res["corpus"], "r") as f:
@@ -118,7 +118,7 @@ def test_corpus_job_exports_the_common_schema(tmp_path):
     st = info(res["corpus"])
     assert st["utterances"] == 14 and set(st["groups"]["train/A/speaker"]["pose"]) == {
         "nod", "yaw", "roll", "tx", "ty", "tz"}
-    again = job.run(p, JobContext(), seed=5, out=tmp_path / "again.h5")
+    again = job.run(JobContext(), p, job.Settings.for_project(p, seed=5, out=str(tmp_path / "again.h5"))).to_json()
     with h5py.File(res["corpus"], "r") as f1, h5py.File(again["corpus"], "r") as f2:
         assert list(f1["splits"]["test"][()]) == list(f2["splits"]["test"][()])
 
@@ -128,7 +128,7 @@ def test_corpus_without_reconstruction_says_what_to_run(tmp_path):
 
     p = _project(tmp_path, with_pose=False)
     with pytest.raises(InputError, match="run headpose reconstruct first"):
-        job.run(p, JobContext())
+        job.run(JobContext(), p)
 
 
 def test_corpus_cli_export_info_correlate(tmp_path, capsys):
