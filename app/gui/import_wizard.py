@@ -190,7 +190,8 @@ class ImportWizard(QWizard):
 
     def accept(self) -> None:
         """Start the import job; the wizard closes and the report arrives in the status bar."""
-        from app.jobs.ingest import run_import
+        from app.gui.commands import RunStageCommand
+        from app.jobs.ingest import Settings
 
         cams, audio = self.assignment()
         if not cams:
@@ -200,9 +201,11 @@ class ImportWizard(QWizard):
         replace = name in self.project.config.takes
         if replace and not self.confirm_replace(name):
             return
-        self.window_.run_job(run_import, self.project, name, cams, audio, self.mode(),
-                             self.scene_edit.text().strip(), replace=replace, title=f"import {name}",
-                             on_done=self._imported)
+        st = Settings.for_project(self.project, take=name, cameras=cams, audio=audio, mode=self.mode(),
+                                  scene=self.scene_edit.text().strip(), replace=replace)
+        cmd = RunStageCommand("ingest", st, title=f"import {name}")
+        if not cmd.execute(self.window_.jobs, self.project, on_done=self._imported):
+            self.window_.status("Another job is running; cancel it first (Esc).")
         super().accept()
 
     def confirm_replace(self, name: str) -> bool:
