@@ -229,6 +229,12 @@ class Project:
                              hint=f"takes are {sorted(self.config.takes)}")
         return self.config.takes[name]
 
+    def markup(self) -> dict | None:
+        """The landmark markup as data (markup.toml, or inferred from annotations); None: built-in iBUG 68."""
+        from capture.markup_io import project_markup
+
+        return project_markup(self)
+
     def pending_edits(self) -> bool:
         """Whether the journal holds edits the store has not applied yet (a read-only check; re-reads the
         journal, which another process may have appended to)."""

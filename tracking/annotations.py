@@ -20,7 +20,7 @@ import numpy as np
 from capture.edits import read_annotation_kinds, read_annotations
 from capture.store import STATUS
 from geometry.errors import InputError
-from tracking.markup import IBUG68, Markup
+from tracking.markup import IBUG68, Markup, markup_for
 
 EDITED = (STATUS["annotated"], STATUS["corrected"])
 KINDS = ("manual", "auto", "accepted", "corrected")
@@ -111,7 +111,7 @@ def load_images(project, camera: str, items: list[tuple[str, int]]) -> list[np.n
     return images
 
 
-def build_camera_model(project, camera: str, markup: Markup = IBUG68, items: list[int] | None = None,
+def build_camera_model(project, camera: str, markup: Markup | None = None, items: list[int] | None = None,
                        takes: list[str] | None = None, exclude_auto: bool = False, **build_args):
     """Build, calibrate and save a camera's AAM from its training set (or the subset `items`); (model, path)."""
     from tracking.aam import model_io
@@ -122,9 +122,10 @@ def build_camera_model(project, camera: str, markup: Markup = IBUG68, items: lis
     return model, path
 
 
-def build_model(project, camera: str, markup: Markup = IBUG68, items: list[int] | None = None,
+def build_model(project, camera: str, markup: Markup | None = None, items: list[int] | None = None,
                 takes: list[str] | None = None, exclude_auto: bool = False, **build_args):
-    """An AAM (not saved) from a camera's training set (of some takes, without auto ones), or entries `items`."""
+    """An AAM (not saved) from a camera's training set (of some takes, without auto ones), or entries `items`;
+    markup None: the project's (markup.toml, else inferred from the set, else iBUG 68)."""
     from tracking.aam.build import build
     from tracking.detect import calibrate_boxes
 
@@ -135,6 +136,7 @@ def build_model(project, camera: str, markup: Markup = IBUG68, items: list[int] 
                          hint="annotate a handful of frames at extreme poses first")
     pairs = [aset.items[i] for i in chosen]
     shapes = aset.landmarks[chosen]
+    markup = markup or markup_for(project, shapes.shape[1])
     images = load_images(project, camera, pairs)
     names = [f"{t}/{camera} frame {f}" for t, f in pairs]
     model = build(images, shapes, markup=markup, names=names,

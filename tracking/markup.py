@@ -1,4 +1,6 @@
-"""Landmark markup schemes (iBUG 68 points) and readers/writers for iBUG .pts and menpo .ljson files.
+"""Landmark markups as data (iBUG 68 built in, others from a project's markup.toml) and landmark files.
+
+Readers/writers for iBUG .pts and menpo .ljson files follow.
 
 All landmarks in this package are (x, y) pixel coordinates with the origin at the centre of the top-left
 pixel (0-based). iBUG .pts files are 1-based, so one pixel is subtracted on reading and added on writing;
@@ -8,6 +10,7 @@ menpo .ljson files store 0-based (y, x) points (menpo's axis order), which are s
 from __future__ import annotations
 
 import json
+import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,16 +18,25 @@ from pathlib import Path
 import numpy as np
 
 from geometry.errors import InputError
+from geometry.pose import IBUG68_STABLE
+
+LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class Markup:
-    """A landmark scheme: name, point count, named point groups and the two outer eye corners."""
+    """A landmark scheme as data: point count, names, drawing groups, mirror pairs, triangles, stable-point
+    candidates for pose, the outer eye corners and how the generic detector's points map onto it."""
 
     name: str
     n_points: int
     groups: dict[str, tuple[int, int]] = field(default_factory=dict)  # name -> [start, stop)
     outer_eye_corners: tuple[int, int] | None = None
+    point_names: tuple[str, ...] = ()
+    mirror_pairs: tuple[tuple[int, int], ...] = ()
+    triangles: tuple[tuple[int, int, int], ...] = ()  # empty: Delaunay of the mean shape (see mesh)
+    stable_points: tuple[int, ...] = ()  # empty: chosen from the data (geometry.pose.choose_stable_points)
+    detector_points: tuple[int, ...] | None = None  # per point the generic detector's index (-1: none)
 
     def check(self, points: np.ndarray, path: str | os.PathLike | None = None) -> np.ndarray:
         """Validate landmarks (..., n_points, 2) against this scheme; a clear InputError otherwise."""
@@ -32,8 +44,8 @@ class Markup:
         if pts.ndim < 2 or pts.shape[-1] != 2 or pts.shape[-2] != self.n_points:
             n = pts.shape[-2] if pts.ndim >= 2 else pts.size
             raise InputError(f"landmarks have {n} points but the {self.name} markup has {self.n_points}",
-                             path=path, hint=f"use landmarks annotated with the {self.name} scheme "
-                                             "or build a model for this markup")
+                             path=path, hint=f"use landmarks annotated with the {self.name} scheme, or declare "
+                                             "the project's markup in markup.toml (docs/landmarks.md)")
         return pts
 
     def interocular_px(self, points: np.ndarray) -> np.ndarray:
@@ -46,24 +58,62 @@ class Markup:
         p = np.asarray(points, float)
         return np.linalg.norm(p[..., a, :] - p[..., b, :], axis=-1)
 
+    def mirror_permutation(self) -> np.ndarray:
+        """Index permutation taking the points to those of the left-right mirrored face (identity unpaired)."""
+        perm = np.arange(self.n_points)
+        for a, b in self.mirror_pairs:
+            perm[a], perm[b] = b, a
+        return perm
+
+    def mesh(self, mean_xy: np.ndarray) -> np.ndarray:
+        """Triangles (K, 3): the markup's own, else the Delaunay triangulation of a mean shape (n, 2)."""
+        if self.triangles:
+            return np.asarray(self.triangles, np.int64)
+        from scipy.spatial import Delaunay
+
+        return np.asarray(Delaunay(np.asarray(mean_xy, float)[:, :2]).simplices, np.int64)
+
+    def point_groups(self) -> dict[str, np.ndarray]:
+        """Drawing groups {name: point indices}; one group of all points when the markup names none."""
+        if not self.groups:
+            return {"points": np.arange(self.n_points)}
+        return {k: np.arange(a, b) for k, (a, b) in self.groups.items()}
+
     def to_dict(self) -> dict:
-        """JSON-ready description (stored with every model)."""
-        return {"name": self.name, "n_points": self.n_points,
-                "groups": {k: list(v) for k, v in self.groups.items()},
-                "outer_eye_corners": list(self.outer_eye_corners) if self.outer_eye_corners else None}
+        """JSON/TOML-ready description (stored with every model; markup.toml holds the same keys)."""
+        d: dict = {"name": self.name, "n_points": self.n_points,
+                   "groups": {k: list(v) for k, v in self.groups.items()},
+                   "outer_eye_corners": list(self.outer_eye_corners) if self.outer_eye_corners else None,
+                   "point_names": list(self.point_names), "mirror_pairs": [list(p) for p in self.mirror_pairs],
+                   "triangles": [list(t) for t in self.triangles], "stable_points": list(self.stable_points)}
+        if self.detector_points is not None:
+            d["detector_points"] = list(self.detector_points)
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> Markup:
-        """Inverse of to_dict."""
+        """Inverse of to_dict (also reads markup.toml dictionaries and models saved before the extra keys)."""
         eyes = d.get("outer_eye_corners")
-        return cls(d["name"], int(d["n_points"]), {k: tuple(v) for k, v in d.get("groups", {}).items()},
-                   tuple(eyes) if eyes else None)
+        det = d.get("detector_points")
+        return cls(str(d["name"]), int(d["n_points"]),
+                   {k: (int(v[0]), int(v[1])) for k, v in (d.get("groups") or {}).items()},
+                   (int(eyes[0]), int(eyes[1])) if eyes else None,
+                   tuple(str(s) for s in d.get("point_names") or ()),
+                   tuple((int(a), int(b)) for a, b in d.get("mirror_pairs") or ()),
+                   tuple((int(a), int(b), int(c)) for a, b, c in d.get("triangles") or ()),
+                   tuple(int(i) for i in d.get("stable_points") or ()),
+                   tuple(int(i) for i in det) if det is not None else None)
 
+
+_IBUG68_PAIRS = ([(i, 16 - i) for i in range(8)] + [(17 + i, 26 - i) for i in range(5)] + [(31, 35), (32, 34)]
+                 + [(36, 45), (37, 44), (38, 43), (39, 42), (40, 47), (41, 46), (48, 54), (49, 53), (50, 52),
+                    (55, 59), (56, 58), (60, 64), (61, 63), (65, 67)])
 
 IBUG68 = Markup("ibug68", 68, {
     "jaw": (0, 17), "right_eyebrow": (17, 22), "left_eyebrow": (22, 27), "nose_bridge": (27, 31),
     "nostrils": (31, 36), "right_eye": (36, 42), "left_eye": (42, 48), "outer_lip": (48, 60),
-    "inner_lip": (60, 68)}, outer_eye_corners=(36, 45))
+    "inner_lip": (60, 68)}, outer_eye_corners=(36, 45), mirror_pairs=tuple(_IBUG68_PAIRS),
+    stable_points=IBUG68_STABLE, detector_points=tuple(range(68)))
 
 SCHEMES = {IBUG68.name: IBUG68}
 
@@ -74,6 +124,24 @@ def scheme_for(n_points: int) -> Markup:
         if m.n_points == n_points:
             return m
     return Markup(f"generic{n_points}", n_points)
+
+
+def project_markup(project) -> Markup:
+    """The project's markup: its markup.toml, one inferred from its first annotation set, or iBUG 68."""
+    d = project.markup()
+    return IBUG68 if d is None else Markup.from_dict(d)
+
+
+def markup_for(project, n_points: int) -> Markup:
+    """The project's markup when it has `n_points` points, else the known scheme of that count (logged)."""
+    m = project_markup(project)
+    if m.n_points == n_points:
+        return m
+    other = scheme_for(n_points)
+    LOG.log(logging.INFO if other.name in SCHEMES else logging.WARNING,
+            "landmarks have %d points but the project's markup %s has %d; using %s", n_points, m.name, m.n_points,
+            other.name)
+    return other
 
 
 def read_pts(path: str | os.PathLike) -> np.ndarray:

@@ -64,9 +64,40 @@ def run_demo(ctx: JobContext, out: str | Path, *, size: str = "demo", seed: int 
         if result:
             scores[key] = {k: _plain(v) for k, v in result.items()}
         ctx.event(stage=key, scores=scores.get(key))
+    if motion is not None:
+        scores["motion"] = {k: _plain(v) for k, v in motion_scores(project, motion, state).items()}
     ctx.report(1.0, "demo done")
     return {"project": str(project.root.resolve()), "scores": scores,
             **{k: v for k, v in state.items() if k in ("report",)}}
+
+
+def motion_scores(project, motion: str | Path, state: dict[str, Any]) -> dict[str, Any]:
+    """demo --motion: subject A's recovered pose against the file's own (per axis, deg), the markup the
+    stages used, and the point count of an exported stream and of the reconstructed shapes."""
+    import numpy as np
+
+    from app.jobs.export import export_landmarks
+    from capture.synthetic.external import NAME, load_motion
+    from tracking.markup import markup_for
+
+    n = int(load_motion(motion)["shapes"].shape[1])
+    out: dict[str, Any] = {"points": n, "markup": markup_for(project, n).name}
+    cams = [c for c in project.config.rig.camera_names("A") if project.store.exists(f"takes/{NAME}/{c}/landmarks")]
+    if cams:
+        exported = export_landmarks(project, NAME, cams[0], str(project.root / "exports" / f"{NAME}_{cams[0]}.npz"),
+                                    force=True)
+        out["export_points"] = exported["points"]
+    shape = project.store.array(f"takes/{NAME}/A/shape3d")
+    if shape is not None:
+        out["shape3d_points"] = int(np.asarray(shape).shape[1])
+    if "reconstruction_scoring" in state:
+        from app.jobs.reconstruct import score
+
+        results, gt, seats = state["reconstruction_scoring"]
+        if results and "A" in results:
+            sc = score({"A": results["A"]}, gt, seats)
+            out.update({k: v for k, v in sc.items() if k.startswith("pose_err_deg")})
+    return out
 
 
 def _clear_previous_demo(out: Path) -> None:

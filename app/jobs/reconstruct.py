@@ -8,8 +8,9 @@ Head frame. Pose is relative to the subject's neutral reference, expressed in th
 the axes of the subject's centre camera (x image-right = the subject's left, through the ears; y down; z from
 the camera into the head, so nod is about x, as thesis Fig. 6.1) with its origin at the neutral head centroid.
 Settings (project.toml [stages.reconstruction]): reference = "auto" | {subject: {take, start, stop}},
-reference_frames (10), stable = {subject: [indices]} (default iBUG 27-30, 36, 39, 42, 45), pca_components (8),
-smoothing_hz (0 = off), refine_iterations, outlier_px.
+reference_frames (10), stable = {subject: [indices]} (default: the markup's stable_points, for iBUG 27-30, 36, 39,
+42, 45; chosen from the data for a markup without them), pca_components (8), smoothing_hz (0 = off),
+refine_iterations, outlier_px.
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ from capture.store import STATUS, write_array
 from geometry.camera import Camera
 from geometry.errors import InputError
 from geometry.pose import (
-    IBUG68_STABLE,
     HeadPose,
     neutral_reference,
     pose_statistics,
@@ -153,6 +153,14 @@ def choose_reference(shapes: dict[str, np.ndarray], st: dict[str, Any], subject:
     return {"take": best[1], "start": best[2], "stop": best[2] + length, "auto": True, "spread_mm": best[0]}
 
 
+def markup_stable_points(project: Project, n_points: int) -> list[int]:
+    """The project markup's stable-point candidates when it has `n_points` points (iBUG 68's by default);
+    empty (chosen from the data) otherwise."""
+    from tracking.markup import markup_for
+
+    return list(markup_for(project, n_points).stable_points)
+
+
 def reconstruct_subject(project: Project, subject: str, takes: list[str], cams: dict[str, Camera],
                         st: dict[str, Any], ctx: JobContext,
                         landmarks: dict[str, dict[str, np.ndarray]] | None = None) -> SubjectResult:
@@ -180,7 +188,7 @@ def reconstruct_subject(project: Project, subject: str, takes: list[str], cams: 
     res.reference_span = span
     M = res.reference.shape[0]
     stable = (st.get("stable") or {}).get(subject)
-    res.stable = [int(i) for i in stable] if stable else (list(IBUG68_STABLE) if M == 68 else [])
+    res.stable = [int(i) for i in stable] if stable else markup_stable_points(project, M)
     if not res.stable:
         from geometry.pose import choose_stable_points
         res.stable = choose_stable_points(np.concatenate(list(seat.values()))).indices
@@ -327,10 +335,12 @@ def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[
     write_results(project, res_tr or res_gt, settings(project))
     tracked = score(to_truth_world(res_tr, gauge), gt, seats) if res_tr else dict.fromkeys(_SCORE_KEYS)
     state["reconstruction"] = report(res_tr or res_gt)
+    state["reconstruction_scoring"] = (to_truth_world(res_tr or res_gt, gauge), gt, seats)  # demo --motion
     return {**tracked, **scores}
 
 
-_SCORE_KEYS = ("point_err_mm_mean", "pose_err_deg_max_axis", "translation_err_mm", "deformation_err_mm")
+_SCORE_KEYS = ("point_err_mm_mean", "pose_err_deg_max_axis", "pose_err_deg_nod", "pose_err_deg_yaw",
+               "pose_err_deg_roll", "translation_err_mm", "deformation_err_mm")
 
 
 def calibration_gauge(project: Project, gt: Any) -> dict[str, tuple[np.ndarray, float, np.ndarray]]:
@@ -457,9 +467,11 @@ def score(results: dict[str, SubjectResult], gt: Any,
             de.append(dd[np.isfinite(dd)])
     ang_all = np.concatenate(ang)
     ang_all = (ang_all + 180.0) % 360.0 - 180.0
+    rms = np.sqrt(np.nanmean(ang_all ** 2, axis=0))
     return {
         "point_err_mm_mean": float(np.concatenate(pt).mean()),
-        "pose_err_deg_max_axis": float(np.sqrt(np.nanmean(ang_all ** 2, axis=0)).max()),
+        "pose_err_deg_max_axis": float(rms.max()),
+        **{f"pose_err_deg_{a}": float(v) for a, v in zip(("nod", "yaw", "roll"), rms, strict=True)},
         "translation_err_mm": float(np.sqrt(np.nanmean(np.concatenate(tr) ** 2))),
         "deformation_err_mm": float(np.sqrt(np.concatenate(de).mean())),
     }

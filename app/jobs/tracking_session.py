@@ -18,10 +18,9 @@ from capture.project import Project
 from capture.store import STATUS
 from geometry.camera import Camera
 from geometry.errors import InputError
+from tracking.markup import project_markup
 from tracking.review_queue import QueueItem, bad_frames
 from tracking.suggest import suggest_frames
-
-N_POINTS = 68
 
 
 @dataclass
@@ -40,7 +39,7 @@ class Stream:
 class TrackingSession:
     """What the Tracking panel works on; every mutating method returns once the edit is durable."""
 
-    def __init__(self, project: Project, take: str, subject: str, n_points: int = N_POINTS) -> None:
+    def __init__(self, project: Project, take: str, subject: str, n_points: int | None = None) -> None:
         self.project = project
         self.take = project.take(take)
         self.subject = subject
@@ -48,7 +47,7 @@ class TrackingSession:
         if not self.cameras:
             raise InputError(f"subject {subject!r} has no cameras in the rig")
         self.frames = int(self.take.frames)
-        self.n_points = n_points
+        self.n_points = n_points or project_markup(project).n_points  # until a stored stream says otherwise
         self.streams = {c: self._load(c) for c in self.cameras}
         self.exclusions = self._load_exclusions()
         try:

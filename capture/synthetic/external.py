@@ -2,8 +2,11 @@
 
 The file holds `shapes` (T x M x 3 mm, head frame: x to the subject's left, y down, z into the head),
 `rotation` (T x 3 deg: nod, yaw, roll), `translation` (T x 3 mm), `audio` (16 kHz mono) and optionally
-`triangles` (K x 3). Subject A moves as the file says and speaks its audio (one speaker row); subject B
-listens, nodding by the back-channel rule on the pitch estimated from that audio. Any point count M works.
+`triangles` (K x 3) and the markup's data: `point_names` (M strings), `mirror_pairs` (P x 2),
+`stable_points` (k,), `group_names` (G strings) with `group_ranges` (G x 2, [start, stop)), all written to the
+project's markup.toml (capture.markup_io). Subject A moves as the file says and speaks its audio (one speaker
+row); subject B listens, nodding by the back-channel rule on the pitch estimated from that audio. Any point
+count M works.
 """
 
 from __future__ import annotations
@@ -49,7 +52,24 @@ def load_motion(path: str | os.PathLike) -> dict[str, np.ndarray]:
         tri = np.asarray(data["triangles"])
         if tri.ndim != 2 or tri.shape[1] != 3 or tri.min() < 0 or tri.max() >= s.shape[1]:
             raise InputError(f"triangles {tri.shape} do not index the {s.shape[1]} points", path=path)
+    for key in ("mirror_pairs", "stable_points"):
+        if key in data and (data[key].size and (data[key].min() < 0 or data[key].max() >= s.shape[1])):
+            raise InputError(f"{key} do not index the {s.shape[1]} points", path=path)
     return data
+
+
+def markup_from_motion(data: dict[str, np.ndarray]) -> dict | None:
+    """The markup.toml dictionary a motion file declares (None for 68 points without names: iBUG 68)."""
+    n = int(data["shapes"].shape[1])
+    keys = ("point_names", "mirror_pairs", "stable_points", "triangles")
+    if n == 68 and "point_names" not in data:
+        return None
+    out: dict = {"name": f"motion{n}", "n_points": n}
+    out.update({k: data[k].tolist() for k in keys if k in data})
+    if "group_names" in data and "group_ranges" in data:
+        out["groups"] = {str(g): [int(a), int(b)] for g, (a, b) in
+                         zip(data["group_names"].tolist(), data["group_ranges"].tolist(), strict=True)}
+    return out
 
 
 def face_from_shapes(subject: str, shapes: np.ndarray, triangles: np.ndarray | None, like: Face,

@@ -71,6 +71,7 @@ def generate(out: str | os.PathLike, size: str = "demo", seed: int = 0, motion: 
         from capture.synthetic.external import external_take
 
         takes = [external_take(motion, faces, cams, cam_subject, seat, fps, r_take)]  # replaces faces["A"]
+        _write_motion_markup(project, motion)
     else:
         takes = _takes(spec, r_take, faces, cams, cam_subject, seat, fps, list(cams))
     calib = _calibration(spec, r_cal, rig, cams, seat, project.config.board)
@@ -93,6 +94,16 @@ def generate(out: str | os.PathLike, size: str = "demo", seed: int = 0, motion: 
 
 
 # -- takes ---------------------------------------------------------------------------------------------------
+def _write_motion_markup(project: Project, motion: str | os.PathLike) -> None:
+    """The project's markup.toml from the motion file's point data (none for a plain 68-point file)."""
+    from capture.markup_io import MARKUP_FILE, write_markup
+    from capture.synthetic.external import load_motion, markup_from_motion
+
+    markup = markup_from_motion(load_motion(motion))
+    if markup is not None:
+        write_markup(project.root / MARKUP_FILE, markup)
+
+
 def _voices(rng: np.random.Generator) -> dict[str, speech.Voice]:
     """Subject A: lower, faster voice; subject B: higher voice."""
     return {"A": speech.Voice(rng.uniform(105, 125), 1.0, rng.uniform(1.0, 1.1)),

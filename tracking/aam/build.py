@@ -18,7 +18,7 @@ from geometry.errors import InputError
 from geometry.warp import PiecewiseAffineWarp, delaunay
 from tracking.aam import cascade
 from tracking.aam.model import AAM, LevelAppearance, apply_affine, canvas, shape_basis
-from tracking.markup import Markup, scheme_for
+from tracking.markup import IBUG68, Markup, scheme_for
 
 
 def check_training_set(images: Sequence[np.ndarray], shapes: np.ndarray, markup: Markup,
@@ -143,18 +143,7 @@ def appearance_levels(model: AAM, canv: list, shapes: np.ndarray, keep: float,
     return out
 
 
-def _ibug68_mirror() -> np.ndarray:
-    """Index permutation taking iBUG 68-point landmarks to those of the mirrored face (0-based)."""
-    pairs = [(i, 16 - i) for i in range(8)] + [(17 + i, 26 - i) for i in range(5)] + [(31, 35), (32, 34)]
-    pairs += [(36, 45), (37, 44), (38, 43), (39, 42), (40, 47), (41, 46), (48, 54), (49, 53), (50, 52),
-              (55, 59), (56, 58), (60, 64), (61, 63), (65, 67)]
-    perm = np.arange(68)
-    for a, b in pairs:
-        perm[a], perm[b] = b, a
-    return perm
-
-
-IBUG68_MIRROR = _ibug68_mirror()
+IBUG68_MIRROR = IBUG68.mirror_permutation()  # the mirror pairs are markup data (tracking.markup)
 
 
 def mirrored(images: Sequence[np.ndarray], shapes: np.ndarray,

@@ -25,7 +25,6 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
     QWidget,
 )
-from scipy.spatial import Delaunay
 
 from app.gui.commands import AnnotationCommand, ExclusionCommand, MovePointsCommand
 from app.gui.panels.base import PanelBase
@@ -37,6 +36,7 @@ from app.gui.widgets.timeline import Timeline
 from app.jobs.tracking_session import TrackingSession
 from capture.media import VideoReader, read_audio
 from capture.store import STATUS_NAMES
+from tracking.markup import markup_for
 from tracking.review_queue import spans
 
 SHORTCUTS = [
@@ -271,10 +271,12 @@ class Panel(PanelBase):
         return f"take {take}  frame {frame} / {last}{' · EXCLUDED' if excluded else ''}"
 
     def _edges(self, session: TrackingSession) -> np.ndarray | None:
+        """The mesh drawn over the points: the project markup's triangles (else Delaunay of a shown shape)."""
+        markup = markup_for(session.project, session.n_points)
         for s in session.streams.values():
             ok = np.flatnonzero(np.isfinite(s.landmarks).all(axis=(1, 2)))
             if ok.size:
-                return mesh_edges(Delaunay(s.landmarks[ok[0]]).simplices)
+                return mesh_edges(markup.mesh(s.landmarks[ok[0]]))
         return None
 
     def _waveform(self, session: TrackingSession):
