@@ -46,6 +46,7 @@ def _ints(value: Any, key: str, n_points: int, path: Path, width: int | None = N
 def validate(raw: dict, path: str | os.PathLike = MARKUP_FILE) -> dict:
     """A checked markup dictionary (InputError naming the file and key otherwise)."""
     path = Path(path)
+    raw = {k: v for k, v in raw.items() if v is not None and not (isinstance(v, list | dict) and not v)}
     try:
         name, n = str(raw["name"]), int(raw["n_points"])
     except (KeyError, TypeError, ValueError):

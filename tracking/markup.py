@@ -73,6 +73,23 @@ class Markup:
 
         return np.asarray(Delaunay(np.asarray(mean_xy, float)[:, :2]).simplices, np.int64)
 
+    def mouth_points(self) -> tuple[int, int, int, int] | None:
+        """(left corner, right corner, inner top, inner bottom) of an iBUG-style mouth (groups outer_lip of 12
+        and inner_lip of 8 points), for mouth-opening measures; None when the markup has no such groups."""
+        outer, inner = self.groups.get("outer_lip"), self.groups.get("inner_lip")
+        if not outer or not inner or outer[1] - outer[0] != 12 or inner[1] - inner[0] != 8:
+            return None
+        return outer[0], outer[0] + 6, inner[0] + 2, inner[0] + 6
+
+    def detector_index(self) -> np.ndarray:
+        """For each point, the generic 68-point detector's index; InputError when the detector does not give
+        every point of this markup (then frames are labelled by hand or imported)."""
+        if self.detector_points is None or min(self.detector_points, default=-1) < 0:
+            raise InputError(f"the generic 68-point detector does not give every point of the {self.name} markup",
+                             hint="place or import landmarks by hand, or map every point with detector_points "
+                                  "in markup.toml")
+        return np.asarray(self.detector_points, np.int64)
+
     def point_groups(self) -> dict[str, np.ndarray]:
         """Drawing groups {name: point indices}; one group of all points when the markup names none."""
         if not self.groups:

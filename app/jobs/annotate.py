@@ -40,9 +40,10 @@ def import_landmarks(ctx: JobContext, project, take: str, camera: str, pattern: 
     """Add one .pts/.ljson file per frame as manual annotations of a stream (journalled); a summary."""
     from app.jobs.aam import _glob
     from tracking.annotations import annotate
-    from tracking.markup import IBUG68, read_landmarks
+    from tracking.markup import project_markup, read_landmarks
 
     tk, _ = _stream(project, take, camera)
+    markup = project_markup(project)
     files = _glob(pattern, "landmark files")
     frames = [frame_index(p) for p in files]
     for p, fr in zip(files, frames):
@@ -52,7 +53,7 @@ def import_landmarks(ctx: JobContext, project, take: str, camera: str, pattern: 
     if twice:
         raise InputError(f"two landmark files name frame {twice[0]}", hint="keep one file per frame")
     for i, (p, fr) in enumerate(zip(files, frames)):
-        pts = IBUG68.check(read_landmarks(p), p)
+        pts = markup.check(read_landmarks(p), p)
         annotate(project, take, camera, fr, pts, int(tk.frames), kind="manual")
         ctx.report((i + 1) / len(files), f"imported frame {fr}")
     return {"take": take, "camera": camera, "imported": len(files), "frames": sorted(frames)}
@@ -102,12 +103,14 @@ def propose(ctx: JobContext, project, take: str, camera: str, n_frames: int, see
             max_samples: int = 300) -> dict[str, Any]:
     """Generic landmarks on `n_frames` frames spread over a stream's appearance, stored as `auto` annotations."""
     from tracking.annotations import annotate, collect
+    from tracking.markup import project_markup
     from tracking.suggest import appearance_frames
 
     if n_frames < 1:
         raise InputError(f"--frames must be at least 1, got {n_frames}")
     tk, _ = _stream(project, take, camera)
     project.checkpoint()
+    index = project_markup(project).detector_index()  # the detector's points in the project's markup order
     done = {f for t, f in collect(project, camera, [take]).items}
     frames, shapes, looks = sample_faces(ctx, project, take, camera, max_samples)
     keep = [i for i, f in enumerate(frames) if f not in done]
@@ -116,7 +119,7 @@ def propose(ctx: JobContext, project, take: str, camera: str, n_frames: int, see
                          hint="check the video shows a frontal face; place landmarks by hand instead")
     chosen = [keep[j] for j in appearance_frames(np.stack([looks[i] for i in keep]), n_frames, seed)]
     for i in chosen:
-        annotate(project, take, camera, frames[i], shapes[i], int(tk.frames), kind="auto")
+        annotate(project, take, camera, frames[i], shapes[i][index], int(tk.frames), kind="auto")
     return {"take": take, "camera": camera, "sampled_face_frames": len(frames),
             "frames": sorted(frames[i] for i in chosen), "kind": "auto"}
 

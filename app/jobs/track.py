@@ -205,19 +205,24 @@ def track_project(ctx: JobContext, project, *, takes: list[str] | None = None, c
 # -- demo ------------------------------------------------------------------------------------------
 
 def choose_training_frames(pose: np.ndarray, usable: np.ndarray, n: int = 8,
-                           shapes: np.ndarray | None = None, n_mouth: int = 0) -> list[int]:
-    """Frames at the extremes of nod, yaw and roll (and near neutral), plus, given 68-point shapes, the
-    `n_mouth` widest-open mouths (speech shapes a pose-only set misses) and half as many closed ones (so the
-    model spans the mouth from shut to open, whatever the pose extremes happen to show), among usable frames."""
+                           shapes: np.ndarray | None = None, n_mouth: int = 0,
+                           mouth: tuple[int, int, int, int] | None = None) -> list[int]:
+    """Frames at the extremes of nod, yaw and roll (and near neutral), plus, given shapes with a mouth
+    (markup.mouth_points: corners, inner top and bottom; None: iBUG 68's for 68 points), the `n_mouth` widest-open
+    mouths (speech shapes a pose-only set misses) and half as many closed ones (so the model spans the mouth
+    from shut to open, whatever the pose extremes happen to show), among usable frames."""
     idx = np.flatnonzero(usable)
     if len(idx) == 0:
         return []
     chosen: list[int] = []
-    has_mouths = shapes is not None and n_mouth > 0 and shapes.shape[1] == 68
+    if mouth is None and shapes is not None and shapes.shape[1] == 68:
+        mouth = (48, 54, 62, 66)
+    has_mouths = shapes is not None and n_mouth > 0 and mouth is not None and shapes.shape[1] > max(mouth)
     n_closed = n_mouth // 2 if has_mouths else 0
     if has_mouths:
-        gap = np.linalg.norm(shapes[idx, 66] - shapes[idx, 62], axis=-1) / np.maximum(
-            np.linalg.norm(shapes[idx, 54] - shapes[idx, 48], axis=-1), 1e-6)
+        left, right, top, bottom = mouth
+        gap = np.linalg.norm(shapes[idx, bottom] - shapes[idx, top], axis=-1) / np.maximum(
+            np.linalg.norm(shapes[idx, right] - shapes[idx, left], axis=-1), 1e-6)
         for order, count in ((np.argsort(-gap), n_mouth), (np.argsort(gap), n_closed)):
             picked = 0
             for f in idx[order]:
@@ -273,6 +278,7 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
     """Annotate extreme poses from the ground truth, build one AAM per camera, track all, score."""
     from capture import groundtruth
     from tracking.annotations import annotate, build_camera_model
+    from tracking.markup import markup_for
 
     gt = groundtruth.load(project.root)
     subject_of = {c.name: c.subject for c in project.config.rig.cameras}
@@ -286,7 +292,8 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
     for cam in cameras:
         take = takes[0]
         labels, usable = demo_annotation(gt, take, cam, subject_of[cam])
-        frames = choose_training_frames(gt.pose[take][subject_of[cam]], usable, n_train, labels, n_train // 2)
+        frames = choose_training_frames(gt.pose[take][subject_of[cam]], usable, n_train, labels, n_train // 2,
+                                        markup_for(project, labels.shape[1]).mouth_points())
         if len(frames) < 4:
             continue  # a camera that never sees its subject well gets no model
         for fr in frames:  # streams and annotations are on the take clock, as the ground truth is

@@ -62,7 +62,7 @@ def mirror_pairs() -> list[tuple[int, int]]:
     for i in range(N_LANDMARKS):  # the template is mirror-symmetric: find each point's partner
         j = int(np.argmin(np.linalg.norm(xy - xy[i] * [-1, 1], axis=1)))
         if i < j:
-            pairs.append((i, j))
+            pairs.append((i, j) if xy[i, 0] < xy[j, 0] else (j, i))
     n = len(_RIGHT)
     pairs += [(N_LANDMARKS + k, N_LANDMARKS + n + k) for k in range(n)]
     return pairs
