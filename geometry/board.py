@@ -70,25 +70,76 @@ class Charuco:
 
 def detect_charuco(image: np.ndarray, spec: Charuco, *, view: str = "") -> Detection:
     """Identified ChArUco corners (sub-pixel, any subset of the board) and the verdict: usable, or
-    'not found' with fewer than spec.min_corners."""
+    'not found' with fewer than spec.min_corners.
+
+    OpenCV identifies the markers (on a 2x upsampled frame: the demo rig's markers have ~2 px bits) and
+    interpolates the corners between them; the markers are then painted out with their paper's grey, so
+    cv2.cornerSubPix refines on a plain chequerboard with the chequerboard's window (half a square)
+    instead of a small one kept clear of marker edges.
+    """
     gray = to_gray(image)
-    corners, ids, _, _ = cv2.aruco.CharucoDetector(spec.board()).detectBoard(gray)
+    corners, ids, quads = _identify_charuco(gray, spec.board())
     flat = ids.ravel() if ids is not None else np.zeros(0, int)
     if (len(flat) < spec.min_corners or len(np.unique(flat // spec.cols)) < 2
             or len(np.unique(flat % spec.cols)) < 2):  # too few, or all on one line: no pose from them
         return Detection(view, None, float("nan"), "not found", blur_score(gray))
-    order = np.argsort(ids.ravel())
-    clear = (spec.square_mm - spec.marker_mm) / (2 * spec.square_mm)  # marker-free share around a corner
-    c = _refine_scattered(gray, corners.reshape(-1, 2)[order].astype(np.float32), clear)
-    return Detection(view, c, float("nan"), None, ids=ids.ravel()[order].astype(np.int64))
+    order = np.argsort(flat)
+    half = int(np.clip(0.5 * _square_px(quads, spec), 2, 8))
+    refined = _subpix(paint_markers(gray, quads), corners[order], half)
+    return Detection(view, refined, float("nan"), None, ids=flat[order].astype(np.int64))
 
 
-def _refine_scattered(gray: np.ndarray, corners: np.ndarray, share: float = 0.5) -> np.ndarray:
-    """cv2.cornerSubPix on corners in no grid order, the half-window `share` of the nearest-neighbour
-    spacing (2..8 px): up to the markers, whose edges would pull a larger window off the corner."""
-    d = np.linalg.norm(corners[:, None] - corners[None], axis=-1)
-    np.fill_diagonal(d, np.inf)
-    half = int(np.clip(share * d.min(), 2, 8)) if len(corners) > 1 else 3
+def _identify_charuco(gray: np.ndarray, board: cv2.aruco.CharucoBoard) -> tuple:
+    """OpenCV's ChArUco corners (N x 2 px), their ids and the detected marker quads (M x 4 x 2 px), found
+    on a 2x cubic upsampling (identifies far more of small markers) and mapped back to this image's
+    pixels; markers missed at first are searched for again where the board says they must be."""
+    params = cv2.aruco.CharucoParameters()
+    params.tryRefineMarkers = True
+    up = cv2.resize(gray, None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC)
+    corners, ids, quads, _ = cv2.aruco.CharucoDetector(board, params).detectBoard(up)
+    quads = (_from_upsampled(quads).reshape(-1, 4, 2) if quads is not None and len(quads)
+             else np.zeros((0, 4, 2), np.float32))
+    return (_from_upsampled(corners) if corners is not None else None), ids, quads
+
+
+def _from_upsampled(a) -> np.ndarray:
+    """Points (N x 2 px) found on a 2x upsampled image, in the original's pixels (pixel-centre convention)."""
+    return (np.asarray(a, np.float32).reshape(-1, 2) - 0.5) / 2
+
+
+def _square_px(quads: np.ndarray, spec: Charuco) -> float:
+    """The board's smallest square side in the image (px), from the shortest detected marker side."""
+    if not len(quads):
+        return 10.0
+    sides = np.linalg.norm(quads - np.roll(quads, 1, axis=1), axis=-1)
+    return float(sides.min() * spec.square_mm / spec.marker_mm)
+
+
+def paint_markers(gray: np.ndarray, quads: np.ndarray, grow: float = 1.15) -> np.ndarray:
+    """A copy of the frame with each marker quad (grown by `grow` about its centre) filled with the median
+    grey of a thin ring just outside it: the white paper of its square, leaving a plain chequerboard."""
+    out = gray.copy()
+    h, w = gray.shape
+    for q in quads:
+        if not np.isfinite(q).all():
+            continue
+        c = q.mean(axis=0)
+        lo = np.clip(np.floor((c + (grow + 0.15) * (q - c)).min(0)).astype(int) - 1, 0, [w, h])
+        hi = np.clip(np.ceil((c + (grow + 0.15) * (q - c)).max(0)).astype(int) + 2, 0, [w, h])
+        if (hi - lo <= 0).any():
+            continue
+        inner, outer = (np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8) for _ in range(2))
+        for mask, g in ((inner, grow), (outer, grow + 0.12)):
+            cv2.fillConvexPoly(mask, np.round((c + g * (q - c) - lo) * 16).astype(np.int32), 255, cv2.LINE_8, 4)
+        roi = out[lo[1]:hi[1], lo[0]:hi[0]]
+        ring = (outer > 0) & (inner == 0)
+        if ring.any():
+            roi[inner > 0] = np.median(gray[lo[1]:hi[1], lo[0]:hi[0]][ring])
+    return out
+
+
+def _subpix(gray: np.ndarray, corners: np.ndarray, half: int) -> np.ndarray:
+    """cv2.cornerSubPix with a (2 half + 1)^2 window on N x 2 corners."""
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
     return cv2.cornerSubPix(gray, corners.reshape(-1, 1, 2).copy(), (half, half), (-1, -1), crit).reshape(-1, 2)
 
