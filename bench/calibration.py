@@ -3,10 +3,14 @@ single-threaded OpenCV loop (findChessboardCorners + cornerSubPix, calibrateCame
 on the same frames in the same process.
 
     .venv/bin/python bench/calibration.py [PROJECT] [--size tiny|demo] [--stride N] [--workers N] [--reuse]
+    .venv/bin/python bench/calibration.py --board both [--seeds 3 5 7] [--frames 40]
 
 Without PROJECT a demo project is generated in a temporary folder first (not timed). --reuse (with a
 calibrated PROJECT) takes the stored detections and times the solves only, the plain loop solving from the
-same corners.
+same corners. --board both measures accuracy, not speed: the same board path through a pair of the demo
+rig's cameras (demo resolution) is rendered as the chequerboard and as the ChArUco board on the same
+squares, and each is detected, solved and scored against the true cameras side by side (ChArUco twice:
+on all its usable views, and on just the chequerboard's usable views).
 """
 
 from __future__ import annotations
@@ -23,8 +27,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.jobs.base import JobContext  # noqa: E402
-from app.jobs.calibrate import detect_all, project_sources, solve  # noqa: E402
+from app.jobs.calibrate import detect_all, project_sources, score_cameras, solve  # noqa: E402
 from capture.project import Project  # noqa: E402
+from capture.rig import Board  # noqa: E402
+from capture.synthetic import calibration_footage as cf  # noqa: E402
 from geometry.board import board_points  # noqa: E402
 
 
@@ -80,7 +86,12 @@ def main() -> int:
     ap.add_argument("--stride", type=int, default=1)
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--reuse", action="store_true", help="PROJECT's stored detections: time the solves only")
+    ap.add_argument("--board", choices=("both",), help="compare chequerboard and ChArUco accuracy instead")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[3, 5, 7], help="rigs and board paths (--board)")
+    ap.add_argument("--frames", type=int, default=40, help="frames per camera (--board)")
     args = ap.parse_args()
+    if args.board:
+        return compare_boards(args.seeds, args.frames)
     if args.reuse:
         return solve_only(Project.open(args.project))
     if args.project:
@@ -132,6 +143,58 @@ def solve_only(project: Project) -> int:
     print(f"solve: ours {t_solve:.2f} s (intrinsics + pairs + robust joint refinement), plain {p_solve:.2f} s "
           f"(calibrateCamera + stereoCalibrate), ratio {p_solve / t_solve:.2f}x")
     return 0
+
+
+def compare_boards(seeds: list[int], n_frames: int) -> int:
+    """Print the demo rig's calibration errors (fx/fy %, cx/cy px, baseline mm, rotation deg, RMS px, corner
+    error px, each with the reported σ where there is one) for the chequerboard and the ChArUco board on the
+    same footage, per seed, and the ratios ChArUco / chequerboard of their means over seeds."""
+    rows: dict[str, list[dict[str, float]]] = {}
+    for seed in seeds:
+        cams, R, t, pairs = demo_pair_path(seed, n_frames)
+        cb = cf.board_trial(cams, cf.detect_footage(cams, R, t, Board()), Board(), pairs)
+        found = cf.detect_footage(cams, R, t, Board(), charuco=cf.charuco_of(Board()))
+        for name, trial in (("chequerboard", cb), ("charuco", cf.board_trial(cams, found, Board(), pairs)),
+                            ("charuco, same views", cf.board_trial(cams, found, Board(), pairs, only=cb.usable))):
+            row = trial_scores(cams, trial)
+            rows.setdefault(name, []).append(row)
+            print(f"seed {seed:3d} {name:20s} " + "  ".join(f"{k} {v:.3g}" for k, v in row.items()), flush=True)
+    keys = list(rows["chequerboard"][0])
+    mean = {name: {k: float(np.mean([r[k] for r in rs])) for k in keys} for name, rs in rows.items()}
+    print(f"mean over seeds {seeds}:")
+    for name, m in mean.items():
+        ratio = "  ".join(f"{k} {m[k] / mean['chequerboard'][k]:.2f}x" for k in keys
+                          if not k.startswith(("views", "partial")) and mean["chequerboard"][k] > 0)
+        print(f"  {name:20s} " + "  ".join(f"{k} {v:.3g}" for k, v in m.items()))
+        print(f"  {'':20s} ratio to chequerboard: {ratio}")
+    return 0
+
+
+def demo_pair_path(seed: int, n_frames: int) -> tuple:
+    """The demo rig's true cameras A_left and A_centre (demo resolution) and a board path through them."""
+    from capture.rig import dyadic_rig
+    from capture.synthetic.rig import SIZES, make_cameras, seats
+
+    rig = dyadic_rig(SIZES["demo"].width, SIZES["demo"].height, ("A",))
+    rng = np.random.default_rng(seed)
+    cams = make_cameras(rig, SIZES["demo"], rng)
+    cams = {n: cams[n] for n in ("A_left", "A_centre")}
+    R, t = cf.rig_trajectory(rng, n_frames, 8, *seats(rig)["A"], Board(), list(cams.values()))
+    return cams, R, t, [("A_left", "A_centre")]
+
+
+def trial_scores(cams: dict, trial: cf.BoardTrial) -> dict[str, float]:
+    """A trial's errors against the true cameras, in the units of the acceptance (%, px, mm, deg)."""
+    sol = trial.solution
+    s = score_cameras(cams, sol)
+    pair = next(iter(sol.pairs.values()))
+    fx_sd = max(sol.std[n].get(k, 0.0) / sol.cameras[n].K[i, i] for n in sol.cameras for i, k in ((0, "fx"), (1, "fy")))
+    return {"fxfy_%": 100 * s["fx_rel_err_max"], "fxfy_sd_%": 100 * fx_sd, "cxcy_px": s["cxcy_err_px_max"],
+            "cxcy_sd_px": max(sol.std[n].get(k, 0.0) for n in sol.cameras for k in ("cx", "cy")),
+            "baseline_mm": s["baseline_err_mm_max"], "baseline_sd_mm": pair.baseline_std_mm,
+            "rotation_deg": s["rotation_err_deg_max"], "rotation_sd_deg": pair.rotation_std_deg,
+            "rms_px": s["rms_px_max"], "corner_px": float(np.median(trial.corner_err_px)),
+            "views": float(sum(sol.views_used.values())), "partial": float(trial.partial_views)}
 
 
 if __name__ == "__main__":

@@ -16,7 +16,8 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from capture.rig import Board
-from geometry.board import Charuco, charuco_texture, pixel_rays, render_board
+from geometry.board import Charuco, charuco_texture, detect, detect_charuco, pixel_rays, render_board
+from geometry.calibrate import CalibOptions, RigSolution, solve_rig
 from geometry.camera import Camera
 from geometry.rotations import euler_to_matrix, matrix_to_euler
 
@@ -258,3 +259,52 @@ def charuco_of(board: Board, marker_share: float = 0.75) -> Charuco:
     """The ChArUco board with the squares of `board` and markers `marker_share` of a square."""
     return Charuco(board.inner_cols, board.inner_rows, board.square_mm,
                    board.marker_mm or marker_share * board.square_mm, board.dictionary)
+
+
+
+@dataclass
+class BoardTrial:
+    """One board type's calibration of synthetic footage: the solution, every used corner's error against
+    the truth (px), per camera which frames were usable, and how many used views showed part of the board."""
+
+    solution: RigSolution
+    corner_err_px: np.ndarray
+    usable: dict[str, np.ndarray]
+    partial_views: int
+
+
+def detect_footage(cams: dict[str, Camera], R: np.ndarray, t: np.ndarray, board: Board, *,
+                   charuco: Charuco | None = None, seed: int = 0) -> dict[str, list]:
+    """Render a board path through every camera (the chequerboard, or `charuco` on the same squares) and
+    detect it: per camera, per frame, (Detection, true corners N x 2 px)."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for n, cam in cams.items():
+        frames = board_frames(cam, board, R, t, rng, charuco=charuco)
+        dets = [detect_charuco(im, charuco) if charuco else detect(im, board.inner_cols, board.inner_rows)
+                for im in frames]
+        out[n] = list(zip(dets, corners_px(cam, board, R, t)[0]))
+    return out
+
+
+def board_trial(cams: dict[str, Camera], found: dict[str, list], board: Board, pairs: list[tuple[str, str]], *,
+                only: dict[str, np.ndarray] | None = None, max_views: int = 40) -> BoardTrial:
+    """Solve the rig (k1 only) from detect_footage's detections; `only` {camera: F bool} keeps just those
+    frames (e.g. the chequerboard's usable ones, for a same-views comparison of board types)."""
+    corners, reasons, ids, errs, usable = {}, {}, {}, [], {}
+    n_points = board.inner_cols * board.inner_rows
+    for n, pairs_of in found.items():
+        keep = np.ones(len(pairs_of), bool) if only is None else np.asarray(only[n], bool)
+        corners[n] = [d.corners for d, _ in pairs_of]
+        reasons[n] = [d.reason if k else "excluded" for (d, _), k in zip(pairs_of, keep)]
+        ids[n] = [d.ids for d, _ in pairs_of]
+        usable[n] = np.array([d.usable for d, _ in pairs_of])
+        errs += [np.linalg.norm(d.corners - (tr if d.ids is None else tr[d.ids]), axis=1)
+                 for (d, tr), k in zip(pairs_of, keep) if d.usable and k]
+    charuco = any(i is not None for v in ids.values() for i in v)
+    sol = solve_rig(corners, reasons, {n: (c.width, c.height) for n, c in cams.items()}, board.inner_cols,
+                    board.inner_rows, board.square_mm, pairs, options=CalibOptions(dist_terms=1),
+                    max_views=max_views, ids=ids if charuco else None)
+    partial = sum(i is not None and len(i) < n_points and v is None
+                  for n in cams for i, v in zip(ids[n], sol.verdicts[n]))
+    return BoardTrial(sol, np.concatenate(errs) if errs else np.zeros(0), usable, partial)
