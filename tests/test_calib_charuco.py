@@ -1,8 +1,10 @@
 """ChArUco boards: synthetic ChArUco footage of a pair of the demo rig's cameras (demo resolution)
-calibrates against the true cameras, partial views entering the solves by their point ids, errors within
-the reported uncertainty."""
+calibrates against the true cameras as well as the chequerboard on the same board path, partial views
+entering the solves by their point ids, errors within the reported uncertainty."""
 
 from __future__ import annotations
+
+import re
 
 import numpy as np
 import pytest
@@ -11,55 +13,79 @@ from app.jobs.calibrate import score_cameras
 from capture.rig import Board, dyadic_rig
 from capture.synthetic import calibration_footage as cf
 from capture.synthetic.rig import SIZES, make_cameras, seats
-from geometry.board import board_points, detect, detect_charuco
-from geometry.calibrate import CalibOptions, solve_rig
+from geometry.board import paint_markers
 
-pytestmark = pytest.mark.slow  # renders 80 frames at demo resolution (~30 s on 2 cores)
+pytestmark = pytest.mark.slow  # renders 2 x 80 frames at demo resolution (~45 s on 2 cores)
 
 BOARD = Board()
 FRAMES = 40
+PAIRS = [("A_left", "A_centre")]
+FACTOR = 1.5  # ChArUco's error may be this many times the chequerboard's, or within its reported 1 σ
 
 
 @pytest.fixture(scope="module")
-def footage():
-    """The demo rig (subject A, demo resolution) and a board path through its three views."""
+def trials():
+    """The demo rig (subject A, demo resolution), one board path through its left and centre views, and
+    the solutions from the chequerboard and from the ChArUco board on the same squares."""
     rig = dyadic_rig(SIZES["demo"].width, SIZES["demo"].height, ("A",))
     rng = np.random.default_rng(3)
     cams = make_cameras(rig, SIZES["demo"], rng)
-    cams = {n: cams[n] for n in ("A_left", "A_centre")}  # one pair keeps the test small
+    cams = {n: cams[n] for n in ("A_left", "A_centre")}
     R, t = cf.rig_trajectory(rng, FRAMES, 8, *seats(rig)["A"], BOARD, list(cams.values()))
-    return cams, R, t, [("A_left", "A_centre")]
+    cb = cf.board_trial(cams, cf.detect_footage(cams, R, t, BOARD), BOARD, PAIRS)
+    ch = cf.board_trial(cams, cf.detect_footage(cams, R, t, BOARD, charuco=cf.charuco_of(BOARD)), BOARD, PAIRS)
+    return cams, cb, ch
 
 
-def _solve(cams, R, t, pairs, charuco):
-    """Render, detect and solve one board type; also the detections' corner errors against the truth."""
-    rng = np.random.default_rng(0)
-    corners, reasons, ids, errs = {}, {}, {}, []
-    obj = board_points(BOARD.inner_cols, BOARD.inner_rows, BOARD.square_mm)
-    for n, cam in cams.items():
-        frames = cf.board_frames(cam, BOARD, R, t, rng, charuco=charuco)
-        dets = [detect_charuco(im, charuco) if charuco else detect(im, BOARD.inner_cols, BOARD.inner_rows)
-                for im in frames]
-        corners[n] = [d.corners for d in dets]
-        reasons[n] = [d.reason for d in dets]
-        ids[n] = [d.ids for d in dets]
-        for d, Rk, tk in zip(dets, R, t):
-            if d.usable:
-                truth = cam.project(obj @ Rk.T + tk)
-                errs.append(np.abs(d.corners - (truth if d.ids is None else truth[d.ids])).max())
-    sol = solve_rig(corners, reasons, {n: (c.width, c.height) for n, c in cams.items()}, BOARD.inner_cols,
-                    BOARD.inner_rows, BOARD.square_mm, [tuple(p) for p in pairs],
-                    options=CalibOptions(dist_terms=1), max_views=40, ids=ids if charuco else None)
-    partial = sum(d is not None and len(d) < len(obj) for v in ids.values() for d in v)
-    return sol, score_cameras(cams, sol), partial, np.median(errs)
-
-
-def test_charuco_footage_calibrates_the_demo_rig(footage):
-    cams, R, t, pairs = footage
-    sol, score, partial, corner_err = _solve(cams, R, t, pairs, cf.charuco_of(BOARD))
-    assert partial > 0  # views showing part of the board entered the solves
-    assert corner_err < 0.5, corner_err
-    # the chequerboard on this footage: fx 0.02 %, cx/cy 2.0 px, baseline 0.03 mm, rotation 0.08 deg
-    assert score["fx_rel_err_max"] < 0.005 and score["rotation_err_deg_max"] < 0.3, score
+def test_charuco_footage_calibrates_the_demo_rig(trials):
+    cams, _, ch = trials
+    score = score_cameras(cams, ch.solution)
+    assert ch.partial_views > 0  # views showing part of the board entered the solves
+    assert np.median(ch.corner_err_px) < 0.08 and ch.corner_err_px.max() < 0.7, ch.corner_err_px.max()
+    assert score["fx_rel_err_max"] < 0.002 and score["rotation_err_deg_max"] < 0.2, score
     assert score["cxcy_z_max"] < 3 and score["baseline_z_max"] < 3, score  # errors within the reported σ
-    assert score["rms_px_max"] < 0.5, score
+    assert score["rms_px_max"] < 0.12, score
+
+
+def test_charuco_calibrates_as_well_as_the_chequerboard(trials):
+    """Same rig, same board path and frames: corners and RMS within 1.2x the chequerboard's; intrinsics,
+    baseline and rotation errors within FACTOR x the chequerboard's or within its reported σ (on this
+    footage the σ are ~5x the chequerboard's actual errors, so noise dominates). Before the markers were
+    painted out for refinement: corners 2.2x, RMS 3.4x, fx 0.25 % and baseline 3.4 mm against the
+    chequerboard's σ 0.10 % and 1.2 mm."""
+    cams, cb, ch = trials
+    s_cb, s_ch = score_cameras(cams, cb.solution), score_cameras(cams, ch.solution)
+    assert np.median(ch.corner_err_px) < 1.2 * np.median(cb.corner_err_px)
+    assert s_ch["rms_px_max"] < 1.2 * s_cb["rms_px_max"], (s_ch, s_cb)
+    sol = cb.solution
+    pair = next(iter(sol.pairs.values()))
+    sd = {"fx_rel_err_max": max(sol.std[n]["fx"] / sol.cameras[n].K[0, 0] for n in sol.cameras),
+          "cxcy_err_px_max": max(sol.std[n][k] for n in sol.cameras for k in ("cx", "cy")),
+          "baseline_err_mm_max": pair.baseline_std_mm, "rotation_err_deg_max": pair.rotation_std_deg}
+    for key, sigma in sd.items():
+        assert s_ch[key] <= max(FACTOR * s_cb[key], sigma), (key, s_ch[key], s_cb[key], sigma)
+
+
+def test_charuco_warnings_name_its_poorly_pinned_parameters(trials):
+    """The uncertainty warnings work for ChArUco solutions: each quotes the solution's own σ."""
+    _, _, ch = trials
+    sol = ch.solution
+    assert sol.warnings
+    for w in sol.warnings:
+        sigma = float(re.search(r"±([0-9.]+)", w).group(1))
+        cam = w.split("'")[0]
+        if cam in sol.std:
+            assert sigma == pytest.approx(max(sol.std[cam]["cx"], sol.std[cam]["cy"]), abs=0.05) and sigma > 1
+        else:
+            assert sigma == pytest.approx(next(iter(sol.pairs.values())).baseline_std_mm, abs=0.05)
+
+
+def test_painting_out_markers_leaves_the_chequerboard():
+    """A marker painted out takes its paper's grey; the black squares beside it are untouched."""
+    img = np.full((40, 60), 230, np.uint8)
+    img[:, :20] = 20  # a black square on the left
+    img[12:28, 32:48] = 20  # a marker in the white square on the right
+    img[16:24, 36:44] = 230  # with a white bit
+    quad = np.array([[[31.5, 11.5], [47.5, 11.5], [47.5, 27.5], [31.5, 27.5]]], np.float32)
+    out = paint_markers(img, quad)
+    assert (out[:, 21:] == 230).all() and (out[:, :20] == 20).all()
