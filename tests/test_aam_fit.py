@@ -100,3 +100,27 @@ def test_bad_inputs_give_clear_errors(synth, tmp_path):
     (tmp_path / "x.h5").write_bytes(b"not hdf5")
     with pytest.raises(InputError, match="damaged|not"):
         model_io.load(tmp_path / "x.h5")
+
+
+def test_fused_fit_error_equals_the_residual_vectors_norm(synth):
+    """The one-product fit error (project-out iterations) equals the RMS of the explicit residual vector,
+    on and off the face and on a flat patch, for grey and gradient-orientation features."""
+    from tracking.aam.model import apply_affine, canvas
+
+    images, shapes, model = synth
+    igo = build(images[:12], shapes[:12], markup=IBUG68, levels=2, ref_width_px=70, features="igo",
+                cascade_stages=(0, 0))
+    rng = np.random.default_rng(4)
+    flat = np.full_like(images[14], 90)
+    for m in (model, igo):
+        fitter = Fitter(m)
+        for img, sigma in ((images[14], 0.0), (images[15], 0.05), (images[16], 0.3), (flat, 0.0)):
+            start = perturb(shapes[14 if img is flat else 15], sigma, rng)
+            feats, A = canvas(m, img, start)
+            for lv in range(m.n_levels):
+                b = fitter.bufs[lv]
+                b.shape[...] = apply_affine(A, start) / 2.0 ** lv
+                exact = fitter._error(fitter.levels[lv], b, feats[lv])
+                explicit = float(np.sqrt(np.mean(b.resid.astype(float) ** 2)) / fitter.levels[lv].a_scale)
+                assert abs(exact - explicit) < 1e-6 * explicit
+                assert fitter._fused(fitter.levels[lv], b) == pytest.approx(exact, rel=1e-3)

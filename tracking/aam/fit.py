@@ -53,14 +53,14 @@ class _LevelBuffers:
         n = len(lv.s0)
         P, C = lv.warp.n_pixels, lv.channels
         rows = -(-P // _ROW)
-        self.maps = np.full((2, rows * _ROW), -10.0, np.float32)  # padding samples fall outside the image
-        self.mapx, self.mapy = self.maps[0].reshape(rows, _ROW), self.maps[1].reshape(rows, _ROW)
-        self.vt32 = np.zeros((2, n), np.float32)
-        self.gathered = np.zeros((2, 3, P), np.float32)
+        # positions as complex x + iy: one 8-byte gather per vertex, and the buffer is OpenCV's 2-channel map
+        self.pos = np.full(rows * _ROW, -10.0 - 10.0j, np.complex64)  # padding samples fall outside the image
+        self.map2 = self.pos.view(np.float32).reshape(rows, _ROW, 2)
+        self.vc = np.zeros(n, np.complex64)
+        self.gathered = np.zeros((3, P), np.complex64)
         self.sample_full = np.zeros((rows, _ROW) if C == 1 else (rows, _ROW, C), np.float32)
         self.sample = self.sample_full.reshape(rows * _ROW, C)[:P, 0] if C == 1 else \
             self.sample_full.reshape(rows * _ROW, C)[:P]
-        self.err = np.zeros(lv.warp.n_pixels * lv.channels, np.float32)
         self.dp = np.zeros(lv.n_params, np.float32)
         self.dp64 = np.zeros(lv.n_params)
         self.dp_best = np.zeros(lv.n_params)
@@ -81,6 +81,9 @@ class _LevelBuffers:
         self.coef = np.zeros(len(lv.U_err32), np.float32)
         self.proj = np.zeros_like(self.resid)
         self.mean = np.zeros(lv.channels, np.float32)
+        self.y = np.zeros(P * C, np.float32)
+        self.g = np.zeros(len(lv.G), np.float32)
+        self.g_fresh = False  # b.g belongs to b.sample (set by _measure)
 
 
 class Fitter:
@@ -133,7 +136,7 @@ class Fitter:
         self._project(self.levels[0], b0)
         in_span = top == 0 and float(np.abs(b0.shape - start_c).max()) < 1e-4  # e.g. the previous frame's fit
         b0.shape[...] = start_c
-        start_error = None if in_span else self._error(self.levels[0], b0, feats[0])  # None: the level's first
+        start_error = None if in_span else self._measure(self.levels[0], b0, feats[0])  # None: the level's first
         s = start_c / 2.0 ** top
         total = cap = 0
         converged = False
@@ -142,9 +145,10 @@ class Fitter:
             b = self.bufs[lv]
             b.shape[...] = s
             self._project(self.levels[lv], b)
-            error = self._error(self.levels[lv], b, feats[lv])
-            start_error = error if start_error is None else start_error
             stages = self.stages[lv] if cascade else []
+            # the stages regress from the residual vector; project-out steps need only its norm
+            error = (self._error if stages else self._measure)(self.levels[lv], b, feats[lv])
+            start_error = error if start_error is None else start_error
             for st in stages:
                 error = self._stage(self.levels[lv], b, feats[lv], st, error)
             if stages and self.refine == "stage":
@@ -180,6 +184,7 @@ class Fitter:
         """b.shape = s0 + Q b.p."""
         np.matmul(lv.Q, b.p, out=b.flat)
         np.add(b.flat, b.s0flat, out=b.shape.reshape(-1))
+        b.g_fresh = False
 
     @staticmethod
     def _keep(b: _LevelBuffers) -> None:
@@ -230,19 +235,24 @@ class Fitter:
         """Guarded inverse compositional iterations at one level from b.shape (sampled, with `error`).
 
         Returns (iterations, converged, error of the best iterate, which b.shape holds).
+        A full step that moves the mesh less than tol_px has converged: it is taken without a warp to score
+        it (error stays that of the last scored iterate, less than tol_px away), as Gauss-Newton steps that
+        small are below the error's interpolation noise and would be halved for nothing.
         """
         tol2 = (tol_px / 2.0 ** lv.level) ** 2 * len(lv.s0)
+        if not b.g_fresh:  # after cascade stages: the step from the samples the last stage left
+            self._fused(lv, b)
         step, fresh = 1.0, True
         for it in range(1, n_iter + 1):
-            if fresh:  # the samples in b.sample belong to the best iterate: a new descent direction
-                np.subtract(b.sample.reshape(-1), lv.a0, out=b.err)
-                np.matmul(lv.R, b.err, out=b.dp)
-                b.dp_best[...] = b.dp
+            if fresh:  # b.g belongs to the best iterate: a new descent direction
+                b.dp_best[...] = b.g[:lv.n_params]
                 self._keep(b)
             np.multiply(b.dp_best, step, out=b.dp64)
             self._compose(lv, b)
             moved2 = float(np.dot(b.delta, b.delta))
-            e = self._error(lv, b, img)
+            if fresh and moved2 < tol2:
+                return it, True, error
+            e = self._measure(lv, b, img)
             if e < error:
                 done = moved2 < tol2 or error - e < self.rel_tol * error
                 error, step, fresh = e, 1.0, True
@@ -253,10 +263,7 @@ class Fitter:
             fresh = False
             step *= 0.5
             if step < 0.5 ** self.halvings or moved2 < tol2:  # no smaller step is worth trying: a minimum
-                self._error(lv, b, img)
                 return it, True, error
-        if not fresh:
-            self._error(lv, b, img)
         return n_iter, False, error
 
     def _compose(self, lv: PreparedLevel, b: _LevelBuffers) -> None:
@@ -284,15 +291,16 @@ class Fitter:
         vertices (a small working set: the dense pixel-by-vertex matrix would be read every iteration).
         """
         P = lv.warp.n_pixels
-        b.vt32[...] = b.shape.T
-        b.vt32.take(lv.pix_vertex, axis=1, out=b.gathered)
+        b.vc.real, b.vc.imag = b.shape[:, 0], b.shape[:, 1]
+        b.vc.take(lv.pix_vertex, out=b.gathered)
         np.multiply(b.gathered, lv.pix_bary, out=b.gathered)
-        pos = b.maps[:, :P]
-        np.add(b.gathered[:, 0], b.gathered[:, 1], out=pos)
-        np.add(pos, b.gathered[:, 2], out=pos)
+        pos = b.pos[:P]
+        np.add(b.gathered[0], b.gathered[1], out=pos)
+        np.add(pos, b.gathered[2], out=pos)
         src = img[..., 0] if img.ndim == 3 and img.shape[2] == 1 else img
-        cv2.remap(src, b.mapx, b.mapy, cv2.INTER_LINEAR, dst=b.sample_full, borderMode=cv2.BORDER_CONSTANT,
+        cv2.remap(src, b.map2, None, cv2.INTER_LINEAR, dst=b.sample_full, borderMode=cv2.BORDER_CONSTANT,
                   borderValue=0.0)
+        b.g_fresh = False
 
     def _error(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray) -> float:
         """Sample at b.shape; residual of the contrast-normalised warp outside the appearance modes (b.resid).
@@ -302,6 +310,11 @@ class Fitter:
         the residual's RMS over the template spread; b.resid is what the cascade stages regress from.
         """
         self._sample(lv, b, img)
+        return self._residual(lv, b)
+
+    @staticmethod
+    def _residual(lv: PreparedLevel, b: _LevelBuffers) -> float:
+        """The fit error and residual vector (b.resid) of the samples in b.sample (see `_error`)."""
         x, e = b.centred, b.resid
         np.add.reduce(b.sample.reshape(x.shape), axis=0, out=b.mean)
         b.mean *= 1.0 / len(x)
@@ -314,6 +327,40 @@ class Fitter:
         np.matmul(b.coef, lv.U_err32, out=b.proj)
         e -= b.proj
         return float(np.sqrt(np.dot(e, e) / len(e)) / lv.a_scale)
+
+    def _measure(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray) -> float:
+        """Sample at b.shape and return the fit error of `_error` (no residual vector), leaving the step in b.g."""
+        self._sample(lv, b, img)
+        return self._fused(lv, b)
+
+    @staticmethod
+    def _fused(lv: PreparedLevel, b: _LevelBuffers) -> float:
+        """The fit error of b.sample from one product g = G y (y = samples - a0), which also holds R y.
+
+        With x the samples, y = x - a0 and c the contrast gain of `_error`, its residual is
+        P(c x - c mean - a0c) = c P y + (c - 1) w (P projects out U_err, which holds the constants;
+        w = P a0c), so |residual|^2 = c^2 (|y|^2 - |U_err y|^2) + 2 c (c - 1) y.w + (c - 1)^2 |w|^2; the
+        contrast comes from |y|^2, the channel sums and y.a0c. The same number as `_error`, without the
+        residual vector: one matrix-vector product instead of three (`_residual` where the terms cancel to
+        fewer than ~4 significant float32 digits).
+        """
+        np.subtract(b.sample.reshape(-1), lv.a0, out=b.y)
+        np.matmul(lv.G, b.y, out=b.g)
+        b.g_fresh = True
+        yy = float(np.dot(b.y, b.y))
+        n_pix = lv.warp.n_pixels
+        sums = b.g[lv.g_sums]
+        ya, yw = float(b.g[lv.g_a0]), float(b.g[lv.g_a0 + 1])
+        length = n_pix * lv.channels
+        spread2 = max(yy - float(np.dot(sums, sums)) / n_pix + 2.0 * ya + lv.a0c2, 0.0) / length
+        c = lv.a_scale / max(spread2 ** 0.5, 1e-3 * lv.a_scale)
+        u = b.g[lv.g_u]
+        proj2 = max(yy - float(np.dot(u, u)), 0.0)
+        terms = (c * c * proj2, 2.0 * c * (c - 1.0) * yw, (c - 1.0) ** 2 * lv.ww)
+        r2 = sum(terms)
+        if r2 < 1e-4 * (abs(terms[0]) + abs(terms[1]) + terms[2]):  # float32 digits lost (a flat patch: c >> 1)
+            return Fitter._residual(lv, b)
+        return float(np.sqrt(r2 / length) / lv.a_scale)
 
     def residual(self, level: int, img: np.ndarray, shape: np.ndarray) -> tuple[np.ndarray, float]:
         """The project-out residual (a view of the level's buffer) and fit error of a level-canvas shape."""

@@ -156,6 +156,19 @@ class PreparedLevel:
         H = sd.T @ sd
         self.R = np.linalg.solve(H + 1e-9 * np.trace(H) * np.eye(len(H)), sd.T).astype(np.float32)
         self.n_params = Q.shape[1]
+        # one product gives a project-out step and the fit error together (see Fitter._fused): the rows are
+        # R, the error subspace U_err, the centred mean appearance, its part outside U_err, one row per channel
+        w = self.a0_centred - self.U_err.T @ (self.U_err @ self.a0_centred)
+        ones = np.zeros((C, P * C))
+        for ch in range(C):
+            ones[ch, ch::C] = 1.0
+        self.G = np.concatenate([self.R, self.U_err32, self.a0_centred32[None], w[None].astype(np.float32),
+                                 ones.astype(np.float32)], axis=0)
+        self.g_u = slice(self.n_params, self.n_params + len(self.U_err))  # where each part's product lands
+        self.g_a0 = self.n_params + len(self.U_err)
+        self.g_sums = slice(self.g_a0 + 2, self.g_a0 + 2 + C)
+        self.ww = float(w @ w)
+        self.a0c2 = float(self.a0_centred @ self.a0_centred)
         # vertex averaging over incident triangles (warp composition)
         tri = self.warp.triangles
         T = len(tri)
