@@ -186,9 +186,11 @@ def real_main(args) -> None:
 
     import cv2
 
+    from app.jobs.aam import detect_start
+    from tracking import generic_landmarks
     from tracking.aam.build import build, mirrored
-    from tracking.aam.fit import Fitter, perturb
-    from tracking.detect import calibrate_boxes, initial_detector, iou, landmark_box, shape_from_box
+    from tracking.aam.fit import Fitter, perturb, restarts
+    from tracking.detect import calibrate_boxes, initial_detector
     from tracking.markup import IBUG68
 
     cv2.setNumThreads(1)
@@ -209,22 +211,26 @@ def real_main(args) -> None:
         calibrate_boxes(model, [images[i] for i in tr], shapes[tr], detector)
         rng = np.random.default_rng(fold)
         imgs, gts = [images[i] for i in te], shapes[te]
-        starts = [perturb(g, 0.05, rng) for g in gts]
-        ours, plain = Fitter(model), Fitter(model, max_iters=30, cascade=False)
-        k = min(args.ref_faces, len(te))
-        for name, fit, sel in (("ours", ours.fit, slice(None)), ("project-out", plain.fit, slice(None)),
-                               ("reference", _reference(model, ours), slice(0, k))):
-            results.setdefault(name, []).append(score(fit, imgs[sel], gts[sel], starts[sel]))
-        det_imgs, det_gts, det_starts = [], [], []
-        for img, g in zip(imgs, gts, strict=True):
-            boxes = detector.detect(img)
-            if len(boxes):
-                det_imgs.append(img)
-                det_gts.append(g)
-                det_starts.append(shape_from_box(model, boxes[int(np.argmax(iou(landmark_box(g), boxes)))],
-                                                 detector.name))
-        results.setdefault(f"ours, {detector.name} start", []).append(
-            score(ours.fit, det_imgs, np.array(det_gts), det_starts))
+        ours = Fitter(model)
+        if args.init != "detect":
+            starts = [perturb(g, 0.05, rng) for g in gts]
+            plain = Fitter(model, max_iters=30, cascade=False)
+            k = min(args.ref_faces, len(te))
+            for name, fit, sel in (("ours", ours.fit, slice(None)), ("project-out", plain.fit, slice(None)),
+                                   ("reference", _reference(model, ours), slice(0, k))):
+                results.setdefault(name, []).append(score(fit, imgs[sel], gts[sel], starts[sel]))
+        if args.init == "perturb":
+            continue
+        for use in ("landmarks", "box") if generic_landmarks.available() else ("box",):
+            start, how = detect_start(model, use)
+            found = [(img, g, st) for img, g in zip(imgs, gts, strict=True) if (st := start(img, g)) is not None]
+            fits = {f"ours, {use} start": ours.fit}
+            if use == "box":
+                fits["ours, box, 7 restarts"] = lambda img, st, f=ours: f.fit_best(img, restarts(st))
+            for name, fit in fits.items():
+                results.setdefault(name, []).append(
+                    score(fit, [f[0] for f in found], np.array([f[1] for f in found]), [f[2] for f in found]))
+            print(f"fold {fold}: {how}: {len(found)} of {len(te)} faces found", file=sys.stderr)
     print(f"real faces: {len(names)} AFW faces in two folds; models from {builds[0][0]} and {builds[1][0]} faces "
           f"(a fold and its mirror images), built in {builds[0][1]:.1f} and {builds[1][1]:.1f} CPU s")
     print(f"{'fitter':24s} {'fits':>5s} {'nme_init':>8s} {'nme':>7s} {'median':>7s} {'improved':>8s} "
@@ -236,8 +242,11 @@ def real_main(args) -> None:
         print(f"{name:24s} {n:5d} {avg['nme_init']:8.4f} {avg['nme']:7.4f} {avg['nme_median']:7.4f} "
               f"{100 * avg['improved']:7.0f}% {100 * avg['converged']:8.0f}% {avg['fits_per_s']:10.1f}")
     rate = {k: np.mean([f["fits_per_s"] for f in v]) for k, v in results.items()}
-    print(f"ratio ours/reference fits/s: {rate['ours'] / rate['reference']:.0f}x; "
-          f"ours/project-out: {rate['ours'] / rate['project-out']:.1f}x")
+    if "reference" in rate:
+        print(f"ratio ours/reference fits/s: {rate['ours'] / rate['reference']:.0f}x; "
+              f"ours/project-out: {rate['ours'] / rate['project-out']:.1f}x")
+    if args.init == "detect":
+        return
     m_img, m_s = mirrored(images, shapes)
     j_img, j_s = jittered(images, shapes, 870 - 2 * len(images), np.random.default_rng(2))
     t0, c0 = time.perf_counter(), time.process_time()
@@ -249,6 +258,9 @@ def real_main(args) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--real", action="store_true", help="the real-face protocol on ../shared/data/faces/300w-afw")
+    ap.add_argument("--init", default="all", choices=("all", "perturb", "detect"),
+                    help="--real: the 5 %% perturbation starts, the face detection starts (generic landmarks "
+                         "where the landmarks extra is installed, and the box + mean shape), or both")
     ap.add_argument("--ref-faces", type=int, default=15, help="--real: faces per fold the reference fitter fits")
     ap.add_argument("--size", default="tiny", choices=("tiny", "demo", "full"))
     ap.add_argument("--frames", type=int, default=200)

@@ -47,6 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     f.add_argument("--init", required=True, help="glob of landmark files to start from, or 'detect'")
     f.add_argument("--landmarks", "--truth", dest="landmarks",
                    help="glob of ground-truth landmark files to score against (default: the --init files)")
+    f.add_argument("--detect-with", default="auto", choices=["auto", "landmarks", "box"],
+                   help="--init detect: start from the generic 68-point landmarks (the landmarks extra), the "
+                        "mean shape in the face box, or the landmarks where installed (auto, default)")
     f.add_argument("--perturb", type=nonneg_float, default=0.0, help="perturb the start by a similarity of SIGMA")
     f.add_argument("--seed", type=nonneg_int, default=0, help="random seed of --perturb")
     f.add_argument("--iters", type=nonneg_int, default=None,
@@ -85,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     check_landmarks(args.landmarks or (None if args.init == "detect" else args.init))
     out = job.fit_files(args.model, args.images, args.init, args.landmarks, perturb=args.perturb,
-                        seed=args.seed, iters=args.iters)
+                        seed=args.seed, iters=args.iters, detect_with=args.detect_with)
     if args.json:
         emit_json(out)
         return 0
@@ -96,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{r['image']}: nme {r['nme_init']:.4f} -> {r['nme']:.4f}, {r['iterations']} iterations"
               f"{'' if r['converged'] else ' (not converged)'}")
     s = out["summary"]
+    print(f"start: {s['init']}")
     print(f"mean nme {s['nme_init_mean']:.4f} -> {s['nme_mean']:.4f} (median {s['nme_median']:.4f}), "
           f"improved {100 * s['improved_fraction']:.0f} %, converged {100 * s['converged_fraction']:.0f} %, "
           f"{s['fits_per_s']:.0f} fits/s" + (f", no face detected in {s['missed']}" if s["missed"] else ""))

@@ -80,12 +80,12 @@ def build_from_files(images: str, landmarks: str, out: str, **build_args: Any) -
 
 
 def fit_files(model_path: str, images: str, init: str, landmarks: str | None = None, *, perturb: float = 0.0,
-              seed: int = 0, iters: int | None = None) -> dict[str, Any]:
+              seed: int = 0, iters: int | None = None, detect_with: str = "auto") -> dict[str, Any]:
     """Fit a model to every (image, landmarks) pair; NME before/after, iterations, convergence, fits/s.
 
-    init "detect": start from face detection alone (dlib's HOG detector where it imports, else the cascades),
-    the model's mean shape placed in the detected box that overlaps the scored face most; faces no box was
-    found for are listed with nme None and counted as missed.
+    init "detect": start from face detection alone (see `detect_start`; detect_with picks the kind); the
+    face whose box overlaps the scored one most is fitted, faces nothing was found for are listed with nme
+    None and counted as missed. The summary's "init" says which start was used.
     """
     from tracking.aam import model_io
     from tracking.aam.fit import Fitter
@@ -101,7 +101,7 @@ def fit_files(model_path: str, images: str, init: str, landmarks: str | None = N
     if init != "detect" and landmarks:
         inits = {p.stem: p for p in _glob(init, "init landmark files")}
     fitter = Fitter(model, max_iters=iters)
-    detect = _detect_start(model) if init == "detect" else None
+    detect, how = detect_start(model, detect_with) if init == "detect" else (None, "landmark files")
     rng = np.random.default_rng(seed)
     cache: dict[Path, np.ndarray] = {}
     rows, fit_seconds = [], 0.0
@@ -128,23 +128,49 @@ def fit_files(model_path: str, images: str, init: str, landmarks: str | None = N
         row.update(nme_init=float(np.nanmean(np.linalg.norm(start - gt, axis=1)) / io),
                    nme=float(np.nanmean(np.linalg.norm(r.shape - gt, axis=1)) / io),
                    iterations=int(r.iterations), converged=bool(r.converged), hit_cap=bool(r.hit_cap))
-    return {"images": rows, "summary": _fit_summary(rows, fit_seconds)}
+    return {"images": rows, "summary": {"init": how, **_fit_summary(rows, fit_seconds)}}
 
 
-def _detect_start(model):
-    """start(image, truth) -> the mean shape in the detected box overlapping the truth most, or None."""
+DETECT_WITH = ("auto", "landmarks", "box")
+
+
+def detect_start(model, use: str = "auto"):
+    """(start(image, truth) -> landmarks (n, 2) px or None, how): a fit's start from face detection alone.
+
+    "landmarks": the generic 68-point landmarks (dlib's HOG detector and shape predictor, the optional
+    `landmarks` extra; iBUG 68 models only); "box": the model's mean shape placed in the detected box by the
+    box relation it learnt (dlib's HOG detector where dlib imports, else the Haar cascades); "auto": the
+    landmarks where they can be had, else the box. Of several faces, the one overlapping `truth` most.
+    """
+    from tracking import generic_landmarks
     from tracking.detect import FaceDetector, initial_detector, iou, landmark_box, shape_from_box
+    from tracking.markup import IBUG68
 
+    if use not in DETECT_WITH:
+        raise InputError(f"unknown detection start {use!r}", hint=f"choose one of {', '.join(DETECT_WITH)}")
+    ibug = model.markup.n_points == IBUG68.n_points
+    if use == "landmarks" and not (ibug and generic_landmarks.available()):
+        raise InputError("--detect-with landmarks needs an iBUG 68-point model and the landmarks extra",
+                         hint=generic_landmarks.INSTALL_HINT if ibug else "use --detect-with box")
+    if use != "box" and ibug and generic_landmarks.available():
+        marker = generic_landmarks.GenericLandmarker()
+
+        def from_landmarks(img: np.ndarray, gt: np.ndarray) -> np.ndarray | None:
+            faces = marker.faces(img)
+            if not faces:
+                return None
+            return faces[int(np.argmax(iou(landmark_box(gt), np.array([f.box for f in faces]))))].landmarks
+        return from_landmarks, "generic landmarks (dlib HOG detector + 68-point predictor)"
     detector = initial_detector()
     if detector.name not in model.parameters.get("box_to_shape", {}):  # the model learnt the cascades' boxes only
         detector = FaceDetector(min_face_px=20)
 
-    def start(img: np.ndarray, gt: np.ndarray) -> np.ndarray | None:
+    def from_box(img: np.ndarray, gt: np.ndarray) -> np.ndarray | None:
         boxes = detector.detect(img)
         if len(boxes) == 0:
             return None
         return shape_from_box(model, boxes[int(np.argmax(iou(landmark_box(gt), boxes)))], detector.name)
-    return start
+    return from_box, f"{detector.name} box + mean shape"
 
 
 def _fit_summary(rows: list[dict], fit_seconds: float) -> dict[str, Any]:

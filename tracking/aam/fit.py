@@ -167,6 +167,14 @@ class Fitter:
         maha = float(np.sqrt(np.sum((params * self._inv_sd) ** 2))) if len(params) else 0.0
         return FitResult(shape, error, total, converged, params, maha, start_error, cap, hit_cap, False)
 
+    def fit_best(self, image: np.ndarray, starts: np.ndarray, **kwargs) -> FitResult:
+        """The lowest-error fit over several starts (k, n, 2) px, e.g. a detector box's start moved about."""
+        best = None
+        for start in starts:
+            r = self.fit(image, start, **kwargs)
+            best = r if best is None or r.error < best.error else best
+        return best
+
     def _params(self, shape_c: np.ndarray) -> tuple[np.ndarray, float]:
         """Non-rigid parameters and their Mahalanobis distance for a level-0 canvas shape."""
         lv = self.levels[0]
@@ -368,6 +376,16 @@ class Fitter:
         b.shape[...] = shape
         err = self._error(self.levels[level], b, img)
         return b.resid, err
+
+
+def restarts(shape: np.ndarray, scale: float = 0.08, shift: float = 0.06) -> np.ndarray:
+    """shape (n, 2) and 6 copies (7, n, 2): scaled by 1 -/+ scale about its centre, moved -/+ shift of its width
+    along x and y (the spread of a detector box's start about the face)."""
+    c = shape.mean(0)
+    w = float(np.ptp(shape[:, 0]))
+    out = [shape, (shape - c) * (1 - scale) + c, (shape - c) * (1 + scale) + c]
+    out += [shape + d for d in np.array([[-1, 0], [1, 0], [0, -1], [0, 1]]) * shift * w]
+    return np.stack(out)
 
 
 def perturb(shape: np.ndarray, sigma: float, rng: np.random.Generator, size: float | None = None) -> np.ndarray:
