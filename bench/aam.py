@@ -259,7 +259,8 @@ def main() -> None:
     if args.real:
         real_main(args)
         return
-    from app.jobs.track import choose_training_frames, demo_annotation, open_video
+    from app.demo.scoring.tracking import demo_annotation
+    from app.jobs.track import choose_training_frames, open_video
     from capture import groundtruth
     from capture.media import VideoReader
     from capture.project import Project

@@ -102,3 +102,11 @@ def role_mask(rows: list[dict[str, Any]], take: str, subject: str, role: str, n_
             for a, b in r.get("excluded_spans", []):
                 m[max(0, a):max(0, min(n_frames, b))] = False
     return m
+
+
+def role_frames(rows: list[dict[str, Any]], take: str, subject: str, role: str, n: int) -> np.ndarray:
+    """Frames of `take` where `subject` is in `role` ("speaker" or "listener"); listener rows derived from the
+    speakers' when the table has none."""
+    subjects = sorted({r["subject"] for r in rows} | {subject})
+    all_rows = rows + (listener_rows(rows, subjects) if not any(r["role"] == "listener" for r in rows) else [])
+    return role_mask(all_rows, take, subject, role, n)

@@ -29,13 +29,13 @@ def lowpass(x: np.ndarray, cutoff_hz: float, fps: float = 60000 / 1001, order: i
     if full.any() and x.shape[0] > need:  # complete columns: one vectorised call
         flat[:, full] = sosfiltfilt(sos, src[:, full], axis=0)
     for col in np.nonzero(~full)[0]:
-        for lo, hi in _runs(np.isfinite(src[:, col])):
+        for lo, hi in true_runs(np.isfinite(src[:, col])):
             if hi - lo > need:
                 flat[lo:hi, col] = sosfiltfilt(sos, src[lo:hi, col])
     return out
 
 
-def _runs(ok: np.ndarray) -> list[tuple[int, int]]:
+def true_runs(ok: np.ndarray) -> list[tuple[int, int]]:
     """[start, stop) of every run of True in a boolean vector."""
     d = np.diff(np.concatenate([[0], ok.astype(np.int8), [0]]))
     return list(zip(np.nonzero(d == 1)[0].tolist(), np.nonzero(d == -1)[0].tolist(), strict=True))

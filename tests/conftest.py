@@ -71,8 +71,9 @@ def activate(qtbot, window) -> None:
 @pytest.fixture(scope="session")
 def tracked_tiny_demo_base(tmp_path_factory):
     """Tiny demo, subject A's cameras annotated at extreme poses, AAMs built, tracked (built once per session)."""
+    from app.demo.scoring.tracking import demo_annotation
     from app.jobs.base import JobContext
-    from app.jobs.track import choose_training_frames, demo_annotation, track_project
+    from app.jobs.track import choose_training_frames, track_project
     from capture import groundtruth
     from capture.synthetic import generate
     from tracking.annotations import annotate, build_camera_model

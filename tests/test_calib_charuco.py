@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.jobs.calibrate import score_cameras
+from app.demo.scoring.calibration import score_cameras
 from capture.rig import Board, dyadic_rig
 from capture.synthetic import calibration_footage as cf
 from capture.synthetic.rig import SIZES, make_cameras, seats

@@ -61,8 +61,8 @@ def test_report_command_writes_html_and_plots(tiny_run, tmp_path, capsys):
 def test_demo_step_scores_review(tiny_run, tmp_path):
     from types import SimpleNamespace
 
+    from app.demo.scoring.review import demo_step
     from app.jobs.base import JobContext
-    from app.jobs.evaluate import demo_step
 
     run_dir, corpus = tiny_run
     assert demo_step(SimpleNamespace(root=tmp_path), JobContext(), {"size": "tiny"}) is None

@@ -86,3 +86,38 @@ def test_cli_help_runs_without_qt():
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "demo" in r.stdout and "info" in r.stdout
+
+
+TRUTH = ("capture.synthetic", "capture.groundtruth", "app.demo")  # the synthetic world, its truth, the demo room
+
+
+def _dotted_imports(path: Path) -> set[str]:
+    """Every dotted module a file imports (`from a import b` counts as a.b too, absolute imports only)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)
+    return names
+
+
+def _truth_imports(path: Path) -> list[str]:
+    """The ground-truth / synthetic / demo modules a file imports."""
+    return sorted(n for n in _dotted_imports(path) if any(n == t or n.startswith(t + ".") for t in TRUTH))
+
+
+def test_jobs_never_import_the_ground_truth_or_the_demo():
+    bad = [f"{p.relative_to(REPO)} imports {', '.join(_truth_imports(p))}"
+           for p in sorted((REPO / "app" / "jobs").rglob("*.py")) if _truth_imports(p)]
+    assert not bad, "production jobs reaching the synthetic world or its truth (use app/demo):\n" + "\n".join(bad)
+
+
+def test_truth_scan_sees_every_import_form(tmp_path):
+    """The truth scanner catches `from capture import groundtruth`, dotted imports and the demo room."""
+    f = tmp_path / "x.py"
+    f.write_text("def f():\n    from capture import groundtruth\n    import capture.synthetic.rig\n"
+                 "    from app.demo.truth import demo_truth\n    from capture import store\n")
+    assert _truth_imports(f) == ["app.demo.truth", "app.demo.truth.demo_truth", "capture.groundtruth",
+                                 "capture.synthetic.rig"]

@@ -203,7 +203,7 @@ def test_lowpass_is_zero_phase_and_keeps_gaps() -> None:
 
 
 def test_axis_statistics_match_numpy_on_finite_values() -> None:
-    from capture.groundtruth import axis_stats
+    from app.jobs.info import axis_stats
     from geometry.pose import axis_statistics
 
     rng = np.random.default_rng(12)

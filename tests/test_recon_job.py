@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from test_recon_fixtures import face, rig, world_shapes
 
+from app.demo.scoring.reconstruction import score
 from app.jobs.base import JobContext
-from app.jobs.reconstruct import run, score
+from app.jobs.reconstruct import run
 from capture.calibration_store import save_cameras
 from capture.project import Project, Take
 from capture.rig import dyadic_rig
@@ -146,9 +147,9 @@ def test_reference_span_with_nan_is_a_clear_error(project) -> None:
 def test_score_is_zero_against_a_truth_with_other_head_axes(project) -> None:
     """The truth may define its head frame differently (here rotated by Q): scoring fits that offset once."""
     p, truth = project.project, project.truth
-    from app.jobs.reconstruct import _run_results
+    from app.demo.scoring.reconstruction import run_results
 
-    res = _run_results(p, JobContext(), None, None)
+    res = run_results(p, JobContext(), None, None)
     Q = euler_to_matrix(np.array([5.0, -8.0, 3.0]))
     _, seat = _cameras()
     gt = types.SimpleNamespace(reference_shape={}, shape3d_world={"T1": {}}, shape3d_head={"T1": {}},

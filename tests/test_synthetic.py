@@ -8,7 +8,6 @@ import cv2
 import numpy as np
 import pytest
 
-from capture import groundtruth
 from capture.groundtruth import GT_FILE, load
 from capture.media import VideoReader, read_audio
 from capture.project import Project
@@ -23,7 +22,7 @@ from capture.synthetic.motion import (
     zscore_voiced,
 )
 from capture.textgrid import read_textgrid
-from capture.utterances import listener_rows, read_table
+from capture.utterances import listener_rows, read_table, role_frames
 
 gen_module = importlib.import_module("capture.synthetic.generate")
 FPS = 60000 / 1001
@@ -115,9 +114,10 @@ def test_occlusion_and_leaving_frame_are_marked(gt):
 
 
 def test_pose_stats_in_thesis_ranges(tiny):
+    from app.demo.truth import demo_truth
     from app.jobs.info import summarize
 
-    stats = summarize(tiny)["pose_stats"]
+    stats = summarize(tiny, demo_truth(tiny))["pose_stats"]
     for s in ("A", "B"):
         for role in ("speaker", "listener"):
             ref = THESIS_STATS[s][role]
@@ -185,7 +185,7 @@ def test_listener_nods_follow_speaker_pitch(gt):
     for s, frames in bc.items():
         assert np.array_equal(frames, backchannel_frames(
             gt.f0_hz["T01"][other[s]],
-            groundtruth.role_frames(gt.utterances, "T01", other[s], "speaker", gt.frames["T01"]), FPS))
+            role_frames(gt.utterances, "T01", other[s], "speaker", gt.frames["T01"]), FPS))
 
 
 def test_textgrid_and_audio(tiny, gt):
@@ -228,18 +228,22 @@ def test_calibration_clip_corners_match_truth(tiny, gt):
 
 def test_scorers_on_truth_and_perturbations(gt):
     cams = {k: v for k, v in gt.cameras.items()}
-    sc = groundtruth.calibration_errors(gt, cams)
+    from app.demo.scoring.calibration import calibration_errors
+    from app.demo.scoring.reconstruction import pose_errors
+    from app.demo.scoring.tracking import landmark_errors
+
+    sc = calibration_errors(gt, cams)
     assert sc["fx_err_pct_max"] == 0 and sc["pair_rot_err_deg_max"] < 1e-4
     from geometry.camera import Camera
 
     c = cams["A_left"]
     cams["A_left"] = Camera(c.name, c.K * [[1.01], [1.0], [1]], c.dist, c.R, c.t, c.width, c.height)
-    assert abs(groundtruth.calibration_errors(gt, cams)["fx_err_pct_max"] - 1.0) < 1e-6
+    assert abs(calibration_errors(gt, cams)["fx_err_pct_max"] - 1.0) < 1e-6
     lm = gt.landmarks2d["T01"]["A_centre"] + [3.0, 4.0]
-    assert abs(groundtruth.landmark_errors(gt, "T01", "A_centre", lm)["mean_px"] - 5.0) < 1e-9
+    assert abs(landmark_errors(gt, "T01", "A_centre", lm)["mean_px"] - 5.0) < 1e-9
     pose = gt.pose["T01"]["A"] + [1, 0, 0, 0, 0, 0]
-    assert abs(groundtruth.pose_errors(gt, "T01", "A", pose)["nod_rmse"] - 1.0) < 1e-9
-    assert groundtruth.pose_errors(gt, "T01", "A", pose, remove_mean=True)["nod_rmse"] < 1e-9
+    assert abs(pose_errors(gt, "T01", "A", pose)["nod_rmse"] - 1.0) < 1e-9
+    assert pose_errors(gt, "T01", "A", pose, remove_mean=True)["nod_rmse"] < 1e-9
 
 
 def test_listener_rows_derived_from_speakers():

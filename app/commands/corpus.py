@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
+    from app.demo.truth import corpus_truth
     from app.jobs.corpus import run as run_job
 
     project = open_project(args.project)
@@ -48,7 +49,7 @@ def _export(args: argparse.Namespace) -> int:
         check_output(args.out, [project.store.path, project.root / "project.toml"], force=args.force)
     ctx, bar = cli_context(args.quiet or args.json)
     try:
-        res = run_job(project, ctx, out=args.out, seed=args.seed, preset=args.preset,
+        res = run_job(project, ctx, out=args.out, truth=corpus_truth(project), seed=args.seed, preset=args.preset,
                       pose_source=args.pose_source)
     finally:
         if bar:

@@ -22,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.jobs.demo import run_demo
+    from app.demo.pipeline import run_demo
 
     ctx, bar = cli_context()
     stages = args.stages.split(",") if args.stages else None

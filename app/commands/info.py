@@ -17,10 +17,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from app.demo.truth import demo_truth
     from app.jobs.info import summarize
 
     project = open_project(args.project, replay=False)  # read-only: never writes store.h5
-    info = summarize(project)
+    info = summarize(project, demo_truth(project))  # a demo's truth stands in for pose not yet reconstructed
     if args.json:
         emit_json(info)
         return 0

@@ -1,5 +1,5 @@
 """The calibration stage as a job: detect the board in every camera's footage (in parallel), solve the rig,
-save it to the store (or a file), and score the demo rig against its ground truth.
+and save it to the store (or a file).
 
 Used alike by `headpose calibrate` (project or standalone form), the Calibration panel and `headpose demo`.
 """
@@ -27,9 +27,9 @@ from geometry.board import (
     mark_blurred,
     to_gray,
 )
-from geometry.calibrate import CalibOptions, RigSolution, pair_from_cameras, solve_rig
+from geometry.calibrate import CalibOptions, RigSolution, solve_rig
 from geometry.errors import InputError
-from geometry.rotations import angle_between_deg, matrix_to_rodrigues
+from geometry.rotations import matrix_to_rodrigues
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
 CHUNK_FRAMES = 24
@@ -460,83 +460,3 @@ def load_detections(project, sources: list[Source]) -> Detections | None:
         det.reasons[name] = [v or None for v in r.detect_reasons]
         det.labels[name] = list(r.names)
     return det
-
-
-# -- the demo step ------------------------------------------------------------------------------------
-
-def score(project, sol: RigSolution) -> dict[str, float]:
-    """Calibration errors against the demo rig's ground truth (max over cameras / pairs)."""
-    from capture import groundtruth
-
-    return score_cameras(groundtruth.load(project.root).cameras, sol)
-
-
-def score_cameras(gt: dict, sol: RigSolution) -> dict[str, float]:
-    """Calibration errors of a solution against true cameras {name: Camera} (max over cameras / pairs),
-    and the largest error / σ (cxcy_z_max, baseline_z_max)."""
-    fx, cxcy, k1, cxcy_z = [], [], [], []
-    for name, cam in sol.cameras.items():
-        g = gt[name]
-        fx += [abs(cam.K[0, 0] / g.K[0, 0] - 1), abs(cam.K[1, 1] / g.K[1, 1] - 1)]
-        err = np.abs(cam.K[:2, 2] - g.K[:2, 2])
-        cxcy += [float(err.max())]
-        sd = sol.std.get(name, {})
-        cxcy_z += [float(e / sd[k]) for e, k in zip(err, ("cx", "cy")) if sd.get(k, 0) > 0]
-        k1.append(abs(cam.dist[0] - g.dist[0]))
-    base, rot, base_z = [], [], []
-    for p in sol.pairs.values():
-        Rg, Tg = pair_from_cameras(gt[p.a], gt[p.b])
-        base.append(abs(np.linalg.norm(p.T) - np.linalg.norm(Tg)))
-        rot.append(float(angle_between_deg(p.R, Rg)))
-        if p.baseline_std_mm > 0:
-            base_z.append(base[-1] / p.baseline_std_mm)
-    return {"fx_rel_err_max": max(fx), "cxcy_err_px_max": max(cxcy), "k1_err_max": max(k1),
-            "baseline_err_mm_max": max(base, default=float("nan")),
-            "rotation_err_deg_max": max(rot, default=float("nan")),
-            "rms_px_max": max(sol.rms_px.values()),
-            # error / reported σ: within 3 when the uncertainties are honest
-            "cxcy_z_max": max(cxcy_z, default=float("nan")), "baseline_z_max": max(base_z, default=float("nan"))}
-
-
-FAULT_BITS = {"blur": 1 | 2, "glare": 8}  # motion blur | defocus; specular glare (capture.synthetic flags)
-
-
-def fault_scores(project, sol: RigSolution, det: Detections) -> dict[str, float]:
-    """Per fault kind, the fraction of ground-truth faulty views rejected; and clean views wrongly rejected."""
-    from capture import groundtruth
-
-    truth = groundtruth.load(project.root).calibration
-    hits = {k: [0, 0] for k in FAULT_BITS}
-    clean = [0, 0]
-    for cam in sol.verdicts:
-        if cam not in truth or "faults" not in truth[cam]:
-            continue
-        flags = np.asarray(truth[cam]["faults"]).astype(int)
-        in_view = np.asarray(truth[cam].get("in_view", np.ones(len(flags), bool)), bool)
-        for k, frame in enumerate(det.frames):
-            if frame >= len(flags):
-                continue
-            rejected = sol.verdicts[cam][k] in REJECTED
-            for kind, bits in FAULT_BITS.items():
-                if flags[frame] & bits and in_view[frame]:
-                    hits[kind][0] += rejected
-                    hits[kind][1] += 1
-            if flags[frame] == 0 and in_view[frame]:
-                clean[0] += sol.verdicts[cam][k] in ("blurred", "outlier")
-                clean[1] += 1
-    out = {f"{kind}_rejected_frac": h / n for kind, (h, n) in hits.items() if n}
-    if clean[1]:
-        out["clean_rejected_frac"] = clean[0] / clean[1]
-    return out
-
-
-def demo_step(project, ctx: JobContext, state: dict) -> dict[str, float]:
-    """`headpose demo`: calibrate the demo rig from its footage and score it against ground truth."""
-    sol, det = calibrate_project(ctx, project)
-    state["calibration"] = {"rms_px": sol.rms_px, "warnings": sol.warnings}
-    out = score(project, sol)
-    try:
-        out.update(fault_scores(project, sol, det))
-    except (AttributeError, TypeError, KeyError, ValueError):
-        pass
-    return out

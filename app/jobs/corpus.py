@@ -5,7 +5,8 @@ utterance table (speaker rows and the listener rows derived from them), splits, 
 Inputs per take and subject: audio from the store (/takes/<take>/audio/<subject>) or the take's audio
 file; phones from a TextGrid (stage setting corpus.textgrids {take: {subject: path}}, else
 media/textgrids/<take>_<subject>.TextGrid); pose and PCA from reconstruction
-(/takes/<take>/<subject>/pose, pca) — or, with pose_source="groundtruth", from a demo project's ground truth.
+(/takes/<take>/<subject>/pose, pca) — or, with pose_source="groundtruth", from a demo project's ground truth,
+which the caller passes in (`truth`: app/demo loads it; this job never reads the truth itself).
 """
 
 from __future__ import annotations
@@ -63,22 +64,6 @@ def textgrid_path(project: Project, take: str, subject: str, st: dict[str, Any])
     if explicit:
         return project.resolve(explicit)
     return project.root / "media" / "textgrids" / f"{take}_{subject}.TextGrid"
-
-
-def write_groundtruth_textgrids(project: Project, gt: Any, st: dict[str, Any]) -> int:
-    """Demo projects: write the generator's word/phone alignment as TextGrids (if absent) to import."""
-    from capture.textgrid import write_textgrid
-
-    n = 0
-    for take in gt.takes:
-        for subject, phones in gt.phones.get(take, {}).items():
-            p = textgrid_path(project, take, subject, st)
-            if p.exists():
-                continue
-            dur = gt.frames[take] * 1001 / 60000
-            write_textgrid(p, {"words": gt.words[take].get(subject, []), "phones": phones}, dur)
-            n += 1
-    return n
 
 
 def take_phones(project: Project, take: str, subject: str, n_frames: int, st: dict[str, Any]
@@ -147,13 +132,10 @@ def utterance_rows(project: Project, gt: Any) -> list[dict[str, Any]]:
     return speakers + listeners
 
 
-def build_items(project: Project, ctx: JobContext, st: dict[str, Any]) -> tuple[list, dict[str, Any]]:
-    """Curated CorpusItems and a report (frames match, phones mapped)."""
+def build_items(project: Project, ctx: JobContext, st: dict[str, Any], gt: Any = None) -> tuple[list, dict[str, Any]]:
+    """Curated CorpusItems and a report (frames match, phones mapped); `gt`: a demo's ground truth, or None."""
     from learning.corpus import CorpusItem
 
-    gt = _groundtruth(project)
-    if gt is not None:
-        write_groundtruth_textgrids(project, gt, st)
     rows = [r for r in utterance_rows(project, gt) if r["role"] in st["roles"]]
     takes = sorted({r["take"] for r in rows})
     feats: dict[tuple[str, str], dict[str, np.ndarray]] = {}
@@ -249,21 +231,13 @@ def fill_short_gaps(x: np.ndarray, max_gap: int) -> tuple[np.ndarray, bool]:
     return x, True
 
 
-def _groundtruth(project: Project) -> Any:
-    """The demo ground truth if the project has one, else None."""
-    from capture import groundtruth
-
-    if not (project.root / groundtruth.GT_FILE).exists():
-        return None
-    return groundtruth.load(project.root)
-
-
-def run(project: Project, ctx: JobContext, *, out: str | Path | None = None, **overrides: Any) -> dict[str, Any]:
-    """Build and export the corpus; returns a JSON-ready report."""
+def run(project: Project, ctx: JobContext, *, out: str | Path | None = None, truth: Any = None,
+        **overrides: Any) -> dict[str, Any]:
+    """Build and export the corpus; returns a JSON-ready report (`truth`: a demo's ground truth, or None)."""
     from learning.corpus import assign_splits, export, info
 
     st = settings(project, **overrides)
-    items, report = build_items(project, ctx.sub(0.0, 0.8), st)
+    items, report = build_items(project, ctx.sub(0.0, 0.8), st, truth)
     splits = assign_splits([it.group for it in items], int(st["seed"]), st["test_fraction"],
                            st["val_fraction"])
     for it in items:
@@ -280,20 +254,3 @@ def run(project: Project, ctx: JobContext, *, out: str | Path | None = None, **o
     summary = info(out)
     return {"corpus": str(out), "utterances": len(items), "frames": summary["frames"],
             "splits": summary["splits"], **report}
-
-
-def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[str, float]:
-    """Demo: export the demo corpus (pose from reconstruction when present, else ground truth)."""
-    has_pose = all(project.store.exists(f"/takes/{t}/{s.name}/pose") for t in project.config.takes
-                   for s in project.config.rig.subjects)
-    # a demo-sized corpus (a few dozen utterances): hold out a quarter for testing, so the pooled scores and
-    # the permutation test rest on several held-out speaker utterances rather than one or two
-    small = len(project.config.takes) < 10
-    res = run(project, ctx, pose_source="store" if has_pose else "groundtruth", seed=state.get("seed", 0),
-              test_fraction=0.25 if small else None, val_fraction=0.15 if small else None)
-    state["corpus"] = res["corpus"]
-    return {"utterances": float(res["utterances"]), "frames": float(res["frames"]),
-            "utterances_dropped_missing_pose": float(len(res["dropped_missing_pose"])),
-            "utterances_split_at_missing_pose": float(len(res["split_at_missing_pose"])),
-            "feature_frames_match": res["feature_frames_match"],
-            "phones_mapped_fraction": res["phones_mapped_fraction"]}

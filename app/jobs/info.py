@@ -7,6 +7,9 @@ from typing import Any
 import numpy as np
 
 from capture.project import Project
+from geometry.pose import axis_statistics
+
+POSE_AXES = ("nod", "yaw", "roll", "tx", "ty", "tz")
 
 
 def stage_status(project: Project) -> dict[str, str]:
@@ -40,18 +43,42 @@ def utterance_rows(project: Project) -> list[dict[str, Any]]:
     return utterances.read_table(project.store) if hasattr(utterances, "read_table") else []
 
 
-def pose_stats(project: Project) -> dict[str, Any]:
-    """Per subject and role, per axis min/max/mean/std of the ground-truth or reconstructed pose."""
-    try:
-        from capture import groundtruth
-    except ImportError:
+def axis_stats(values: np.ndarray) -> dict[str, dict[str, float]]:
+    """min/max/mean/std per pose axis of frames x 6 values (frames with any NaN left out)."""
+    v = values[np.all(np.isfinite(values), axis=1)][:, : len(POSE_AXES)]
+    return axis_statistics(v, POSE_AXES[: v.shape[1]]) if len(v) else {}
+
+
+def pose_stats(project: Project, truth: Any = None) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
+    """{subject: {role: {axis: {min, max, mean, std}}}} of head pose over speaking and listening frames.
+
+    Uses the reconstructed pose in the store; where a take has none, a demo's ground truth (`truth`, given by
+    the caller) stands in. Roles come from the store's utterance table (listener rows derived from the
+    speakers'), else the truth's.
+    """
+    from capture.utterances import read_table, role_frames
+
+    rows = read_table(project.store) or (truth.utterances if truth is not None else [])
+    if not rows:
         return {}
-    fn = getattr(groundtruth, "pose_stats", None)
-    return fn(project) if fn else {}
+    out: dict[str, dict] = {}
+    for s in [s.name for s in project.config.rig.subjects]:
+        for role in ("speaker", "listener"):
+            chunks = []
+            for t in project.config.takes:
+                pose = project.store.array(f"takes/{t}/{s}/pose")
+                if pose is None and truth is not None and t in truth.pose:
+                    pose = truth.pose[t][s]
+                if pose is not None:
+                    chunks.append(pose[role_frames(rows, t, s, role, len(pose))])
+            stats = axis_stats(np.concatenate(chunks)) if chunks else {}
+            if stats:
+                out.setdefault(s, {})[role] = stats
+    return out
 
 
-def summarize(project: Project) -> dict[str, Any]:
-    """Everything `headpose info` prints."""
+def summarize(project: Project, truth: Any = None) -> dict[str, Any]:
+    """Everything `headpose info` prints (`truth`: a demo's ground truth, for pose not yet reconstructed)."""
     rig = project.config.rig
     try:
         utt = utterance_rows(project)
@@ -79,7 +106,7 @@ def summarize(project: Project) -> dict[str, Any]:
     calibration = info_section(project)
     if calibration is not None:
         out["calibration"] = calibration
-    stats = pose_stats(project)
+    stats = pose_stats(project, truth)
     if stats:
         out["pose_stats"] = stats
     return _jsonable(out)

@@ -2,15 +2,12 @@
 
 Workers open the video and the camera's AAM, track, and return arrays; only this process writes the store
 (one transaction per finished stream, keeping any frame edited meanwhile), so a worker that dies loses only
-its own stream. `demo_step` annotates a few extreme-pose frames per camera from the ground truth (standing in
-for a wrangler), builds one AAM per camera, tracks every stream and scores it against the ground truth.
+its own stream. The demo's tracking step (app/demo/scoring/tracking.py) drives it on the synthetic project.
 """
 
 from __future__ import annotations
 
-import os
 import time
-import warnings
 from typing import Any
 
 import numpy as np
@@ -241,78 +238,6 @@ def choose_training_frames(pose: np.ndarray, usable: np.ndarray, n: int = 8,
     return sorted(chosen[:total])
 
 
-def anchor_frames(usable: np.ndarray, every: int, exclude=()) -> list[int]:
-    """One usable frame near each multiple of `every` (the frames a wrangler would correct to anchor tracking)."""
-    idx = np.flatnonzero(usable)
-    out = []
-    for target in range(0, len(usable), max(every, 1)):
-        if len(idx) == 0:
-            break
-        f = int(idx[np.argmin(np.abs(idx - target))])
-        if abs(f - target) < every // 2 and f not in out and f not in exclude:
-            out.append(f)
-    return out
-
-
-def demo_annotation(gt, take: str, camera: str, subject: str) -> tuple[np.ndarray, np.ndarray]:
-    """All-68-point 'hand' labels (frames, 68, 2) and which frames are usable for training.
-
-    Visible points come from the 2D ground truth; self-occluded ones (side views) where a wrangler would
-    place them, i.e. the projection of the 3D truth. Usable: recorded, in frame, not occluded, >= 80 % visible.
-    """
-    truth = gt.landmarks2d[take][camera]
-    proj = gt.cameras[camera].project(gt.shape3d_world[take][subject].reshape(-1, 3)).reshape(truth.shape)
-    labels = np.where(np.isfinite(truth), truth, proj)
-    vis = gt.visible[take][camera]
-    usable = (gt.in_frame[take][camera] & ~gt.occluded[take][camera] & gt.recorded[take][camera]
-              & (vis.mean(-1) >= 0.8) & np.isfinite(labels).all((1, 2)))
-    return labels, usable
-
-
-def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, float]:
-    """Annotate extreme poses from the ground truth, build one AAM per camera, track all, score."""
-    from capture import groundtruth
-    from tracking.annotations import annotate, build_camera_model
-
-    gt = groundtruth.load(project.root)
-    subject_of = {c.name: c.subject for c in project.config.rig.cameras}
-    takes = sorted(project.config.takes)
-    n_train = {"tiny": 6, "demo": 8, "full": 10}.get(state.get("size", "demo"), 8)
-    ctx.report(0.0, "annotating training frames")
-    cameras = sorted({c for t in takes for c in project.take(t).cameras})
-    modelled = []
-    anchors = 0
-    every = int(state.get("anchor_every_frames", 120))
-    for cam in cameras:
-        take = takes[0]
-        labels, usable = demo_annotation(gt, take, cam, subject_of[cam])
-        frames = choose_training_frames(gt.pose[take][subject_of[cam]], usable, n_train, labels, n_train // 2)
-        if len(frames) < 4:
-            continue  # a camera that never sees its subject well gets no model
-        for fr in frames:  # streams and annotations are on the take clock, as the ground truth is
-            annotate(project, take, cam, fr, labels[fr], len(labels))
-        modelled.append(cam)
-        # the wrangler also corrects one frame every `every` frames of each stream: anchors to track from
-        for tk in takes:
-            lab, use = demo_annotation(gt, tk, cam, subject_of[cam])
-            for fr in anchor_frames(use, every, exclude=frames if tk == take else []):
-                project.journal.append("set_points", take=tk, camera=cam, frame=int(fr),
-                                       points=list(range(lab.shape[1])), xy=lab[fr].tolist(),
-                                       n_points=lab.shape[1], frames=len(lab), source="corrected")
-                anchors += 1
-    project.checkpoint()
-    for i, cam in enumerate(modelled):
-        ctx.sub(0.05 + 0.25 * i / len(modelled), 0.05 + 0.25 * (i + 1) / len(modelled)).report(0, f"AAM {cam}")
-        build_camera_model(project, cam)
-    summary = track_project(ctx.sub(0.3, 0.9), project, cameras=modelled,
-                            workers=int(state.get("track_workers", min(os.cpu_count() or 1, 4))))
-    summary["cross_view"] = cross_view_pass(ctx.sub(0.9, 1.0), project)
-    state["tracking"] = summary
-    cv = summary["cross_view"]
-    return {**score(project, gt, summary), "anchor_frames": float(anchors),
-            "cross_view_recovered": float(cv.get("recovered", 0)), "cross_view_tried": float(cv.get("tried", 0))}
-
-
 def cross_view_pass(ctx: JobContext, project, takes: list[str] | None = None) -> dict[str, Any]:
     """Recover lost frames of each calibrated camera from the subject's other views (tracking.crossview)."""
     from capture.calibration_store import load_cameras
@@ -363,45 +288,3 @@ def cross_view_pass(ctx: JobContext, project, takes: list[str] | None = None) ->
             out["recovered"] += sum(rec.recovered.values())
         ctx.report((i + 1) / len(takes), f"cross-view recovery {take}")
     return out
-
-
-def score(project, gt, summary: dict[str, Any]) -> dict[str, float]:
-    """Landmark error on tracked frames, bad spans marked tracked, and the fit rate, against ground truth."""
-    errs: list[np.ndarray] = []
-    missed = spans = wrong = 0
-    for s in summary["streams"]:
-        take, cam = s["take"], s["camera"]
-        g = f"takes/{take}/{cam}"
-        lm = project.store.array(f"{g}/landmarks")
-        status = project.store.array(f"{g}/status")
-        truth = gt.landmarks2d[take][cam]  # both on the take clock
-        vis = gt.visible[take][cam]
-        n = min(len(lm), len(truth))
-        tracked = status[:n] == STATUS["tracked"]
-        d = np.linalg.norm(lm[:n] - truth[:n], axis=-1)
-        errs.append(d[tracked[:, None] & vis[:n]])
-        recorded = gt.recorded[take][cam][:n]
-        bad = (gt.occluded[take][cam][:n] | ~gt.in_frame[take][cam][:n]) & recorded
-        for a, b in _runs(bad):
-            spans += 1
-            missed += bool(tracked[a:b].any())
-            # a tracked frame in the span whose visible landmarks are off by > 3 px carried a wrong shape
-            err_in = np.where(vis[a:b], d[a:b], np.nan)
-            with np.errstate(invalid="ignore"), warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                wrong += bool((tracked[a:b] & (np.nanmean(err_in, axis=1) > 3.0)).any())
-    e = np.concatenate(errs) if errs else np.zeros(0)
-    fits = sum(s["fits"] for s in summary["streams"])
-    fit_s = sum(s["fit_seconds"] for s in summary["streams"])
-    return {"landmark_err_px_mean": float(e.mean()) if e.size else float("nan"),
-            "landmark_err_px_p95": float(np.percentile(e, 95)) if e.size else float("nan"),
-            "failure_spans_missed": float(missed), "failure_spans": float(spans),
-            "failure_spans_wrong_shape": float(wrong),
-            "fits_per_s": fits / max(fit_s, 1e-9)}
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[start, stop) of each run of True."""
-    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
-    d = np.flatnonzero(np.diff(m.astype(np.int8)))
-    return list(zip(d[0::2].tolist(), d[1::2].tolist(), strict=True))

@@ -124,19 +124,20 @@ def correlations(ctx, path: str, role: str) -> dict[str, Any]:
 
 
 def export_job(ctx, project, out: str, overrides: dict[str, Any]) -> dict[str, Any]:
-    """The corpus export (app/jobs/corpus.py) as a job for the runner."""
+    """The corpus export (app/jobs/corpus.py) as a job for the runner (a demo's truth passed in by app/demo)."""
+    from app.demo.truth import corpus_truth
     from app.jobs import corpus as corpus_job
 
-    return corpus_job.run(project, ctx, out=out, **overrides)
+    return corpus_job.run(project, ctx, out=out, truth=corpus_truth(project), **overrides)
 
 
 def default_pose_source(project) -> str:
     """"store" when every take has reconstructed pose, else "groundtruth" for a demo project."""
-    from capture import groundtruth
+    from app.demo.truth import is_demo
 
     have = all(project.store.exists(f"/takes/{t}/{s.name}/pose") for t in project.config.takes
                for s in project.config.rig.subjects)
-    return "store" if have or not (project.root / groundtruth.GT_FILE).exists() else "groundtruth"
+    return "store" if have or not is_demo(project.root) else "groundtruth"
 
 
 def _item(value: Any, fmt: str = "{:.2f}") -> QTableWidgetItem:
@@ -518,10 +519,9 @@ class Panel(PanelBase):
     def groundtruth(self) -> Any:
         """The demo ground truth, or None (looked up once per project)."""
         if self._gt is False:
-            from capture import groundtruth
+            from app.demo.truth import demo_truth
 
-            root = self.window_.project.root
-            self._gt = groundtruth.load(root) if (root / groundtruth.GT_FILE).exists() else None
+            self._gt = demo_truth(self.window_.project)
         return self._gt
 
     def phones(self, take: str, subject: str) -> list[tuple]:

@@ -387,10 +387,10 @@ class Panel(PanelBase):
             if ref is not None:
                 return np.asarray(ref, float)
             try:
-                from capture.groundtruth import load
+                from app.demo.truth import demo_truth
 
-                return np.asarray(load(project.root).reference_shape[subject], float)
-            except Exception:  # noqa: BLE001 - fall through to the error below
+                return np.asarray(demo_truth(project).reference_shape[subject], float)
+            except Exception:  # noqa: BLE001 - fall through to the error below (also: not a demo project)
                 pass
         raise InputError(f"no reference shape for subject {subject!r}",
                          hint="open the project and run reconstruction (it stores /subjects/<subject>/reference)")

@@ -1,4 +1,4 @@
-"""Evaluation stage of the demo: score the trained runs beside every null and write the HTML report."""
+"""Demo step `review`: score the trained runs beside every null and write the HTML report."""
 
 from __future__ import annotations
 

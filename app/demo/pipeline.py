@@ -1,9 +1,8 @@
-"""The main job: generate the synthetic demo project, then run every stage that exists, scoring each.
+"""The main job: generate the synthetic demo project, then run every demo step in pipeline order, scoring each.
 
-Stages plug in without editing this file: each stage module `app/jobs/<stage>.py` listed in
-DEMO_STAGES defines `demo_step(project, ctx, state) -> dict[str, float] | None`; the returned dict
-becomes `scores[<score key>]`. `state` carries things later steps need (corpus path, run dirs, ...).
-Modules not yet written are skipped.
+Each step module `app/demo/scoring/<score key>.py` listed in DEMO_STAGES defines
+`demo_step(project, ctx, state) -> dict[str, float] | None`; the returned dict becomes `scores[<score key>]`.
+`state` carries things later steps need (corpus path, run dirs, ...). Modules not yet written are skipped.
 """
 
 from __future__ import annotations
@@ -17,13 +16,13 @@ from app.jobs.base import JobContext
 
 # (module, score key), in pipeline order.
 DEMO_STAGES: list[tuple[str, str]] = [
-    ("app.jobs.ingest", "ingest"),
-    ("app.jobs.calibrate", "calibration"),
-    ("app.jobs.track", "tracking"),
-    ("app.jobs.reconstruct", "reconstruction"),
-    ("app.jobs.corpus", "corpus"),
-    ("app.jobs.train", "learning"),
-    ("app.jobs.evaluate", "review"),
+    ("app.demo.scoring.ingest", "ingest"),
+    ("app.demo.scoring.calibration", "calibration"),
+    ("app.demo.scoring.tracking", "tracking"),
+    ("app.demo.scoring.reconstruction", "reconstruction"),
+    ("app.demo.scoring.corpus", "corpus"),
+    ("app.demo.scoring.learning", "learning"),
+    ("app.demo.scoring.review", "review"),
 ]
 
 
