@@ -30,7 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from test_recon_fixtures import rig  # noqa: E402
 
-from geometry.triangulate import triangulate, undistort_normalised  # noqa: E402
+from geometry.camera import undistort  # noqa: E402
+from geometry.triangulate import triangulate  # noqa: E402
 
 
 def observations(cams, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -81,7 +82,7 @@ def colmap_linear(cams, uv: np.ndarray) -> np.ndarray:
     rays = []
     for c, p in zip(cams, uv, strict=True):
         xy = (p - c.K[:2, 2]) / np.diag(c.K)[:2]
-        n = undistort_normalised(xy, c.dist)
+        n = undistort(xy, c.dist)
         r = np.column_stack([n, np.ones(len(n))])
         rays.append(r / np.linalg.norm(r, axis=1, keepdims=True))
     rays = np.stack(rays, 1)

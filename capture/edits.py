@@ -13,7 +13,6 @@ from typing import Any
 import h5py
 import numpy as np
 
-from capture.journal import applier, batch_applier
 from capture.store import STATUS
 from geometry.errors import InputError
 
@@ -36,7 +35,6 @@ def ensure_stream(f: h5py.File, take: str, camera: str, frames: int, points: int
     return g
 
 
-@applier("set_points")
 def apply_set_points(f: h5py.File, args: dict[str, Any]) -> None:
     """Move landmarks `points` of one frame to `xy` (px) and mark them with `source` (default corrected)."""
     g = f.get(stream_group(args["take"], args["camera"]))
@@ -59,7 +57,6 @@ def apply_set_points(f: h5py.File, args: dict[str, Any]) -> None:
     g["status"][frame] = code
 
 
-@batch_applier("set_points")
 def apply_set_points_run(f: h5py.File, runs: list[dict[str, Any]]) -> None:
     """A run of set_points edits: per stream, the touched frames are read once, edited in order, written once."""
     streams: dict[tuple[str, str], list[dict[str, Any]]] = {}
@@ -85,7 +82,6 @@ def apply_set_points_run(f: h5py.File, runs: list[dict[str, Any]]) -> None:
         g["landmarks"][frames], g["point_source"][frames], g["status"][frames] = lm, src, status
 
 
-@applier("set_status")
 def apply_set_status(f: h5py.File, args: dict[str, Any]) -> None:
     """Set the status of frames [start, stop) of a stream (e.g. occluded, excluded by hand)."""
     g = f[stream_group(args["take"], args["camera"])]
@@ -109,7 +105,6 @@ def annotation_key(take: str, frame: int) -> str:
     return f"{take}:{int(frame)}"
 
 
-@applier("add_annotation")
 def apply_add_annotation(f: h5py.File, args: dict[str, Any]) -> None:
     """Add (or replace) a hand-labelled training frame of a camera stream."""
     xy = np.asarray(args["xy"], np.float32).reshape(-1, 2)
@@ -136,7 +131,6 @@ def _kinds(g: h5py.Group, n: int) -> list[str]:
     return (kinds + ["manual"] * n)[:n]
 
 
-@applier("remove_annotation")
 def apply_remove_annotation(f: h5py.File, args: dict[str, Any]) -> None:
     """Drop a frame from a camera stream's annotation set (no-op when absent)."""
     path = f"annotations/{args['camera']}"
@@ -157,7 +151,6 @@ def apply_remove_annotation(f: h5py.File, args: dict[str, Any]) -> None:
     g["landmarks"][...] = lm
 
 
-@applier("set_exclusion")
 def apply_set_exclusion(f: h5py.File, args: dict[str, Any]) -> None:
     """Mark frames [start, stop) of a take excluded (or clear exclusions overlapping it when excluded=False)."""
     g = f.require_group(f"takes/{args['take']}")
@@ -193,3 +186,9 @@ def read_annotation_kinds(f: h5py.File, camera: str) -> list[str]:
     if path not in f or "keys" not in f[path]:
         return []
     return _kinds(f[path], len(f[path]["keys"]))
+
+
+# the journal's edit kinds of this module (capture.journal.register_appliers lists them)
+APPLIERS = {"set_points": apply_set_points, "set_status": apply_set_status, "add_annotation": apply_add_annotation,
+            "remove_annotation": apply_remove_annotation, "set_exclusion": apply_set_exclusion}
+BATCH_APPLIERS = {"set_points": apply_set_points_run}

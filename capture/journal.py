@@ -2,7 +2,9 @@
 
 Every manual edit is a record {"seq", "time", "op", "args", "crc"}. A record is acknowledged once
 `Journal.append` returns (the bytes are on disk). A torn last line (a crash mid-write) fails its CRC
-and is ignored; it was never acknowledged. Records are replayed into store.h5 by `replay_into`.
+and is ignored; it was never acknowledged. Records are replayed into store.h5 by `replay_into`, through the
+journal's own `Appliers` (the edit kinds it accepts), built explicitly by `register_appliers()`: no module
+registers anything as a side effect of being imported.
 """
 
 from __future__ import annotations
@@ -12,35 +14,33 @@ import os
 import time
 import zlib
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import h5py
 
+from capture import edits, utterance_edits
 from capture.store import Store, fsync_dir
 from geometry.errors import InputError
 
 JOURNAL_FILE = "edits.jsonl"
 Applier = Callable[[h5py.File, dict[str, Any]], None]
-APPLIERS: dict[str, Applier] = {}
 BatchApplier = Callable[[h5py.File, list[dict[str, Any]]], None]
-BATCH_APPLIERS: dict[str, BatchApplier] = {}
 
 
-def applier(op: str) -> Callable[[Applier], Applier]:
-    """Register the function that applies journal records of kind `op` to an open store file."""
-    def deco(fn: Applier) -> Applier:
-        APPLIERS[op] = fn
-        return fn
-    return deco
+@dataclass(frozen=True)
+class Appliers:
+    """The edit kinds a journal accepts: per kind the function applying one record to an open store file, and
+    optionally one applying a run of consecutive records at once (same result, fewer I/Os)."""
+
+    single: dict[str, Applier]
+    batch: dict[str, BatchApplier] = field(default_factory=dict)
 
 
-def batch_applier(op: str) -> Callable[[BatchApplier], BatchApplier]:
-    """Register a function that applies a run of consecutive `op` records at once (same result, fewer I/Os)."""
-    def deco(fn: BatchApplier) -> BatchApplier:
-        BATCH_APPLIERS[op] = fn
-        return fn
-    return deco
+def register_appliers() -> Appliers:
+    """The project journal's edit kinds, listed explicitly: landmark/annotation edits and utterance edits."""
+    return Appliers({**edits.APPLIERS, **utterance_edits.APPLIERS}, dict(edits.BATCH_APPLIERS))
 
 
 def _crc(op: str, args: dict) -> int:
@@ -50,7 +50,8 @@ def _crc(op: str, args: dict) -> int:
 class Journal:
     """Append-only, fsynced record of manual edits in `<project>/journal/edits.jsonl`."""
 
-    def __init__(self, folder: str | os.PathLike) -> None:
+    def __init__(self, folder: str | os.PathLike, appliers: Appliers | None = None) -> None:
+        self.appliers = appliers if appliers is not None else register_appliers()
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.path = self.folder / JOURNAL_FILE
@@ -59,7 +60,7 @@ class Journal:
 
     def append(self, op: str, **args: Any) -> int:
         """Write one edit and fsync it; returns its sequence number once it is durable."""
-        if op not in APPLIERS:
+        if op not in self.appliers.single:
             raise InputError(f"unknown edit kind {op!r}")
         seq = self._last_seq + 1
         line = json.dumps({"seq": seq, "time": time.time(), "op": op, "args": args, "crc": _crc(op, args)},
@@ -108,17 +109,18 @@ def replay_into(journal: Journal, store: Store) -> int:
     pending = list(journal.records(after=done))
     if not pending:
         return 0
+    appliers = journal.appliers
     for rec in pending:
-        if rec["op"] not in APPLIERS:
+        if rec["op"] not in appliers.single:
             raise InputError(f"journal record {rec['seq']} has unknown kind {rec['op']!r}",
                              path=journal.path, hint="upgrade headpose-workstation")
     with store.transaction() as f:  # touches (copies) only the shards the records edit
         for op, run in _runs(pending):
-            if op in BATCH_APPLIERS:
-                BATCH_APPLIERS[op](f, [r["args"] for r in run])
+            if op in appliers.batch:
+                appliers.batch[op](f, [r["args"] for r in run])
             else:
                 for rec in run:
-                    APPLIERS[op](f, rec["args"])
+                    appliers.single[op](f, rec["args"])
         f.attrs["journal_seq"] = pending[-1]["seq"]
     return len(pending)
 

@@ -16,8 +16,7 @@ from typing import Any
 
 import tomli_w
 
-from capture import edits, utterance_edits  # noqa: F401  (registers the journal's edit kinds)
-from capture.journal import Journal, replay_into
+from capture.journal import Journal, register_appliers, replay_into
 from capture.lock import project_lock
 from capture.project_schema import MEDIA, PROJECT, TAKE, bind, check_name, check_project
 from capture.rig import Board, Rig
@@ -120,7 +119,7 @@ class Project:
         self.root = root
         self.config = config
         self.store = store
-        self.journal = Journal(root / "journal")
+        self.journal = Journal(root / "journal", register_appliers())
 
     # -- life cycle -----------------------------------------------------------------------------
     @classmethod

@@ -14,7 +14,6 @@ from typing import Any
 
 import h5py
 
-from capture.journal import applier
 from geometry.errors import InputError
 
 log = logging.getLogger("headpose.utterances")
@@ -70,7 +69,6 @@ def apply_to_rows(rows: list[dict[str, Any]], args: dict[str, Any], fps: Fractio
     return out
 
 
-@applier("set_utterance")
 def apply_set_utterance(f: h5py.File, args: dict[str, Any]) -> None:
     """Replay one utterance edit into the store's table (an edit of a row no longer there is skipped)."""
     from capture.utterances import GROUP, read_group, write_table  # the table module; imported on use
@@ -85,3 +83,6 @@ def apply_set_utterance(f: h5py.File, args: dict[str, Any]) -> None:
         log.warning("journal: %s; edit skipped", e)
         return
     write_table(f, rows)
+
+
+APPLIERS = {"set_utterance": apply_set_utterance}  # the journal's edit kind of this module

@@ -71,9 +71,9 @@ class Camera:
         x = (uv[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
         return np.stack([x, y], axis=-1)
 
-    def undistort_points(self, uv: np.ndarray, iterations: int = 20) -> np.ndarray:
+    def undistort_points(self, uv: np.ndarray) -> np.ndarray:
         """Pixels (..., 2) -> ideal (undistorted) normalised coordinates (..., 2); NaN stays NaN."""
-        return undistort(self.pixels_to_normalised(uv), self.dist, iterations)
+        return undistort(self.pixels_to_normalised(uv), self.dist)
 
     def rays(self, uv: np.ndarray) -> np.ndarray:
         """Unit ray directions in world coordinates (..., 3) through pixels (..., 2)."""
@@ -116,15 +116,47 @@ def distort(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
     return np.stack([x * radial + dx, y * radial + dy], axis=-1)
 
 
-def undistort(xy_d: np.ndarray, dist: np.ndarray, iterations: int = 20) -> np.ndarray:
-    """Invert the distortion by fixed-point iteration (as cv2.undistortPoints does), batched."""
-    xd, yd = xy_d[..., 0], xy_d[..., 1]
-    x, y = xd.copy(), yd.copy()
-    for _ in range(iterations):
-        radial, dx, dy = _terms(x, y, dist)
-        x = (xd - dx) / radial
-        y = (yd - dy) / radial
-    return np.stack([x, y], axis=-1)
+def undistort_xy(xd: np.ndarray, yd: np.ndarray, dist: np.ndarray, tol: float = 1e-13,
+                 max_iter: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Ideal normalised x, y from finite distorted ones xd, yd (...): the one inverse of `distort`, by Newton's
+    method on the Brown-Conrady map (its symmetric 2x2 Jacobian in closed form), from the distorted point (the
+    root cv2.undistortPoints' fixed-point iteration approaches). Newton converges quadratically, so it stops
+    once the largest step's square (times 10, the error it leaves) is below `tol`: 2-3 steps. dist (5,) or
+    (5, ...) broadcasting against xd (e.g. (5, V, 1) for views (V, N))."""
+    k1, k2, p1, p2, k3 = np.asarray(dist, float)[:5]
+    x, y = xd, yd
+    if not np.any(dist):
+        return x.copy(), y.copy()
+    a1, a2, a6, b2, b6 = 2 * k1, 4 * k2, 6 * k3, 2 * p2, 6 * p2
+    q2, q6 = 2 * p1, 6 * p1
+    for it in range(max_iter):
+        xx, yy, xy2 = x * x, y * y, x * y
+        r2 = xx + yy
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dr = a1 + r2 * (a2 + a6 * r2)  # 2 d(radial)/d(r2)
+        ex = xd - x * radial - q2 * xy2 - p2 * (r2 + 2 * xx)
+        ey = yd - y * radial - p1 * (r2 + 2 * yy) - b2 * xy2
+        jxx = radial + xx * dr + q2 * y + b6 * x
+        jyy = radial + yy * dr + q6 * y + b2 * x
+        jxy = xy2 * dr + q2 * x + b2 * y
+        idet = 1.0 / (jxx * jyy - jxy * jxy)
+        dx = (jyy * ex - jxy * ey) * idet
+        dy = (jxx * ey - jxy * ex) * idet
+        x = x + dx
+        y = y + dy
+        if it and 10 * max(np.abs(dx).max(initial=0.0), np.abs(dy).max(initial=0.0)) ** 2 < tol:
+            break
+    return x, y
+
+
+def undistort(xy_d: np.ndarray, dist: np.ndarray, tol: float = 1e-13) -> np.ndarray:
+    """Ideal normalised coordinates (..., 2) from distorted ones (..., 2), NaN staying NaN (see undistort_xy)."""
+    xy_d = np.asarray(xy_d, float)
+    finite = np.isfinite(xy_d).all(-1)
+    x, y = undistort_xy(np.where(finite, xy_d[..., 0], 0.0), np.where(finite, xy_d[..., 1], 0.0), dist, tol)
+    out = np.stack([x, y], axis=-1)
+    out[~finite] = np.nan
+    return out
 
 
 def look_at(centre_mm: np.ndarray, target_mm: np.ndarray, down: np.ndarray = (0, -1, 0)) -> tuple:

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from geometry.camera import Camera, distort
+from geometry.camera import Camera, distort, undistort_xy
 
 CHUNK = 8192  # points solved together: large enough to vectorise, small enough to stay in cache
 
@@ -137,49 +137,6 @@ def refine(R: np.ndarray, t: np.ndarray, f: np.ndarray, x: np.ndarray, y: np.nda
     return X
 
 
-def _undistort(xd: np.ndarray, yd: np.ndarray, dist: np.ndarray, tol: float = 1e-13,
-               max_iter: int = 12) -> tuple[np.ndarray, np.ndarray]:
-    """Ideal normalised x, y from finite distorted ones xd, yd (...) by Newton's method on the Brown-Conrady
-    map of geometry.camera.distort (its symmetric 2x2 Jacobian in closed form), from the distorted point: the
-    root camera.undistort's fixed-point iteration finds. Newton converges quadratically, so it stops once the
-    largest step's square (times 10, the error it leaves) is below `tol`: 2-3 steps. dist (5,) or (5, ...)
-    broadcasting against xd (e.g. (5, V, 1) for views (V, N))."""
-    k1, k2, p1, p2, k3 = np.asarray(dist, float)[:5]
-    x, y = xd, yd
-    if not np.any(dist):
-        return x.copy(), y.copy()
-    a1, a2, a6, b2, b6 = 2 * k1, 4 * k2, 6 * k3, 2 * p2, 6 * p2
-    q2, q6 = 2 * p1, 6 * p1
-    for it in range(max_iter):
-        xx, yy, xy2 = x * x, y * y, x * y
-        r2 = xx + yy
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dr = a1 + r2 * (a2 + a6 * r2)  # 2 d(radial)/d(r2)
-        ex = xd - x * radial - q2 * xy2 - p2 * (r2 + 2 * xx)
-        ey = yd - y * radial - p1 * (r2 + 2 * yy) - b2 * xy2
-        jxx = radial + xx * dr + q2 * y + b6 * x
-        jyy = radial + yy * dr + q6 * y + b2 * x
-        jxy = xy2 * dr + q2 * x + b2 * y
-        idet = 1.0 / (jxx * jyy - jxy * jxy)
-        dx = (jyy * ex - jxy * ey) * idet
-        dy = (jxx * ey - jxy * ex) * idet
-        x = x + dx
-        y = y + dy
-        if it and 10 * max(np.abs(dx).max(initial=0.0), np.abs(dy).max(initial=0.0)) ** 2 < tol:
-            break
-    return x, y
-
-
-def undistort_normalised(xy_d: np.ndarray, dist: np.ndarray, tol: float = 1e-13) -> np.ndarray:
-    """Ideal normalised coordinates (..., 2) from distorted ones (..., 2), NaN staying NaN (see _undistort)."""
-    xy_d = np.asarray(xy_d, float)
-    finite = np.isfinite(xy_d).all(-1)
-    x, y = _undistort(np.where(finite, xy_d[..., 0], 0.0), np.where(finite, xy_d[..., 1], 0.0), dist, tol)
-    out = np.stack([x, y], axis=-1)
-    out[~finite] = np.nan
-    return out
-
-
 def _project(R: np.ndarray, t: np.ndarray, K: np.ndarray, dist: np.ndarray,
              X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distorted pixels u, v (V, N) of points X (N, 3) in every view at once (Camera.project, batched):
@@ -247,7 +204,7 @@ def _chunk(cameras: Sequence[Camera], flat: np.ndarray, refine_iterations: int, 
     seen = np.isfinite(xd) & np.isfinite(yd)  # (V, N)
     x, y = np.where(seen, xd, 0.0), np.where(seen, yd, 0.0)  # unseen views: any value, weight 0
     for v, c in enumerate(cameras):  # view by view: scalar coefficients, arrays that stay in cache
-        x[v], y[v] = _undistort(x[v], y[v], c.dist)
+        x[v], y[v] = undistort_xy(x[v], y[v], c.dist)
     w = seen.astype(float)
     nseen = seen.sum(0)
     X = _solve(R, t, f, x, y, w, refine_iterations)

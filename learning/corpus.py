@@ -137,12 +137,10 @@ def _text(v: Any) -> str:
 
 
 def axis_stats(pose: np.ndarray) -> dict[str, dict[str, float]]:
-    """Per axis (nod, yaw, roll deg; tx, ty, tz mm): mean, std, min, max over frames."""
-    if len(pose) == 0:
-        return {}
-    return {a: {"mean": float(pose[:, i].mean()), "std": float(pose[:, i].std()),
-                "min": float(pose[:, i].min()), "max": float(pose[:, i].max())}
-            for i, a in enumerate(AXES[:pose.shape[1]])}
+    """Per axis (nod, yaw, roll deg; tx, ty, tz mm): min, max, mean, std over frames (geometry.pose's statistics)."""
+    from geometry.pose import axis_statistics
+
+    return axis_statistics(pose, AXES[:pose.shape[1]]) if len(pose) else {}
 
 
 def info(path: str | os.PathLike) -> dict[str, Any]:

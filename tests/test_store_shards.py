@@ -242,7 +242,7 @@ def test_v1_store_migrates_bit_for_bit_and_keeps_the_old_file(tmp_path):
 
 
 def test_batched_replay_matches_applying_each_edit_in_turn(tmp_path):
-    from capture.journal import APPLIERS, replay_into
+    from capture.journal import replay_into
 
     p = Project.create(tmp_path / "p", dyadic_rig())
     ref = Store.create(tmp_path / "ref.h5")
@@ -257,7 +257,7 @@ def test_batched_replay_matches_applying_each_edit_in_turn(tmp_path):
             args = {"take": "T01", "camera": "A_left", "start": 1, "stop": 4, "status": "occluded"}
         p.journal.append(op, **args)
         with ref.transaction() as f:
-            APPLIERS[op](f, args)
+            p.journal.appliers.single[op](f, args)
     assert replay_into(p.journal, p.store) == 120
     for cam in ("A_left", "B_left"):
         for key in ("landmarks", "point_source", "status"):

@@ -37,17 +37,21 @@ class SerialExecutor:
 
 
 class ProcessExecutor:
-    """A local pool of `workers` processes (spawned, so no state leaks from the parent)."""
+    """A local pool of `workers` processes (spawned, so no state leaks from the parent); `initializer(*initargs)`
+    runs once in each worker as it starts (the place for process-wide settings, never a task)."""
 
     name = "processes"
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self, workers: int, initializer: Callable[..., None] | None = None,
+                 initargs: tuple = ()) -> None:
         self.workers = workers
+        self.initializer, self.initargs = initializer, initargs
 
     def run(self, fn: Callable[[Task], Any], tasks: list[Task], on_result: OnResult,
             check: Callable[[], None] | None = None) -> None:
         """Submit all tasks; hand each result over as it completes."""
-        with ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"),
+                                 initializer=self.initializer, initargs=self.initargs) as pool:
             futures = {pool.submit(fn, t): t for t in tasks}
             try:
                 for fut in as_completed(futures):
@@ -95,10 +99,12 @@ class DaskExecutor:
             client.close()
 
 
-def make_executor(workers: int = 1, scheduler: str | None = None):
-    """The executor for these settings: Dask when a scheduler is given, else processes or serial."""
+def make_executor(workers: int = 1, scheduler: str | None = None,
+                  initializer: Callable[..., None] | None = None, initargs: tuple = ()):
+    """The executor for these settings: Dask when a scheduler is given, else processes (each started with
+    `initializer(*initargs)`) or serial."""
     if scheduler:
         return DaskExecutor(scheduler)
     if workers and workers > 1:
-        return ProcessExecutor(workers)
+        return ProcessExecutor(workers, initializer, initargs)
     return SerialExecutor()

@@ -436,11 +436,16 @@ class Panel(PanelBase):
         except ImportError:
             self.sound_label.setText("no sound (Qt Multimedia unavailable)")
             return
+        import os
         import tempfile
 
         from capture.media import write_wav
 
-        wav = Path(tempfile.gettempdir()) / "headpose-review.wav"
+        if getattr(self, "_sound_dir", None) is None:  # this panel's own folder, removed with the panel
+            self._sound_dir = tempfile.TemporaryDirectory(prefix="headpose-review-")
+        fd, name = tempfile.mkstemp(suffix=".wav", dir=self._sound_dir.name)  # a fresh file per play
+        os.close(fd)
+        wav = Path(name)
         write_wav(wav, np.asarray(pair.audio, np.float32), 16000)
         self._audio_out = QAudioOutput(self)
         self._player = QMediaPlayer(self)
