@@ -47,17 +47,19 @@ def open_video(path):
     return VideoReader(path, pixel_format="luma")
 
 
-def track_stream_task(task: dict[str, Any]) -> dict[str, Any]:
-    """Worker: track one stream (task: video, model, take, camera, frame_hw, existing, options) -> arrays."""
-    import multiprocessing
-
+def stream_worker_init() -> None:
+    """Process-pool initializer: streams run in parallel, one per worker process, and OpenCV's images here are
+    small, so its thread pool would only burn CPU time (set once per worker, never from a task or thread)."""
     import cv2
 
+    cv2.setNumThreads(1)
+
+
+def track_stream_task(task: dict[str, Any]) -> dict[str, Any]:
+    """Worker: track one stream (task: video, model, take, camera, frame_hw, existing, options) -> arrays."""
     from tracking.aam import model_io
     from tracking.tracker import Tracker
 
-    if multiprocessing.parent_process() is not None:  # a pool worker: its own process, streams run in parallel
-        cv2.setNumThreads(1)  # OpenCV's images here are small, its thread pool only burns CPU time
     model = model_io.load(task["model"])
     opts = track_options(float(task.get("fps", 60000 / 1001)), bool(task.get("overwrite_edits", False)))
     with open_video(task["video"]) as reader:
@@ -165,7 +167,7 @@ def track_project(ctx: JobContext, project, *, takes: list[str] | None = None, c
 
     project.checkpoint()  # journalled edits and annotations are anchors: they must be in the store first
     tasks = stream_tasks(project, takes, cameras, overwrite_edits, start, stop)
-    executor = make_executor(workers, scheduler)
+    executor = make_executor(workers, scheduler, initializer=stream_worker_init)
     streams: list[dict[str, Any]] = []
     errors: list[dict[str, str]] = []
     t0 = time.perf_counter()
