@@ -26,8 +26,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from app.demo.scoring.calibration import score_cameras  # noqa: E402
 from app.jobs.base import JobContext  # noqa: E402
-from app.jobs.calibrate import detect_all, project_sources, score_cameras, solve  # noqa: E402
+from app.jobs.calibrate import detect_all, project_sources, solve  # noqa: E402
 from capture.project import Project  # noqa: E402
 from capture.rig import Board  # noqa: E402
 from capture.synthetic import calibration_footage as cf  # noqa: E402

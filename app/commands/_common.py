@@ -53,10 +53,11 @@ def run_job(fn: Callable[..., Any], *args: Any, quiet: bool = False, **kwargs: A
 
 def run_stage(name: str, project: Any, settings: Any, *, quiet: bool = False) -> Any:
     """Start stage `name` through its contract `run(ctx, project, settings)` (app/jobs/stage.py) under the
-    progress bar; returns its Result."""
+    progress bar, with a demo project's extra inputs (app/demo/truth.py stage_inputs); returns its Result."""
+    from app.demo.truth import stage_inputs
     from app.jobs.stage import stage
 
-    return run_job(stage(name).module.run, project, settings, quiet=quiet)
+    return run_job(stage(name).module.run, project, settings, quiet=quiet, **stage_inputs(name, project))
 
 
 def emit(args: argparse.Namespace, obj: Any, text: Callable[[Any], None], code: int = 0) -> int:

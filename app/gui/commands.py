@@ -46,8 +46,10 @@ class RunStageCommand:
             # torch's first import must happen on the GUI thread: importing it first inside a worker thread
             # can deadlock on its import-time initialisation (seen offscreen with the event loop waiting)
             import torch  # noqa: F401
+        from app.demo.truth import stage_inputs
+
         return runner.start(info.module.run, project, self.resolve(project), title=self.title or info.title,
-                            on_done=on_done, on_error=on_error)
+                            on_done=on_done, on_error=on_error, **stage_inputs(self.stage, project))
 
 
 class MovePointsCommand(QUndoCommand):
