@@ -57,7 +57,7 @@ TAKE_MIN = 6.0
 AUDIO_HZ = 16000
 UTT_S, UTT_EVERY_S = 3.0, 4.0
 THESIS_STREAM_FRAMES = 7.8e6
-OPS = ("open_journal", "edit_flush", "retrack", "info", "gui", "reconstruct_take", "reconstruct_all", "export")
+OPS = ("open_journal", "edit_flush", "retrack", "info", "reconstruct_take", "reconstruct_all", "export", "gui")
 SMALL_OPS = ("open_journal", "edit_flush", "retrack")  # repeated: median of three fresh processes
 
 
@@ -187,6 +187,13 @@ def disk_bytes(root: Path) -> int:
     return sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
 
 
+def sizes_gb(root: Path) -> dict[str, float]:
+    """GB on disk: the project without its exports (store, project.toml, journal) and the exported corpus."""
+    corpus = root / "exports" / "corpus.h5"
+    corpus_b = corpus.stat().st_size if corpus.exists() else 0
+    return {"disk_gb": (disk_bytes(root) - disk_bytes(root / "exports")) / 1e9, "corpus_gb": corpus_b / 1e9}
+
+
 # -- operations, each run in a fresh process (`--op NAME --project DIR`) --------------------------------
 def _journal_edits(project: Project, n: int, take: str | None = None) -> None:
     """Append n set_points edits spread over the cameras of one take (as a session in the GUI makes them)."""
@@ -277,7 +284,8 @@ def op_info(root: Path) -> float:
 
 
 def op_gui(root: Path) -> float:
-    """The GUI's main window opening the project offscreen (events processed once)."""
+    """The GUI's main window opening the project offscreen (events processed once), the Corpus panel loading
+    exports/corpus.h5 when there is one (so the export op runs before this one)."""
     os.environ["QT_QPA_PLATFORM"] = "offscreen"
     from PySide6.QtWidgets import QApplication
 
@@ -291,6 +299,8 @@ def op_gui(root: Path) -> float:
     dt = time.perf_counter() - t0
     if not ok:
         raise SystemExit(f"GUI did not open the project: {win.last_error}")
+    if (root / "exports" / "corpus.h5").exists() and win.panels["Corpus"].corpus is None:
+        raise SystemExit("the Corpus panel did not load exports/corpus.h5")
     return dt
 
 
@@ -357,6 +367,20 @@ def measure_interleaved(roots: dict[float, Path], ops: list[str], rounds: int) -
     return {h: {"ops": best[h]} for h in roots}
 
 
+def merge_saved(path: Path, results: dict[float, dict[str, Any]]) -> dict[float, dict[str, Any]]:
+    """Fold earlier runs' results saved at `path` (JSON) under this run's, save the union, return it: the
+    table's operations can then be measured in separate runs (a long one in the background)."""
+    saved: dict[float, dict[str, Any]] = {}
+    if path.exists():
+        saved = {float(h): r for h, r in json.loads(path.read_text()).items()}
+    for h, r in results.items():
+        old = saved.setdefault(h, {"ops": {}})
+        old["ops"] = {**old.get("ops", {}), **r.get("ops", {})}
+        old.update({k: v for k, v in r.items() if k != "ops" and v == v})  # NaN (not measured) keeps the old
+    path.write_text(json.dumps({str(h): r for h, r in sorted(saved.items())}, indent=1))
+    return saved
+
+
 def slope(xs: list[float], ys: list[float]) -> float:
     """Growth exponent: least-squares slope of log y against log x."""
     ok = [(x, y) for x, y in zip(xs, ys) if x > 0 and y > 0]
@@ -380,8 +404,9 @@ def table(results: dict[float, dict[str, Any]], ops: list[str]) -> str:
         mbs = [results[h]["ops"][op]["peak_rss_mb"] for h in hours if op in results[h]["ops"]]
         hs = [h for h in hours if op in results[h]["ops"]]
         lines.append(f"{op:18s}" + "".join(cells) + f"  {slope(hs, secs):6.2f}  {slope(hs, mbs):6.2f}")
-    disk = [results[h]["disk_gb"] for h in hours]
-    lines.append(f"{'disk (GB)':18s}" + "".join(f"{d:17.2f}   " for d in disk) + f"  {slope(hours, disk):6.2f}")
+    for key, label in (("disk_gb", "project (GB)"), ("corpus_gb", "corpus.h5 (GB)")):
+        gb = [float(results[h].get(key, float("nan"))) for h in hours]
+        lines.append(f"{label:18s}" + "".join(f"{d:17.2f}   " for d in gb) + f"  {slope(hours, gb):6.2f}")
     lines.append(f"{'build (s)':18s}" + "".join(f"{results[h]['build_s']:17.1f}   " for h in hours))
     return "\n".join(lines)
 
@@ -475,13 +500,17 @@ def main() -> None:
     hours = sorted(args.hours)
     if args.interleave:
         roots = {h: args.out / f"{h:g}h" for h in hours}
+        built_s: dict[float, float] = {}
         for h, root in roots.items():
             if not (args.reuse and (root / "project.toml").exists()):
+                t0 = time.perf_counter()
                 build(root, h, args.cameras)
+                built_s[h] = time.perf_counter() - t0
         results = measure_interleaved(roots, args.ops, args.interleave)
         for h, root in roots.items():
-            results[h].update(disk_gb=disk_bytes(root) / 1e9, build_s=float("nan"))
-        print(table(results, args.ops))
+            results[h].update(build_s=built_s.get(h, float("nan")), **sizes_gb(root))
+        merged = merge_saved(args.out / "results.json", results)
+        print(table({h: merged[h] for h in hours}, [op for op in OPS if any(op in merged[h]["ops"] for h in hours)]))
         if args.json:
             print(json.dumps({str(h): r for h, r in results.items()}, indent=1))
         return
@@ -489,7 +518,7 @@ def main() -> None:
         root = args.out / f"{h:g}h"
         t0 = time.perf_counter()
         size = build(root, h, args.cameras)
-        results[h] = {**size, "build_s": time.perf_counter() - t0, "disk_gb": disk_bytes(root) / 1e9}
+        results[h] = {**size, "build_s": time.perf_counter() - t0, **sizes_gb(root)}
         print(f"{h:g} h: {size['takes']} takes, {size['stream_frames']} stream-frames, "
               f"{results[h]['disk_gb']:.2f} GB, built in {results[h]['build_s']:.1f} s", flush=True)
         if args.cluster:

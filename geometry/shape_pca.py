@@ -42,30 +42,94 @@ class ShapePCA:
 
     def reconstruction_rms_mm(self, shapes: np.ndarray) -> float:
         """RMS point error (mm) of shapes after projection onto the model and back (complete frames only)."""
+        total_mm2, n = self.residual_sums(shapes)
+        return float(np.sqrt(total_mm2 / n)) if n else float("nan")
+
+    def residual_sums(self, shapes: np.ndarray) -> tuple[float, int]:
+        """(sum of squared point errors mm^2, number of points) over complete frames after projection onto the
+        model and back: summed take by take, they give the corpus RMS without holding the corpus."""
         shapes = np.asarray(shapes, float)
         rec = self.inverse(self.transform(shapes))
         d2 = np.sum((rec - shapes) ** 2, axis=-1)
         ok = np.isfinite(d2).all(-1)
-        return float(np.sqrt(d2[ok].mean())) if ok.any() else float("nan")
+        return float(d2[ok].sum()), int(d2[ok].size)
 
 
-def fit(deformations: np.ndarray, n_components: int = 8) -> ShapePCA:
-    """Fit a PCA model to deformations (T, M, 3) in mm; raises InputError with too few complete frames."""
+def _complete_rows(deformations: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """Deformations (T, M, 3) mm flattened to (complete frames, 3M), with T and M (InputError if misshapen)."""
     d = np.asarray(deformations, float)
     if d.ndim != 3 or d.shape[-1] != 3:
         raise InputError(f"deformations must be T x M x 3, got shape {d.shape}")
     T, M, _ = d.shape
     x = d.reshape(T, -1)
-    x = x[np.isfinite(x).all(1)]
-    if x.shape[0] < 2:
-        raise InputError(f"shape PCA needs at least 2 complete frames, got {x.shape[0]} of {T}",
+    return x[np.isfinite(x).all(1)], T, M
+
+
+def _check_count(n: int, total: int) -> None:
+    """InputError when fewer than 2 complete frames are there to fit a PCA."""
+    if n < 2:
+        raise InputError(f"shape PCA needs at least 2 complete frames, got {n} of {total}",
                          hint="reconstruct more frames or fix missing points first")
+
+
+def fit(deformations: np.ndarray, n_components: int = 8) -> ShapePCA:
+    """Fit a PCA model to deformations (T, M, 3) in mm; raises InputError with too few complete frames."""
+    x, T, M = _complete_rows(deformations)
+    _check_count(x.shape[0], T)
     k = int(min(n_components, x.shape[0] - 1, x.shape[1]))
     mean = x.mean(0)
     _, s, vt = np.linalg.svd(x - mean, full_matrices=False)
-    var = s ** 2 / (x.shape[0] - 1)
+    return _model(mean, vt[:k], s ** 2 / (x.shape[0] - 1), M)
+
+
+def _model(mean: np.ndarray, components: np.ndarray, var: np.ndarray, n_points: int) -> ShapePCA:
+    """A ShapePCA from the kept components and every component's variance (descending, mm^2)."""
+    k = len(components)
     total = var.sum()
     std = np.sqrt(var[:k])
     std = np.where(std > 0, std, 1.0)
     explained = var[:k] / total if total > 0 else np.zeros(k)
-    return ShapePCA(mean, vt[:k], std, explained, M)
+    return ShapePCA(mean, components, std, explained, n_points)
+
+
+@dataclass
+class ShapeStats:
+    """Running count, mean and centred scatter (3M x 3M) of complete deformation frames, merged take by take
+    (Chan, Golub & LeVeque's pairwise update, stable when the mean is large against the spread), so a whole
+    corpus's PCA is fitted without holding its frames: memory is (3M)^2, whatever the number of takes."""
+
+    n_points: int = 0
+    count: int = 0
+    frames_seen: int = 0
+    mean: np.ndarray | None = None
+    scatter: np.ndarray | None = None
+
+    def update(self, deformations: np.ndarray) -> None:
+        """Add one chunk of deformations (T, M, 3) mm; frames with a missing point are left out, as in fit."""
+        x, T, M = _complete_rows(deformations)
+        if self.n_points and M != self.n_points:
+            raise InputError(f"deformations of {M} points added to shape statistics of {self.n_points}")
+        self.n_points, self.frames_seen = M, self.frames_seen + T
+        if not len(x):
+            return
+        n_b, mean_b = len(x), x.mean(0)
+        scatter_b = (x - mean_b).T @ (x - mean_b)
+        if self.count == 0:
+            self.count, self.mean, self.scatter = n_b, mean_b, scatter_b
+            return
+        n = self.count + n_b
+        delta = mean_b - self.mean
+        self.scatter = self.scatter + scatter_b + np.outer(delta, delta) * (self.count * n_b / n)
+        self.mean = self.mean + delta * (n_b / n)
+        self.count = n
+
+    def fit(self, n_components: int = 8) -> ShapePCA:
+        """The PCA of every frame added (as `fit` on their concatenation, to rounding; the sign of each
+        component is fixed so its largest-magnitude entry is positive); InputError with too few frames."""
+        _check_count(self.count, self.frames_seen)
+        k = int(min(n_components, self.count - 1, len(self.mean)))
+        var, vec = np.linalg.eigh(self.scatter / (self.count - 1))
+        order = np.argsort(var)[::-1]
+        var, comps = np.maximum(var[order], 0.0), vec[:, order[:k]].T
+        comps *= np.sign(comps[np.arange(k), np.abs(comps).argmax(1)])[:, None]
+        return _model(self.mean.copy(), comps, var, self.n_points)

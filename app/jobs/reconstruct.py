@@ -14,6 +14,7 @@ smoothing_hz (0 = off), refine_iterations, outlier_px.
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,6 +43,7 @@ STAGE = "reconstruction"
 DEFAULTS: dict[str, Any] = {"reference": "auto", "reference_frames": 10, "stable": {}, "pca_components": 8,
                             "smoothing_hz": 0.0, "refine_iterations": 1, "outlier_px": 4.0}
 EXCLUDED = (STATUS["failed"], STATUS["no_face"], STATUS["occluded"])
+STABLE_SAMPLE_FRAMES = 2000  # frames, spread over the takes, that stable points are chosen from
 
 
 @dataclass
@@ -132,25 +134,72 @@ def triangulate_take(project: Project, take: str, subject: str, cams: dict[str, 
                        outlier_px=float(st["outlier_px"]))
 
 
-def choose_reference(shapes: dict[str, np.ndarray], st: dict[str, Any], subject: str) -> dict[str, Any]:
-    """The neutral span {take, start, stop}: from settings, or the lowest-motion complete span over the takes."""
+def manual_reference(st: dict[str, Any], subject: str, takes: list[str]) -> dict[str, Any] | None:
+    """The neutral span {take, start, stop} set for `subject` in the settings, or None (choose it)."""
     ref = st.get("reference", "auto")
-    if isinstance(ref, dict) and subject in ref:
-        span = dict(ref[subject])
-        if span.get("take") not in shapes:
-            raise InputError(f"reference span of subject {subject} names unknown take {span.get('take')!r}",
-                             hint=f"takes: {', '.join(shapes)}")
-        return {"take": span["take"], "start": int(span["start"]), "stop": int(span["stop"]), "auto": False}
-    length = int(st.get("reference_frames", 10))
+    if not (isinstance(ref, dict) and subject in ref):
+        return None
+    span = dict(ref[subject])
+    if span.get("take") not in takes:
+        raise InputError(f"reference span of subject {subject} names unknown take {span.get('take')!r}",
+                         hint=f"takes: {', '.join(takes)}")
+    return {"take": span["take"], "start": int(span["start"]), "stop": int(span["stop"]), "auto": False}
+
+
+def stillest_window(shapes: np.ndarray, length: int) -> tuple[float, int]:
+    """(spread mm, first frame) of one take's lowest-motion complete window of `length` frames; inf if none."""
+    spread = window_spread_mm(shapes, length)
+    if spread.size and np.isfinite(spread).any():
+        return float(spread.min()), int(np.argmin(spread))
+    return np.inf, 0
+
+
+def pick_reference(windows: dict[str, tuple[float, int]], length: int, subject: str) -> dict[str, Any]:
+    """The stillest of the takes' windows (the first take on a tie): what choose_reference finds, from one
+    (spread, start) per take, so takes can be triangulated one at a time."""
     best = (np.inf, None, 0)
-    for take, s in shapes.items():
-        spread = window_spread_mm(s, length)
-        if spread.size and np.isfinite(spread).any() and spread.min() < best[0]:
-            best = (float(spread.min()), take, int(np.argmin(spread)))
+    for take, (spread, start) in windows.items():
+        if spread < best[0]:
+            best = (spread, take, start)
     if best[1] is None:
         raise InputError(f"subject {subject}: no {length} consecutive frames with every point reconstructed",
                          hint="set [stages.reconstruction] reference_frames lower, or fix tracking gaps")
     return {"take": best[1], "start": best[2], "stop": best[2] + length, "auto": True, "spread_mm": best[0]}
+
+
+def choose_reference(shapes: dict[str, np.ndarray], st: dict[str, Any], subject: str) -> dict[str, Any]:
+    """The neutral span {take, start, stop}: from settings, or the lowest-motion complete span over the takes."""
+    span = manual_reference(st, subject, list(shapes))
+    if span is not None:
+        return span
+    length = int(st.get("reference_frames", 10))
+    return pick_reference({t: stillest_window(s, length) for t, s in shapes.items()}, length, subject)
+
+
+def to_seat(res: SubjectResult, world_mm: np.ndarray) -> np.ndarray:
+    """World shapes (..., M, 3) mm in the subject's seat frame."""
+    return (world_mm - res.seat_origin_mm) @ res.seat_R
+
+
+def fix_head_frame(res: SubjectResult, span: dict[str, Any], span_world_mm: np.ndarray, st: dict[str, Any],
+                   seat_sample: Any) -> None:
+    """Seat origin, neutral reference and stable points of a subject, from the world shapes of the reference
+    take; seat_sample() gives seat-frame frames to choose stable points from (only called when the markup
+    has no default set: at most STABLE_SAMPLE_FRAMES of them are used, see choose_stable_points)."""
+    raw_ref = span_world_mm[span["start"]: span["stop"]]
+    if raw_ref.size and not np.isnan(raw_ref).any():
+        res.seat_origin_mm = raw_ref.mean(axis=(0, 1))
+    try:
+        res.reference = neutral_reference(to_seat(res, span_world_mm), span["start"], span["stop"])
+    except InputError as e:
+        raise InputError(f"subject {res.subject}, take {span['take']}: {e}") from None
+    res.reference_span = span
+    M = res.reference.shape[0]
+    stable = (st.get("stable") or {}).get(res.subject)
+    res.stable = [int(i) for i in stable] if stable else (list(IBUG68_STABLE) if M == 68 else [])
+    if not res.stable:
+        from geometry.pose import choose_stable_points
+        res.stable = choose_stable_points(seat_sample(), max_frames=STABLE_SAMPLE_FRAMES).indices
 
 
 def reconstruct_subject(project: Project, subject: str, takes: list[str], cams: dict[str, Camera],
@@ -169,24 +218,11 @@ def reconstruct_subject(project: Project, subject: str, takes: list[str], cams: 
         world = {t: lowpass(s, float(st["smoothing_hz"]), fps) for t, s in world.items()}
     res.seat_R = seat_frame(project.config.rig, subject, cams)
     span = choose_reference(world, st, subject)
-    raw_ref = world[span["take"]][span["start"]: span["stop"]]
-    if raw_ref.size and not np.isnan(raw_ref).any():
-        res.seat_origin_mm = raw_ref.mean(axis=(0, 1))
-    seat = {t: (s - res.seat_origin_mm) @ res.seat_R for t, s in world.items()}
-    try:
-        res.reference = neutral_reference(seat[span["take"]], span["start"], span["stop"])
-    except InputError as e:
-        raise InputError(f"subject {subject}, take {span['take']}: {e}") from None
-    res.reference_span = span
-    M = res.reference.shape[0]
-    stable = (st.get("stable") or {}).get(subject)
-    res.stable = [int(i) for i in stable] if stable else (list(IBUG68_STABLE) if M == 68 else [])
-    if not res.stable:
-        from geometry.pose import choose_stable_points
-        res.stable = choose_stable_points(np.concatenate(list(seat.values()))).indices
+    fix_head_frame(res, span, world[span["take"]], st,
+                   lambda: np.concatenate([to_seat(res, s) for s in world.values()]))
     for take in takes:
         ctx.report(0.6 + 0.3 * takes.index(take) / max(len(takes), 1), f"pose {take} {subject}")
-        res.pose[take] = separate(seat[take], res.reference, res.stable)
+        res.pose[take] = separate(to_seat(res, world[take]), res.reference, res.stable)
     deform = np.concatenate([p.deformation_mm for p in res.pose.values()])
     if np.isfinite(deform.reshape(len(deform), -1)).all(1).sum() >= 2:
         res.pca = fit_pca(deform, int(st["pca_components"]))
@@ -211,23 +247,139 @@ def run(project: Project, ctx: JobContext, *, takes: list[str] | None = None,
             raise InputError(f"unknown take {t!r}", hint=f"takes: {', '.join(all_takes) or 'none'}")
     if not takes:
         raise InputError("the project has no takes", path=project.root, hint="ingest footage first")
-    results: dict[str, SubjectResult] = {}
     for s in rig.subjects:
         if len(rig.camera_names(s.name)) < 2:
             raise InputError(f"reconstruction needs two calibrated views of subject {s.name}; the rig gives it "
                              f"{len(rig.camera_names(s.name))} camera ({', '.join(rig.camera_names(s.name))})",
                              hint="use the 2D tracks (headpose export landmarks), or add a second camera")
-    for i, s in enumerate(rig.subjects):
-        names = rig.camera_names(s.name)
-        cams = load_calibration(project, names, cameras)
-        sub = ctx.sub(i / len(rig.subjects), (i + 0.9) / len(rig.subjects))
-        lm = None if landmarks is None else {t: {c: landmarks[t][c] for c in names} for t in takes}
-        results[s.name] = reconstruct_subject(project, s.name, takes, cams, st, sub, lm)
-    if save:
-        ctx.report(0.95, "writing store")
-        write_results(project, results, st)
+    with Scratch(project.root) as scratch:
+        subjects: dict[str, tuple[SubjectResult, dict[str, dict[str, Any]]]] = {}
+        for i, s in enumerate(rig.subjects):
+            names = rig.camera_names(s.name)
+            cams = load_calibration(project, names, cameras)
+            sub = ctx.sub(0.8 * i / len(rig.subjects), 0.8 * (i + 1) / len(rig.subjects))
+            lm = None if landmarks is None else {t: {c: landmarks[t][c] for c in names} for t in takes}
+            passes = triangulate_pass(project, s.name, takes, cams, st, sub, lm, scratch)
+            subjects[s.name] = (head_frame_pass(project, s.name, cams, st, passes, scratch), passes)
+        with project.store.transaction() if save else nullcontext() as f:
+            out: dict[str, Any] = {"takes": {}, "subjects": {}}
+            for i, (res, passes) in enumerate(subjects.values()):
+                sub = ctx.sub(0.8 + 0.2 * i / len(subjects), 0.8 + 0.2 * (i + 1) / len(subjects))
+                pose_pass(f, res, passes, st, scratch, sub, out)
     ctx.report(1.0, "reconstruction done")
-    return report(results)
+    return out
+
+
+class Scratch:
+    """Per-take float64 arrays parked on disk between the passes of a whole-corpus reconstruction (.npy files,
+    read back memory-mapped), in a hidden folder of the project that is deleted afterwards."""
+
+    def __init__(self, root: Any) -> None:
+        import tempfile
+
+        self._dir = tempfile.TemporaryDirectory(prefix=".reconstruct-scratch-", dir=root)
+
+    def __enter__(self) -> Scratch:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._dir.cleanup()
+
+    def _path(self, subject: str, take: str, name: str) -> str:
+        """The file of one array."""
+        import os
+
+        return os.path.join(self._dir.name, f"{subject}.{take}.{name}.npy")
+
+    def put(self, subject: str, take: str, **arrays: np.ndarray) -> None:
+        """Park arrays of one subject and take."""
+        for name, a in arrays.items():
+            np.save(self._path(subject, take, name), np.ascontiguousarray(a))
+
+    def get(self, subject: str, take: str, name: str) -> np.ndarray:
+        """One parked array (memory-mapped, read-only)."""
+        return np.load(self._path(subject, take, name), mmap_mode="r")
+
+
+def triangulate_pass(project: Project, subject: str, takes: list[str], cams: dict[str, Camera],
+                     st: dict[str, Any], ctx: JobContext, landmarks: dict[str, dict[str, np.ndarray]] | None,
+                     scratch: Scratch) -> dict[str, dict[str, Any]]:
+    """Pass 1, one take at a time: triangulate, park the (smoothed) world shapes and what is written later;
+    keep per take its point counts and errors for the report and, for an automatic reference, its stillest
+    window."""
+    length = int(st.get("reference_frames", 10))
+    auto = manual_reference(st, subject, takes) is None
+    hz = float(st.get("smoothing_hz") or 0)
+    out = {}
+    for i, take in enumerate(takes):
+        ctx.report(i / len(takes), f"triangulating {take} {subject}")
+        tri = triangulate_take(project, take, subject, cams, st, None if landmarks is None else landmarks[take])
+        world = lowpass(tri.points_mm, hz, float(project.config.rig.frame_rate)) if hz > 0 else tri.points_mm
+        scratch.put(subject, take, world=world, shape3d=tri.points_mm.astype(np.float32),
+                    reproj_err_px=tri.reproj_err_px.astype(np.float32), views=tri.views)
+        out[take] = {"frames": len(world), "points": points_report(tri),
+                     "window": stillest_window(world, length) if auto else None}
+    return out
+
+
+def head_frame_pass(project: Project, subject: str, cams: dict[str, Camera], st: dict[str, Any],
+                    passes: dict[str, dict[str, Any]], scratch: Scratch) -> SubjectResult:
+    """Between the passes: the seat frame, the neutral reference (from one take) and the stable points (from
+    STABLE_SAMPLE_FRAMES spread over the takes, the ones choose_stable_points would sample)."""
+    takes = list(passes)
+    res = SubjectResult(subject, list(cams), seat_frame(project.config.rig, subject, cams), np.zeros(3),
+                        np.zeros((0, 3)), {}, [])
+    length = int(st.get("reference_frames", 10))
+    span = manual_reference(st, subject, takes) or pick_reference(
+        {t: p["window"] for t, p in passes.items()}, length, subject)
+
+    def seat_sample() -> np.ndarray:
+        n = np.array([passes[t]["frames"] for t in takes])
+        pick = np.linspace(0, n.sum() - 1, min(int(n.sum()), STABLE_SAMPLE_FRAMES)).round().astype(int)
+        starts = np.concatenate([[0], np.cumsum(n)[:-1]])
+        take_of = np.searchsorted(starts, pick, side="right") - 1
+        return np.concatenate([to_seat(res, scratch.get(subject, takes[k], "world")[pick[take_of == k] - starts[k]])
+                               for k in np.unique(take_of)])
+
+    fix_head_frame(res, span, np.asarray(scratch.get(subject, span["take"], "world")), st, seat_sample)
+    return res
+
+
+def pose_pass(f: Any, res: SubjectResult, passes: dict[str, dict[str, Any]], st: dict[str, Any],
+              scratch: Scratch, ctx: JobContext, out: dict[str, Any]) -> None:
+    """Passes 2 and 3, one take at a time: separate pose, write the take, add its deformations to the shape
+    statistics; fit the shape PCA; write each take's coefficients and the subject. f: the open transaction
+    (None: nothing is written). Fills the report `out`."""
+    from geometry.shape_pca import ShapeStats
+
+    params = {k: st[k] for k in DEFAULTS}
+    stats, resid_sum, resid_n = ShapeStats(), 0.0, 0
+    for i, (take, p) in enumerate(passes.items()):
+        ctx.report(0.7 * i / len(passes), f"pose {take} {res.subject}")
+        pose = separate(to_seat(res, np.asarray(scratch.get(res.subject, take, "world"))), res.reference, res.stable)
+        if f is not None:
+            arrays = {k: scratch.get(res.subject, take, k) for k in ("shape3d", "reproj_err_px", "views")}
+            write_take(f, take, res.subject, res.cameras, np.asarray(arrays["shape3d"]),
+                       np.asarray(arrays["reproj_err_px"]), np.asarray(arrays["views"]), pose, params)
+        stats.update(pose.deformation_mm)
+        scratch.put(res.subject, take, deformation=pose.deformation_mm)
+        resid = pose.stable_residual_mm[np.isfinite(pose.stable_residual_mm)]
+        resid_sum, resid_n = resid_sum + float(resid.sum()), resid_n + resid.size
+        out["takes"].setdefault(take, {})[res.subject] = take_report(p["points"], pose)
+    if stats.count >= 2:
+        res.pca = stats.fit(int(st["pca_components"]))
+        err_mm2, n = 0.0, 0
+        for i, take in enumerate(passes):
+            ctx.report(0.7 + 0.3 * i / len(passes), f"shape coefficients {take} {res.subject}")
+            deform = np.asarray(scratch.get(res.subject, take, "deformation"))
+            e, k = res.pca.residual_sums(deform)
+            err_mm2, n = err_mm2 + e, n + k
+            if f is not None:
+                write_coefficients(f, take, res.subject, res.pca, deform)
+        res.pca_rms_mm = float(np.sqrt(err_mm2 / n)) if n else float("nan")
+    if f is not None:
+        write_subject(f, res, params)
+    out["subjects"][res.subject] = subject_report(res, resid_sum / resid_n if resid_n else None)
 
 
 def write_results(project: Project, results: dict[str, SubjectResult], st: dict[str, Any]) -> None:
@@ -235,42 +387,54 @@ def write_results(project: Project, results: dict[str, SubjectResult], st: dict[
     params = {k: st[k] for k in DEFAULTS}
     with project.store.transaction() as f:
         for s, r in results.items():
-            g = f"/subjects/{s}"
-            ds = write_array(f, f"{g}/reference", r.reference.astype(np.float64), units="mm, head frame",
-                             stage=STAGE, parameters=params)
-            ds.attrs["stable_points"] = np.asarray(r.stable, np.int32)
-            ds.attrs["reference_span"] = _json(r.reference_span)
-            write_array(f, f"{g}/seat_R", r.seat_R, units="seat->world rotation", stage=STAGE)
-            write_array(f, f"{g}/seat_origin_mm", r.seat_origin_mm, units="mm, world", stage=STAGE)
-            if r.pca is not None:
-                p = f"{g}/shape_pca"
-                write_array(f, f"{p}/mean", r.pca.mean.reshape(-1, 3), units="mm, head frame", stage=STAGE)
-                write_array(f, f"{p}/components", r.pca.components, units="unit vectors", stage=STAGE)
-                ds = write_array(f, f"{p}/std", r.pca.std, units="mm", stage=STAGE)
-                write_array(f, f"{p}/explained", r.pca.explained, units="fraction of variance", stage=STAGE)
-                ds.attrs["variance_kept"] = r.pca.variance_kept
-                ds.attrs["reconstruction_rms_mm"] = r.pca_rms_mm
+            write_subject(f, r, params)
             for take, tri in r.tri.items():
-                b = f"/takes/{take}/{s}"
-                pose = r.pose[take]
-                write_array(f, f"{b}/shape3d", tri.points_mm.astype(np.float32), units="mm, world",
-                            stage=STAGE, parameters=params, cameras=r.cameras)
-                write_array(f, f"{b}/reproj_err_px", tri.reproj_err_px.astype(np.float32), units="px",
-                            stage=STAGE)
-                write_array(f, f"{b}/views", tri.views, units="bit mask of cameras (attr cameras)",
-                            stage=STAGE, cameras=r.cameras)
-                write_array(f, f"{b}/pose", pose.pose6.astype(np.float32),
-                            units="nod, yaw, roll deg (R = Z.Y.X, Eq. 3.21); tx, ty, tz mm (seat frame)",
-                            stage=STAGE, parameters=params)
-                write_array(f, f"{b}/pose_valid", pose.valid.astype(np.uint8), units="1 = pose computed",
-                            stage=STAGE)
-                write_array(f, f"{b}/deformation", pose.deformation_mm.astype(np.float32),
-                            units="mm, head frame", stage=STAGE)
-                write_array(f, f"{b}/stable_residual_mm", pose.stable_residual_mm.astype(np.float32),
-                            units="mm", stage=STAGE)
+                write_take(f, take, s, r.cameras, tri.points_mm, tri.reproj_err_px, tri.views, r.pose[take], params)
                 if r.pca is not None:
-                    write_array(f, f"{b}/pca", r.pca.transform(pose.deformation_mm).astype(np.float32),
-                                units="whitened (std units)", stage=STAGE)
+                    write_coefficients(f, take, s, r.pca, r.pose[take].deformation_mm)
+
+
+def write_subject(f: Any, r: SubjectResult, params: dict[str, Any]) -> None:
+    """/subjects/<subject>: the neutral reference, the seat frame and the shape PCA."""
+    g = f"/subjects/{r.subject}"
+    ds = write_array(f, f"{g}/reference", r.reference.astype(np.float64), units="mm, head frame",
+                     stage=STAGE, parameters=params)
+    ds.attrs["stable_points"] = np.asarray(r.stable, np.int32)
+    ds.attrs["reference_span"] = _json(r.reference_span)
+    write_array(f, f"{g}/seat_R", r.seat_R, units="seat->world rotation", stage=STAGE)
+    write_array(f, f"{g}/seat_origin_mm", r.seat_origin_mm, units="mm, world", stage=STAGE)
+    if r.pca is not None:
+        p = f"{g}/shape_pca"
+        write_array(f, f"{p}/mean", r.pca.mean.reshape(-1, 3), units="mm, head frame", stage=STAGE)
+        write_array(f, f"{p}/components", r.pca.components, units="unit vectors", stage=STAGE)
+        ds = write_array(f, f"{p}/std", r.pca.std, units="mm", stage=STAGE)
+        write_array(f, f"{p}/explained", r.pca.explained, units="fraction of variance", stage=STAGE)
+        ds.attrs["variance_kept"] = r.pca.variance_kept
+        ds.attrs["reconstruction_rms_mm"] = r.pca_rms_mm
+
+
+def write_take(f: Any, take: str, subject: str, cameras: list[str], points_mm: np.ndarray,
+               reproj_err_px: np.ndarray, views: np.ndarray, pose: HeadPose, params: dict[str, Any]) -> None:
+    """/takes/<take>/<subject>: points, their errors and views, pose and deformation (not the PCA values)."""
+    b = f"/takes/{take}/{subject}"
+    write_array(f, f"{b}/shape3d", points_mm.astype(np.float32), units="mm, world",
+                stage=STAGE, parameters=params, cameras=cameras)
+    write_array(f, f"{b}/reproj_err_px", reproj_err_px.astype(np.float32), units="px", stage=STAGE)
+    write_array(f, f"{b}/views", views, units="bit mask of cameras (attr cameras)", stage=STAGE, cameras=cameras)
+    write_array(f, f"{b}/pose", pose.pose6.astype(np.float32),
+                units="nod, yaw, roll deg (R = Z.Y.X, Eq. 3.21); tx, ty, tz mm (seat frame)",
+                stage=STAGE, parameters=params)
+    write_array(f, f"{b}/pose_valid", pose.valid.astype(np.uint8), units="1 = pose computed", stage=STAGE)
+    write_array(f, f"{b}/deformation", pose.deformation_mm.astype(np.float32), units="mm, head frame",
+                stage=STAGE)
+    write_array(f, f"{b}/stable_residual_mm", pose.stable_residual_mm.astype(np.float32), units="mm",
+                stage=STAGE)
+
+
+def write_coefficients(f: Any, take: str, subject: str, pca: ShapePCA, deformation_mm: np.ndarray) -> None:
+    """/takes/<take>/<subject>/pca: the take's deformations in the shape model's whitened units."""
+    write_array(f, f"/takes/{take}/{subject}/pca", pca.transform(deformation_mm).astype(np.float32),
+                units="whitened (std units)", stage=STAGE)
 
 
 def _json(d: dict) -> str:
@@ -286,23 +450,33 @@ def report(results: dict[str, SubjectResult]) -> dict[str, Any]:
     for s, r in results.items():
         resid = np.concatenate([p.stable_residual_mm for p in r.pose.values()] or [np.zeros(0)])
         resid = resid[np.isfinite(resid)]
-        out["subjects"][s] = {
-            "reference_span": r.reference_span, "stable_points": r.stable,
-            "stable_residual_mm_mean": float(resid.mean()) if resid.size else None,
-            "pca_components": 0 if r.pca is None else int(len(r.pca.std)),
-            "pca_variance_kept": None if r.pca is None else r.pca.variance_kept,
-            "pca_reconstruction_rms_mm": None if r.pca is None else r.pca_rms_mm,
-        }
+        out["subjects"][s] = subject_report(r, float(resid.mean()) if resid.size else None)
         for take, tri in r.tri.items():
-            e = tri.reproj_err_px[np.isfinite(tri.reproj_err_px)]
-            pose = r.pose[take]
-            out["takes"].setdefault(take, {})[s] = {
-                "reproj_err_px_mean": float(e.mean()) if e.size else None,
-                "reproj_err_px_p95": float(np.percentile(e, 95)) if e.size else None,
-                "points": tri.counts, "frames": pose.counts,
-                "pose": pose_statistics(pose.angles_deg, pose.translation_mm),
-            }
+            out["takes"].setdefault(take, {})[s] = take_report(points_report(tri), r.pose[take])
     return out
+
+
+def subject_report(r: SubjectResult, stable_residual_mm_mean: float | None) -> dict[str, Any]:
+    """One subject's report entry: reference, stable points and their residual, the shape PCA."""
+    return {
+        "reference_span": r.reference_span, "stable_points": r.stable,
+        "stable_residual_mm_mean": stable_residual_mm_mean,
+        "pca_components": 0 if r.pca is None else int(len(r.pca.std)),
+        "pca_variance_kept": None if r.pca is None else r.pca.variance_kept,
+        "pca_reconstruction_rms_mm": None if r.pca is None else r.pca_rms_mm,
+    }
+
+
+def points_report(tri: Triangulation) -> dict[str, Any]:
+    """Reprojection error (mean, p95 px) and point counts of one triangulated take."""
+    e = tri.reproj_err_px[np.isfinite(tri.reproj_err_px)]
+    return {"reproj_err_px_mean": float(e.mean()) if e.size else None,
+            "reproj_err_px_p95": float(np.percentile(e, 95)) if e.size else None, "points": tri.counts}
+
+
+def take_report(points: dict[str, Any], pose: HeadPose) -> dict[str, Any]:
+    """One take and subject's report entry: points_report plus frame counts and pose statistics."""
+    return {**points, "frames": pose.counts, "pose": pose_statistics(pose.angles_deg, pose.translation_mm)}
 
 
 def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[str, float | None]:
