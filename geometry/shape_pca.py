@@ -7,7 +7,7 @@ standard-deviation units. Frames with any NaN point are left out of the fit and 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -93,23 +93,18 @@ def _model(mean: np.ndarray, components: np.ndarray, var: np.ndarray, n_points: 
 
 
 @dataclass
-class ShapeStats:
-    """Running count, mean and centred scatter (3M x 3M) of complete deformation frames, merged take by take
-    (Chan, Golub & LeVeque's pairwise update, stable when the mean is large against the spread), so a whole
-    corpus's PCA is fitted without holding its frames: memory is (3M)^2, whatever the number of takes."""
+class RunningMoments:
+    """Count, mean and centred scatter (D x D) of rows added chunk by chunk (Chan, Golub & LeVeque's pairwise
+    update: stable when the mean is large against the spread), so statistics of a whole corpus never need
+    its rows in memory at once."""
 
-    n_points: int = 0
     count: int = 0
-    frames_seen: int = 0
     mean: np.ndarray | None = None
     scatter: np.ndarray | None = None
 
-    def update(self, deformations: np.ndarray) -> None:
-        """Add one chunk of deformations (T, M, 3) mm; frames with a missing point are left out, as in fit."""
-        x, T, M = _complete_rows(deformations)
-        if self.n_points and M != self.n_points:
-            raise InputError(f"deformations of {M} points added to shape statistics of {self.n_points}")
-        self.n_points, self.frames_seen = M, self.frames_seen + T
+    def update(self, x: np.ndarray) -> None:
+        """Add rows x (N, D); an empty chunk changes nothing."""
+        x = np.asarray(x, float)
         if not len(x):
             return
         n_b, mean_b = len(x), x.mean(0)
@@ -123,13 +118,37 @@ class ShapeStats:
         self.mean = self.mean + delta * (n_b / n)
         self.count = n
 
+
+@dataclass
+class ShapeStats:
+    """Moments of complete deformation frames (3M values each), added take by take, and the PCA they give:
+    memory is (3M)^2 whatever the number of takes."""
+
+    n_points: int = 0
+    frames_seen: int = 0
+    moments: RunningMoments = field(default_factory=RunningMoments)
+
+    @property
+    def count(self) -> int:
+        """Complete frames added."""
+        return self.moments.count
+
+    def update(self, deformations: np.ndarray) -> None:
+        """Add one chunk of deformations (T, M, 3) mm; frames with a missing point are left out, as in fit."""
+        x, T, M = _complete_rows(deformations)
+        if self.n_points and M != self.n_points:
+            raise InputError(f"deformations of {M} points added to shape statistics of {self.n_points}")
+        self.n_points, self.frames_seen = M, self.frames_seen + T
+        self.moments.update(x)
+
     def fit(self, n_components: int = 8) -> ShapePCA:
         """The PCA of every frame added (as `fit` on their concatenation, to rounding; the sign of each
         component is fixed so its largest-magnitude entry is positive); InputError with too few frames."""
-        _check_count(self.count, self.frames_seen)
-        k = int(min(n_components, self.count - 1, len(self.mean)))
-        var, vec = np.linalg.eigh(self.scatter / (self.count - 1))
+        m = self.moments
+        _check_count(m.count, self.frames_seen)
+        k = int(min(n_components, m.count - 1, len(m.mean)))
+        var, vec = np.linalg.eigh(m.scatter / (m.count - 1))
         order = np.argsort(var)[::-1]
         var, comps = np.maximum(var[order], 0.0), vec[:, order[:k]].T
         comps *= np.sign(comps[np.arange(k), np.abs(comps).argmax(1)])[:, None]
-        return _model(self.mean.copy(), comps, var, self.n_points)
+        return _model(m.mean.copy(), comps, var, self.n_points)

@@ -17,6 +17,7 @@ import h5py
 import numpy as np
 
 from geometry.errors import InputError
+from geometry.shape_pca import RunningMoments
 
 SCHEMA_VERSION = 1
 SPLITS = ("train", "val", "test")
@@ -39,6 +40,20 @@ class UtteranceInfo:
     split: str
     frames: int
     transcript: str
+    start_frame: int = 0
+
+
+@dataclass(frozen=True)
+class StreamSummary:
+    """One stream over a set of utterances, read one utterance at a time: per column the frame count, min,
+    max, mean and (population) std, and a thinned sample (every step-th frame of their concatenation)."""
+
+    frames: int
+    minimum: np.ndarray
+    maximum: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray
+    sample: np.ndarray
 
 
 def _text(v: Any) -> str:
@@ -99,7 +114,8 @@ class Corpus:
                 a.get("start_frame", 0))
             out[uid] = UtteranceInfo(uid, _text(a.get("subject", "")), _text(a.get("role", "speaker")),
                                      _text(a.get("voice", a.get("subject", ""))), _text(a.get("take", "")),
-                                     _text(a.get("split", "")), frames, _text(a.get("transcript", "")))
+                                     _text(a.get("split", "")), frames, _text(a.get("transcript", "")),
+                                     int(a.get("start_frame", 0)))
         return out
 
     # -- splits and selection -------------------------------------------------------------------
@@ -155,6 +171,31 @@ class Corpus:
                              hint="rebuild the corpus")
         a = np.asarray(g[stream][()], dtype=np.float32)
         return a.reshape(len(a), -1)
+
+    def has(self, uid: str, stream: str) -> bool:
+        """Whether an utterance carries a stream."""
+        return stream in self._f["utterances"][uid]
+
+    def summarise(self, stream: str, uids: list[str], max_sample: int) -> StreamSummary:
+        """Statistics and a sample of at most ~2 x max_sample frames of a stream over `uids` (those carrying
+        it), holding one utterance's array at a time: memory stays flat in the size of the corpus."""
+        uids = [u for u in uids if self.has(u, stream)]
+        total = sum(int(self._f["utterances"][u][stream].shape[0]) for u in uids)
+        step, seen = max(1, total // max(max_sample, 1)), 0
+        moments, lo, hi, picks = RunningMoments(), None, None, []
+        for u in uids:
+            a = self.array(u, stream).astype(np.float64)
+            picks.append(a[(-seen) % step:: step])
+            seen += len(a)
+            if len(a):
+                moments.update(a)
+                lo = a.min(0) if lo is None else np.minimum(lo, a.min(0))
+                hi = a.max(0) if hi is None else np.maximum(hi, a.max(0))
+        if not moments.count:
+            empty = np.full(self.width(stream), np.nan)
+            return StreamSummary(0, empty, empty, empty, empty, np.zeros((0, len(empty))))
+        std = np.sqrt(np.diag(moments.scatter) / moments.count)
+        return StreamSummary(moments.count, lo, hi, moments.mean, std, np.concatenate(picks))
 
     def scaler(self, stream: str) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) fitted on the train split; std floored so constant columns stay finite."""

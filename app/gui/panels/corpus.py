@@ -15,7 +15,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
@@ -77,30 +76,32 @@ def onehot_intervals(onehot: np.ndarray, start_frame: int, labels: list[str], fp
 
 
 def load_corpus_view(path: Path) -> dict[str, Any]:
-    """Per-utterance metadata and pose of an exported corpus, and pose by (subject, role)."""
-    out: dict[str, Any] = {"path": str(path), "utterances": {}, "pose": {}}
-    with h5py.File(path, "r") as f:
-        labels = [v.decode() if isinstance(v, bytes) else str(v) for v in f["phone_labels"][()]]
-        out["labels"] = labels
-        for uid, g in f["utterances"].items():
-            meta = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in g.attrs.items()}
-            out["utterances"][uid] = meta
-            if "pose" in g:
-                out["pose"].setdefault((str(meta["subject"]), str(meta["role"])), []).append(g["pose"][()])
-    out["pose"] = {k: np.concatenate(v) for k, v in sorted(out["pose"].items())}
-    return out
+    """An exported corpus for the panel, read lazily through learning.corpus_reader: its utterance index
+    (UtteranceInfo by uid), the phone labels, and per (subject, role) the pose statistics and a thinned pose
+    sample for the plots, streamed one utterance at a time (memory flat in the size of the corpus)."""
+    from learning.corpus_reader import Corpus
+
+    with Corpus(path) as c:
+        groups: dict[tuple[str, str], list[str]] = {}
+        for uid, u in c.utterances.items():
+            groups.setdefault((u.subject, u.role), []).append(uid)
+        stats = {k: c.summarise("pose", uids, MAX_SCATTER) for k, uids in sorted(groups.items())}
+        return {"path": str(path), "utterances": c.utterances, "labels": c.phone_labels(),
+                "pose": {k: v.sample for k, v in stats.items() if v.frames},
+                "pose_stats": {k: v for k, v in stats.items() if v.frames}}
 
 
 def corpus_phones(path: str, take: str, voice: str, fps: float) -> list[tuple]:
-    """Phone intervals of one take and voice from an exported corpus (its speaker utterances' one-hots)."""
+    """Phone intervals of one take and voice from an exported corpus (its speaker utterances' one-hots; only
+    those utterances' phones are read)."""
+    from learning.corpus_reader import Corpus
+
     out = []
-    with h5py.File(path, "r") as f:
-        labels = [v.decode() if isinstance(v, bytes) else str(v) for v in f["phone_labels"][()]]
-        for g in f["utterances"].values():
-            a = g.attrs
-            if str(a["take"]) == take and str(a["voice"]) == voice and str(a["role"]) == "speaker" \
-                    and "phones" in g:
-                out += onehot_intervals(g["phones"][()], int(a["start_frame"]), labels, fps)
+    with Corpus(path) as c:
+        labels = c.phone_labels()
+        for uid, u in c.utterances.items():
+            if u.take == take and u.voice == voice and u.role == "speaker" and c.has(uid, "phones"):
+                out += onehot_intervals(c.array(uid, "phones"), u.start_frame, labels, fps)
     return sorted(out)
 
 
@@ -389,7 +390,7 @@ class Panel(PanelBase):
         """Read an exported corpus for the distribution view (a damaged file is reported, not fatal)."""
         try:
             self.corpus = load_corpus_view(Path(path))
-        except (OSError, KeyError) as e:
+        except (OSError, KeyError, InputError) as e:
             self.corpus = None
             self.window_.status(f"cannot read corpus {path}: {e}")
             return
@@ -398,7 +399,7 @@ class Panel(PanelBase):
         n = len(self.corpus["utterances"])
         split_n: dict[str, int] = {}
         for m in self.corpus["utterances"].values():
-            split_n[str(m["split"])] = split_n.get(str(m["split"]), 0) + 1
+            split_n[m.split] = split_n.get(m.split, 0) + 1
         self.corpus_label.setText(f"corpus {path}: {n} utterances, splits {dict(sorted(split_n.items()))}")
 
     # -- the table ------------------------------------------------------------------------------
@@ -675,10 +676,10 @@ class Panel(PanelBase):
             cmap = pg.ColorMap([0.0, 0.5, 1.0], [(40, 90, 220), (235, 235, 235), (220, 50, 40)])
             for i, ((subject, role), pose) in enumerate(self.corpus["pose"].items()):
                 self._scatter(i, subject, role, pose, cmap)
+                st = self.corpus["pose_stats"][(subject, role)]  # over every frame, not the plotted sample
                 for j, axis in enumerate(ROT):
-                    v = pose[:, j]
-                    rows.append([subject, role, axis, float(v.max()), float(v.min()), float(v.mean()),
-                                 float(v.std()), len(v)])
+                    rows.append([subject, role, axis, float(st.maximum[j]), float(st.minimum[j]),
+                                 float(st.mean[j]), float(st.std[j]), st.frames])
         fill_table(self.stats_table, ["Subject", "Role", "Axis (deg)", "Max", "Min", "Mean", "Std", "Frames"], rows)
 
     def _scatter(self, i: int, subject: str, role: str, pose: np.ndarray, cmap: pg.ColorMap) -> None:
