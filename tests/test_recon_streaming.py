@@ -40,6 +40,7 @@ def _build(root, m: int) -> Project:
     rng = np.random.default_rng(m)
     cams = _cameras()
     p = Project.create(root, dyadic_rig())
+    p.config.stages["reconstruction"] = {"smoothing_hz": 8.0}  # separation on smoothed shapes, shape3d raw
     for k, n in enumerate(TAKE_FRAMES):
         p.add_take(Take(f"T{k + 1}", frames=n))
     p.save_config()

@@ -300,6 +300,20 @@ class Scratch:
         """One parked array (memory-mapped, read-only)."""
         return np.load(self._path(subject, take, name), mmap_mode="r")
 
+    def has(self, subject: str, take: str, name: str) -> bool:
+        """Whether an array is parked."""
+        import os
+
+        return os.path.exists(self._path(subject, take, name))
+
+    def drop(self, subject: str, take: str, *names: str) -> None:
+        """Delete parked arrays no pass needs any more (disk use stays at about one pass's worth)."""
+        import os
+
+        for name in names:
+            if self.has(subject, take, name):
+                os.remove(self._path(subject, take, name))
+
 
 def triangulate_pass(project: Project, subject: str, takes: list[str], cams: dict[str, Camera],
                      st: dict[str, Any], ctx: JobContext, landmarks: dict[str, dict[str, np.ndarray]] | None,
@@ -315,8 +329,9 @@ def triangulate_pass(project: Project, subject: str, takes: list[str], cams: dic
         ctx.report(i / len(takes), f"triangulating {take} {subject}")
         tri = triangulate_take(project, take, subject, cams, st, None if landmarks is None else landmarks[take])
         world = lowpass(tri.points_mm, hz, float(project.config.rig.frame_rate)) if hz > 0 else tri.points_mm
-        scratch.put(subject, take, world=world, shape3d=tri.points_mm.astype(np.float32),
-                    reproj_err_px=tri.reproj_err_px.astype(np.float32), views=tri.views)
+        raw = {"shape3d": tri.points_mm.astype(np.float32)} if hz > 0 else {}  # else shape3d = world
+        scratch.put(subject, take, world=world, reproj_err_px=tri.reproj_err_px.astype(np.float32),
+                    views=tri.views, **raw)
         out[take] = {"frames": len(world), "points": points_report(tri),
                      "window": stillest_window(world, length) if auto else None}
     return out
@@ -356,13 +371,16 @@ def pose_pass(f: Any, res: SubjectResult, passes: dict[str, dict[str, Any]], st:
     stats, resid_sum, resid_n = ShapeStats(), 0.0, 0
     for i, (take, p) in enumerate(passes.items()):
         ctx.report(0.7 * i / len(passes), f"pose {take} {res.subject}")
-        pose = separate(to_seat(res, np.asarray(scratch.get(res.subject, take, "world"))), res.reference, res.stable)
+        world = np.asarray(scratch.get(res.subject, take, "world"))
+        pose = separate(to_seat(res, world), res.reference, res.stable)
         if f is not None:
-            arrays = {k: scratch.get(res.subject, take, k) for k in ("shape3d", "reproj_err_px", "views")}
-            write_take(f, take, res.subject, res.cameras, np.asarray(arrays["shape3d"]),
-                       np.asarray(arrays["reproj_err_px"]), np.asarray(arrays["views"]), pose, params)
+            a = {k: np.asarray(scratch.get(res.subject, take, k)) for k in ("reproj_err_px", "views")}
+            raw = scratch.get(res.subject, take, "shape3d") if scratch.has(res.subject, take, "shape3d") else world
+            write_take(f, take, res.subject, res.cameras, np.asarray(raw), a["reproj_err_px"], a["views"], pose,
+                       params)
         stats.update(pose.deformation_mm)
         scratch.put(res.subject, take, deformation=pose.deformation_mm)
+        scratch.drop(res.subject, take, "world", "shape3d", "reproj_err_px", "views")
         resid = pose.stable_residual_mm[np.isfinite(pose.stable_residual_mm)]
         resid_sum, resid_n = resid_sum + float(resid.sum()), resid_n + resid.size
         out["takes"].setdefault(take, {})[res.subject] = take_report(p["points"], pose)
@@ -376,6 +394,7 @@ def pose_pass(f: Any, res: SubjectResult, passes: dict[str, dict[str, Any]], st:
             err_mm2, n = err_mm2 + e, n + k
             if f is not None:
                 write_coefficients(f, take, res.subject, res.pca, deform)
+            scratch.drop(res.subject, take, "deformation")
         res.pca_rms_mm = float(np.sqrt(err_mm2 / n)) if n else float("nan")
     if f is not None:
         write_subject(f, res, params)
