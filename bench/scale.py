@@ -407,7 +407,7 @@ def table(results: dict[float, dict[str, Any]], ops: list[str]) -> str:
     for key, label in (("disk_gb", "project (GB)"), ("corpus_gb", "corpus.h5 (GB)")):
         gb = [float(results[h].get(key, float("nan"))) for h in hours]
         lines.append(f"{label:18s}" + "".join(f"{d:17.2f}   " for d in gb) + f"  {slope(hours, gb):6.2f}")
-    lines.append(f"{'build (s)':18s}" + "".join(f"{results[h]['build_s']:17.1f}   " for h in hours))
+    lines.append(f"{'build (s)':18s}" + "".join(f"{results[h].get('build_s', float('nan')):17.1f}   " for h in hours))
     return "\n".join(lines)
 
 
