@@ -4,6 +4,8 @@ the incremental shape statistics equal a PCA of the concatenated frames."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 from test_recon_fixtures import face, world_shapes
@@ -71,7 +73,12 @@ def test_streaming_run_equals_the_in_memory_path(tmp_path, monkeypatch) -> None:
     monkeypatch.setattr("app.jobs.reconstruct.STABLE_SAMPLE_FRAMES", 150)
     m = 50
     stream = _build(tmp_path / "stream", m)
+    dead, live = (stream.root / f".reconstruct-scratch-{pid}-x" for pid in (2 ** 22 + 1, os.getppid()))
+    for d in (dead, live):
+        d.mkdir()
     rep = run(stream, JobContext())
+    assert not dead.exists() and live.exists()  # a killed run's scratch is removed, a running one's kept
+    live.rmdir()
     batch = _build(tmp_path / "batch", m)
     results = _run_results(batch, JobContext(), None, None)
     write_results(batch, results, settings(batch))

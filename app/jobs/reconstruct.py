@@ -272,12 +272,27 @@ def run(project: Project, ctx: JobContext, *, takes: list[str] | None = None,
 
 class Scratch:
     """Per-take float64 arrays parked on disk between the passes of a whole-corpus reconstruction (.npy files,
-    read back memory-mapped), in a hidden folder of the project that is deleted afterwards."""
+    read back memory-mapped), in a hidden folder of the project that is deleted afterwards. The folder is
+    named after the process; one left by a process that no longer runs (killed) is removed on the next run."""
 
     def __init__(self, root: Any) -> None:
+        import os
         import tempfile
 
-        self._dir = tempfile.TemporaryDirectory(prefix=".reconstruct-scratch-", dir=root)
+        self._remove_stale(root)
+        self._dir = tempfile.TemporaryDirectory(prefix=f".reconstruct-scratch-{os.getpid()}-", dir=root)
+
+    @staticmethod
+    def _remove_stale(root: Any) -> None:
+        """Delete scratch folders of reconstruction processes that died before cleaning up."""
+        import os
+        import shutil
+        from pathlib import Path
+
+        for d in Path(root).glob(".reconstruct-scratch-*-*"):
+            pid = d.name.split("-")[2]
+            if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+                shutil.rmtree(d, ignore_errors=True)
 
     def __enter__(self) -> Scratch:
         return self
@@ -313,6 +328,19 @@ class Scratch:
         for name in names:
             if self.has(subject, take, name):
                 os.remove(self._path(subject, take, name))
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process with this id runs (signal 0 probes without sending anything)."""
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def triangulate_pass(project: Project, subject: str, takes: list[str], cams: dict[str, Camera],
