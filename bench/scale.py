@@ -10,9 +10,11 @@ corpus export runs without the reconstruction). Takes are 6 minutes long, so a p
 Then, for each size, each operation in a fresh subprocess (time of the operation itself; peak RSS of the
 process: VmHWM, see peak_rss_mb): project open with a pending 100-record journal, one edit flush, one
 stream's re-track write, reconstruction of one take and of the whole corpus (app.jobs.reconstruct.run),
-corpus export (app.jobs.corpus.run; no TextGrids, so phones are empty), `headpose info`, and the GUI
-main window opening the project offscreen; plus the disk used. Prints a table and each operation's growth
-exponent (log-log slope against hours).
+corpus export (app.jobs.corpus.run; no TextGrids, so phones are empty), `headpose info`, the GUI
+main window opening the project offscreen (its Corpus panel loading the exported corpus), and the Corpus
+panel's corpus loading alone; plus the disk used. Results are merged into OUT/results.json (--interleave),
+so operations can be measured in separate runs and the table printed from all of them. Prints a table and
+each operation's growth exponent (log-log slope against hours).
 
 --cluster: tracking-shaped tasks (per frame a warp, a projection onto appearance modes and a small solve,
 returning a stream's arrays, which the submitter writes to the store) through tracking.executor's Dask
@@ -57,7 +59,8 @@ TAKE_MIN = 6.0
 AUDIO_HZ = 16000
 UTT_S, UTT_EVERY_S = 3.0, 4.0
 THESIS_STREAM_FRAMES = 7.8e6
-OPS = ("open_journal", "edit_flush", "retrack", "info", "reconstruct_take", "reconstruct_all", "export", "gui")
+OPS = ("open_journal", "edit_flush", "retrack", "info", "reconstruct_take", "reconstruct_all", "export", "gui",
+       "corpus_view")
 SMALL_OPS = ("open_journal", "edit_flush", "retrack")  # repeated: median of three fresh processes
 
 
@@ -301,6 +304,22 @@ def op_gui(root: Path) -> float:
         raise SystemExit(f"GUI did not open the project: {win.last_error}")
     if (root / "exports" / "corpus.h5").exists() and win.panels["Corpus"].corpus is None:
         raise SystemExit("the Corpus panel did not load exports/corpus.h5")
+    return dt
+
+
+def op_corpus_view(root: Path) -> float:
+    """The Corpus panel's data loading alone (app.gui.panels.corpus.load_corpus_view of exports/corpus.h5):
+    the utterance index, pose statistics and plot sample, read lazily."""
+    from app.gui.panels.corpus import load_corpus_view
+
+    path = root / "exports" / "corpus.h5"
+    if not path.exists():
+        raise SystemExit(f"no corpus at {path}: run the export op first")
+    t0 = time.perf_counter()
+    view = load_corpus_view(path)
+    dt = time.perf_counter() - t0
+    if not view["utterances"] or not view["pose_stats"]:
+        raise SystemExit("the corpus view is empty")
     return dt
 
 

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "bench"))
@@ -40,3 +41,16 @@ def test_builder_makes_an_openable_project_of_the_requested_size(tmp_path):
         return np.linalg.norm(x[..., :, None, :] - x[..., None, :, :], axis=-1)
 
     assert np.abs(dists(pts) - dists(face)).max() < 3.0  # the same rigid face, to within the 0.3 px noise
+
+
+def test_results_of_separate_runs_are_merged_per_operation(tmp_path):
+    path = tmp_path / "results.json"
+    scale.merge_saved(path, {0.1: {"ops": {"info": {"seconds": 1.0, "peak_rss_mb": 90.0}}, "disk_gb": 0.2,
+                                   "build_s": 5.0}})
+    merged = scale.merge_saved(path, {0.1: {"ops": {"gui": {"seconds": 2.0, "peak_rss_mb": 300.0}},
+                                            "disk_gb": 0.3, "build_s": float("nan")},
+                                      6.0: {"ops": {"gui": {"seconds": 3.0, "peak_rss_mb": 310.0}}}})
+    assert merged[0.1]["ops"] == {"info": {"seconds": 1.0, "peak_rss_mb": 90.0},
+                                  "gui": {"seconds": 2.0, "peak_rss_mb": 300.0}}
+    assert merged[0.1]["disk_gb"] == 0.3 and merged[0.1]["build_s"] == 5.0  # not measured (NaN) keeps the old
+    assert scale.slope([0.1, 6.0], [2.0, 3.0]) == pytest.approx(np.log(1.5) / np.log(60.0), rel=1e-12)
