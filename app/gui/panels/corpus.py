@@ -49,6 +49,7 @@ from geometry.errors import InputError
 RATE_HZ = 16000
 MARGIN_S = 0.6
 MAX_SCATTER = 20000
+COLOUR_LEVELS = 64  # roll colours of the distribution plots
 ROT = ("nod", "yaw", "roll")
 SHORTCUTS = [("X", "exclude / include the selected utterance"), ("Alt+Left / Alt+Right", "in point ∓1 frame"),
              ("Alt+Shift+Left / Alt+Shift+Right", "out point ∓1 frame"), ("drag the handles", "move in / out"),
@@ -688,12 +689,15 @@ class Panel(PanelBase):
         p = pose[::step]
         c = roll_scale(p[:, 2])
         lim = max(float(np.abs(c).max()), 1e-6)
-        colours = cmap.map((c / lim + 1) / 2, mode="byte")
+        # a palette of COLOUR_LEVELS shared brushes: pyqtgraph renders one symbol image per distinct brush, so
+        # a brush per point cost a rendered image per point (~90 MB and 30 s for 32 000 points)
+        palette = [pg.mkBrush(QColor(*map(int, col)))
+                   for col in cmap.map(np.linspace(0.0, 1.0, COLOUR_LEVELS), mode="byte")]
+        level = np.rint((c / lim + 1) / 2 * (COLOUR_LEVELS - 1)).astype(int)
         plot = self.scatter_view.addPlot(row=i // 2, col=i % 2, title=f"{subject} {role}")
         plot.setLabel("bottom", "yaw", units="deg")
         plot.setLabel("left", "nod", units="deg")
-        sp = pg.ScatterPlotItem(p[:, 1], p[:, 0], size=4, pen=None,
-                                brush=[pg.mkBrush(QColor(*map(int, col))) for col in colours])
+        sp = pg.ScatterPlotItem(p[:, 1], p[:, 0], size=4, pen=None, brush=[palette[k] for k in level])
         plot.addItem(sp)
         self.scatters[(subject, role)] = sp
 
