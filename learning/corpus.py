@@ -118,6 +118,7 @@ def export(path: str | os.PathLike, items: list[CorpusItem], *, seed: int, prove
             if it.audio is not None:
                 g.create_dataset("audio", data=np.asarray(it.audio, np.float32), compression="gzip",
                                  compression_opts=1)
+        write_index(f, items)
         sg = f.create_group("splits")
         for s in SPLITS:
             sg.create_dataset(s, data=np.array([it.uid for it in items if it.split == s],
@@ -129,6 +130,21 @@ def export(path: str | os.PathLike, items: list[CorpusItem], *, seed: int, prove
             g.create_dataset("std", data=sd)
         f.create_dataset("phone_labels", data=np.array(PHONE_LABELS, dtype=h5py.string_dtype()))
     return path
+
+
+INDEX_TEXT = ("uid", "subject", "role", "voice", "take", "split", "transcript")
+INDEX_FRAMES = ("start_frame", "end_frame")
+
+
+def write_index(f: h5py.File, items: list[CorpusItem]) -> None:
+    """/index: one dataset per column and a row per utterance (uid order, as /utterances lists them), so a
+    reader lists the whole corpus in a few reads instead of one per utterance (learning/corpus_reader.py)."""
+    rows = sorted(items, key=lambda it: it.uid)
+    g = f.create_group("index")
+    for k in INDEX_TEXT:
+        g.create_dataset(k, data=np.array([getattr(it, k) for it in rows], dtype=h5py.string_dtype()))
+    for k in INDEX_FRAMES:
+        g.create_dataset(k, data=np.array([getattr(it, k) for it in rows], np.int64))
 
 
 def _text(v: Any) -> str:

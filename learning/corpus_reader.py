@@ -106,7 +106,10 @@ class Corpus:
                              path=self.path, hint="update the workstation software")
 
     def _read_utterances(self) -> dict[str, UtteranceInfo]:
-        """Metadata of every utterance, keyed by uid."""
+        """Metadata of every utterance, keyed by uid: from /index in a few reads when the file has one (written
+        since the index was added), else from each utterance's attributes."""
+        if "index" in self._f:
+            return self._read_index()
         out = {}
         for uid, g in self._f["utterances"].items():
             a = g.attrs
@@ -117,6 +120,16 @@ class Corpus:
                                      _text(a.get("split", "")), frames, _text(a.get("transcript", "")),
                                      int(a.get("start_frame", 0)))
         return out
+
+    def _read_index(self) -> dict[str, UtteranceInfo]:
+        """Metadata of every utterance from the /index columns."""
+        g = self._f["index"]
+        text = {k: [_text(v) for v in g[k][()]] for k in ("uid", "subject", "role", "voice", "take", "split",
+                                                        "transcript")}
+        start, end = (np.asarray(g[k][()], np.int64) for k in ("start_frame", "end_frame"))
+        return {uid: UtteranceInfo(uid, text["subject"][i], text["role"][i], text["voice"][i], text["take"][i],
+                                   text["split"][i], int(end[i] - start[i]), text["transcript"][i], int(start[i]))
+                for i, uid in enumerate(text["uid"])}
 
     # -- splits and selection -------------------------------------------------------------------
 

@@ -33,6 +33,7 @@ def test_corpus_view_streams_statistics_and_the_plot_sample(tmp_path, monkeypatc
     view = panel.load_corpus_view(tmp_path / "c.h5")
     assert sorted(view["utterances"]) == sorted(it.uid for it in items)
     assert view["labels"] == list(PHONE_LABELS)
+    view.update(panel.corpus_distribution(tmp_path / "c.h5", view["utterances"]))
     for key in (("A", "speaker"), ("A", "listener"), ("B", "speaker"), ("B", "listener")):
         pose = np.concatenate([np.float32(it.streams["pose"]) for it in sorted(items, key=lambda i: i.uid)
                                if (it.subject, it.role) == key]).astype(float)
@@ -57,3 +58,18 @@ def test_phone_tier_reads_only_the_take_and_voice_it_shows(tmp_path, monkeypatch
                   for iv in panel.onehot_intervals(it.streams["phones"], it.start_frame, list(PHONE_LABELS), 60.0))
     np.testing.assert_allclose([r[:2] for r in runs], [w[:2] for w in want], rtol=1e-12)
     assert [r[2] for r in runs] == [w[2] for w in want]
+
+
+def test_the_index_lists_what_the_utterance_attributes_say(tmp_path) -> None:
+    """/index (one read per column) gives the same metadata as reading every utterance's attributes."""
+    import shutil
+
+    import h5py
+
+    _corpus(tmp_path / "c.h5", np.random.default_rng(2))
+    shutil.copy(tmp_path / "c.h5", tmp_path / "old.h5")
+    with h5py.File(tmp_path / "old.h5", "a") as f:
+        del f["index"]  # as a corpus exported before the index was added
+    with Corpus(tmp_path / "c.h5") as new, Corpus(tmp_path / "old.h5") as old:
+        assert list(new.utterances.items()) == list(old.utterances.items())
+        assert {u.start_frame for u in new.utterances.values()} == {100 * k for k in range(40)}

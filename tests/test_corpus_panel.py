@@ -187,7 +187,10 @@ def test_export_progress_splits_distribution_correlation(qtbot, panel, monkeypat
         mid = (a + b) / 2
         assert lab == next(p[2] for p in tg if p[0] <= mid < p[1]) or (lab == "sil" and not any(
             p[2].strip() and p[0] <= mid < p[1] for p in tg))
-    # Tables 6.1/6.2: per subject and role, max/min/mean/std of nod, yaw, roll over the corpus frames
+    # Tables 6.1/6.2: per subject and role, max/min/mean/std of nod, yaw, roll over the corpus frames (read
+    # and drawn when the Distribution tab is shown)
+    assert pn.stats_table.rowCount() == 0 and pn.corpus is not None and "pose_stats" not in pn.corpus
+    pn.tabs.setCurrentWidget(pn.distribution_tab)
     key = ("A", "speaker")
     pose = np.concatenate([p for uid, p in sorted(poses.items()) if subj[uid] == key])
     r = next(i for i in range(pn.stats_table.rowCount()) if [pn.stats_table.item(i, j).text() for j in range(3)]

@@ -77,19 +77,26 @@ def onehot_intervals(onehot: np.ndarray, start_frame: int, labels: list[str], fp
 
 
 def load_corpus_view(path: Path) -> dict[str, Any]:
-    """An exported corpus for the panel, read lazily through learning.corpus_reader: its utterance index
-    (UtteranceInfo by uid), the phone labels, and per (subject, role) the pose statistics and a thinned pose
-    sample for the plots, streamed one utterance at a time (memory flat in the size of the corpus)."""
+    """An exported corpus for the panel, read lazily through learning.corpus_reader: at open only its utterance
+    index (UtteranceInfo by uid) and phone labels; arrays are read when shown (corpus_distribution, phones)."""
     from learning.corpus_reader import Corpus
 
     with Corpus(path) as c:
-        groups: dict[tuple[str, str], list[str]] = {}
-        for uid, u in c.utterances.items():
-            groups.setdefault((u.subject, u.role), []).append(uid)
+        return {"path": str(path), "utterances": c.utterances, "labels": c.phone_labels()}
+
+
+def corpus_distribution(path: Path, utterances: dict[str, Any]) -> dict[str, Any]:
+    """Per (subject, role): pose statistics over every frame and a thinned pose sample for the plots, streamed
+    one utterance at a time (memory flat in the size of the corpus)."""
+    from learning.corpus_reader import Corpus
+
+    groups: dict[tuple[str, str], list[str]] = {}
+    for uid, u in utterances.items():
+        groups.setdefault((u.subject, u.role), []).append(uid)
+    with Corpus(path) as c:
         stats = {k: c.summarise("pose", uids, MAX_SCATTER) for k, uids in sorted(groups.items())}
-        return {"path": str(path), "utterances": c.utterances, "labels": c.phone_labels(),
-                "pose": {k: v.sample for k, v in stats.items() if v.frames},
-                "pose_stats": {k: v for k, v in stats.items() if v.frames}}
+    stats = {k: v for k, v in stats.items() if v.frames}
+    return {"pose": {k: v.sample for k, v in stats.items()}, "pose_stats": stats}
 
 
 def corpus_phones(path: str, take: str, voice: str, fps: float) -> list[tuple]:
@@ -177,6 +184,7 @@ class Panel(PanelBase):
         self._audio: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
         self._phones: dict[tuple[str, str], list[tuple]] = {}
         self._gt: Any = False  # False: not looked up yet
+        self._distribution_stale = False  # the corpus changed while the Distribution tab was hidden
         self.fps = 60000 / 1001
         self._build()
         window.take_changed.connect(self._take_changed)
@@ -192,8 +200,10 @@ class Panel(PanelBase):
         self.tabs = QTabWidget()
         self.tabs.addTab(self._utterance_tab(), "Utterance")
         self.tabs.addTab(self._splits_tab(), "Splits && export")
-        self.tabs.addTab(self._distribution_tab(), "Distribution")
+        self.distribution_tab = self._distribution_tab()
+        self.tabs.addTab(self.distribution_tab, "Distribution")
         self.tabs.addTab(self._correlation_tab(), "Correlation")
+        self.tabs.currentChanged.connect(self._tab_changed)
         split.addWidget(self.tabs)
         split.setSizes([300, 500])
         lay.addWidget(split)
@@ -668,11 +678,22 @@ class Panel(PanelBase):
             self.show_row(self.current)
         self.window_.status(f"corpus written: {result['utterances']} utterances -> {result['corpus']}")
 
+    def _tab_changed(self, _index: int) -> None:
+        """Draw the distribution when its tab is shown and the corpus changed since it was last drawn."""
+        if self._distribution_stale:
+            self.refresh_distribution()
+
     def refresh_distribution(self) -> None:
-        """Nod vs yaw coloured by roll per subject and role; Tables 6.1/6.2 statistics beside them."""
+        """Nod vs yaw coloured by roll per subject and role; Tables 6.1/6.2 statistics beside them. Only while
+        the Distribution tab is shown (the corpus's pose is read then, once): else it is marked stale."""
+        self._distribution_stale = self.tabs.currentWidget() is not self.distribution_tab
+        if self._distribution_stale:
+            return
         self.scatter_view.clear()
         self.scatters = {}
         rows = []
+        if self.corpus is not None and "pose_stats" not in self.corpus:
+            self.corpus.update(corpus_distribution(Path(self.corpus["path"]), self.corpus["utterances"]))
         if self.corpus is not None:
             cmap = pg.ColorMap([0.0, 0.5, 1.0], [(40, 90, 220), (235, 235, 235), (220, 50, 40)])
             for i, ((subject, role), pose) in enumerate(self.corpus["pose"].items()):
