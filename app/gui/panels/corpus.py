@@ -15,7 +15,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
@@ -50,6 +49,7 @@ from geometry.errors import InputError
 RATE_HZ = 16000
 MARGIN_S = 0.6
 MAX_SCATTER = 20000
+COLOUR_LEVELS = 64  # roll colours of the distribution plots
 ROT = ("nod", "yaw", "roll")
 SHORTCUTS = [("X", "exclude / include the selected utterance"), ("Alt+Left / Alt+Right", "in point ∓1 frame"),
              ("Alt+Shift+Left / Alt+Shift+Right", "out point ∓1 frame"), ("drag the handles", "move in / out"),
@@ -77,30 +77,39 @@ def onehot_intervals(onehot: np.ndarray, start_frame: int, labels: list[str], fp
 
 
 def load_corpus_view(path: Path) -> dict[str, Any]:
-    """Per-utterance metadata and pose of an exported corpus, and pose by (subject, role)."""
-    out: dict[str, Any] = {"path": str(path), "utterances": {}, "pose": {}}
-    with h5py.File(path, "r") as f:
-        labels = [v.decode() if isinstance(v, bytes) else str(v) for v in f["phone_labels"][()]]
-        out["labels"] = labels
-        for uid, g in f["utterances"].items():
-            meta = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in g.attrs.items()}
-            out["utterances"][uid] = meta
-            if "pose" in g:
-                out["pose"].setdefault((str(meta["subject"]), str(meta["role"])), []).append(g["pose"][()])
-    out["pose"] = {k: np.concatenate(v) for k, v in sorted(out["pose"].items())}
-    return out
+    """An exported corpus for the panel, read lazily through learning.corpus_reader: at open only its utterance
+    index (UtteranceInfo by uid) and phone labels; arrays are read when shown (corpus_distribution, phones)."""
+    from learning.corpus_reader import Corpus
+
+    with Corpus(path) as c:
+        return {"path": str(path), "utterances": c.utterances, "labels": c.phone_labels()}
+
+
+def corpus_distribution(path: Path, utterances: dict[str, Any]) -> dict[str, Any]:
+    """Per (subject, role): pose statistics over every frame and a thinned pose sample for the plots, streamed
+    one utterance at a time (memory flat in the size of the corpus)."""
+    from learning.corpus_reader import Corpus
+
+    groups: dict[tuple[str, str], list[str]] = {}
+    for uid, u in utterances.items():
+        groups.setdefault((u.subject, u.role), []).append(uid)
+    with Corpus(path) as c:
+        stats = {k: c.summarise("pose", uids, MAX_SCATTER) for k, uids in sorted(groups.items())}
+    stats = {k: v for k, v in stats.items() if v.frames}
+    return {"pose": {k: v.sample for k, v in stats.items()}, "pose_stats": stats}
 
 
 def corpus_phones(path: str, take: str, voice: str, fps: float) -> list[tuple]:
-    """Phone intervals of one take and voice from an exported corpus (its speaker utterances' one-hots)."""
+    """Phone intervals of one take and voice from an exported corpus (its speaker utterances' one-hots; only
+    those utterances' phones are read)."""
+    from learning.corpus_reader import Corpus
+
     out = []
-    with h5py.File(path, "r") as f:
-        labels = [v.decode() if isinstance(v, bytes) else str(v) for v in f["phone_labels"][()]]
-        for g in f["utterances"].values():
-            a = g.attrs
-            if str(a["take"]) == take and str(a["voice"]) == voice and str(a["role"]) == "speaker" \
-                    and "phones" in g:
-                out += onehot_intervals(g["phones"][()], int(a["start_frame"]), labels, fps)
+    with Corpus(path) as c:
+        labels = c.phone_labels()
+        for uid, u in c.utterances.items():
+            if u.take == take and u.voice == voice and u.role == "speaker" and c.has(uid, "phones"):
+                out += onehot_intervals(c.array(uid, "phones"), u.start_frame, labels, fps)
     return sorted(out)
 
 
@@ -168,6 +177,7 @@ class Panel(PanelBase):
         self._audio: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
         self._phones: dict[tuple[str, str], list[tuple]] = {}
         self._gt: Any = False  # False: not looked up yet
+        self._distribution_stale = False  # the corpus changed while the Distribution tab was hidden
         self.fps = 60000 / 1001
         self._build()
         window.take_changed.connect(self._take_changed)
@@ -183,8 +193,10 @@ class Panel(PanelBase):
         self.tabs = QTabWidget()
         self.tabs.addTab(self._utterance_tab(), "Utterance")
         self.tabs.addTab(self._splits_tab(), "Splits && export")
-        self.tabs.addTab(self._distribution_tab(), "Distribution")
+        self.distribution_tab = self._distribution_tab()
+        self.tabs.addTab(self.distribution_tab, "Distribution")
         self.tabs.addTab(self._correlation_tab(), "Correlation")
+        self.tabs.currentChanged.connect(self._tab_changed)
         split.addWidget(self.tabs)
         split.setSizes([300, 500])
         lay.addWidget(split)
@@ -382,7 +394,7 @@ class Panel(PanelBase):
         """Read an exported corpus for the distribution view (a damaged file is reported, not fatal)."""
         try:
             self.corpus = load_corpus_view(Path(path))
-        except (OSError, KeyError) as e:
+        except (OSError, KeyError, InputError) as e:
             self.corpus = None
             self.window_.status(f"cannot read corpus {path}: {e}")
             return
@@ -391,7 +403,7 @@ class Panel(PanelBase):
         n = len(self.corpus["utterances"])
         split_n: dict[str, int] = {}
         for m in self.corpus["utterances"].values():
-            split_n[str(m["split"])] = split_n.get(str(m["split"]), 0) + 1
+            split_n[m.split] = split_n.get(m.split, 0) + 1
         self.corpus_label.setText(f"corpus {path}: {n} utterances, splits {dict(sorted(split_n.items()))}")
 
     # -- the table ------------------------------------------------------------------------------
@@ -660,19 +672,30 @@ class Panel(PanelBase):
             self.show_row(self.current)
         self.window_.status(f"corpus written: {result.utterances} utterances -> {result.corpus}")
 
+    def _tab_changed(self, _index: int) -> None:
+        """Draw the distribution when its tab is shown and the corpus changed since it was last drawn."""
+        if self._distribution_stale:
+            self.refresh_distribution()
+
     def refresh_distribution(self) -> None:
-        """Nod vs yaw coloured by roll per subject and role; Tables 6.1/6.2 statistics beside them."""
+        """Nod vs yaw coloured by roll per subject and role; Tables 6.1/6.2 statistics beside them. Only while
+        the Distribution tab is shown (the corpus's pose is read then, once): else it is marked stale."""
+        self._distribution_stale = self.tabs.currentWidget() is not self.distribution_tab
+        if self._distribution_stale:
+            return
         self.scatter_view.clear()
         self.scatters = {}
         rows = []
+        if self.corpus is not None and "pose_stats" not in self.corpus:
+            self.corpus.update(corpus_distribution(Path(self.corpus["path"]), self.corpus["utterances"]))
         if self.corpus is not None:
             cmap = pg.ColorMap([0.0, 0.5, 1.0], [(40, 90, 220), (235, 235, 235), (220, 50, 40)])
             for i, ((subject, role), pose) in enumerate(self.corpus["pose"].items()):
                 self._scatter(i, subject, role, pose, cmap)
+                st = self.corpus["pose_stats"][(subject, role)]  # over every frame, not the plotted sample
                 for j, axis in enumerate(ROT):
-                    v = pose[:, j]
-                    rows.append([subject, role, axis, float(v.max()), float(v.min()), float(v.mean()),
-                                 float(v.std()), len(v)])
+                    rows.append([subject, role, axis, float(st.maximum[j]), float(st.minimum[j]),
+                                 float(st.mean[j]), float(st.std[j]), st.frames])
         fill_table(self.stats_table, ["Subject", "Role", "Axis (deg)", "Max", "Min", "Mean", "Std", "Frames"], rows)
 
     def _scatter(self, i: int, subject: str, role: str, pose: np.ndarray, cmap: pg.ColorMap) -> None:
@@ -681,12 +704,15 @@ class Panel(PanelBase):
         p = pose[::step]
         c = roll_scale(p[:, 2])
         lim = max(float(np.abs(c).max()), 1e-6)
-        colours = cmap.map((c / lim + 1) / 2, mode="byte")
+        # a palette of COLOUR_LEVELS shared brushes: pyqtgraph renders one symbol image per distinct brush, so
+        # a brush per point cost a rendered image per point (~90 MB and 30 s for 32 000 points)
+        palette = [pg.mkBrush(QColor(*map(int, col)))
+                   for col in cmap.map(np.linspace(0.0, 1.0, COLOUR_LEVELS), mode="byte")]
+        level = np.rint((c / lim + 1) / 2 * (COLOUR_LEVELS - 1)).astype(int)
         plot = self.scatter_view.addPlot(row=i // 2, col=i % 2, title=f"{subject} {role}")
         plot.setLabel("bottom", "yaw", units="deg")
         plot.setLabel("left", "nod", units="deg")
-        sp = pg.ScatterPlotItem(p[:, 1], p[:, 0], size=4, pen=None,
-                                brush=[pg.mkBrush(QColor(*map(int, col))) for col in colours])
+        sp = pg.ScatterPlotItem(p[:, 1], p[:, 0], size=4, pen=None, brush=[palette[k] for k in level])
         plot.addItem(sp)
         self.scatters[(subject, role)] = sp
 
