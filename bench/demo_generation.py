@@ -11,12 +11,12 @@ import argparse
 import importlib
 import tempfile
 import time
-from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
 from capture import media
+from capture.rates import THESIS_FPS
 from capture.rig import Board, dyadic_rig
 from capture.synthetic.face import make_face
 from capture.synthetic.render import curtain
@@ -53,7 +53,7 @@ def main() -> None:
     board_fps = len(boards) / (time.perf_counter() - t0)
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        media.write_video(Path(d) / "x.mkv", frames, Fraction(60000, 1001), codec=gen.VIDEO_CODEC)
+        media.write_video(Path(d) / "x.mkv", frames, THESIS_FPS, codec=gen.VIDEO_CODEC)
         enc_fps = n / (time.perf_counter() - t0)
     print(f"size {spec.name} {spec.width}x{spec.height}; truth of one take ({take.frames} frames, 6 cameras) "
           f"in {t_truth:.2f} s")

@@ -39,6 +39,7 @@ def _rate(fn, seconds: float, repeats: int = 5) -> float:
 def main() -> None:
     from python_speech_features import logfbank as psf_logfbank
 
+    from capture.rates import THESIS_RATE
     from learning.features import audio as A
 
     x32 = _audio().astype(np.float32)
@@ -48,8 +49,8 @@ def main() -> None:
         "ours thesis": lambda: A.logfbank(x, A.PRESETS["thesis"]),
         "ours greenwood2018": lambda: A.logfbank(x32, A.PRESETS["greenwood2018"]),
         # the thesis author's published front end, verbatim (signed maximum, float32)
-        "python_speech_features": lambda: psf_logfbank(x32 / x32.max(), 16000, 2 / 59.94, 1 / 59.94, 40, 1024,
-                                                       preemph=0.97),
+        "python_speech_features": lambda: psf_logfbank(x32 / x32.max(), 16000, 2 / float(THESIS_RATE),
+                                                       1 / float(THESIS_RATE), 40, 1024, preemph=0.97),
     }
     try:
         import librosa

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from capture.rates import parse_rate
+from capture.rates import THESIS_FPS, as_fraction, parse_rate
 from geometry.camera import Camera, look_at
 from geometry.errors import InputError
 from geometry.rotations import euler_to_matrix
@@ -120,7 +120,7 @@ def draw_frame(panels_uv: list[np.ndarray], titles: list[str], colours: list[tup
 
 
 def animation_frames(panels: list[Panel], reference: np.ndarray, size: tuple[int, int] = (320, 360),
-                     fps: float = 59.94, triangles: np.ndarray | None = None) -> Iterator[np.ndarray]:
+                     fps: float | Fraction = THESIS_FPS, triangles: np.ndarray | None = None) -> Iterator[np.ndarray]:
     """Frames of the side-by-side animation (as many as the shortest panel)."""
     if not panels:
         raise InputError("nothing to animate", hint="give at least one pose sequence")
@@ -140,11 +140,11 @@ def animation_frames(panels: list[Panel], reference: np.ndarray, size: tuple[int
     titles = [p.title for p in panels]
     cols = [p.colour for p in panels]
     for i in range(n):
-        yield draw_frame([u[i] for u in uv], titles, cols, edges, (w, h), f"{i / fps:5.2f} s")
+        yield draw_frame([u[i] for u in uv], titles, cols, edges, (w, h), f"{i / float(fps):5.2f} s")
 
 
 def write_animation(path: str | Path, panels: list[Panel], reference: np.ndarray,
-                    audio: np.ndarray | None = None, audio_rate_hz: int = 16000, fps: float = 59.94,
+                    audio: np.ndarray | None = None, audio_rate_hz: int = 16000, fps: float | Fraction = THESIS_FPS,
                     size: tuple[int, int] = (320, 360), triangles: np.ndarray | None = None) -> dict:
     """Render the panels to an .mp4 (H.264, AAC audio when given); returns {path, frames, duration_s}."""
     from capture.media import write_video
@@ -155,9 +155,9 @@ def write_animation(path: str | Path, panels: list[Panel], reference: np.ndarray
     w, h = size
     size = (w + w % 2, h + h % 2)       # H.264 4:2:0 needs even sizes (panels side by side stay even)
     try:
-        rate = parse_rate(fps)                  # a table rate, exact (59.94 -> 60000/1001)
+        rate = parse_rate(fps)                  # a table rate, exact (NTSC n·1000/1001)
     except InputError:
-        rate = Fraction(fps).limit_denominator(1001)
+        rate = as_fraction(fps)
     n = min(len(p.pose) for p in panels)
     aud = None
     if audio is not None:

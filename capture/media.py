@@ -20,6 +20,7 @@ import numpy as np
 import soundfile as sf
 from scipy.signal import resample_poly
 
+from capture.rates import RATES, as_fraction
 from geometry.errors import InputError
 
 AUDIO_RATE_HZ = 16000
@@ -77,7 +78,7 @@ class VideoReader:
 
     @property
     def fps(self) -> Fraction:
-        """Nominal frame rate (e.g. 60000/1001)."""
+        """Nominal frame rate (a table rate when within 0.1 %, e.g. NTSC n·1000/1001)."""
         rate = self._stream.average_rate or self._stream.guessed_rate or self._stream.base_rate
         return snap_rate(Fraction(rate))
 
@@ -226,12 +227,10 @@ def luma(fr: av.VideoFrame) -> np.ndarray | None:
 
 def snap_rate(rate: Fraction) -> Fraction:
     """Snap a rate measured from coarse container timestamps (e.g. MKV's 1 ms) to the SMPTE rate within 0.1 %."""
-    from capture.rig import SMPTE_RATES
-
-    for exact in SMPTE_RATES.values():
+    for exact in RATES.values():
         if abs(float(rate) - float(exact)) <= 1e-3 * float(exact):
             return exact
-    return rate.limit_denominator(1001)
+    return as_fraction(rate)
 
 
 def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: Fraction, *, codec: str = "ffv1",
@@ -255,7 +254,7 @@ def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: Frac
     names = {"ffv1": ("ffv1", "bgr0"), "h264": ("libx264", "yuv420p"), "mjpeg": ("mjpeg", "yuvj444p"),
              "prores": ("prores_ks", "yuv422p10le")}
     name, pix = names.get(codec, (codec, "yuv420p"))
-    stream = out.add_stream(name, rate=Fraction(fps).limit_denominator(1001))
+    stream = out.add_stream(name, rate=as_fraction(fps))
     stream.height, stream.width = first.shape[:2]
     stream.pix_fmt = pix
     if start_timecode:

@@ -1,6 +1,6 @@
 """Exports of reconstructed motion for other tools: pose and points as CSV, head pose as BVH, points as C3D.
 
-BVH: one root joint "Head" with six channels at the rig's frame rate (59.94 fps): Xposition Yposition
+BVH: one root joint "Head" with six channels at the rig's frame rate (any table rate): Xposition Yposition
 Zposition (mm) then Zrotation Yrotation Xrotation (deg). BVH composes rotation channels in the order listed,
 R = Rz·Ry·Rx, which is exactly our convention (geometry.rotations). Frames without a pose hold the previous
 pose (BVH has no gaps) and are flagged in the CSV's `valid` column. C3D (via the `c3d` package) carries the

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from fractions import Fraction
 
-from capture.rates import RATES
+from capture.rates import NTSC_DENOMINATOR, RATES, THESIS_RATE, drop_frame_default
 from capture.rates import parse_rate as _parse_rate
 from capture.rates import rate_label as rate_name
 from geometry.errors import InputError
@@ -62,13 +62,13 @@ class Rig:
     subjects: list[Subject] = field(default_factory=list)
     cameras: list[CameraSpec] = field(default_factory=list)
     pairs: list[tuple[str, str]] = field(default_factory=list)
-    fps: str = "59.94"
+    fps: str = THESIS_RATE
     drop_frame: bool = True
     audio_rate_hz: int = 16000
 
     @property
     def frame_rate(self) -> Fraction:
-        """Exact frame rate (e.g. 60000/1001 for 59.94)."""
+        """Exact frame rate (the table's rational, e.g. NTSC n·1000/1001)."""
         return _parse_rate(self.fps)
 
     def camera(self, name: str) -> CameraSpec:
@@ -117,20 +117,20 @@ class Rig:
         """Inverse of to_dict."""
         return cls(subjects=[Subject(**s) for s in d.get("subjects", [])],
                    cameras=[CameraSpec(**c) for c in d.get("cameras", [])],
-                   pairs=[tuple(p) for p in d.get("pairs", [])], fps=str(d.get("fps", "59.94")),
+                   pairs=[tuple(p) for p in d.get("pairs", [])], fps=str(d.get("fps", THESIS_RATE)),
                    drop_frame=bool(d.get("drop_frame", True)), audio_rate_hz=int(d.get("audio_rate_hz", 16000)))
 
 
 def is_ntsc(rate: Fraction) -> bool:
-    """Whether a rate is an NTSC x1000/1001 rate (drop-frame timecode applies to 29.97 and 59.94)."""
-    return rate.denominator == 1001
+    """Whether a rate is an NTSC n·1000/1001 rate (drop-frame timecode: capture.rates.drop_frame_default)."""
+    return rate.denominator == NTSC_DENOMINATOR
 
 
-def custom_rig(subjects: dict[str, list[str]], pairs: list[tuple[str, str]] | None = None, fps: str = "59.94",
+def custom_rig(subjects: dict[str, list[str]], pairs: list[tuple[str, str]] | None = None, fps: str = THESIS_RATE,
                width: int = 720, height: int = 1280) -> Rig:
     """Any rig: subjects with 1..n cameras each; pairs default to neighbours in each subject's camera list."""
     rig = Rig(fps=rate_name(_parse_rate(fps)))
-    rig.drop_frame = rig.fps in ("29.97", "59.94")
+    rig.drop_frame = drop_frame_default(rig.frame_rate)
     positions = {1: ("centre",), 2: ("left", "right"), 3: ("left", "centre", "right")}
     for i, (name, cams) in enumerate(subjects.items()):
         if not cams:
@@ -165,7 +165,7 @@ def load_rig_file(path: str) -> Rig:
     except (KeyError, TypeError, ValueError):
         raise InputError("the rig file needs [[subjects]] tables with name and cameras", path=path,
                          hint='e.g. fps = "25"  [[subjects]] name = "S1" cameras = ["cam"]') from None
-    return custom_rig(subjects, pairs, fps=str(d.get("fps", "59.94")))
+    return custom_rig(subjects, pairs, fps=str(d.get("fps", THESIS_RATE)))
 
 
 def dyadic_rig(width: int = 720, height: int = 1280, subjects: tuple[str, ...] = ("A", "B")) -> Rig:

@@ -15,6 +15,7 @@ from typing import Any
 import h5py
 
 from capture.journal import applier
+from capture.rates import THESIS_FPS
 from geometry.errors import InputError
 
 log = logging.getLogger("headpose.utterances")
@@ -22,7 +23,7 @@ log = logging.getLogger("headpose.utterances")
 ROLES = ("speaker", "listener", "neutral", "chatter")
 EDITABLE: dict[str, type] = {"start_frame": int, "end_frame": int, "excluded": bool, "role": str,
                              "transcript": str, "excluded_spans": list, "voice": str}
-FPS = Fraction(60000, 1001)
+FPS = THESIS_FPS
 
 
 def clean_changes(changes: dict[str, Any]) -> dict[str, Any]:

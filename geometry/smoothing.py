@@ -13,7 +13,7 @@ from scipy.signal import butter, sosfiltfilt
 from geometry.errors import InputError
 
 
-def lowpass(x: np.ndarray, cutoff_hz: float, fps: float = 60000 / 1001, order: int = 4) -> np.ndarray:
+def lowpass(x: np.ndarray, cutoff_hz: float, fps: float, order: int = 4) -> np.ndarray:
     """Zero-phase low-pass of x (T, ...) along axis 0 at cutoff_hz for a signal sampled at fps."""
     x = np.asarray(x, float)
     nyq = fps / 2

@@ -19,6 +19,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from capture.rates import THESIS_RATE, parse_rate
 from capture.store import new_h5
 from geometry.errors import InputError
 from learning.features.phones import PHONE_LABELS
@@ -85,7 +86,7 @@ def fit_scalers(items: list[CorpusItem]) -> dict[str, tuple[np.ndarray, np.ndarr
 
 
 def export(path: str | os.PathLike, items: list[CorpusItem], *, seed: int, provenance: dict[str, Any],
-           fps: str = "59.94", audio_rate_hz: int = 16000) -> Path:
+           fps: str = THESIS_RATE, audio_rate_hz: int = 16000) -> Path:
     """Write the corpus HDF5 (atomically: a temporary file renamed into place)."""
     path = Path(path)
     if not items:
@@ -157,28 +158,26 @@ def info(path: str | os.PathLike) -> dict[str, Any]:
     with f:
         if "utterances" not in f or int(f.attrs.get("schema_version", -1)) < 0:
             raise InputError("not a head-pose corpus (no /utterances)", path=path)
-        fps = float(parse_fps(_text(f.attrs.get("fps", "59.94"))))
+        fps = float(parse_rate(_text(f.attrs.get("fps", THESIS_RATE))))
         groups: dict[str, list[np.ndarray]] = {}
         counts: dict[str, int] = {}
+        lengths: dict[str, int] = {}
         for g in f["utterances"].values():
             key = f"{_text(g.attrs['split'])}/{_text(g.attrs['subject'])}/{_text(g.attrs['role'])}"
-            pose = g["pose"][()] if "pose" in g else np.zeros((0, 6), np.float32)
+            pose = g["pose"][()] if "pose" in g else np.zeros((0, 6), np.float32)  # none: a one-camera corpus
             groups.setdefault(key, []).append(pose)
             counts[key] = counts.get(key, 0) + 1
+            n = len(pose) if "pose" in g else int(g.attrs["end_frame"]) - int(g.attrs["start_frame"])
+            lengths[key] = lengths.get(key, 0) + n
         out = {"path": str(path), "fps": _text(f.attrs.get("fps")), "seed": int(f.attrs.get("seed", 0)),
                "utterances": sum(counts.values()),
                "splits": {s: int(len(f["splits"][s])) for s in SPLITS if "splits" in f and s in f["splits"]},
                "provenance": json.loads(_text(f.attrs.get("provenance", "{}"))), "groups": {}}
         for key in sorted(groups):
             poses = groups[key]
-            frames = int(sum(len(p) for p in poses))
-            cat = np.concatenate(poses) if frames else np.zeros((0, 6))
+            frames = lengths[key]
+            cat = np.concatenate(poses)
             out["groups"][key] = {"utterances": counts[key], "frames": frames,
                                   "duration_s": frames / fps, "pose": axis_stats(cat)}
         out["frames"] = int(sum(g["frames"] for g in out["groups"].values()))
     return out
-
-
-def parse_fps(text: str) -> float:
-    """'59.94' (NTSC, exactly 60000/1001) or a number -> frames per second."""
-    return 60000 / 1001 if text.strip() == "59.94" else float(text)

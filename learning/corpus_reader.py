@@ -16,6 +16,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from capture.rates import THESIS_RATE
 from geometry.errors import InputError
 
 SCHEMA_VERSION = 1
@@ -25,6 +26,7 @@ STREAM_WIDTHS: dict[str, int | None] = {
     "logfbank": 40, "mfcc": 40, "energy": 1, "f0": 2, "phones": 71, "pose": 6, "pca": None,
 }
 MIN_STD = 1e-6
+POSE_STREAMS = ("pose", "pca")  # from reconstruction: absent from a one-camera corpus
 
 
 @dataclass(frozen=True)
@@ -64,7 +66,7 @@ class Corpus:
             raise InputError(f"not a readable HDF5 corpus ({e})", path=self.path,
                              hint="rebuild the corpus; the file is damaged or not HDF5") from None
         self._check_schema()
-        self.fps = _text(self._f.attrs.get("fps", "59.94"))
+        self.fps = _text(self._f.attrs.get("fps", THESIS_RATE))
         self.audio_rate_hz = int(self._f.attrs.get("audio_rate_hz", 16000))
         self.seed = int(self._f.attrs.get("seed", 0))
         self.provenance = _text(self._f.attrs.get("provenance", "{}"))
@@ -144,13 +146,14 @@ class Corpus:
                                      path=self.path, hint="rebuild the corpus with this software's features")
                 return w
             break
-        raise InputError(f"corpus has no '{stream}' stream", path=self.path,
-                         hint="rebuild the corpus with that feature, or train on another one")
+        self._missing(stream)
 
     def array(self, uid: str, stream: str) -> np.ndarray:
         """One utterance's stream as float32 (frames × width)."""
         g = self._f["utterances"][uid]
         if stream not in g:
+            if self.no_pose and stream in POSE_STREAMS:
+                self._missing(stream)
             raise InputError(f"utterance {uid} has no '{stream}' stream", path=self.path,
                              hint="rebuild the corpus")
         a = np.asarray(g[stream][()], dtype=np.float32)
@@ -159,12 +162,29 @@ class Corpus:
     def scaler(self, stream: str) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) fitted on the train split; std floored so constant columns stay finite."""
         key = f"scalers/{stream}"
+        if key not in self._f and self.no_pose and stream in POSE_STREAMS:
+            self._missing(stream)
         if key not in self._f:
             raise InputError(f"corpus has no scaler for '{stream}'", path=self.path,
                              hint="rebuild the corpus (scalers are fitted on the train split)")
         mean = np.asarray(self._f[key]["mean"][()], dtype=np.float32).reshape(-1)
         std = np.asarray(self._f[key]["std"][()], dtype=np.float32).reshape(-1)
         return mean, np.where(std > MIN_STD, std, 1.0).astype(np.float32)
+
+    @property
+    def no_pose(self) -> str:
+        """Why the corpus has no 3D pose streams (a one-camera rig, not reconstructed), or "" when it has them."""
+        prov = _json(self.provenance)
+        return str(prov.get("no_pose", "")) if isinstance(prov, dict) else ""
+
+    def _missing(self, stream: str) -> None:
+        """Refuse, in one line, a stream the corpus does not hold (saying why when it is the 3D pose)."""
+        if self.no_pose and stream in POSE_STREAMS:
+            raise InputError(f"the corpus has no '{stream}' stream ({self.no_pose})", path=self.path,
+                             hint="models need 3D head pose: reconstruct a rig with two calibrated views per "
+                             "subject, then export the corpus again")
+        raise InputError(f"corpus has no '{stream}' stream", path=self.path,
+                         hint="rebuild the corpus with that feature, or train on another one")
 
     def phone_labels(self) -> list[str]:
         """The one-hot column labels of the phones stream."""

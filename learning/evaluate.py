@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from capture.rates import THESIS_FPS, parse_rate
 from learning import diversity
 from learning import metrics as M
 from learning.nulls import (
@@ -188,7 +189,7 @@ def chance_cca_per_utterance(truths: list[np.ndarray], refs: list[np.ndarray], f
     return {"mean": float(np.mean(vals)), "p95": float(np.percentile(vals, 95)), "draws": len(vals)}
 
 
-def evaluate_pairs(pairs: list[Pair], *, fps: float = 59.94, audio_rate_hz: float = 16000.0,
+def evaluate_pairs(pairs: list[Pair], *, fps: float = float(THESIS_FPS), audio_rate_hz: float = 16000.0,
                    reference: dict[str, list[np.ndarray]] | None = None,
                    train_pairs: list[Pair] | None = None, seed: int = 0, model: str = "model") -> dict:
     """Score predictions and every null on the same utterances; see the module doc for the shape."""
@@ -372,7 +373,7 @@ def evaluate_run_pairs(run_dir: str, corpus_path: str, split: str = "test", samp
     is_cvae = run.arch == "cvae"
     n_samples = samples if samples is not None else (100 if is_cvae else 1)
     with Corpus(corpus_path) as c:
-        fps = float(c.fps)
+        fps = float(parse_rate(c.fps))  # the exact table rate ("59.94" is 60000/1001)
         rate = float(c.audio_rate_hz)
     report(0.1, f"predicting {split}")
     pairs = _run_pairs(run, corpus_path, split, n_samples, seed, with_audio=True)

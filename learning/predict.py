@@ -159,15 +159,15 @@ class FrontEnd:
 
 def front_end(run: Run) -> FrontEnd:
     """The run's feature settings and frame rate, read from its corpus (attrs fps, audio_rate_hz, provenance)."""
-    from capture.rates import parse_rate
+    from capture.rates import THESIS_RATE, parse_rate
 
     feature = str(run.config["features"])
     corpus = Path(str(run.config.get("corpus", "")))
-    preset_name, fps_text, rate_hz, source = "thesis", "59.94", SAMPLE_RATE_HZ, "defaults (run's corpus not found)"
+    preset_name, fps_text, rate_hz, source = "thesis", THESIS_RATE, SAMPLE_RATE_HZ, "defaults (run's corpus not found)"
     if corpus.is_file():
         with Corpus(corpus) as c:
             prov = json.loads(c.provenance) if c.provenance.strip().startswith("{") else {}
-            preset_name, fps_text, rate_hz = prov.get("preset") or "thesis", c.fps or "59.94", c.audio_rate_hz
+            preset_name, fps_text, rate_hz = prov.get("preset") or "thesis", c.fps or THESIS_RATE, c.audio_rate_hz
         source = str(corpus)
     fps = parse_rate(fps_text)
     # the corpus job frames every preset on the exact video clock (one feature frame per video frame)

@@ -8,6 +8,7 @@ or as (utterances × frames × 3) arrays padded with NaN; `uids` may name them.
 
 from __future__ import annotations
 
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -82,4 +83,17 @@ def read_many(paths: list[str | Path]) -> list[dict]:
     out = []
     for p in paths:
         out.extend(read_sequences(p))
+    return out
+
+
+def stated_rates(paths: list[str | Path]) -> dict[str, Fraction]:
+    """The frame rate each file states in its `fps` array ('25', '60000/1001', 59.94 ...), for files that do."""
+    from capture.rates import parse_rate
+
+    out = {}
+    for p in paths:
+        d = _load(Path(p))
+        if "fps" in d:
+            v = d["fps"].item()
+            out[str(p)] = parse_rate(v.decode() if isinstance(v, bytes) else v)
     return out

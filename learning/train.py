@@ -439,6 +439,7 @@ def _load_data(cfg: dict[str, Any]) -> Data:
     """Standardised train and val windows of the config's utterances (sets cfg["subject"] when defaulted)."""
     with Corpus(cfg["corpus"]) as corpus:
         role, subject = data_filter(cfg, corpus)
+        cfg["fps"] = corpus.fps  # the corpus clock (config.json, summary.json): windows are frames at this rate
         inputs, targets = selections(cfg)
         xs, ys = scaler_for(corpus, inputs), scaler_for(corpus, targets)
         n, pad = int(cfg["window"]), bool(cfg["pad"])
@@ -608,6 +609,7 @@ def _summary(s: Session) -> dict[str, Any]:
     """The run summary (also summary.json and the log's done record on rank 0)."""
     st = s.state
     summary = {"run_dir": str(s.where.run_dir), "model": s.cfg["model"], "subject": s.cfg.get("subject"),
+               "fps": s.cfg.get("fps"),
                "best_val_loss": st.best, "best_epoch": st.best_epoch, "epochs_run": len(st.history),
                "stop_reason": st.stop or "epochs", "history": st.history, "world": s.where.world}
     if s.where.rank == 0:

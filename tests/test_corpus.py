@@ -11,8 +11,6 @@ from geometry.errors import InputError
 from learning.corpus import assign_splits, info
 from learning.correlation import cca_table, pearson_table
 
-FPS = 60000 / 1001
-
 
 def test_held_out_test_is_reproducible_and_disjoint():
     ids = [f"T{t:02d}-u{u:02d}" for t in range(12) for u in range(5)]
@@ -47,23 +45,25 @@ def test_pearson_and_cca_tables_recover_a_planted_relation():
     assert c["mean"] > 0.9 and c["conc"] > 0.9
 
 
-def _project(tmp_path, *, with_pose: bool = True):
-    """A two-subject project: 2 takes of tones, pose linked to energy, utterance table, TextGrids."""
+def _project(tmp_path, *, with_pose: bool = True, rig=None, frames: int = 600):
+    """A two-subject project (the thesis rig unless `rig`): 2 takes of tones at the rig's rate, random pose,
+    utterance table, TextGrids."""
     from capture.project import Project, Take
     from capture.rig import dyadic_rig
     from capture.store import write_array
     from capture.textgrid import write_textgrid
     from capture.utterances import write_table
 
-    p = Project.create(tmp_path / "proj", dyadic_rig(), name="t")
+    rig = rig or dyadic_rig()
+    p = Project.create(tmp_path / "proj", rig, name="t")
+    fps = float(rig.frame_rate)
     rows = []
     rng = np.random.default_rng(1)
-    frames = 600
     with p.store.transaction() as f:
         for ti in range(2):
             take = f"T{ti + 1:02d}"
             p.add_take(Take(take, frames=frames))
-            n = int(np.ceil(frames / FPS * 16000))
+            n = int(np.ceil(frames / fps * 16000))
             t = np.arange(n) / 16000
             for si, s in enumerate(("A", "B")):
                 env = (np.sin(2 * np.pi * (0.5 + si) * t) > 0).astype(float)
@@ -74,7 +74,9 @@ def _project(tmp_path, *, with_pose: bool = True):
                     write_array(f, f"takes/{take}/{s}/pose", pose, units="deg,mm", stage="reconstruct")
                     write_array(f, f"takes/{take}/{s}/pca", rng.normal(size=(frames, 8)).astype(np.float32),
                                 units="std", stage="reconstruct")
-                dur = frames / FPS
+                    write_array(f, f"takes/{take}/{s}/shape3d", rng.normal(size=(frames, 5, 3)).astype(
+                        np.float32), units="mm", stage="reconstruct")
+                dur = frames / fps
                 write_textgrid(p.root / "media" / "textgrids" / f"{take}_{s}.TextGrid",
                                {"words": [(0.5, 1.0, "hello")], "phones": [(0.5, 0.7, "HH"), (0.7, 1.0, "AH")]},
                                dur)
@@ -123,10 +125,19 @@ def test_corpus_job_exports_the_common_schema(tmp_path):
         assert list(f1["splits"]["test"][()]) == list(f2["splits"]["test"][()])
 
 
-def test_corpus_without_reconstruction_says_what_to_run(tmp_path):
+def test_corpus_without_reconstruction_exports_speech_and_says_what_to_run(tmp_path):
     from app.jobs import corpus as job
+    from capture.store import write_array
 
     p = _project(tmp_path, with_pose=False)
+    res = job.run(p, JobContext())
+    assert res["pose"] is False and res["notes"] == [job.NOT_RECONSTRUCTED_NOTE] and res["utterances"] == 14
+    with h5py.File(res["corpus"], "r") as f:
+        g = f["utterances"]["T01-u01-A-speaker"]
+        assert "logfbank" in g and "pose" not in g and "pca" not in g
+    with p.store.transaction() as f:  # one take/subject reconstructed and not the others: refused, never mixed
+        write_array(f, "takes/T01/A/pose", np.zeros((600, 6), np.float32), units="deg,mm", stage="reconstruct")
+        write_array(f, "takes/T01/A/pca", np.zeros((600, 8), np.float32), units="std", stage="reconstruct")
     with pytest.raises(InputError, match="run headpose reconstruct first"):
         job.run(p, JobContext())
 

@@ -21,7 +21,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from capture.rates import THESIS_FPS
 from capture.store import STATUS
+
+MAX_UNCERTAIN_RUN_S = 2.0  # consecutive uncertain time before a run counts as lost (frames: the rig's rate)
 
 
 @dataclass
@@ -40,7 +43,7 @@ class Thresholds:
     jump_uncertain: float = 0.08
     jump_failed: float = 0.25
     detector_iou_min: float = 0.3
-    max_uncertain_run: int = 120  # consecutive uncertain frames (2 s at 59.94 fps) before the run counts as lost
+    max_uncertain_run: int = round(MAX_UNCERTAIN_RUN_S * THESIS_FPS)  # in frames; track_options: the rig's rate
 
     def to_dict(self) -> dict:
         """Plain dict (stored as provenance)."""

@@ -58,6 +58,8 @@ def _export(args: argparse.Namespace) -> int:
     else:
         print(f"{res['utterances']} utterances, {res['frames']} frames -> {res['corpus']} "
               f"(splits {res['splits']})")
+        for note in res.get("notes", []):
+            print(f"note: {note}")
     return 0
 
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from app.commands._common import add_force, bounded, check_output, cli_context, emit_json, positive_int
+from app.commands._common import add_force, check_output, cli_context, emit_json, positive_int
+from capture.rates import RATES, THESIS_RATE
 
 COMMAND = "evaluate"
 HELP = "score predictions (RMSE, Pearson r, CCA three ways, motion statistics) beside null baselines"
@@ -18,8 +19,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--truth", nargs="+", help="ground-truth .npz file(s): rotation (frames×3 deg), "
                    "optional translation, shapes, audio; stacked with 'index' or one file per utterance")
     p.add_argument("--pred", nargs="+", help="prediction .npz file(s), same layout, paired by uid or order")
-    p.add_argument("--fps", type=bounded(float, 1.0, 1000.0), default=59.94,
-                   help="frame rate of the sequences (default 59.94)")
+    p.add_argument("--fps", default=None, help=f"frame rate of the sequences ({', '.join(RATES)}; default: the "
+                   f"files' own 'fps', else {THESIS_RATE})")
     p.add_argument("--seed", type=int, default=0, help="seed of the random nulls and permutations")
     p.add_argument("--out", help="also write the full result as JSON here")
     add_force(p)
@@ -104,7 +105,24 @@ def _from_files(args: argparse.Namespace) -> dict:
         pairs.append(Pair(uid=t["uid"], truth=t["pose"], pred=p["pose"], samples=p["samples"],
                           audio=None if audio is None else np.asarray(audio, float), extras=extras))
     rate = matched[0][0]["audio_rate_hz"]
-    return evaluate_pairs(pairs, fps=args.fps, audio_rate_hz=rate, seed=args.seed, model="prediction")
+    fps = sequences_rate(args.fps, [*args.truth, *args.pred])
+    return evaluate_pairs(pairs, fps=float(fps), audio_rate_hz=rate, seed=args.seed, model="prediction")
+
+
+def sequences_rate(flag: str | None, paths: list[str]):
+    """The frame rate to score at: --fps, else the rate the files state ('fps'), else the thesis rate;
+    a flag or a file that disagrees with another file is refused in one line."""
+    from capture.rates import THESIS_FPS, parse_rate, rate_label
+    from geometry.errors import InputError
+    from learning.sequences import stated_rates
+
+    stated = stated_rates(paths)
+    rates = set(stated.values()) | ({parse_rate(flag)} if flag else set())
+    if len(rates) > 1:
+        said = ", ".join(f"{p}: {rate_label(r)}" for p, r in stated.items())
+        raise InputError(f"the sequences disagree on the frame rate ({said}{', --fps ' + flag if flag else ''})",
+                         path=next(iter(stated)), hint="predict truth and prediction at one rate")
+    return rates.pop() if rates else THESIS_FPS
 
 
 def check_pair(truth: dict, pred: dict) -> None:

@@ -7,9 +7,10 @@ import sys
 from fractions import Fraction
 
 from app.commands._common import add_force, check_output, emit_json, existing_file
+from capture.rates import RATES, THESIS_RATE
 
 COMMAND = "features"
-HELP = "extract speech features (one frame per video frame, 59.94 fps unless --fps) from an audio file"
+HELP = f"extract speech features (one frame per video frame, {THESIS_RATE} fps unless --fps) from an audio file"
 KINDS = ("logfbank", "mfcc", "energy", "f0")  # learning.features.extract.EXTRACTORS
 
 
@@ -19,8 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kind", choices=KINDS, default="logfbank")
     p.add_argument("--preset", choices=("thesis", "greenwood2018"), default="thesis")
     p.add_argument("--out", required=True, help="output .npy (frames x dims, float32)")
-    p.add_argument("--fps", default="59.94", help="video frame rate: window 2 frames, hop 1 frame "
-                   "(23.976, 24, 25, 29.97, 30, 50, 59.94, 60; default 59.94)")
+    p.add_argument("--fps", default=THESIS_RATE, help="video frame rate: window 2 frames, hop 1 frame "
+                   f"({', '.join(RATES)}; default {THESIS_RATE})")
     p.add_argument("--frames", default=None, help="emit exactly this many frames (the take's video)")
     add_force(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")

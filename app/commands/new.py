@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from app.commands._common import emit_json
+from capture.rates import RATES, THESIS_RATE
 from geometry.errors import InputError
 
 COMMAND = "new"
@@ -14,7 +15,7 @@ HELP = "create a new, empty project folder (default: the thesis rig, 2 subjects 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", help="folder to create the project in")
     p.add_argument("--name", help="project name (default: the folder name)")
-    p.add_argument("--fps", default=None, help="frame rate: 23.976 24 25 29.97 30 50 59.94 60 (default 59.94)")
+    p.add_argument("--fps", default=None, help=f"frame rate: {' '.join(RATES)} (default {THESIS_RATE})")
     p.add_argument("--subject", action="append", default=[], metavar="NAME=CAM[,CAM...]",
                    help="a subject and their cameras (repeat per subject); none: the thesis template")
     p.add_argument("--pair", action="append", default=None, metavar="CAM-CAM",
@@ -50,6 +51,7 @@ def parse_pairs(items: list[str]) -> list[tuple[str, str]]:
 
 def make_rig(args: argparse.Namespace):
     """The rig the flags (or the rig file) describe; no --subject and no --rig: the thesis template."""
+    from capture.rates import drop_frame_default
     from capture.rig import custom_rig, dyadic_rig, load_rig_file
 
     if args.rig:
@@ -65,10 +67,10 @@ def make_rig(args: argparse.Namespace):
         rig = dyadic_rig()
         rig.fps = args.fps or rig.fps
         rig.validate()
-        rig.drop_frame = rig.fps in ("29.97", "59.94")
+        rig.drop_frame = drop_frame_default(rig.frame_rate)
         return rig
     pairs = parse_pairs(args.pair) if args.pair is not None else None
-    return custom_rig(parse_subjects(args.subject), pairs, fps=args.fps or "59.94")
+    return custom_rig(parse_subjects(args.subject), pairs, fps=args.fps or THESIS_RATE)
 
 
 def run(args: argparse.Namespace) -> int:

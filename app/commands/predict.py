@@ -50,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
             arrays[f"pred:{uid}"] = r["pred"]
             arrays[f"truth:{uid}"] = r["truth"]
         arrays["uids"] = np.array(list(res))
+        arrays["fps"] = np.array(corpus_rate(src))  # the corpus clock, for animate and evaluate
         summary["utterances"] = len(res)
     else:
         arrays, info = predict_audio_arrays(run_, src, samples=args.samples, seed=args.seed)
@@ -62,6 +63,16 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"wrote {summary['utterances']} prediction(s) to {out}")
     return 0
+
+
+def corpus_rate(path: Path) -> str:
+    """A corpus's frame rate as an exact fraction ('25/1', '60000/1001')."""
+    from capture.rates import parse_rate
+    from learning.corpus_reader import Corpus
+
+    with Corpus(path) as c:
+        rate = parse_rate(c.fps)
+    return f"{rate.numerator}/{rate.denominator}"
 
 
 def _checked_out(out: Path, inputs: list[Path], force: bool) -> Path:

@@ -6,6 +6,8 @@ Inputs per take and subject: audio from the store (/takes/<take>/audio/<subject>
 file; phones from a TextGrid (stage setting corpus.textgrids {take: {subject: path}}, else
 media/textgrids/<take>_<subject>.TextGrid); pose and PCA from reconstruction
 (/takes/<take>/<subject>/pose, pca) — or, with pose_source="groundtruth", from a demo project's ground truth.
+A rig with one camera per subject (or a project not reconstructed yet) exports what exists: utterances, audio,
+speech features and phones, without the pose and PCA streams, and says why in the report's `notes`.
 """
 
 from __future__ import annotations
@@ -19,9 +21,12 @@ import numpy as np
 from app.jobs.base import JobContext
 from app.jobs.settings import layered
 from capture.project import Project
+from capture.rates import THESIS_FPS
 from geometry.errors import InputError
 
 STAGE = "corpus"
+ONE_CAMERA_NOTE = "no 3D pose: this rig has one camera per subject; reconstruction needs two calibrated views"
+NOT_RECONSTRUCTED_NOTE = "no 3D pose: the project is not reconstructed yet (run headpose reconstruct)"
 DEFAULTS = {"preset": "thesis", "seed": 0, "test_fraction": 0.1, "val_fraction": 0.1,
             "pose_source": "store", "roles": ["speaker", "listener"], "max_gap_frames": 12,
             "min_piece_frames": 60}
@@ -75,7 +80,7 @@ def write_groundtruth_textgrids(project: Project, gt: Any, st: dict[str, Any]) -
             p = textgrid_path(project, take, subject, st)
             if p.exists():
                 continue
-            dur = gt.frames[take] * 1001 / 60000
+            dur = float(gt.frames[take] / project.config.rig.frame_rate)
             write_textgrid(p, {"words": gt.words[take].get(subject, []), "phones": phones}, dur)
             n += 1
     return n
@@ -100,7 +105,7 @@ def take_phones(project: Project, take: str, subject: str, n_frames: int, st: di
     return one_hot(mapped, n_frames), frac, unmapped
 
 
-def take_features(audio: np.ndarray, n_frames: int, preset_name: str, fps: Fraction = Fraction(60000, 1001)
+def take_features(audio: np.ndarray, n_frames: int, preset_name: str, fps: Fraction = THESIS_FPS
                   ) -> dict[str, np.ndarray]:
     """LogfBank, MFCC, energy and F0 with exactly n_frames rows (exact clock of the rig's frame rate)."""
     from dataclasses import replace
@@ -125,9 +130,28 @@ def take_motion(project: Project, take: str, subject: str, st: dict[str, Any], g
     pose = project.store.array(f"/takes/{take}/{subject}/pose")
     pca = project.store.array(f"/takes/{take}/{subject}/pca")
     if pose is None or pca is None:
-        raise InputError(f"take {take}: no pose/pca for subject {subject}; run headpose reconstruct first",
-                         path=project.store.path, hint="or export with --pose-source groundtruth (demo)")
+        raise InputError(f"take {take}: no pose/pca for subject {subject} while other takes or subjects have "
+                         "them; run headpose reconstruct first", path=project.store.path,
+                         hint="reconstruct every take (a corpus has pose for all utterances or for none)")
     return np.asarray(pose, np.float32), np.asarray(pca, np.float32)
+
+
+def missing_pose_note(project: Project, keys: set[tuple[str, str]], st: dict[str, Any]) -> str | None:
+    """Why the corpus carries no 3D pose, or None when every (take, subject) has pose and PCA (or ground truth).
+
+    None of them reconstructed: one camera per subject (or not reconstructed yet) -> a speech-only corpus;
+    some of them: take_motion refuses the rest, so a corpus never mixes utterances with and without pose.
+    """
+    if st["pose_source"] == "groundtruth":
+        return None
+    has = [project.store.exists(f"/takes/{t}/{s}/pose") and project.store.exists(f"/takes/{t}/{s}/pca")
+           for t, s in keys]
+    if any(has) or not keys:
+        return None
+    rig = project.config.rig
+    if all(len(rig.camera_names(s)) < 2 for _, s in keys):
+        return ONE_CAMERA_NOTE
+    return NOT_RECONSTRUCTED_NOTE
 
 
 def utterance_rows(project: Project, gt: Any) -> list[dict[str, Any]]:
@@ -150,6 +174,7 @@ def utterance_rows(project: Project, gt: Any) -> list[dict[str, Any]]:
 def build_items(project: Project, ctx: JobContext, st: dict[str, Any]) -> tuple[list, dict[str, Any]]:
     """Curated CorpusItems and a report (frames match, phones mapped)."""
     from learning.corpus import CorpusItem
+    from learning.features.audio import SAMPLE_RATE_HZ
 
     gt = _groundtruth(project)
     if gt is not None:
@@ -172,23 +197,26 @@ def build_items(project: Project, ctx: JobContext, st: dict[str, Any]) -> tuple[
             match.append(all(len(v) == n for v in f.values()))
             mapped.append(frac)
             unmapped.update(bad)
-    motion = {}
+    no_pose = missing_pose_note(project, {(r["take"], r["subject"]) for r in rows}, st)
+    fps = project.config.rig.frame_rate
+    motion: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
     items = []
     dropped: list[str] = []
     split_up: list[str] = []
     for r in rows:
         key = (r["take"], r["subject"])
-        if key not in motion:
+        if no_pose is None and key not in motion:
             motion[key] = take_motion(project, r["take"], r["subject"], st, gt)
-        pose, pca = motion[key]
+        pose, pca = motion.get(key, (None, None))
         voice = r.get("voice") or r["subject"]
         a, b = int(r["start_frame"]), int(r["end_frame"])
         n = int(project.config.takes[r["take"]].frames)
-        a, b = max(0, a), min(n, b, len(pose))
+        a, b = max(0, a), min(n, b, n if pose is None else len(pose))
         if b - a < 2:
             continue
         gap = int(st["max_gap_frames"])
-        pieces = valid_pieces(pose[a:b], pca[a:b], gap, int(st["min_piece_frames"]))
+        pieces = [(0, b - a)] if pose is None else valid_pieces(pose[a:b], pca[a:b], gap,
+                                                                int(st["min_piece_frames"]))
         if not pieces:  # no stretch of it was reconstructed: never hand NaN downstream
             dropped.append(r["id"] + "-" + r["subject"])
             continue
@@ -196,9 +224,10 @@ def build_items(project: Project, ctx: JobContext, st: dict[str, Any]) -> tuple[
         for k, (pa, pb) in enumerate(pieces):
             fa, fb = a + pa, a + pb
             streams = {name: v[fa:fb] for name, v in feats[(r["take"], voice)].items()}
-            streams["pose"], _ = fill_short_gaps(pose[fa:fb], gap)
-            streams["pca"], _ = fill_short_gaps(pca[fa:fb], gap)
-            s0, s1 = (int(round(t * 16000 * 1001 / 60000)) for t in (fa, fb))
+            if pose is not None:
+                streams["pose"], _ = fill_short_gaps(pose[fa:fb], gap)
+                streams["pca"], _ = fill_short_gaps(pca[fa:fb], gap)
+            s0, s1 = (int(round(t * SAMPLE_RATE_HZ / fps)) for t in (fa, fb))
             suffix = "" if len(pieces) == 1 and (pa, pb) == (0, b - a) else f"-p{k + 1}"
             if suffix:
                 split_up.append(r["id"] + "-" + r["subject"])
@@ -207,7 +236,10 @@ def build_items(project: Project, ctx: JobContext, st: dict[str, Any]) -> tuple[
     report = {"feature_frames_match": float(np.mean(match)) if match else 0.0,
               "phones_mapped_fraction": float(np.mean(mapped)) if mapped else 0.0,
               "unmapped_phones": sorted(unmapped), "dropped_missing_pose": dropped,
-              "split_at_missing_pose": sorted(set(split_up))}
+              "split_at_missing_pose": sorted(set(split_up)), "pose": no_pose is None,
+              "notes": [] if no_pose is None else [no_pose]}
+    if no_pose is not None:
+        ctx.event(stage=STAGE, note=no_pose)
     if dropped:
         ctx.event(stage=STAGE, dropped_missing_pose=dropped)
     return items, report
@@ -274,6 +306,7 @@ def run(project: Project, ctx: JobContext, *, out: str | Path | None = None, **o
                   "preset": st["preset"], "seed": int(st["seed"]), "max_gap_frames": int(st["max_gap_frames"]),
                   "dropped_missing_pose": report["dropped_missing_pose"],
                   "split_at_missing_pose": report["split_at_missing_pose"],
+                  **({} if report["pose"] else {"no_pose": report["notes"][0]}),
                   "test_fraction": st["test_fraction"], "val_fraction": st["val_fraction"]}
     export(out, items, seed=int(st["seed"]), provenance=provenance, fps=project.config.rig.fps)
     ctx.report(1.0, "corpus written")

@@ -16,19 +16,22 @@ from typing import Any
 import numpy as np
 
 from app.jobs.base import JobContext
+from capture.rates import THESIS_FPS
 from capture.store import STATUS, write_array
 from geometry.errors import InputError
+from tracking import quality
 
 STREAM_KEYS = ("landmarks", "fit_error", "status", "iterations", "point_source", "badness")
 UNITS = {"landmarks": "px", "fit_error": "relative RMS residual", "status": "capture.store.STATUS code",
          "iterations": "count", "point_source": "capture.store.STATUS code", "badness": "1 = failure level"}
 
 
-# The tracker's frame-count limits as durations (s): at 59.94 fps they are today's 30, 3, 12 and 120 frames.
+# The tracker's frame-count limits as durations (s): at the thesis rate they are today's 30, 3, 12 and 120 frames.
 CADENCE_S = {"detect_every": 0.5, "detect_lost_every": 0.05, "lost_every_other": 0.2}
-MAX_UNCERTAIN_RUN_S = 2.0
-# The landmark-jump limits as face fractions per second (today's 0.08 and 0.25 per frame at 59.94 fps).
-JUMP_PER_S = {"jump_uncertain": 0.08 * 60000 / 1001, "jump_failed": 0.25 * 60000 / 1001}
+MAX_UNCERTAIN_RUN_S = quality.MAX_UNCERTAIN_RUN_S
+# The landmark-jump limits as face fractions per second (today's 0.08 and 0.25 per frame at the thesis rate).
+JUMP_PER_S = {k: getattr(quality.Thresholds, k) * THESIS_FPS.numerator / THESIS_FPS.denominator
+              for k in ("jump_uncertain", "jump_failed")}
 
 
 def track_options(fps: float, overwrite_edits: bool = False):
@@ -62,7 +65,7 @@ def track_stream_task(task: dict[str, Any]) -> dict[str, Any]:
     if multiprocessing.parent_process() is not None:  # a pool worker: its own process, streams run in parallel
         cv2.setNumThreads(1)  # OpenCV's images here are small, its thread pool only burns CPU time
     model = model_io.load(task["model"])
-    opts = track_options(float(task.get("fps", 60000 / 1001)), bool(task.get("overwrite_edits", False)))
+    opts = track_options(float(task.get("fps", THESIS_FPS)), bool(task.get("overwrite_edits", False)))
     with open_video(task["video"]) as reader:
         offset = int(task.get("offset", 0))
         timed = _TakeClockFrames(reader, offset, int(task.get("n_frames") or len(reader) + offset))

@@ -14,6 +14,7 @@ from fractions import Fraction
 from typing import Any
 
 from capture.project import Project
+from capture.rates import THESIS_FPS
 from capture.utterance_edits import apply_to_rows, clean_changes, find_row
 from geometry.errors import InputError
 
@@ -147,7 +148,7 @@ class UtteranceEditor:
         return n
 
 
-def counts(rows: list[dict[str, Any]], fps: float = 60000 / 1001) -> dict[tuple[str, str, str], dict[str, float]]:
+def counts(rows: list[dict[str, Any]], fps: float = float(THESIS_FPS)) -> dict[tuple[str, str, str], dict[str, float]]:
     """(split, subject, role) -> {utterances, frames, seconds} over the included view rows."""
     out: dict[tuple[str, str, str], dict[str, float]] = {}
     for r in rows:

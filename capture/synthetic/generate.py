@@ -19,6 +19,7 @@ import numpy as np
 
 from capture import media, timecode
 from capture.project import MediaRef, Project, Take
+from capture.rates import as_fraction, rate_label
 from capture.rig import Board, dyadic_rig
 from capture.synthetic import calibration_footage as cf
 from capture.synthetic import speech
@@ -161,7 +162,8 @@ def write_groundtruth(path: Path, spec: Size, seed: int, cams: dict, seat: dict,
                       takes: list[TakeTruth], calib: dict, fps: float, external: bool) -> None:
     """Write groundtruth.h5 (layout in docs/store.md, "Demo rig")."""
     with h5py.File(path, "w", track_order=True) as f:
-        f.attrs.update({"schema_version": GT_SCHEMA, "seed": int(seed), "size": spec.name, "fps": "59.94",
+        f.attrs.update({"schema_version": GT_SCHEMA, "seed": int(seed), "size": spec.name,
+                        "fps": rate_label(as_fraction(fps)),
                         "external_motion": bool(external), "deform_names": json.dumps(DEFORM_NAMES),
                         "pose_axes": "nod yaw roll (deg, R = Z.Y.X of geometry.rotations); tx ty tz (mm)",
                         "calibration_faults": json.dumps(cf.FAULTS)})

@@ -30,9 +30,10 @@ from fractions import Fraction
 import numpy as np
 import scipy.fft
 
+from capture.rates import THESIS_FPS
 from geometry.errors import InputError
 
-FPS = Fraction(60000, 1001)  # NTSC "59.94" exactly
+FPS = THESIS_FPS  # the thesis rate (NTSC, exact): the default clock
 SAMPLE_RATE_HZ = 16000
 EPS = np.finfo(np.float64).eps
 

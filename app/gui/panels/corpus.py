@@ -44,6 +44,7 @@ from app.gui.panels.base import PanelBase
 from app.gui.widgets.frame_viewer import waveform_envelope
 from app.gui.widgets.utterance_table import TEST_BRUSH, UtteranceTable
 from app.jobs.utterance_edit import Filter, UtteranceEditor, counts
+from capture.rates import THESIS_FPS
 from capture.utterance_edits import ROLES
 from geometry.errors import InputError
 
@@ -175,7 +176,7 @@ class Panel(PanelBase):
         self._audio: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
         self._phones: dict[tuple[str, str], list[tuple]] = {}
         self._gt: Any = False  # False: not looked up yet
-        self.fps = 60000 / 1001
+        self.fps = float(THESIS_FPS)
         self._build()
         window.take_changed.connect(self._take_changed)
 

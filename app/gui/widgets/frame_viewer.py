@@ -5,8 +5,6 @@ Keys: Right/Left step one frame, Shift+Right/Left ten, Home/End first/last, Spac
 
 from __future__ import annotations
 
-from fractions import Fraction
-
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt, QTimer, Signal
@@ -23,6 +21,7 @@ from PySide6.QtWidgets import (
 
 from capture.media import VideoReader, read_audio
 from capture.project import Project
+from capture.rates import THESIS_FPS
 from capture.timecode import from_frames
 
 
@@ -49,7 +48,7 @@ class FrameViewer(QWidget):
         self.project: Project | None = None
         self.take_name: str | None = None
         self.readers: dict[str, VideoReader] = {}
-        self.fps = Fraction(60000, 1001)
+        self.fps = THESIS_FPS
         self.frame_index = 0
         self.frame_count = 0
         self._build()

@@ -9,7 +9,9 @@ from PySide6.QtCore import QAbstractTableModel, QModelIndex, QSortFilterProxyMod
 from PySide6.QtGui import QBrush, QColor, QFont
 from PySide6.QtWidgets import QAbstractItemView, QTableView, QWidget
 
-FPS = 60000 / 1001
+from capture.rates import THESIS_FPS
+
+FPS = float(THESIS_FPS)
 COLUMNS: list[tuple[str, str]] = [
     ("id", "Id"), ("take", "Take"), ("subject", "Subject"), ("role", "Role"), ("voice", "Voice"),
     ("start_frame", "In (frame)"), ("end_frame", "Out (frame)"), ("duration_s", "Dur (s)"), ("split", "Split"),
