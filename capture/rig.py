@@ -165,7 +165,12 @@ def load_rig_file(path: str) -> Rig:
     except (KeyError, TypeError, ValueError):
         raise InputError("the rig file needs [[subjects]] tables with name and cameras", path=path,
                          hint='e.g. fps = "25"  [[subjects]] name = "S1" cameras = ["cam"]') from None
-    return custom_rig(subjects, pairs, fps=str(d.get("fps", THESIS_RATE)))
+    try:
+        return custom_rig(subjects, pairs, fps=str(d.get("fps", THESIS_RATE)))
+    except InputError as e:  # a rate outside the table, a camera named twice, a pair across subjects ...
+        if e.path is not None:
+            raise
+        raise InputError(str(e), path=path) from None
 
 
 def dyadic_rig(width: int = 720, height: int = 1280, subjects: tuple[str, ...] = ("A", "B")) -> Rig:

@@ -299,7 +299,7 @@ def compact(result: dict) -> dict:
         utts.append({"uid": u["uid"], "subject": u["subject"], "frames": u["frames"],
                      "metrics": {k: u["metrics"][k] for k in keep if k in u["metrics"]},
                      "nulls": {n: {k: m[k] for k in keep if k in m} for n, m in u["nulls"].items()}})
-    return json_safe({"model": result["model"], "utterances": utts, "summary": result["summary"],
+    return json_safe({"model": result["model"], "fps": result["fps"], "utterances": utts, "summary": result["summary"],
                       "repeats": result.get("repeats", []), "notes": result["notes"], "how": result["how"],
                       "n_utterances": result["n_utterances"], "n_frames": result["n_frames"],
                       "small_sample": result.get("small_sample")})

@@ -176,3 +176,26 @@ def test_annotation_import_and_build_refuse_bad_input_in_one_line(one_camera, ca
     assert rc == 1 and "0 annotated frames" in err
     rc, _, err = cli(capsys, "aam", "build", p)
     assert rc == 1 and "--camera" in err
+
+
+def test_one_camera_corpus_has_speech_and_no_pose_and_training_says_why(one_camera, capsys, tmp_path):
+    from app.jobs.corpus import ONE_CAMERA_NOTE
+
+    table = tmp_path / "utts.csv"
+    table.write_text("take,subject,start_s,end_s,transcript\nT01,S1,0.2,1.0,one\nT01,S1,1.0,1.9,two\n")
+    p = one_camera["project"]
+    assert cli(capsys, "utterances", "import", p, table, "--json")[0] == 0
+    out = tmp_path / "c.h5"
+    rc, rep, _ = cli(capsys, "corpus", "export", p, "--out", out, "--json")
+    assert rc == 0 and rep["utterances"] == 2 and rep["pose"] is False and rep["notes"] == [ONE_CAMERA_NOTE]
+    assert rep["frames"] == (25 - 5) + (48 - 25) and rep["feature_frames_match"] == 1.0  # in/out at 25 fps
+    rc, st, _ = cli(capsys, "corpus", "info", out, "--json")
+    assert st["fps"] == "25" and st["frames"] == rep["frames"] and st["provenance"]["no_pose"] == ONE_CAMERA_NOTE
+    from learning.corpus_reader import Corpus
+
+    with Corpus(out) as c:
+        uid = next(iter(c.utterances))
+        n = c.utterances[uid].frames
+        assert c.array(uid, "logfbank").shape == (n, 40) and len(c.array(uid, "audio")) == n * 16000 // 25
+    rc, _, err = cli(capsys, "train", out, "--model", "blstm", "--out", tmp_path / "run")
+    assert rc == 1 and len(err.strip().splitlines()) == 1 and "no 'pose' stream" in err and "one camera" in err

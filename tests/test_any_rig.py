@@ -68,11 +68,27 @@ def test_bad_rigs_are_refused_in_one_line(tmp_path, capsys, args, words):
     assert not (tmp_path / "p" / "project.toml").exists()
 
 
-def test_rig_file_naming_a_camera_twice_is_refused(tmp_path, capsys):
+@pytest.mark.parametrize("text, words", [
+    ('[[subjects]]\nname = "S1"\ncameras = ["a"]\n[[subjects]]\nname = "S2"\ncameras = ["a"]\n', "named twice"),
+    ('pairs = [["a", "c"]]\n[[subjects]]\nname = "S1"\ncameras = ["a", "b"]\n'
+     '[[subjects]]\nname = "S2"\ncameras = ["c", "d"]\n', "different subjects"),
+    ('fps = "120"\n[[subjects]]\nname = "S1"\ncameras = ["a"]\n', "is not supported"),
+    ('fps = 59.9\n[[subjects]]\nname = "S1"\ncameras = ["a"]\n', "is not supported"),
+])
+def test_bad_rig_files_are_refused_in_one_line(tmp_path, capsys, text, words):
     path = tmp_path / "rig.toml"
-    path.write_text('[[subjects]]\nname = "S1"\ncameras = ["a"]\n[[subjects]]\nname = "S2"\ncameras = ["a"]\n')
+    path.write_text(text)
     rc, _, err = _new(tmp_path, capsys, "--rig", str(path))
-    assert rc == 1 and "named twice" in err
+    assert rc == 1 and words in err and str(path) in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "p" / "project.toml").exists()
+
+
+def test_rig_file_rate_as_a_number_or_fraction(tmp_path, capsys):
+    path = tmp_path / "rig.toml"
+    path.write_text('fps = "24000/1001"\n[[subjects]]\nname = "S1"\ncameras = ["a"]\n')
+    assert _new(tmp_path, capsys, "--rig", str(path))[0] == 0
+    rig = Project.open(tmp_path / "p").config.rig
+    assert rig.fps == "23.976" and rig.frame_rate == Fraction(24000, 1001) and not rig.drop_frame
 
 
 def test_tracker_limits_follow_the_rate():
@@ -80,6 +96,7 @@ def test_tracker_limits_follow_the_rate():
     from tracking.tracker import TrackOptions
 
     assert track_options(60000 / 1001) == TrackOptions()  # the thesis rate: today's frame counts exactly
+    assert TrackOptions().thresholds.max_uncertain_run == 120  # 2 s at 59.94
     opts = track_options(25)
     assert (opts.detect_every, opts.detect_lost_every, opts.lost_every_other) == (12, 1, 5)
     assert opts.thresholds.max_uncertain_run == 50  # 2 s
