@@ -94,6 +94,9 @@ def stated_rates(paths: list[str | Path]) -> dict[str, Fraction]:
     for p in paths:
         d = _load(Path(p))
         if "fps" in d:
-            v = d["fps"].item()
-            out[str(p)] = parse_rate(v.decode() if isinstance(v, bytes) else v)
+            v = d["fps"].item() if d["fps"].size == 1 else d["fps"]
+            try:
+                out[str(p)] = parse_rate(v.decode() if isinstance(v, bytes) else v)
+            except InputError as e:
+                raise InputError(f"its 'fps': {e}", path=str(p)) from None
     return out

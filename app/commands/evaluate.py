@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from fractions import Fraction
 
 from app.commands._common import add_force, check_output, cli_context, emit_json, positive_int
 from capture.rates import RATES, THESIS_RATE
@@ -84,6 +85,7 @@ def _from_files(args: argparse.Namespace) -> dict:
     from learning.sequences import read_many
 
     truths, preds = _read(read_many, args.truth), _read(read_many, args.pred)
+    fps = sequences_rate(args.fps, [*args.truth, *args.pred])
     tmap = {t["uid"]: t for t in truths}
     if set(tmap) == {p["uid"] for p in preds}:
         matched = [(tmap[p["uid"]], p) for p in preds]
@@ -105,19 +107,22 @@ def _from_files(args: argparse.Namespace) -> dict:
         pairs.append(Pair(uid=t["uid"], truth=t["pose"], pred=p["pose"], samples=p["samples"],
                           audio=None if audio is None else np.asarray(audio, float), extras=extras))
     rate = matched[0][0]["audio_rate_hz"]
-    fps = sequences_rate(args.fps, [*args.truth, *args.pred])
     return evaluate_pairs(pairs, fps=float(fps), audio_rate_hz=rate, seed=args.seed, model="prediction")
 
 
-def sequences_rate(flag: str | None, paths: list[str]):
+def sequences_rate(flag: str | None, paths: list[str]) -> Fraction:
     """The frame rate to score at: --fps, else the rate the files state ('fps'), else the thesis rate;
     a flag or a file that disagrees with another file is refused in one line."""
     from capture.rates import THESIS_FPS, parse_rate, rate_label
     from geometry.errors import InputError
     from learning.sequences import stated_rates
 
+    try:
+        given = {parse_rate(flag)} if flag is not None else set()
+    except InputError as e:
+        raise InputError(f"--fps: {e}") from None
     stated = stated_rates(paths)
-    rates = set(stated.values()) | ({parse_rate(flag)} if flag else set())
+    rates = set(stated.values()) | given
     if len(rates) > 1:
         said = ", ".join(f"{p}: {rate_label(r)}" for p, r in stated.items())
         raise InputError(f"the sequences disagree on the frame rate ({said}{', --fps ' + flag if flag else ''})",

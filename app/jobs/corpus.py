@@ -130,9 +130,11 @@ def take_motion(project: Project, take: str, subject: str, st: dict[str, Any], g
     pose = project.store.array(f"/takes/{take}/{subject}/pose")
     pca = project.store.array(f"/takes/{take}/{subject}/pca")
     if pose is None or pca is None:
-        raise InputError(f"take {take}: no pose/pca for subject {subject} while other takes or subjects have "
-                         "them; run headpose reconstruct first", path=project.store.path,
-                         hint="reconstruct every take (a corpus has pose for all utterances or for none)")
+        one_camera = len(project.config.rig.camera_names(subject)) < 2
+        why = "has one camera (reconstruction needs two calibrated views)" if one_camera else \
+            "has no pose/pca; run headpose reconstruct first"
+        raise InputError(f"take {take}: subject {subject} {why}, while other takes or subjects have pose",
+                         path=project.store.path, hint="a corpus has pose for all its utterances or for none")
     return np.asarray(pose, np.float32), np.asarray(pca, np.float32)
 
 
