@@ -48,8 +48,14 @@ def _export(args: argparse.Namespace) -> int:
         check_output(args.out, [project.store.path, project.root / "project.toml"], force=args.force)
     st = Settings.for_project(project, out=args.out, seed=args.seed, preset=args.preset, pose_source=args.pose_source)
     res = run_stage("corpus", project, st, quiet=args.quiet or args.json)
-    return emit(args, res, lambda r: print(f"{r.utterances} utterances, {r.frames} frames -> {r.corpus} "
-                                           f"(splits {r.splits})"))
+    return emit(args, res, _print_export)
+
+
+def _print_export(r) -> None:
+    """The export's one-line summary and its notes (e.g. no 3D pose on a one-camera rig)."""
+    print(f"{r.utterances} utterances, {r.frames} frames -> {r.corpus} (splits {r.splits})")
+    for note in getattr(r, "notes", []) or []:
+        print(f"note: {note}")
 
 
 def _info(args: argparse.Namespace) -> int:

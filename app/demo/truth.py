@@ -30,7 +30,7 @@ def write_truth_textgrids(project: Any, gt: GroundTruth, st: dict[str, Any]) -> 
             p = textgrid_path(project, take, subject, st)
             if p.exists():
                 continue
-            dur = gt.frames[take] * 1001 / 60000
+            dur = float(gt.frames[take] / project.config.rig.frame_rate)
             write_textgrid(p, {"words": gt.words[take].get(subject, []), "phones": phones}, dur)
             n += 1
     return n
