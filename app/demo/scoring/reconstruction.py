@@ -45,10 +45,12 @@ def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[
     write_results(project, res_tr or res_gt, settings(project))
     tracked = score(to_truth_world(res_tr, gauge), gt, seats) if res_tr else dict.fromkeys(_SCORE_KEYS)
     state["reconstruction"] = report(res_tr or res_gt)
+    state["reconstruction_scoring"] = (to_truth_world(res_tr or res_gt, gauge), gt, seats)  # demo --motion
     return {**tracked, **scores}
 
 
-_SCORE_KEYS = ("point_err_mm_mean", "pose_err_deg_max_axis", "translation_err_mm", "deformation_err_mm")
+_SCORE_KEYS = ("point_err_mm_mean", "pose_err_deg_max_axis", "pose_err_deg_nod", "pose_err_deg_yaw",
+               "pose_err_deg_roll", "translation_err_mm", "deformation_err_mm")
 
 
 def calibration_gauge(project: Project, gt: Any) -> dict[str, tuple[np.ndarray, float, np.ndarray]]:
@@ -175,9 +177,11 @@ def score(results: dict[str, SubjectResult], gt: Any,
             de.append(dd[np.isfinite(dd)])
     ang_all = np.concatenate(ang)
     ang_all = (ang_all + 180.0) % 360.0 - 180.0
+    rms = np.sqrt(np.nanmean(ang_all ** 2, axis=0))
     return {
         "point_err_mm_mean": float(np.concatenate(pt).mean()),
-        "pose_err_deg_max_axis": float(np.sqrt(np.nanmean(ang_all ** 2, axis=0)).max()),
+        "pose_err_deg_max_axis": float(rms.max()),
+        **{f"pose_err_deg_{a}": float(v) for a, v in zip(("nod", "yaw", "roll"), rms, strict=True)},
         "translation_err_mm": float(np.sqrt(np.nanmean(np.concatenate(tr) ** 2))),
         "deformation_err_mm": float(np.sqrt(np.concatenate(de).mean())),
     }

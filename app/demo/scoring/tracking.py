@@ -20,6 +20,7 @@ from geometry.smoothing import true_runs
 def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, float]:
     """Annotate extreme poses from the ground truth, build one AAM per camera, track all, score."""
     from tracking.annotations import annotate, build_camera_model
+    from tracking.markup import markup_for
 
     gt = groundtruth.load(project.root)
     subject_of = {c.name: c.subject for c in project.config.rig.cameras}
@@ -33,7 +34,8 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
     for cam in cameras:
         take = takes[0]
         labels, usable = demo_annotation(gt, take, cam, subject_of[cam])
-        frames = choose_training_frames(gt.pose[take][subject_of[cam]], usable, n_train, labels, n_train // 2)
+        frames = choose_training_frames(gt.pose[take][subject_of[cam]], usable, n_train, labels, n_train // 2,
+                                        markup_for(project, labels.shape[1]).mouth_points())
         if len(frames) < 4:
             continue  # a camera that never sees its subject well gets no model
         for fr in frames:  # streams and annotations are on the take clock, as the ground truth is
