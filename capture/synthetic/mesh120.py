@@ -20,12 +20,13 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from capture.mean_face import template_depth_mm, template_xy_mm
+from capture.rates import parse_rate
 from capture.synthetic import motion, speech
 from capture.synthetic.face import _basis, _triangulate
 from capture.synthetic.session import timeline, voice_tracks
 
 N_POINTS = 120
-FPS = 30000 / 1001
+FPS = float(parse_rate("29.97"))  # the motion file's own capture rate (NTSC 30000/1001)
 # Extra points on the subject's right half (x < 0, head frame mm: x, y, z) and on the midline; the right
 # ones are mirrored to the left. Name -> (x, y, z).
 _MIDLINE = {"forehead_low": (0, -66, -11), "forehead_high": (0, -84, -12), "glabella": (0, -47, -16),
