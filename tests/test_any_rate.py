@@ -28,7 +28,7 @@ def project25(tmp_path_factory):
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("rate25")
     p = _project(root, rig=custom_rig({"A": ["a1", "a2"], "B": ["b1", "b2"]}, fps="25"))
-    res = job.run(p, JobContext(), seed=1)
+    res = job.run(JobContext(), p, job.Settings.for_project(p, seed=1)).to_json()
     cfg = make_config(res["corpus"], "blstm", epochs=1, hidden=[8], window=29, max_windows=64, threads=1,
                       batch_size=32, subject="all")
     train(cfg, root / "run")

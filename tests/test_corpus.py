@@ -130,7 +130,7 @@ def test_corpus_without_reconstruction_exports_speech_and_says_what_to_run(tmp_p
     from capture.store import write_array
 
     p = _project(tmp_path, with_pose=False)
-    res = job.run(p, JobContext())
+    res = job.run(JobContext(), p).to_json()
     assert res["pose"] is False and res["notes"] == [job.NOT_RECONSTRUCTED_NOTE] and res["utterances"] == 14
     with h5py.File(res["corpus"], "r") as f:
         g = f["utterances"]["T01-u01-A-speaker"]
