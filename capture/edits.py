@@ -193,3 +193,24 @@ def read_annotation_kinds(f: h5py.File, camera: str) -> list[str]:
     if path not in f or "keys" not in f[path]:
         return []
     return _kinds(f[path], len(f[path]["keys"]))
+
+
+CALIB_EXCLUDED = "calibration_excluded"   # /calibration_excluded/<camera>: common frames left out of the solve
+
+
+@applier("set_calibration_excluded")
+def apply_set_calibration_excluded(f: h5py.File, args: dict[str, Any]) -> None:
+    """Set the whole list of one camera's calibration views left out by hand (common-clock frames)."""
+    g = f.require_group(CALIB_EXCLUDED)
+    if args["camera"] in g:
+        del g[args["camera"]]
+    ds = g.create_dataset(args["camera"], data=np.asarray(sorted({int(x) for x in args["frames"]}), np.int64))
+    ds.attrs["units"] = "frames (common clock)"
+
+
+def calibration_excluded(store: Any, configured: dict[str, list[int]] | None = None) -> dict[str, list[int]]:
+    """{camera: frames} left out of the calibration: the journalled lists, over project.toml's (per camera)."""
+    out = {c: sorted(int(x) for x in v) for c, v in (configured or {}).items()}
+    for cam in store.keys(CALIB_EXCLUDED):
+        out[cam] = [int(x) for x in store.array(f"{CALIB_EXCLUDED}/{cam}")]
+    return {c: v for c, v in out.items() if v}

@@ -367,6 +367,8 @@ def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, wo
                       max_views: int | None = None, options: CalibOptions | None = None,
                       reuse_detections: bool = False) -> tuple[RigSolution, Detections]:
     """Calibrate a project from its footage and save cameras, pairs and per-view verdicts to the store."""
+    from capture.edits import calibration_excluded
+
     st = settings(project)
     board = project.config.board
     cols, rows, sq = board.inner_cols, board.inner_rows, board.square_mm
@@ -374,7 +376,7 @@ def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, wo
     stride = int(stride or st.get("stride", 1))
     max_views = int(max_views or st.get("max_views", 50))
     options = options or options_from(st)
-    excluded = {c: [int(f) for f in v] for c, v in st.get("excluded", {}).items()}
+    excluded = calibration_excluded(project.store, st.get("excluded", {}))   # journalled, over project.toml
     sources = project_sources(project)
     pairs = [tuple(p) for p in project.config.rig.pairs
              if p[0] in {s.name for s in sources} and p[1] in {s.name for s in sources}]

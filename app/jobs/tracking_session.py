@@ -232,12 +232,9 @@ class TrackingSession:
     def epipolar_curve(self, cam_from: str, cam_to: str, uv: np.ndarray, depths_mm: tuple = (300.0, 6000.0),
                        samples: int = 64) -> np.ndarray:
         """Image of the ray through pixel `uv` of one camera in another (a curve under lens distortion)."""
-        a, b = self.calibration[cam_from], self.calibration[cam_to]
-        ray = a.rays(np.asarray(uv, float)[None])[0]
-        d = np.linspace(*depths_mm, samples)[:, None]
-        pts = a.centre_mm[None] + d * ray[None]
-        in_front = b.depth(pts) > 0
-        return b.project(pts[in_front])
+        from geometry.epipolar import epipolar_curve
+
+        return epipolar_curve(self.calibration[cam_from], self.calibration[cam_to], uv, depths_mm, samples)
 
     def flagged_views(self, frame: int, threshold_px: float = 4.0) -> list[str]:
         """Views whose points disagree with the other two (median reprojection error over threshold)."""

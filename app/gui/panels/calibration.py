@@ -4,10 +4,13 @@ and the results table."""
 
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import cv2
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QSize, Qt
+from PySide6.QtCore import QObject, QSize, Qt, Signal
 from PySide6.QtGui import QIcon, QImage, QPixmap, QUndoCommand
 from PySide6.QtWidgets import (
     QComboBox,
@@ -29,6 +32,14 @@ THUMBS = 48  # candidate views shown per camera (spread over the clip)
 COLOURS = {"": (60, 200, 60), "unselected": (160, 160, 160), "excluded": (200, 120, 0)}
 
 
+def strip_key_html() -> str:
+    """Rich text: the colour of a thumbnail's corners for each verdict."""
+    names = {"": "used in the solve", "unselected": "not selected (enough views)", "excluded": "excluded by hand"}
+    items = [(rgb, names[k]) for k, rgb in COLOURS.items()] + [((220, 40, 40), "rejected (blur, glare, outlier…)")]
+    return "&nbsp;&nbsp; ".join(f"<span style='color: rgb{rgb}; font-size: 14px'>●</span>&nbsp;{text}"
+                                for rgb, text in items)
+
+
 def with_sigma(value: float, sigma: float | None, digits: int) -> str:
     """'value ±σ' (σ left out when the solve did not estimate it)."""
     text = f"{value:.{digits}f}"
@@ -43,28 +54,78 @@ def notes_text(pairs: dict, warnings: list[str]) -> str:
 
 
 class ExcludeCommand(QUndoCommand):
-    """Include or exclude one view (project.toml [stages.calibration] excluded); undoable."""
+    """Include or exclude one view: one journalled edit (on disk before the strip shows it), then applied to
+    the store; undo journals the camera's previous list. A re-solve leaves the excluded views out."""
 
     def __init__(self, panel: Panel, camera: str, frame: int, exclude: bool) -> None:
         super().__init__(f"{'exclude' if exclude else 'include'} {camera} frame {frame}")
-        self.panel, self.camera, self.frame, self.exclude = panel, camera, frame, exclude
+        self.panel, self.camera = panel, camera
+        self.old = sorted(panel.excluded(camera))
+        self.new = sorted(set(self.old) | {int(frame)} if exclude else set(self.old) - {int(frame)})
 
-    def _apply(self, exclude: bool) -> None:
+    def _apply(self, frames: list[int]) -> None:
         project = self.panel.window_.project
-        st = project.config.stages.setdefault("calibration", {})
-        ex = {k: list(v) for k, v in st.get("excluded", {}).items()}
-        frames = set(ex.get(self.camera, []))
-        frames = frames | {self.frame} if exclude else frames - {self.frame}
-        ex[self.camera] = sorted(frames)
-        st["excluded"] = {k: v for k, v in ex.items() if v}
-        project.save_config()
+        project.journal.append("set_calibration_excluded", camera=self.camera, frames=frames)
+        project.checkpoint()
         self.panel.refresh_strip()
 
     def redo(self) -> None:
-        self._apply(self.exclude)
+        self._apply(self.new)
 
     def undo(self) -> None:
-        self._apply(not self.exclude)
+        self._apply(self.old)
+
+
+class ThumbLoader(QObject):
+    """Decodes calibration views on one worker thread (one cached reader per stream, used only there) and
+    hands the grey frames back to the GUI thread through `ready`."""
+
+    ready = Signal(str, str, int, object)   # request tag, camera, view index, grey image (None: unreadable)
+
+    def __init__(self, parent: QObject) -> None:
+        super().__init__(parent)
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="calib-thumbs")
+        self.readers: dict[str, object] = {}
+        self.lock = threading.Lock()
+
+    def reader(self, path: str):
+        """The one VideoReader of a footage file (opened, and its packets indexed, on first use)."""
+        from capture.media import VideoReader
+
+        if path not in self.readers:
+            self.readers[path] = VideoReader(path)
+        return self.readers[path]
+
+    def grey(self, src, local: int) -> np.ndarray | None:
+        """Grey frame `local` of a calibration source (video or image folder); None when it cannot be read."""
+        from app.jobs.calibrate import read_image
+
+        try:
+            with self.lock:
+                if src.video is not None:
+                    return cv2.cvtColor(self.reader(str(src.video)).frame(local), cv2.COLOR_BGR2GRAY)
+                return read_image(src.images[local])
+        except Exception:  # noqa: BLE001 - footage moved or cut short: no picture, nothing else breaks
+            return None
+
+    def load(self, tag: str, camera: str, src, jobs: list[tuple[int, int]]) -> None:
+        """Decode (view index, local frame) pairs in the background, each reported through `ready`."""
+        def work() -> None:
+            for k, local in jobs:
+                self.ready.emit(tag, camera, k, self.grey(src, local))
+        self.pool.submit(work)
+
+    def wait(self) -> None:
+        """Block until every queued decode has been reported (tests and screenshots)."""
+        self.pool.submit(lambda: None).result()
+
+    def close(self) -> None:
+        """Finish queued decodes and release every reader."""
+        self.wait()
+        with self.lock:
+            for r in self.readers.values():
+                r.close()
+            self.readers = {}
 
 
 class Panel(PanelBase):
@@ -78,6 +139,12 @@ class Panel(PanelBase):
         self.pairs: dict = {}
         self.views = None
         self._frame_cache: dict[tuple[str, int], np.ndarray] = {}
+        self._sources: dict | None = None          # calibration footage per camera, read once per project
+        self._items: dict[int, QListWidgetItem] = {}
+        self._generation = 0                      # bumps on every request: late pictures are dropped
+        self._strip_tag = self._pair_tag = ""
+        self.loader = ThumbLoader(self)
+        self.loader.ready.connect(self._picture_ready)
         lay = QVBoxLayout(self)
         bar = QHBoxLayout()
         self.calibrate_btn = QPushButton("Calibrate")
@@ -102,6 +169,10 @@ class Panel(PanelBase):
         self.strip.setIconSize(QSize(72, 128))
         self.strip.setFixedHeight(190)
         lay.addWidget(self.strip)
+        self.strip_key = QLabel("corners in the thumbnails: " + strip_key_html())
+        self.strip_key.setToolTip("Each thumbnail is a candidate view; its caption says the verdict and, for a "
+                                  "used view, its reprojection RMS")
+        lay.addWidget(self.strip_key)
 
         split = QSplitter(Qt.Horizontal)
         self.error_plot = pg.PlotWidget(title="per-view reprojection RMS")
@@ -120,20 +191,32 @@ class Panel(PanelBase):
                                             label="corners per cell", interactive=False)
         self.coverage_bar.setImageItem(self.coverage, insert_in=self.coverage_plot.getPlotItem())
         epi = QWidget()
-        el = QHBoxLayout(epi)
+        ev = QVBoxLayout(epi)
+        ev.setContentsMargins(0, 0, 0, 0)
+        el = QHBoxLayout()
         self.epi_views = []
-        for side in ("a", "b"):
+        for side in ("first camera of the pair: click a point", "second camera: its epipolar curve"):
             pw = pg.PlotWidget(title=side)
             pw.invertY(True)
             pw.setAspectLocked(True)
+            pw.setLabel("bottom", "image x", units="px")
+            pw.setLabel("left", "image y", units="px")
+            pw.addLegend(offset=(5, 5))
             img = pg.ImageItem()
             pw.addItem(img)
-            pts = pg.ScatterPlotItem(size=6, brush="r")
+            pts = pg.ScatterPlotItem(size=6, brush="r", name="board corners (this view)")
             pw.addItem(pts)
             el.addWidget(pw)
             self.epi_views.append((pw, img, pts))
-        self.epi_curve = pg.PlotDataItem(pen=pg.mkPen("y", width=2))
+        self.epi_click = pg.ScatterPlotItem(size=12, symbol="+", pen=pg.mkPen("y", width=2), name="clicked point")
+        self.epi_views[0][0].addItem(self.epi_click)
+        self.epi_curve = pg.PlotDataItem(pen=pg.mkPen("y", width=2), name="epipolar curve of the click")
         self.epi_views[1][0].addItem(self.epi_curve)
+        ev.addLayout(el, 1)
+        self.epi_hint = QLabel("Pick a pair, then click a corner in the left view: a good calibration puts its "
+                               "yellow curve through the same corner (red dot) in the right view.")
+        self.epi_hint.setWordWrap(True)
+        ev.addWidget(self.epi_hint)
         self.epi_views[0][0].scene().sigMouseClicked.connect(self._epi_click)
         for w in (self.error_plot, self.coverage_plot, epi):
             split.addWidget(w)
@@ -157,7 +240,10 @@ class Panel(PanelBase):
     # -- project and results --------------------------------------------------------------------
     def set_project(self, project) -> None:
         """Load the stored calibration (if any) of a newly opened project."""
+        self._generation += 1
+        self.loader.close()
         self._frame_cache.clear()
+        self._sources = None
         self.camera_box.blockSignals(True)
         self.camera_box.clear()
         if project is not None:
@@ -222,15 +308,21 @@ class Panel(PanelBase):
 
     # -- strip, errors, coverage ----------------------------------------------------------------
     def excluded(self, camera: str) -> set[int]:
-        """Common frames of a camera excluded by hand."""
+        """Common frames of a camera excluded by hand (journalled edits over project.toml's list)."""
+        from capture.edits import calibration_excluded
+
         project = self.window_.project
-        st = project.config.stages.get("calibration", {}) if project else {}
-        return set(st.get("excluded", {}).get(camera, []))
+        if project is None:
+            return set()
+        st = project.config.stages.get("calibration", {})
+        return set(calibration_excluded(project.store, st.get("excluded", {})).get(camera, []))
 
     def refresh_strip(self) -> None:
         """Redraw the candidate strip, error bars and coverage of the current camera."""
         cam = self.camera_box.currentText()
+        self._generation += 1
         self.strip.clear()
+        self._items = {}
         self.views = self._views(cam) if cam else None
         v = self.views
         if v is None:
@@ -239,14 +331,24 @@ class Panel(PanelBase):
             return
         excluded = self.excluded(cam)
         idx = np.unique(np.linspace(0, len(v.names) - 1, min(THUMBS, len(v.names))).astype(int))
+        wanted = []
         for k in idx:
             reason = "excluded" if int(v.frames[k]) in excluded else v.reasons[k]
             label = f"{v.names[k]}\n{reason or 'used'}"
             if not reason and np.isfinite(v.rms_px[k]):
                 label += f" {v.rms_px[k]:.2f}px"
-            item = QListWidgetItem(self._thumb(cam, int(k), reason), label)
+            img = self._frame_cache.get((cam, int(k)))
+            item = QListWidgetItem(QIcon() if img is None else self._thumb(img, v.corners[k], reason), label)
             item.setData(Qt.UserRole, int(k))
+            item.setData(Qt.UserRole + 1, reason)
             self.strip.addItem(item)
+            self._items[int(k)] = item
+            if img is None:
+                wanted.append(int(k))
+        src = self._source(cam)
+        if wanted and src is not None:   # decoded off the GUI thread; each arrives through _thumb_ready
+            self._strip_tag = f"strip:{self._generation}"
+            self.loader.load(self._strip_tag, cam, src, [(k, int(v.frames[k]) - src.offset) for k in wanted])
         used = np.nonzero(v.used)[0]
         self.error_bars.setOpts(x=np.arange(len(used)), height=np.nan_to_num(v.rms_px[used]), width=0.8)
         cover = self.coverage_map(cam)
@@ -265,37 +367,49 @@ class Panel(PanelBase):
                                     range=[[0, w], [0, h]])
         return hist
 
-    def _frame(self, camera: str, k: int, views=None) -> np.ndarray | None:
-        """Grey frame of view k of a camera, from its calibration footage."""
-        views = views if views is not None else self.views
-        key = (camera, k)
-        if key not in self._frame_cache:
-            from app.jobs.calibrate import project_sources, read_image
+    def _source(self, camera: str):
+        """The calibration footage of a camera (None without one); the project's list is read once."""
+        if self._sources is None:
+            from app.jobs.calibrate import project_sources
 
             try:
-                src = next(s for s in project_sources(self.window_.project) if s.name == camera)
-                local = int(views.frames[k]) - src.offset if views is not None else k
-                if src.video is not None:
-                    from capture.media import VideoReader
+                self._sources = {s.name: s for s in project_sources(self.window_.project)}
+            except Exception:  # noqa: BLE001 - no footage (or moved): no thumbnails, nothing else breaks
+                self._sources = {}
+        return self._sources.get(camera)
 
-                    with VideoReader(src.video) as r:
-                        img = cv2.cvtColor(r.frame(local), cv2.COLOR_BGR2GRAY)
-                else:
-                    img = read_image(src.images[local])
-            except Exception:  # noqa: BLE001 - footage moved: no thumbnail, nothing else breaks
-                return None
-            self._frame_cache[key] = img
-        return self._frame_cache[key]
+    def _request(self, tag: str, camera: str, views, k: int) -> np.ndarray | None:
+        """View k of a camera from the cache, else None and its decode queued (arrives in _picture_ready)."""
+        img = self._frame_cache.get((camera, k))
+        src = self._source(camera)
+        if img is None and src is not None:
+            self.loader.load(tag, camera, src, [(k, int(views.frames[k]) - src.offset)])
+        return img
 
-    def _thumb(self, camera: str, k: int, reason: str) -> QIcon:
-        """A small picture of a view with its corners drawn in the verdict's colour."""
-        img = self._frame(camera, k)
+    def _picture_ready(self, tag: str, camera: str, k: int, img) -> None:
+        """A decoded view from the loader (GUI thread): cache it, draw it where it is still wanted."""
         if img is None:
-            return QIcon()
+            return
+        self._frame_cache[(camera, k)] = img
+        item = self._items.get(k)
+        if tag == self._strip_tag and item is not None and self.views is not None:
+            item.setIcon(self._thumb(img, self.views.corners[k], item.data(Qt.UserRole + 1) or ""))
+        elif self._pair_tag and tag.startswith(self._pair_tag + ":"):
+            self.epi_views[int(tag.rsplit(":", 1)[1])][1].setImage(img.T, autoLevels=True)
+
+    def wait_thumbnails(self) -> None:
+        """Block until the strip's thumbnails are decoded and drawn (tests and screenshots)."""
+        from PySide6.QtCore import QCoreApplication
+
+        self.loader.wait()
+        QCoreApplication.processEvents()
+
+    @staticmethod
+    def _thumb(img: np.ndarray, corners: np.ndarray, reason: str) -> QIcon:
+        """A small picture of a view with its corners drawn in the verdict's colour."""
         rgb = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
-        c = self.views.corners[k]
         colour = COLOURS.get(reason, (220, 40, 40))
-        for x, y in c[np.isfinite(c).all(axis=1)]:
+        for x, y in corners[np.isfinite(corners).all(axis=1)]:
             cv2.circle(rgb, (int(x), int(y)), max(2, img.shape[0] // 150), colour, -1)
         scale = 128 / rgb.shape[0]
         small = np.ascontiguousarray(cv2.resize(rgb, (max(1, int(rgb.shape[1] * scale)), 128)))
@@ -325,12 +439,17 @@ class Panel(PanelBase):
             return
         both = np.nonzero(np.asarray(va.used, bool) & np.asarray(vb.used, bool))[0]
         k = int(both[0]) if len(both) else 0
-        for (_, img_item, pts), cam, v in zip(self.epi_views, (a, b), (va, vb)):
-            img = self._frame(cam, k, v)
+        self._generation += 1
+        self._pair_tag = f"pair:{self._generation}"
+        for side, ((pw, img_item, pts), cam, v) in enumerate(zip(self.epi_views, (a, b), (va, vb))):
+            img_item.clear()
+            img = self._request(f"{self._pair_tag}:{side}", cam, v, k)
             if img is not None:
                 img_item.setImage(img.T, autoLevels=True)
             c = v.corners[k]
             pts.setData(c[:, 0], c[:, 1])
+            pw.setTitle(f"{cam}, {v.names[k]}")
+        self.epi_click.setData([], [])
         self.epi_curve.setData([], [])
 
     def _epi_click(self, event) -> None:
@@ -341,15 +460,10 @@ class Panel(PanelBase):
 
     def epipolar_at(self, x: float, y: float, depths_mm: tuple[float, float] = (200.0, 20000.0)) -> np.ndarray:
         """The epipolar curve (K x 2 px) in camera b of pixel (x, y) of camera a, distortion included."""
-        key = self.pair_box.currentText()
-        a, b = key.split("-", 1)
-        ca, cb = self.cameras[a], self.cameras[b]
-        ray = ca.rays(np.array([[x, y]]))[0]
-        depth = np.geomspace(*depths_mm, 200)
-        pts = ca.centre_mm + depth[:, None] * ray
-        uv = cb.project(pts[cb.depth(pts) > 0])
-        inside = (uv[:, 0] > -cb.width) & (uv[:, 0] < 2 * cb.width) & (uv[:, 1] > -cb.height) & \
-                 (uv[:, 1] < 2 * cb.height)
-        uv = uv[inside]
+        from geometry.epipolar import epipolar_curve
+
+        a, b = self.pair_box.currentText().split("-", 1)
+        uv = epipolar_curve(self.cameras[a], self.cameras[b], np.array([x, y]), depths_mm, 200)
+        self.epi_click.setData([x], [y])
         self.epi_curve.setData(uv[:, 0], uv[:, 1])
         return uv
