@@ -81,3 +81,32 @@ def test_small_sample_warning_is_visible(panel):
     big = dict(panel.results["blstm"], small_sample=None)
     panel.load_result("big", big, panel.pairs["blstm"])
     assert not panel.small_sample_label.isVisibleTo(panel)
+
+
+def test_animation_export_job_gets_plain_values(panel, tmp_path, qtbot, monkeypatch):
+    """The export dialog reads the widgets on the GUI thread; the worker only gets arrays and numbers."""
+    import threading
+
+    import av
+    from PySide6.QtCore import QObject
+
+    import app.gui.panels.review as review
+
+    seen = []
+    real = review.write_animation_job
+
+    def spy(ctx, path, inputs):
+        flat = [inputs["reference"], inputs["audio"], inputs["fps"]] + [
+            v for p in inputs["panels"] for v in vars(p).values()]
+        seen.append((threading.current_thread() is threading.main_thread(),
+                     [type(v).__name__ for v in flat if isinstance(v, QObject)]))
+        return real(ctx, path, inputs)
+
+    monkeypatch.setattr(review, "write_animation_job", spy)
+    monkeypatch.setattr(review.QFileDialog, "getSaveFileName", lambda *a, **k: (str(tmp_path / "b.mp4"), ""))
+    panel.utt_list.setCurrentRow(1)
+    panel.export_animation_dialog()
+    qtbot.waitUntil(lambda: not panel.window_.jobs.busy and bool(seen), timeout=60000)
+    assert seen == [(False, [])]                      # off the GUI thread, no widget among its inputs
+    with av.open(str(tmp_path / "b.mp4")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == len(panel.pairs["blstm"][1].truth)

@@ -153,3 +153,60 @@ def test_close_project_clears_every_panel(window, qtbot, small_project):
     for title, panel in window.panels.items():
         if title != "Pipeline":
             assert "No project is open" in panel.empty_hint, title
+
+
+def test_close_project_leaves_no_stale_data_and_switching_reloads(window, qtbot, tracked_tiny_demo, small_project):
+    """Every panel empties its tables, lists and plots on Close project; opening another project shows its own."""
+    import json
+
+    project = tracked_tiny_demo
+    run = project.root / "models" / "runs" / "r1"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"model": "blstm", "subject": "A", "corpus": "c.h5"}))
+    (run / "metrics.jsonl").write_text(json.dumps({"event": "epoch", "train_loss": 1.0, "val_loss": 0.5,
+                                                   "epoch_time_s": 1.0, "lr": 0.001}))
+    assert window.open_project(project.root)
+    p = window.panels
+    qtbot.waitUntil(lambda: p["Tracking"].session is not None, timeout=20000)
+    corpus, training, review = p["Corpus"], p["Training"], p["Review"]
+    assert corpus.table.model_.rowCount() > 0
+    assert training.runs_list.count() == 1 and review.run_box.count() == 1
+    corpus.show_row(corpus.view[0])
+    assert len(corpus.wave_curve.getData()[0] if corpus.wave_curve.getData()[0] is not None else []) > 0
+    window.set_project(None)
+    assert corpus.table.model_.rowCount() == 0 and corpus.current is None
+    assert corpus.wave_curve.getData()[0] is None or len(corpus.wave_curve.getData()[0]) == 0
+    assert training.runs_list.count() == 0 and not training.corpus_edit.text() and not training.peek_curves
+    assert review.run_box.count() == 0 and review.utt_list.count() == 0
+    cal = p["Calibration"]
+    assert cal.table.rowCount() == 0 and cal.strip.count() == 0 and cal.camera_box.count() == 0
+    assert all(img.image is None for _pw, img, _pts in cal.epi_views)
+    assert p["Reconstruction"].data == {} and p["Reconstruction"].subject_box.count() == 0
+    # another project: every panel shows its own content, nothing of the first
+    assert window.open_project(small_project.root)
+    qtbot.waitUntil(lambda: p["Tracking"].session is not None, timeout=20000)
+    assert p["Tracking"].session.project.root == small_project.root
+    assert corpus.editor is not None and corpus.editor.project.root == small_project.root
+    assert training.runs_list.count() == 0 and review.run_box.count() == 0
+    assert "small" in window.windowTitle()
+
+
+def test_stepping_in_any_panel_moves_every_unlocked_cursor(window, qtbot, small_project):
+    """Viewer, Tracking and Reconstruction share one frame cursor; a locked panel keeps its own frame."""
+    assert window.open_project(small_project.root)
+    qtbot.waitUntil(lambda: window.panels["Tracking"].session is not None, timeout=10000)
+    tracking, recon, viewer = window.panels["Tracking"], window.panels["Reconstruction"], window.viewer
+    recon.step(7)                                                  # Reconstruction steps ...
+    assert (window.frame, viewer.frame_index, tracking.frame, recon.frame) == (7, 7, 7, 7)
+    tracking.go(15)                                                # ... Tracking steps ...
+    assert (viewer.frame_index, recon.frame) == (15, 15)
+    viewer.show_frame(3)                                           # ... the Viewer steps
+    assert (tracking.frame, recon.frame) == (3, 3)
+    recon.frame_lock().setChecked(True)
+    tracking.go(40)
+    assert viewer.frame_index == 40 and recon.frame == 3           # locked: keeps its frame
+    recon.step(-1)
+    assert recon.frame == 2 and window.frame == 40 and tracking.frame == 40   # and moves no one else
+    recon.frame_lock().setChecked(False)
+    recon.step(1000)                                               # clamped to the take's last frame
+    assert recon.frame == tracking.frame == viewer.frame_index == small_project.config.takes["T01"].frames - 1

@@ -15,6 +15,14 @@ def test_welcome_page_without_a_project(window):
     assert window.tabs.tabText(0) == "Pipeline"
 
 
+@pytest.fixture(autouse=True)
+def _no_job_left_running(window):
+    """A failing test must not leave a stage running: closing the window would then ask whether to quit."""
+    yield
+    window.jobs.cancel()
+    window.jobs.wait(120_000)
+
+
 @pytest.fixture
 def tiny_both(tracked_tiny_demo):
     """The tracked tiny demo with subject B's cameras annotated and modelled too (not tracked), and tiny
@@ -64,18 +72,37 @@ def test_stages_run_from_the_page_and_turn_done(window, qtbot, tiny_both):
     assert titles >= {s.title for s in STAGES[:-1]}, titles   # every stage reported its progress
     st = statuses(project)
     assert all(st[n].state == "done" for n in names[:-1]), st
-    # the tiny demo's test split holds listener utterances only: review fails, and its row says why
-    assert _run(window, qtbot, "review") == "failed"
-    assert "test" in page.failures["review"] and "speaker" in page.failures["review"]
+    # the tiny corpus has one speaker utterance per subject (train and val) and none left for test: review
+    # scores validation instead, and says so
+    from learning.corpus_reader import Corpus
+
+    with Corpus(project.root / "exports" / "corpus.h5") as c:
+        speech = {s: [u for u in c.split(s) if c.utterances[u].role == "speaker"] for s in ("train", "val", "test")}
+    assert speech["train"] and speech["val"] and not speech["test"], speech
+    assert _run(window, qtbot, "review") == "done", page.failures
+    assert "scored on the val split" in page.notes["review"] and "val split" in page.progress_label.text()
+    assert statuses(project)["review"].state == "done"
+    assert "split <code>val</code>" in (project.root / "exports" / "report" / "report.html").read_text()
     # an input stage that writes again makes what depends on it stale
     assert _run(window, qtbot, "reconstruction") == "done"
     assert statuses(project)["corpus"].state in ("stale", "done")
 
 
+def _landmarks(project) -> dict:
+    """Every tracked stream's landmarks in the store (and the files of the project folder)."""
+    with project.store.read() as f:
+        keys = [f"takes/{t}/{c}/landmarks" for t in project.config.takes for c in project.config.rig.camera_names()]
+        return {k: f[k][()] for k in keys if k in f}
+
+
 def test_a_running_stage_can_be_cancelled(window, qtbot, tiny_both):
+    import numpy as np
+
     assert window.open_project(tiny_both.root)
     page = window.pipeline
     before = statuses(tiny_both)["tracking"].state
+    stored = _landmarks(tiny_both)
+    files = sorted(p.relative_to(tiny_both.root) for p in tiny_both.root.rglob("*") if p.is_file())
     titles = []
     window.jobs.job_finished.connect(lambda title, _r: titles.append(title))
     assert page.run_stage("tracking")
@@ -85,3 +112,7 @@ def test_a_running_stage_can_be_cancelled(window, qtbot, tiny_both):
     assert titles == ["Tracking (cancelled)"]
     assert page.state_of("tracking") == before and "tracking" not in page.failures
     assert not page.cancel_button.isEnabled() and page.run_buttons["tracking"].isEnabled()
+    after = _landmarks(tiny_both)                      # nothing half-written: the store is as it was
+    assert after.keys() == stored.keys() and all(np.array_equal(after[k], stored[k], equal_nan=True) for k in after)
+    left = sorted(p.relative_to(tiny_both.root) for p in tiny_both.root.rglob("*") if p.is_file())
+    assert [p for p in left if p not in files and p.name != ".lock"] == [], left   # and no stray temp files

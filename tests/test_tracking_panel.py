@@ -216,3 +216,39 @@ def test_session_without_gui_ranks_and_suggests(tracked):
     assert len(sug) == 5 and 0 not in [f for f, _ in sug]
     # the most novel frame is far (in pose) from frame 0
     assert abs(sug[0][0] - 0) > 10
+
+
+def test_inbetween_runs_as_a_job_and_journals_the_fill(panel, qtbot, tracked, monkeypatch):
+    """G fills the marked span on a worker thread; the GUI thread journals the shapes (durable)."""
+    import threading
+
+    from app.jobs import tracking_engine
+    from capture.store import STATUS
+
+    w, p = panel
+    cam = p.current_camera
+    s = p.session.streams[cam]
+    complete = np.flatnonzero(np.isfinite(s.landmarks).all(axis=(1, 2)))
+    a = int(complete[len(complete) // 3])
+    b = int(complete[complete > a + 6][0])
+    ka, kb = s.landmarks[a].copy(), s.landmarks[b].copy()
+    threads = []
+    real = tracking_engine.inbetween_fill
+    monkeypatch.setattr(tracking_engine, "inbetween_fill",
+                        lambda *args: threads.append(threading.current_thread().name) or real(*args))
+    monkeypatch.setattr(tracking_engine, "_tracker", lambda *a: (_ for _ in ()).throw(tracking_engine.InputError(
+        "no model")))                                                 # no AAM: the fill is linear
+    p.go(a)
+    p.set_mark(0)
+    p.go(b)
+    p.set_mark(1)
+    p.inbetween()
+    qtbot.waitUntil(lambda: not w.jobs.busy and bool(threads), timeout=30000)
+    qtbot.waitUntil(lambda: p.session.streams[cam].status[a + 1] == STATUS["interpolated"], timeout=5000)
+    assert threads and threads[0] != threading.main_thread().name
+    mid = (a + b) // 2
+    expect = ka + (kb - ka) * (mid - a) / (b - a)
+    assert np.allclose(p.session.streams[cam].landmarks[mid], expect, atol=1e-3)
+    stored = Project.open(tracked.root)
+    stored.checkpoint()
+    assert np.allclose(stored.store.array(f"takes/T01/{cam}/landmarks")[mid], expect, atol=1e-3)

@@ -31,7 +31,19 @@ class StandIn(QWidget):
         self.messages.append(str(e))
 
 
-def test_panel_trains_in_subprocess_and_survives_a_crash(qtbot, tmp_path):
+def test_panel_trains_in_subprocess_and_survives_a_crash(qtbot, tmp_path, monkeypatch):
+    import sys
+
+    import numpy as np
+
+    import learning.predict
+    from learning.corpus_reader import Corpus
+
+    def in_this_process(*_a, **_k):
+        raise AssertionError("the preview must not load the model in the GUI process")
+
+    monkeypatch.setattr(learning.predict, "load_run", in_this_process)
+    torch_before = "torch" in sys.modules
     corpus = make_corpus(tmp_path / "c.h5")
     win = StandIn()
     qtbot.addWidget(win)
@@ -44,7 +56,13 @@ def test_panel_trains_in_subprocess_and_survives_a_crash(qtbot, tmp_path):
     qtbot.waitUntil(lambda: panel.proc is None, timeout=60000)
     x, y = panel.val_curve.getData()
     assert list(x) == [1, 2, 3] and all(v > 0 for v in y)
-    assert panel.peek_curves, "no prediction preview"
+    qtbot.waitUntil(lambda: bool(panel.peek_curves), timeout=60000)   # predicted in its own process
+    with Corpus(corpus) as c:
+        first = c.select("val", role="speaker", subject=c.subjects()[0])[0]
+        nod = c.array(first, "pose")[:, 0]
+    assert np.allclose(panel.peek_curves[0].getData()[1], nod, atol=1e-4)   # the dashed truth is that utterance's nod
+    assert len(panel.peek_curves[1].getData()[1]) == len(nod) and not panel.peek_proc
+    assert torch_before or "torch" not in sys.modules
     assert panel.runs_list.count() == 1 and "best" in panel.runs_list.item(0).text()
     assert "done" in panel.info.text()
     # a trainer that fails (missing corpus) is reported; the panel keeps working

@@ -73,6 +73,7 @@ class MainWindow(QMainWindow):
 
         for title, panel in self.panels.items():
             fit_tables(panel, self.settings, title)
+            panel.bind_help()
         self.update_empty_states()
         self.status("Open a project (Ctrl+O) or create the demo with `headpose demo`.")
 

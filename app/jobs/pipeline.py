@@ -155,7 +155,27 @@ def run_review(ctx: JobContext, project: Project) -> dict[str, Any]:
     runs = {p.parent.name: str(p.parent) for p in sorted((project.root / RUNS).glob("*/config.json"))}
     if not runs:
         raise InputError("no trained run yet", path=str(project.root / RUNS), hint="run the Training stage first")
-    return report_runs(ctx, runs, str(project.root / CORPUS), project.root / REPORT)
+    split = review_split(project.root / CORPUS)
+    out = report_runs(ctx, runs, str(project.root / CORPUS), project.root / REPORT, split=split)
+    if split != "test":
+        out["note"] = (f"the test split holds no speaker utterance (too few in this corpus to hold speech out "
+                       f"of every split): scored on the {split} split, which also chose the epochs")
+    return {**out, "split": split}
+
+
+def review_split(corpus: Path) -> str:
+    """The split Review scores: the held-out test split, or validation when test holds no speaker utterance."""
+    from geometry.errors import InputError
+    from learning.corpus_reader import Corpus
+
+    with Corpus(corpus) as c:
+        for split in ("test", "val"):
+            try:
+                if any(c.utterances[u].role == "speaker" for u in c.split(split)):
+                    return split
+            except InputError:      # an empty or missing split: try the next
+                continue
+    return "test"      # nothing to score anywhere: the evaluation says so
 
 
 STAGES: list[Stage] = [

@@ -142,6 +142,20 @@ def retrack(ctx: JobContext, session: TrackingSession, camera: str, start: int =
 
 def inbetween(session: TrackingSession, camera: str, a: int, b: int, frame_image) -> int:
     """Fill frames a+1..b-1 between two key frames (re-fitted from both ends when a model exists)."""
+    return apply_inbetween(session, camera, a, inbetween_fill(session, camera, a, b, frame_image))
+
+
+def apply_inbetween(session: TrackingSession, camera: str, a: int, shapes: list[np.ndarray]) -> int:
+    """Journal the in-between shapes of frames a+1.. as interpolated points; the last journal seq."""
+    seq = 0
+    for i, shape in enumerate(shapes):
+        seq = session.move_points(camera, a + 1 + i, list(range(len(shape))), shape, source="interpolated")
+    return seq
+
+
+def inbetween_fill(session: TrackingSession, camera: str, a: int, b: int, frame_image) -> list[np.ndarray]:
+    """The shapes (points x 2 px) of frames a+1..b-1 between two key frames, nothing written (a worker may
+    compute them: it reads the two key frames and the images, and fits on its own thread's fitter)."""
     s = session.streams[camera]
     ka, kb = s.landmarks[a], s.landmarks[b]
     if not (np.isfinite(ka).all() and np.isfinite(kb).all()):
@@ -151,8 +165,4 @@ def inbetween(session: TrackingSession, camera: str, a: int, b: int, frame_image
     except InputError:
         fitter = None
     fit = None if fitter is None else (lambda f, init: (fitter.fit(frame_image(f), init).shape, 0.0))
-    shapes = inbetween_shapes(a, ka, b, kb, fit)
-    seq = 0
-    for i, shape in enumerate(shapes):
-        seq = session.move_points(camera, a + 1 + i, list(range(len(shape))), shape, source="interpolated")
-    return seq
+    return list(inbetween_shapes(a, ka, b, kb, fit))

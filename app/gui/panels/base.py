@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 from PySide6.QtCore import Qt
 from PySide6.QtGui import QKeySequence, QShortcut
-from PySide6.QtWidgets import QCheckBox, QFrame, QLabel, QPushButton, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QCheckBox, QFrame, QLabel, QMessageBox, QPushButton, QVBoxLayout, QWidget
 
 if TYPE_CHECKING:
     from app.gui.main_window import MainWindow
@@ -25,10 +25,36 @@ class PanelBase(QWidget):
     """
 
     title = ""
+    HELP = ""   # rich text for F1: what each plot shows, in which units, and what every colour and mark means
 
     def __init__(self, window: MainWindow) -> None:
         super().__init__(window)
         self.window_ = window
+
+    # -- F1 help ------------------------------------------------------------------------------------
+    def help_keys(self) -> list[tuple[str, str]]:
+        """(key, what it does) listed in the F1 help: the panel's live key bindings."""
+        return [(k, w) for k, w in self.shortcut_rows() if k]
+
+    def help_html(self) -> str:
+        """The F1 text: the panel's plots, colours and marks, then its keys."""
+        rows = "".join(f"<tr><td><b>{k}</b>&nbsp;&nbsp;</td><td>{w}</td></tr>" for k, w in self.help_keys())
+        return f"<h3>{self.title}</h3>{self.HELP}<h4>Keys</h4><table>{rows}</table>"
+
+    def show_help(self) -> QMessageBox:
+        """This panel's help (F1): what its plots and colours mean, and its keys."""
+        box = QMessageBox(QMessageBox.Icon.Information, f"{self.title} help", self.help_html(),
+                          QMessageBox.StandardButton.Ok, self)
+        box.setObjectName("panelHelp")
+        box.setTextFormat(Qt.TextFormat.RichText)
+        box.open()
+        self.help_box = box
+        return box
+
+    def bind_help(self) -> None:
+        """Bind F1 to show_help unless the panel bound it itself (called once by the main window)."""
+        if not any(k == "F1" for k, _ in self.shortcut_rows()):
+            self.add_shortcuts({"F1": self.show_help}, {"F1": "this panel's help: its plots, colours and keys"})
 
     def set_project(self, project: Project | None) -> None:
         """Called whenever a project is opened or closed."""

@@ -132,6 +132,20 @@ class Panel(PanelBase):
     """The Calibration panel."""
 
     title = "Calibration"
+    HELP = ("<p><b>Strip</b>: candidate views of the chosen camera (at most 48, spread over the clip), each "
+            "caption the verdict and, for a used view, its reprojection RMS in px. Corner colours: "
+            + strip_key_html() + ".</p>"
+            "<p><b>Per-view reprojection RMS</b> (green bars): px, one bar per view used in the solve.</p>"
+            "<p><b>Corner coverage</b>: how many detected corners of the used views fall in each 16 × 16 px "
+            "cell of the image (axes in cells, colour bar in corners per cell); empty corners and edges leave "
+            "the distortion unconstrained there.</p>"
+            "<p><b>Epipolar check</b>: the first frame both cameras of the pair used, axes in px. Red dots are "
+            "the board corners found in each view; click one in the left view (yellow +) and its epipolar "
+            "curve appears in the right view in yellow — with a good calibration it runs through the same "
+            "corner. It is a curve, not a line, because lens distortion is included.</p>"
+            "<p><b>Table</b>: fx, fy, cx, cy in px and k1 (unitless) with ±1σ where the solve estimated it, "
+            "the camera's RMS in px, and how many views it used and rejected. Excluding a view (X) is undoable "
+            "and saved at once; Re-solve to apply it.</p>")
 
     def __init__(self, window) -> None:
         super().__init__(window)
@@ -431,11 +445,14 @@ class Panel(PanelBase):
     def show_pair(self) -> None:
         """Show the pair's two views at the first frame both used."""
         key = self.pair_box.currentText()
-        if key not in self.pairs:
-            return
-        a, b = key.split("-", 1)
-        va, vb = self._views(a), self._views(b)
-        if va is None or vb is None:
+        a, b = key.split("-", 1) if key in self.pairs else ("", "")
+        va, vb = (self._views(a), self._views(b)) if key in self.pairs else (None, None)
+        self.epi_click.setData([], [])
+        self.epi_curve.setData([], [])
+        if va is None or vb is None:      # no pair (or a closed project): nothing of an earlier one stays
+            for _pw, img_item, pts in self.epi_views:
+                img_item.clear()
+                pts.setData([], [])
             return
         both = np.nonzero(np.asarray(va.used, bool) & np.asarray(vb.used, bool))[0]
         k = int(both[0]) if len(both) else 0

@@ -28,7 +28,6 @@ from PySide6.QtWidgets import (
     QHBoxLayout,
     QLabel,
     QLineEdit,
-    QMessageBox,
     QPushButton,
     QSpinBox,
     QSplitter,
@@ -58,6 +57,29 @@ SHORTCUTS = [("X", "exclude / include the selected utterance"), ("Alt+Left / Alt
 
 
 # -- Qt-free helpers --------------------------------------------------------------------------------------
+def _swatch(rgb: tuple[int, int, int], text: str, alpha: float = 1.0) -> str:
+    """Rich text: a coloured square and its meaning."""
+    return f"<span style='color: rgba({rgb[0]},{rgb[1]},{rgb[2]},{alpha}); font-size: 14px'>■</span>&nbsp;{text}"
+
+
+def wave_key_html() -> str:
+    """The Utterance tab's colour key (waveform, the in/out span, phones, test rows of the table)."""
+    return "&nbsp;&nbsp; ".join([
+        _swatch((90, 140, 220), "audio of the row's voice"),
+        _swatch((255, 200, 0), "the utterance: drag its edges to move the in / out points"),
+        _swatch((150, 150, 150), "phone boundaries, labels between them"),
+        _swatch((255, 170, 60), "table rows of the held-out test split", 0.5),
+        "<span style='color: rgb(140,140,140)'>grey text</span>: left out of the corpus; <i>italic</i>: "
+        "listener row derived from a speaker row"])
+
+
+def roll_key_html() -> str:
+    """The Distribution tab's key: axes and the roll colour scale of the scatter plots."""
+    return ("yaw across, nod up (deg); colour = roll: " + _swatch((40, 90, 220), "negative")
+            + "&nbsp; " + _swatch((235, 235, 235), "0°") + "&nbsp; " + _swatch((220, 50, 40), "positive")
+            + " (linear within ±2°, logarithmic beyond)")
+
+
 def roll_scale(roll_deg: np.ndarray, limit_deg: float = 2.0) -> np.ndarray:
     """Roll mapped for colouring: linear inside ±limit, logarithmic outside (so small rolls stay visible)."""
     r = np.asarray(roll_deg, float)
@@ -162,6 +184,17 @@ def fill_table(table: QTableWidget, header: list[str], rows: list[list[Any]], fm
 class Panel(PanelBase):
     """Utterance curation and the curated corpus."""
 
+    HELP = ("<p><b>Table</b>: one row per utterance and subject; the split column is where the export will "
+            "put it (drawn from the seed and fractions of the Splits tab).</p>"
+            "<p><b>Utterance tab</b>: the row's voice over its take (x: take time in s, y: audio at full "
+            "scale ±1), the utterance as a yellow span whose edges are the in / out points, and the phone "
+            "tier under it.</p><p>" + wave_key_html().replace("&nbsp;&nbsp; ", "<br>") + "</p>"
+            "<p><b>Splits &amp; export</b>: utterances and frames per split, subject and role; test rows tinted "
+            "orange.</p><p><b>Distribution</b>: per subject and role, nod (up, deg) against yaw (across, deg), "
+            "each point a frame, coloured by roll: " + roll_key_html() + "; each plot's title gives the roll "
+            "at the ends of its scale. The table gives max, min, mean and std per axis in deg.</p>"
+            "<p><b>Correlation</b>: Pearson r and CCA r between speech features and nod, yaw, roll.</p>")
+
     def __init__(self, window) -> None:
         super().__init__(window)
         self.editor: UtteranceEditor | None = None
@@ -246,8 +279,10 @@ class Panel(PanelBase):
         lay.addLayout(controls)
         self.wave_plot = pg.PlotWidget()
         self.wave_plot.setLabel("bottom", "take time", units="s")
+        self.wave_plot.setLabel("left", "audio (full scale ±1)")
         self.wave_plot.setMouseEnabled(x=True, y=False)
-        self.wave_curve = self.wave_plot.plot(pen=pg.mkPen((90, 140, 220)))
+        self.wave_plot.addLegend(offset=(-5, 5))
+        self.wave_curve = self.wave_plot.plot(pen=pg.mkPen((90, 140, 220)), name="voice's audio (min/max envelope)")
         self.region = pg.LinearRegionItem(values=(0, 1), movable=True, brush=pg.mkBrush(255, 200, 0, 50))
         self.region.setZValue(10)
         self.region.sigRegionChangeFinished.connect(self._region_finished)
@@ -256,6 +291,7 @@ class Panel(PanelBase):
         self.phone_plot.setMaximumHeight(70)
         self.phone_plot.getAxis("left").setStyle(showValues=False)
         self.phone_plot.getAxis("left").setTicks([[]])
+        self.phone_plot.setLabel("left", "phones")
         for plot in (self.wave_plot, self.phone_plot):  # equal axis widths keep the two time axes aligned
             plot.getAxis("left").setWidth(48)
         self.phone_plot.setXLink(self.wave_plot)
@@ -265,6 +301,9 @@ class Panel(PanelBase):
         self.phone_texts: list[pg.TextItem] = []
         lay.addWidget(self.wave_plot, 4)
         lay.addWidget(self.phone_plot, 1)
+        self.wave_key = QLabel(wave_key_html())
+        self.wave_key.setWordWrap(True)
+        lay.addWidget(self.wave_key)
         self._set_row_controls(None)
         return w
 
@@ -309,8 +348,8 @@ class Panel(PanelBase):
         self.scatters: dict[tuple[str, str], pg.ScatterPlotItem] = {}
         self.stats_table = QTableWidget()
         left = QVBoxLayout()
-        legend = QLabel("yaw across, nod up (deg); colour = roll: blue negative, red positive, linear within "
-                        "±2°, logarithmic beyond")
+        legend = QLabel(roll_key_html())
+        legend.setToolTip("Each plot scales its colours to its own largest roll (named in its title)")
         legend.setWordWrap(True)
         left.addWidget(self.scatter_view, 1)
         left.addWidget(legend)
@@ -341,16 +380,20 @@ class Panel(PanelBase):
                 "Ctrl+F": self.search.setFocus, "Ctrl+E": self.export_dialog, "F1": self.show_help}
         self.add_shortcuts(keys)
 
-    def show_help(self) -> QMessageBox:
-        """The keyboard shortcuts."""
-        box = QMessageBox(QMessageBox.Icon.Information, "Corpus shortcuts",
-                          "\n".join(f"{k}: {v}" for k, v in SHORTCUTS), QMessageBox.StandardButton.Ok, self)
-        box.open()
-        return box
+    def help_keys(self) -> list[tuple[str, str]]:
+        """The keys listed in the F1 help (mouse gestures included)."""
+        return list(SHORTCUTS)
 
     # -- project --------------------------------------------------------------------------------
     def set_project(self, project) -> None:
+        """Load a newly opened project's utterances and corpus; nothing of the previous one stays drawn."""
         self.editor, self.current, self.corpus, self.corpus_path, self.correlation = None, None, None, None, {}
+        self.wave_curve.setData([], [])
+        self.phone_lines.setData([], [])
+        for t in self.phone_texts:
+            self.phone_plot.removeItem(t)
+        self.phone_texts, self.phone_items = [], []
+        self.corpus_label.setText("no corpus exported yet")
         self._audio, self._phones, self._gt = {}, {}, False
         self.subject_filter.blockSignals(True)
         self.subject_filter.clear()
@@ -688,7 +731,9 @@ class Panel(PanelBase):
         c = roll_scale(p[:, 2])
         lim = max(float(np.abs(c).max()), 1e-6)
         colours = cmap.map((c / lim + 1) / 2, mode="byte")
-        plot = self.scatter_view.addPlot(row=i // 2, col=i % 2, title=f"{subject} {role}")
+        roll_max = float(np.abs(p[:, 2]).max()) if len(p) else 0.0
+        plot = self.scatter_view.addPlot(row=i // 2, col=i % 2,
+                                         title=f"{subject} {role}: colour = roll, ends at ±{roll_max:.1f}°")
         plot.setLabel("bottom", "yaw", units="deg")
         plot.setLabel("left", "nod", units="deg")
         sp = pg.ScatterPlotItem(p[:, 1], p[:, 0], size=4, pen=None,

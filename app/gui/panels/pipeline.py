@@ -41,9 +41,16 @@ DEMO_DIR = Path.cwd() / "demo-project"
 class Panel(PanelBase):
     """Welcome page (no project) or the stage table of the open project."""
 
+    HELP = ("<p>One row per stage, in order. <b>Status</b>: " + " · ".join(
+        f"<span style='color: {c}'>{s}</span>" for s, c in COLOURS.items()) + " — <i>stale</i> means a stage "
+            "it needs wrote after it ran, <i>partial</i> that only some of its outputs exist. Run starts a stage "
+            "as a background job (progress below the table, Cancel or Esc stops it); a failed run keeps its "
+            "reason on the row.</p>")
+
     def __init__(self, window: MainWindow) -> None:
         super().__init__(window)
         self.failures: dict[str, str] = {}
+        self.notes: dict[str, str] = {}     # what a finished stage's result says about how it ran
         self.running: str | None = None
         self.stack = QStackedWidget()
         self.stack.addWidget(self._welcome())
@@ -176,7 +183,7 @@ class Panel(PanelBase):
             import torch  # noqa: F401
         self.failures.pop(name, None)
         started = self.window_.jobs.start(stage.run, project, title=stage.title,
-                                          on_done=lambda _r: self._finished(name),
+                                          on_done=lambda r: self._finished(name, r),
                                           on_error=lambda e: self._failed(name, e))
         if not started:
             self.window_.status("Another job is running; cancel it first (Esc).")
@@ -191,10 +198,13 @@ class Panel(PanelBase):
             self.progress.setValue(int(1000 * fraction))
             self.progress_label.setText(f"{title}: {message}")
 
-    def _finished(self, name: str) -> None:
+    def _finished(self, name: str, result=None) -> None:
         self.running = None
         self.progress.setValue(1000)
-        self.progress_label.setText(f"{name} finished")
+        note = result.get("note", "") if isinstance(result, dict) else ""
+        self.notes[name] = note
+        self.progress_label.setText(f"{name} finished" + (f" ({note})" if note else ""))
+        self.progress_label.setToolTip(note)
         self.refresh()
 
     def _failed(self, name: str, error: Exception) -> None:

@@ -48,6 +48,14 @@ class Panel(PanelBase):
     """The Reconstruction tab."""
 
     title = "Reconstruction"
+    HELP = ("<p><b>3D views</b>: the frame's triangulated landmarks in the seat frame, front / side / top "
+            "(axes in mm): blue dots landmarks, grey mesh, orange squares the stable points used for the "
+            "rigid fit.</p><p><b>Motion</b>: each landmark's path over ±60 frames around the current one "
+            "(front view, mm), before (blue: head motion and deformation) and after (green: deformation only) "
+            "the rigid motion is removed.</p><p><b>Pose</b>: nod / yaw / roll in deg and tx / ty / tz in mm "
+            "(red, green, blue in that order) over the subject's audio (peak 1), x: take time in s; the yellow "
+            "line is the current frame; click a plot to go to that time.</p><p><b>Distribution</b>: nod against yaw (deg), colour = roll in "
+            "deg (colour bar), and the per-axis statistics.</p>")
 
     def __init__(self, window) -> None:
         super().__init__(window)
@@ -66,6 +74,11 @@ class Panel(PanelBase):
         self.tabs.addTab(self._scatter_tab(), "Distribution")
         window.take_changed.connect(self.set_take)
         self.follow_frames(self.set_frame)
+        self.add_shortcuts({"Right": lambda: self.step(1), "Left": lambda: self.step(-1),
+                            "Shift+Right": lambda: self.step(10), "Shift+Left": lambda: self.step(-10)},
+                           {"Right": "next frame", "Left": "previous frame", "Shift+Right": "10 frames on",
+                            "Shift+Left": "10 frames back"})
+        self.pose_widget.scene().sigMouseClicked.connect(self._pose_clicked)
 
     # -- layout -----------------------------------------------------------------------------------
     def _controls(self) -> QHBoxLayout:
@@ -122,9 +135,15 @@ class Panel(PanelBase):
         for p in (self.before_plot, self.after_plot):
             p.setAspectLocked(True)
             p.invertY(True)
+            p.setLabel("bottom", "x (front view)", units="mm")
+            p.setLabel("left", "y (front view)", units="mm")
+            p.addLegend(offset=(5, 5))
             row.addWidget(p)
-        self.before_curve = self.before_plot.plot(pen=pg.mkPen((60, 140, 230), width=1), connect="finite")
-        self.after_curve = self.after_plot.plot(pen=pg.mkPen((60, 180, 90), width=1), connect="finite")
+        span = f"each landmark's path, ±{SPAN_FRAMES} frames"
+        self.before_curve = self.before_plot.plot(pen=pg.mkPen((60, 140, 230), width=1), connect="finite",
+                                                  name=f"{span}: head motion + deformation")
+        self.after_curve = self.after_plot.plot(pen=pg.mkPen((60, 180, 90), width=1), connect="finite",
+                                                name=f"{span}: deformation only")
         return w
 
     def _pose_tab(self) -> QWidget:
@@ -141,7 +160,9 @@ class Panel(PanelBase):
                              for c, n in zip(colours, ("nod", "yaw", "roll"), strict=True)]
         self.trans_curves = [self.trans_plot.plot(pen=pg.mkPen(c, width=1), name=n)
                              for c, n in zip(colours, ("tx", "ty", "tz"), strict=True)]
-        self.audio_curve = self.audio_plot.plot(pen=pg.mkPen((150, 150, 150), width=1))
+        self.audio_plot.addLegend()
+        self.audio_curve = self.audio_plot.plot(pen=pg.mkPen((150, 150, 150), width=1), name="subject's audio")
+        self.audio_plot.plot([], [], pen=pg.mkPen((250, 200, 0), width=1), name="current frame")
         self.cursors = [p.addLine(x=0, pen=pg.mkPen((250, 200, 0), width=1))
                         for p in (self.angle_plot, self.trans_plot, self.audio_plot)]
         self.audio_plot.setLabel("bottom", "take time", units="s")
@@ -194,6 +215,23 @@ class Panel(PanelBase):
         """Follow the main window's frame."""
         self.frame = int(frame)
         self.draw_frame()
+
+    def step(self, frames: int) -> None:
+        """Move this panel's frame by `frames` (within the take) and the shared cursor with it."""
+        take = self.project.config.takes.get(self.take) if self.project is not None and self.take else None
+        last = int(take.frames) - 1 if take is not None and take.frames else max(self.frame + frames, 0)
+        self.set_frame(int(min(max(self.frame + frames, 0), last)))
+        self.publish_frame(self.frame)
+
+    def _pose_clicked(self, event) -> None:
+        """A click on the pose-over-time plots moves to the frame at that take time."""
+        if self.project is None:
+            return
+        for plot in (self.angle_plot, self.trans_plot, self.audio_plot):
+            if plot.sceneBoundingRect().contains(event.scenePos()):
+                t_s = plot.vb.mapSceneToView(event.scenePos()).x()
+                self.step(int(round(t_s * float(self.project.config.rig.frame_rate))) - self.frame)
+                return
 
     def _clear(self) -> None:
         """Empty every plot and the statistics."""

@@ -11,6 +11,7 @@ exports to .mp4 with audio. A forced-choice real-vs-fake study session runs from
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -63,13 +64,19 @@ class Panel(PanelBase):
     """The Review panel."""
 
     title = "Review"
+    HELP = ("<p><b>Trajectories</b>: the chosen utterance, x: utterance time in s; the top strip is its audio, "
+            "then one plot per axis (nod, yaw, roll in deg; tx, ty, tz in mm when shown): ground truth black, "
+            "prediction orange; for a CVAE up to 10 samples thin orange and a shaded band of ±2σ over "
+            "samples.</p><p><b>Metrics</b>: the utterance's scores for the model and each null baseline; the "
+            "comparison table pools every utterance and sets published numbers beside them.</p>"
+            "<p><b>Animation</b>: ground truth and prediction as posed face meshes side by side, with the "
+            "utterance's sound; export writes an .mp4 with audio.</p>")
 
     def __init__(self, window) -> None:
         super().__init__(window)
         self.results: dict[str, dict] = {}
         self.pairs: dict[str, list] = {}
-        self._anim_frames: list[np.ndarray] = []
-        self._anim_i = 0
+        self._anim_frames: Iterator[np.ndarray] | None = None   # frames drawn as the timer asks for them
         self._player = None
         self._build()
 
@@ -419,8 +426,8 @@ class Panel(PanelBase):
             return
         from capture.animation import animation_frames
 
-        self._anim_frames = list(animation_frames(panels, ref, (320, 360), float(res["fps"])))
-        self._anim_i = 0
+        # drawn one frame per tick (a few ms each), never the whole utterance up front on the GUI thread
+        self._anim_frames = animation_frames(panels, ref, (320, 360), float(res["fps"]))
         self.timer.start(int(1000 / float(res["fps"])))
         self.play_button.setText("Stop")
         self._play_sound()
@@ -450,36 +457,48 @@ class Panel(PanelBase):
         self.sound_label.setText("sound on")
 
     def _next_anim_frame(self) -> None:
-        if self._anim_i >= len(self._anim_frames):
+        """Draw and show the animation's next frame; stop after the last."""
+        frame = next(self._anim_frames, None) if self._anim_frames is not None else None
+        if frame is None:
             self._stop_animation()
             return
-        self.anim_label.setPixmap(_bgr_to_pixmap(self._anim_frames[self._anim_i]))
-        self._anim_i += 1
+        self.anim_label.setPixmap(_bgr_to_pixmap(frame))
 
     def _stop_animation(self) -> None:
         self.timer.stop()
+        self._anim_frames = None
         self.play_button.setText("Play animation")
         if self._player is not None:
             self._player.stop()
 
-    def export_animation(self, path: str | Path) -> dict:
-        """Write the side-by-side animation with the utterance's audio to an .mp4."""
-        from capture.animation import write_animation
-
+    def animation_inputs(self) -> dict | None:
+        """What an animation export needs, read from the widgets on the GUI thread as plain values (pose
+        panels, reference shape, audio, frame rate); None when no utterance is shown."""
         panels, ref, res = self._panels()
+        if panels is None:
+            return None
         _, pair = self._current()
-        return write_animation(path, panels, ref, audio=pair.audio, fps=float(res["fps"]))
+        audio = None if pair.audio is None else np.array(pair.audio, float)
+        return {"panels": panels, "reference": ref, "audio": audio, "fps": float(res["fps"])}
+
+    def export_animation(self, path: str | Path) -> dict:
+        """Write the side-by-side animation with the utterance's audio to an .mp4 (here, synchronously)."""
+        return write_animation_file(path, self.animation_inputs())
 
     def export_animation_dialog(self) -> None:
+        """Ask for a file, then render the animation as a job; the worker gets plain values only."""
         path, _ = QFileDialog.getSaveFileName(self, "Export animation", "animation.mp4", "*.mp4")
         if not path:
             return
         try:
-            self._panels()
+            inputs = self.animation_inputs()
         except Exception as e:  # noqa: BLE001 - shown as a dialog
             self.window_.show_error(e)
             return
-        self.window_.run_job(lambda ctx: self.export_animation(path), title="export animation",
+        if inputs is None:
+            self.window_.status("Evaluate a run and pick an utterance first.")
+            return
+        self.window_.run_job(write_animation_job, path, inputs, title="export animation",
                              on_done=lambda info: self.window_.status(f"video written to {info['path']}"))
 
     # -- study ----------------------------------------------------------------------------------
@@ -593,6 +612,22 @@ class StudySession(QDialog):
         self.prompt.setText(f"Done. d' = {s['d_prime']:.2f} (hit {s['hit_rate']:.2f}, false alarm "
                             f"{s['false_alarm_rate']:.2f}); responses in {self.out.name}")
         self.view.setText(json.dumps(s["counts"]))
+
+
+def write_animation_file(path: str | Path, inputs: dict | None) -> dict:
+    """Render `animation_inputs()` to an .mp4 with its audio; {path, frames, duration_s}."""
+    from capture.animation import write_animation
+    from geometry.errors import InputError
+
+    if inputs is None:
+        raise InputError("no utterance to animate", hint="evaluate a run and pick an utterance first")
+    return write_animation(path, inputs["panels"], inputs["reference"], audio=inputs["audio"], fps=inputs["fps"])
+
+
+def write_animation_job(ctx, path: str | Path, inputs: dict) -> dict:
+    """The export job (worker thread): plain values in, the written file's summary out; no widget touched."""
+    ctx.report(0.0, "rendering the animation")
+    return write_animation_file(path, inputs)
 
 
 def _plain_axes(p) -> None:

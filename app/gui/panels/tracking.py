@@ -16,7 +16,6 @@ from PySide6.QtWidgets import (
     QLabel,
     QListWidget,
     QListWidgetItem,
-    QMessageBox,
     QPushButton,
     QSplitter,
     QTableWidget,
@@ -31,7 +30,7 @@ from app.gui.commands import AnnotationCommand, ExclusionCommand, MovePointsComm
 from app.gui.panels.base import PanelBase
 from app.gui.widgets.frame_prefetch import FramePrefetch
 from app.gui.widgets.frame_viewer import waveform_envelope
-from app.gui.widgets.legend import ColourKey
+from app.gui.widgets.legend import ColourKey, tracking_help_html
 from app.gui.widgets.stream_view import StreamView, mesh_edges
 from app.gui.widgets.timeline import Timeline
 from app.jobs.tracking_session import TrackingSession
@@ -53,6 +52,8 @@ SHORTCUTS = [
 
 class Panel(PanelBase):
     """The data wrangler's workspace."""
+
+    HELP = tracking_help_html()
 
     def __init__(self, window) -> None:
         super().__init__(window)
@@ -574,12 +575,20 @@ class Panel(PanelBase):
         span = self._marked_span()
         if span is None or self.session is None or not self.current_camera:
             return
-        try:
-            cam = self.current_camera
-            self._engine().inbetween(self.session, cam, span[0], span[1], lambda f: self._frame_image(cam, f))
-        except Exception as e:  # noqa: BLE001
-            self.window_.show_error(e)
+        session, cam, source, eng = self.session, self.current_camera, self.source, self._engine()
+        offset = session.take.cameras[cam].offset_frames
+
+        def frame_image(frame: int) -> np.ndarray:   # on the worker: the locked, shared reader of the stream
+            return np.ascontiguousarray(source.read(cam, frame - offset)[..., :3])
+
+        self.window_.run_job(lambda _ctx: eng.inbetween_fill(session, cam, span[0], span[1], frame_image),
+                             title=f"in-between {cam}", on_done=lambda shapes: self._inbetweened(cam, span[0], shapes))
+
+    def _inbetweened(self, camera: str, start: int, shapes: list) -> None:
+        """The worker's in-between shapes (GUI thread): journal them and redraw."""
+        if self.session is None or camera not in self.session.streams:
             return
+        self._engine().apply_inbetween(self.session, camera, start, shapes)
         self.refresh_timelines()
         self.go(self.frame)
 
@@ -621,15 +630,9 @@ class Panel(PanelBase):
         for c, v in self.views.items():
             v.setVisible(solo or c == camera)
 
-    def show_help(self) -> QMessageBox:
-        """The shortcut overlay."""
-        text = "\n".join(f"{k:<28} {v}" for k, v in SHORTCUTS)
-        box = QMessageBox(QMessageBox.Icon.Information, "Tracking shortcuts", text, QMessageBox.StandardButton.Ok,
-                          self)
-        box.setObjectName("shortcutHelp")
-        box.open()
-        self.help_box = box
-        return box
+    def help_keys(self) -> list[tuple[str, str]]:
+        """The keys listed in the F1 help (mouse gestures included)."""
+        return list(SHORTCUTS)
 
     # -- state ----------------------------------------------------------------------------------
     def _state_key(self) -> str:

@@ -37,6 +37,13 @@ class Panel(PanelBase):
     """Train models and watch them learn."""
 
     title = "Training"
+    HELP = ("<p><b>Loss</b>: standardised MSE per epoch (x: epoch), train in cyan, validation in yellow; a "
+            "red dashed line marks an epoch where the learning rate was cut.</p>"
+            "<p><b>Prediction preview</b>: the run's first validation utterance predicted with its current best "
+            "weights (in a separate process), x: frame of the utterance, y: the target in deg (rotations) or mm "
+            "(translations); truth dashed, prediction solid, one colour per axis (legend).</p>"
+            "<p><b>Runs</b>: every run folder of the project with its best validation loss; selecting one loads "
+            "its settings and curves.</p>")
 
     def __init__(self, window) -> None:
         super().__init__(window)
@@ -46,6 +53,7 @@ class Panel(PanelBase):
         self._best_mtime = 0.0
         self.last_error = ""
         self._runs: list[Path] = []
+        self.peek_proc: QProcess | None = None   # the running prediction preview (app.gui.peek)
         self._build()
         self.update_buttons()
         self.timer = QTimer(self)
@@ -131,11 +139,14 @@ class Panel(PanelBase):
         self.loss_plot = pg.PlotWidget(title="loss (standardised MSE)")
         self.loss_plot.addLegend()
         self.loss_plot.setLabel("bottom", "epoch")
+        self.loss_plot.setLabel("left", "loss (standardised MSE)")
         self.train_curve = self.loss_plot.plot([], [], pen="c", name="train")
         self.val_curve = self.loss_plot.plot([], [], pen="y", name="validation")
+        self.loss_plot.plot([], [], pen=pg.mkPen("r", style=Qt.PenStyle.DashLine), name="learning rate cut")
         self.lr_lines: list[pg.InfiniteLine] = []
         self.peek_plot = pg.PlotWidget(title="one validation utterance: truth (dashed) vs prediction")
-        self.peek_plot.setLabel("bottom", "frame")
+        self.peek_plot.setLabel("bottom", "frame of the utterance")
+        self.peek_plot.setLabel("left", "target")
         self.peek_curves: list = []
         right = QSplitter()
         right.setOrientation(Qt.Orientation.Vertical)
@@ -162,7 +173,15 @@ class Panel(PanelBase):
 
     # -- project --------------------------------------------------------------------------------
     def set_project(self, project) -> None:
-        """Default the corpus to the project's export and list its runs."""
+        """Default the corpus to the project's export and list its runs (a closed project leaves nothing)."""
+        if self.proc is None:
+            self.run_dir = None
+            self._reset_curves()
+            self.peek_plot.clear()
+            self.peek_curves = []
+            self.corpus_edit.clear()
+            self.out_edit.clear()
+            self.info.setText("idle")
         if project is not None:
             for cand in sorted(Path(project.root, "exports").glob("**/*.h5")):
                 self.corpus_edit.setText(str(cand))
@@ -181,7 +200,8 @@ class Panel(PanelBase):
         self.runs_list.clear()
         self._runs = []
         root = self.runs_root()
-        for d in sorted(root.glob("*/config.json")) if root.exists() else []:
+        known = getattr(self.window_, "project", None) is not None or bool(self.corpus_edit.text())
+        for d in sorted(root.glob("*/config.json")) if known and root.exists() else []:
             best = _best_of(d.parent)
             cfg = json.loads(d.read_text(encoding="utf-8"))
             self._runs.append(d.parent)
@@ -327,27 +347,49 @@ class Panel(PanelBase):
         self._peek()
 
     def _peek(self) -> None:
-        """Predict one validation utterance with the current best weights (when they changed)."""
+        """Preview one validation utterance with the current best weights (when they changed): predicted in a
+        subprocess (app.gui.peek), so neither torch nor the model is ever loaded in the GUI process."""
         best = self.run_dir / "best.pt" if self.run_dir else None
-        if best is None or not best.exists() or best.stat().st_mtime <= self._best_mtime:
+        if best is None or not best.exists() or best.stat().st_mtime <= self._best_mtime or self.peek_proc:
             return
-        self._best_mtime = best.stat().st_mtime
-        try:
-            from learning.predict import load_run, predict_corpus
+        import tempfile
 
-            run = load_run(self.run_dir)
-            res = predict_corpus(run, run.config["corpus"], "val", samples=1)
-        except Exception as e:  # noqa: BLE001 - a half-written file or odd corpus must not break the panel
-            self.window_.status(f"prediction preview unavailable: {e}")
-            return
-        r = next(iter(res.values()))
-        pred = r["pred"][0] if r["pred"].ndim == 3 else r["pred"]
+        self._best_mtime = best.stat().st_mtime
+        self._peek_file = Path(tempfile.mkdtemp(prefix="headpose-peek-")) / "peek.npz"
+        self.peek_proc = QProcess(self)
+        self.peek_proc.finished.connect(self._peeked)
+        self.peek_proc.start(sys.executable, ["-m", "app.gui.peek", str(self.run_dir), str(self._peek_file)])
+
+    def _peeked(self, code: int, _status) -> None:
+        """The preview process ended: draw its truth (dashed) and prediction per axis, or say why not."""
+        import shutil
+
+        import numpy as np
+
+        proc, self.peek_proc = self.peek_proc, None
+        try:
+            if code != 0:
+                err = bytes(proc.readAllStandardError()).decode("utf-8", "replace").strip().splitlines()
+                self.window_.status(f"prediction preview unavailable: {err[-1] if err else f'exit {code}'}")
+                return
+            with np.load(self._peek_file, allow_pickle=False) as z:
+                self.show_peek(str(z["uid"]), z["truth"], z["pred"], [str(t) for t in z["targets"]])
+        finally:
+            shutil.rmtree(self._peek_file.parent, ignore_errors=True)
+        self._peek()                    # the best weights may have changed again while it ran
+
+    def show_peek(self, uid: str, truth, pred, names: list[str]) -> None:
+        """Plot up to three target columns of one utterance: truth dashed, prediction solid, one colour each."""
         self.peek_plot.clear()
+        self.peek_plot.addLegend(offset=(5, 5), colCount=2)
+        self.peek_plot.setTitle(f"validation utterance {uid}: truth (dashed) vs prediction (solid)")
+        units = {"deg" if n in ("nod", "yaw", "roll") else "mm" if n in ("tx", "ty", "tz") else "" for n in names[:3]}
+        self.peek_plot.setLabel("left", "target", units=units.pop() if len(units) == 1 else None)
         self.peek_curves = []
         for j, colour in zip(range(min(3, pred.shape[1])), "rgb", strict=False):
             dashed = pg.mkPen(colour, style=Qt.PenStyle.DashLine)
-            self.peek_curves.append(self.peek_plot.plot(r["truth"][:, j], pen=dashed))
-            self.peek_curves.append(self.peek_plot.plot(pred[:, j], pen=colour))
+            self.peek_curves.append(self.peek_plot.plot(truth[:, j], pen=dashed, name=f"{names[j]} truth"))
+            self.peek_curves.append(self.peek_plot.plot(pred[:, j], pen=colour, name=f"{names[j]} predicted"))
 
     def _show_run(self, row: int) -> None:
         """Show a listed run's curves and load its settings into the form."""

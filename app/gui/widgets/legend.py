@@ -1,4 +1,5 @@
-"""Colour keys: what every status colour, marker and span in the tracking views and timelines means."""
+"""Colour keys: what every status colour, marker and span in the tracking views and timelines means
+(shown under the timelines, and in full in the Tracking panel's F1 help)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,19 @@ MARK_COLOURS = ("rgb(250,130,220)", "rgb(230,60,60)", "rgb(80,200,120)", "rgb(20
                 "rgb(150,150,150)", "rgb(90,160,230)")
 
 
+VIEW_MARKS: tuple[tuple[str, str, str], ...] = (
+    ("●", "rgb(255,255,255)", "selected point (drag it; Shift+drag lassoes a group, white dashed outline)"),
+    ("—", "rgba(255,255,255,0.5)", "face mesh between the landmarks"),
+    ("—", "rgb(255,200,0)", "epipolar curve of each selected point of the focused view, in the other views: "
+                           "its match must lie on it"),
+    ("+", "rgb(0,230,255)", "selected points triangulated from every view and projected back into this one"))
+
+
+def view_key_html() -> str:
+    """Rich text: the marks drawn over a camera view besides the status-coloured points."""
+    return "<br>".join(f"<span style='color: {c}; font-size: 14px'>{m}</span>&nbsp;{t}" for m, c, t in VIEW_MARKS)
+
+
 def status_key_html(codes: tuple[int, ...] | None = None) -> str:
     """Rich text: a coloured swatch and the name of each status (frames in the band, points in the views)."""
     codes = tuple(SOURCE_COLOURS) if codes is None else codes
@@ -24,6 +38,19 @@ def status_key_html(codes: tuple[int, ...] | None = None) -> str:
         items.append(f"<span style='color: rgb({r},{g},{b}); font-size: 14px'>■</span>&nbsp;"
                      f"{STATUS_NAMES[code].replace('_', ' ')}")
     return "&nbsp;&nbsp; ".join(items)
+
+
+def tracking_help_html() -> str:
+    """The Tracking panel's F1 text about what it draws: point colours, view marks, every timeline mark."""
+    timeline = "<br>".join(f"<span style='color: {c}; font-size: 14px'>{m}</span>&nbsp;{t}"
+                           for (m, t), c in zip(TIMELINE_MARKS, MARK_COLOURS, strict=True))
+    return ("<h4>Landmark points</h4><p>Each point is coloured by where its position came from (the same "
+            f"colours as the timeline's status band):<br>{status_key_html().replace('&nbsp;&nbsp; ', '<br>')}</p>"
+            f"<h4>Marks over the views</h4><p>{view_key_html()}</p>"
+            "<h4>Timelines (one per camera, x: take frame)</h4><p>The coloured band under the curve is each "
+            "frame's status (colours above); above it:<br>" + timeline +
+            "<br>The fit error is in the fitter's units, clipped at 1.2 times its 99th percentile; the audio is "
+            "scaled to peak 1. Click a timeline to jump to that frame.</p>")
 
 
 def timeline_key_html() -> str:
