@@ -3,10 +3,7 @@
 Splits: utterances are grouped by their utterance id (the speaker row and the listener rows made from it
 share audio, so they always share a split). The held-out test groups are drawn first, uniformly at random
 over the whole corpus (seeded), and depend only on the seed and the set of ids; the rest is then split
-90 % train / 10 % validation. Given who speaks in each group, the draw is then stratified: every split that
-holds utterances gets at least one speaker utterance of each subject that has enough of them (one per such
-split), by swapping the fewest groups; a draw that already covers every subject is kept as it is.
-Scalers (mean/std per stream) are fitted on the train split only.
+90 % train / 10 % validation. Scalers (mean/std per stream) are fitted on the train split only.
 """
 
 from __future__ import annotations
@@ -14,7 +11,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,9 +53,8 @@ class CorpusItem:
 
 
 def assign_splits(groups: Iterable[str], seed: int, test_fraction: float = 0.1,
-                  val_fraction: float = 0.1, speakers: Mapping[str, str] | None = None) -> dict[str, str]:
-    """Group id -> "train" | "val" | "test"; the test draw comes first and depends only on seed and ids, then
-    `speakers` (group id -> the subject speaking in it) makes each split hold every subject's speech."""
+                  val_fraction: float = 0.1) -> dict[str, str]:
+    """Group id -> "train" | "val" | "test"; the test draw comes first and depends only on seed and ids."""
     ids = sorted(set(groups))
     if not ids:
         return {}
@@ -70,46 +66,7 @@ def assign_splits(groups: Iterable[str], seed: int, test_fraction: float = 0.1,
     rng_val = np.random.default_rng(np.random.SeedSequence([int(seed), 0x7A1]))
     n_val = min(len(rest) - 1, max(1, int(round(val_fraction * len(rest))))) if len(rest) > 1 else 0
     val = {rest[i] for i in rng_val.permutation(len(rest))[:n_val]}
-    out = {g: "test" if g in test else "val" if g in val else "train" for g in ids}
-    return cover_speakers(out, speakers, seed) if speakers else out
-
-
-def cover_speakers(split_of: dict[str, str], speakers: Mapping[str, str], seed: int) -> dict[str, str]:
-    """Swap groups so that each non-empty split holds a speaker group of every subject with enough of them
-    (at least one per non-empty split); each move is paired with a move back to keep the split sizes."""
-    out = dict(split_of)
-    used = [s for s in SPLITS if s in out.values()]
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5EA7]))
-    for subject in sorted(set(speakers.values())):
-        mine = sorted(g for g, who in speakers.items() if who == subject and g in out)
-        if len(mine) < len(used):
-            continue                    # too few to go round: the draw stays as it is for this subject
-        for split in ("test", "val", "train"):
-            if split not in used or any(out[g] == split for g in mine):
-                continue
-            count = {s: sum(out[g] == s for g in mine) for s in used}
-            donor = max((s for s in used if count[s] > 1), key=lambda s: (count[s], -used.index(s)))
-            pool = [g for g in mine if out[g] == donor]
-            moved = pool[int(rng.integers(len(pool)))]
-            back = _spare_group(out, speakers, split, exclude=moved)
-            out[moved] = split
-            if back is not None:
-                out[back] = donor
-    return out
-
-
-def _spare_group(split_of: dict[str, str], speakers: Mapping[str, str], split: str, exclude: str) -> str | None:
-    """A group of `split` that can leave it without taking away a subject's only speech there: a
-    listener-only group first, else one whose subject speaks in another group of the split (None if none)."""
-    members = sorted(g for g, s in split_of.items() if s == split and g != exclude)
-    quiet = [g for g in members if g not in speakers]
-    if quiet:
-        return quiet[0]
-    per = {}
-    for g in members:
-        per.setdefault(speakers[g], []).append(g)
-    spare = [gs[-1] for _, gs in sorted(per.items()) if len(gs) > 1]
-    return spare[0] if spare else None
+    return {g: "test" if g in test else "val" if g in val else "train" for g in ids}
 
 
 def fit_scalers(items: list[CorpusItem]) -> dict[str, tuple[np.ndarray, np.ndarray]]:

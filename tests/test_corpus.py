@@ -163,27 +163,3 @@ def test_take_audio_is_on_the_take_clock(small_project):
     shifted = take_audio(small_project, "T01", "A")
     assert int(np.flatnonzero(np.abs(shifted) > 0.05)[0]) == onset - 3200     # 0.2 s at 16 kHz earlier
     assert abs(onset - 8000) <= 16
-
-
-def test_splits_hold_every_subjects_speech_and_a_covering_draw_is_kept():
-    """Stratified: each used split gets a speaker group of each subject that has enough; sizes stay."""
-    ids = [f"T01-u{u:02d}" for u in range(12)]
-    # A speaks in 3 groups, B in 7, two groups are listener-only (their speaker was dropped)
-    speakers = {g: ("A" if i < 3 else "B") for i, g in enumerate(ids[:10])}
-    plain_draws = {seed: assign_splits(ids, seed, 0.25, 0.2) for seed in range(40)}
-    short = [s for s, d in plain_draws.items() if not {d[g] for g in ids[:3]} >= {"train", "val", "test"}]
-    covered = [s for s in plain_draws if s not in short
-               and all({d[g] for g, w in speakers.items() if w == "B"} >= {"train", "val", "test"}
-                       for d in [plain_draws[s]])]
-    assert short and covered
-    for seed in short:
-        plain, strat = plain_draws[seed], assign_splits(ids, seed, 0.25, 0.2, speakers)
-        for subject in "AB":
-            assert {strat[g] for g, w in speakers.items() if w == subject} == {"train", "val", "test"}, seed
-        assert sorted(plain.values()) == sorted(strat.values())         # every split keeps its size
-        assert strat == assign_splits(list(reversed(ids)), seed, 0.25, 0.2, speakers)   # reproducible
-    for seed in covered:
-        assert assign_splits(ids, seed, 0.25, 0.2, speakers) == plain_draws[seed]
-    # a subject with fewer speaker groups than used splits is left where the draw put it
-    few = {ids[0]: "A", **{g: "B" for g in ids[1:]}}
-    assert assign_splits(ids, short[0], 0.25, 0.2, few)[ids[0]] == plain_draws[short[0]][ids[0]]

@@ -265,7 +265,7 @@ def run(project: Project, ctx: JobContext, *, out: str | Path | None = None, **o
     st = settings(project, **overrides)
     items, report = build_items(project, ctx.sub(0.0, 0.8), st)
     splits = assign_splits([it.group for it in items], int(st["seed"]), st["test_fraction"],
-                           st["val_fraction"], {it.group: it.subject for it in items if it.role == "speaker"})
+                           st["val_fraction"])
     for it in items:
         it.split = splits[it.group]
     ctx.report(0.85, "writing corpus")

@@ -90,8 +90,7 @@ class UtteranceEditor:
         """Utterance id -> split, drawn exactly as the export will draw it for this seed."""
         from learning.corpus import assign_splits
 
-        speakers = {r["id"]: r["subject"] for r in self.view_rows() if r["included"] and r["role"] == "speaker"}
-        return assign_splits(self.groups(), int(seed), test_fraction, val_fraction, speakers)
+        return assign_splits(self.groups(), int(seed), test_fraction, val_fraction)
 
     def row(self, uid: str, subject: str) -> dict[str, Any]:
         """The stored row with utterance id `uid` and subject `subject`."""
