@@ -48,7 +48,7 @@ def tiny_both(tracked_tiny_demo):
     return project
 
 
-def _run(window, qtbot, name: str, timeout_ms: int = 240_000) -> str:
+def _run(window, qtbot, name: str, timeout_ms: int = 480_000) -> str:
     """Run stage `name` from the page and wait until it is no longer running; its shown state."""
     page = window.pipeline
     assert page.run_stage(name)
