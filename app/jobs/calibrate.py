@@ -406,6 +406,8 @@ def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, wo
                       reuse_detections: bool = False, excluded: dict[str, list[int]] | None = None,
                       ) -> tuple[RigSolution, Detections]:
     """Calibrate a project from its footage and save cameras, pairs and per-view verdicts to the store."""
+    from capture.edits import calibration_excluded
+
     st = settings(project)
     board = project.config.board
     cols, rows, sq = board.inner_cols, board.inner_rows, board.square_mm
@@ -413,7 +415,8 @@ def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, wo
     stride = int(stride or st.get("stride", 1))
     max_views = int(max_views or st.get("max_views", 50))
     options = options or options_from(st)
-    excluded = {c: [int(f) for f in v] for c, v in (st.get("excluded", {}) if excluded is None else excluded).items()}
+    excluded = (calibration_excluded(project.store, st.get("excluded", {})) if excluded is None   # journalled
+                else {c: [int(f) for f in v] for c, v in excluded.items()})
     sources = project_sources(project)
     pairs = [tuple(p) for p in project.config.rig.pairs
              if p[0] in {s.name for s in sources} and p[1] in {s.name for s in sources}]

@@ -45,6 +45,8 @@ class Result(StageResult):
 
     report: str = ""
     runs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    split: str = "test"
+    note: str = ""
 
 
 def run(ctx, project: Any, settings: Settings | None = None) -> Result:
@@ -61,9 +63,29 @@ def run(ctx, project: Any, settings: Settings | None = None) -> Result:
     if st.out is None and project is None:
         raise InputError("a report needs an output file", hint="give --out REPORT.html")
     out = Path(st.out) if st.out else Path(project.root) / REPORT
-    res = report_runs(ctx, names, corpus, out, split=st.split, samples=st.samples, seed=st.seed)
+    split = review_split(corpus) if st.split == "test" else st.split
+    note = "" if split == st.split else (
+        f"the test split holds no speaker utterance (too few in this corpus to hold speech out of every split): "
+        f"scored on the {split} split, which also chose the epochs")
+    res = report_runs(ctx, names, corpus, out, split=split, samples=st.samples, seed=st.seed)
     heads = {n: {k: r["summary"].get(k) for k in HEADLINE} for n, r in res["results"].items()}
-    return save_record(project, "report", Result(report=res["report"], runs=heads))
+    return save_record(project, "report", Result(report=res["report"], runs=heads, split=split, note=note))
+
+
+def review_split(corpus: str | Path) -> str:
+    """The split a review scores: the held-out test split, or validation when test holds no speaker utterance
+    (a corpus too small to hold speech out of every split)."""
+    from geometry.errors import InputError
+    from learning.corpus_reader import Corpus
+
+    with Corpus(corpus) as c:
+        for split in ("test", "val"):
+            try:
+                if any(c.utterances[u].role == "speaker" for u in c.split(split)):
+                    return split
+            except InputError:      # an empty or missing split: try the next
+                continue
+    return "test"      # nothing to score anywhere: the evaluation says so
 
 
 def load(project: Any) -> Result | None:
