@@ -415,8 +415,8 @@ def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, wo
     stride = int(stride or st.get("stride", 1))
     max_views = int(max_views or st.get("max_views", 50))
     options = options or options_from(st)
-    excluded = (calibration_excluded(project.store, st.get("excluded", {})) if excluded is None   # journalled
-                else {c: [int(f) for f in v] for c, v in excluded.items()})
+    # views left out: the journalled lists (the Calibration panel's) over the settings' / project.toml's
+    excluded = calibration_excluded(project.store, st.get("excluded", {}) if excluded is None else excluded)
     sources = project_sources(project)
     pairs = [tuple(p) for p in project.config.rig.pairs
              if p[0] in {s.name for s in sources} and p[1] in {s.name for s in sources}]
