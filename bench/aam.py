@@ -186,10 +186,10 @@ def real_main(args) -> None:
 
     import cv2
 
-    from app.jobs.aam import detect_start
+    from app.jobs.aam import detect_start, fit_start
     from tracking import generic_landmarks
     from tracking.aam.build import build, mirrored
-    from tracking.aam.fit import Fitter, perturb, restarts
+    from tracking.aam.fit import Fitter, perturb
     from tracking.detect import calibrate_boxes, initial_detector
     from tracking.markup import IBUG68
 
@@ -224,9 +224,9 @@ def real_main(args) -> None:
         for use in ("landmarks", "box") if generic_landmarks.available() else ("box",):
             start, how = detect_start(model, use)
             found = [(img, g, st) for img, g in zip(imgs, gts, strict=True) if (st := start(img, g)) is not None]
-            fits = {f"ours, {use} start": ours.fit}
+            fits = {f"ours, {use} start": lambda img, st, f=ours, h=how: fit_start(f, img, st, h)}
             if use == "box":
-                fits["ours, box, 7 restarts"] = lambda img, st, f=ours: f.fit_best(img, restarts(st))
+                fits["ours, box, one start"] = ours.fit
             for name, fit in fits.items():
                 results.setdefault(name, []).append(
                     score(fit, [f[0] for f in found], np.array([f[1] for f in found]), [f[2] for f in found]))

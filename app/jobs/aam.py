@@ -122,7 +122,7 @@ def fit_files(model_path: str, images: str, init: str, landmarks: str | None = N
         if perturb > 0:
             start = perturb_shape(start, perturb, rng)
         t = time.perf_counter()
-        r = fitter.fit(img, start)
+        r = fit_start(fitter, img, start, how)
         fit_seconds += time.perf_counter() - t
         io = float(model.markup.interocular_px(gt))
         row.update(nme_init=float(np.nanmean(np.linalg.norm(start - gt, axis=1)) / io),
@@ -132,6 +132,21 @@ def fit_files(model_path: str, images: str, init: str, landmarks: str | None = N
 
 
 DETECT_WITH = ("auto", "landmarks", "box")
+BOX_START = " box + mean shape, best of 7 restarts"
+LANDMARKS_START = "generic landmarks (dlib HOG detector + 68-point predictor)"
+
+
+def fit_start(fitter, img: np.ndarray, start: np.ndarray, how: str):
+    """Fit from a start as its kind needs: generic landmarks at the finest level only (already close: AFW,
+    NME 0.0392 coarse to fine -> 0.0378); a box's mean shape from the best of 7 restarts about it (the box
+    relation is a median: 0.094 -> 0.080, 7x the time); landmark files coarse to fine."""
+    from tracking.aam.fit import restarts
+
+    if how == LANDMARKS_START:
+        return fitter.fit(img, start, start_level=0)
+    if how.endswith(BOX_START):
+        return fitter.fit_best(img, restarts(start))
+    return fitter.fit(img, start)
 
 
 def detect_start(model, use: str = "auto"):
@@ -160,7 +175,7 @@ def detect_start(model, use: str = "auto"):
             if not faces:
                 return None
             return faces[int(np.argmax(iou(landmark_box(gt), np.array([f.box for f in faces]))))].landmarks
-        return from_landmarks, "generic landmarks (dlib HOG detector + 68-point predictor)"
+        return from_landmarks, LANDMARKS_START
     detector = initial_detector()
     if detector.name not in model.parameters.get("box_to_shape", {}):  # the model learnt the cascades' boxes only
         detector = FaceDetector(min_face_px=20)
@@ -170,7 +185,7 @@ def detect_start(model, use: str = "auto"):
         if len(boxes) == 0:
             return None
         return shape_from_box(model, boxes[int(np.argmax(iou(landmark_box(gt), boxes)))], detector.name)
-    return from_box, f"{detector.name} box + mean shape"
+    return from_box, f"{detector.name}{BOX_START}"
 
 
 def _fit_summary(rows: list[dict], fit_seconds: float) -> dict[str, Any]:
