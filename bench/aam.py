@@ -4,7 +4,8 @@ On a generated demo project (tiny by default; --size demo for the demo resolutio
 the real footage's 720x1280: the demo stream upscaled 2x and re-encoded with the generator's codec, labels
 scaled with it) one AAM is built for a camera from ground-truth labels of extreme-pose and open-mouth frames,
 as the demo does. Then, on one core:
-  * ours: tracking.aam.fit.Fitter, finest level only, initialised from the previous frame's truth;
+  * ours: the tracker's frame-to-frame fit (tracking.aam.fit.Fitter: finest level, no cascade, the tracker's
+    iteration budget and tolerance), initialised from the previous frame's truth;
   * reference: the same model fitted the straightforward way — skimage's PiecewiseAffineTransform +
     skimage.transform.warp each iteration and a least-squares solve of the projected steepest-descent
     images each iteration (no precomputed inverse Hessian), additive parameter update;
@@ -28,9 +29,14 @@ holistic project-out) and the straightforward reference fitter above (finest lev
 --ref-faces faces of each fold). Then a build from 870 faces: the 337, their mirrors and similarity-jittered
 copies (rotation 5 deg, scale 5 %, shift 3 % of the face, random) to make up the number.
 Run: .venv/bin/python bench/aam.py --real [--ref-faces 15]
-Measured (shared 2-core machine, fits per CPU second of one thread): ours NME 0.115 -> 0.048 (median 0.036),
-95 % improved, 97 % converged, 137 fits/s; plain project-out 0.128, 32 % improved; reference 0.157 (16 fits),
-1 fit/s; from dlib boxes 0.177 -> 0.103; the 870-face build 14.5 CPU s.
+--init detect: only the detection starts, each as `aam fit --init detect` makes it (app.jobs.aam.detect_start
+and fit_start): dlib's generic 68 landmarks (with the landmarks extra), and the mean shape in the dlib box
+(best of 7 restarts; one start beside it).
+Measured (shared 2-core machine at a load of ~20, fits per CPU second of one thread): ours NME 0.115 -> 0.048
+(median 0.036), 95 % improved, 97 % converged, 110 fits/s (137 on a quieter machine); plain project-out 0.128,
+32 % improved; reference 0.148 (30 fits), 1 fit/s; from the generic landmarks 0.040 -> 0.043 (8 % improved:
+dlib's predictor was trained on 300-W, AFW included), from dlib boxes 0.176 -> 0.084 with 7 restarts (16 fits/s),
+0.102 from one; the 870-face build 14.5 CPU s.
 """
 
 from __future__ import annotations
@@ -278,7 +284,6 @@ def main() -> None:
     from capture.store import STATUS
     from capture.synthetic import generate
     from tracking.aam.build import build
-    from tracking.aam.fit import Fitter
     from tracking.aam.model import apply_affine, canvas
     from tracking.detect import calibrate_boxes
     from tracking.tracker import Tracker
@@ -309,10 +314,12 @@ def main() -> None:
     calibrate_boxes(model, train_images, labels[train])
     frames = [f for f in np.flatnonzero(usable) if f - 1 >= off and usable[f - 1]][: args.frames]
     images = {f: reader.frame(f - off) for f in frames}
-    fitter = Fitter(model)
+    tracker = Tracker(model)
+    fitter, opt = tracker.fitter, tracker.opt
 
-    t0 = time.perf_counter()
-    ours = [fitter.fit(images[f], labels[f - 1], start_level=0, max_iters=(12,) * 4).shape for f in frames]
+    t0 = time.perf_counter()  # the tracker's frame-to-frame fit: finest level, no cascade, its budget and tolerance
+    ours = [fitter.fit(images[f], labels[f - 1], start_level=0, max_iters=(opt.track_iters,) * 4,
+                       tol_px=opt.track_tol_px, cascade=False).shape for f in frames]
     t_ours = time.perf_counter() - t0
     e_ours = np.mean([np.linalg.norm(s - labels[f], axis=-1).mean() for s, f in zip(ours, frames)])
 
