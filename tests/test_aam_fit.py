@@ -104,7 +104,8 @@ def test_bad_inputs_give_clear_errors(synth, tmp_path):
 
 def test_fused_fit_error_equals_the_residual_vectors_norm(synth):
     """The one-product fit error (project-out iterations) equals the RMS of the explicit residual vector,
-    on and off the face and on a flat patch, for grey and gradient-orientation features."""
+    on and off the face and on a flat patch, for grey and gradient-orientation features; so does a learnt
+    stage's step R e from its own product."""
     from tracking.aam.model import apply_affine, canvas
 
     images, shapes, model = synth
@@ -124,3 +125,10 @@ def test_fused_fit_error_equals_the_residual_vectors_norm(synth):
                 explicit = float(np.sqrt(np.mean(b.resid.astype(float) ** 2)) / fitter.levels[lv].a_scale)
                 assert abs(exact - explicit) < 1e-6 * explicit
                 assert fitter._fused(fitter.levels[lv], b) == pytest.approx(exact, rel=1e-3)
+                if fitter.stages[lv] and img is not flat:  # a learnt stage's step from the same product
+                    st = fitter.stages[lv][-1]
+                    G, Rw = fitter._stage_product(fitter.levels[lv], st)
+                    explicit = st.R.astype(float) @ b.resid.astype(float)
+                    fitter._fused(fitter.levels[lv], b, G)
+                    fused = b.gain * b.g[:len(explicit)] + (b.gain - 1.0) * Rw
+                    np.testing.assert_allclose(fused, explicit, atol=1e-4 * np.abs(explicit).max())

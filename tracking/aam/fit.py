@@ -84,6 +84,9 @@ class _LevelBuffers:
         self.y = np.zeros(P * C, np.float32)
         self.g = np.zeros(len(lv.G), np.float32)
         self.g_fresh = False  # b.g belongs to b.sample (set by _measure)
+        self.gain = 1.0  # the contrast gain c of the last _fused
+        self.exact = False  # the last _fused fell back to the residual vector (b.resid is valid)
+        self.k_tmp = np.zeros(lv.n_params, np.float32)
 
 
 class Fitter:
@@ -113,6 +116,9 @@ class Fitter:
         self.halvings = halvings
         self.stages = [[st for st in model.cascade if st.level == lv] for lv in range(n_lv)] if cascade \
             else [[] for _ in range(n_lv)]
+        # the repeated last stage of each level scores and steps from one product too (see _stage_fused)
+        self._repeat_G = [self._stage_product(lv, st[-1]) if st and self.refine == "stage" else None
+                          for lv, st in zip(self.levels, self.stages)]
         k = len(model.shape_var)
         self._inv_sd = 1.0 / np.sqrt(np.maximum(model.shape_var, 1e-12)) if k else np.zeros(0)
 
@@ -225,12 +231,48 @@ class Fitter:
         self._error(lv, b, img)  # b.resid back at the best iterate for the next step
         return error
 
+    @staticmethod
+    def _stage_product(lv: PreparedLevel, st) -> tuple[np.ndarray, np.ndarray]:
+        """(G, R w) for a stage: the level's product rows with the stage's R in place of the project-out one."""
+        G = np.concatenate([st.R, lv.G[lv.n_params:]], axis=0)
+        return G, (st.R.astype(np.float64) @ lv.G[lv.g_a0 + 1].astype(np.float64)).astype(np.float32)
+
+    def _stage_fused(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, st, error: float,
+                     G: np.ndarray, Rw: np.ndarray) -> float:
+        """`_stage` from the product of the last `_fused` with G: the stage's R lies outside U_err (it is
+        learnt from projected residuals), so R e = c R y + (c - 1) R w, and no residual vector is formed."""
+        if b.exact:
+            np.matmul(st.R, b.resid, out=b.dp)
+        else:
+            np.multiply(b.g[:lv.n_params], b.gain, out=b.dp)
+            np.multiply(Rw, b.gain - 1.0, out=b.k_tmp)
+            b.dp += b.k_tmp
+        b.dp += st.bias
+        b.dp_best[...] = b.dp
+        self._keep(b)
+        step = 1.0
+        for _ in range(self.halvings + 1):
+            np.multiply(b.dp_best, step, out=b.dp64)
+            np.add(b.p_best, b.dp64, out=b.p)
+            self._shape_from_p(lv, b)
+            self._sample(lv, b, img)
+            e = self._fused(lv, b, G)
+            if e < error:
+                return e
+            step *= 0.5
+        self._restore(b)
+        self._sample(lv, b, img)
+        self._fused(lv, b, G)  # the product back at the best iterate for the next step
+        return error
+
     def _repeat(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, st, n_iter: int, tol_px: float,
                 error: float) -> tuple[int, bool, float]:
         """Repeat a learnt stage until the error stops falling by rel_tol or the mesh moves less than tol_px."""
         tol2 = (tol_px / 2.0 ** lv.level) ** 2 * len(lv.s0)
+        G, Rw = self._repeat_G[lv.level]
+        self._fused(lv, b, G)  # b.sample is at b.shape: the last stage left it there
         for it in range(1, n_iter + 1):
-            e = self._stage(lv, b, img, st, error)
+            e = self._stage_fused(lv, b, img, st, error, G, Rw)
             np.subtract(b.shape.reshape(-1), b.shape_best.reshape(-1), out=b.delta)
             done = not e < error or error - e < self.rel_tol * error or float(np.dot(b.delta, b.delta)) < tol2
             error = e
@@ -342,7 +384,7 @@ class Fitter:
         return self._fused(lv, b)
 
     @staticmethod
-    def _fused(lv: PreparedLevel, b: _LevelBuffers) -> float:
+    def _fused(lv: PreparedLevel, b: _LevelBuffers, G: np.ndarray | None = None) -> float:
         """The fit error of b.sample from one product g = G y (y = samples - a0), which also holds R y.
 
         With x the samples, y = x - a0 and c the contrast gain of `_error`, its residual is
@@ -353,8 +395,8 @@ class Fitter:
         fewer than ~4 significant float32 digits).
         """
         np.subtract(b.sample.reshape(-1), lv.a0, out=b.y)
-        np.matmul(lv.G, b.y, out=b.g)
-        b.g_fresh = True
+        np.matmul(lv.G if G is None else G, b.y, out=b.g)
+        b.g_fresh = G is None
         yy = float(np.dot(b.y, b.y))
         n_pix = lv.warp.n_pixels
         sums = b.g[lv.g_sums]
@@ -362,11 +404,13 @@ class Fitter:
         length = n_pix * lv.channels
         spread2 = max(yy - float(np.dot(sums, sums)) / n_pix + 2.0 * ya + lv.a0c2, 0.0) / length
         c = lv.a_scale / max(spread2 ** 0.5, 1e-3 * lv.a_scale)
+        b.gain, b.exact = c, False
         u = b.g[lv.g_u]
         proj2 = max(yy - float(np.dot(u, u)), 0.0)
         terms = (c * c * proj2, 2.0 * c * (c - 1.0) * yw, (c - 1.0) ** 2 * lv.ww)
         r2 = sum(terms)
         if r2 < 1e-4 * (abs(terms[0]) + abs(terms[1]) + terms[2]):  # float32 digits lost (a flat patch: c >> 1)
+            b.exact = True
             return Fitter._residual(lv, b)
         return float(np.sqrt(r2 / length) / lv.a_scale)
 
