@@ -201,9 +201,7 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, cols: int, rows: int) 
     g = corners.reshape(rows, cols, 2)
     sides = [np.linalg.norm(np.diff(g, axis=a), axis=-1).min() for a in (0, 1) if g.shape[a] > 1]
     half = int(np.clip(0.5 * min(sides), 2, 8)) if sides else 3
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
-    out = cv2.cornerSubPix(gray, corners.reshape(-1, 1, 2).copy(), (half, half), (-1, -1), crit)
-    return out.reshape(-1, 2)
+    return _subpix(gray, corners, half)
 
 
 def _canonical_order(c: np.ndarray, cols: int, rows: int) -> np.ndarray:

@@ -261,7 +261,6 @@ def charuco_of(board: Board, marker_share: float = 0.75) -> Charuco:
                    board.marker_mm or marker_share * board.square_mm, board.dictionary)
 
 
-
 @dataclass
 class BoardTrial:
     """One board type's calibration of synthetic footage: the solution, every used corner's error against
@@ -293,14 +292,14 @@ def board_trial(cams: dict[str, Camera], found: dict[str, list], board: Board, p
     frames (e.g. the chequerboard's usable ones, for a same-views comparison of board types)."""
     corners, reasons, ids, errs, usable = {}, {}, {}, [], {}
     n_points = board.inner_cols * board.inner_rows
-    for n, pairs_of in found.items():
-        keep = np.ones(len(pairs_of), bool) if only is None else np.asarray(only[n], bool)
-        corners[n] = [d.corners for d, _ in pairs_of]
-        reasons[n] = [d.reason if k else "excluded" for (d, _), k in zip(pairs_of, keep)]
-        ids[n] = [d.ids for d, _ in pairs_of]
-        usable[n] = np.array([d.usable for d, _ in pairs_of])
+    for n, views in found.items():
+        keep = np.ones(len(views), bool) if only is None else np.asarray(only[n], bool)
+        corners[n] = [d.corners for d, _ in views]
+        reasons[n] = [d.reason if k else "excluded" for (d, _), k in zip(views, keep)]
+        ids[n] = [d.ids for d, _ in views]
+        usable[n] = np.array([d.usable for d, _ in views])
         errs += [np.linalg.norm(d.corners - (tr if d.ids is None else tr[d.ids]), axis=1)
-                 for (d, tr), k in zip(pairs_of, keep) if d.usable and k]
+                 for (d, tr), k in zip(views, keep) if d.usable and k]
     charuco = any(i is not None for v in ids.values() for i in v)
     sol = solve_rig(corners, reasons, {n: (c.width, c.height) for n, c in cams.items()}, board.inner_cols,
                     board.inner_rows, board.square_mm, pairs, options=CalibOptions(dist_terms=1),
