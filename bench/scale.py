@@ -308,15 +308,16 @@ def op_gui(root: Path) -> float:
 
 
 def op_corpus_view(root: Path) -> float:
-    """The Corpus panel's data loading alone (app.gui.panels.corpus.load_corpus_view of exports/corpus.h5):
-    the utterance index, pose statistics and plot sample, read lazily."""
-    from app.gui.panels.corpus import load_corpus_view
+    """The Corpus panel's data loading alone: the utterance index at open (load_corpus_view) and the pose
+    statistics and plot sample its Distribution tab streams when shown (corpus_distribution)."""
+    from app.gui.panels.corpus import corpus_distribution, load_corpus_view
 
     path = root / "exports" / "corpus.h5"
     if not path.exists():
         raise SystemExit(f"no corpus at {path}: run the export op first")
     t0 = time.perf_counter()
     view = load_corpus_view(path)
+    view.update(corpus_distribution(path, view["utterances"]))  # as when the Distribution tab is shown
     dt = time.perf_counter() - t0
     if not view["utterances"] or not view["pose_stats"]:
         raise SystemExit("the corpus view is empty")

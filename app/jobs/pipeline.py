@@ -51,6 +51,17 @@ def _created(f, key: str) -> str:
         return ""
 
 
+def _stamps(project: Project, keys: list[str]) -> list[str]:
+    """The `created` times of those keys that exist, each looked up in a read of its own: a read keeps every
+    shard it opened until it ends (~0.5 MB each), so one read over a 6 h project's streams held ~200 MB."""
+    out = []
+    for k in keys:
+        with project.store.read() as f:
+            if k in f:
+                out.append(_created(f, k))
+    return out
+
+
 def _level(have: int, total: int, what: str, times: list[str]) -> StageStatus:
     """A status from how many of `total` outputs exist, dated by the newest."""
     if have == 0:
@@ -73,8 +84,7 @@ def tracking_status(project: Project) -> StageStatus:
     """Done when every (take, camera) stream has tracked landmarks."""
     cams = project.config.rig.camera_names()
     keys = [f"takes/{t}/{c}/landmarks" for t in project.config.takes for c in cams]
-    with project.store.read() as f:
-        times = [_created(f, k) for k in keys if k in f]
+    times = _stamps(project, keys)
     return _level(len(times), len(keys), "streams tracked", times)
 
 
@@ -82,8 +92,7 @@ def reconstruction_status(project: Project) -> StageStatus:
     """Done when every (take, subject) has a pose."""
     subjects = [s.name for s in project.config.rig.subjects]
     keys = [f"takes/{t}/{s}/pose" for t in project.config.takes for s in subjects]
-    with project.store.read() as f:
-        times = [_created(f, k) for k in keys if k in f]
+    times = _stamps(project, keys)
     return _level(len(times), len(keys), "take poses", times)
 
 
