@@ -26,6 +26,7 @@ STREAM_WIDTHS: dict[str, int | None] = {
     "logfbank": 40, "mfcc": 40, "energy": 1, "f0": 2, "phones": 71, "pose": 6, "pca": None,
 }
 MIN_STD = 1e-6
+REOPEN_EVERY = 256  # utterances visited between reopenings of the file (see Corpus._utterance)
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ class Corpus:
         except OSError as e:
             raise InputError(f"not a readable HDF5 corpus ({e})", path=self.path,
                              hint="rebuild the corpus; the file is damaged or not HDF5") from None
+        self._visits = 0
         self._check_schema()
         self.fps = _text(self._f.attrs.get("fps", "59.94"))
         self.audio_rate_hz = int(self._f.attrs.get("audio_rate_hz", 16000))
@@ -88,6 +90,16 @@ class Corpus:
     def close(self) -> None:
         """Close the file."""
         self._f.close()
+
+    def _utterance(self, uid: str) -> h5py.Group:
+        """One utterance's group. HDF5 keeps state for every object visited while a file stays open (~24 kB
+        per utterance: +260 MB over a 6 h corpus), so the file is reopened every REOPEN_EVERY visits and
+        streaming over the corpus stays flat in memory."""
+        self._visits += 1
+        if self._visits % REOPEN_EVERY == 0:
+            self._f.close()
+            self._f = h5py.File(self.path, "r")
+        return self._f["utterances"][uid]
 
     def __enter__(self) -> Corpus:
         return self
@@ -111,7 +123,8 @@ class Corpus:
         if "index" in self._f:
             return self._read_index()
         out = {}
-        for uid, g in self._f["utterances"].items():
+        for uid in list(self._f["utterances"]):
+            g = self._utterance(uid)
             a = g.attrs
             frames = int(g["pose"].shape[0]) if "pose" in g else int(a.get("end_frame", 0)) - int(
                 a.get("start_frame", 0))
@@ -178,7 +191,7 @@ class Corpus:
 
     def array(self, uid: str, stream: str) -> np.ndarray:
         """One utterance's stream as float32 (frames × width)."""
-        g = self._f["utterances"][uid]
+        g = self._utterance(uid)
         if stream not in g:
             raise InputError(f"utterance {uid} has no '{stream}' stream", path=self.path,
                              hint="rebuild the corpus")
@@ -187,18 +200,18 @@ class Corpus:
 
     def has(self, uid: str, stream: str) -> bool:
         """Whether an utterance carries a stream."""
-        return stream in self._f["utterances"][uid]
+        return stream in self._utterance(uid)
 
     def summarise(self, stream: str, uids: list[str], max_sample: int) -> StreamSummary:
         """Statistics and a sample of at most ~2 x max_sample frames of a stream over `uids` (those carrying
         it), holding one utterance's array at a time: memory stays flat in the size of the corpus."""
         uids = [u for u in uids if self.has(u, stream)]
-        total = sum(int(self._f["utterances"][u][stream].shape[0]) for u in uids)
+        total = sum(int(self._utterance(u)[stream].shape[0]) for u in uids)
         step, seen = max(1, total // max(max_sample, 1)), 0
         moments, lo, hi, picks = RunningMoments(), None, None, []
         for u in uids:
             a = self.array(u, stream).astype(np.float64)
-            picks.append(a[(-seen) % step:: step])
+            picks.append(a[(-seen) % step:: step].copy())  # a copy: a view would keep all of `a` alive
             seen += len(a)
             if len(a):
                 moments.update(a)
