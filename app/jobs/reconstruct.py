@@ -119,11 +119,6 @@ def load_calibration(project: Project, cameras: list[str],
 
 def load_landmarks(project: Project, take: str, camera: str, frames: int) -> np.ndarray:
     """Tracked landmarks (frames, M, 2) px of one stream, NaN where absent or marked failed/occluded."""
-    return load_stream(project, take, camera, frames)[0]
-
-
-def load_stream(project: Project, take: str, camera: str, frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """One stream's landmarks as load_landmarks gives them, and which frames (n,) the tracker marked uncertain."""
     base = f"/takes/{take}/{camera}"
     with project.store.read() as f:
         if f"{base}/landmarks" not in f:
@@ -135,26 +130,13 @@ def load_stream(project: Project, take: str, camera: str, frames: int) -> tuple[
     if lm.ndim != 3 or lm.shape[-1] != 2:
         raise InputError(f"take {take}: {base}/landmarks has shape {lm.shape}, expected frames x points x 2",
                          path=project.store.path)
-    n = max(frames, len(lm))
-    uncertain = np.zeros(n, bool)
     if status is not None and len(status) == len(lm):
         lm[np.isin(status, EXCLUDED)] = np.nan
-        uncertain[: len(lm)] = status == STATUS["uncertain"]
     if source is not None and source.shape == lm.shape[:2]:
         lm[np.isin(source, EXCLUDED)] = np.nan
+    n = max(frames, len(lm))
     out = np.full((n, lm.shape[1], 2), np.nan)
     out[: len(lm)] = lm
-    return out, uncertain
-
-
-def drop_uncertain_views(uv_px: np.ndarray, uncertain: np.ndarray) -> np.ndarray:
-    """Leave out, frame by frame, the views the tracker was unsure of (uncertain: views x frames) wherever at
-    least two confident views of that frame remain: an uncertain fit (often a far-turned head) is 0.3-1.5 px
-    off, within the outlier gate, and would pull the rigid pose; with fewer confident views it is kept."""
-    seen = np.isfinite(uv_px).all(-1).any(-1)                     # views x frames with a shape
-    confident = (seen & ~uncertain).sum(0) >= 2                   # frames
-    out = uv_px.copy()
-    out[uncertain & confident[None, :]] = np.nan
     return out
 
 
@@ -170,11 +152,7 @@ def triangulate_take(project: Project, take: str, subject: str, cams: dict[str, 
     """Triangulate one subject in one take from all of its cameras (pairs merged, thesis Fig. 3.9)."""
     names = list(cams)
     frames = project.take(take).frames
-    if landmarks is not None:
-        lms, unsure = [landmarks[c] for c in names], None
-    else:
-        streams = [load_stream(project, take, c, frames) for c in names]
-        lms, unsure = [x for x, _ in streams], [u for _, u in streams]
+    lms = [landmarks[c] if landmarks is not None else load_landmarks(project, take, c, frames) for c in names]
     n = max(len(x) for x in lms)
     m = {x.shape[1] for x in lms}
     if len(m) != 1:
@@ -183,11 +161,6 @@ def triangulate_take(project: Project, take: str, subject: str, cams: dict[str, 
     uv = np.full((len(names), n, m.pop(), 2), np.nan)
     for i, x in enumerate(lms):
         uv[i, : len(x)] = x
-    if unsure is not None:
-        flags = np.zeros(uv.shape[:2], bool)
-        for i, u in enumerate(unsure):
-            flags[i, : min(len(u), n)] = u[:n]
-        uv = drop_uncertain_views(uv, flags)
     return triangulate([cams[c] for c in names], uv, refine_iterations=int(st["refine_iterations"]),
                        outlier_px=float(st["outlier_px"]))
 
