@@ -134,3 +134,29 @@ def test_stages_track_and_reconstruct_a_120_point_mesh(tmp_path, capsys):
     assert project_markup(project).n_points == 120
     exported = np.load(out / "exports" / f"M01_{project.config.rig.camera_names('A')[0]}.npz")
     assert exported["landmarks_px"].shape[1:] == (120, 2)
+    assert exported["point_names"].tolist() == mesh120.point_names() and str(exported["markup"]) == "motion120"
+
+
+def test_declared_markup_drives_import_proposals_and_the_tracking_session(small_project, tmp_path):
+    from app.jobs.annotate import import_landmarks, propose
+    from app.jobs.base import JobContext
+    from app.jobs.tracking_session import TrackingSession
+    from tracking.markup import write_pts
+
+    write_markup(small_project.root / MARKUP_FILE, {"name": "face120", "n_points": 120,
+                                                    "detector_points": list(range(68)) + [-1] * 52})
+    session = TrackingSession(small_project, "T01", "A")
+    assert session.streams["A_left"].landmarks.shape == (90, 120, 2)  # nothing tracked yet: the markup's count
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(5, 40, (120, 2))
+    write_pts(tmp_path / "frame_0004.pts", pts)
+    summary = import_landmarks(JobContext(), small_project, "T01", "A_left", str(tmp_path / "frame_*.pts"))
+    assert summary["imported"] == 1
+    small_project.checkpoint()
+    from tracking.annotations import collect
+    np.testing.assert_allclose(collect(small_project, "A_left").landmarks[0], pts, atol=1e-3)
+    write_pts(tmp_path / "frame_0007.pts", pts[:68])
+    with pytest.raises(InputError, match="68 points but the face120 markup has 120"):
+        import_landmarks(JobContext(), small_project, "T01", "A_left", str(tmp_path / "frame_0007.pts"))
+    with pytest.raises(InputError, match="does not give every point of the face120 markup"):
+        propose(JobContext(), small_project, "T01", "A_left", 2)

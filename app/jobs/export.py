@@ -1,5 +1,6 @@
 """Export one tracked stream's 2D landmarks: per take-clock frame the points (T x M x 2 px, NaN where no
-shape), the status name and the fit error; .npz for code, .csv (one row per frame) for spreadsheets."""
+shape, M the project markup's point count), the status name and the fit error; .npz for code (with the markup's
+name and point names), .csv (one row per frame) for spreadsheets."""
 
 from __future__ import annotations
 
@@ -46,12 +47,21 @@ def export_landmarks(project, take: str, camera: str, out: str, force: bool = Fa
     arrays = stream_arrays(project, take, camera)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".npz":
-        np.savez_compressed(path, **arrays, fps=float(project.config.rig.frame_rate))
+        np.savez_compressed(path, **arrays, **_markup_arrays(project, arrays["landmarks_px"].shape[1]),
+                            fps=float(project.config.rig.frame_rate))
     else:
         _write_csv(path, arrays)
     counts = {k: int(v) for k, v in zip(*np.unique(arrays["status"], return_counts=True))}
     return {"out": str(path), "take": take, "camera": camera, "frames": len(arrays["frame"]),
             "points": int(arrays["landmarks_px"].shape[1]), "status_counts": counts}
+
+
+def _markup_arrays(project, n_points: int) -> dict[str, np.ndarray]:
+    """The markup's name and (when it names them) point names, so an export says what each point is."""
+    from tracking.markup import markup_for
+
+    m = markup_for(project, n_points)
+    return {"markup": np.array(m.name), **({"point_names": np.array(m.point_names)} if m.point_names else {})}
 
 
 def _write_csv(path: Path, arrays: dict[str, np.ndarray]) -> None:
