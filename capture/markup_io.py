@@ -24,6 +24,7 @@ MARKUP_FILE = "markup.toml"
 LOG = logging.getLogger(__name__)
 _INDEX_LISTS = ("stable_points", "outer_eye_corners", "detector_points")
 _PAIR_LISTS = ("mirror_pairs", "triangles")
+_NOTED: set[tuple[str, int]] = set()  # (project root, point count) whose inferred markup was logged
 
 
 def _ints(value: Any, key: str, n_points: int, path: Path, width: int | None = None,
@@ -106,10 +107,12 @@ def write_markup(path: str | os.PathLike, markup: dict) -> Path:
     return path
 
 
-def inferred_markup(n_points: int, source: str) -> dict:
-    """The markup of an annotation set without markup.toml: only its point count (logged, so it is seen)."""
-    LOG.warning("no markup.toml: using a %d-point markup inferred from %s (no names, mirror pairs or stable "
-                "points; triangles from the mean shape)", n_points, source)
+def inferred_markup(n_points: int, source: str, key: str = "") -> dict:
+    """The markup of an annotation set without markup.toml: only its point count (logged once per `key`)."""
+    if (key, n_points) not in _NOTED:
+        _NOTED.add((key, n_points))
+        LOG.warning("no markup.toml: using a %d-point markup inferred from %s (no names, mirror pairs or stable "
+                    "points; triangles from the mean shape)", n_points, source)
     return {"name": f"inferred{n_points}", "n_points": int(n_points), "groups": {}, "inferred_from": source}
 
 
@@ -128,5 +131,5 @@ def project_markup(project) -> dict | None:
         for cam in cameras:
             keys, shapes = read_annotations(f, cam)
             if len(keys) and shapes.shape[1] != 68:
-                return inferred_markup(int(shapes.shape[1]), f"the annotations of {cam}")
+                return inferred_markup(int(shapes.shape[1]), f"the annotations of {cam}", str(project.root))
     return None
