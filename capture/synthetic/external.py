@@ -4,9 +4,9 @@ The file holds `shapes` (T x M x 3 mm, head frame: x to the subject's left, y do
 `rotation` (T x 3 deg: nod, yaw, roll), `translation` (T x 3 mm), `audio` (16 kHz mono) and optionally
 `triangles` (K x 3) and the markup's data: `point_names` (M strings), `mirror_pairs` (P x 2),
 `stable_points` (k,), `group_names` (G strings) with `group_ranges` (G x 2, [start, stop)), all written to the
-project's markup.toml (capture.markup_io). Subject A moves as the file says and speaks its audio (one speaker
-row); subject B listens, nodding by the back-channel rule on the pitch estimated from that audio. Any point
-count M works.
+project's markup.toml (capture.markup_io), and optionally `utterances` (U x 2 s: one speaker row each; else one
+row spans the take). Subject A moves as the file says and speaks its audio; subject B listens, nodding by the
+back-channel rule on the pitch estimated from that audio. Any point count M works.
 """
 
 from __future__ import annotations
@@ -52,6 +52,11 @@ def load_motion(path: str | os.PathLike) -> dict[str, np.ndarray]:
         tri = np.asarray(data["triangles"])
         if tri.ndim != 2 or tri.shape[1] != 3 or tri.min() < 0 or tri.max() >= s.shape[1]:
             raise InputError(f"triangles {tri.shape} do not index the {s.shape[1]} points", path=path)
+    if "utterances" in data:
+        u = np.asarray(data["utterances"], float)
+        if u.ndim != 2 or u.shape[1] != 2 or len(u) == 0 or (u[:, 0] < 0).any() or (u[:, 1] <= u[:, 0]).any():
+            raise InputError(f"utterances {u.shape} are not rows of [start, end) seconds", path=path)
+        data["utterances"] = u
     for key in ("mirror_pairs", "stable_points"):
         if key in data and (data[key].size and (data[key].min() < 0 or data[key].max() >= s.shape[1])):
             raise InputError(f"{key} do not index the {s.shape[1]} points", path=path)
@@ -96,7 +101,10 @@ def external_take(path: str | os.PathLike, faces: dict[str, Face], cams: dict, c
     m = min(n_samples, len(data["audio"]))
     audio[:m] = data["audio"][:m]
     dur = T / fps
-    rows = [_row(f"{NAME}-u01", NAME, "A", "speaker", "A", 0.0, dur, "", "X-01-0001", fps)]
+    spans = [(a, min(b, dur)) for a, b in data["utterances"].tolist() if a < dur] if "utterances" in data else []
+    spans = spans or [(0.0, dur)]
+    rows = [_row(f"{NAME}-u{k + 1:02d}", NAME, "A", "speaker", "A", float(a), float(b), "", f"X-01-{k + 1:04d}", fps)
+            for k, (a, b) in enumerate(spans)]
     take = TakeTruth(NAME, 0, T, rows)
     f0 = speech.estimate_f0(audio, T, fps)
     energy = speech.frame_energy(audio, T, fps)

@@ -111,7 +111,7 @@ def make_motion(seed: int = 0, seconds: float = 8.0, fps: float = FPS) -> dict[s
     """Arrays of a 120-point motion file: shapes, triangles, rotation, translation, audio and its markup."""
     rng = np.random.default_rng(seed)
     voice = speech.Voice(rng.uniform(105, 125), 1.0, rng.uniform(1.0, 1.1))
-    n_utt = max(1, int(seconds // 3))
+    n_utt = max(1, int(seconds // 2.5))
     texts = [speech.sentence(rng, int(rng.integers(4, 7))) for _ in range(n_utt)]
     rows, utts, dur = timeline(rng, "M01", 0, ["A"], {"A": voice}, texts, False, 0.3, fps, (0.3, 0.5), 0.5)
     T = int(np.ceil(max(dur, seconds) * fps))
@@ -132,7 +132,8 @@ def make_motion(seed: int = 0, seconds: float = 8.0, fps: float = FPS) -> dict[s
     verts = neutral_mesh_mm(rng)
     shapes = verts[None] + np.einsum("tk,kvc->tvc", params, _basis120(verts))
     shapes += _skin_slide_mm(rng, T, fps) * (1 - 0.8 * still)[:, None, None]
-    return {"shapes": shapes, "triangles": _triangulate(verts[:, :2]), "rotation": pose[:, :3],
+    spans = np.array([(r["start_s"], r["end_s"]) for r in rows if r["role"] == "speaker"], float)
+    return {"shapes": shapes, "triangles": _triangulate(verts[:, :2]), "rotation": pose[:, :3], "utterances": spans,
             "translation": pose[:, 3:], "audio": audio.astype(np.float32),
             "point_names": np.array(point_names()), "mirror_pairs": np.array(mirror_pairs(), np.int32),
             "stable_points": np.array(stable_points(), np.int32), **_groups()}
