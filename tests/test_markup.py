@@ -17,8 +17,8 @@ from tracking.markup import IBUG68, Markup, markup_for, project_markup
 
 @pytest.fixture(scope="module")
 def motion120() -> dict[str, np.ndarray]:
-    """A 4 s, 120-point motion source."""
-    return mesh120.make_motion(seed=1, seconds=4.0)
+    """A 5 s, 120-point motion source."""
+    return mesh120.make_motion(seed=1, seconds=5.0)
 
 
 def _areas(p: np.ndarray) -> np.ndarray:
@@ -118,7 +118,7 @@ def test_stages_track_and_reconstruct_a_120_point_mesh(tmp_path, capsys):
     from app.cli import main
     from capture.project import Project
 
-    path = mesh120.write_motion(tmp_path / "mesh120.npz", seed=2, seconds=2.5)
+    path = mesh120.write_motion(tmp_path / "mesh120.npz", seed=2, seconds=2.0)
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--size", "tiny", "--motion", str(path),
                  "--stages", "tracking,reconstruction", "--json"]) == 0
@@ -160,3 +160,21 @@ def test_declared_markup_drives_import_proposals_and_the_tracking_session(small_
         import_landmarks(JobContext(), small_project, "T01", "A_left", str(tmp_path / "frame_0007.pts"))
     with pytest.raises(InputError, match="does not give every point of the face120 markup"):
         propose(JobContext(), small_project, "T01", "A_left", 2)
+
+
+def test_motion_utterances_become_speaker_rows(tmp_path, motion120):
+    from capture.synthetic.external import load_motion
+    from capture.synthetic.generate import generate
+
+    path = tmp_path / "m.npz"
+    np.savez(path, **{**motion120, "utterances": np.array([[1.0, 0.5]])})
+    with pytest.raises(InputError, match="utterances"):
+        load_motion(path)
+    np.savez(path, **motion120)
+    project = generate(tmp_path / "p", size="tiny", motion=path, render=False)
+    from capture.utterances import read_table
+
+    rows = [r for r in read_table(project.store) if r["subject"] == "A" and r["role"] == "speaker"]
+    assert len(rows) == len(motion120["utterances"]) >= 2
+    np.testing.assert_allclose([(r["start_s"], r["end_s"]) for r in rows], motion120["utterances"])
+    assert project_markup(project).n_points == 120

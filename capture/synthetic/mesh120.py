@@ -25,7 +25,7 @@ from capture.synthetic.face import _basis, _triangulate
 from capture.synthetic.session import timeline, voice_tracks
 
 N_POINTS = 120
-FPS = 30000 / 1001
+FPS = 60000 / 1001  # the demo rig's clock (capture.rig.Rig.fps 59.94): one file frame per demo frame
 # Extra points on the subject's right half (x < 0, head frame mm: x, y, z) and on the midline; the right
 # ones are mirrored to the left. Name -> (x, y, z).
 _MIDLINE = {"forehead_low": (0, -66, -11), "forehead_high": (0, -84, -12), "glabella": (0, -47, -16),
