@@ -69,17 +69,17 @@ def make_face(subject: str, rng: np.random.Generator) -> Face:
     verts = np.concatenate([pts, fh3])
     centroid = verts[:N_LANDMARKS].mean(0)
     verts = verts - centroid
-    tri = _triangulate(verts[:, :2])
+    tri = triangulate_frontal(verts[:, :2])
     lo, hi = verts[:, :2].min(0) - 8, verts[:, :2].max(0) + 8
     tc = (verts[:, :2] - lo) / (hi - lo).max() * (TEXTURE_PX - 1)
     skin = np.array([rng.uniform(90, 150), rng.uniform(120, 170), rng.uniform(170, 225)])
     hair = tuple(int(v) for v in rng.uniform(20, 70, 3))
     texture = _paint_texture(tc, skin, hair, rng)
     dot = (235, 60, 30) if subject.endswith("A") else (235, 40, 120)
-    return Face(subject, verts, tri, tc, texture, _basis(verts), dot, hair, tuple(int(v) for v in skin))
+    return Face(subject, verts, tri, tc, texture, deformation_basis(verts), dot, hair, tuple(int(v) for v in skin))
 
 
-def _triangulate(xy: np.ndarray) -> np.ndarray:
+def triangulate_frontal(xy: np.ndarray) -> np.ndarray:
     """Delaunay triangles of the frontal projection, dropping slivers along the hull."""
     tri = Delaunay(xy).simplices
     p = xy[tri]
@@ -129,7 +129,7 @@ def _paint_texture(tc: np.ndarray, skin: np.ndarray, hair: tuple, rng: np.random
     return img
 
 
-def _basis(verts: np.ndarray) -> np.ndarray:
+def deformation_basis(verts: np.ndarray) -> np.ndarray:
     """Displacement (mm per unit parameter) of every vertex for each named deformation."""
     V = len(verts)
     b = np.zeros((len(DEFORM_NAMES), V, 3))

@@ -21,7 +21,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from capture.mean_face import template_depth_mm, template_xy_mm
 from capture.synthetic import motion, speech
-from capture.synthetic.face import _basis, _triangulate
+from capture.synthetic.face import deformation_basis, triangulate_frontal
 from capture.synthetic.session import timeline, voice_tracks
 
 N_POINTS = 120
@@ -81,7 +81,7 @@ def neutral_mesh_mm(rng: np.random.Generator) -> np.ndarray:
 
 def _basis120(verts: np.ndarray) -> np.ndarray:
     """Deformation basis (len(DEFORM_NAMES) x 120 x 3 mm): the demo face's, extended to the extra points."""
-    b = _basis(verts)
+    b = deformation_basis(verts)
     names = point_names()
     b[:, 68:] = 0.0
     ang = np.deg2rad(14.0)
@@ -133,8 +133,8 @@ def make_motion(seed: int = 0, seconds: float = 8.0, fps: float = FPS) -> dict[s
     shapes = verts[None] + np.einsum("tk,kvc->tvc", params, _basis120(verts))
     shapes += _skin_slide_mm(rng, T, fps) * (1 - 0.8 * still)[:, None, None]
     spans = np.array([(r["start_s"], r["end_s"]) for r in rows if r["role"] == "speaker"], float)
-    return {"shapes": shapes, "triangles": _triangulate(verts[:, :2]), "rotation": pose[:, :3], "utterances": spans,
-            "translation": pose[:, 3:], "audio": audio.astype(np.float32),
+    return {"shapes": shapes, "triangles": triangulate_frontal(verts[:, :2]), "rotation": pose[:, :3],
+            "utterances": spans, "translation": pose[:, 3:], "audio": audio.astype(np.float32),
             "point_names": np.array(point_names()), "mirror_pairs": np.array(mirror_pairs(), np.int32),
             "stable_points": np.array(stable_points(), np.int32), **_groups()}
 
