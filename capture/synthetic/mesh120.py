@@ -20,13 +20,13 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from capture.mean_face import template_depth_mm, template_xy_mm
-from capture.rates import parse_rate
+from capture.rates import THESIS_FPS
 from capture.synthetic import motion, speech
-from capture.synthetic.face import _basis, _triangulate
+from capture.synthetic.face import deformation_basis, triangulate_frontal
 from capture.synthetic.session import timeline, voice_tracks
 
 N_POINTS = 120
-FPS = float(parse_rate("29.97"))  # the motion file's own capture rate (NTSC 30000/1001)
+FPS = float(THESIS_FPS)  # the demo rig's clock (capture.rig.Rig.fps 59.94): one file frame per demo frame
 # Extra points on the subject's right half (x < 0, head frame mm: x, y, z) and on the midline; the right
 # ones are mirrored to the left. Name -> (x, y, z).
 _MIDLINE = {"forehead_low": (0, -66, -11), "forehead_high": (0, -84, -12), "glabella": (0, -47, -16),
@@ -82,7 +82,7 @@ def neutral_mesh_mm(rng: np.random.Generator) -> np.ndarray:
 
 def _basis120(verts: np.ndarray) -> np.ndarray:
     """Deformation basis (len(DEFORM_NAMES) x 120 x 3 mm): the demo face's, extended to the extra points."""
-    b = _basis(verts)
+    b = deformation_basis(verts)
     names = point_names()
     b[:, 68:] = 0.0
     ang = np.deg2rad(14.0)
@@ -112,7 +112,7 @@ def make_motion(seed: int = 0, seconds: float = 8.0, fps: float = FPS) -> dict[s
     """Arrays of a 120-point motion file: shapes, triangles, rotation, translation, audio and its markup."""
     rng = np.random.default_rng(seed)
     voice = speech.Voice(rng.uniform(105, 125), 1.0, rng.uniform(1.0, 1.1))
-    n_utt = max(1, int(seconds // 3))
+    n_utt = max(1, int(seconds // 2.5))
     texts = [speech.sentence(rng, int(rng.integers(4, 7))) for _ in range(n_utt)]
     rows, utts, dur = timeline(rng, "M01", 0, ["A"], {"A": voice}, texts, False, 0.3, fps, (0.3, 0.5), 0.5)
     T = int(np.ceil(max(dur, seconds) * fps))
@@ -133,8 +133,9 @@ def make_motion(seed: int = 0, seconds: float = 8.0, fps: float = FPS) -> dict[s
     verts = neutral_mesh_mm(rng)
     shapes = verts[None] + np.einsum("tk,kvc->tvc", params, _basis120(verts))
     shapes += _skin_slide_mm(rng, T, fps) * (1 - 0.8 * still)[:, None, None]
-    return {"shapes": shapes, "triangles": _triangulate(verts[:, :2]), "rotation": pose[:, :3],
-            "translation": pose[:, 3:], "audio": audio.astype(np.float32),
+    spans = np.array([(r["start_s"], r["end_s"]) for r in rows if r["role"] == "speaker"], float)
+    return {"shapes": shapes, "triangles": triangulate_frontal(verts[:, :2]), "rotation": pose[:, :3],
+            "utterances": spans, "translation": pose[:, 3:], "audio": audio.astype(np.float32),
             "point_names": np.array(point_names()), "mirror_pairs": np.array(mirror_pairs(), np.int32),
             "stable_points": np.array(stable_points(), np.int32), **_groups()}
 
