@@ -61,7 +61,8 @@ def test_panel_trains_in_subprocess_and_survives_a_crash(qtbot, tmp_path, monkey
         first = c.select("val", role="speaker", subject=c.subjects()[0])[0]
         nod = c.array(first, "pose")[:, 0]
     assert np.allclose(panel.peek_curves[0].getData()[1], nod, atol=1e-4)   # the dashed truth is that utterance's nod
-    assert len(panel.peek_curves[1].getData()[1]) == len(nod) and not panel.peek_proc
+    assert len(panel.peek_curves[1].getData()[1]) == len(nod)
+    qtbot.waitUntil(lambda: panel.peek_proc is None, timeout=60000)   # the last best weights previewed too
     assert torch_before or "torch" not in sys.modules
     assert panel.runs_list.count() == 1 and "best" in panel.runs_list.item(0).text()
     assert "done" in panel.info.text()
