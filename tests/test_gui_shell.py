@@ -210,3 +210,27 @@ def test_stepping_in_any_panel_moves_every_unlocked_cursor(window, qtbot, small_
     recon.frame_lock().setChecked(False)
     recon.step(1000)                                               # clamped to the take's last frame
     assert recon.frame == tracking.frame == viewer.frame_index == small_project.config.takes["T01"].frames - 1
+
+
+def test_f1_help_of_every_panel_explains_its_plots(window):
+    """F1 works in every panel; the Tracking help names every point colour and every timeline mark."""
+    from app.gui.widgets.legend import TIMELINE_MARKS, VIEW_MARKS
+    from capture.store import STATUS_NAMES
+
+    for title, panel in window.panels.items():
+        keys = dict(panel.shortcut_rows())
+        assert "F1" in keys, title
+        html = panel.help_html()
+        assert len(panel.HELP) > 200 and "F1" in html, title
+    text = window.panels["Tracking"].help_html()
+    for name in STATUS_NAMES.values():
+        assert name.replace("_", " ") in text, name
+    for _mark, what in TIMELINE_MARKS:
+        assert what in text, what
+    for _mark, _colour, what in VIEW_MARKS:
+        assert what in text, what
+    cal = window.panels["Calibration"].help_html()
+    assert "Ctrl+K" in cal and "epipolar" in cal and "px" in cal
+    box = window.panels["Review"].show_help()
+    assert "ground truth" in box.text()
+    box.close()

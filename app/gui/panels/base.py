@@ -33,8 +33,12 @@ class PanelBase(QWidget):
 
     # -- F1 help ------------------------------------------------------------------------------------
     def help_keys(self) -> list[tuple[str, str]]:
-        """(key, what it does) listed in the F1 help: the panel's live key bindings."""
-        return [(k, w) for k, w in self.shortcut_rows() if k]
+        """(key, what it does) listed in the F1 help: the panel's live key bindings and buttons' shortcuts."""
+        from PySide6.QtWidgets import QAbstractButton
+
+        buttons = [(b.shortcut().toString(), b.toolTip() or b.text().replace("&", ""))
+                   for b in self.findChildren(QAbstractButton) if not b.shortcut().isEmpty()]
+        return buttons + [(k, w) for k, w in self.shortcut_rows() if k]
 
     def help_html(self) -> str:
         """The F1 text: the panel's plots, colours and marks, then its keys."""

@@ -438,8 +438,12 @@ class Panel(PanelBase):
             self.window_.status("Select a view in the strip first.")
             return
         frame = int(self.views.frames[int(item.data(Qt.UserRole))])
-        self.window_.undo_stack.push(ExcludeCommand(self, cam, frame, frame not in self.excluded(cam)))
-        self.window_.status("Re-solve to apply the change.")
+        try:
+            self.window_.undo_stack.push(ExcludeCommand(self, cam, frame, frame not in self.excluded(cam)))
+        except Exception as e:  # noqa: BLE001 - e.g. the store is locked: the journal keeps the edit for the next open
+            self.window_.show_error(e)
+            return
+        self.window_.status("Saved. Re-solve to apply the change.")
 
     # -- epipolar check -------------------------------------------------------------------------
     def show_pair(self) -> None:
