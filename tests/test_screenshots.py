@@ -55,6 +55,7 @@ def _shoot(window, qtbot, state: str) -> list[str]:
         window.resize(w, h)
         for i in range(window.tabs.count()):
             window.tabs.setCurrentIndex(i)
+            getattr(window.tabs.widget(i), "wait_thumbnails", lambda: None)()   # pictures decoded off-thread
             for _ in range(3):
                 QApplication.processEvents()
             name = window.tabs.tabText(i)

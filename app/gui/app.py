@@ -34,6 +34,8 @@ def save_screenshot(window, path: str) -> int:
 
     for _ in range(5):
         QApplication.processEvents()
+    for panel in window.panels.values():   # pictures decoded in the background are drawn before the grab
+        getattr(panel, "wait_thumbnails", lambda: None)()
     ok = window.grab().save(path)
     window.close()
     if not ok:

@@ -192,9 +192,10 @@ class Panel(PanelBase):
         self.error_plot = pg.PlotWidget(title="per-view reprojection RMS")
         self.error_plot.setLabel("bottom", "used view (in solve order)")
         self.error_plot.setLabel("left", "RMS", units="px")
+        self.error_plot.getAxis("left").enableAutoSIPrefix(False)   # px, never "mpx"
         self.error_bars = pg.BarGraphItem(x=[], height=[], width=0.8, brush="g")
         self.error_plot.addItem(self.error_bars)
-        self.coverage_plot = pg.PlotWidget(title="corner coverage (corners per 16 px cell)")
+        self.coverage_plot = pg.PlotWidget(title="corner coverage")
         self.coverage_plot.invertY(True)
         self.coverage_plot.setAspectLocked(True)
         self.coverage_plot.setLabel("bottom", "image x (16 px cells)")
@@ -202,7 +203,7 @@ class Panel(PanelBase):
         self.coverage = pg.ImageItem()
         self.coverage_plot.addItem(self.coverage)
         self.coverage_bar = pg.ColorBarItem(values=(0, 1), colorMap=pg.colormap.get("viridis"),
-                                            label="corners per cell", interactive=False)
+                                            label="corners per 16 × 16 px cell", interactive=False)
         self.coverage_bar.setImageItem(self.coverage, insert_in=self.coverage_plot.getPlotItem())
         epi = QWidget()
         ev = QVBoxLayout(epi)
@@ -215,7 +216,7 @@ class Panel(PanelBase):
             pw.setAspectLocked(True)
             pw.setLabel("bottom", "image x", units="px")
             pw.setLabel("left", "image y", units="px")
-            pw.addLegend(offset=(5, 5))
+            pw.addLegend(offset=(-5, 5), labelTextSize="8pt")   # top right: the picture sits in the middle
             img = pg.ImageItem()
             pw.addItem(img)
             pts = pg.ScatterPlotItem(size=6, brush="r", name="board corners (this view)")

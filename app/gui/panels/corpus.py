@@ -280,6 +280,7 @@ class Panel(PanelBase):
         self.wave_plot = pg.PlotWidget()
         self.wave_plot.setLabel("bottom", "take time", units="s")
         self.wave_plot.setLabel("left", "audio (full scale ±1)")
+        self.wave_plot.getAxis("left").enableAutoSIPrefix(False)
         self.wave_plot.setMouseEnabled(x=True, y=False)
         self.wave_plot.addLegend(offset=(-5, 5))
         self.wave_curve = self.wave_plot.plot(pen=pg.mkPen((90, 140, 220)), name="voice's audio (min/max envelope)")

@@ -148,6 +148,13 @@ class Panel(PanelBase):
         self.peek_plot.setLabel("bottom", "frame of the utterance")
         self.peek_plot.setLabel("left", "target")
         self.peek_curves: list = []
+        self.loss_hint = pg.TextItem("No run shown: press Start to train on the corpus, or pick a run in the list.",
+                                     color=(200, 200, 200), anchor=(0.5, 0.5))
+        self.peek_hint = pg.TextItem("The preview appears once the run saves its first best weights.",
+                                     color=(200, 200, 200), anchor=(0.5, 0.5))
+        for plot, hint in ((self.loss_plot, self.loss_hint), (self.peek_plot, self.peek_hint)):
+            plot.addItem(hint, ignoreBounds=True)
+            hint.setPos(0.5, 0.5)
         right = QSplitter()
         right.setOrientation(Qt.Orientation.Vertical)
         right.addWidget(self.loss_plot)
@@ -178,6 +185,7 @@ class Panel(PanelBase):
             self.run_dir = None
             self._reset_curves()
             self.peek_plot.clear()
+            self.peek_plot.addItem(self.peek_hint, ignoreBounds=True)
             self.peek_curves = []
             self.corpus_edit.clear()
             self.out_edit.clear()
@@ -297,6 +305,7 @@ class Panel(PanelBase):
     def _reset_curves(self) -> None:
         """Clear curves and the log position."""
         self._epochs, self._best_mtime = [], 0.0
+        self.loss_hint.setVisible(True)
         self.train_curve.setData([], [])
         self.val_curve.setData([], [])
         for line in self.lr_lines:
@@ -330,6 +339,7 @@ class Panel(PanelBase):
                                          pen=pg.mkPen("r", style=Qt.PenStyle.DashLine))
                     self.loss_plot.addItem(ln)
                     self.lr_lines.append(ln)
+        self.loss_hint.setVisible(not self._epochs)
         if self._epochs:
             xs = list(range(1, len(self._epochs) + 1))
             self.train_curve.setData(xs, [e["train_loss"] for e in self._epochs])

@@ -11,9 +11,10 @@ from capture.store import STATUS_NAMES
 TIMELINE_MARKS: tuple[tuple[str, str], ...] = (
     ("▲", "edited frame (annotated or corrected)"), ("┃", "current frame (red)"),
     ("▬", "utterance (green span)"), ("▬", "excluded span (red span)"),
+    ("│", "start / end of a span (yellow lines)"),
     ("—", "fit error, left axis (grey)"), ("—", "audio, right axis (blue)"))
 MARK_COLOURS = ("rgb(250,130,220)", "rgb(230,60,60)", "rgb(80,200,120)", "rgb(200,60,60)",
-                "rgb(150,150,150)", "rgb(90,160,230)")
+                "rgb(240,210,60)", "rgb(150,150,150)", "rgb(90,160,230)")
 
 
 VIEW_MARKS: tuple[tuple[str, str, str], ...] = (

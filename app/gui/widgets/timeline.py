@@ -20,6 +20,9 @@ def status_rgba(status: np.ndarray) -> np.ndarray:
     return lut[np.asarray(status, np.uint8)][None]
 
 
+EDGE_PEN = pg.mkPen((240, 210, 60), width=1)   # where an utterance or excluded span starts and ends
+
+
 def _cache(item: QGraphicsItem) -> None:
     """Paint `item` from a device-pixel cache (redrawn only when the item or the zoom changes)."""
     item.setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
@@ -30,7 +33,8 @@ class Timeline(pg.PlotWidget):
 
     Left axis: the fit error (grey, in the fitter's units, clipped at 1.2x its 99th percentile); right axis:
     the audio waveform (blue, peak 1). The band under the curve is each frame's status, triangles above it
-    mark edited frames, green spans are utterances and red spans exclusions (see widgets/legend.py).
+    mark edited frames, green spans are utterances and red spans exclusions, each between yellow lines
+    (see widgets/legend.py).
     """
 
     frame_clicked = Signal(int)
@@ -104,13 +108,13 @@ class Timeline(pg.PlotWidget):
             self.removeItem(r)
         self.regions = []
         for start, end, _ in utterances:
-            r = pg.LinearRegionItem((start, end), movable=False, brush=pg.mkBrush(80, 200, 120, 30))
+            r = pg.LinearRegionItem((start, end), movable=False, brush=pg.mkBrush(80, 200, 120, 30), pen=EDGE_PEN)
             _cache(r)
             self.addItem(r)
             self.regions.append(r)
         if exclusions is not None:
             for a, b in np.asarray(exclusions).reshape(-1, 2):
-                r = pg.LinearRegionItem((a, b), movable=False, brush=pg.mkBrush(200, 60, 60, 50))
+                r = pg.LinearRegionItem((a, b), movable=False, brush=pg.mkBrush(200, 60, 60, 50), pen=EDGE_PEN)
                 _cache(r)
                 self.addItem(r)
                 self.regions.append(r)
