@@ -27,6 +27,7 @@ from PySide6.QtWidgets import (
 )
 
 from app.gui.panels.base import PanelBase
+from app.gui.widgets.legend import swatch
 
 THUMBS = 48  # candidate views shown per camera (spread over the clip)
 COLOURS = {"": (60, 200, 60), "unselected": (160, 160, 160), "excluded": (200, 120, 0)}
@@ -36,8 +37,7 @@ def strip_key_html() -> str:
     """Rich text: the colour of a thumbnail's corners for each verdict."""
     names = {"": "used in the solve", "unselected": "not selected (enough views)", "excluded": "excluded by hand"}
     items = [(rgb, names[k]) for k, rgb in COLOURS.items()] + [((220, 40, 40), "rejected (blur, glare, outlier…)")]
-    return "&nbsp;&nbsp; ".join(f"<span style='color: rgb{rgb}; font-size: 14px'>●</span>&nbsp;{text}"
-                                for rgb, text in items)
+    return "&nbsp;&nbsp; ".join(swatch(f"rgb{rgb}", text, "●") for rgb, text in items)
 
 
 def with_sigma(value: float, sigma: float | None, digits: int) -> str:

@@ -41,6 +41,7 @@ from PySide6.QtWidgets import (
 from app.gui.corpus_commands import SetUtteranceCommand
 from app.gui.panels.base import PanelBase
 from app.gui.widgets.frame_viewer import waveform_envelope
+from app.gui.widgets.legend import swatch
 from app.gui.widgets.utterance_table import TEST_BRUSH, UtteranceTable
 from app.jobs.utterance_edit import Filter, UtteranceEditor, counts
 from capture.utterance_edits import ROLES
@@ -59,7 +60,7 @@ SHORTCUTS = [("X", "exclude / include the selected utterance"), ("Alt+Left / Alt
 # -- Qt-free helpers --------------------------------------------------------------------------------------
 def _swatch(rgb: tuple[int, int, int], text: str, alpha: float = 1.0) -> str:
     """Rich text: a coloured square and its meaning."""
-    return f"<span style='color: rgba({rgb[0]},{rgb[1]},{rgb[2]},{alpha}); font-size: 14px'>■</span>&nbsp;{text}"
+    return swatch(f"rgba({rgb[0]},{rgb[1]},{rgb[2]},{alpha})", text)
 
 
 def wave_key_html() -> str:

@@ -54,8 +54,8 @@ class Panel(PanelBase):
             "(front view, mm), before (blue: head motion and deformation) and after (green: deformation only) "
             "the rigid motion is removed.</p><p><b>Pose</b>: nod / yaw / roll in deg and tx / ty / tz in mm "
             "(red, green, blue in that order) over the subject's audio (peak 1), x: take time in s; the yellow "
-            "line is the current frame; click a plot to go to that time.</p><p><b>Distribution</b>: nod against yaw (deg), colour = roll in "
-            "deg (colour bar), and the per-axis statistics.</p>")
+            "line is the current frame; click a plot to go to that time.</p><p><b>Distribution</b>: nod "
+            "against yaw (deg), colour = roll in deg (colour bar), and the per-axis statistics.</p>")
 
     def __init__(self, window) -> None:
         super().__init__(window)

@@ -17,6 +17,11 @@ MARK_COLOURS = ("rgb(250,130,220)", "rgb(230,60,60)", "rgb(80,200,120)", "rgb(20
                 "rgb(240,210,60)", "rgb(150,150,150)", "rgb(90,160,230)")
 
 
+def swatch(colour: str, text: str, mark: str = "■") -> str:
+    """Rich text: a coloured mark (any CSS colour) and what it means; every colour key is built of these."""
+    return f"<span style='color: {colour}; font-size: 14px'>{mark}</span>&nbsp;{text}"
+
+
 VIEW_MARKS: tuple[tuple[str, str, str], ...] = (
     ("●", "rgb(255,255,255)", "selected point (drag it; Shift+drag lassoes a group, white dashed outline)"),
     ("—", "rgba(255,255,255,0.5)", "face mesh between the landmarks"),
@@ -27,7 +32,7 @@ VIEW_MARKS: tuple[tuple[str, str, str], ...] = (
 
 def view_key_html() -> str:
     """Rich text: the marks drawn over a camera view besides the status-coloured points."""
-    return "<br>".join(f"<span style='color: {c}; font-size: 14px'>{m}</span>&nbsp;{t}" for m, c, t in VIEW_MARKS)
+    return "<br>".join(swatch(c, t, m) for m, c, t in VIEW_MARKS)
 
 
 def status_key_html(codes: tuple[int, ...] | None = None) -> str:
@@ -36,15 +41,13 @@ def status_key_html(codes: tuple[int, ...] | None = None) -> str:
     items = []
     for code in codes:
         r, g, b = SOURCE_COLOURS[code]
-        items.append(f"<span style='color: rgb({r},{g},{b}); font-size: 14px'>■</span>&nbsp;"
-                     f"{STATUS_NAMES[code].replace('_', ' ')}")
+        items.append(swatch(f"rgb({r},{g},{b})", STATUS_NAMES[code].replace("_", " ")))
     return "&nbsp;&nbsp; ".join(items)
 
 
 def tracking_help_html() -> str:
     """The Tracking panel's F1 text about what it draws: point colours, view marks, every timeline mark."""
-    timeline = "<br>".join(f"<span style='color: {c}; font-size: 14px'>{m}</span>&nbsp;{t}"
-                           for (m, t), c in zip(TIMELINE_MARKS, MARK_COLOURS, strict=True))
+    timeline = "<br>".join(swatch(c, t, m) for (m, t), c in zip(TIMELINE_MARKS, MARK_COLOURS, strict=True))
     return ("<h4>Landmark points</h4><p>Each point is coloured by where its position came from (the same "
             f"colours as the timeline's status band):<br>{status_key_html().replace('&nbsp;&nbsp; ', '<br>')}</p>"
             f"<h4>Marks over the views</h4><p>{view_key_html()}</p>"
@@ -56,8 +59,7 @@ def tracking_help_html() -> str:
 
 def timeline_key_html() -> str:
     """Rich text: the timeline's markers and spans."""
-    return "&nbsp;&nbsp; ".join(f"<span style='color: {c}; font-size: 14px'>{m}</span>&nbsp;{t}"
-                                for (m, t), c in zip(TIMELINE_MARKS, MARK_COLOURS, strict=True))
+    return "&nbsp;&nbsp; ".join(swatch(c, t, m) for (m, t), c in zip(TIMELINE_MARKS, MARK_COLOURS, strict=True))
 
 
 class ColourKey(QWidget):
