@@ -27,6 +27,7 @@ from PySide6.QtWidgets import (
 )
 
 from app.gui.panels.base import PanelBase
+from app.gui.widgets.legend import swatch
 
 THUMBS = 48  # candidate views shown per camera (spread over the clip)
 COLOURS = {"": (60, 200, 60), "unselected": (160, 160, 160), "excluded": (200, 120, 0)}
@@ -36,8 +37,7 @@ def strip_key_html() -> str:
     """Rich text: the colour of a thumbnail's corners for each verdict."""
     names = {"": "used in the solve", "unselected": "not selected (enough views)", "excluded": "excluded by hand"}
     items = [(rgb, names[k]) for k, rgb in COLOURS.items()] + [((220, 40, 40), "rejected (blur, glare, outlier…)")]
-    return "&nbsp;&nbsp; ".join(f"<span style='color: rgb{rgb}; font-size: 14px'>●</span>&nbsp;{text}"
-                                for rgb, text in items)
+    return "&nbsp;&nbsp; ".join(swatch(f"rgb{rgb}", text, "●") for rgb, text in items)
 
 
 def with_sigma(value: float, sigma: float | None, digits: int) -> str:
@@ -192,9 +192,10 @@ class Panel(PanelBase):
         self.error_plot = pg.PlotWidget(title="per-view reprojection RMS")
         self.error_plot.setLabel("bottom", "used view (in solve order)")
         self.error_plot.setLabel("left", "RMS", units="px")
+        self.error_plot.getAxis("left").enableAutoSIPrefix(False)   # px, never "mpx"
         self.error_bars = pg.BarGraphItem(x=[], height=[], width=0.8, brush="g")
         self.error_plot.addItem(self.error_bars)
-        self.coverage_plot = pg.PlotWidget(title="corner coverage (corners per 16 px cell)")
+        self.coverage_plot = pg.PlotWidget(title="corner coverage")
         self.coverage_plot.invertY(True)
         self.coverage_plot.setAspectLocked(True)
         self.coverage_plot.setLabel("bottom", "image x (16 px cells)")
@@ -202,7 +203,7 @@ class Panel(PanelBase):
         self.coverage = pg.ImageItem()
         self.coverage_plot.addItem(self.coverage)
         self.coverage_bar = pg.ColorBarItem(values=(0, 1), colorMap=pg.colormap.get("viridis"),
-                                            label="corners per cell", interactive=False)
+                                            label="corners per 16 × 16 px cell", interactive=False)
         self.coverage_bar.setImageItem(self.coverage, insert_in=self.coverage_plot.getPlotItem())
         epi = QWidget()
         ev = QVBoxLayout(epi)
@@ -215,7 +216,7 @@ class Panel(PanelBase):
             pw.setAspectLocked(True)
             pw.setLabel("bottom", "image x", units="px")
             pw.setLabel("left", "image y", units="px")
-            pw.addLegend(offset=(5, 5))
+            pw.addLegend(offset=(-5, 5), labelTextSize="8pt")   # top right: the picture sits in the middle
             img = pg.ImageItem()
             pw.addItem(img)
             pts = pg.ScatterPlotItem(size=6, brush="r", name="board corners (this view)")
@@ -434,8 +435,12 @@ class Panel(PanelBase):
             self.window_.status("Select a view in the strip first.")
             return
         frame = int(self.views.frames[int(item.data(Qt.UserRole))])
-        self.window_.undo_stack.push(ExcludeCommand(self, cam, frame, frame not in self.excluded(cam)))
-        self.window_.status("Re-solve to apply the change.")
+        try:
+            self.window_.undo_stack.push(ExcludeCommand(self, cam, frame, frame not in self.excluded(cam)))
+        except Exception as e:  # noqa: BLE001 - e.g. the store is locked: the journal keeps the edit for the next open
+            self.window_.show_error(e)
+            return
+        self.window_.status("Saved. Re-solve to apply the change.")
 
     # -- epipolar check -------------------------------------------------------------------------
     def show_pair(self) -> None:

@@ -40,6 +40,7 @@ from PySide6.QtWidgets import (
 from app.gui.corpus_commands import SetUtteranceCommand
 from app.gui.panels.base import PanelBase
 from app.gui.widgets.frame_viewer import waveform_envelope
+from app.gui.widgets.legend import swatch
 from app.gui.widgets.utterance_table import TEST_BRUSH, UtteranceTable
 from app.jobs.utterance_edit import Filter, UtteranceEditor, counts
 from capture.rates import THESIS_FPS
@@ -60,7 +61,7 @@ SHORTCUTS = [("X", "exclude / include the selected utterance"), ("Alt+Left / Alt
 # -- Qt-free helpers --------------------------------------------------------------------------------------
 def _swatch(rgb: tuple[int, int, int], text: str, alpha: float = 1.0) -> str:
     """Rich text: a coloured square and its meaning."""
-    return f"<span style='color: rgba({rgb[0]},{rgb[1]},{rgb[2]},{alpha}); font-size: 14px'>■</span>&nbsp;{text}"
+    return swatch(f"rgba({rgb[0]},{rgb[1]},{rgb[2]},{alpha})", text)
 
 
 def wave_key_html() -> str:
@@ -286,6 +287,7 @@ class Panel(PanelBase):
         self.wave_plot = pg.PlotWidget()
         self.wave_plot.setLabel("bottom", "take time", units="s")
         self.wave_plot.setLabel("left", "audio (full scale ±1)")
+        self.wave_plot.getAxis("left").enableAutoSIPrefix(False)
         self.wave_plot.setMouseEnabled(x=True, y=False)
         self.wave_plot.addLegend(offset=(-5, 5))
         self.wave_curve = self.wave_plot.plot(pen=pg.mkPen((90, 140, 220)), name="voice's audio (min/max envelope)")
