@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 from test_recon_fixtures import face, world_shapes
 
+from app.demo.scoring.reconstruction import run_results
 from app.jobs.base import JobContext
-from app.jobs.reconstruct import _run_results, report, run, settings, write_results
+from app.jobs.reconstruct import reconstruct_project as run
+from app.jobs.reconstruct import report, settings, write_results
 from capture.calibration_store import save_cameras
 from capture.project import Project, Take
 from capture.rig import dyadic_rig
@@ -80,7 +82,7 @@ def test_streaming_run_equals_the_in_memory_path(tmp_path, monkeypatch) -> None:
     assert not dead.exists() and live.exists()  # a killed run's scratch is removed, a running one's kept
     live.rmdir()
     batch = _build(tmp_path / "batch", m)
-    results = _run_results(batch, JobContext(), None, None)
+    results = run_results(batch, JobContext(), None, None)
     write_results(batch, results, settings(batch))
     assert not list(stream.root.glob(".reconstruct-scratch-*"))  # the scratch folder is gone
     for s, r in results.items():
