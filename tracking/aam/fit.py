@@ -216,6 +216,12 @@ class Fitter:
         """One learnt cascade step from b.resid (the residual at b.shape); halved while it raises the error."""
         np.matmul(st.R, b.resid, out=b.dp)
         b.dp += st.bias
+        return self._halving(lv, b, error, lambda: self._error(lv, b, img))
+
+    def _halving(self, lv: PreparedLevel, b: _LevelBuffers, error: float, evaluate) -> float:
+        """Take the step b.dp from the current iterate, halving it (up to self.halvings times) while
+        `evaluate()` (the error at b.shape, leaving the residual or product there) does not fall below `error`;
+        when no step helps, go back to the start and evaluate there again (for the next step)."""
         b.dp_best[...] = b.dp
         self._keep(b)
         step = 1.0
@@ -223,12 +229,12 @@ class Fitter:
             np.multiply(b.dp_best, step, out=b.dp64)
             np.add(b.p_best, b.dp64, out=b.p)
             self._shape_from_p(lv, b)
-            e = self._error(lv, b, img)
+            e = evaluate()
             if e < error:
                 return e
             step *= 0.5
         self._restore(b)
-        self._error(lv, b, img)  # b.resid back at the best iterate for the next step
+        evaluate()
         return error
 
     @staticmethod
@@ -248,22 +254,12 @@ class Fitter:
             np.multiply(Rw, b.gain - 1.0, out=b.k_tmp)
             b.dp += b.k_tmp
         b.dp += st.bias
-        b.dp_best[...] = b.dp
-        self._keep(b)
-        step = 1.0
-        for _ in range(self.halvings + 1):
-            np.multiply(b.dp_best, step, out=b.dp64)
-            np.add(b.p_best, b.dp64, out=b.p)
-            self._shape_from_p(lv, b)
-            self._sample(lv, b, img)
-            e = self._fused(lv, b, G)
-            if e < error:
-                return e
-            step *= 0.5
-        self._restore(b)
+        return self._halving(lv, b, error, lambda: self._sampled_error(lv, b, img, G))
+
+    def _sampled_error(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, G: np.ndarray) -> float:
+        """Sample the image at b.shape and take the fused product with G; returns the error there."""
         self._sample(lv, b, img)
-        self._fused(lv, b, G)  # the product back at the best iterate for the next step
-        return error
+        return self._fused(lv, b, G)
 
     def _repeat(self, lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray, st, n_iter: int, tol_px: float,
                 error: float) -> tuple[int, bool, float]:
