@@ -56,8 +56,16 @@ def _facing(reference: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if (ref[NOSE_TIP_68] - c) @ normal < 0:
             normal = -normal
         down = ref[CHIN_68] - ref[NOSE_BRIDGE_68]
-    else:
+    else:  # another markup names no nose or chin: in the head frame z runs into the head and y down
+        # (capture/synthetic/external.py), so the front is the normal's -z side and image-down the in-plane axis
+        # nearer +y; a shape turned away from that frame falls back to the point furthest out of the plane (nose)
+        out = (ref - c) @ normal
+        front = -normal[2] if abs(normal[2]) > 0.5 else out[np.argmax(np.abs(out))]
+        if front < 0:
+            normal = -normal
         down = Vt[0] if abs(Vt[0][1]) > abs(Vt[1][1]) else Vt[1]
+        if down[1] < 0:
+            down = -down
     down = down - (down @ normal) * normal
     return c, normal, down / np.linalg.norm(down)
 

@@ -66,3 +66,16 @@ def test_export_plays_with_audio(tmp_path):
     img = frames[n // 4].to_ndarray(format="bgr24")
     left, right = img[:, :160], img[:, 160:]
     assert (left < 200).any() and np.abs(left.astype(int) - right.astype(int)).sum() > 1000
+
+
+def test_a_120_point_mesh_faces_the_camera_like_its_ibug_part():
+    """Another markup has no named nose or chin: the generic facing (nose out of the plane, y down) agrees with
+    the iBUG one computed on the mesh's own first 68 points."""
+    from capture.animation import _facing
+    from capture.synthetic.mesh120 import make_motion
+
+    shapes = make_motion(seed=3, seconds=1.0)["shapes"]
+    for ref in (shapes[0], shapes[-1]):
+        _, n120, d120 = _facing(ref)
+        _, n68, d68 = _facing(ref[:68])
+        assert n120 @ n68 > 0.98 and d120 @ d68 > 0.95
