@@ -63,7 +63,7 @@ def run(ctx, project: Any, settings: Settings | None = None) -> Result:
     if st.out is None and project is None:
         raise InputError("a report needs an output file", hint="give --out REPORT.html")
     out = Path(st.out) if st.out else Path(project.root) / REPORT
-    split = review_split(corpus) if st.split == "test" else st.split
+    split = review_split(corpus) if st.split == "test" and corpus is not None else st.split
     note = "" if split == st.split else (
         f"the test split holds no speaker utterance (too few in this corpus to hold speech out of every split): "
         f"scored on the {split} split, which also chose the epochs")
