@@ -6,9 +6,6 @@ from __future__ import annotations
 
 from test_layers import REPO, _imports
 
-# the Corpus panel's loading moves to learning.corpus_reader (the scale work); drop it here once it has
-PENDING = {"app/gui/panels/corpus.py"}
-
 
 def _h5py_importers(folder: str) -> list[str]:
     """Modules under `folder` (relative to the repository) that import h5py anywhere."""
@@ -16,7 +13,7 @@ def _h5py_importers(folder: str) -> list[str]:
 
 
 def test_commands_and_gui_never_import_h5py():
-    bad = [p for folder in ("app/commands", "app/gui") for p in _h5py_importers(folder) if p not in PENDING]
+    bad = [p for folder in ("app/commands", "app/gui") for p in _h5py_importers(folder)]
     assert not bad, f"h5py imported by {bad}: read the stage's results through its load() instead"
 
 
