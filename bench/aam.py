@@ -277,8 +277,9 @@ def main() -> None:
     if args.real:
         real_main(args)
         return
+    from app.demo.annotation import choose_training_frames
     from app.demo.scoring.tracking import demo_annotation
-    from app.jobs.track import choose_training_frames, open_video
+    from app.jobs.track import open_video
     from capture import groundtruth
     from capture.media import VideoReader
     from capture.project import Project

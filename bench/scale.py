@@ -246,7 +246,7 @@ def _reconstruct(root: Path, takes: list[str] | None) -> float:
 
     p = Project.open(root)
     t0 = time.perf_counter()
-    reconstruct.reconstruct_project(p, JobContext(), takes=takes)
+    reconstruct.run(JobContext(), p, reconstruct.Settings.for_project(p, takes=takes))
     return time.perf_counter() - t0
 
 
@@ -267,7 +267,7 @@ def op_export(root: Path) -> float:
 
     p = Project.open(root)
     t0 = time.perf_counter()
-    corpus.export_corpus(p, JobContext(), pose_source="store")
+    corpus.run(JobContext(), p, corpus.Settings.for_project(p, pose_source="store"))
     return time.perf_counter() - t0
 
 

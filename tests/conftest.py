@@ -71,9 +71,10 @@ def activate(qtbot, window) -> None:
 @pytest.fixture(scope="session")
 def tracked_tiny_demo_base(tmp_path_factory):
     """Tiny demo, subject A's cameras annotated at extreme poses, AAMs built, tracked (built once per session)."""
+    from app.demo.annotation import choose_training_frames
     from app.demo.scoring.tracking import demo_annotation
+    from app.jobs import track
     from app.jobs.base import JobContext
-    from app.jobs.track import choose_training_frames, track_project
     from capture import groundtruth
     from capture.synthetic import generate
     from tracking.annotations import annotate, build_camera_model
@@ -89,7 +90,7 @@ def tracked_tiny_demo_base(tmp_path_factory):
     project.checkpoint()
     for cam in cams:
         build_camera_model(project, cam)
-    track_project(JobContext(), project, cameras=cams)
+    track.run(JobContext(), project, track.Settings(cameras=cams))
     return project.root
 
 

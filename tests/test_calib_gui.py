@@ -15,8 +15,8 @@ pytest.importorskip("pytestqt")
 from test_calib_fixtures import COLS, ROWS, SQUARE, H, W, make_rig, true_corners  # noqa: E402
 
 from app.gui.main_window import MainWindow  # noqa: E402
+from app.jobs import calibrate  # noqa: E402
 from app.jobs.base import JobContext  # noqa: E402
-from app.jobs.calibrate import calibrate_project  # noqa: E402
 from capture.edits import calibration_excluded  # noqa: E402
 from capture.media import write_video  # noqa: E402
 from capture.project import MediaRef, Project  # noqa: E402
@@ -36,7 +36,7 @@ def calibrated(tmp_path):
                     fps=Fraction(60000, 1001))
         project.config.calibration_media[cam] = MediaRef(path=rel)
     project.save_config()
-    calibrate_project(JobContext(), project, workers=1)
+    calibrate.run(JobContext(), project, calibrate.Settings.for_project(project, workers=1))
     return project, rig
 
 

@@ -28,7 +28,7 @@ def tiny_both(tracked_tiny_demo):
     """The tracked tiny demo with subject B's cameras annotated and modelled too (not tracked), and tiny
     training settings in project.toml, so every stage can run from the page in a test's time."""
     from app.demo.scoring.tracking import demo_annotation
-    from app.jobs.track import choose_training_frames
+    from app.demo.annotation import choose_training_frames
     from capture import groundtruth
     from tracking.annotations import annotate, build_camera_model
 

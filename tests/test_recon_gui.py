@@ -8,11 +8,10 @@ import pytest
 pytest.importorskip("PySide6")
 pytest.importorskip("pytestqt")
 
-from test_recon_job import FRAMES, NEUTRAL, project  # noqa: E402, F401 - the project fixture
+from test_recon_job import FRAMES, NEUTRAL, project, run  # noqa: E402, F401 - the project fixture
 
 from app.gui.main_window import MainWindow  # noqa: E402
 from app.jobs.base import JobContext  # noqa: E402
-from app.jobs.reconstruct import reconstruct_project as run  # noqa: E402
 
 pytestmark = pytest.mark.gui
 

@@ -11,8 +11,8 @@ import pytest
 from test_recon_fixtures import face, rig, world_shapes
 
 from app.demo.scoring.reconstruction import score
+from app.jobs import reconstruct
 from app.jobs.base import JobContext
-from app.jobs.reconstruct import reconstruct_project as run
 from capture.calibration_store import save_cameras
 from capture.project import Project, Take
 from capture.rig import dyadic_rig
@@ -23,6 +23,11 @@ from geometry.rotations import euler_to_matrix, matrix_to_euler
 
 FRAMES = 60
 NEUTRAL = 12
+
+
+def run(project, ctx, **overrides):
+    """The reconstruction stage's run with the project's settings and `overrides`, as its JSON."""
+    return reconstruct.run(ctx, project, reconstruct.Settings.for_project(project, **overrides)).to_json()
 
 
 def _rot_y(deg: float) -> np.ndarray:

@@ -1,6 +1,6 @@
 """The whole-corpus reconstruction streams take by take (app.jobs.reconstruct.run): on a three-take project
-its store outputs equal the in-memory path (reconstruct_subject + write_results, the old batch SVD PCA), and
-the incremental shape statistics equal a PCA of the concatenated frames."""
+its store outputs equal the in-memory path (app/demo/scoring/reconstruction.py reconstruct_subject +
+write_results, one batch SVD PCA), and the incremental shape statistics equal a PCA of the concatenated frames."""
 
 from __future__ import annotations
 
@@ -10,10 +10,9 @@ import numpy as np
 import pytest
 from test_recon_fixtures import face, world_shapes
 
-from app.demo.scoring.reconstruction import run_results
+from app.demo.scoring.reconstruction import report, run_results, write_results
+from app.jobs import reconstruct
 from app.jobs.base import JobContext
-from app.jobs.reconstruct import reconstruct_project as run
-from app.jobs.reconstruct import report, settings, write_results
 from capture.calibration_store import save_cameras
 from capture.project import Project, Take
 from capture.rig import dyadic_rig
@@ -44,7 +43,7 @@ def _build(root, m: int) -> Project:
     rng = np.random.default_rng(m)
     cams = _cameras()
     p = Project.create(root, dyadic_rig())
-    p.config.stages["reconstruction"] = {"smoothing_hz": 8.0}  # separation on smoothed shapes, shape3d raw
+    p.config.stages["reconstruct"] = {"smoothing_hz": 8.0}  # separation on smoothed shapes, shape3d raw
     for k, n in enumerate(TAKE_FRAMES):
         p.add_take(Take(f"T{k + 1}", frames=n))
     p.save_config()
@@ -78,12 +77,12 @@ def test_streaming_run_equals_the_in_memory_path(tmp_path, monkeypatch) -> None:
     dead, live = (stream.root / f".reconstruct-scratch-{pid}-x" for pid in (2 ** 22 + 1, os.getppid()))
     for d in (dead, live):
         d.mkdir()
-    rep = run(stream, JobContext())
+    rep = reconstruct.run(JobContext(), stream).to_json()
     assert not dead.exists() and live.exists()  # a killed run's scratch is removed, a running one's kept
     live.rmdir()
     batch = _build(tmp_path / "batch", m)
     results = run_results(batch, JobContext(), None, None)
-    write_results(batch, results, settings(batch))
+    write_results(batch, results, reconstruct.Settings.for_project(batch))
     assert not list(stream.root.glob(".reconstruct-scratch-*"))  # the scratch folder is gone
     for s, r in results.items():
         assert list(stream.store.attrs(f"/subjects/{s}/reference")["stable_points"]) == r.stable

@@ -82,26 +82,26 @@ def _check_store(proj, shapes):
         assert proj.store.attrs(f"{g}/landmarks")["units"] == "px"
 
 
-def test_track_project_serial_keeps_edits(project):
+def test_track_serial_keeps_edits(project):
     """workers=1: every stream tracked and written; annotated frames kept."""
-    from app.jobs.track import track_project
+    from app.jobs import track
 
     proj, shapes = project
-    out = track_project(JobContext(), proj)
+    out = track.run(JobContext(), proj, track.Settings.for_project(proj)).to_json()
     assert not out["errors"] and len(out["streams"]) == 2
     assert all(s["tracked"] > 0 and s["frames_per_s"] > 0 for s in out["streams"])
     _check_store(proj, shapes)
 
 
-def test_track_project_on_local_dask_cluster(project):
+def test_track_on_local_dask_cluster(project):
     """The same job through dask.distributed (2 local worker processes) writes the same results."""
     from dask.distributed import LocalCluster
 
-    from app.jobs.track import track_project
+    from app.jobs import track
 
     proj, shapes = project
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        out = track_project(JobContext(), proj, scheduler=cluster.scheduler_address)
+        out = track.run(JobContext(), proj, track.Settings(scheduler=cluster.scheduler_address)).to_json()
     assert out["executor"] == "dask" and not out["errors"] and len(out["streams"]) == 2
     _check_store(proj, shapes)
 
@@ -170,7 +170,7 @@ def test_tracking_reader_gives_ffmpegs_grey(tmp_path, codec, suffix):
 
 def test_training_frames_span_the_mouth_from_shut_to_open():
     """The demo wrangler's frames: pose extremes, near-neutral, the widest mouths and the most closed ones."""
-    from app.jobs.track import choose_training_frames
+    from app.demo.annotation import choose_training_frames
 
     rng = np.random.default_rng(0)
     n = 400

@@ -5,7 +5,6 @@ output paths that never clobber an input."""
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -13,23 +12,15 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from app.jobs.base import JobContext, TextProgressBar
 
 
 def emit_json(obj: Any) -> None:
-    """Print one JSON object on stdout (numpy values converted)."""
-    print(json.dumps(obj, default=_default, indent=None))
+    """Print one JSON object on stdout (numpy values and paths converted: app/jobs/stage.py plain)."""
+    from app.jobs.stage import to_json_text
+
+    print(to_json_text(obj))
     sys.stdout.flush()
-
-
-def _default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    return str(o)
 
 
 def cli_context(quiet: bool = False) -> tuple[JobContext, TextProgressBar | None]:
@@ -52,12 +43,13 @@ def run_job(fn: Callable[..., Any], *args: Any, quiet: bool = False, **kwargs: A
 
 
 def run_stage(name: str, project: Any, settings: Any, *, quiet: bool = False) -> Any:
-    """Start stage `name` through its contract `run(ctx, project, settings)` (app/jobs/stage.py) under the
-    progress bar, with a demo project's extra inputs (app/demo/truth.py stage_inputs); returns its Result."""
+    """Start stage `name` through the registry's one path (app/jobs/stage.py execute: its contract run, the
+    running / failed markers) under the progress bar, with a demo project's extra inputs (app/demo/truth.py
+    stage_inputs); returns its Result."""
     from app.demo.truth import stage_inputs
-    from app.jobs.stage import stage
+    from app.jobs.stage import execute
 
-    return run_job(stage(name).module.run, project, settings, quiet=quiet, **stage_inputs(name, project))
+    return run_job(lambda ctx: execute(name, ctx, project, settings, **stage_inputs(name, project)), quiet=quiet)
 
 
 def emit(args: argparse.Namespace, obj: Any, text: Callable[[Any], None], code: int = 0) -> int:

@@ -19,7 +19,7 @@ def demo_truth(project: Any) -> GroundTruth | None:
     return load(root) if is_demo(root) else None
 
 
-def write_truth_textgrids(project: Any, gt: GroundTruth, st: dict[str, Any]) -> int:
+def write_truth_textgrids(project: Any, gt: GroundTruth, st: Any) -> int:
     """Demo projects: write the generator's word/phone alignment as TextGrids (if absent) for the corpus to import."""
     from app.jobs.corpus import textgrid_path
     from capture.textgrid import write_textgrid
@@ -38,11 +38,11 @@ def write_truth_textgrids(project: Any, gt: GroundTruth, st: dict[str, Any]) -> 
 
 def corpus_truth(project: Any) -> GroundTruth | None:
     """For a corpus export of a demo project: its ground truth, with its alignment written as TextGrids; else None."""
-    from app.jobs.corpus import settings
+    from app.jobs.corpus import Settings
 
     gt = demo_truth(project)
     if gt is not None:
-        write_truth_textgrids(project, gt, settings(project))
+        write_truth_textgrids(project, gt, Settings.for_project(project))
     return gt
 
 

@@ -17,16 +17,62 @@ Notify = Callable[[str, int, int], None]  # (camera, frame, journal seq)
 TORCH_STAGES = ("train", "evaluate", "report")
 
 
+def run_in_subprocess(ctx: Any, project: Any, name: str, settings: Any) -> Any:
+    """A JobRunner job: run stage `name` in a child process (app/commands/_stage_worker.py, the registry's
+    one path), relaying its progress to `ctx` and killing it on cancel; returns the stage's load() once the
+    child wrote its record, raises InputError with the child's reason when it failed or died. The runner
+    holds the project lock meanwhile, so the child writes what the CLI would, and a crash stays in the child."""
+    import dataclasses
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from app.jobs.base import Cancelled
+    from app.jobs.stage import stage
+    from geometry.errors import InputError
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    child = subprocess.Popen([sys.executable, "-m", "app.commands._stage_worker", str(project.root), name,
+                              json.dumps(dataclasses.asdict(settings), default=str)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    error = ""
+    try:
+        for line in child.stdout:
+            if ctx.cancelled:
+                raise Cancelled()
+            try:
+                msg = json.loads(line)
+            except ValueError:
+                continue
+            if "error" in msg:
+                error = str(msg["error"])
+            else:
+                ctx.report(float(msg.get("fraction", 0.0)), str(msg.get("message", "")))
+        code = child.wait()
+    except BaseException:
+        child.kill()
+        child.wait()
+        raise
+    if code != 0:
+        tail = (child.stderr.read() or "").strip().splitlines()
+        raise InputError(f"{name} failed: {error or (tail[-1] if tail else f'exit status {code}')}")
+    ctx.check()
+    return stage(name).module.load(project)
+
+
 @dataclass
 class RunStageCommand:
-    """Run one stage (app/jobs/stage.py STAGES) as a background job: its module's run(ctx, project, settings)
-    on the window's JobRunner, with progress and cancel; `settings` None takes the project's own with
-    `overrides` laid over them (deep-merged: an override for subject A keeps subject B's settings)."""
+    """Run one stage (app/jobs/stage.py STAGES) as a background job through the registry's one path
+    (stage.execute), on the window's JobRunner with progress and cancel; `settings` None takes the project's
+    own with `overrides` laid over them (deep-merged: an override for subject A keeps subject B's settings).
+    `isolated` runs it in a child process instead (run_in_subprocess: crash isolation, e.g. training)."""
 
     stage: str
     settings: Any = None
     overrides: dict[str, Any] = field(default_factory=dict)
     title: str = ""
+    isolated: bool = False
 
     def resolve(self, project: Any) -> Any:
         """The settings the stage will run with."""
@@ -39,17 +85,24 @@ class RunStageCommand:
                 on_error: Callable[[Exception], None] | None = None) -> bool:
         """Start it on `runner` (app.gui.job_runner.JobRunner); False when another job is running. `on_done`
         gets the stage's Result (what its load() reads back afterwards)."""
-        from app.jobs.stage import stage
+        from app.jobs.stage import execute, stage
 
         info = stage(self.stage)
-        if self.stage in TORCH_STAGES:
+        title = self.title or info.title
+        if self.isolated:
+            return runner.start(run_in_subprocess, project, info.name, self.resolve(project), title=title,
+                                on_done=on_done, on_error=on_error)
+        if info.name in TORCH_STAGES:
             # torch's first import must happen on the GUI thread: importing it first inside a worker thread
             # can deadlock on its import-time initialisation (seen offscreen with the event loop waiting)
             import torch  # noqa: F401
         from app.demo.truth import stage_inputs
 
-        return runner.start(info.module.run, project, self.resolve(project), title=self.title or info.title,
-                            on_done=on_done, on_error=on_error, **stage_inputs(self.stage, project))
+        def job(ctx: Any, project: Any, settings: Any, **inputs: Any) -> Any:
+            return execute(info.name, ctx, project, settings, **inputs)
+
+        return runner.start(job, project, self.resolve(project), title=title, on_done=on_done,
+                            on_error=on_error, **stage_inputs(info.name, project))
 
 
 class MovePointsCommand(QUndoCommand):

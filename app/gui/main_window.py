@@ -102,7 +102,7 @@ class MainWindow(QMainWindow):
         toggle.setShortcut(QKeySequence("Ctrl+B"))
         view.addAction(toggle)
         jobs = self.menuBar().addMenu("&Jobs")
-        from app.jobs.pipeline import STAGES
+        from app.jobs.stage import STAGES
 
         for stage in STAGES:
             self._action(jobs, f"Run {stage.title.lower()}", lambda s=stage.name: self.run_stage(s))
@@ -209,7 +209,8 @@ class MainWindow(QMainWindow):
 
     def update_empty_states(self) -> None:
         """Cover each panel that has nothing to show with what is missing and the action that produces it."""
-        from app.jobs.pipeline import statuses
+        from app.jobs.stage import statuses
+        from app.jobs.train import runs
 
         if self.project is None:
             for title, panel in self.panels.items():
@@ -223,16 +224,17 @@ class MainWindow(QMainWindow):
         except Exception:  # noqa: BLE001 - a store that cannot be read is reported when a panel reads it
             st = {}
         needs = {
-            "Calibration": ("calibration", "No calibration yet: run it on the project's chequerboard footage.",
+            "Calibration": ("calibrate", "No calibration yet: run it on the project's chequerboard footage.",
                             "Run calibration"),
-            "Reconstruction": ("reconstruction", "No reconstruction yet: it needs the rig calibrated and the "
+            "Reconstruction": ("reconstruct", "No reconstruction yet: it needs the rig calibrated and the "
                                "streams tracked.", "Run reconstruction"),
             "Training": ("corpus", "No corpus to train on yet: export one from the Corpus panel.", "Export corpus"),
-            "Review": ("training", "No trained run to review yet: train one in the Training panel.", "Train"),
+            "Review": ("train", "No trained run to review yet: train one in the Training panel.", "Train"),
         }
+        trained_elsewhere = bool(runs(self.project))  # a run trained by `headpose train` on the corpus file
         for title, panel in self.panels.items():
             stage, text, button = needs.get(title, (None, "", ""))
-            if stage is not None and st.get(stage) == "not run":
+            if stage is not None and st.get(stage) == "not run" and not (stage == "train" and trained_elsewhere):
                 panel.show_empty(text, button, lambda s=stage: self.run_stage(s))
             else:
                 panel.hide_empty()

@@ -355,83 +355,133 @@ def project_sources(project) -> list[Source]:
 
 @dataclass
 class Settings(StageSettings):
-    """project.toml [stages.calibration]: `excluded` is a per-camera table of common frames left out; the
-    solver's options (geometry.calibrate.CalibOptions fields: dist_terms, fix_aspect, ...) go in `extra`;
-    `reuse_detections` re-solves from the stored detections; `workers`: detection processes (None: all)."""
+    """project.toml [stages.calibrate]: `excluded` is a per-camera table of common frames left out (the
+    Calibration panel's journalled exclusions lie over it); the solver's options (geometry.calibrate.CalibOptions
+    fields: dist_terms, fix_aspect, ...) go in `extra`; `reuse_detections` re-solves from the stored
+    detections; `workers`: detection processes (None: all)."""
 
-    TABLE: ClassVar[str] = "calibration"
+    TABLE: ClassVar[str] = "calibrate"
     stride: int = 1
     max_views: int = 50
     excluded: dict[str, list[int]] = field(default_factory=dict)
     workers: int | None = None
     reuse_detections: bool = False
 
+    def options(self) -> CalibOptions:
+        """The solver's options: CalibOptions fields found in `extra` (other keys ignored)."""
+        return CalibOptions(**{k: self.extra[k] for k in asdict(CalibOptions()) if k in self.extra})
+
 
 @dataclass
 class Result(StageResult):
-    """Per camera intrinsics, RMS, views used and rejected, σ; per pair R (Rodrigues), T, RMS; warnings."""
+    """Per camera intrinsics, RMS, views used and rejected, σ; per pair R (Rodrigues), T, RMS; warnings.
+    A Result that run() returned also holds `solution`: the (RigSolution, Detections) it saved (not recorded)."""
 
     cameras: dict[str, dict[str, Any]] = field(default_factory=dict)
     pairs: dict[str, dict[str, Any]] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
+    def rig(self, project) -> dict[str, Any]:
+        """The stored solve the Calibration panel draws: cameras {name: Camera}, pairs {key: PairCalibration},
+        stats {camera: {rms_px, views_used}}, std {camera: {param: σ}} and the warnings (empty when the store
+        has none)."""
+        from capture.calibration_store import camera_stats, load_cameras, load_pairs, load_uncertainty
 
-def run(ctx: JobContext, project, settings: Settings | None = None) -> Result:
-    """The stage contract: calibrate the project's rig from its footage and save it to the store."""
-    st = settings if settings is not None else Settings.for_project(project)
-    sol, det = calibrate_project(ctx, project, stride=st.stride, workers=st.workers, max_views=st.max_views,
-                                 options=options_from(st.to_dict()), reuse_detections=st.reuse_detections,
-                                 excluded=st.excluded)
-    return Result(**summary(sol, det))
+        try:
+            std, warnings = load_uncertainty(project.store)
+            return {"cameras": load_cameras(project.store), "pairs": load_pairs(project.store),
+                    "stats": camera_stats(project.store), "std": std, "warnings": warnings}
+        except InputError:
+            return {"cameras": {}, "pairs": {}, "stats": {}, "std": {}, "warnings": []}
+
+    def views(self, project, camera: str):
+        """The stored per-view record of one camera (capture.calibration_store.ViewRecord), None when absent."""
+        return stored_views(project, camera)
+
+    def coverage(self, project, camera: str, cell_px: int = 16) -> np.ndarray | None:
+        """Where the used views' board corners fell in the image: a (width / cell) x (height / cell) histogram
+        of counts, None without a stored record."""
+        v = self.views(project, camera)
+        if v is None:
+            return None
+        size = _image_size(project, camera)
+        w, h = size if size else (int(np.nanmax(v.corners[..., 0]) + 1), int(np.nanmax(v.corners[..., 1]) + 1))
+        pts = v.corners[np.asarray(v.used, bool)].reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        hist, _, _ = np.histogram2d(pts[:, 0], pts[:, 1], bins=[max(1, w // cell_px), max(1, h // cell_px)],
+                                    range=[[0, w], [0, h]])
+        return hist
 
 
-def load(project) -> Result | None:
-    """What the last calibration solved (None when the project was never calibrated from footage)."""
-    return read_record(project, "calibrate", Result)
+def stored_views(project, camera: str):
+    """A camera's stored per-view record (None when absent)."""
+    from capture.calibration_store import load_views
+
+    try:
+        return load_views(project.store, camera)
+    except (InputError, AttributeError):
+        return None
 
 
-def settings(project) -> dict[str, Any]:
-    """The project's calibration stage settings (project.toml [stages.calibration]) as a dict."""
-    return Settings.for_project(project).to_dict()
-
-
-def options_from(s: dict[str, Any]) -> CalibOptions:
-    """CalibOptions from stage settings (unknown keys ignored)."""
-    known = {k: s[k] for k in asdict(CalibOptions()) if k in s}
-    return CalibOptions(**known)
-
-
-def calibrate_project(ctx: JobContext, project, *, stride: int | None = None, workers: int | None = None,
-                      max_views: int | None = None, options: CalibOptions | None = None,
-                      reuse_detections: bool = False, excluded: dict[str, list[int]] | None = None,
-                      ) -> tuple[RigSolution, Detections]:
-    """Calibrate a project from its footage and save cameras, pairs and per-view verdicts to the store."""
+def excluded_views(project, camera: str) -> set[int]:
+    """Common frames of a camera left out of the solve: the journalled exclusions over project.toml's list."""
     from capture.edits import calibration_excluded
 
-    st = settings(project)
+    return set(calibration_excluded(project.store, Settings.for_project(project).excluded).get(camera, []))
+
+
+def set_excluded(project, camera: str, frames: list[int]) -> None:
+    """Journal a camera's excluded views (on disk before anything shows them) and apply them to the store."""
+    project.journal.append("set_calibration_excluded", camera=camera, frames=sorted(int(f) for f in frames))
+    project.checkpoint()
+
+
+def _image_size(project, camera: str) -> tuple[int, int] | None:
+    """(width, height) px of a calibrated camera."""
+    from capture.calibration_store import load_cameras
+
+    try:
+        cam = load_cameras(project.store).get(camera)
+    except InputError:
+        return None
+    return (int(cam.width), int(cam.height)) if cam is not None else None
+
+
+def run(ctx: JobContext, project, settings: Settings | None = None) -> Result:
+    """The stage contract: detect the board in the project's calibration footage (or reuse the stored
+    detections), solve the rig, save cameras, pairs and per-view verdicts to the store, and the record."""
+    from capture.edits import calibration_excluded
+
+    st = settings if settings is not None else Settings.for_project(project)
     board = project.config.board
     cols, rows, sq = board.inner_cols, board.inner_rows, board.square_mm
     charuco = charuco_spec(board)
-    stride = int(stride or st.get("stride", 1))
-    max_views = int(max_views or st.get("max_views", 50))
-    options = options or options_from(st)
+    options = st.options()
     # views left out: the journalled lists (the Calibration panel's) over the settings' / project.toml's
-    excluded = calibration_excluded(project.store, st.get("excluded", {}) if excluded is None else excluded)
+    excluded = calibration_excluded(project.store, st.excluded)
     sources = project_sources(project)
-    pairs = [tuple(p) for p in project.config.rig.pairs
-             if p[0] in {s.name for s in sources} and p[1] in {s.name for s in sources}]
-    det = load_detections(project, sources) if reuse_detections else None
+    names = {s.name for s in sources}
+    pairs = [tuple(p) for p in project.config.rig.pairs if p[0] in names and p[1] in names]
+    det = load_detections(project, sources) if st.reuse_detections else None
     if det is None:
-        det = detect_all(ctx.sub(0.0, 0.7), sources, cols, rows, stride=stride, workers=workers, charuco=charuco)
+        det = detect_all(ctx.sub(0.0, 0.7), sources, cols, rows, stride=st.stride, workers=st.workers,
+                         charuco=charuco)
         check_found(sources, det, cols, rows, charuco)
-    sol = solve(ctx.sub(0.7, 0.97), sources, det, cols, rows, sq, pairs, options=options, max_views=max_views,
-                excluded=excluded)
-    save(project, sol, det, {"board": [cols, rows, sq], "stride": stride, "max_views": max_views,
+    sol = solve(ctx.sub(0.7, 0.97), sources, det, cols, rows, sq, pairs, options=options,
+                max_views=st.max_views, excluded=excluded)
+    save(project, sol, det, {"board": [cols, rows, sq], "stride": st.stride, "max_views": st.max_views,
                              "options": asdict(options), "excluded": excluded,
                              "footage": {s.name: project.relative(s.where()) for s in sources}})
-    save_record(project, "calibrate", Result(**summary(sol, det)))
+    result = save_record(project, "calibrate", Result(**summary(sol, det)))
+    result.solution = (sol, det)
     ctx.report(1.0, "calibration saved")
-    return sol, det
+    return result
+
+
+def load(project) -> Result | None:
+    """What the last calibration solved (None when the project was never calibrated from footage, or the
+    store lost it)."""
+    return read_record(project, "calibrate", Result)
 
 
 def charuco_spec(board) -> Charuco | None:

@@ -13,7 +13,7 @@ speech features and phones, without the pose and PCA streams, and says why in th
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, ClassVar
@@ -25,6 +25,7 @@ from app.jobs.stage import StageResult, StageSettings, read_record, save_record
 from capture.project import Project
 from capture.rates import THESIS_FPS
 from geometry.errors import InputError
+from geometry.smoothing import true_runs
 
 STAGE = "corpus"
 CORPUS = Path("exports") / "corpus.h5"
@@ -67,20 +68,30 @@ class Result(StageResult):
     notes: list[str] = field(default_factory=list)
 
 
-DEFAULTS = {k: v for k, v in asdict(Settings()).items() if k not in ("extra", "textgrids", "out")}
-
-
-def settings(project: Project, **overrides: Any) -> dict[str, Any]:
-    """Stage settings as a dict: defaults < project.toml [stages.corpus] < explicit overrides (None ignored)."""
-    return Settings.for_project(project, **overrides).to_dict()
-
-
 def run(ctx: JobContext, project: Project, settings: Settings | None = None, *, truth: Any = None) -> Result:
-    """The stage contract: build and export the corpus (to settings.out, default exports/corpus.h5); `truth`
-    is a demo project's ground truth, passed in by the caller (app/demo/truth.py stage_inputs), or None."""
+    """The stage contract: speech features, phones and motion for every utterance, curated, split, exported
+    through the learning layer's writer (to settings.out, default exports/corpus.h5); `truth` is a demo
+    project's ground truth, passed in by the caller (app/demo/truth.py stage_inputs), or None."""
+    from learning.corpus import assign_splits, export, info
+
     st = settings if settings is not None else Settings.for_project(project)
-    params = {k: v for k, v in st.to_dict().items() if k != "out"}
-    return Result(**export_corpus(project, ctx, out=st.out, truth=truth, **params))
+    items, report = build_items(project, ctx.sub(0.0, 0.8), st, truth)
+    splits = assign_splits([it.group for it in items], int(st.seed), st.test_fraction, st.val_fraction)
+    for it in items:
+        it.split = splits[it.group]
+    ctx.report(0.85, "writing corpus")
+    out = Path(st.out) if st.out else project.root / CORPUS
+    provenance = {"stage": STAGE, "project": str(project.root), "pose_source": st.pose_source,
+                  "preset": st.preset, "seed": int(st.seed), "max_gap_frames": int(st.max_gap_frames),
+                  "dropped_missing_pose": report["dropped_missing_pose"],
+                  "split_at_missing_pose": report["split_at_missing_pose"],
+                  **({} if report["pose"] else {"no_pose": report["notes"][0]}),
+                  "test_fraction": st.test_fraction, "val_fraction": st.val_fraction}
+    export(out, items, seed=int(st.seed), provenance=provenance, fps=project.config.rig.fps)
+    ctx.report(1.0, "corpus written")
+    summary = info(out)
+    return save_record(project, STAGE, Result(corpus=str(out), utterances=len(items), frames=summary["frames"],
+                                              splits=summary["splits"], **report))
 
 
 def load(project: Project) -> Result | None:
@@ -124,15 +135,15 @@ def on_take_clock(samples: np.ndarray, offset_s: float, rate_hz: int) -> np.ndar
     return np.concatenate([np.zeros(-skip, samples.dtype), samples])
 
 
-def textgrid_path(project: Project, take: str, subject: str, st: dict[str, Any]) -> Path:
+def textgrid_path(project: Project, take: str, subject: str, st: Settings) -> Path:
     """Where the take/subject's TextGrid is expected."""
-    explicit = st.get("textgrids", {}).get(take, {}).get(subject)
+    explicit = st.textgrids.get(take, {}).get(subject)
     if explicit:
         return project.resolve(explicit)
     return project.root / "media" / "textgrids" / f"{take}_{subject}.TextGrid"
 
 
-def take_phones(project: Project, take: str, subject: str, n_frames: int, st: dict[str, Any]
+def take_phones(project: Project, take: str, subject: str, n_frames: int, st: Settings
                 ) -> tuple[np.ndarray, float, list[str]]:
     """One-hot phones (frames × 71), fraction of phone intervals mapped, unmapped labels."""
     from capture.textgrid import read_textgrid
@@ -164,10 +175,10 @@ def take_features(audio: np.ndarray, n_frames: int, preset_name: str, fps: Fract
     return {kind: extract(kind, audio, cfg, n_frames) for kind in EXTRACTORS}
 
 
-def take_motion(project: Project, take: str, subject: str, st: dict[str, Any], gt: Any
+def take_motion(project: Project, take: str, subject: str, st: Settings, gt: Any
                 ) -> tuple[np.ndarray, np.ndarray]:
     """(pose frames × 6, pca frames × K) from reconstruction or ground truth."""
-    if st["pose_source"] == "groundtruth":
+    if st.pose_source == "groundtruth":
         if gt is None:
             raise InputError("pose_source groundtruth needs a demo project", path=project.root)
         pose = np.asarray(gt.pose[take][subject], np.float32)
@@ -184,13 +195,13 @@ def take_motion(project: Project, take: str, subject: str, st: dict[str, Any], g
     return np.asarray(pose, np.float32), np.asarray(pca, np.float32)
 
 
-def missing_pose_note(project: Project, keys: set[tuple[str, str]], st: dict[str, Any]) -> str | None:
+def missing_pose_note(project: Project, keys: set[tuple[str, str]], st: Settings) -> str | None:
     """Why the corpus carries no 3D pose, or None when every (take, subject) has pose and PCA (or ground truth).
 
     None of them reconstructed: one camera per subject (or not reconstructed yet) -> a speech-only corpus;
     some of them: take_motion refuses the rest, so a corpus never mixes utterances with and without pose.
     """
-    if st["pose_source"] == "groundtruth":
+    if st.pose_source == "groundtruth":
         return None
     has = [project.store.exists(f"/takes/{t}/{s}/pose") and project.store.exists(f"/takes/{t}/{s}/pca")
            for t, s in keys]
@@ -219,12 +230,12 @@ def utterance_rows(project: Project, gt: Any) -> list[dict[str, Any]]:
     return speakers + listeners
 
 
-def build_items(project: Project, ctx: JobContext, st: dict[str, Any], gt: Any = None) -> tuple[list, dict[str, Any]]:
+def build_items(project: Project, ctx: JobContext, st: Settings, gt: Any = None) -> tuple[list, dict[str, Any]]:
     """Curated CorpusItems and a report (frames match, phones mapped); `gt`: a demo's ground truth, or None."""
     from learning.corpus import CorpusItem
     from learning.features.audio import SAMPLE_RATE_HZ
 
-    rows = [r for r in utterance_rows(project, gt) if r["role"] in st["roles"]]
+    rows = [r for r in utterance_rows(project, gt) if r["role"] in st.roles]
     takes = sorted({r["take"] for r in rows})
     feats: dict[tuple[str, str], dict[str, np.ndarray]] = {}
     audio: dict[tuple[str, str], np.ndarray] = {}
@@ -235,7 +246,7 @@ def build_items(project: Project, ctx: JobContext, st: dict[str, Any], gt: Any =
         n = int(project.config.takes[take].frames)
         for s in subjects:
             x = take_audio(project, take, s, gt)
-            f = take_features(x, n, st["preset"], project.config.rig.frame_rate)
+            f = take_features(x, n, st.preset, project.config.rig.frame_rate)
             oh, frac, bad = take_phones(project, take, s, n, st)
             f["phones"] = oh
             feats[(take, s)], audio[(take, s)] = f, x
@@ -259,9 +270,8 @@ def build_items(project: Project, ctx: JobContext, st: dict[str, Any], gt: Any =
         a, b = max(0, a), min(n, b, n if pose is None else len(pose))
         if b - a < 2:
             continue
-        gap = int(st["max_gap_frames"])
-        pieces = [(0, b - a)] if pose is None else valid_pieces(pose[a:b], pca[a:b], gap,
-                                                                int(st["min_piece_frames"]))
+        gap = int(st.max_gap_frames)
+        pieces = [(0, b - a)] if pose is None else valid_pieces(pose[a:b], pca[a:b], gap, int(st.min_piece_frames))
         if not pieces:  # no stretch of it was reconstructed: never hand NaN downstream
             dropped.append(r["id"] + "-" + r["subject"])
             continue
@@ -296,9 +306,7 @@ def valid_pieces(pose: np.ndarray, pca: np.ndarray, max_gap: int, min_frames: in
     bad = ~(np.isfinite(pose).all(axis=1) & np.isfinite(pca).all(axis=1))
     if not bad.any():
         return [(0, len(bad))]  # complete: kept whole, however short
-    edges = np.diff(np.concatenate([[0], bad.astype(np.int8), [0]]))
-    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    long_gaps = [(a, b) for a, b in zip(starts, stops) if b - a > max_gap or a == 0 or b == len(bad)]
+    long_gaps = [(a, b) for a, b in true_runs(bad) if b - a > max_gap or a == 0 or b == len(bad)]
     pieces, cursor = [], 0
     for a, b in long_gaps + [(len(bad), len(bad))]:
         if a - cursor >= min_frames:
@@ -315,41 +323,11 @@ def fill_short_gaps(x: np.ndarray, max_gap: int) -> tuple[np.ndarray, bool]:
         return x, True
     if bad.all():
         return x, False
-    edges = np.diff(np.concatenate([[0], bad.astype(np.int8), [0]]))
-    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    if (stops - starts).max() > max_gap or starts[0] == 0 or stops[-1] == len(x):
+    runs = true_runs(bad)
+    if max(b - a for a, b in runs) > max_gap or runs[0][0] == 0 or runs[-1][1] == len(x):
         return x, False
     good = np.flatnonzero(~bad)
     t = np.arange(len(x))
     for c in range(x.shape[1]):
         x[bad, c] = np.interp(t[bad], good, x[good, c])
     return x, True
-
-
-def export_corpus(project: Project, ctx: JobContext, *, out: str | Path | None = None, truth: Any = None,
-                  **overrides: Any) -> dict[str, Any]:
-    """Build and export the corpus; saves the stage's record; returns a JSON-ready report (`truth`: a demo's
-    ground truth, or None)."""
-    from learning.corpus import assign_splits, export, info
-
-    st = settings(project, **overrides)
-    items, report = build_items(project, ctx.sub(0.0, 0.8), st, truth)
-    splits = assign_splits([it.group for it in items], int(st["seed"]), st["test_fraction"],
-                           st["val_fraction"])
-    for it in items:
-        it.split = splits[it.group]
-    ctx.report(0.85, "writing corpus")
-    out = Path(out) if out else project.root / CORPUS
-    provenance = {"stage": STAGE, "project": str(project.root), "pose_source": st["pose_source"],
-                  "preset": st["preset"], "seed": int(st["seed"]), "max_gap_frames": int(st["max_gap_frames"]),
-                  "dropped_missing_pose": report["dropped_missing_pose"],
-                  "split_at_missing_pose": report["split_at_missing_pose"],
-                  **({} if report["pose"] else {"no_pose": report["notes"][0]}),
-                  "test_fraction": st["test_fraction"], "val_fraction": st["val_fraction"]}
-    export(out, items, seed=int(st["seed"]), provenance=provenance, fps=project.config.rig.fps)
-    ctx.report(1.0, "corpus written")
-    summary = info(out)
-    res = {"corpus": str(out), "utterances": len(items), "frames": summary["frames"],
-           "splits": summary["splits"], **report}
-    save_record(project, "corpus", Result(**res))
-    return res

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from app.jobs.stage import plain
 from capture.project import Project
 from geometry.pose import axis_statistics
 
@@ -13,8 +14,9 @@ POSE_AXES = ("nod", "yaw", "roll", "tx", "ty", "tz")
 
 
 def stage_status(project: Project) -> dict[str, str]:
-    """Per stage 'done' / 'partial' / 'stale' / 'not run' (app/jobs/pipeline.py statuses), and utterances."""
-    from app.jobs.pipeline import statuses
+    """Per stage 'not run' / 'running' / 'done' / 'stale' / 'failed' (app/jobs/stage.py statuses, derived from
+    each stage's load()), and utterances."""
+    from app.jobs.stage import statuses
 
     with project.store.read() as f:
         utter = "utterances" in f
@@ -107,17 +109,4 @@ def summarize(project: Project, truth: Any = None) -> dict[str, Any]:
     stats = pose_stats(project, truth)
     if stats:
         out["pose_stats"] = stats
-    return _jsonable(out)
-
-
-def _jsonable(o: Any) -> Any:
-    """Convert numpy values inside nested containers to plain Python."""
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    return o
+    return plain(out)

@@ -7,7 +7,7 @@ from typing import ClassVar
 
 from app.jobs.base import JobContext
 from app.jobs.stage import StageResult, StageSettings, read_record, save_record
-from capture.ingest import ImportReport, import_take
+from capture.ingest import import_take
 from capture.lock import project_lock
 from capture.project import Project
 
@@ -38,30 +38,23 @@ class Result(StageResult):
     warnings: list[str] = field(default_factory=list)
 
 
-def run(ctx: JobContext, project: Project, settings: Settings | None = None) -> Result:
-    """The stage contract: import the settings' take (InputError when it names no take or camera)."""
+def run(ctx: JobContext, project: Project, settings: Settings) -> Result:
+    """The stage contract: import the settings' take, probing and syncing each file, under the project lock
+    (InputError when it names no take or camera)."""
     from geometry.errors import InputError
 
-    st = settings if settings is not None else Settings.for_project(project)
+    st = settings
     if not st.take or not st.cameras:
         raise InputError("an import needs a take name and at least one camera file",
                          hint="give --take NAME --camera CAM=FILE")
-    report = run_import(ctx, project, st.take, st.cameras, st.audio, mode=st.mode, scene=st.scene,
-                        replace=st.replace)
+    ctx.report(0.0, f"importing {st.take}")
+    with project_lock(project.root, f"import {st.take}"):
+        report = import_take(project, st.take, st.cameras, st.audio, mode=st.mode, scene=st.scene,
+                             replace=st.replace)
+    ctx.report(1.0, f"imported {st.take}")
     return save_record(project, "ingest", Result(**report.to_dict()))
 
 
 def load(project: Project) -> Result | None:
-    """The last import's report (None when nothing was imported through the stage)."""
+    """The last import's report (None when nothing was imported through the stage, or its take is gone)."""
     return read_record(project, "ingest", Result)
-
-
-def run_import(ctx: JobContext, project: Project, take: str, cameras: dict[str, str],
-               audio: dict[str, str] | None = None, mode: str = "reference", scene: str = "",
-               replace: bool = False) -> ImportReport:
-    """Import one take (probing each file, syncing it) and report offsets and warnings; holds the project lock."""
-    ctx.report(0.0, f"importing {take}")
-    with project_lock(project.root, f"import {take}"):
-        report = import_take(project, take, cameras, audio, mode=mode, scene=scene, replace=replace)
-    ctx.report(1.0, f"imported {take}")
-    return report

@@ -7,7 +7,7 @@ subject the neutral reference and the shape PCA (docs/store.md, "Reconstruction"
 Head frame. Pose is relative to the subject's neutral reference, expressed in the subject's *seat frame*:
 the axes of the subject's centre camera (x image-right = the subject's left, through the ears; y down; z from
 the camera into the head, so nod is about x, as thesis Fig. 6.1) with its origin at the neutral head centroid.
-Settings (project.toml [stages.reconstruction]): reference = "auto" | {subject: {take, start, stop}},
+Settings (project.toml [stages.reconstruct]): reference = "auto" | {subject: {take, start, stop}},
 reference_frames (10), stable = {subject: [indices]} (default: the markup's stable_points, for iBUG 27-30, 36, 39,
 42, 45; chosen from the data for a markup without them), pca_components (8), smoothing_hz (0 = off),
 refine_iterations, outlier_px.
@@ -15,14 +15,13 @@ refine_iterations, outlier_px.
 
 from __future__ import annotations
 
-from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 
 from app.jobs.base import JobContext
-from app.jobs.stage import StageResult, StageSettings, read_record, save_record
+from app.jobs.stage import StageResult, StageSettings, process_alive, read_record, save_record, to_json_text
 from capture.project import Project
 from capture.store import STATUS, write_array
 from geometry.camera import Camera
@@ -35,16 +34,15 @@ from geometry.pose import (
     window_spread_mm,
 )
 from geometry.shape_pca import ShapePCA
-from geometry.shape_pca import fit as fit_pca
 from geometry.smoothing import lowpass
 from geometry.triangulate import Triangulation, triangulate
 
-STAGE = "reconstruction"
+STAGE = "reconstruct"
 
 
 @dataclass
 class Settings(StageSettings):
-    """project.toml [stages.reconstruction]; `reference` and `stable` are per-subject tables; `takes`: which
+    """project.toml [stages.reconstruct]; `reference` and `stable` are per-subject tables; `takes`: which
     takes a run reconstructs (None: all)."""
 
     TABLE: ClassVar[str] = STAGE
@@ -57,6 +55,10 @@ class Settings(StageSettings):
     outlier_px: float = 4.0
     takes: list[str] | None = None
 
+    def parameters(self) -> dict[str, Any]:
+        """The settings recorded in the outputs' provenance (not `takes` or `extra`)."""
+        return {k: v for k, v in self.to_dict().items() if k in PARAMETERS}
+
 
 @dataclass
 class Result(StageResult):
@@ -67,12 +69,21 @@ class Result(StageResult):
     subjects: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def arrays(self, project: Project, take: str, subject: str) -> dict[str, Any] | None:
-        """The stored arrays of one take and subject (read_take; an earlier run may have written them), None
-        when it was never reconstructed."""
-        return read_take(project, take, subject)
+        """What the Reconstruction panel draws of one take and subject: the stored arrays (read_take), the
+        subject's audio, the reference shape's Delaunay mesh edges and the pose statistics; None when that take
+        was never reconstructed."""
+        d = read_take(project, take, subject)
+        if d is None:
+            return None
+        if d["audio"] is None:
+            d["audio"] = subject_audio(project, take, subject)
+        d["edges"] = mesh_edges(d["reference"])
+        pose = d["pose"].astype(float)
+        d["pose_statistics"] = pose_statistics(pose[:, :3], pose[:, 3:])
+        return d
 
 
-DEFAULTS: dict[str, Any] = {k: v for k, v in asdict(Settings()).items() if k not in ("extra", "takes")}
+PARAMETERS = tuple(k for k in asdict(Settings()) if k not in ("extra", "takes"))
 EXCLUDED = (STATUS["failed"], STATUS["no_face"], STATUS["occluded"])
 STABLE_SAMPLE_FRAMES = 2000  # frames, spread over the takes, that stable points are chosen from
 
@@ -92,11 +103,6 @@ class SubjectResult:
     pose: dict[str, HeadPose] = field(default_factory=dict)
     pca: ShapePCA | None = None
     pca_rms_mm: float = float("nan")
-
-
-def settings(project: Project, **overrides: Any) -> dict[str, Any]:
-    """Stage settings as a dict: defaults, then project.toml's [stages.reconstruction], then overrides."""
-    return Settings.for_project(project, **overrides).to_dict()
 
 
 def load_calibration(project: Project, cameras: list[str],
@@ -148,7 +154,7 @@ def seat_frame(rig, subject: str, cams: dict[str, Camera]) -> np.ndarray:
 
 
 def triangulate_take(project: Project, take: str, subject: str, cams: dict[str, Camera],
-                     st: dict[str, Any], landmarks: dict[str, np.ndarray] | None = None) -> Triangulation:
+                     st: Settings, landmarks: dict[str, np.ndarray] | None = None) -> Triangulation:
     """Triangulate one subject in one take from all of its cameras (pairs merged, thesis Fig. 3.9)."""
     names = list(cams)
     frames = project.take(take).frames
@@ -161,13 +167,13 @@ def triangulate_take(project: Project, take: str, subject: str, cams: dict[str, 
     uv = np.full((len(names), n, m.pop(), 2), np.nan)
     for i, x in enumerate(lms):
         uv[i, : len(x)] = x
-    return triangulate([cams[c] for c in names], uv, refine_iterations=int(st["refine_iterations"]),
-                       outlier_px=float(st["outlier_px"]))
+    return triangulate([cams[c] for c in names], uv, refine_iterations=int(st.refine_iterations),
+                       outlier_px=float(st.outlier_px))
 
 
-def manual_reference(st: dict[str, Any], subject: str, takes: list[str]) -> dict[str, Any] | None:
+def manual_reference(st: Settings, subject: str, takes: list[str]) -> dict[str, Any] | None:
     """The neutral span {take, start, stop} set for `subject` in the settings, or None (choose it)."""
-    ref = st.get("reference", "auto")
+    ref = st.reference
     if not (isinstance(ref, dict) and subject in ref):
         return None
     span = dict(ref[subject])
@@ -194,7 +200,7 @@ def pick_reference(windows: dict[str, tuple[float, int]], length: int, subject: 
             best = (spread, take, start)
     if best[1] is None:
         raise InputError(f"subject {subject}: no {length} consecutive frames with every point reconstructed",
-                         hint="set [stages.reconstruction] reference_frames lower, or fix tracking gaps")
+                         hint="set [stages.reconstruct] reference_frames lower, or fix tracking gaps")
     return {"take": best[1], "start": best[2], "stop": best[2] + length, "auto": True, "spread_mm": best[0]}
 
 
@@ -206,22 +212,13 @@ def markup_stable_points(project: Project, n_points: int) -> list[int]:
     return list(markup_for(project, n_points).stable_points)
 
 
-def choose_reference(shapes: dict[str, np.ndarray], st: dict[str, Any], subject: str) -> dict[str, Any]:
-    """The neutral span {take, start, stop}: from settings, or the lowest-motion complete span over the takes."""
-    span = manual_reference(st, subject, list(shapes))
-    if span is not None:
-        return span
-    length = int(st.get("reference_frames", 10))
-    return pick_reference({t: stillest_window(s, length) for t, s in shapes.items()}, length, subject)
-
-
 def to_seat(res: SubjectResult, world_mm: np.ndarray) -> np.ndarray:
     """World shapes (..., M, 3) mm in the subject's seat frame."""
     return (world_mm - res.seat_origin_mm) @ res.seat_R
 
 
 def fix_head_frame(project: Project, res: SubjectResult, span: dict[str, Any], span_world_mm: np.ndarray,
-                   st: dict[str, Any], seat_sample: Any) -> None:
+                   st: Settings, seat_sample: Any) -> None:
     """Seat origin, neutral reference and stable points of a subject, from the world shapes of the reference
     take; seat_sample() gives seat-frame frames to choose stable points from (only called when the markup
     has no default set: at most STABLE_SAMPLE_FRAMES of them are used, see choose_stable_points)."""
@@ -234,46 +231,101 @@ def fix_head_frame(project: Project, res: SubjectResult, span: dict[str, Any], s
         raise InputError(f"subject {res.subject}, take {span['take']}: {e}") from None
     res.reference_span = span
     M = res.reference.shape[0]
-    stable = (st.get("stable") or {}).get(res.subject)
+    stable = (st.stable or {}).get(res.subject)
     res.stable = [int(i) for i in stable] if stable else markup_stable_points(project, M)
     if not res.stable:
         from geometry.pose import choose_stable_points
         res.stable = choose_stable_points(seat_sample(), max_frames=STABLE_SAMPLE_FRAMES).indices
 
 
-def reconstruct_subject(project: Project, subject: str, takes: list[str], cams: dict[str, Camera],
-                        st: dict[str, Any], ctx: JobContext,
-                        landmarks: dict[str, dict[str, np.ndarray]] | None = None) -> SubjectResult:
-    """Triangulate, separate pose and fit the shape model for one subject over `takes`."""
-    names = list(cams)
-    res = SubjectResult(subject, names, np.eye(3), np.zeros(3), np.zeros((0, 3)), {}, [])
-    for i, take in enumerate(takes):
-        ctx.report(0.6 * i / max(len(takes), 1), f"triangulating {take} {subject}")
-        res.tri[take] = triangulate_take(project, take, subject, cams, st,
-                                         None if landmarks is None else landmarks[take])
-    world = {t: r.points_mm for t, r in res.tri.items()}
-    if float(st.get("smoothing_hz") or 0) > 0:
-        fps = float(project.config.rig.frame_rate)
-        world = {t: lowpass(s, float(st["smoothing_hz"]), fps) for t, s in world.items()}
-    res.seat_R = seat_frame(project.config.rig, subject, cams)
-    span = choose_reference(world, st, subject)
-    fix_head_frame(project, res, span, world[span["take"]], st,
-                   lambda: np.concatenate([to_seat(res, s) for s in world.values()]))
-    for take in takes:
-        ctx.report(0.6 + 0.3 * takes.index(take) / max(len(takes), 1), f"pose {take} {subject}")
-        res.pose[take] = separate(to_seat(res, world[take]), res.reference, res.stable)
-    deform = np.concatenate([p.deformation_mm for p in res.pose.values()])
-    if np.isfinite(deform.reshape(len(deform), -1)).all(1).sum() >= 2:
-        res.pca = fit_pca(deform, int(st["pca_components"]))
-        res.pca_rms_mm = res.pca.reconstruction_rms_mm(deform)
-    return res
+def run(ctx: JobContext, project: Project, settings: Settings | None = None, *,
+        cameras: dict[str, Camera] | None = None,
+        landmarks: dict[str, dict[str, np.ndarray]] | None = None) -> Result:
+    """The stage contract: reconstruct the settings' takes (default all) for every subject in three passes per
+    subject (triangulate, head frame, pose and shape PCA), write the store in one transaction, save the record.
 
-
-def run(ctx: JobContext, project: Project, settings: Settings | None = None) -> Result:
-    """The stage contract: reconstruct the settings' takes (default all) for every subject, write the store."""
+    cameras: fallback calibration (tests, a demo's truth) used only for cameras the store lacks.
+    landmarks: {take: {camera: (frames, M, 2)}} to use instead of the store's tracked landmarks (a demo).
+    """
     st = settings if settings is not None else Settings.for_project(project)
-    params = {k: v for k, v in st.to_dict().items() if k != "takes"}
-    return Result(**reconstruct_project(project, ctx, takes=st.takes, **params))
+    rig = project.config.rig
+    all_takes = list(project.config.takes)
+    takes = st.takes or all_takes
+    for t in takes:
+        if t not in project.config.takes:
+            raise InputError(f"unknown take {t!r}", hint=f"takes: {', '.join(all_takes) or 'none'}")
+    if not takes:
+        raise InputError("the project has no takes", path=project.root, hint="ingest footage first")
+    for s in rig.subjects:
+        if len(rig.camera_names(s.name)) < 2:
+            raise InputError(f"reconstruction needs two calibrated views of subject {s.name}; the rig gives it "
+                             f"{len(rig.camera_names(s.name))} camera ({', '.join(rig.camera_names(s.name))})",
+                             hint="use the 2D tracks (headpose export landmarks), or add a second camera")
+    with Scratch(project.root) as scratch:
+        subjects: dict[str, tuple[SubjectResult, dict[str, dict[str, Any]]]] = {}
+        for i, s in enumerate(rig.subjects):
+            names = rig.camera_names(s.name)
+            cams = load_calibration(project, names, cameras)
+            sub = ctx.sub(0.8 * i / len(rig.subjects), 0.8 * (i + 1) / len(rig.subjects))
+            lm = None if landmarks is None else {t: {c: landmarks[t][c] for c in names} for t in takes}
+            passes = triangulate_pass(project, s.name, takes, cams, st, sub, lm, scratch)
+            subjects[s.name] = (head_frame_pass(project, s.name, cams, st, passes, scratch), passes)
+        with project.store.transaction() as f:
+            out: dict[str, Any] = {"takes": {}, "subjects": {}}
+            for i, (res, passes) in enumerate(subjects.values()):
+                sub = ctx.sub(0.8 + 0.2 * i / len(subjects), 0.8 + 0.2 * (i + 1) / len(subjects))
+                pose_pass(f, res, passes, st, scratch, sub, out)
+    ctx.report(1.0, "reconstruction done")
+    return save_record(project, "reconstruct", Result(**out))
+
+
+
+def mesh_edges(reference: np.ndarray | None) -> np.ndarray:
+    """The edges (E x 2 point indices) of the Delaunay triangulation of a reference shape's front view (x, y);
+    none for a missing or degenerate (collinear) shape."""
+    from scipy.spatial import Delaunay
+
+    from capture.animation import mesh_edges as edges_of
+
+    if reference is None or len(reference) < 3 or not np.isfinite(reference).all():
+        return np.zeros((0, 2), int)
+    try:
+        return edges_of(Delaunay(np.asarray(reference)[:, :2]).simplices)
+    except Exception:  # noqa: BLE001 - scipy's QhullError: a degenerate markup is drawn as points only
+        return np.zeros((0, 2), int)
+
+
+def subject_audio(project: Project, take: str, subject: str) -> np.ndarray | None:
+    """The subject's audio on the take clock (16 kHz) from the store or the take's media, None without any."""
+    from app.jobs.corpus import take_audio
+
+    if subject not in project.take(take).audio and not project.store.exists(f"/takes/{take}/audio/{subject}"):
+        return None
+    try:
+        return take_audio(project, take, subject)
+    except (InputError, OSError):
+        return None
+
+
+def suggest_reference(ctx: JobContext, project: Project, take: str, subject: str, length: int,
+                      k: int | None = None) -> dict[str, Any]:
+    """A job: the lowest-motion neutral span of `length` frames of one take and the stillest, best spread
+    stable points (k of them, None: as many as fix the rotation best), with their rigidity, conditioning and
+    coverage (the Reconstruction panel's Suggest, run off the GUI thread)."""
+    from geometry.pose import choose_stable_points, suggest_neutral_span
+
+    d = read_take(project, take, subject)
+    if d is None:
+        raise InputError(f"take {take} has no reconstruction of subject {subject}", hint="reconstruct it first")
+    seat = d["seat"].astype(float)
+    ctx.report(0.1, "neutral span")
+    start, stop = suggest_neutral_span(seat, max(2, int(length)))
+    ctx.report(0.4, "stable points")
+    choice = choose_stable_points(seat, k=k)
+    ctx.report(1.0, "suggested")
+    return {"start": int(start), "stop": int(stop), "stable": [int(i) for i in choice.indices],
+            "rigidity_mm": float(choice.rigidity_mm), "conditioning": float(choice.conditioning),
+            "coverage": float(choice.coverage)}
 
 
 def load(project: Project) -> Result | None:
@@ -310,48 +362,6 @@ def read_take(project: Project, take: str, subject: str) -> dict[str, Any] | Non
     return d
 
 
-def reconstruct_project(project: Project, ctx: JobContext, *, takes: list[str] | None = None,
-                        cameras: dict[str, Camera] | None = None, save: bool = True,
-                        landmarks: dict[str, dict[str, np.ndarray]] | None = None, **overrides: Any) -> dict[str, Any]:
-    """Reconstruct `takes` (default all) for every subject; writes the store; returns the JSON report.
-
-    cameras: fallback calibration (tests / ground truth) used only for cameras the store lacks.
-    landmarks: {take: {camera: (frames, M, 2)}} to use instead of the store's tracked landmarks.
-    """
-    st = settings(project, **overrides)
-    rig = project.config.rig
-    all_takes = list(project.config.takes)
-    takes = takes or all_takes
-    for t in takes:
-        if t not in project.config.takes:
-            raise InputError(f"unknown take {t!r}", hint=f"takes: {', '.join(all_takes) or 'none'}")
-    if not takes:
-        raise InputError("the project has no takes", path=project.root, hint="ingest footage first")
-    for s in rig.subjects:
-        if len(rig.camera_names(s.name)) < 2:
-            raise InputError(f"reconstruction needs two calibrated views of subject {s.name}; the rig gives it "
-                             f"{len(rig.camera_names(s.name))} camera ({', '.join(rig.camera_names(s.name))})",
-                             hint="use the 2D tracks (headpose export landmarks), or add a second camera")
-    with Scratch(project.root) as scratch:
-        subjects: dict[str, tuple[SubjectResult, dict[str, dict[str, Any]]]] = {}
-        for i, s in enumerate(rig.subjects):
-            names = rig.camera_names(s.name)
-            cams = load_calibration(project, names, cameras)
-            sub = ctx.sub(0.8 * i / len(rig.subjects), 0.8 * (i + 1) / len(rig.subjects))
-            lm = None if landmarks is None else {t: {c: landmarks[t][c] for c in names} for t in takes}
-            passes = triangulate_pass(project, s.name, takes, cams, st, sub, lm, scratch)
-            subjects[s.name] = (head_frame_pass(project, s.name, cams, st, passes, scratch), passes)
-        with project.store.transaction() if save else nullcontext() as f:
-            out: dict[str, Any] = {"takes": {}, "subjects": {}}
-            for i, (res, passes) in enumerate(subjects.values()):
-                sub = ctx.sub(0.8 + 0.2 * i / len(subjects), 0.8 + 0.2 * (i + 1) / len(subjects))
-                pose_pass(f, res, passes, st, scratch, sub, out)
-    if save:
-        save_record(project, "reconstruct", Result(**out))
-    ctx.report(1.0, "reconstruction done")
-    return out
-
-
 class Scratch:
     """Per-take float64 arrays parked on disk between the passes of a whole-corpus reconstruction (.npy files,
     read back memory-mapped), in a hidden folder of the project that is deleted afterwards. The folder is
@@ -373,7 +383,7 @@ class Scratch:
 
         for d in Path(root).glob(".reconstruct-scratch-*-*"):
             pid = d.name.split("-")[2]
-            if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            if pid.isdigit() and int(pid) != os.getpid() and not process_alive(int(pid)):
                 shutil.rmtree(d, ignore_errors=True)
 
     def __enter__(self) -> Scratch:
@@ -412,28 +422,15 @@ class Scratch:
                 os.remove(self._path(subject, take, name))
 
 
-def _alive(pid: int) -> bool:
-    """Whether a process with this id runs (signal 0 probes without sending anything)."""
-    import os
-
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def triangulate_pass(project: Project, subject: str, takes: list[str], cams: dict[str, Camera],
-                     st: dict[str, Any], ctx: JobContext, landmarks: dict[str, dict[str, np.ndarray]] | None,
+                     st: Settings, ctx: JobContext, landmarks: dict[str, dict[str, np.ndarray]] | None,
                      scratch: Scratch) -> dict[str, dict[str, Any]]:
     """Pass 1, one take at a time: triangulate, park the (smoothed) world shapes and what is written later;
     keep per take its point counts and errors for the report and, for an automatic reference, its stillest
     window."""
-    length = int(st.get("reference_frames", 10))
+    length = int(st.reference_frames)
     auto = manual_reference(st, subject, takes) is None
-    hz = float(st.get("smoothing_hz") or 0)
+    hz = float(st.smoothing_hz or 0)
     out = {}
     for i, take in enumerate(takes):
         ctx.report(i / len(takes), f"triangulating {take} {subject}")
@@ -447,14 +444,14 @@ def triangulate_pass(project: Project, subject: str, takes: list[str], cams: dic
     return out
 
 
-def head_frame_pass(project: Project, subject: str, cams: dict[str, Camera], st: dict[str, Any],
+def head_frame_pass(project: Project, subject: str, cams: dict[str, Camera], st: Settings,
                     passes: dict[str, dict[str, Any]], scratch: Scratch) -> SubjectResult:
     """Between the passes: the seat frame, the neutral reference (from one take) and the stable points (from
     STABLE_SAMPLE_FRAMES spread over the takes, the ones choose_stable_points would sample)."""
     takes = list(passes)
     res = SubjectResult(subject, list(cams), seat_frame(project.config.rig, subject, cams), np.zeros(3),
                         np.zeros((0, 3)), {}, [])
-    length = int(st.get("reference_frames", 10))
+    length = int(st.reference_frames)
     span = manual_reference(st, subject, takes) or pick_reference(
         {t: p["window"] for t, p in passes.items()}, length, subject)
 
@@ -470,24 +467,22 @@ def head_frame_pass(project: Project, subject: str, cams: dict[str, Camera], st:
     return res
 
 
-def pose_pass(f: Any, res: SubjectResult, passes: dict[str, dict[str, Any]], st: dict[str, Any],
+def pose_pass(f: Any, res: SubjectResult, passes: dict[str, dict[str, Any]], st: Settings,
               scratch: Scratch, ctx: JobContext, out: dict[str, Any]) -> None:
     """Passes 2 and 3, one take at a time: separate pose, write the take, add its deformations to the shape
-    statistics; fit the shape PCA; write each take's coefficients and the subject. f: the open transaction
-    (None: nothing is written). Fills the report `out`."""
+    statistics; fit the shape PCA; write each take's coefficients and the subject. f: the open transaction.
+    Fills the report `out`."""
     from geometry.shape_pca import ShapeStats
 
-    params = {k: st[k] for k in DEFAULTS}
+    params = st.parameters()
     stats, resid_sum, resid_n = ShapeStats(), 0.0, 0
     for i, (take, p) in enumerate(passes.items()):
         ctx.report(0.7 * i / len(passes), f"pose {take} {res.subject}")
         world = np.asarray(scratch.get(res.subject, take, "world"))
         pose = separate(to_seat(res, world), res.reference, res.stable)
-        if f is not None:
-            a = {k: np.asarray(scratch.get(res.subject, take, k)) for k in ("reproj_err_px", "views")}
-            raw = scratch.get(res.subject, take, "shape3d") if scratch.has(res.subject, take, "shape3d") else world
-            write_take(f, take, res.subject, res.cameras, np.asarray(raw), a["reproj_err_px"], a["views"], pose,
-                       params)
+        a = {k: np.asarray(scratch.get(res.subject, take, k)) for k in ("reproj_err_px", "views")}
+        raw = scratch.get(res.subject, take, "shape3d") if scratch.has(res.subject, take, "shape3d") else world
+        write_take(f, take, res.subject, res.cameras, np.asarray(raw), a["reproj_err_px"], a["views"], pose, params)
         stats.update(pose.deformation_mm)
         scratch.put(res.subject, take, deformation=pose.deformation_mm)
         scratch.drop(res.subject, take, "world", "shape3d", "reproj_err_px", "views")
@@ -495,33 +490,18 @@ def pose_pass(f: Any, res: SubjectResult, passes: dict[str, dict[str, Any]], st:
         resid_sum, resid_n = resid_sum + float(resid.sum()), resid_n + resid.size
         out["takes"].setdefault(take, {})[res.subject] = take_report(p["points"], pose)
     if stats.count >= 2:
-        res.pca = stats.fit(int(st["pca_components"]))
+        res.pca = stats.fit(int(st.pca_components))
         err_mm2, n = 0.0, 0
         for i, take in enumerate(passes):
             ctx.report(0.7 + 0.3 * i / len(passes), f"shape coefficients {take} {res.subject}")
             deform = np.asarray(scratch.get(res.subject, take, "deformation"))
             e, k = res.pca.residual_sums(deform)
             err_mm2, n = err_mm2 + e, n + k
-            if f is not None:
-                write_coefficients(f, take, res.subject, res.pca, deform)
+            write_coefficients(f, take, res.subject, res.pca, deform)
             scratch.drop(res.subject, take, "deformation")
         res.pca_rms_mm = float(np.sqrt(err_mm2 / n)) if n else float("nan")
-    if f is not None:
-        write_subject(f, res, params)
+    write_subject(f, res, params)
     out["subjects"][res.subject] = subject_report(res, resid_sum / resid_n if resid_n else None)
-
-
-def write_results(project: Project, results: dict[str, SubjectResult], st: dict[str, Any]) -> None:
-    """All outputs in one store transaction."""
-    params = {k: st[k] for k in DEFAULTS}
-    with project.store.transaction() as f:
-        for s, r in results.items():
-            write_subject(f, r, params)
-            for take, tri in r.tri.items():
-                write_take(f, take, s, r.cameras, tri.points_mm, tri.reproj_err_px, tri.views, r.pose[take], params)
-                if r.pca is not None:
-                    write_coefficients(f, take, s, r.pca, r.pose[take].deformation_mm)
-    save_record(project, "reconstruct", Result(**report(results)))
 
 
 def write_subject(f: Any, r: SubjectResult, params: dict[str, Any]) -> None:
@@ -530,7 +510,7 @@ def write_subject(f: Any, r: SubjectResult, params: dict[str, Any]) -> None:
     ds = write_array(f, f"{g}/reference", r.reference.astype(np.float64), units="mm, head frame",
                      stage=STAGE, parameters=params)
     ds.attrs["stable_points"] = np.asarray(r.stable, np.int32)
-    ds.attrs["reference_span"] = _json(r.reference_span)
+    ds.attrs["reference_span"] = to_json_text(r.reference_span)
     write_array(f, f"{g}/seat_R", r.seat_R, units="seat->world rotation", stage=STAGE)
     write_array(f, f"{g}/seat_origin_mm", r.seat_origin_mm, units="mm, world", stage=STAGE)
     if r.pca is not None:
@@ -565,25 +545,6 @@ def write_coefficients(f: Any, take: str, subject: str, pca: ShapePCA, deformati
     """/takes/<take>/<subject>/pca: the take's deformations in the shape model's whitened units."""
     write_array(f, f"/takes/{take}/{subject}/pca", pca.transform(deformation_mm).astype(np.float32),
                 units="whitened (std units)", stage=STAGE)
-
-
-def _json(d: dict) -> str:
-    """A dict as a JSON attribute string."""
-    import json
-
-    return json.dumps({k: (v.item() if hasattr(v, "item") else v) for k, v in d.items()})
-
-
-def report(results: dict[str, SubjectResult]) -> dict[str, Any]:
-    """Per take and subject: reprojection error (mean, p95 px), counts, per-axis pose statistics."""
-    out: dict[str, Any] = {"takes": {}, "subjects": {}}
-    for s, r in results.items():
-        resid = np.concatenate([p.stable_residual_mm for p in r.pose.values()] or [np.zeros(0)])
-        resid = resid[np.isfinite(resid)]
-        out["subjects"][s] = subject_report(r, float(resid.mean()) if resid.size else None)
-        for take, tri in r.tri.items():
-            out["takes"].setdefault(take, {})[s] = take_report(points_report(tri), r.pose[take])
-    return out
 
 
 def subject_report(r: SubjectResult, stable_residual_mm_mean: float | None) -> dict[str, Any]:

@@ -18,6 +18,7 @@ from app.jobs.stage import StageResult, StageSettings, read_record, save_record
 from capture.rates import THESIS_FPS
 from capture.store import STATUS, write_array
 from geometry.errors import InputError
+from geometry.smoothing import true_runs
 from tracking import quality
 
 STREAM_KEYS = ("landmarks", "fit_error", "status", "iterations", "point_source", "badness")
@@ -166,10 +167,11 @@ def write_stream(f, take: str, camera: str, result: dict[str, Any], overwrite_ed
 
 @dataclass
 class Settings(StageSettings):
-    """project.toml [stages.tracking]: which takes and cameras (None: all), worker processes or a Dask
-    scheduler address, whether annotated/corrected frames are re-tracked, the take-clock frames [start, stop)."""
+    """project.toml [stages.track]: which takes and cameras (None: all), worker processes or a Dask
+    scheduler address, whether annotated/corrected frames are re-tracked, the take-clock frames [start, stop),
+    and whether lost frames are recovered from the subject's other calibrated views afterwards (`cross_view`)."""
 
-    TABLE: ClassVar[str] = "tracking"
+    TABLE: ClassVar[str] = "track"
     takes: list[str] | None = None
     cameras: list[str] | None = None
     workers: int = 1
@@ -177,121 +179,83 @@ class Settings(StageSettings):
     overwrite_edits: bool = False
     start: int = 0
     stop: int | None = None
+    cross_view: bool = True
 
 
 @dataclass
 class Result(StageResult):
-    """Per stream counts, frames/s and fit timings; streams that failed with their error; the executor."""
+    """Per stream counts, frames/s and fit timings; streams that failed with their error; the executor; the
+    cross-view pass: frames tried and recovered per stream (or why it was skipped)."""
 
     streams: list[dict[str, Any]] = field(default_factory=list)
     errors: list[dict[str, str]] = field(default_factory=list)
     executor: str = ""
     seconds: float = 0.0
+    cross_view: dict[str, Any] = field(default_factory=dict)
 
 
 def run(ctx: JobContext, project, settings: Settings | None = None) -> Result:
-    """The stage contract: track the selected streams with their AAMs (manual edits kept unless asked)."""
-    st = settings if settings is not None else Settings.for_project(project)
-    return Result(**track_project(ctx, project, takes=st.takes, cameras=st.cameras, workers=st.workers,
-                                  scheduler=st.scheduler, overwrite_edits=st.overwrite_edits, start=st.start,
-                                  stop=st.stop))
-
-
-def load(project) -> Result | None:
-    """What the last tracking run produced (None when the project was never tracked)."""
-    return read_record(project, "track", Result)
-
-
-def track_project(ctx: JobContext, project, *, takes: list[str] | None = None, cameras: list[str] | None = None,
-                  workers: int = 1, scheduler: str | None = None, overwrite_edits: bool = False,
-                  start: int = 0, stop: int | None = None) -> dict[str, Any]:
-    """Track every selected stream (take-clock frames [start, stop)); per-stream counts, frames/s, errors."""
+    """The stage contract: track every selected stream (take-clock frames [start, stop)) with its camera's
+    AAM, manual edits kept unless asked; then, on a multi-view project, recover lost frames from the other
+    views (`cross_view`)."""
     from tracking.executor import make_executor
 
+    st = settings if settings is not None else Settings.for_project(project)
     project.checkpoint()  # journalled edits and annotations are anchors: they must be in the store first
-    tasks = stream_tasks(project, takes, cameras, overwrite_edits, start, stop)
-    executor = make_executor(workers, scheduler, initializer=stream_worker_init)
+    tasks = stream_tasks(project, st.takes, st.cameras, st.overwrite_edits, st.start, st.stop)
+    executor = make_executor(st.workers, st.scheduler, initializer=stream_worker_init)
     streams: list[dict[str, Any]] = []
     errors: list[dict[str, str]] = []
     t0 = time.perf_counter()
+    track_ctx = ctx.sub(0.0, 0.9 if st.cross_view else 1.0)
 
     def on_result(task: dict[str, Any], result: Any, error: BaseException | None) -> None:
         name = f"{task['take']}/{task['camera']}"
         if error is not None:
             errors.append({"take": task["take"], "camera": task["camera"], "error": str(error)})
-            ctx.event(stage="tracking", stream=name, error=str(error))
+            ctx.event(stage="track", stream=name, error=str(error))
         else:
             with project.store.transaction() as f:
-                write_stream(f, task["take"], task["camera"], result, overwrite_edits,
+                write_stream(f, task["take"], task["camera"], result, st.overwrite_edits,
                              {"executor": executor.name, "model": project.relative(task["model"])})
-            c = result["counts"]
-            streams.append({"take": task["take"], "camera": task["camera"], "frames": int(result["frames"]),
-                            **{k: int(c.get(k, 0)) for k in ("tracked", "uncertain", "failed", "no_face",
-                                                              "annotated", "corrected")},
-                            "frames_per_s": result["frames"] / max(result["seconds"], 1e-9),
-                            "fits_per_s": result["fits"] / max(result["fit_seconds"], 1e-9),
-                            "fits": int(result["fits"]), "fit_seconds": float(result["fit_seconds"]),
-                            "track_seconds": float(result["seconds"]),
-                            "decode_seconds": float(result["decode_seconds"])})
-            ctx.event(stage="tracking", stream=name, counts=c)
-        ctx.report((len(streams) + len(errors)) / max(len(tasks), 1), f"tracked {name}")
+            streams.append(stream_report(task, result))
+            ctx.event(stage="track", stream=name, counts=result["counts"])
+        track_ctx.report((len(streams) + len(errors)) / max(len(tasks), 1), f"tracked {name}")
 
-    ctx.report(0.0, f"tracking {len(tasks)} streams ({executor.name})")
+    track_ctx.report(0.0, f"tracking {len(tasks)} streams ({executor.name})")
     executor.run(track_stream_task, tasks, on_result, check=ctx.check)
     if errors and not streams:
         raise InputError(f"every stream failed; first: {errors[0]['error']}")
-    out = {"streams": sorted(streams, key=lambda s: (s["take"], s["camera"])), "errors": errors,
-           "executor": executor.name, "seconds": time.perf_counter() - t0}
-    save_record(project, "track", Result(**out))
-    return out
+    seconds = time.perf_counter() - t0
+    recovery = (cross_view_pass(ctx.sub(0.9, 1.0), project, sorted({s["take"] for s in streams}))
+                if st.cross_view else {"skipped": "turned off ([stages.track] cross_view = false)"})
+    res = Result(streams=sorted(streams, key=lambda s: (s["take"], s["camera"])), errors=errors,
+                 executor=executor.name, seconds=seconds, cross_view=recovery)
+    return save_record(project, "track", res)
 
 
-# -- demo ------------------------------------------------------------------------------------------
+def stream_report(task: dict[str, Any], result: dict[str, Any]) -> dict[str, Any]:
+    """One tracked stream's entry of the Result: frame counts by status, rates and timings."""
+    c = result["counts"]
+    return {"take": task["take"], "camera": task["camera"], "frames": int(result["frames"]),
+            **{k: int(c.get(k, 0)) for k in ("tracked", "uncertain", "failed", "no_face", "annotated",
+                                              "corrected")},
+            "frames_per_s": result["frames"] / max(result["seconds"], 1e-9),
+            "fits_per_s": result["fits"] / max(result["fit_seconds"], 1e-9),
+            "fits": int(result["fits"]), "fit_seconds": float(result["fit_seconds"]),
+            "track_seconds": float(result["seconds"]), "decode_seconds": float(result["decode_seconds"])}
 
-def choose_training_frames(pose: np.ndarray, usable: np.ndarray, n: int = 8,
-                           shapes: np.ndarray | None = None, n_mouth: int = 0,
-                           mouth: tuple[int, int, int, int] | None = None) -> list[int]:
-    """Frames at the extremes of nod, yaw and roll (and near neutral), plus, given shapes with a mouth
-    (markup.mouth_points: corners, inner top and bottom; None: iBUG 68's for 68 points), the `n_mouth` widest-open
-    mouths (speech shapes a pose-only set misses) and half as many closed ones (so the model spans the mouth
-    from shut to open, whatever the pose extremes happen to show), among usable frames."""
-    idx = np.flatnonzero(usable)
-    if len(idx) == 0:
-        return []
-    chosen: list[int] = []
-    if mouth is None and shapes is not None and shapes.shape[1] == 68:
-        mouth = (48, 54, 62, 66)
-    has_mouths = shapes is not None and n_mouth > 0 and mouth is not None and shapes.shape[1] > max(mouth)
-    n_closed = n_mouth // 2 if has_mouths else 0
-    if has_mouths:
-        left, right, top, bottom = mouth
-        gap = np.linalg.norm(shapes[idx, bottom] - shapes[idx, top], axis=-1) / np.maximum(
-            np.linalg.norm(shapes[idx, right] - shapes[idx, left], axis=-1), 1e-6)
-        for order, count in ((np.argsort(-gap), n_mouth), (np.argsort(gap), n_closed)):
-            picked = 0
-            for f in idx[order]:
-                if picked >= count:
-                    break
-                if all(abs(int(f) - c) > 10 for c in chosen):
-                    chosen.append(int(f))
-                    picked += 1
-    for axis in range(3):
-        for fn in (np.argmin, np.argmax):
-            f = int(idx[fn(pose[idx, axis])])
-            if f not in chosen:
-                chosen.append(f)
-    dist = np.linalg.norm(pose[idx, :3] - np.median(pose[idx, :3], 0), axis=1)
-    total = n + n_mouth + n_closed
-    for f in idx[np.argsort(dist)]:
-        if len(chosen) >= total:
-            break
-        if all(abs(int(f) - c) > 5 for c in chosen):
-            chosen.append(int(f))
-    return sorted(chosen[:total])
+
+def load(project) -> Result | None:
+    """What the last tracking run produced (None when the project was never tracked, or a stream it wrote is
+    gone)."""
+    return read_record(project, "track", Result)
 
 
 def cross_view_pass(ctx: JobContext, project, takes: list[str] | None = None) -> dict[str, Any]:
-    """Recover lost frames of each calibrated camera from the subject's other views (tracking.crossview)."""
+    """Recover lost frames of each calibrated camera from the subject's other views (tracking.crossview, at
+    least three modelled views of a subject): frames tried and recovered in total and per stream, or why the
+    pass was skipped."""
     from capture.calibration_store import load_cameras
     from capture.media import VideoReader
     from tracking.aam import model_io
@@ -302,7 +266,7 @@ def cross_view_pass(ctx: JobContext, project, takes: list[str] | None = None) ->
         cameras = load_cameras(project.store)
     except InputError:
         return {"skipped": "no calibration"}
-    out: dict[str, Any] = {"tried": 0, "recovered": 0}
+    out: dict[str, Any] = {"tried": 0, "recovered": 0, "streams": []}
     takes = takes or sorted(project.config.takes)
     for i, take in enumerate(takes):
         tk = project.take(take)
@@ -338,5 +302,10 @@ def cross_view_pass(ctx: JobContext, project, takes: list[str] | None = None) ->
                         f[f"{g}/{k}"][...] = arr
             out["tried"] += sum(rec.tried.values())
             out["recovered"] += sum(rec.recovered.values())
+            out["streams"] += [{"take": take, "camera": c, "tried": int(rec.tried.get(c, 0)),
+                                "recovered": int(rec.recovered.get(c, 0)),
+                                "recovered_frames": [[int(a), int(b)] for a, b in
+                                                     true_runs(streams[c]["status"] != before[c])]}
+                               for c in sorted(streams)]
         ctx.report((i + 1) / len(takes), f"cross-view recovery {take}")
     return out

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.jobs import track
 from app.jobs.base import JobContext
-from app.jobs.track import track_project
 from app.jobs.tracking_session import TrackingSession
 from capture.project import Project
 from geometry.errors import InputError
@@ -133,11 +133,12 @@ def rebuild(ctx: JobContext, session: TrackingSession, camera: str, **build_opti
 def retrack(ctx: JobContext, session: TrackingSession, camera: str, start: int = 0, stop: int | None = None,
             overwrite_edits: bool = False) -> dict:
     """Re-track take-clock frames [start, stop) of a stream with its model; manual edits are kept unless asked."""
-    summary = track_project(ctx, session.project, takes=[session.take.name], cameras=[camera],
-                            overwrite_edits=overwrite_edits, start=start, stop=stop)
-    if summary["errors"]:
-        raise InputError(summary["errors"][0]["error"])
-    return summary["streams"][0]
+    res = track.run(ctx, session.project, track.Settings(takes=[session.take.name], cameras=[camera],
+                                                         overwrite_edits=overwrite_edits, start=start, stop=stop,
+                                                         cross_view=False))
+    if res.errors:
+        raise InputError(res.errors[0]["error"])
+    return res.streams[0]
 
 
 def inbetween(session: TrackingSession, camera: str, a: int, b: int, frame_image) -> int:

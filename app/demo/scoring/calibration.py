@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from app.jobs.base import JobContext
-from app.jobs.calibrate import REJECTED, Detections, calibrate_project
+from app.jobs.calibrate import REJECTED, Detections
+from app.jobs.stage import execute
 from capture import groundtruth
 from capture.groundtruth import GroundTruth
 from geometry.calibrate import RigSolution, pair_from_cameras
@@ -16,7 +17,7 @@ from geometry.rotations import angle_between_deg
 
 def demo_step(project, ctx: JobContext, state: dict) -> dict[str, float]:
     """`headpose demo`: calibrate the demo rig from its footage and score it against ground truth."""
-    sol, det = calibrate_project(ctx, project)
+    sol, det = execute("calibrate", ctx, project).solution  # the stage's own run, record included
     state["calibration"] = {"rms_px": sol.rms_px, "warnings": sol.warnings}
     out = score(project, sol)
     try:

@@ -6,8 +6,9 @@ from __future__ import annotations
 from typing import Any
 
 from app.demo.truth import corpus_truth
+from app.jobs import corpus
 from app.jobs.base import JobContext
-from app.jobs.corpus import export_corpus
+from app.jobs.stage import execute
 from capture.project import Project
 
 
@@ -18,8 +19,10 @@ def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[
     # a demo-sized corpus (a few dozen utterances): hold out a quarter for testing, so the pooled scores and
     # the permutation test rest on several held-out speaker utterances rather than one or two
     small = len(project.config.takes) < 10
-    res = export_corpus(project, ctx, truth=corpus_truth(project), pose_source="store" if has_pose else "groundtruth",
-              seed=state.get("seed", 0), test_fraction=0.25 if small else None, val_fraction=0.15 if small else None)
+    st = corpus.Settings.for_project(project, pose_source="store" if has_pose else "groundtruth",
+                                     seed=state.get("seed", 0), test_fraction=0.25 if small else None,
+                                     val_fraction=0.15 if small else None)
+    res = execute("corpus", ctx, project, st, truth=corpus_truth(project)).to_json()
     state["corpus"] = res["corpus"]
     return {"utterances": float(res["utterances"]), "frames": float(res["frames"]),
             "utterances_dropped_missing_pose": float(len(res["dropped_missing_pose"])),

@@ -9,24 +9,40 @@ import numpy as np
 
 from app.jobs.base import JobContext
 from app.jobs.reconstruct import (
+    Settings,
     SubjectResult,
+    fix_head_frame,
     load_calibration,
-    reconstruct_subject,
-    report,
-    settings,
-    write_results,
+    manual_reference,
+    pick_reference,
+    points_report,
+    seat_frame,
+    separate,
+    stillest_window,
+    subject_report,
+    take_report,
+    to_seat,
+    triangulate_take,
+    write_coefficients,
+    write_subject,
+    write_take,
 )
+from app.jobs.stage import execute
 from capture.groundtruth import AXES, GroundTruth
 from capture.project import Project
 from geometry import procrustes
 from geometry.camera import Camera
 from geometry.errors import InputError
+from geometry.shape_pca import fit as fit_pca
+from geometry.smoothing import lowpass
 
 
 def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[str, float | None]:
     """Reconstruct every take from tracked landmarks and from ground-truth 2D; score both against the truth.
 
-    The tracked result is saved to the store (the ground-truth-2D one only if nothing was tracked).
+    The stage's own run saves the tracked result to the store (the ground-truth-2D one only if nothing was
+    tracked); the scores come from the in-memory path (run_results), which test_recon_streaming holds equal
+    to it.
     """
     from capture.groundtruth import load
 
@@ -36,15 +52,17 @@ def demo_step(project: Project, ctx: JobContext, state: dict[str, Any]) -> dict[
                 for c in gt.landmarks2d[t]} for t in project.config.takes}
     seats = _truth_seats(project, gt)
     gauge = None if fallback is not None else calibration_gauge(project, gt)
-    res_gt = run_results(project, ctx.sub(0.0, 0.5), fallback, gt2d)
+    st = Settings.for_project(project)
+    res_gt = run_results(project, ctx.sub(0.0, 0.4), fallback, gt2d, st)
     scores = {f"{k}_gt2d": v for k, v in score(to_truth_world(res_gt, gauge), gt, seats).items()}
     try:
-        res_tr = run_results(project, ctx.sub(0.5, 1.0), fallback, None)
+        res_tr = run_results(project, ctx.sub(0.4, 0.7), fallback, None, st)
     except InputError:  # nothing tracked (tracking stage absent): keep the ground-truth-2D result
         res_tr = None
-    write_results(project, res_tr or res_gt, settings(project))
+    saved = execute("reconstruct", ctx.sub(0.7, 1.0), project, st, cameras=fallback,
+                    landmarks=None if res_tr else gt2d)
     tracked = score(to_truth_world(res_tr, gauge), gt, seats) if res_tr else dict.fromkeys(_SCORE_KEYS)
-    state["reconstruction"] = report(res_tr or res_gt)
+    state["reconstruction"] = saved.to_json()
     state["reconstruction_scoring"] = (to_truth_world(res_tr or res_gt, gauge), gt, seats)  # demo --motion
     return {**tracked, **scores}
 
@@ -124,9 +142,9 @@ def _fallback_cameras(project: Project, gt: Any) -> dict[str, Camera] | None:
 
 
 def run_results(project: Project, ctx: JobContext, cameras: dict[str, Camera] | None,
-                 landmarks: dict | None) -> dict[str, SubjectResult]:
-    """Reconstruct all takes for every subject without writing (results kept for scoring)."""
-    st = settings(project)
+                landmarks: dict | None, st: Settings | None = None) -> dict[str, SubjectResult]:
+    """Reconstruct all takes for every subject in memory, without writing (results kept for scoring)."""
+    st = st if st is not None else Settings.for_project(project)
     rig = project.config.rig
     takes = list(project.config.takes)
     out = {}
@@ -219,3 +237,69 @@ def pose_errors(gt: GroundTruth, take: str, subject: str, pose: np.ndarray, remo
         e, t = e - e.mean(0), t - t.mean(0)
     err = np.sqrt(((e - t) ** 2).mean(0)) if len(e) else np.full(6, np.nan)
     return {f"{a}_rmse": float(v) for a, v in zip(AXES, err)} | {"frames": float(ok.sum())}
+
+
+# -- the in-memory path the scores are computed from ---------------------------------------------------
+
+def choose_reference(shapes: dict[str, np.ndarray], st: Settings, subject: str) -> dict[str, Any]:
+    """The neutral span {take, start, stop}: from settings, or the lowest-motion complete span over the takes."""
+    span = manual_reference(st, subject, list(shapes))
+    if span is not None:
+        return span
+    length = int(st.reference_frames)
+    return pick_reference({t: stillest_window(s, length) for t, s in shapes.items()}, length, subject)
+
+
+def reconstruct_subject(project: Project, subject: str, takes: list[str], cams: dict[str, Camera],
+                        st: Settings, ctx: JobContext,
+                        landmarks: dict[str, dict[str, np.ndarray]] | None = None) -> SubjectResult:
+    """The in-memory path: triangulate, separate pose and fit the shape model (one batch SVD) for one subject
+    over `takes`, every array kept (the stage streams them through a scratch folder instead)."""
+    names = list(cams)
+    res = SubjectResult(subject, names, np.eye(3), np.zeros(3), np.zeros((0, 3)), {}, [])
+    for i, take in enumerate(takes):
+        ctx.report(0.6 * i / max(len(takes), 1), f"triangulating {take} {subject}")
+        res.tri[take] = triangulate_take(project, take, subject, cams, st,
+                                         None if landmarks is None else landmarks[take])
+    world = {t: r.points_mm for t, r in res.tri.items()}
+    if float(st.smoothing_hz or 0) > 0:
+        fps = float(project.config.rig.frame_rate)
+        world = {t: lowpass(s, float(st.smoothing_hz), fps) for t, s in world.items()}
+    res.seat_R = seat_frame(project.config.rig, subject, cams)
+    span = choose_reference(world, st, subject)
+    fix_head_frame(project, res, span, world[span["take"]], st,
+                   lambda: np.concatenate([to_seat(res, s) for s in world.values()]))
+    for take in takes:
+        ctx.report(0.6 + 0.3 * takes.index(take) / max(len(takes), 1), f"pose {take} {subject}")
+        res.pose[take] = separate(to_seat(res, world[take]), res.reference, res.stable)
+    deform = np.concatenate([p.deformation_mm for p in res.pose.values()])
+    if np.isfinite(deform.reshape(len(deform), -1)).all(1).sum() >= 2:
+        res.pca = fit_pca(deform, int(st.pca_components))
+        res.pca_rms_mm = res.pca.reconstruction_rms_mm(deform)
+    return res
+
+
+def write_results(project: Project, results: dict[str, SubjectResult], st: Settings) -> None:
+    """The in-memory results written as the stage writes its outputs, in one store transaction (no record:
+    test_recon_streaming compares the two paths' stores)."""
+    params = st.parameters()
+    with project.store.transaction() as f:
+        for s, r in results.items():
+            write_subject(f, r, params)
+            for take, tri in r.tri.items():
+                write_take(f, take, s, r.cameras, tri.points_mm, tri.reproj_err_px, tri.views, r.pose[take], params)
+                if r.pca is not None:
+                    write_coefficients(f, take, s, r.pca, r.pose[take].deformation_mm)
+
+
+def report(results: dict[str, SubjectResult]) -> dict[str, Any]:
+    """The in-memory results' report, as the stage's Result holds it: per take and subject reprojection error
+    (mean, p95 px), counts, per-axis pose statistics; per subject the reference, stable points and PCA."""
+    out: dict[str, Any] = {"takes": {}, "subjects": {}}
+    for s, r in results.items():
+        resid = np.concatenate([p.stable_residual_mm for p in r.pose.values()] or [np.zeros(0)])
+        resid = resid[np.isfinite(resid)]
+        out["subjects"][s] = subject_report(r, float(resid.mean()) if resid.size else None)
+        for take, tri in r.tri.items():
+            out["takes"].setdefault(take, {})[s] = take_report(points_report(tri), r.pose[take])
+    return out

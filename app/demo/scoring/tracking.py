@@ -9,8 +9,10 @@ from typing import Any
 
 import numpy as np
 
+from app.demo.annotation import choose_training_frames
+from app.jobs import track
 from app.jobs.base import JobContext
-from app.jobs.track import choose_training_frames, cross_view_pass, track_project
+from app.jobs.stage import execute
 from capture import groundtruth
 from capture.groundtruth import GroundTruth
 from capture.store import STATUS
@@ -53,13 +55,32 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
     for i, cam in enumerate(modelled):
         ctx.sub(0.05 + 0.25 * i / len(modelled), 0.05 + 0.25 * (i + 1) / len(modelled)).report(0, f"AAM {cam}")
         build_camera_model(project, cam)
-    summary = track_project(ctx.sub(0.3, 0.9), project, cameras=modelled,
-                            workers=int(state.get("track_workers", min(os.cpu_count() or 1, 4))))
-    summary["cross_view"] = cross_view_pass(ctx.sub(0.9, 1.0), project)
+    # the stage's own run: every stream tracked, then lost frames recovered from the other views
+    res = execute("track", ctx.sub(0.3, 1.0), project, track.Settings.for_project(
+        project, cameras=modelled, workers=int(state.get("track_workers", min(os.cpu_count() or 1, 4)))))
+    summary = res.to_json()
     state["tracking"] = summary
     cv = summary["cross_view"]
     return {**score(project, gt, summary), "anchor_frames": float(anchors),
-            "cross_view_recovered": float(cv.get("recovered", 0)), "cross_view_tried": float(cv.get("tried", 0))}
+            "cross_view_recovered": float(cv.get("recovered", 0)), "cross_view_tried": float(cv.get("tried", 0)),
+            **recovered_scores(project, gt, cv)}
+
+
+def recovered_scores(project, gt, cross_view: dict[str, Any]) -> dict[str, float]:
+    """The frames the cross-view pass recovered, scored against the truth: the mean and 95th-percentile
+    landmark error (px, visible points) over every recovered frame (NaN when none was recovered)."""
+    errs = []
+    for s in cross_view.get("streams", []):
+        take, cam = s["take"], s["camera"]
+        frames = [f for a, b in s.get("recovered_frames", []) for f in range(a, b)]
+        if not frames:
+            continue
+        lm = project.store.array(f"takes/{take}/{cam}/landmarks")[frames]
+        d = np.linalg.norm(lm - gt.landmarks2d[take][cam][frames], axis=-1)
+        errs.append(d[gt.visible[take][cam][frames]])
+    e = np.concatenate(errs) if errs else np.zeros(0)
+    return {"cross_view_err_px_mean": float(e.mean()) if e.size else float("nan"),
+            "cross_view_err_px_p95": float(np.percentile(e, 95)) if e.size else float("nan")}
 
 
 def demo_annotation(gt, take: str, camera: str, subject: str) -> tuple[np.ndarray, np.ndarray]:

@@ -64,9 +64,9 @@ class ExcludeCommand(QUndoCommand):
         self.new = sorted(set(self.old) | {int(frame)} if exclude else set(self.old) - {int(frame)})
 
     def _apply(self, frames: list[int]) -> None:
-        project = self.panel.window_.project
-        project.journal.append("set_calibration_excluded", camera=self.camera, frames=frames)
-        project.checkpoint()
+        from app.jobs.calibrate import set_excluded
+
+        set_excluded(self.panel.window_.project, self.camera, frames)
         self.panel.refresh_strip()
 
     def redo(self) -> None:
@@ -151,6 +151,7 @@ class Panel(PanelBase):
         super().__init__(window)
         self.cameras: dict = {}
         self.pairs: dict = {}
+        self.result = None                        # calibrate.load(): the read model this panel draws
         self.views = None
         self._frame_cache: dict[tuple[str, int], np.ndarray] = {}
         self._sources: dict | None = None          # calibration footage per camera, read once per project
@@ -267,20 +268,14 @@ class Panel(PanelBase):
         self.load_results()
 
     def load_results(self) -> None:
-        """Read cameras, pairs and the table from the store."""
-        from capture.calibration_store import camera_stats, load_cameras, load_pairs, load_uncertainty
-        from geometry.errors import InputError
+        """Read cameras, pairs and the table through the stage's load() (app/jobs/calibrate.py)."""
+        from app.jobs import calibrate
 
         project = self.window_.project
-        self.cameras, self.pairs, stats, std, warnings = {}, {}, {}, {}, []
-        if project is not None:
-            try:
-                self.cameras = load_cameras(project.store)
-                self.pairs = load_pairs(project.store)
-                stats = camera_stats(project.store)
-                std, warnings = load_uncertainty(project.store)
-            except InputError:
-                pass
+        self.result = calibrate.load(project) if project is not None else None
+        rig = self.result.rig(project) if self.result is not None else {}
+        self.cameras, self.pairs = rig.get("cameras", {}), rig.get("pairs", {})
+        stats, std, warnings = rig.get("stats", {}), rig.get("std", {}), rig.get("warnings", [])
         self.table.setRowCount(len(self.cameras))
         for r, (name, cam) in enumerate(self.cameras.items()):
             views = self._views(name)
@@ -302,13 +297,9 @@ class Panel(PanelBase):
 
     def _views(self, camera: str):
         """Stored per-view record of a camera (None when absent)."""
-        from capture.calibration_store import load_views
-        from geometry.errors import InputError
+        from app.jobs.calibrate import stored_views
 
-        try:
-            return load_views(self.window_.project.store, camera)
-        except (InputError, AttributeError):
-            return None
+        return stored_views(self.window_.project, camera) if self.window_.project is not None else None
 
     def run(self, reuse: bool) -> None:
         """Calibrate (or re-solve) in the background; results reload when done."""
@@ -320,13 +311,10 @@ class Panel(PanelBase):
     # -- strip, errors, coverage ----------------------------------------------------------------
     def excluded(self, camera: str) -> set[int]:
         """Common frames of a camera excluded by hand (journalled edits over project.toml's list)."""
-        from capture.edits import calibration_excluded
+        from app.jobs.calibrate import excluded_views
 
         project = self.window_.project
-        if project is None:
-            return set()
-        st = project.config.stages.get("calibration", {})
-        return set(calibration_excluded(project.store, st.get("excluded", {})).get(camera, []))
+        return set() if project is None else excluded_views(project, camera)
 
     def refresh_strip(self) -> None:
         """Redraw the candidate strip, error bars and coverage of the current camera."""
@@ -367,16 +355,9 @@ class Panel(PanelBase):
         self.coverage_bar.setLevels((0.0, float(max(cover.max(), 1.0))))
 
     def coverage_map(self, camera: str, cell_px: int = 16) -> np.ndarray:
-        """2D histogram (W/cell x H/cell) of the used views' corners over the image."""
-        v = self.views
-        cam = self.cameras.get(camera)
-        w, h = (cam.width, cam.height) if cam else (int(np.nanmax(v.corners[..., 0]) + 1),
-                                                    int(np.nanmax(v.corners[..., 1]) + 1))
-        pts = v.corners[np.asarray(v.used, bool)].reshape(-1, 2)
-        pts = pts[np.isfinite(pts).all(axis=1)]
-        hist, _, _ = np.histogram2d(pts[:, 0], pts[:, 1], bins=[max(1, w // cell_px), max(1, h // cell_px)],
-                                    range=[[0, w], [0, h]])
-        return hist
+        """The used views' corner counts over the image (calibrate.Result.coverage), empty without a solve."""
+        cover = None if self.result is None else self.result.coverage(self.window_.project, camera, cell_px)
+        return np.zeros((1, 1)) if cover is None else cover
 
     def _source(self, camera: str):
         """The calibration footage of a camera (None without one); the project's list is read once."""

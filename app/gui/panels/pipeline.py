@@ -1,9 +1,11 @@
 """The Pipeline page: the welcome page without a project; with one, every stage's status, run and cancel.
 
-Stages come from app.jobs.pipeline (calibration → tracking → reconstruction → corpus → training → review).
-Each row shows the stage's state (not run / running / partial / done / stale / failed), what it means, and
-a Run button that starts the stage as a background job with progress and cancel; a failed run keeps its
-reason on the row. Without a project the page lists recent projects and offers New, Open and the demo.
+Stages come from the one registry, app/jobs/stage.py STAGES (ingest → calibrate → track → reconstruct →
+corpus → train → evaluate → report), one row each under the stage's own name. Each row shows the stage's
+status as `stage.status` derives it from the stage's load() (not run / running / done / stale / failed),
+what it means, and a Run button that starts the stage as a background job (RunStageCommand) with progress
+and cancel; a failed run keeps its reason on the row. Without a project the page lists recent projects
+and offers New, Open and the demo.
 """
 
 from __future__ import annotations
@@ -27,13 +29,13 @@ from PySide6.QtWidgets import (
 )
 
 from app.gui.panels.base import PanelBase
-from app.jobs.pipeline import STAGES, statuses
+from app.jobs.stage import STAGES, statuses
 
 if TYPE_CHECKING:
     from app.gui.main_window import MainWindow
     from capture.project import Project
 
-COLOURS = {"done": "#2e7d32", "partial": "#b26a00", "stale": "#b26a00", "failed": "#c62828",
+COLOURS = {"done": "#2e7d32", "stale": "#b26a00", "failed": "#c62828",
            "running": "#1565c0", "not run": "#616161"}
 DEMO_DIR = Path.cwd() / "demo-project"
 
@@ -43,7 +45,8 @@ class Panel(PanelBase):
 
     HELP = ("<p>One row per stage, in order. <b>Status</b>: " + " · ".join(
         f"<span style='color: {c}'>{s}</span>" for s, c in COLOURS.items()) + " — <i>stale</i> means a stage "
-            "it needs wrote after it ran, <i>partial</i> that only some of its outputs exist. Run starts a stage "
+            "it needs produced other outputs since it ran; <i>not run</i> also covers a run whose outputs are "
+            "gone. Run starts a stage "
             "as a background job (progress below the table, Cancel or Esc stops it); a failed run keeps its "
             "reason on the row.</p>")
 
@@ -180,7 +183,7 @@ class Panel(PanelBase):
 
         stage = next(s for s in STAGES if s.name == name)
         self.failures.pop(name, None)
-        started = RunStageCommand(stage.module, title=stage.title).execute(
+        started = RunStageCommand(stage.name, title=stage.title).execute(
             self.window_.jobs, project, on_done=lambda r: self._finished(name, r),
             on_error=lambda e: self._failed(name, e))
         if not started:
