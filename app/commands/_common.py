@@ -42,14 +42,18 @@ def run_job(fn: Callable[..., Any], *args: Any, quiet: bool = False, **kwargs: A
             bar.close()
 
 
-def run_stage(name: str, project: Any, settings: Any, *, quiet: bool = False) -> Any:
+def run_stage(name: str, project: Any, settings: Any, *, quiet: bool = False, ctx: JobContext | None = None) -> Any:
     """Start stage `name` through the registry's one path (app/jobs/stage.py execute: its contract run, the
-    running / failed markers) under the progress bar, with a demo project's extra inputs (app/demo/truth.py
-    stage_inputs); returns its Result."""
+    running / failed markers) with a demo project's extra inputs (app/demo/truth.py stage_inputs); returns its
+    Result. The CLI's commands run it under a progress bar on stderr; the GUI's RunStageCommand passes the
+    job's own `ctx` (its worker thread's progress and cancel)."""
     from app.demo.truth import stage_inputs
     from app.jobs.stage import execute
 
-    return run_job(lambda ctx: execute(name, ctx, project, settings, **stage_inputs(name, project)), quiet=quiet)
+    def job(c: JobContext) -> Any:
+        return execute(name, c, project, settings, **stage_inputs(name, project))
+
+    return job(ctx) if ctx is not None else run_job(job, quiet=quiet)
 
 
 def emit(args: argparse.Namespace, obj: Any, text: Callable[[Any], None], code: int = 0) -> int:

@@ -85,7 +85,7 @@ class RunStageCommand:
                 on_error: Callable[[Exception], None] | None = None) -> bool:
         """Start it on `runner` (app.gui.job_runner.JobRunner); False when another job is running. `on_done`
         gets the stage's Result (what its load() reads back afterwards)."""
-        from app.jobs.stage import execute, stage
+        from app.jobs.stage import stage
 
         info = stage(self.stage)
         title = self.title or info.title
@@ -96,13 +96,12 @@ class RunStageCommand:
             # torch's first import must happen on the GUI thread: importing it first inside a worker thread
             # can deadlock on its import-time initialisation (seen offscreen with the event loop waiting)
             import torch  # noqa: F401
-        from app.demo.truth import stage_inputs
+        from app.commands._common import run_stage
 
-        def job(ctx: Any, project: Any, settings: Any, **inputs: Any) -> Any:
-            return execute(info.name, ctx, project, settings, **inputs)
+        def job(ctx: Any, project: Any, settings: Any) -> Any:
+            return run_stage(info.name, project, settings, ctx=ctx)  # the CLI's one path, in the worker thread
 
-        return runner.start(job, project, self.resolve(project), title=title, on_done=on_done,
-                            on_error=on_error, **stage_inputs(info.name, project))
+        return runner.start(job, project, self.resolve(project), title=title, on_done=on_done, on_error=on_error)
 
 
 class MovePointsCommand(QUndoCommand):

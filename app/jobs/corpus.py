@@ -13,7 +13,7 @@ speech features and phones, without the pose and PCA streams, and says why in th
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, ClassVar
@@ -36,7 +36,8 @@ NOT_RECONSTRUCTED_NOTE = "no 3D pose: the project is not reconstructed yet (run 
 @dataclass
 class Settings(StageSettings):
     """project.toml [stages.corpus]; `textgrids` is a per-take, per-subject table of TextGrid paths; `out`
-    the corpus file (None: <project>/exports/corpus.h5)."""
+    the corpus file (None: <project>/exports/corpus.h5); `pose_source`: "store" (reconstruction),
+    "groundtruth" (a demo's truth) or "auto" (the store when complete, else the truth where given)."""
 
     TABLE: ClassVar[str] = STAGE
     preset: str = "thesis"
@@ -75,6 +76,8 @@ def run(ctx: JobContext, project: Project, settings: Settings | None = None, *, 
     from learning.corpus import assign_splits, export, info
 
     st = settings if settings is not None else Settings.for_project(project)
+    if st.pose_source == "auto":
+        st = replace(st, pose_source=auto_pose_source(project, truth))
     items, report = build_items(project, ctx.sub(0.0, 0.8), st, truth)
     splits = assign_splits([it.group for it in items], int(st.seed), st.test_fraction, st.val_fraction)
     for it in items:
@@ -92,6 +95,14 @@ def run(ctx: JobContext, project: Project, settings: Settings | None = None, *, 
     summary = info(out)
     return save_record(project, STAGE, Result(corpus=str(out), utterances=len(items), frames=summary["frames"],
                                               splits=summary["splits"], **report))
+
+
+def auto_pose_source(project: Project, truth: Any = None) -> str:
+    """pose_source "auto": "store" when every take and subject has reconstructed pose, else "groundtruth"
+    where the caller passed a demo's truth, else "store" (a speech-only corpus, with a note)."""
+    have = all(project.store.exists(f"/takes/{t}/{s.name}/pose") for t in project.config.takes
+               for s in project.config.rig.subjects)
+    return "store" if have or truth is None else "groundtruth"
 
 
 def load(project: Project) -> Result | None:
@@ -331,3 +342,96 @@ def fill_short_gaps(x: np.ndarray, max_gap: int) -> tuple[np.ndarray, bool]:
     for c in range(x.shape[1]):
         x[bad, c] = np.interp(t[bad], good, x[good, c])
     return x, True
+
+
+# -- read models: what the Corpus panel draws -------------------------------------------------------------
+
+def default_out(project: Project) -> Path:
+    """Where an export goes unless told otherwise: the last export's file, else <project>/exports/corpus.h5."""
+    res = load(project)
+    return Path(res.corpus) if res is not None else project.root / CORPUS
+
+
+def take_phone_intervals(project: Project, take: str, subject: str, corpus: str | Path | None = None
+                         ) -> list[tuple[float, float, str]]:
+    """Phone intervals (start_s, end_s, label) of a take's voice: its TextGrid, else the exported `corpus`."""
+    from capture.textgrid import read_textgrid
+
+    path = textgrid_path(project, take, subject, Settings.for_project(project))
+    ivs: list[tuple] = []
+    if path.exists():
+        ivs = list(read_textgrid(path).phones or [])
+    elif corpus is not None and Path(corpus).exists():
+        ivs = corpus_phones(str(corpus), take, subject, float(project.config.rig.frame_rate))
+    return [(float(a), float(b), str(lab)) for a, b, lab in ivs]
+
+
+MAX_SCATTER = 20000  # pose frames per (subject, role) kept for the Corpus panel's scatter plots
+
+
+def onehot_intervals(onehot: np.ndarray, start_frame: int, labels: list[str], fps: float) -> list[tuple]:
+    """(start_s, end_s, label) runs of a frames × labels one-hot array starting at take frame `start_frame`."""
+    if len(onehot) == 0:
+        return []
+    idx = np.asarray(onehot).argmax(1)
+    cuts = np.flatnonzero(np.diff(idx)) + 1
+    starts = np.concatenate([[0], cuts])
+    ends = np.concatenate([cuts, [len(idx)]])
+    return [((start_frame + a) / fps, (start_frame + b) / fps, labels[idx[a]]) for a, b in zip(starts, ends)]
+
+
+def load_corpus_view(path: Path) -> dict[str, Any]:
+    """An exported corpus for the panel, read lazily through learning.corpus_reader: at open only its utterance
+    index (UtteranceInfo by uid) and phone labels; arrays are read when shown (corpus_distribution, phones)."""
+    from learning.corpus_reader import Corpus
+
+    with Corpus(path) as c:
+        return {"path": str(path), "utterances": c.utterances, "labels": c.phone_labels()}
+
+
+def corpus_distribution(path: Path, utterances: dict[str, Any]) -> dict[str, Any]:
+    """Per (subject, role): pose statistics over every frame and a thinned pose sample for the plots, streamed
+    one utterance at a time (memory flat in the size of the corpus)."""
+    from learning.corpus_reader import Corpus
+
+    groups: dict[tuple[str, str], list[str]] = {}
+    for uid, u in utterances.items():
+        groups.setdefault((u.subject, u.role), []).append(uid)
+    with Corpus(path) as c:
+        stats = {k: c.summarise("pose", uids, MAX_SCATTER) for k, uids in sorted(groups.items())}
+    stats = {k: v for k, v in stats.items() if v.frames}
+    return {"pose": {k: v.sample for k, v in stats.items()}, "pose_stats": stats}
+
+
+def corpus_phones(path: str, take: str, voice: str, fps: float) -> list[tuple]:
+    """Phone intervals of one take and voice from an exported corpus (its speaker utterances' one-hots; only
+    those utterances' phones are read)."""
+    from learning.corpus_reader import Corpus
+
+    out = []
+    with Corpus(path) as c:
+        labels = c.phone_labels()
+        for uid, u in c.utterances.items():
+            if u.take == take and u.voice == voice and u.role == "speaker" and c.has(uid, "phones"):
+                out += onehot_intervals(c.array(uid, "phones"), u.start_frame, labels, fps)
+    return sorted(out)
+
+
+def correlations(ctx: JobContext, path: str, role: str) -> dict[str, Any]:
+    """A job: thesis Tables 4.1-4.3 per subject for the corpus utterances of `role` (the Corpus panel's
+    Correlation tab)."""
+    from learning.corpus_reader import Corpus
+    from learning.correlation import correlation_report
+
+    with Corpus(path) as c:
+        by_subject: dict[str, list] = {}
+        items = [(uid, u) for uid, u in c.utterances.items() if u.role == role]
+        for i, (uid, u) in enumerate(items):
+            ctx.report(0.8 * i / max(len(items), 1), f"reading {uid}")
+            by_subject.setdefault(u.subject, []).append(
+                {k: c.array(uid, k) for k in ("pose", "energy", "f0", "logfbank", "mfcc")})
+    out = {}
+    for i, (s, us) in enumerate(sorted(by_subject.items())):
+        ctx.report(0.8 + 0.2 * i / max(len(by_subject), 1), f"correlating {s}")
+        out[s] = correlation_report(us)
+    return out

@@ -42,6 +42,7 @@ from app.gui.panels.base import PanelBase
 from app.gui.widgets.frame_viewer import waveform_envelope
 from app.gui.widgets.legend import swatch
 from app.gui.widgets.utterance_table import TEST_BRUSH, UtteranceTable
+from app.jobs.corpus import MAX_SCATTER, corpus_distribution, correlations, load_corpus_view
 from app.jobs.utterance_edit import Filter, UtteranceEditor, counts
 from capture.rates import THESIS_FPS
 from capture.utterance_edits import ROLES
@@ -49,7 +50,6 @@ from geometry.errors import InputError
 
 RATE_HZ = 16000
 MARGIN_S = 0.6
-MAX_SCATTER = 20000
 COLOUR_LEVELS = 64  # roll colours of the distribution plots
 ROT = ("nod", "yaw", "roll")
 SHORTCUTS = [("X", "exclude / include the selected utterance"), ("Alt+Left / Alt+Right", "in point ∓1 frame"),
@@ -87,82 +87,6 @@ def roll_scale(roll_deg: np.ndarray, limit_deg: float = 2.0) -> np.ndarray:
     r = np.asarray(roll_deg, float)
     a = np.abs(r)
     return np.where(a <= limit_deg, r, np.sign(r) * limit_deg * (1 + np.log(np.maximum(a, 1e-12) / limit_deg)))
-
-
-def onehot_intervals(onehot: np.ndarray, start_frame: int, labels: list[str], fps: float) -> list[tuple]:
-    """(start_s, end_s, label) runs of a frames × labels one-hot array starting at take frame `start_frame`."""
-    if len(onehot) == 0:
-        return []
-    idx = np.asarray(onehot).argmax(1)
-    cuts = np.flatnonzero(np.diff(idx)) + 1
-    starts = np.concatenate([[0], cuts])
-    ends = np.concatenate([cuts, [len(idx)]])
-    return [((start_frame + a) / fps, (start_frame + b) / fps, labels[idx[a]]) for a, b in zip(starts, ends)]
-
-
-def load_corpus_view(path: Path) -> dict[str, Any]:
-    """An exported corpus for the panel, read lazily through learning.corpus_reader: at open only its utterance
-    index (UtteranceInfo by uid) and phone labels; arrays are read when shown (corpus_distribution, phones)."""
-    from learning.corpus_reader import Corpus
-
-    with Corpus(path) as c:
-        return {"path": str(path), "utterances": c.utterances, "labels": c.phone_labels()}
-
-
-def corpus_distribution(path: Path, utterances: dict[str, Any]) -> dict[str, Any]:
-    """Per (subject, role): pose statistics over every frame and a thinned pose sample for the plots, streamed
-    one utterance at a time (memory flat in the size of the corpus)."""
-    from learning.corpus_reader import Corpus
-
-    groups: dict[tuple[str, str], list[str]] = {}
-    for uid, u in utterances.items():
-        groups.setdefault((u.subject, u.role), []).append(uid)
-    with Corpus(path) as c:
-        stats = {k: c.summarise("pose", uids, MAX_SCATTER) for k, uids in sorted(groups.items())}
-    stats = {k: v for k, v in stats.items() if v.frames}
-    return {"pose": {k: v.sample for k, v in stats.items()}, "pose_stats": stats}
-
-
-def corpus_phones(path: str, take: str, voice: str, fps: float) -> list[tuple]:
-    """Phone intervals of one take and voice from an exported corpus (its speaker utterances' one-hots; only
-    those utterances' phones are read)."""
-    from learning.corpus_reader import Corpus
-
-    out = []
-    with Corpus(path) as c:
-        labels = c.phone_labels()
-        for uid, u in c.utterances.items():
-            if u.take == take and u.voice == voice and u.role == "speaker" and c.has(uid, "phones"):
-                out += onehot_intervals(c.array(uid, "phones"), u.start_frame, labels, fps)
-    return sorted(out)
-
-
-def correlations(ctx, path: str, role: str) -> dict[str, Any]:
-    """Thesis Tables 4.1-4.3 per subject for the corpus utterances of `role` (a job: ctx first)."""
-    from learning.corpus_reader import Corpus
-    from learning.correlation import correlation_report
-
-    with Corpus(path) as c:
-        by_subject: dict[str, list] = {}
-        items = [(uid, u) for uid, u in c.utterances.items() if u.role == role]
-        for i, (uid, u) in enumerate(items):
-            ctx.report(0.8 * i / max(len(items), 1), f"reading {uid}")
-            by_subject.setdefault(u.subject, []).append(
-                {k: c.array(uid, k) for k in ("pose", "energy", "f0", "logfbank", "mfcc")})
-    out = {}
-    for i, (s, us) in enumerate(sorted(by_subject.items())):
-        ctx.report(0.8 + 0.2 * i / max(len(by_subject), 1), f"correlating {s}")
-        out[s] = correlation_report(us)
-    return out
-
-
-def default_pose_source(project) -> str:
-    """"store" when every take has reconstructed pose, else "groundtruth" for a demo project."""
-    from app.demo.truth import is_demo
-
-    have = all(project.store.exists(f"/takes/{t}/{s.name}/pose") for t in project.config.takes
-               for s in project.config.rig.subjects)
-    return "store" if have or not is_demo(project.root) else "groundtruth"
 
 
 def _item(value: Any, fmt: str = "{:.2f}") -> QTableWidgetItem:
@@ -407,21 +331,21 @@ class Panel(PanelBase):
         self.subject_filter.clear()
         self.subject_filter.addItem("any subject")
         if project is not None:
-            from app.jobs.corpus import settings
+            from app.jobs import corpus
 
             self.fps = float(project.config.rig.frame_rate)
             self.subject_filter.addItems([s.name for s in project.config.rig.subjects])
-            st = settings(project)
-            for s, v in ((self.seed_spin, int(st["seed"])), (self.test_spin, float(st["test_fraction"])),
-                         (self.val_spin, float(st["val_fraction"]))):
+            st = corpus.Settings.for_project(project)
+            for s, v in ((self.seed_spin, int(st.seed)), (self.test_spin, float(st.test_fraction)),
+                         (self.val_spin, float(st.val_fraction))):
                 s.blockSignals(True)
                 s.setValue(v)
                 s.blockSignals(False)
-            self.preset_box.setCurrentText(st["preset"])
+            self.preset_box.setCurrentText(st.preset)
             self.editor = UtteranceEditor(project)
-            default = project.root / "exports" / "corpus.h5"
-            if default.exists():
-                self.load_corpus(default)
+            last = corpus.load(project)
+            if last is not None:
+                self.load_corpus(last.corpus)
         self.subject_filter.blockSignals(False)
         self.refresh_rows()
         self.refresh_distribution()
@@ -555,42 +479,17 @@ class Panel(PanelBase):
         if key not in self._audio:
             from app.jobs.corpus import take_audio
 
-            project = self.window_.project
-            try:
-                x = take_audio(project, take, subject, None)
-            except InputError:
-                gt = self.groundtruth()
-                if gt is None:
-                    raise
-                x = take_audio(project, take, subject, gt)
+            x = take_audio(self.window_.project, take, subject)
             self._audio[key] = waveform_envelope(np.asarray(x, np.float32), RATE_HZ, 6000)
         return self._audio[key]
 
-    def groundtruth(self) -> Any:
-        """The demo ground truth, or None (looked up once per project)."""
-        if self._gt is False:
-            from app.demo.truth import demo_truth
-
-            self._gt = demo_truth(self.window_.project)
-        return self._gt
-
     def phones(self, take: str, subject: str) -> list[tuple]:
-        """Phone intervals of a take's voice: its TextGrid, else the exported corpus, else demo ground truth."""
+        """Phone intervals of a take's voice: its TextGrid, else the exported corpus (app/jobs/corpus.py)."""
         key = (take, subject)
         if key not in self._phones:
-            from app.jobs.corpus import settings, textgrid_path
-            from capture.textgrid import read_textgrid
+            from app.jobs.corpus import take_phone_intervals
 
-            project = self.window_.project
-            path = textgrid_path(project, take, subject, settings(project))
-            ivs: list[tuple] = []
-            if path.exists():
-                ivs = list(read_textgrid(path).phones or [])
-            elif self.corpus_path is not None:
-                ivs = corpus_phones(str(self.corpus_path), take, subject, self.fps)
-            elif self.groundtruth() is not None:
-                ivs = list(self.groundtruth().phones.get(take, {}).get(subject, []))
-            self._phones[key] = [(float(a), float(b), str(lab)) for a, b, lab in ivs]
+            self._phones[key] = take_phone_intervals(self.window_.project, take, subject, self.corpus_path)
         return self._phones[key]
 
     def _draw_phones(self, take: str, subject: str, lo_s: float, hi_s: float) -> None:
@@ -682,7 +581,9 @@ class Panel(PanelBase):
         if project is None:
             self.window_.show_error("Open a project first.")
             return
-        default = str(self.corpus_path or project.root / "exports" / "corpus.h5")
+        from app.jobs.corpus import default_out
+
+        default = str(self.corpus_path or default_out(project))
         path, _ = QFileDialog.getSaveFileName(self, "Export corpus", default, "HDF5 corpus (*.h5)")
         if path:
             self.export_corpus(path)
@@ -692,7 +593,9 @@ class Panel(PanelBase):
         project = self.window_.project
         if project is None or self.editor is None:
             return False
-        out = Path(out) if out else project.root / "exports" / "corpus.h5"
+        from app.jobs.corpus import default_out
+
+        out = Path(out) if out else default_out(project)
         if self.window_.jobs.busy:  # the flush below writes store.h5, which a running job may be reading
             self.window_.status("Another job is running; cancel it first (Esc).")
             return False
@@ -704,7 +607,7 @@ class Panel(PanelBase):
         pose = self.pose_box.currentText()
         overrides = {"seed": self.seed_spin.value(), "test_fraction": self.test_spin.value(),
                      "val_fraction": self.val_spin.value(), "preset": self.preset_box.currentText(),
-                     "pose_source": default_pose_source(project) if pose == "auto" else pose}
+                     "pose_source": pose}
         from app.gui.commands import RunStageCommand
 
         return self.window_.start_stage(RunStageCommand("corpus", overrides={**overrides, "out": str(out)},

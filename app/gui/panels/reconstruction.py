@@ -29,7 +29,6 @@ from PySide6.QtWidgets import (
 )
 
 from app.gui.panels.base import PanelBase
-from capture.animation import mesh_edges
 
 SPAN_FRAMES = 60  # frames either side of the current one in the motion plots
 AXES = ("nod_deg", "yaw_deg", "roll_deg", "tx_mm", "ty_mm", "tz_mm")
@@ -162,6 +161,9 @@ class Panel(PanelBase):
                              for c, n in zip(colours, ("tx", "ty", "tz"), strict=True)]
         self.audio_plot.addLegend()
         self.audio_curve = self.audio_plot.plot(pen=pg.mkPen((150, 150, 150), width=1), name="subject's audio")
+        # pyqtgraph draws only the visible stretch, each pixel column's min and max: the waveform's envelope
+        self.audio_curve.setDownsampling(auto=True, method="peak")
+        self.audio_curve.setClipToView(True)
         self.audio_plot.plot([], [], pen=pg.mkPen((250, 200, 0), width=1), name="current frame")
         self.cursors = [p.addLine(x=0, pen=pg.mkPen((250, 200, 0), width=1))
                         for p in (self.angle_plot, self.trans_plot, self.audio_plot)]
@@ -264,25 +266,11 @@ class Panel(PanelBase):
         if d is None:
             self.info.setText(f"{self.take} {self.subject}: not reconstructed yet — press Re-run")
             return
-        if d["audio"] is None:
-            d["audio"] = self._take_audio()
         self.data = d
+        self.edges = d["edges"]
         self._fill_controls()
-        self._triangulation()
         self.draw_pose()
         self.draw_frame()
-
-    def _take_audio(self) -> np.ndarray | None:
-        """The subject's audio on the take clock (16 kHz) from the take's media, or None without one."""
-        from app.jobs.corpus import take_audio
-
-        if self.subject not in self.project.take(self.take).audio:
-            return None
-        try:
-            return take_audio(self.project, self.take, self.subject)
-        except Exception as e:  # noqa: BLE001 - a missing or unreadable file: the strip says so
-            self.window_.status(f"no audio for {self.take} {self.subject}: {e}")
-            return None
 
     def _fill_controls(self) -> None:
         d = self.data
@@ -293,17 +281,6 @@ class Panel(PanelBase):
         valid = np.isfinite(d["pose"]).all(1)
         self.info.setText(f"reference {span.get('take', '?')} {span.get('start', '?')}:{span.get('stop', '?')}; "
                           f"{int(valid.sum())}/{len(valid)} frames posed")
-
-    def _triangulation(self) -> None:
-        from scipy.spatial import Delaunay
-
-        ref = self.data.get("reference")
-        self.edges = np.zeros((0, 2), int)
-        if ref is not None and np.isfinite(ref).all() and len(ref) >= 3:
-            try:
-                self.edges = mesh_edges(Delaunay(ref[:, :2]).simplices)
-            except Exception:  # noqa: BLE001 - degenerate (collinear) markup: draw points only
-                pass
 
     # -- drawing ------------------------------------------------------------------------------------
     def draw_frame(self) -> None:
@@ -339,8 +316,6 @@ class Panel(PanelBase):
 
     def draw_pose(self) -> None:
         """Pose trajectories over the audio, the nod/yaw scatter and the statistics table."""
-        from geometry.pose import pose_statistics
-
         d = self.data
         fps = float(self.project.config.rig.frame_rate)
         pose = d["pose"].astype(float)
@@ -350,9 +325,8 @@ class Panel(PanelBase):
         for i, c in enumerate(self.trans_curves):
             c.setData(t, pose[:, 3 + i], connect="finite")
         if d["audio"] is not None and len(d["audio"]):
-            a = np.asarray(d["audio"], float)
-            step = max(1, len(a) // 20000)
-            self.audio_curve.setData(np.arange(0, len(a), step) / 16000.0, a[::step])
+            a = np.asarray(d["audio"], np.float32)  # drawn peak-downsampled to the view (see _pose_tab)
+            self.audio_curve.setData(np.arange(len(a), dtype=np.float64) / 16000.0, a)
         else:
             self.audio_curve.setData([], [])
         ok = np.isfinite(pose[:, :3]).all(1)
@@ -363,7 +337,7 @@ class Panel(PanelBase):
         self.scatter.setData(x=pose[ok, 1], y=pose[ok, 0], brush=list(colours))
         if roll.size:
             self.colour_bar.setLevels((float(roll.min()), float(roll.min() + span)))
-        stats = pose_statistics(pose[:, :3], pose[:, 3:])
+        stats = d["pose_statistics"]
         for r, name in enumerate(AXES):
             for c, key in enumerate(("min", "max", "mean", "std")):
                 v = stats[name][key]
@@ -372,26 +346,29 @@ class Panel(PanelBase):
     # -- editing ------------------------------------------------------------------------------------
     def suggest(self) -> None:
         """Fill in the lowest-motion neutral span and still, spread stable points of the current take (as many
-        as are typed in, else as many as fix the rotation best), showing their rigidity and spread."""
-        from geometry.errors import InputError
-        from geometry.pose import choose_stable_points, suggest_neutral_span
+        as are typed in, else as many as fix the rotation best), found in a background job
+        (reconstruct.suggest_reference), showing their rigidity and spread."""
+        from app.jobs.reconstruct import suggest_reference
 
         if not self.data:
             self.window_.status("Reconstruct the take first; suggestions need its 3D points.")
             return
-        seat = self.data["seat"].astype(float)
-        try:
-            start, stop = suggest_neutral_span(seat, max(2, self.span_stop.value() - self.span_start.value()))
-            typed = self.stable_indices()
-            choice = choose_stable_points(seat, k=max(3, len(typed)) if typed else None)
-        except InputError as e:
-            self.window_.show_error(e)
-            return
-        self.span_start.setValue(start)
-        self.span_stop.setValue(stop)
-        self.stable_edit.setText(",".join(str(i) for i in choice.indices))
-        text = (f"suggested neutral span {start}:{stop} and stable points {choice.indices}: rigidity "
-                f"{choice.rigidity_mm:.2f} mm, conditioning {choice.conditioning:.1f}, coverage {choice.coverage:.2f}")
+        typed = self.stable_indices()
+        started = self.window_.jobs.start(
+            suggest_reference, self.project, self.take, self.subject,
+            max(2, self.span_stop.value() - self.span_start.value()), max(3, len(typed)) if typed else None,
+            title="Suggest reference", on_done=self._suggested, on_error=self.window_.show_error)
+        if not started:
+            self.window_.status("Another job is running; cancel it first (Esc).")
+
+    def _suggested(self, choice: dict) -> None:
+        """Show a suggestion (GUI thread)."""
+        self.span_start.setValue(choice["start"])
+        self.span_stop.setValue(choice["stop"])
+        self.stable_edit.setText(",".join(str(i) for i in choice["stable"]))
+        text = (f"suggested neutral span {choice['start']}:{choice['stop']} and stable points {choice['stable']}: "
+                f"rigidity {choice['rigidity_mm']:.2f} mm, conditioning {choice['conditioning']:.1f}, "
+                f"coverage {choice['coverage']:.2f}")
         self.info.setText(text)
         self.window_.status(text)
 

@@ -334,12 +334,10 @@ class Panel(PanelBase):
             t.set_data(st.fit_error, st.status, edited, self._wave, rows, self.session.exclusions)
 
     def _utterances(self) -> list[tuple[int, int, str]]:
+        from app.jobs.info import utterance_rows
+
         try:
-            from capture.utterances import read_table
-        except ImportError:
-            return []
-        try:
-            rows = read_table(self.session.project.store)
+            rows = utterance_rows(self.session.project)
         except Exception:  # noqa: BLE001 - no table yet
             return []
         return [(int(r["start_frame"]), int(r["end_frame"]), str(r.get("transcript", ""))) for r in rows

@@ -26,7 +26,9 @@ from capture.timecode import from_frames
 
 
 def waveform_envelope(samples: np.ndarray, rate: int, bins: int = 4000) -> tuple[np.ndarray, np.ndarray]:
-    """(time_s, amplitude) of a min/max envelope with at most 2*bins points, for fast drawing."""
+    """(time_s, amplitude) of a min/max envelope with at most 2*bins points, for the timelines that take a
+    fixed envelope (the Tracking and Review panels'); a plot curve draws the samples themselves with
+    pyqtgraph's peak downsampling and clip-to-view instead (FrameViewer, the Reconstruction panel)."""
     n = len(samples)
     if n == 0:
         return np.zeros(0), np.zeros(0)
@@ -83,6 +85,9 @@ class FrameViewer(QWidget):
         self.wave.setLabel("bottom", "time", units="s")
         self.wave.setMouseEnabled(y=False)
         self.wave_curve = self.wave.plot(pen=pg.mkPen((90, 160, 230), width=1))
+        # every sample is given; pyqtgraph draws the visible stretch as each pixel column's min and max
+        self.wave_curve.setDownsampling(auto=True, method="peak")
+        self.wave_curve.setClipToView(True)
         self.cursor = pg.InfiniteLine(pos=0, angle=90, movable=True, pen=pg.mkPen((230, 80, 60), width=2))
         self.cursor.sigPositionChangeFinished.connect(self._cursor_dragged)
         self.wave.addItem(self.cursor)
@@ -153,8 +158,8 @@ class FrameViewer(QWidget):
             return
         ref = take.audio[sorted(take.audio)[0]]
         samples, rate = read_audio(self.project.resolve(ref.path), 16000, mixdown=True)
-        t, a = waveform_envelope(samples, rate)
-        self.wave_curve.setData(t + ref.start_s(self.fps), a)  # file time -> take time
+        t = np.arange(len(samples), dtype=np.float64) / rate + ref.start_s(self.fps)  # file time -> take time
+        self.wave_curve.setData(t, np.asarray(samples, np.float32))
         self.wave.setXRange(0, self.frame_count / float(self.fps), padding=0.01)
 
     def close_readers(self) -> None:
