@@ -310,7 +310,7 @@ def op_gui(root: Path) -> float:
 def op_corpus_view(root: Path) -> float:
     """The Corpus panel's data loading alone: the utterance index at open (load_corpus_view) and the pose
     statistics and plot sample its Distribution tab streams when shown (corpus_distribution)."""
-    from app.gui.panels.corpus import corpus_distribution, load_corpus_view
+    from app.jobs.corpus import corpus_distribution, load_corpus_view
 
     path = root / "exports" / "corpus.h5"
     if not path.exists():

@@ -173,12 +173,11 @@ def test_export_progress_splits_distribution_correlation(qtbot, panel, monkeypat
     test_rows = [i for i in range(pn.split_table.rowCount()) if pn.split_table.item(i, 0).text() == "test (held out)"]
     assert sum(int(pn.split_table.item(i, 3).text()) for i in test_rows) == list(exported.values()).count("test")
     # after the export the phone tier reads the TextGrid the job imported; the corpus one-hots agree with it
-    from app.gui.panels.corpus import corpus_phones
-    from app.jobs.corpus import settings, textgrid_path
+    from app.jobs.corpus import Settings, corpus_phones, textgrid_path
     from capture.textgrid import read_textgrid
 
     row = pn.current
-    tg = read_textgrid(textgrid_path(w.project, row["take"], row["voice"], settings(w.project))).phones
+    tg = read_textgrid(textgrid_path(w.project, row["take"], row["voice"], Settings.for_project(w.project))).phones
     lo, hi = pn.region.getRegion()
     assert pn.phone_items == [(a, b, lab) for a, b, lab in tg if b > lo - 0.6 and a < hi + 0.6 and lab.strip()]
     runs = corpus_phones(str(out), row["take"], row["voice"], FPS)

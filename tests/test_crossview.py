@@ -1,6 +1,10 @@
-"""Cross-view recovery on the tiny demo: frames knocked out of one view come back from the other two, accurately."""
+"""Cross-view recovery on the tiny demo: frames knocked out of one view come back from the other two, accurately,
+through the production path (`headpose track --json` on a calibrated multi-view project reports them per
+stream); occlusions stay flagged; the pass is skipped without a calibration or when turned off."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 
@@ -11,14 +15,17 @@ from capture.calibration_store import save_cameras
 from capture.store import STATUS
 
 
-def test_lost_frames_recovered_from_the_other_views(tracked_tiny_demo):
-    project = tracked_tiny_demo
-    gt = groundtruth.load(project.root)
-    take = sorted(project.config.takes)[0]
+def _calibrate_from_truth(project, gt) -> None:
+    """Subject A's cameras calibrated (the truth's, so only recovery is under test)."""
     with project.store.transaction() as f:
         save_cameras(f, {c: gt.cameras[c] for c in ("A_left", "A_centre", "A_right")},
                      provenance={"source": "ground truth (test)"})
-        g = f"takes/{take}/A_left"
+
+
+def _knock_out(project, take: str, camera: str) -> np.ndarray:
+    """Mark 30 well-tracked frames of a stream lost (no face, landmarks NaN); their indices."""
+    with project.store.transaction() as f:
+        g = f"takes/{take}/{camera}"
         st = f[f"{g}/status"][()]
         good = np.flatnonzero(st == STATUS["tracked"])
         knocked = good[(good > 40) & (good < 140)][:30]
@@ -27,23 +34,59 @@ def test_lost_frames_recovered_from_the_other_views(tracked_tiny_demo):
         lm[knocked] = np.nan
         f[f"{g}/status"][...] = st
         f[f"{g}/landmarks"][...] = lm
+    return knocked
+
+
+def test_headpose_track_recovers_lost_frames_from_the_other_views(tracked_tiny_demo, capsys):
+    from app.cli import main
+
+    project = tracked_tiny_demo
+    gt = groundtruth.load(project.root)
+    take = sorted(project.config.takes)[0]
+    _calibrate_from_truth(project, gt)
+    knocked = _knock_out(project, take, "A_left")
     assert len(knocked) >= 20
-    out = cross_view_pass(JobContext(), project)
-    assert out["recovered"] >= 0.8 * len(knocked)
+    project.config.stages["track"] = {"stop": 10}  # re-track a sliver of A_right; A_left is left as it is
+    project.save_config()
+    capsys.readouterr()
+    assert main(["track", str(project.root), "--take", take, "--camera", "A_right", "--json"]) == 0
+    cv = json.loads(capsys.readouterr().out)["cross_view"]
+    left = next(s for s in cv["streams"] if s["camera"] == "A_left")
+    back = np.array([f for a, b in left["recovered_frames"] for f in range(a, b)])
+    assert left["recovered"] == len(back) >= 0.8 * len(knocked) and left["tried"] >= left["recovered"]
+    assert set(back) <= set(knocked)  # only lost frames are touched
     st = project.store.array(f"takes/{take}/A_left/status")
     lm = project.store.array(f"takes/{take}/A_left/landmarks")
-    back = knocked[st[knocked] == STATUS["tracked"]]
+    assert (st[back] == STATUS["tracked"]).all()
     vis = gt.visible[take]["A_left"][back]
     err = np.linalg.norm(lm[back] - gt.landmarks2d[take]["A_left"][back], axis=-1)[vis]
     assert err.mean() < 1.0, err.mean()
+    assert cv["recovered"] == sum(s["recovered"] for s in cv["streams"])
+
+
+def test_the_pass_can_be_turned_off(tracked_tiny_demo, capsys):
+    from app.cli import main
+
+    project = tracked_tiny_demo
+    gt = groundtruth.load(project.root)
+    take = sorted(project.config.takes)[0]
+    _calibrate_from_truth(project, gt)
+    knocked = _knock_out(project, take, "A_left")
+    project.config.stages["track"] = {"stop": 10}
+    project.save_config()
+    capsys.readouterr()
+    assert main(["track", str(project.root), "--take", take, "--camera", "A_right", "--no-cross-view",
+                 "--json"]) == 0
+    cv = json.loads(capsys.readouterr().out)["cross_view"]
+    assert "turned off" in cv["skipped"]
+    assert (project.store.array(f"takes/{take}/A_left/status")[knocked] == STATUS["no_face"]).all()
 
 
 def test_occluded_frames_stay_flagged(tracked_tiny_demo):
     project = tracked_tiny_demo
     gt = groundtruth.load(project.root)
     take = sorted(project.config.takes)[0]
-    with project.store.transaction() as f:
-        save_cameras(f, {c: gt.cameras[c] for c in ("A_left", "A_centre", "A_right")})
+    _calibrate_from_truth(project, gt)
     occluded = np.flatnonzero(gt.occluded[take]["A_centre"] & (gt.visible[take]["A_centre"].mean(1) < 0.6))
     cross_view_pass(JobContext(), project)
     st = project.store.array(f"takes/{take}/A_centre/status")

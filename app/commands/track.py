@@ -8,7 +8,8 @@ from app.commands._common import emit, open_project, positive_int, run_stage
 
 COMMAND = "track"
 WRITES = True
-HELP = "track every camera stream of a project with its AAM (statuses, fit errors to the store)"
+HELP = ("track every camera stream of a project with its AAM (statuses, fit errors to the store), then recover "
+        "lost frames from the subject's other calibrated views")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -18,6 +19,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=positive_int, help="local worker processes (default: settings, 1)")
     p.add_argument("--scheduler", help="dask.distributed scheduler address, e.g. tcp://host:8786")
     p.add_argument("--overwrite-edits", action="store_true", help="also re-track annotated/corrected frames")
+    p.add_argument("--no-cross-view", dest="cross_view", action="store_false", default=None,
+                   help="skip recovering lost frames from the other views ([stages.track] cross_view)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -41,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
     project = open_project(args.project)
     refuse_changed_media(project, args.take, args.camera)
     st = Settings.for_project(project, takes=args.take, cameras=args.camera, workers=args.workers,
-                              scheduler=args.scheduler, overwrite_edits=args.overwrite_edits or None)
+                              scheduler=args.scheduler, overwrite_edits=args.overwrite_edits or None,
+                              cross_view=args.cross_view)
     res = run_stage("track", project, st)
     return emit(args, res, _print, code=0 if not res.errors else 1)
 
@@ -53,3 +57,9 @@ def _print(res) -> None:
               f"{s['uncertain']}  failed {s['failed']}  no face {s['no_face']}  {s['frames_per_s']:.0f} frames/s")
     for e in res.errors:
         print(f"{e['take']}/{e['camera']}: error: {e['error']}")
+    cv = res.cross_view
+    if "skipped" in cv:
+        print(f"cross-view recovery skipped: {cv['skipped']}")
+    for s in cv.get("streams", []):
+        if s["tried"]:
+            print(f"{s['take']}/{s['camera']}: cross-view recovered {s['recovered']} of {s['tried']} lost frames")

@@ -21,7 +21,15 @@ from typing import Any, ClassVar
 import numpy as np
 
 from app.jobs.base import JobContext
-from app.jobs.stage import StageResult, StageSettings, process_alive, read_record, save_record, to_json_text
+from app.jobs.stage import (
+    StageResult,
+    StageSettings,
+    process_alive,
+    read_record,
+    record_path,
+    save_record,
+    to_json_text,
+)
 from capture.project import Project
 from capture.store import STATUS, write_array
 from geometry.camera import Camera
@@ -329,11 +337,12 @@ def suggest_reference(ctx: JobContext, project: Project, take: str, subject: str
 
 
 def load(project: Project) -> Result | None:
-    """What the last reconstruction wrote (its report), None when the project was never reconstructed; a
-    store reconstructed before runs kept records gives the takes and subjects with a pose, without scores."""
+    """What the last reconstruction wrote (its report), None when the project was never reconstructed or an
+    output is gone; a store reconstructed before runs kept records gives the takes and subjects with a pose,
+    without scores."""
     res = read_record(project, "reconstruct", Result)
-    if res is not None:
-        return res
+    if res is not None or record_path(project, "reconstruct").exists():
+        return res  # a record whose outputs are gone reads None
     subjects = [s.name for s in project.config.rig.subjects]
     with project.store.read() as f:
         posed = {t: {s: {} for s in subjects if f"/takes/{t}/{s}/pose" in f} for t in project.config.takes}
