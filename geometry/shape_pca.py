@@ -72,14 +72,21 @@ def _check_count(n: int, total: int) -> None:
                          hint="reconstruct more frames or fix missing points first")
 
 
+def principal_axes(centred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The principal axes (rows, descending) and each axis' variance of centred rows (N, D), by one SVD: the
+    one PCA of shapes, used by this module's fit and by the AAM's shape model (tracking/aam/build.py)."""
+    _, s, vt = np.linalg.svd(centred, full_matrices=False)
+    return vt, s ** 2 / max(len(centred) - 1, 1)
+
+
 def fit(deformations: np.ndarray, n_components: int = 8) -> ShapePCA:
     """Fit a PCA model to deformations (T, M, 3) in mm; raises InputError with too few complete frames."""
     x, T, M = _complete_rows(deformations)
     _check_count(x.shape[0], T)
     k = int(min(n_components, x.shape[0] - 1, x.shape[1]))
     mean = x.mean(0)
-    _, s, vt = np.linalg.svd(x - mean, full_matrices=False)
-    return _model(mean, vt[:k], s ** 2 / (x.shape[0] - 1), M)
+    vt, var = principal_axes(x - mean)
+    return _model(mean, vt[:k], var, M)
 
 
 def _model(mean: np.ndarray, components: np.ndarray, var: np.ndarray, n_points: int) -> ShapePCA:

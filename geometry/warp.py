@@ -50,15 +50,6 @@ def barycentric(xy: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> 
     return np.stack([l1, l2, 1.0 - l1 - l2], axis=-1)
 
 
-def mesh_mask(vertices: np.ndarray, triangles: np.ndarray, size_hw: tuple[int, int]) -> np.ndarray:
-    """Boolean (h, w) mask of the integer pixels covered by the mesh."""
-    h, w = size_hw
-    ys, xs = np.mgrid[0:h, 0:w]
-    xy = np.stack([xs.ravel(), ys.ravel()], -1).astype(float)
-    bc = barycentric(xy, vertices, triangles)
-    return (bc.min(-1).max(-1) >= -1e-9).reshape(h, w)
-
-
 class PiecewiseAffineWarp:
     """Precomputed PAW from a reference mesh: `coords(shape)` and `sample(image, shape)` for any target."""
 
@@ -168,20 +159,3 @@ class PiecewiseAffineWarp:
         """Linear parts (T, 2, 2) of the per-triangle affine maps onto `shape` (into caller buffers)."""
         np.take(shape, self.triangles, axis=0, out=work)
         return np.matmul(work.transpose(0, 2, 1), self.Minv_lin, out=out)
-
-
-def bilinear_sample(image: np.ndarray, xy: np.ndarray, fill: float = 0.0) -> np.ndarray:
-    """Plain NumPy bilinear interpolation of image (H, W[, C]) at points xy (P, 2); outside -> fill."""
-    img = np.asarray(image, float)
-    h, w = img.shape[:2]
-    x, y = xy[:, 0], xy[:, 1]
-    x0 = np.floor(x).astype(int)
-    y0 = np.floor(y).astype(int)
-    fx, fy = x - x0, y - y0
-    out = 0.0
-    for dy, dx, wgt in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)), (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
-        xi, yi = x0 + dx, y0 + dy
-        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-        v = np.where(ok.reshape(-1, *([1] * (img.ndim - 2))), img[np.clip(yi, 0, h - 1), np.clip(xi, 0, w - 1)], fill)
-        out = out + v * wgt.reshape(-1, *([1] * (img.ndim - 2)))
-    return out

@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_aam_synth import dataset, template68  # noqa: E402
 
 from geometry.errors import InputError  # noqa: E402
-from geometry.warp import PiecewiseAffineWarp, bilinear_sample, delaunay  # noqa: E402
+from geometry.warp import PiecewiseAffineWarp, delaunay  # noqa: E402
 from tracking.aam import model_io  # noqa: E402
 from tracking.aam.build import build  # noqa: E402
 from tracking.aam.fit import Fitter, perturb  # noqa: E402
@@ -28,7 +28,8 @@ def synth():
 
 
 def test_warp_matches_skimage_and_numpy_bilinear():
-    """PAW positions equal skimage's piecewise-affine map; samples equal a plain bilinear sampler."""
+    """PAW positions equal skimage's piecewise-affine map; samples equal scipy's linear interpolation."""
+    from scipy.ndimage import map_coordinates
     from skimage.transform import PiecewiseAffineTransform
 
     ref = template68(60) + [45, 45]
@@ -39,7 +40,9 @@ def test_warp_matches_skimage_and_numpy_bilinear():
     t = PiecewiseAffineTransform.from_estimate(ref, target)
     np.testing.assert_allclose(warp.coords(target), t(warp.pixels), atol=1e-6)
     img = rng.uniform(0, 255, (160, 160)).astype(np.float32)
-    np.testing.assert_allclose(warp.sample(img, target), bilinear_sample(img, warp.coords(target)), atol=0.05)
+    xy = warp.coords(target)
+    bilinear = map_coordinates(img.astype(float), [xy[:, 1], xy[:, 0]], order=1, mode="constant", cval=0.0)
+    np.testing.assert_allclose(warp.sample(img, target), bilinear, atol=0.05)
     # the affine maps of the triangles reproduce the target vertices
     A = warp.triangle_affines(target)
     v = np.einsum("tij,tkj->tki", A[:, :, :2], ref[tri]) + A[:, None, :, 2]

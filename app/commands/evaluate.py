@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from fractions import Fraction
+from pathlib import Path
 
 from app.commands._common import add_force, check_output, emit_json, positive_int, run_stage
 from capture.rates import RATES, THESIS_RATE
@@ -29,7 +30,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
 
     from geometry.errors import InputError
     from learning.evaluate import compact
@@ -51,24 +51,14 @@ def run(args: argparse.Namespace) -> int:
     else:
         raise InputError("nothing to evaluate", hint="give RUN_DIR --corpus CORPUS.h5, or --truth T.npz --pred P.npz")
     if args.out:
-        with open(args.out, "w", encoding="utf-8") as fh:
-            json.dump(result, fh, default=_plain)
+        from app.jobs.stage import to_json_text
+
+        Path(args.out).write_text(to_json_text(result), encoding="utf-8")
     if args.json:
         emit_json(compact(result))
     else:
         print_summary(result)
     return 0
-
-
-def _plain(o):
-    """numpy -> JSON."""
-    import numpy as np
-
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    return str(o)
 
 
 def _from_files(args: argparse.Namespace) -> dict:

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from app.jobs.base import JobContext
+from app.jobs.stage import plain
 
 # (module, score key), in pipeline order.
 DEMO_STAGES: list[tuple[str, str]] = [
@@ -61,10 +62,10 @@ def run_demo(ctx: JobContext, out: str | Path, *, size: str = "demo", seed: int 
         sub.report(0.0, f"{key}")
         result = fn(project, sub, state)
         if result:
-            scores[key] = {k: _plain(v) for k, v in result.items()}
+            scores[key] = plain(result)
         ctx.event(stage=key, scores=scores.get(key))
     if motion is not None:
-        scores["motion"] = {k: _plain(v) for k, v in motion_scores(project, motion, state).items()}
+        scores["motion"] = plain(motion_scores(project, motion, state))
     ctx.report(1.0, "demo done")
     return {"project": str(project.root.resolve()), "scores": scores,
             **{k: v for k, v in state.items() if k in ("report",)}}
@@ -113,9 +114,3 @@ def _clear_previous_demo(out: Path) -> None:
                          hint="choose another --out folder; only earlier demo projects are replaced")
 
 
-def _plain(v: Any) -> Any:
-    """Numpy scalars -> Python numbers for JSON."""
-    try:
-        return v.item()
-    except AttributeError:
-        return v

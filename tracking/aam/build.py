@@ -15,6 +15,7 @@ import numpy as np
 
 from geometry import procrustes
 from geometry.errors import InputError
+from geometry.shape_pca import principal_axes
 from geometry.warp import PiecewiseAffineWarp, delaunay
 from tracking.aam import cascade
 from tracking.aam.model import AAM, LevelAppearance, apply_affine, canvas, shape_basis
@@ -104,8 +105,7 @@ def shape_pca(aligned: np.ndarray, mean: np.ndarray, keep: float, max_modes: int
     d = d - (d @ sim) @ sim.T
     if len(aligned) < 2:
         return np.zeros((0, n, 2)), np.zeros(0)
-    _, s, vt = np.linalg.svd(d, full_matrices=False)
-    var = s ** 2 / max(len(aligned) - 1, 1)
+    vt, var = principal_axes(d)
     k = _keep(var, keep, max_modes)
     return vt[:k].reshape(k, n, 2), var[:k]
 
