@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.demo.scoring.calibration import score_cameras  # noqa: E402
 from app.jobs.base import JobContext  # noqa: E402
-from app.jobs.calibrate import detect_all, project_sources, solve  # noqa: E402
+from app.jobs.calibrate import Settings, detect_all, project_sources, solve  # noqa: E402
 from capture.project import Project  # noqa: E402
 from capture.rig import Board  # noqa: E402
 from capture.synthetic import calibration_footage as cf  # noqa: E402
@@ -138,7 +138,7 @@ def solve_only(project: Project) -> int:
     found = {n: {f: c for f, c in zip(det.frames, cs) if c is not None} for n, cs in det.corners.items()}
     t1 = time.perf_counter()
     solve(JobContext(), sources, det, b.inner_cols, b.inner_rows, b.square_mm, pairs,
-          max_views=int(project.config.stages.get("calibration", {}).get("max_views", 50)))
+          max_views=int(Settings.for_project(project).max_views))
     t_solve = time.perf_counter() - t1
     p_solve = plain_solve(found, sources, b.inner_cols, b.inner_rows, b.square_mm, pairs)
     print(f"solve: ours {t_solve:.2f} s (intrinsics + pairs + robust joint refinement), plain {p_solve:.2f} s "

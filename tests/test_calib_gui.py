@@ -60,7 +60,7 @@ def test_panel_shows_results_and_excludes_views(qtbot, calibrated):
     panel.toggle_selected()
     assert panel.excluded("A_centre") == {0} and "excluded" in panel.strip.item(0).text()
     assert calibration_excluded(Project.open(project.root).store) == {"A_centre": [0]}
-    assert "excluded" not in w.project.config.stages.get("calibration", {})      # project.toml untouched
+    assert "excluded" not in w.project.config.stages.get("calibrate", {})      # project.toml untouched
     w.undo_stack.undo()
     assert panel.excluded("A_centre") == set() and "used" in panel.strip.item(0).text()
     w.undo_stack.redo()

@@ -225,7 +225,7 @@ def test_cli_pose_from_shapes(tmp_path, capsys) -> None:
 def test_one_subject_rerun_keeps_the_other_subjects_settings(project) -> None:
     """The GUI re-runs reconstruction with subject A's span and stable points; B's own settings still hold."""
     p = project.project
-    p.config.stages["reconstruction"] = {
+    p.config.stages["reconstruct"] = {
         "reference": {"A": {"take": "T1", "start": 0, "stop": 10}, "B": {"take": "T1", "start": 1, "stop": 11}},
         "stable": {"B": [27, 28, 29, 30, 39, 42]}}
     p.save_config()
@@ -237,4 +237,4 @@ def test_one_subject_rerun_keeps_the_other_subjects_settings(project) -> None:
     a = rep["subjects"]["A"]["reference_span"]
     assert (a["start"], a["stop"]) == (2, 12)
     assert list(p.store.attrs("/subjects/A/reference")["stable_points"]) == [27, 28, 29, 30, 36, 45]
-    assert Project.open(p.root).config.stages["reconstruction"]["stable"] == {"B": [27, 28, 29, 30, 39, 42]}
+    assert Project.open(p.root).config.stages["reconstruct"]["stable"] == {"B": [27, 28, 29, 30, 39, 42]}

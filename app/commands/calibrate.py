@@ -108,13 +108,13 @@ def run(args: argparse.Namespace) -> int:
         project = open_project(args.project)
         if args.import_file:
             return _import(project, args)
-        out = _calibrate_project(project, args)
+        out = _project_form(project, args)
     else:
         out = _standalone(args)
     return emit(args, out, _print)
 
 
-def _calibrate_project(project, args: argparse.Namespace) -> dict:
+def _project_form(project, args: argparse.Namespace) -> dict:
     """The project form: the calibration stage's run with the flags over the project's settings."""
     from app.jobs.calibrate import Settings
 

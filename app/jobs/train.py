@@ -19,7 +19,7 @@ RUNS = Path("models") / "runs"
 
 @dataclass
 class Settings(StageSettings):
-    """project.toml [stages.training]: the model kind, the subject ('all' pools every subject; None: the
+    """project.toml [stages.train]: the model kind, the subject ('all' pools every subject; None: the
     corpus' first), the run folder's name under models/runs (or `out`, a folder anywhere), the corpus (None:
     the project's), torchrun processes; every other key (epochs, hidden, window, ...) goes to
     learning.train.make_config through `extra`."""

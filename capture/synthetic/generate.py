@@ -62,7 +62,7 @@ def generate(out: str | os.PathLike, size: str = "demo", seed: int = 0, motion: 
     # the demo lenses are long (~12 deg across the 360 px width): k2 and p1, p2 move a corner by < 0.03 px
     # there, too little to estimate, so solve k1 only, as one would for such lenses; free, they trade off
     # against the principal point and the focal length (and so the stereo baseline)
-    project.config.stages["calibration"] = {"dist_terms": 1, "max_views": 80}
+    project.config.stages["calibrate"] = {"dist_terms": 1, "max_views": 80}
     cams = make_cameras(rig, spec, r_rig)
     seat = seats(rig)
     cam_subject = {c.name: c.subject for c in rig.cameras}
