@@ -37,20 +37,26 @@ def _knock_out(project, take: str, camera: str) -> np.ndarray:
     return knocked
 
 
-def test_headpose_track_recovers_lost_frames_from_the_other_views(tracked_tiny_demo, capsys):
+def _track_a_right(project, capsys, *flags: str):
+    """Calibrate A from the truth, knock frames out of A_left, then `headpose track --json` a sliver of A_right
+    only (A_left is left as it is); (truth, take, knocked frames, the JSON's cross_view)."""
     from app.cli import main
 
-    project = tracked_tiny_demo
     gt = groundtruth.load(project.root)
     take = sorted(project.config.takes)[0]
     _calibrate_from_truth(project, gt)
     knocked = _knock_out(project, take, "A_left")
-    assert len(knocked) >= 20
-    project.config.stages["track"] = {"stop": 10}  # re-track a sliver of A_right; A_left is left as it is
+    project.config.stages["track"] = {"stop": 10}
     project.save_config()
     capsys.readouterr()
-    assert main(["track", str(project.root), "--take", take, "--camera", "A_right", "--json"]) == 0
-    cv = json.loads(capsys.readouterr().out)["cross_view"]
+    assert main(["track", str(project.root), "--take", take, "--camera", "A_right", *flags, "--json"]) == 0
+    return gt, take, knocked, json.loads(capsys.readouterr().out)["cross_view"]
+
+
+def test_headpose_track_recovers_lost_frames_from_the_other_views(tracked_tiny_demo, capsys):
+    project = tracked_tiny_demo
+    gt, take, knocked, cv = _track_a_right(project, capsys)
+    assert len(knocked) >= 20
     left = next(s for s in cv["streams"] if s["camera"] == "A_left")
     back = np.array([f for a, b in left["recovered_frames"] for f in range(a, b)])
     assert left["recovered"] == len(back) >= 0.8 * len(knocked) and left["tried"] >= left["recovered"]
@@ -65,19 +71,8 @@ def test_headpose_track_recovers_lost_frames_from_the_other_views(tracked_tiny_d
 
 
 def test_the_pass_can_be_turned_off(tracked_tiny_demo, capsys):
-    from app.cli import main
-
     project = tracked_tiny_demo
-    gt = groundtruth.load(project.root)
-    take = sorted(project.config.takes)[0]
-    _calibrate_from_truth(project, gt)
-    knocked = _knock_out(project, take, "A_left")
-    project.config.stages["track"] = {"stop": 10}
-    project.save_config()
-    capsys.readouterr()
-    assert main(["track", str(project.root), "--take", take, "--camera", "A_right", "--no-cross-view",
-                 "--json"]) == 0
-    cv = json.loads(capsys.readouterr().out)["cross_view"]
+    _, take, knocked, cv = _track_a_right(project, capsys, "--no-cross-view")
     assert "turned off" in cv["skipped"]
     assert (project.store.array(f"takes/{take}/A_left/status")[knocked] == STATUS["no_face"]).all()
 

@@ -42,7 +42,8 @@ def test_panel_shows_pose_points_and_reruns(qtbot, project) -> None:  # noqa: F8
     assert len(bx) == len(ax_) > 0
     assert panel.stats_table.item(1, 1).text() == f"{truth['A']['ang'][:, 1].max():.2f}"
     # suggestions find the still neutral frames and mutually rigid points
-    panel.suggest()
+    panel.suggest()  # a background job (reconstruct.suggest_reference): the GUI thread never searches
+    qtbot.waitUntil(lambda: "suggested" in panel.info.text(), timeout=60_000)
     assert panel.span_stop.value() <= NEUTRAL
     assert len(panel.stable_indices()) == 8
     # the suggestion's rigidity (mm) is shown: the chosen points' RMS motion in the head frame, well under 1 mm
