@@ -24,7 +24,7 @@ def test_new_then_info_json(tmp_path):
     info = json.loads(r.stdout)
     assert [s["name"] for s in info["rig"]["subjects"]] == ["A", "B"]
     assert info["rig"]["pairs"][0] == "A_left-A_centre"
-    assert info["stages"]["calibration"] == "not run"
+    assert info["stages"]["calibrate"] == "not run" and set(info["stages"]) >= {"ingest", "track", "report"}
 
 
 def test_info_of_small_project_lists_the_take(small_project):

@@ -23,7 +23,10 @@ FPS = 60000 / 1001
 
 @pytest.fixture(scope="module")
 def tiny_template(tmp_path_factory):
-    """The tiny demo project without rendered media; its lavalier audio put in the store as ingest would."""
+    """The tiny demo project without rendered media; its lavalier audio put in the store as ingest would, and its
+    alignment as the project's TextGrids (standing in for the aligner: the panel reads no ground truth)."""
+    from app.demo.truth import write_truth_textgrids
+    from app.jobs.corpus import Settings
     from capture import groundtruth
     from capture.store import write_array
     from capture.synthetic import generate
@@ -31,6 +34,7 @@ def tiny_template(tmp_path_factory):
     root = tmp_path_factory.mktemp("tiny") / "demo"
     p = generate(root, size="tiny", seed=0, render=False)
     gt = groundtruth.load(root)
+    write_truth_textgrids(p, gt, Settings.for_project(p))
     with p.store.transaction() as f:
         for take, subjects in gt.audio.items():
             for s, x in subjects.items():

@@ -443,3 +443,30 @@ def test_status_running_and_failed_with_the_reason(tmp_path):
     p.config.stages["reconstruct"] = {}
     execute("reconstruct", JobContext(), p)
     assert status(p, "reconstruct").state == "done"  # a successful run clears the failure
+
+
+def test_an_isolated_run_in_a_child_process_writes_the_same_record(tmp_path, qtbot):
+    """RunStageCommand(isolated=True) (the Training panel's crash isolation): the child runs the same path, the
+    parent relays its progress and hands back load(); a failure comes back as its one-line reason."""
+    from app.gui.commands import RunStageCommand
+    from app.gui.job_runner import JobRunner
+    from app.jobs import reconstruct
+    from app.jobs.stage import status
+
+    p = _reconstruction_project(tmp_path / "recon")
+    runner = JobRunner()
+    qtbot.addWidget(runner)
+    done, failed, progress = [], [], []
+    runner.job_progress.connect(lambda title, f, msg: progress.append(f))
+    assert RunStageCommand("reconstruct", isolated=True).execute(runner, p, on_done=done.append,
+                                                                on_error=failed.append)
+    qtbot.waitUntil(lambda: bool(done or failed), timeout=120_000)
+    assert not failed, failed
+    assert isinstance(done[0], reconstruct.Result) and done[0].takes["T1"]["A"]["frames"]["posed"] > 50
+    assert _same(done[0].to_json(), reconstruct.load(p).to_json()) and progress and max(progress) == 1.0
+    done.clear()
+    assert RunStageCommand("reconstruct", overrides={"takes": ["T9"]}, isolated=True).execute(
+        runner, p, on_done=done.append, on_error=failed.append)
+    qtbot.waitUntil(lambda: bool(done or failed), timeout=120_000)
+    assert failed and "unknown take 'T9'" in str(failed[0]), failed
+    assert status(p, "reconstruct").state == "failed"
