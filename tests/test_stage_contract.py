@@ -272,8 +272,9 @@ def _independent(name: str, project, res) -> None:
 
         assert [(s["take"], s["camera"]) for s in res.streams] == [(sorted(project.config.takes)[0], "A_left")]
         s = res.streams[0]
-        status = project.store.array(f"takes/{s['take']}/A_left/status")[:20]
-        assert s["frames"] == 20 and s["tracked"] == int((status == STATUS["tracked"]).sum()) > 0
+        status = project.store.array(f"takes/{s['take']}/A_left/status")
+        assert 0 < s["frames"] <= 20  # take-clock frames [0, 20) where the camera recorded
+        assert s["tracked"] == int((status[20 - s["frames"]:20] == STATUS["tracked"]).sum()) > 0
     elif name == "reconstruct":
         from test_recon_job import _truth
 
@@ -289,7 +290,7 @@ def _independent(name: str, project, res) -> None:
 
         with Corpus(res.corpus) as c:
             assert res.utterances == len(c.utterances) > 0
-            assert res.frames == sum(u.end_frame - u.start_frame for u in c.utterances.values())
+            assert res.frames == sum(u.frames for u in c.utterances.values())
     elif name == "train":
         assert (Path(res.run_dir) / "config.json").is_file() and res.summary
     elif name == "evaluate":
