@@ -274,7 +274,7 @@ def _independent(name: str, project, res) -> None:
         s = res.streams[0]
         status = project.store.array(f"takes/{s['take']}/A_left/status")
         assert 0 < s["frames"] <= 20  # take-clock frames [0, 20) where the camera recorded
-        assert s["tracked"] == int((status[20 - s["frames"]:20] == STATUS["tracked"]).sum()) > 0
+        assert s["tracked"] == int((status == STATUS["tracked"]).sum()) > 0  # counts over the stream written
     elif name == "reconstruct":
         from test_recon_job import _truth
 
@@ -471,3 +471,18 @@ def test_an_isolated_run_in_a_child_process_writes_the_same_record(tmp_path, qtb
     qtbot.waitUntil(lambda: bool(done or failed), timeout=120_000)
     assert failed and "unknown take 'T9'" in str(failed[0]), failed
     assert status(p, "reconstruct").state == "failed"
+
+
+def test_the_settings_passed_in_are_the_settings_that_run(tmp_path):
+    """No second merge of project.toml below run(): Settings passed in that clear subject A's neutral span
+    (reference "auto") run with the automatic span, whatever the project's table says."""
+    from app.jobs import reconstruct
+    from app.jobs.base import JobContext
+
+    p = _reconstruction_project(tmp_path / "recon")
+    p.config.stages["reconstruct"] = {"reference": {"A": {"take": "T1", "start": 2, "stop": 12}}}
+    assert reconstruct.Settings.for_project(p).reference["A"]["start"] == 2
+    res = reconstruct.run(JobContext(), p, reconstruct.Settings(reference="auto"))
+    assert res.subjects["A"]["reference_span"]["auto"] is True
+    res = reconstruct.run(JobContext(), p, reconstruct.Settings.for_project(p))
+    assert res.subjects["A"]["reference_span"] == {"take": "T1", "start": 2, "stop": 12, "auto": False}
