@@ -9,8 +9,11 @@ registers anything as a side effect of being imported.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
+import sys
 import time
 import zlib
 from collections.abc import Callable, Iterator
@@ -25,6 +28,7 @@ from capture.store import Store, fsync_dir
 from geometry.errors import InputError
 
 JOURNAL_FILE = "edits.jsonl"
+LOCK_FILE = "edits.lock"
 Applier = Callable[[h5py.File, dict[str, Any]], None]
 BatchApplier = Callable[[h5py.File, list[dict[str, Any]]], None]
 
@@ -48,38 +52,81 @@ def _crc(op: str, args: dict) -> int:
 
 
 class Journal:
-    """Append-only, fsynced record of manual edits in `<project>/journal/edits.jsonl`."""
+    """Append-only, fsynced record of manual edits in `<project>/journal/edits.jsonl`.
 
-    def __init__(self, folder: str | os.PathLike, appliers: Appliers | None = None) -> None:
+    Sequence numbers are allocated under an exclusive lock on journal/edits.lock, from the durable maximum
+    (the newest valid record on disk, or the store's applied `journal_seq` when that is higher: a deleted
+    journal restarts above it), never from a number held in memory, so two processes appending at once never
+    share one. A torn last line is cut off, with a note, before the next record is written after it."""
+
+    def __init__(self, folder: str | os.PathLike, appliers: Appliers | None = None,
+                 floor: Callable[[], int] | None = None) -> None:
         self.appliers = appliers if appliers is not None else register_appliers()
-        self.folder = Path(folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
+        self.folder = Path(folder)  # created on the first append: opening a project never writes
         self.path = self.folder / JOURNAL_FILE
-        self._last_seq = max((r["seq"] for r in self.records()), default=0)
-        self._fh = None
+        self.floor = floor or (lambda: 0)
+        self.notes: list[str] = []
+        self._scan: tuple[tuple[int, int, int], int] | None = None  # (file identity, max seq) of the last scan
+        self._last_seq = 0
 
     def append(self, op: str, **args: Any) -> int:
         """Write one edit and fsync it; returns its sequence number once it is durable."""
         if op not in self.appliers.single:
             raise InputError(f"unknown edit kind {op!r}")
-        seq = self._last_seq + 1
-        line = json.dumps({"seq": seq, "time": time.time(), "op": op, "args": args, "crc": _crc(op, args)},
-                          separators=(",", ":")) + "\n"
-        if self._fh is None:
-            new = not self.path.exists()
-            self._fh = open(self.path, "a", encoding="utf-8")
+        check_record(op, args, self.path)
+        if not self.folder.is_dir():
+            self.folder.mkdir(parents=True, exist_ok=True)
+            fsync_dir(self.folder.parent)
+        with _flocked(self.folder / LOCK_FILE):
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW, 0o644)
+            try:
+                new = os.fstat(fd).st_size == 0
+                self._cut_torn_tail(fd)
+                seq = max(self._durable_max(fd), int(self.floor())) + 1
+                line = json.dumps({"seq": seq, "time": time.time(), "op": op, "args": args,
+                                   "crc": _crc(op, args)}, separators=(",", ":")) + "\n"
+                os.write(fd, line.encode("utf-8"))
+                os.fsync(fd)
+                st = os.fstat(fd)
+                self._scan = ((st.st_ino, st.st_size, st.st_mtime_ns), seq)
+            finally:
+                os.close(fd)
             if new:
                 fsync_dir(self.folder)
-        self._fh.write(line)
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
         self._last_seq = seq
         return seq
 
+    def _cut_torn_tail(self, fd: int) -> None:
+        """Truncate a last line that has no newline (a crash mid-write; never acknowledged), with a note."""
+        size = os.fstat(fd).st_size
+        if size == 0 or os.pread(fd, 1, size - 1) == b"\n":
+            return
+        block = min(size, 1 << 20)
+        tail = os.pread(fd, block, size - block)
+        cut = tail.rfind(b"\n")
+        keep = size - block + cut + 1 if cut >= 0 else (0 if block == size else size)
+        os.ftruncate(fd, keep)
+        os.fsync(fd)
+        note = (f"{self.path}: its last line was torn (a crash mid-write; never acknowledged); "
+                f"{size - keep} bytes were cut before the next edit")
+        self.notes.append(note)
+        print(f"headpose: note: {note}", file=sys.stderr)
+        self._scan = None
+
+    def _durable_max(self, fd: int) -> int:
+        """The newest valid seq on disk (rescanned unless the file is exactly as this process left it)."""
+        st = os.fstat(fd)
+        ident = (st.st_ino, st.st_size, st.st_mtime_ns)
+        if self._scan is not None and self._scan[0] == ident:
+            return self._scan[1]
+        top = max((r["seq"] for r in self.records()), default=0)
+        self._scan = (ident, top)
+        return top
+
     @property
     def last_seq(self) -> int:
-        """Sequence number of the newest acknowledged record."""
-        return self._last_seq
+        """Sequence number of the newest durable record (on disk, or already applied to the store)."""
+        return max(max((r["seq"] for r in self.records()), default=0), int(self.floor()))
 
     def records(self, after: int = 0) -> Iterator[dict[str, Any]]:
         """Valid records with seq > after, in order; torn or corrupt lines are skipped."""
@@ -89,7 +136,7 @@ class Journal:
             for line in fh:
                 try:
                     rec = json.loads(line)
-                    if rec["crc"] != _crc(rec["op"], rec["args"]):
+                    if rec["crc"] != _crc(rec["op"], rec["args"]) or not isinstance(rec["seq"], int):
                         continue
                 except (ValueError, KeyError, TypeError):
                     continue
@@ -97,10 +144,51 @@ class Journal:
                     yield rec
 
     def close(self) -> None:
-        """Close the append handle."""
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
+        """Nothing stays open between appends (kept for the callers that close a journal)."""
+
+
+@contextlib.contextmanager
+def _flocked(path: Path) -> Iterator[None]:
+    """Hold an exclusive flock on `path` (opened without following a symlink) for the block."""
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as e:
+        raise InputError(f"cannot open the journal lock ({e.strerror})", path=path,
+                         hint="it must be a plain file inside the project (not a symlink)") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _whole(v: Any) -> bool:
+    """Whether `v` is an int (not a bool)."""
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def check_record(op: str, args: dict[str, Any], path: Path | None = None) -> None:
+    """Refuse a record whose frame numbers are negative or not whole, or whose points are not finite."""
+    for key in ("frame", "start", "stop", "frames", "n_points"):
+        v = args.get(key)
+        if key == "frames" and isinstance(v, list):
+            bad = [x for x in v if not _whole(x) or x < 0]
+            if bad:
+                raise InputError(f"journal record {op}: frames {bad[:3]} are not frame numbers >= 0", path=path)
+        elif v is not None and not (_whole(v) and v >= 0):
+            raise InputError(f"journal record {op}: {key} = {v!r} is not a whole number >= 0", path=path)
+    if _whole(args.get("start")) and _whole(args.get("stop")) and args["stop"] < args["start"]:
+        raise InputError(f"journal record {op}: stop {args['stop']} is before start {args['start']}", path=path)
+    xy = args.get("xy")
+    if xy is not None:
+        import numpy as np
+
+        try:
+            a = np.asarray(xy, float)
+        except (TypeError, ValueError):
+            raise InputError(f"journal record {op}: xy is not a list of points", path=path) from None
+        if np.isinf(a).any() or (np.abs(np.nan_to_num(a)) > 1e6).any():  # NaN: a point taken away
+            raise InputError(f"journal record {op}: xy holds points outside +-1e6 px", path=path)
 
 
 def replay_into(journal: Journal, store: Store) -> int:
@@ -111,6 +199,7 @@ def replay_into(journal: Journal, store: Store) -> int:
         return 0
     appliers = journal.appliers
     for rec in pending:
+        check_record(rec["op"], rec["args"] if isinstance(rec["args"], dict) else {}, journal.path)
         if rec["op"] not in appliers.single:
             raise InputError(f"journal record {rec['seq']} has unknown kind {rec['op']!r}",
                              path=journal.path, hint="upgrade headpose-workstation")

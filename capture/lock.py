@@ -10,6 +10,7 @@ seconds (default 30) and then refuses with one clear line.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import os
 import sys
@@ -52,14 +53,14 @@ def holder(root: str | os.PathLike) -> str:
 
 def held(root: str | os.PathLike) -> bool:
     """Whether this process holds the project's lock."""
-    return str((Path(root) / LOCK_FILE).resolve()) in _held
+    return str(Path(root).resolve() / LOCK_FILE) in _held
 
 
 @contextlib.contextmanager
 def project_lock(root: str | os.PathLike, command: str | None = None,
                  timeout_s: float | None = None) -> Iterator[None]:
     """Hold PROJECT/.lock exclusively for the block; waits up to `timeout_s`, then raises InputError."""
-    path = (Path(root) / LOCK_FILE).resolve()
+    path = Path(root).resolve() / LOCK_FILE  # the folder resolved, the lock file itself never followed
     key = str(path)
     with _guard:
         if key in _held:
@@ -77,8 +78,11 @@ def project_lock(root: str | os.PathLike, command: str | None = None,
 def _acquire(path: Path, command: str, timeout_s: float) -> int:
     """Open and flock the lock file (polling until `timeout_s`), then write our PID and command into it."""
     try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
     except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise InputError("the project lock is a symlink; refusing to follow it", path=path,
+                             hint="remove the symlink (the lock is a plain file the workstation makes)") from None
         raise InputError(f"cannot create the project lock ({e.strerror})", path=path,
                          hint="the project folder must be writable to change the project") from None
     deadline = time.monotonic() + timeout_s

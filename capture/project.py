@@ -113,13 +113,23 @@ class ProjectConfig:
 class Project:
     """An open project folder."""
 
-    replay_on_open = True  # False for a read-only session (gui --screenshot): opening never writes store.h5
+    replay_on_open = True  # False for a read-only session (gui --screenshot): opening never writes the project
 
-    def __init__(self, root: Path, config: ProjectConfig, store: Store) -> None:
+    def __init__(self, root: Path, config: ProjectConfig, store: Store, *, read_only: bool = False) -> None:
         self.root = root
         self.config = config
         self.store = store
-        self.journal = Journal(root / "journal", register_appliers())
+        self.read_only = read_only
+        self._base: dict | None = config.to_dict()  # project.toml as last read or written (the merge base)
+        self._scratch: Path | None = None
+        self.journal = Journal(root / "journal", register_appliers(), floor=self._applied_seq)
+
+    def _applied_seq(self) -> int:
+        """The store's applied journal sequence number (the floor of the next journal record)."""
+        try:
+            return int(self.store.attrs("/").get("journal_seq", 0))
+        except (InputError, OSError):
+            return 0
 
     # -- life cycle -----------------------------------------------------------------------------
     @classmethod
@@ -130,6 +140,11 @@ class Project:
         if (root / PROJECT_FILE).exists():
             raise InputError("a project already exists here", path=root / PROJECT_FILE,
                              hint="open it, or choose an empty folder")
+        held = [n for n in (STORE_FILE, "store", "media", "journal") if _holds_data(root / n)]
+        if held:
+            raise InputError(f"this folder holds a project's data ({', '.join(held)}) but no project.toml; "
+                             "nothing was changed", path=root,
+                             hint="put its project.toml back, or create the new project in an empty folder")
         config = ProjectConfig(name=name or root.name, rig=rig, board=board or Board())
         config.validate()
         root.mkdir(parents=True, exist_ok=True)
@@ -140,9 +155,14 @@ class Project:
         return cls(root, config, store)
 
     @classmethod
-    def open(cls, root: str | os.PathLike, *, replay: bool = True) -> Project:
-        """Open and validate a project; replays journalled edits newer than the store."""
+    def open(cls, root: str | os.PathLike, *, replay: bool = True, read_only: bool = False,
+             migrate: bool = False) -> Project:
+        """Open and validate a project; replays journalled edits newer than the store. `read_only` (info,
+        export, utterances list, corpus info, gui --screenshot) writes nothing at all: no migration, no
+        commit recovery, no replay, no folders or lock files. A schema-1 store is migrated only with
+        `migrate` (the `headpose migrate` command); otherwise it is refused with that hint."""
         root = Path(root)
+        read_only = read_only or not cls.replay_on_open
         if root.name == PROJECT_FILE:
             root = root.parent
         toml_path = root / PROJECT_FILE
@@ -168,21 +188,63 @@ class Project:
             if isinstance(e, InputError) and e.path:
                 raise
             raise InputError(f"project.toml has an invalid entry: {e}", path=toml_path) from None
-        store = Store(root / STORE_FILE)
-        project = cls(root, config, store)
-        if replay and cls.replay_on_open and project.pending_edits():
+        store = Store(root / STORE_FILE, migrate=migrate and not read_only, read_only=read_only)
+        project = cls(root, config, store, read_only=read_only)
+        if replay and not read_only and project.pending_edits():
             project.checkpoint()
         return project
 
     def save_config(self) -> None:
-        """Write project.toml atomically, holding the project lock (one writer at a time)."""
+        """Write project.toml atomically, holding the project lock (one writer at a time): read-modify-write,
+        merging this session's changes (since it last read the file) into what is on disk now, so a take
+        another process added meanwhile is kept."""
         self.config.validate()
+        if self.read_only:
+            raise InputError("this project was opened read-only", path=self.root / PROJECT_FILE)
         with project_lock(self.root):
-            _write_toml_atomic(self.root / PROJECT_FILE, self.config.to_dict())
+            mine = self.config.to_dict()
+            disk = _read_raw(self.root / PROJECT_FILE)
+            merged = merge3(self._base, mine, disk) if disk is not None and self._base is not None else mine
+            if merged != mine:
+                fresh = ProjectConfig.from_dict(merged)
+                fresh.validate()
+                for name in ("name", "rig", "board", "takes", "calibration_media", "stages", "schema_version"):
+                    setattr(self.config, name, getattr(fresh, name))
+                merged = self.config.to_dict()
+            _write_toml_atomic(self.root / PROJECT_FILE, merged)
+            self._base = merged
 
     def close(self) -> None:
-        """Release the journal handle."""
+        """Release the journal handle and any scratch view of pending edits."""
         self.journal.close()
+        if self._scratch is not None:
+            import shutil
+
+            shutil.rmtree(self._scratch, ignore_errors=True)
+            self._scratch = None
+
+    def with_pending_edits(self) -> Store:
+        """The store as it will be once the journal is replayed, without writing the project: pending edits
+        are applied to a scratch copy outside it (links to the unchanged files); the store itself when none."""
+        if not self.pending_edits():
+            return self.store
+        import tempfile
+
+        self._scratch = Path(tempfile.mkdtemp(prefix="headpose-view-"))
+        (self._scratch / STORE_FILE).symlink_to(self.store.path.resolve())
+        takes = self.store.shard_dir / "takes"
+        for take in self.store.take_names():
+            folder = self._scratch / "store" / "takes" / take
+            folder.mkdir(parents=True)
+            for child in self.store.child_names(take):
+                (folder / f"{child}.h5").symlink_to((takes / take / f"{child}.h5").resolve())
+        view = Store(self._scratch / STORE_FILE)
+        try:
+            replay_into(self.journal, view)  # a transaction replaces the links, never the files behind them
+        except (KeyError, TypeError, IndexError, AttributeError) as e:
+            raise InputError(f"a journal record has bad fields ({type(e).__name__}: {e})",
+                             path=self.journal.path, hint="remove or fix that line") from None
+        return view
 
     # -- paths and takes ------------------------------------------------------------------------
     @property
@@ -244,6 +306,8 @@ class Project:
         """Apply journalled edits to store.h5 now (also done on open), holding the project lock."""
         if not self.pending_edits():
             return 0
+        if self.read_only:
+            return 0  # a read-only session applies nothing (see with_pending_edits for a view of them)
         with project_lock(self.root):
             try:
                 return replay_into(self.journal, self.store)
@@ -272,6 +336,43 @@ def _write_toml_atomic(path: Path, data: dict) -> None:
             os.unlink(tmp)
         raise
     fsync_dir(path.parent)
+
+
+_MISSING = object()
+
+
+def merge3(base: dict, mine: dict, disk: dict, depth: int = 2) -> dict:
+    """Three-way merge of project.toml dicts: keys this session changed since `base` come from `mine`, the
+    rest from `disk` (another process's changes kept); tables merge key by key down to `depth` levels."""
+    out = {}
+    for k in [*disk, *(k for k in mine if k not in disk), *(k for k in base if k not in disk and k not in mine)]:
+        b, m, d = base.get(k, _MISSING), mine.get(k, _MISSING), disk.get(k, _MISSING)
+        if m == b:
+            v = d
+        elif d == b or d == m:
+            v = m
+        elif depth > 0 and all(isinstance(x, dict) for x in (m, d)):
+            v = merge3(b if isinstance(b, dict) else {}, m, d, depth - 1)
+        else:
+            v = m  # both changed the same entry: this session's edit wins
+        if v is not _MISSING:
+            out[k] = v
+    return out
+
+
+def _read_raw(path: Path) -> dict | None:
+    """project.toml as a dict, or None when it is missing or unreadable (then this session's copy is written)."""
+    try:
+        return ProjectConfig.from_dict(tomllib.loads(path.read_text(encoding="utf-8"))).to_dict()
+    except (OSError, ValueError, TypeError, KeyError):
+        return None
+
+
+def _holds_data(path: Path) -> bool:
+    """Whether a file exists at `path`, or a folder with anything in it."""
+    if path.is_symlink() or path.is_file():
+        return True
+    return path.is_dir() and any(path.iterdir())
 
 
 def _drop_none(d: Any) -> Any:

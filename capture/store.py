@@ -104,18 +104,20 @@ class Store:
     (capture.store_migrate; the old file is kept as store.v1.h5); an interrupted commit is rolled forward.
     """
 
-    def __init__(self, path: str | os.PathLike, *, migrate: bool = True) -> None:
+    def __init__(self, path: str | os.PathLike, *, migrate: bool = True, read_only: bool = False) -> None:
         self.path = Path(path)
         self.shard_dir = self.path.with_suffix("")
-        self.validate(migrate=migrate)
+        self.read_only = read_only
+        self.validate(migrate=migrate and not read_only)
 
     @classmethod
     def create(cls, path: str | os.PathLike) -> Store:
-        """Write an empty store with the current schema version."""
+        """Write an empty store with the current schema version (refusing to replace any existing one)."""
         path = Path(path)
         shard_dir = path.with_suffix("")
-        if shard_dir.exists():
-            shutil.rmtree(shard_dir)
+        if path.exists() or any(shard_dir.glob("takes/*/*.h5")):
+            raise InputError("a store already exists here; it was left untouched", path=path,
+                             hint="open the project instead, or choose an empty folder")
         with new_h5(path) as f:
             init_root(f)
         (shard_dir / "takes").mkdir(parents=True, exist_ok=True)
@@ -130,7 +132,15 @@ class Store:
             migrate_v1(self)
             version = file_schema(self.path)
         if version < SCHEMA_VERSION:
-            raise InputError(f"store has schema {version}; open it with migration enabled", path=self.path)
+            raise InputError(f"store has schema {version} and needs migrating to schema {SCHEMA_VERSION}; "
+                             "nothing was changed", path=self.path,
+                             hint=f"run `headpose migrate {self.path.parent}` (it keeps a backup)")
+        if self.read_only:  # a reader recovers nothing and creates no lock file
+            if (self.shard_dir / MANIFEST).exists():
+                raise InputError("the store has an unfinished commit (a writer was interrupted); nothing was "
+                                 "changed", path=self.shard_dir / MANIFEST,
+                                 hint=f"run `headpose migrate {self.path.parent}` to finish it")
+            return
         roll_forward(self.shard_dir)
 
     def shard_path(self, name: str) -> Path:
@@ -251,7 +261,11 @@ def writer_lock(shard_dir: Path, blocking: bool = True) -> Iterator[bool]:
             return
         if entry[1] == 0:
             shard_dir.mkdir(parents=True, exist_ok=True)
-            fd = os.open(shard_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fd = os.open(shard_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+            except OSError as e:
+                raise InputError(f"cannot open the store's writer lock ({e.strerror})", path=shard_dir / LOCK_FILE,
+                                 hint="it must be a plain file inside the project (not a symlink)") from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
             except BlockingIOError:
@@ -286,16 +300,40 @@ def _recover(shard_dir: Path) -> None:
     """Roll an interrupted commit forward and delete temp files no commit refers to."""
     manifest = shard_dir / MANIFEST
     if manifest.exists():
-        try:
-            plan = json.loads(manifest.read_text(encoding="utf-8"))
-        except ValueError:
-            raise InputError("commit manifest is damaged; it was left untouched", path=manifest,
-                             hint="restore the store from a backup") from None
+        plan = read_manifest(manifest)
         _apply_plan(shard_dir.parent, plan)
         manifest.unlink()
         fsync_dir(shard_dir)
     for tmp in shard_dir.glob("takes/*/*.tmp"):
         tmp.unlink()
+
+
+def read_manifest(manifest: Path) -> dict[str, Any]:
+    """A commit manifest, refused (never acted on) unless it is a JSON object whose `replace` and `remove`
+    lists name only store files: store.h5 or a shard store/takes/<take>/<child>.h5, inside the project."""
+    root = manifest.parent.parent
+    try:
+        plan = json.loads(manifest.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError, OSError):
+        raise InputError("commit manifest is damaged; it was left untouched", path=manifest,
+                         hint="restore the store from a backup") from None
+    if not isinstance(plan, dict):
+        raise InputError("commit manifest is not a JSON object; it was left untouched", path=manifest)
+    shard_dir = manifest.parent.name
+    for key in ("replace", "remove"):
+        names = plan.get(key, [])
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise InputError(f"commit manifest: {key!r} is not a list of file names; it was left untouched",
+                             path=manifest)
+        for rel in names:
+            parts = Path(rel).parts
+            ok = (not Path(rel).is_absolute() and ".." not in parts and rel.endswith(".h5") and
+                  (parts == (f"{shard_dir}.h5",) or (len(parts) == 4 and parts[:2] == (shard_dir, "takes"))))
+            target = (root / rel).resolve() if ok else None
+            if not ok or (root.resolve() not in target.parents):
+                raise InputError(f"commit manifest names {rel!r}, which is not a file of this store; nothing "
+                                 "was acted on", path=manifest, hint="remove the manifest or restore a backup")
+    return plan
 
 
 def _apply_plan(root: Path, plan: dict[str, Any]) -> None:

@@ -28,6 +28,11 @@ def migrate_v1(store: Store) -> None:
     src = store.path
     building = src.with_suffix(".migrating")
     tmp_project = src.with_suffix(".h5.tmp")
+    shards = sorted(store.shard_dir.glob("takes/*/*.h5"))
+    if shards:
+        raise InputError(f"store.h5 says schema 1, but {store.shard_dir.name}/ already holds {len(shards)} "
+                         "shard(s) of a schema-2 store; nothing was changed", path=src,
+                         hint="set store.h5's schema_version back to 2, or restore store.h5 from a backup")
     for leftover in (building, store.shard_dir):
         if leftover.exists():
             shutil.rmtree(leftover)  # an earlier migration that never committed (store.h5 is still v1)

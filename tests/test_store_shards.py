@@ -219,7 +219,9 @@ def test_v1_store_migrates_bit_for_bit_and_keeps_the_old_file(tmp_path):
     with h5py.File(store_path, "r") as f:
         want = _all_objects(f)
     (tmp_path / "p" / "store.migrating").mkdir()  # leftovers of an interrupted earlier attempt
-    q = Project.open(tmp_path / "p")
+    with pytest.raises(InputError, match="headpose migrate"):  # only `headpose migrate` migrates
+        Project.open(tmp_path / "p")
+    q = Project.open(tmp_path / "p", migrate=True)
     assert _digest(tmp_path / "p" / "store.v1.h5") == digest_v1
     assert q.store.attrs("/")["schema_version"] == SCHEMA_VERSION and q.store.attrs("/")["journal_seq"] == 4
     assert (tmp_path / "p" / "store" / "takes" / "T02" / "A_centre.h5").exists()

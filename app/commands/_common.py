@@ -70,12 +70,12 @@ def emit(args: argparse.Namespace, obj: Any, text: Callable[[Any], None], code: 
     return code
 
 
-def open_project(path: str, *, replay: bool = True):
+def open_project(path: str, *, replay: bool = True, read_only: bool = False):
     """Open a project for a command (errors become one-line messages in app.cli); read-only commands pass
-    replay=False so they never write store.h5."""
+    read_only=True so they never write the project (no migration, replay, recovery or lock files)."""
     from capture.project import Project
 
-    return Project.open(path, replay=replay)
+    return Project.open(path, replay=replay, read_only=read_only)
 
 
 # -- argparse type helpers: each refuses bad text with argparse's one-line usage error (exit 2) --------
@@ -124,22 +124,12 @@ def existing_file(text: str) -> str:
 
 
 def check_output(out: str | os.PathLike, inputs: Iterable[str | os.PathLike | None], *, force: bool = False,
-                 what: str = "--out") -> Path:
-    """`out` as a Path once it is safe to write: never an input (same path or inode), never an existing
-    file unless `force`."""
-    from capture.ingest import same_file
-    from geometry.errors import InputError
+                 what: str = "--out", suffix: str | None = None) -> Path:
+    """The final `out` (with the `suffix` a writer adds) once it is safe to write: the one output rule of
+    capture/outputs.py (never a managed project path, never an input, an existing file only with `force`)."""
+    from capture.outputs import resolve_output
 
-    p = Path(out).expanduser()
-    for src in inputs:
-        if src is not None and same_file(p, Path(src).expanduser()):
-            raise InputError(f"{what} {out} is also an input; it would be overwritten",
-                             hint="write the result to another file")
-    if p.is_dir() and not force:
-        raise InputError(f"{what} {out} is a folder", hint="give a file name")
-    if p.exists() and not force:
-        raise InputError(f"{what} {out} already exists", hint="pass --force to overwrite it, or choose another name")
-    return p
+    return resolve_output(out, inputs, force=force, suffix=suffix, what=what)
 
 
 def add_force(p: argparse.ArgumentParser) -> None:

@@ -126,6 +126,10 @@ def _build(args: argparse.Namespace) -> dict:
             project.close()
     if not (args.images and args.landmarks and args.out):
         raise InputError("aam build needs PROJECT --camera C, or --images, --landmarks and --out")
-    check_output(args.out, [*glob.glob(args.images), *glob.glob(args.landmarks)], force=args.force)
+    from capture.outputs import atomic_output
+
+    out = check_output(args.out, [*glob.glob(args.images), *glob.glob(args.landmarks)], force=args.force)
     check_landmarks(args.landmarks)
-    return job.build_from_files(args.images, args.landmarks, args.out, **opts)
+    with atomic_output(out) as tmp:
+        res = job.build_from_files(args.images, args.landmarks, str(tmp), **opts)
+    return {**res, "model": str(out)}

@@ -21,11 +21,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from capture.outputs import atomic_output
     from learning.features.align import align_file, write_alignment
 
-    check_output(args.out, [args.audio, args.transcript], force=args.force)
+    args.out = str(check_output(args.out, [args.audio, args.transcript], force=args.force))
     al = align_file(args.audio, args.transcript)
-    write_alignment(al, args.out, args.format)
+    with atomic_output(args.out) as tmp:
+        write_alignment(al, tmp, args.format)
     for w in al.oov:
         print(f"headpose: note: '{w}' is not in the pronouncing dictionary; aligned as "
               f"'{al.substitutions.get(w)}'", file=sys.stderr)

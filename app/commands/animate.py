@@ -23,9 +23,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from app.jobs.animate import animate
+    from capture.outputs import atomic_output
 
     out = check_output(args.out, [args.motion, args.audio, args.mesh], force=args.force)
-    info = animate(args.motion, out, audio=args.audio, mesh=args.mesh, fps=args.fps, utterance=args.utterance)
+    with atomic_output(out) as tmp:
+        info = animate(args.motion, tmp, audio=args.audio, mesh=args.mesh, fps=args.fps, utterance=args.utterance)
+    info["path"] = str(out)
     if args.json:
         emit_json(info)
     else:

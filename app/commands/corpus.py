@@ -41,12 +41,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from app.jobs.corpus import Settings
+    from app.jobs.corpus import Settings, corpus_out
 
     project = open_project(args.project)
-    if args.out:
-        check_output(args.out, [project.store.path, project.root / "project.toml"], force=args.force)
     st = Settings.for_project(project, out=args.out, seed=args.seed, preset=args.preset, pose_source=args.pose_source)
+    what = "--out" if args.out else ("[stages.corpus] out" if st.out else "the corpus file")
+    out = corpus_out(project, st.out)  # --out, the project's setting, or exports/corpus.h5: one rule for all
+    st.out = str(check_output(out, [project.store.path, project.root / "project.toml"], force=args.force,
+                              what=what))
     res = run_stage("corpus", project, st, quiet=args.quiet or args.json)
     return emit(args, res, _print_export)
 

@@ -35,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
     from learning.evaluate import compact
 
     if args.out:
-        check_output(args.out, [*(args.truth or []), *(args.pred or []), args.corpus], force=args.force)
+        args.out = str(check_output(args.out, [*(args.truth or []), *(args.pred or []), args.corpus],
+                                    force=args.force))
     if args.truth or args.pred:
         if not (args.truth and args.pred):
             raise InputError("--truth and --pred go together", hint="give both sets of .npz files")
@@ -51,7 +52,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         raise InputError("nothing to evaluate", hint="give RUN_DIR --corpus CORPUS.h5, or --truth T.npz --pred P.npz")
     if args.out:
-        with open(args.out, "w", encoding="utf-8") as fh:
+        from capture.outputs import atomic_output
+
+        with atomic_output(args.out) as tmp, open(tmp, "w", encoding="utf-8") as fh:
             json.dump(result, fh, default=_plain)
     if args.json:
         emit_json(compact(result))

@@ -22,11 +22,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from app.commands._common import check_output
     from app.jobs.export import export_landmarks
+    from capture.outputs import atomic_output
 
-    project = open_project(args.project, replay=False)   # read-only: never writes the store
+    project = open_project(args.project, read_only=True)   # read-only: never writes the project
     try:
-        out = export_landmarks(project, args.take, args.camera, args.out, force=args.force)
+        path = check_output(args.out, [], force=args.force, what="export file")
+        if path.suffix.lower() not in (".npz", ".csv"):
+            from geometry.errors import InputError
+
+            raise InputError(f"unknown export format {path.suffix or '(none)'!r}", path=path,
+                             hint="name the file .npz (for code) or .csv (for spreadsheets)")
+        project.store = project.with_pending_edits()  # pending edits shown, never written to the project
+        with atomic_output(path) as tmp:
+            out = export_landmarks(project, args.take, args.camera, str(tmp), force=True)
+        out["out"] = str(path)
     finally:
         project.close()
     if args.json:

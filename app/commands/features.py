@@ -7,6 +7,7 @@ import sys
 from fractions import Fraction
 
 from app.commands._common import add_force, check_output, emit_json, existing_file
+from capture.outputs import atomic_output
 from capture.rates import RATES, THESIS_RATE
 
 COMMAND = "features"
@@ -38,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from learning.features.io import load_audio
 
     fps = parse_rate(args.fps)
-    check_output(args.out, [args.audio], force=args.force)
+    args.out = str(check_output(args.out, [args.audio], force=args.force, suffix=".npy"))  # numpy adds .npy
     from capture.media import wav_truncation_warning
 
     a = load_audio(args.audio)
@@ -51,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     feat = extract(args.kind, a.samples, cfg, n_frames)
     elapsed = max(time.perf_counter() - t0, 1e-9)
-    np.save(args.out, np.asarray(feat, np.float32))
+    with atomic_output(args.out) as tmp:
+        np.save(tmp, np.asarray(feat, np.float32))
     out = {"out": args.out, "kind": args.kind, "preset": args.preset, "frames": int(feat.shape[0]),
            "dims": int(feat.shape[1]), "fps": rate_label(fps),
            "fps_exact": f"{fps.numerator}/{fps.denominator}", "window_samples": cfg.window_samples,

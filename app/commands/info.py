@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
     from app.demo.truth import demo_truth
     from app.jobs.info import summarize
 
-    project = open_project(args.project, replay=False)  # read-only: never writes store.h5
+    project = open_project(args.project, read_only=True)  # read-only: never writes the project
     info = summarize(project, demo_truth(project))  # a demo's truth stands in for pose not yet reconstructed
     if args.json:
         emit_json(info)

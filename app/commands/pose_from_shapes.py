@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         suggest_neutral_span,
     )
 
-    check_output(args.out, [args.shapes], force=args.force)
+    args.out = str(check_output(args.out, [args.shapes], force=args.force, suffix=".npz"))  # numpy adds .npz
     shapes = load_shapes(args.shapes)
     if args.reference == "auto":
         start, stop = suggest_neutral_span(shapes, min(args.reference_frames, len(shapes)))
@@ -78,12 +78,12 @@ def run(args: argparse.Namespace) -> int:
         except ValueError:
             raise InputError(f"--stable {args.stable!r} is not a comma-separated list of indices") from None
     pose = separate(shapes, reference, stable)
-    try:
-        np.savez(args.out, rotation=pose.angles_deg, translation=pose.translation_mm,
+    from capture.outputs import atomic_output
+
+    with atomic_output(args.out) as tmp:
+        np.savez(tmp, rotation=pose.angles_deg, translation=pose.translation_mm,
                  deformation=pose.deformation_mm, reference=reference, stable=np.asarray(stable),
                  valid=pose.valid, reference_span=np.array([start, stop]))
-    except OSError as e:
-        raise InputError(f"cannot write ({e.strerror})", path=args.out) from None
     summary = {"frames": pose.counts, "reference_span": [start, stop], "stable": stable,
                "stable_residual_mm_mean": float(np.nanmean(pose.stable_residual_mm)) if pose.valid.any() else None,
                "pose": pose_statistics(pose.angles_deg, pose.translation_mm), "out": args.out}

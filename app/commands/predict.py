@@ -38,6 +38,10 @@ def run(args: argparse.Namespace) -> int:
     src = Path(args.source)
     inputs = [src, Path(args.run_dir)] + ([Path(run_.config["corpus"])] if run_.config.get("corpus") else [])
     out = _checked_out(Path(args.out), inputs, args.force)
+    from app.commands._common import check_output
+    from capture.outputs import atomic_output
+
+    out = check_output(out, [i for i in inputs if not i.is_dir()], force=args.force)
     if not 1 <= args.samples <= 1000:
         from geometry.errors import InputError
 
@@ -57,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
         for note in info.pop("notes"):
             print(f"headpose: note: {note}", file=sys.stderr)
         summary.update(utterances=1, **info)
-    np.savez_compressed(out, **arrays)
+    with atomic_output(out) as tmp:
+        np.savez_compressed(tmp, **arrays)
     if args.json:
         emit_json(summary)
     else:

@@ -35,9 +35,9 @@ def run(args: argparse.Namespace) -> int:
     from capture.utterance_import import from_csv, from_textgrid, import_rows
     from capture.utterances import read_table
 
-    project = open_project(args.project)
-    if args.action == "list":
-        rows = read_table(project.store)
+    project = open_project(args.project, read_only=args.action == "list")
+    if args.action == "list":  # read-only: pending edits are shown from a scratch copy, never written
+        rows = read_table(project.with_pending_edits())
         if args.json:
             emit_json({"utterances": rows})
         else:

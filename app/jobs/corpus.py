@@ -99,6 +99,16 @@ def corpus_file(project: Project) -> Path:
     return path
 
 
+def corpus_out(project: Project, out: str | Path | None) -> Path:
+    """The corpus file to write: `out`, else exports/corpus.h5 (checked to lie inside the project, through any
+    symlink); never a managed project path (store, media, journal, project.toml)."""
+    from capture.outputs import final_name, inside, refuse_managed
+
+    path = final_name(out) if out else inside(project.root, CORPUS, "the corpus file")
+    refuse_managed(path, "the corpus file")
+    return path
+
+
 def take_audio(project: Project, take: str, subject: str, gt: Any = None) -> np.ndarray:
     """16 kHz mono audio of one subject in one take (store, then media file, then ground truth)."""
     from learning.features.io import load_audio
@@ -339,14 +349,17 @@ def export_corpus(project: Project, ctx: JobContext, *, out: str | Path | None =
     for it in items:
         it.split = splits[it.group]
     ctx.report(0.85, "writing corpus")
-    out = Path(out) if out else project.root / CORPUS
+    out = corpus_out(project, out)
     provenance = {"stage": STAGE, "project": str(project.root), "pose_source": st["pose_source"],
                   "preset": st["preset"], "seed": int(st["seed"]), "max_gap_frames": int(st["max_gap_frames"]),
                   "dropped_missing_pose": report["dropped_missing_pose"],
                   "split_at_missing_pose": report["split_at_missing_pose"],
                   **({} if report["pose"] else {"no_pose": report["notes"][0]}),
                   "test_fraction": st["test_fraction"], "val_fraction": st["val_fraction"]}
-    export(out, items, seed=int(st["seed"]), provenance=provenance, fps=project.config.rig.fps)
+    from capture.outputs import atomic_output
+
+    with atomic_output(out) as tmp:  # a full disk or an error leaves no partial corpus behind
+        export(tmp, items, seed=int(st["seed"]), provenance=provenance, fps=project.config.rig.fps)
     ctx.report(1.0, "corpus written")
     summary = info(out)
     res = {"corpus": str(out), "utterances": len(items), "frames": summary["frames"],
