@@ -57,22 +57,42 @@ def main(argv: list[str] | None = None) -> int:
         with _writer_lock(args):
             return int(args._run(args) or 0)
     except InputError as e:
-        print(f"headpose: error: {e}", file=sys.stderr)
+        print(f"headpose: error: {_one_line(e)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("headpose: interrupted", file=sys.stderr)
         return 130
     except OSError as e:
+        if _disk_full(e):
+            return 1
         where = f"{e.filename}: " if getattr(e, "filename", None) else ""
-        print(f"headpose: error: {where}{e.strerror or e}", file=sys.stderr)
+        print(f"headpose: error: {where}{_one_line(e.strerror or e)}", file=sys.stderr)
         return 1
     except Exception as e:  # noqa: BLE001 - a bug: still one line, never a traceback for the user
+        if _disk_full(e):  # HDF5 reports a full disk as "... requested and ... written" (errno 28)
+            return 1
         if os.environ.get("HEADPOSE_TRACEBACK"):
             raise
         first = str(e).splitlines()[0] if str(e) else ""
         print(f"headpose: internal error: {type(e).__name__}: {first} (please report it; "
               "HEADPOSE_TRACEBACK=1 shows the traceback)", file=sys.stderr)
         return 70
+
+
+def _one_line(e: object) -> str:
+    """A message on one line (a library's message may span several)."""
+    return " ".join(str(e).split())
+
+
+def _disk_full(e: BaseException) -> bool:
+    """Print the one line of a full disk (the file, the space free) when `e` is one; whether it was."""
+    from capture.outputs import disk_full, is_disk_full
+
+    if not is_disk_full(e):
+        return False
+    path = getattr(e, "filename", None) or "the output"
+    print(f"headpose: error: {_one_line(disk_full(path))}", file=sys.stderr)
+    return True
 
 
 def _writer_lock(args: argparse.Namespace) -> contextlib.AbstractContextManager:

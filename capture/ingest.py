@@ -20,10 +20,13 @@ import soundfile as sf
 from capture.media import VideoReader, extract_audio, read_audio, resample, wav_truncation_warning
 from capture.project import MediaRef, Project, Take
 from capture.project_schema import check_name
-from capture.sync import audio_offset, timecode_offsets
+from capture.sync import audio_offset, check_audible, timecode_offsets
 from geometry.errors import InputError
 
 CHUNK = 1 << 20
+MIN_AUDIO_RATE_HZ = 8000  # below this a file is no speech recording (a 1 Hz WAV is refused)
+SYNC_REFERENCE_S = 300.0  # the camera's scratch audio used for sync: its first 5 minutes
+SYNC_MAX_LAG_S = 60.0
 
 
 def fingerprint(path: Path) -> str:
@@ -60,6 +63,9 @@ def probe_audio(path: Path, expected_rate: int | None = None, channels: int = 1)
         raise InputError(f"not a readable audio file ({e})", path=path) from None
     if meta.frames == 0:
         raise InputError("the audio file is empty", path=path)
+    if meta.samplerate < MIN_AUDIO_RATE_HZ:
+        raise InputError(f"the audio is sampled at {meta.samplerate} Hz, below {MIN_AUDIO_RATE_HZ} Hz; it is no "
+                         "speech recording", path=path, hint="give the subject's lavalier WAV (16 kHz or more)")
     if meta.channels != channels:
         raise InputError(f"expected {channels} channel(s) per lavalier file, found {meta.channels}", path=path,
                          hint="split the file into one mono WAV per subject, or name the channel to use")
@@ -129,16 +135,22 @@ def import_take(project: Project, name: str, cameras: dict[str, str], audio: dic
     if len(counts) > 1:
         warnings.append(f"streams have different frame counts {sorted(counts)}; the take spans {frames} frames")
     take = Take(name=name, frames=int(frames), scene=scene)
-    for cam in cameras:
-        rel = _place(project, vpaths[cam], dests.get(vpaths[cam]), mode)
-        take.cameras[cam] = MediaRef(path=rel, start_timecode=vinfo[cam]["timecode"] or None,
-                                     offset_frames=int(offsets[cam]), info=vinfo[cam])
-    for subj in audio:
-        rel = _place(project, apaths[subj], dests.get(apaths[subj]), mode)
-        info = {**ainfo[subj], "offset_s": aoff.get(subj, 0.0), "sync_confidence": aconf.get(subj, 0.0)}
-        take.audio[subj] = MediaRef(path=rel, offset_frames=int(round(aoff.get(subj, 0.0) * float(rig.frame_rate))),
-                                    info=info)
-    project.add_take(take, replace=replace)
+    placed: list[Path] = []  # files this import put in the project (removed again if it fails)
+    try:
+        for cam in cameras:
+            rel = _place(project, vpaths[cam], dests.get(vpaths[cam]), mode, placed)
+            take.cameras[cam] = MediaRef(path=rel, start_timecode=vinfo[cam]["timecode"] or None,
+                                         offset_frames=int(offsets[cam]), info=vinfo[cam])
+        for subj in audio:
+            rel = _place(project, apaths[subj], dests.get(apaths[subj]), mode, placed)
+            info = {**ainfo[subj], "offset_s": aoff.get(subj, 0.0), "sync_confidence": aconf.get(subj, 0.0)}
+            take.audio[subj] = MediaRef(path=rel, info=info,
+                                        offset_frames=int(round(aoff.get(subj, 0.0) * float(rig.frame_rate))))
+        project.add_take(take, replace=replace)
+    except BaseException:
+        for p in placed:  # a failed import (a full disk, say) leaves no file behind, so a retry works
+            p.unlink(missing_ok=True)
+        raise
     if tracks:
         _store_tracks(project, name, {s: (tracks[s][0], aoff[s]) for s in tracks})
     return ImportReport(name, {c: int(o) for c, o in offsets.items()}, aoff, aconf, warnings)
@@ -182,8 +194,11 @@ def _audio_offsets(vpaths: dict[str, Path], apaths: dict[str, Path], video_offse
             offsets[subj], conf[subj] = 0.0, 0.0
             continue
         cam, ref = scratch
-        sig, _ = read_audio(apaths[subj], 16000)
-        res = audio_offset(ref, sig, 16000, max_lag_s=min(60.0, len(ref) / 16000))
+        check_audible(ref, str(vpaths[cam]))
+        max_lag_s = min(SYNC_MAX_LAG_S, len(ref) / 16000)
+        sig = read_head(apaths[subj], len(ref) / 16000 + max_lag_s)  # bounded: never the whole recording
+        check_audible(sig, str(apaths[subj]))
+        res = audio_offset(ref, sig, 16000, max_lag_s=max_lag_s)
         offsets[subj] = float(res.lag_s + video_offsets[cam] / fps)
         conf[subj] = float(res.confidence)
     return offsets, conf
@@ -217,7 +232,11 @@ def _container_offset(path: Path, vpaths: dict[str, Path], video_offsets: dict[s
     if scratch is None:
         return 0.0, 0.0
     cam, ref = scratch
-    res = audio_offset(ref, track, 16000, max_lag_s=min(60.0, len(ref) / 16000))
+    check_audible(ref, str(vpaths[cam]))
+    max_lag_s = min(SYNC_MAX_LAG_S, len(ref) / 16000)
+    head = track[: int((len(ref) / 16000 + max_lag_s) * 16000)]
+    check_audible(head, str(path))
+    res = audio_offset(ref, head, 16000, max_lag_s=max_lag_s)
     return float(res.lag_s + video_offsets[cam] / fps), float(res.confidence)
 
 
@@ -228,8 +247,21 @@ def _scratch_audio(vpaths: dict[str, Path]) -> tuple[str, np.ndarray] | None:
             data, rate = extract_audio(vp)
         except InputError:
             continue
-        return cam, resample(data.mean(axis=1), rate, 16000)
+        head = data[: int(SYNC_REFERENCE_S * rate)]  # the first minutes are enough to find the offset
+        return cam, resample(head.mean(axis=1), rate, 16000)
     return None
+
+
+def read_head(path: Path, seconds: float, rate_hz: int = 16000) -> np.ndarray:
+    """The first `seconds` of a mono audio file at `rate_hz`, read in blocks (bounded memory, whatever the
+    file's length)."""
+    try:
+        meta = sf.info(str(path))
+    except (sf.LibsndfileError, RuntimeError):
+        return read_audio(path, rate_hz)[0][: int(seconds * rate_hz)]
+    n = min(meta.frames, int(np.ceil(seconds * meta.samplerate)))
+    data, rate = sf.read(str(path), frames=n, dtype="float32", always_2d=True)
+    return np.asarray(resample(data.mean(axis=1), rate, rate_hz), np.float32)
 
 
 def _store_tracks(project: Project, take: str, tracks: dict[str, tuple[np.ndarray, float]],
@@ -255,7 +287,7 @@ def _destinations(project: Project, take: str, sources: list[Path], mode: str, r
     if len(set(dests.values())) != len(dests):
         raise InputError("two imported files have the same name", hint="rename one, or import by reference")
     for src, dest in dests.items():
-        if dest.exists() and not same_file(src, dest) and not replace:
+        if dest.exists() and not same_file(src, dest) and not same_content(src, dest) and not replace:
             raise InputError("a different file of this name is already in the project", path=dest,
                              hint="pass --replace to replace it, or rename the file")
     return dests
@@ -269,14 +301,23 @@ def same_file(a: Path, b: Path) -> bool:
         return False
 
 
-def _place(project: Project, src: Path, dest: Path | None, mode: str) -> str:
+def same_content(a: Path, b: Path) -> bool:
+    """Whether two files have the same size and fingerprint (a copy an earlier import already placed)."""
+    try:
+        return a.stat().st_size == b.stat().st_size and fingerprint(a) == fingerprint(b)
+    except OSError:
+        return False
+
+
+def _place(project: Project, src: Path, dest: Path | None, mode: str, placed: list[Path] | None = None) -> str:
     """Reference, copy or link a media file (into a unique temp name, renamed over `dest`); returns the
-    path stored in project.toml."""
+    path stored in project.toml. A new file is added to `placed`; a full disk is one line naming the file."""
     if mode == "reference" or dest is None:
         return project.relative(src)
     dest.parent.mkdir(parents=True, exist_ok=True)
-    if same_file(src, dest):
+    if same_file(src, dest) or (dest.exists() and same_content(src, dest)):
         return project.relative(dest)
+    existed = dest.exists() or dest.is_symlink()
     fd, tmp_name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
     os.close(fd)
     tmp = Path(tmp_name)
@@ -290,6 +331,14 @@ def _place(project: Project, src: Path, dest: Path | None, mode: str) -> str:
             except OSError:
                 tmp.symlink_to(src)
         os.replace(tmp, dest)
+        if not existed and placed is not None:
+            placed.append(dest)
+    except OSError as e:
+        from capture.outputs import disk_full, is_disk_full
+
+        if is_disk_full(e):
+            raise disk_full(dest, needed=src.stat().st_size) from None
+        raise
     finally:
         if tmp.is_symlink() or tmp.exists():
             tmp.unlink()
@@ -326,16 +375,20 @@ def relink(project: Project, take_name: str, stream: str, new_path: str | os.Pat
     if not new.is_file():
         raise InputError("file not found", path=new)
     ref = refs[stream]
+    probed = None
     if force and refs is take.cameras:  # a changed file is accepted, but it must still be a readable video
-        probe_video(new)
+        probed = probe_video(new)
     elif force:
-        probe_audio(new)
+        probed = probe_audio(new, project.config.rig.audio_rate_hz)
     if ref.info.get("hash") and fingerprint(new) != ref.info["hash"] and not force:
         raise InputError("this file's content differs from the one imported", path=new,
                          hint="pick the original file, or relink with --force to accept a changed file")
     ref.path = project.relative(new)
-    if force:
-        ref.info.update(size=new.stat().st_size, hash=fingerprint(new))
+    if probed is not None:  # the new file's rate, frames and duration replace the old file's
+        ref.info.pop("resampled_from", None)
+        ref.info.update(probed)
+        if refs is take.cameras:
+            take.frames = max(int(r.offset_frames) + int(r.info.get("frames", 0)) for r in take.cameras.values())
     project.save_config()
     return ref
 

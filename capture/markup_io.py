@@ -49,22 +49,32 @@ def validate(raw: dict, path: str | os.PathLike = MARKUP_FILE) -> dict:
     path = Path(path)
     raw = {k: v for k, v in raw.items() if v is not None and not (isinstance(v, list | dict) and not v)}
     try:
-        name, n = str(raw["name"]), int(raw["n_points"])
-    except (KeyError, TypeError, ValueError):
-        raise InputError("markup needs a name and an integer n_points", path=path,
+        name, n = raw["name"], raw["n_points"]
+    except KeyError:
+        n = name = None
+    if not isinstance(name, str) or not isinstance(n, int) or isinstance(n, bool):
+        raise InputError("markup needs a name (text) and a whole-number n_points", path=path,
                          hint='start the file with name = "..." and n_points = N') from None
-    if n < 3:
-        raise InputError(f"n_points is {n}; a markup needs at least 3 points", path=path)
+    if not 3 <= n <= 100_000:
+        raise InputError(f"n_points is {n}; a markup has 3..100000 points", path=path)
     out: dict[str, Any] = {"name": name, "n_points": n}
     names = raw.get("point_names")
     if names is not None:
+        if not isinstance(names, list) or not all(isinstance(s, str) for s in names):
+            raise InputError(f"point_names = {names!r} is not a list of names", path=path,
+                             hint="give one distinct name per point, in point order")
         if len(names) != n or len(set(names)) != n:
             raise InputError(f"point_names has {len(names)} names ({len(set(names))} distinct) for {n} points",
                              path=path, hint="give one distinct name per point, in point order")
         out["point_names"] = [str(s) for s in names]
     groups = {}
+    if not isinstance(raw.get("groups") or {}, dict):
+        raise InputError("groups is not a table of [start, stop] ranges", path=path)
     for g, span in (raw.get("groups") or {}).items():
-        a, b = _ints(span, f"groups.{g}", n + 1, path)
+        span = _ints(span, f"groups.{g}", n + 1, path)
+        if len(span) != 2:
+            raise InputError(f"group {g} is not a [start, stop] range", path=path)
+        a, b = span
         if not 0 <= a < b <= n:
             raise InputError(f"group {g} = [{a}, {b}] is not a range inside 0..{n}", path=path)
         groups[str(g)] = [a, b]

@@ -105,6 +105,14 @@ class Rig:
         for c in self.cameras:
             if c.subject not in subject_names:
                 raise InputError(f"camera {c.name} belongs to unknown subject {c.subject!r}")
+        for s in self.subjects:  # a subject's camera list and the cameras' owners must agree
+            for cam in s.cameras:
+                if cam not in owner:
+                    raise InputError(f"subject {s.name} lists camera {cam!r}, which is not in the rig",
+                                     hint=f"cameras are {names}")
+                if owner[cam] != s.name:
+                    raise InputError(f"subject {s.name} lists camera {cam!r}, which belongs to {owner[cam]}",
+                                     hint="list each camera under the subject it films")
 
     def to_dict(self) -> dict:
         """TOML-ready dictionary."""

@@ -6,9 +6,12 @@ from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
-from scipy.signal import fftconvolve
+from scipy.signal import correlate, correlation_lags, lfilter
 
 from capture.timecode import to_frames
+from geometry.errors import InputError
+
+SILENT_RMS = 1e-4  # below -80 dBFS (after removing the mean) a recording carries nothing to align on
 
 
 def timecode_offsets(start_timecodes: dict[str, str], rate: Fraction,
@@ -35,8 +38,8 @@ def audio_offset(reference: np.ndarray, signal: np.ndarray, rate: int, max_lag_s
     """
     ref = _whiten(np.asarray(reference, np.float64))
     sig = _whiten(np.asarray(signal, np.float64))
-    corr = fftconvolve(ref, sig[::-1], mode="full")  # index k <-> lag k - (len(sig) - 1)
-    lags = np.arange(corr.size) - (sig.size - 1)
+    corr = correlate(ref, sig, mode="full", method="fft")
+    lags = correlation_lags(ref.size, sig.size, mode="full")
     keep = np.abs(lags) <= int(max_lag_s * rate)
     corr, lags = corr[keep], lags[keep]
     k = int(np.argmax(corr))
@@ -55,10 +58,18 @@ def audio_offset(reference: np.ndarray, signal: np.ndarray, rate: int, max_lag_s
                        peak_ratio=float(peak / second) if second > 0 else float("inf"))
 
 
+def check_audible(samples: np.ndarray, name: str) -> None:
+    """Refuse a silent or constant recording for sync (InputError naming it): it has no peak to align on."""
+    x = np.asarray(samples, np.float64)
+    rms = float(np.sqrt(np.mean((x - x.mean()) ** 2))) if x.size else 0.0
+    if not np.isfinite(rms) or rms < SILENT_RMS:
+        raise InputError(f"the audio of {name} is silent or constant (RMS {rms:.1e}); it cannot be synchronised",
+                         path=name, hint="check the recording (muted, unplugged?), or import without that audio")
+
+
 def _whiten(x: np.ndarray) -> np.ndarray:
-    """Zero-mean, pre-emphasised signal (sharpens the correlation peak for speech)."""
-    x = x - x.mean()
-    return np.concatenate([[x[0]], x[1:] - 0.97 * x[:-1]])
+    """Zero-mean, pre-emphasised signal, y[n] = x[n] - 0.97 x[n-1] (sharpens the correlation peak for speech)."""
+    return lfilter([1.0, -0.97], [1.0], x - x.mean())
 
 
 def _overlap_energy(ref: np.ndarray, sig: np.ndarray, lag: int) -> float:

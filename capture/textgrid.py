@@ -54,8 +54,10 @@ def read_textgrid(path: str | os.PathLike) -> TextGridData:
     try:
         tg = textgrid.openTextgrid(str(path), includeEmptyIntervals=True, duplicateNamesMode="rename")
     except Exception as e:  # noqa: BLE001 - praatio raises many types for malformed files
-        raise InputError(f"not a readable Praat TextGrid ({type(e).__name__}: {str(e)[:120]})", path=path,
-                         hint="save it again from Praat as a text TextGrid") from None
+        said = " ".join(str(e).split())[:160]  # praatio's messages span lines: one line here
+        raise InputError(f"not a readable Praat TextGrid ({type(e).__name__}: {said})", path=path,
+                         hint="save it again from Praat as a text TextGrid (intervals in order, none overlapping)"
+                         ) from None
     tiers: dict[str, list[Interval]] = {}
     for name in tg.tierNames:
         tier = tg.getTier(name)
@@ -65,7 +67,28 @@ def read_textgrid(path: str | os.PathLike) -> TextGridData:
     if not tiers:
         raise InputError("the TextGrid has no interval tiers", path=path,
                          hint="it needs a words and/or phones interval tier")
-    return TextGridData(str(path), float(tg.maxTimestamp), tiers)
+    duration = float(tg.maxTimestamp)
+    for name, ivs in tiers.items():
+        check_tier(ivs, duration, f"{path}: tier {name!r}")
+    return TextGridData(str(path), duration, tiers)
+
+
+MAX_INTERVALS_PER_S = 50.0  # no speech has more phones than this per second
+
+
+def check_tier(ivs: list[Interval], duration_s: float, where: str) -> None:
+    """Refuse a tier whose times are not finite, run backwards, lie outside the file, or are packed denser
+    than any speech (more than MAX_INTERVALS_PER_S labelled intervals per second)."""
+    import math
+
+    for s, e, _ in ivs:
+        if not (math.isfinite(s) and math.isfinite(e)) or e < s or s < -1e-6 or e > duration_s + 1e-6:
+            raise InputError(f"{where}: interval {s:g}-{e:g} s is not inside 0-{duration_s:g} s",
+                             hint="fix the interval times in Praat")
+    labelled = sum(1 for _, _, lab in ivs if lab.strip())
+    if labelled > MAX_INTERVALS_PER_S * max(duration_s, 1.0):
+        raise InputError(f"{where}: {labelled} labelled intervals in {duration_s:g} s (at most "
+                         f"{MAX_INTERVALS_PER_S:g} per second)", hint="this is not the alignment of this audio")
 
 
 def write_textgrid(path: str | os.PathLike, tiers: dict[str, list[Interval]], duration_s: float, *,

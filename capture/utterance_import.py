@@ -11,6 +11,7 @@ annotation was made against a file that starts elsewhere). Listener rows are der
 from __future__ import annotations
 
 import csv
+import math
 import os
 import re
 from pathlib import Path
@@ -25,6 +26,8 @@ from geometry.errors import InputError
 EXCLUDED_MARKS = ("<excluded>", "<x>", "[x]")
 NEUTRAL_MARK = "<neutral>"
 
+
+MAX_TIME_S = 7 * 24 * 3600.0  # a week: no take is longer; bigger numbers are typos (or 1e308)
 
 def _row(project: Project, take: str, subject: str, start_s: float, end_s: float, label: str,
          scene: str, path: Path) -> dict[str, Any]:
@@ -94,6 +97,9 @@ def from_csv(project: Project, path: str | os.PathLike, offset_s: float = 0.0) -
         except (KeyError, ValueError, TypeError, AttributeError) as e:
             raise InputError(f"line {n}: needs take, subject and start_s/end_s (or start_frame/end_frame) ({e})",
                              path=path) from None
+        if not all(math.isfinite(v) and abs(v) <= MAX_TIME_S for v in (a, b)):
+            raise InputError(f"line {n}: times {a:g} and {b:g} s are not finite times within {MAX_TIME_S:g} s",
+                             path=path, hint="give start_s and end_s in seconds from the take's start")
         project.take(take)
         label = rec.get("transcript", "") or ""
         role = (rec.get("role") or "").strip().lower()

@@ -22,10 +22,15 @@ def _load(path: Path) -> dict[str, np.ndarray]:
         raise InputError("sequence file not found", path=str(path), hint="give an .npz with a 'rotation' array")
     try:
         with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+            arrays = {k: z[k] for k in z.files}
     except (ValueError, OSError) as e:
         raise InputError(f"not a readable .npz ({e})", path=str(path),
                          hint="save with numpy.savez(path, rotation=..., translation=...)") from e
+    for key in ("rotation", "translation", "shapes", "samples", "audio"):
+        if key in arrays and arrays[key].dtype.kind not in "iuf":
+            raise InputError(f"'{key}' holds {arrays[key].dtype} values, not real numbers", path=str(path),
+                             hint=f"save '{key}' as a float array (degrees, mm or samples)")
+    return arrays
 
 
 def _pose(d: dict[str, np.ndarray], sl, path: Path) -> np.ndarray:

@@ -89,7 +89,7 @@ TABLE: dict[str, list[str]] = {
     ],
     "corpus export": [
         "{D}/folder",
-        "{P} --out {P}/store.h5 => also an input",
+        "{P} --out {P}/store.h5 => also an input|manages it",
         "{P} --seed x => --seed",
     ],
     "corpus info": ["{D}/missing.h5", "{D}/empty.h5", "{D}/text.h5", "{D}/folder"],
@@ -112,7 +112,7 @@ TABLE: dict[str, list[str]] = {
         "{D}/folder --out {D}/f.npy",
         "{D}/good.wav --out {D}/f.npy --frames 1e11 => --frames",
         "{D}/good.wav --out {D}/f.npy --frames 0 => --frames",
-        "{D}/good.wav --out {D}/good.wav => also an input",
+        "{D}/good.wav --out {D}/good.wav => also an input|\\.npy",
         "{D}/good.wav --out /proc/headpose-features.npy",
     ],
     GUI: [
@@ -132,6 +132,7 @@ TABLE: dict[str, list[str]] = {
         "{D}/folder --take T02 --camera A_left={P}/media/T01/A_left.mkv",
     ],
     "info": ["{D}/folder", "{D}/missing", "{D}/text.txt"],
+    "migrate": ["{D}/folder => not a project", "{D}/missing => not a project"],
     "new": ["{P} => already exists", "{D}/newproject --fps 12 => frame rate", "/proc/headpose-new-project"],
     "pose-from-shapes": [
         "{D}/empty.npz --out {D}/o.npz => cannot read",

@@ -118,7 +118,10 @@ def _build(args: argparse.Namespace) -> dict:
 
         if not args.camera:
             raise InputError("aam build PROJECT needs --camera", hint="name the camera whose model to build")
+        from capture.outputs import inside
+
         project = open_project(args.project)
+        inside(project.root, "models", "the models folder")  # a symlink leading out of the project is refused
         try:
             return build_from_project(cli_context(quiet=True)[0], project, args.camera, args.take,
                                       args.exclude_auto, **opts)

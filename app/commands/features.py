@@ -39,6 +39,12 @@ def run(args: argparse.Namespace) -> int:
     from learning.features.io import load_audio
 
     fps = parse_rate(args.fps)
+    from pathlib import Path
+
+    from geometry.errors import InputError
+
+    if Path(args.out).suffix.lower() not in ("", ".npy"):
+        raise InputError(f"--out {args.out}: the features are a .npy file", hint="name it FILE.npy")
     args.out = str(check_output(args.out, [args.audio], force=args.force, suffix=".npy"))  # numpy adds .npy
     from capture.media import wav_truncation_warning
 

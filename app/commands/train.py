@@ -76,8 +76,23 @@ def run(args: argparse.Namespace) -> int:
     opts = {k: getattr(args, k) for k in OPTIONS if k != "subject" and getattr(args, k) is not None}
     st = Settings(model=args.model, subject=args.subject, out=args.out, corpus=args.corpus, nproc=args.nproc,
                   extra=opts)
-    res = run_stage("train", None, st)  # standalone: a corpus file in, a run folder out, no project
+    from pathlib import Path
+
+    out, fresh = Path(args.out), not Path(args.out).exists()
+    try:
+        res = run_stage("train", None, st)  # standalone: a corpus file in, a run folder out, no project
+    except BaseException:
+        _drop_unstarted(out, fresh)
+        raise
     return emit(args, res.summary, _print)
+
+
+def _drop_unstarted(out, fresh: bool) -> None:
+    """Remove the run folder a refused run made (it holds no checkpoint): a refusal leaves nothing behind."""
+    import shutil
+
+    if fresh and out.is_dir() and not any(out.rglob("*.pt")):
+        shutil.rmtree(out, ignore_errors=True)
 
 
 def _print(summary: dict) -> None:

@@ -45,10 +45,21 @@ def available_steps() -> list[tuple[str, str, Any]]:
 def run_demo(ctx: JobContext, out: str | Path, *, size: str = "demo", seed: int = 0,
              motion: str | Path | None = None, stages: list[str] | None = None) -> dict[str, Any]:
     """Generate the demo project under `out` and run the pipeline; returns {"project", "scores", ...}."""
+    from capture.lock import project_lock
     from capture.synthetic import generate
 
     out = Path(out)
-    _clear_previous_demo(out)
+    _refuse_foreign(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with project_lock(out, "headpose demo"):  # another process writing it: wait, then refuse
+        _clear_previous_demo(out)
+        (out / DEMO_MARK).write_text("made by `headpose demo`: it replaces this folder when run again\n")
+        return _demo(ctx, out, generate, size, seed, motion, stages)
+
+
+def _demo(ctx: JobContext, out: Path, generate: Any, size: str, seed: int, motion: str | Path | None,
+          stages: list[str] | None) -> dict[str, Any]:
+    """Generate and run the demo in `out` (cleared and marked, its lock held)."""
     steps = [s for s in available_steps() if stages is None or s[1] in stages]
     weight_gen = 0.3 if steps else 1.0
     project = generate(out, size=size, seed=seed, motion=motion, ctx=ctx.sub(0.0, weight_gen))
@@ -99,18 +110,30 @@ def motion_scores(project, motion: str | Path, state: dict[str, Any]) -> dict[st
     return out
 
 
-def _clear_previous_demo(out: Path) -> None:
-    """Remove an earlier generated demo project at `out` (so the main job can be run again); refuse anything else."""
-    if not out.exists():
-        return
-    if (out / "project.toml").exists() and (out / "groundtruth" / "groundtruth.h5").exists():
-        shutil.rmtree(out)
-        return
-    if any(out.iterdir()):
-        from geometry.errors import InputError
+DEMO_MARK = ".headpose-demo"  # the mark of a folder `headpose demo` made (the only kind it replaces)
 
-        raise InputError("the folder exists and is not a generated demo project", path=out,
-                         hint="choose another --out folder; only earlier demo projects are replaced")
+
+def _refuse_foreign(out: Path) -> None:
+    """Refuse an --out that is a file, or a non-empty folder that `headpose demo` did not make (no mark)."""
+    from geometry.errors import InputError
+
+    if out.exists() and not out.is_dir():
+        raise InputError("--out is a file, not a folder", path=out, hint="choose another --out folder")
+    if out.is_dir() and not (out / DEMO_MARK).is_file() and any(p.name != ".lock" for p in out.iterdir()):
+        raise InputError("the folder exists and was not made by `headpose demo`; nothing was changed", path=out,
+                         hint="choose another --out folder; only folders the demo made (and marked) are replaced")
+
+
+def _clear_previous_demo(out: Path) -> None:
+    """Empty an earlier demo folder at `out` (marked as the demo's own; its lock file stays, held by us)."""
+    _refuse_foreign(out)
+    for p in out.iterdir():
+        if p.name == ".lock":
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
 
 
 def _plain(v: Any) -> Any:

@@ -14,7 +14,9 @@ Robustness over a plain pocketsphinx run:
 
 from __future__ import annotations
 
+import math
 import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,6 +33,10 @@ from learning.features.phones import (
 )
 
 RATE_HZ = 16000
+MAX_WORDS_PER_S = 10.0  # faster than any speaker: a transcript denser than this is not of this audio
+MIN_WORD_BUDGET = 10    # words allowed however short the clip
+TIME_BUDGET_S = 60.0    # seconds of decoding allowed, plus TIME_PER_AUDIO_S per second of audio
+TIME_PER_AUDIO_S = 20.0
 FRAME_S = 0.01  # pocketsphinx frame shift
 FRAMES_PER_S = 100
 NOISE = "[NOISE]"
@@ -145,9 +151,11 @@ def _run(decoder, pcm: np.ndarray, words: list[str]) -> tuple[list, float] | Non
     return out, score
 
 
-def _best(pcm: np.ndarray, words: list[str], added: list[tuple[str, str]]) -> tuple[list, dict] | None:
+def _best(pcm: np.ndarray, words: list[str], added: list[tuple[str, str]],
+          deadline: float | None = None) -> tuple[list, dict] | None:
     """The first alignment that succeeds over the SETTINGS ladder (None when every setting fails)."""
     for setting in SETTINGS:
+        _in_budget(deadline)
         d = _decoder(**setting)
         for w, pron in added:
             d.add_word(w, pron, True)
@@ -167,19 +175,24 @@ def align(audio: np.ndarray, transcript: str, *, rate_hz: int = RATE_HZ, path: s
     tokens = transcript.split()
     if not tokens:
         raise InputError("the transcript is empty", path=path, hint="write the spoken words, one line")
+    duration = len(audio) / rate_hz
+    if len(tokens) > word_budget(duration):
+        raise InputError(f"the transcript has {len(tokens)} words for {duration:.1f} s of audio (at most "
+                         f"{word_budget(duration)}: {MAX_WORDS_PER_S:g} words per second)", path=path,
+                         hint="check the transcript belongs to this audio, or align each utterance on its own")
+    deadline = time.monotonic() + TIME_BUDGET_S + TIME_PER_AUDIO_S * duration
     probe = _decoder()
     pairs, oov, subs = prepare_words(tokens, probe)
     added = [(w, probe.lookup_word(w)) for _, w in pairs if w not in (NOISE, SPOKEN_NOISE)
              and w in {v for v in subs.values()} and "'" not in w]
     pcm = np.clip(np.round(np.asarray(audio, np.float64) * 32767), -32768, 32767).astype(np.int16)
-    duration = len(audio) / rate_hz
     words = [w for _, w in pairs]
-    res = _best(pcm, words, added)
+    res = _best(pcm, words, added, deadline)
     if res is not None:
         raw, setting = res
         method, uniform = "whole", 0
     else:
-        raw, uniform = _chunked(pcm, words, added)
+        raw, uniform = _chunked(pcm, words, added, deadline)
         setting, method = {}, "chunked"
     word_iv, phone_iv = _intervals(raw, [t for t, _ in pairs], duration)
     mapped, _ = map_intervals(phone_iv, word_iv, path=path)
@@ -216,7 +229,20 @@ def _intervals(raw: list, originals: list[str], duration: float) -> tuple[list[I
     return words, phones
 
 
-def _chunked(pcm: np.ndarray, words: list[str], added: list[tuple[str, str]]) -> tuple[list, int]:
+def word_budget(duration_s: float) -> int:
+    """The most transcript words an alignment of `duration_s` seconds of audio accepts."""
+    return max(MIN_WORD_BUDGET, math.ceil(MAX_WORDS_PER_S * duration_s))
+
+
+def _in_budget(deadline: float | None) -> None:
+    """Stop an alignment that ran past its time budget (InputError)."""
+    if deadline is not None and time.monotonic() > deadline:
+        raise InputError("the alignment ran past its time budget; the transcript does not fit the audio",
+                         hint="check the transcript belongs to this recording, or cut the audio into utterances")
+
+
+def _chunked(pcm: np.ndarray, words: list[str], added: list[tuple[str, str]],
+             deadline: float | None = None) -> tuple[list, int]:
     """Align chunks cut at long pauses, words shared out by letter count; returns (raw, uniform chunks)."""
     cuts = pause_cuts(pcm.astype(np.float64) / 32768.0)
     bounds = [0.0, *cuts, len(pcm) / RATE_HZ]
@@ -235,7 +261,7 @@ def _chunked(pcm: np.ndarray, words: list[str], added: list[tuple[str, str]]) ->
             raw.append(("<sil>", a, b, [(SILENCE, a, b)]))
             continue
         seg = pcm[int(a * RATE_HZ):int(b * RATE_HZ)]
-        res = _best(seg, chunk_words, added)
+        res = _best(seg, chunk_words, added, deadline)
         if res is None:
             uniform += 1
             raw.extend(_uniform(chunk_words, a, b))
