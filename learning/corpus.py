@@ -170,8 +170,10 @@ def info(path: str | os.PathLike) -> dict[str, Any]:
     except OSError:
         raise InputError("not a readable HDF5 corpus", path=path, hint="export it again") from None
     with f:
-        if "utterances" not in f or int(f.attrs.get("schema_version", -1)) < 0:
-            raise InputError("not a head-pose corpus (no /utterances)", path=path)
+        if "utterances" not in f or "splits" not in f or int(f.attrs.get("schema_version", -1)) < 0:
+            hint = ("this is a project's store; export its corpus with `headpose corpus export`"
+                    if "journal_seq" in f.attrs else "export one with `headpose corpus export`")
+            raise InputError("not a corpus file (no /utterances and /splits)", path=path, hint=hint)
         fps = float(parse_rate(_text(f.attrs.get("fps", THESIS_RATE))))
         groups: dict[str, list[np.ndarray]] = {}
         counts: dict[str, int] = {}

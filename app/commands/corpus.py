@@ -46,7 +46,7 @@ def _export(args: argparse.Namespace) -> int:
     project = open_project(args.project)
     st = Settings.for_project(project, out=args.out, seed=args.seed, preset=args.preset, pose_source=args.pose_source)
     what = "--out" if args.out else ("[stages.corpus] out" if st.out else "the corpus file")
-    out = corpus_out(project, st.out)  # --out, the project's setting, or exports/corpus.h5: one rule for all
+    out = corpus_out(project, st.out, what)  # --out, the project's setting, or exports/corpus.h5: one rule for all
     st.out = str(check_output(out, [project.store.path, project.root / "project.toml"], force=args.force,
                               what=what))
     res = run_stage("corpus", project, st, quiet=args.quiet or args.json)

@@ -52,11 +52,28 @@ def import_landmarks(ctx: JobContext, project, take: str, camera: str, pattern: 
     twice = sorted({f for f in frames if frames.count(f) > 1})
     if twice:
         raise InputError(f"two landmark files name frame {twice[0]}", hint="keep one file per frame")
-    for i, (p, fr) in enumerate(zip(files, frames)):
-        pts = markup.check(read_landmarks(p), p)
+    spec = project.config.rig.camera(camera)
+    checked = [inside_image(markup.check(read_landmarks(p), p), spec.width, spec.height, p) for p in files]
+    for i, (pts, fr) in enumerate(zip(checked, frames)):
         annotate(project, take, camera, fr, pts, int(tk.frames), kind="manual")
         ctx.report((i + 1) / len(files), f"imported frame {fr}")
     return {"take": take, "camera": camera, "imported": len(files), "frames": sorted(frames)}
+
+
+IMAGE_MARGIN = 0.5  # an annotation may reach half the frame's size beyond its edges (a face partly out of view)
+
+
+def inside_image(pts: np.ndarray, width_px: int, height_px: int, path: Any) -> np.ndarray:
+    """`pts` (M x 2 px) refused unless finite where given and inside the camera's frame plus IMAGE_MARGIN."""
+    xy = np.asarray(pts, np.float64)
+    given = xy[~np.isnan(xy).any(axis=1)] if xy.ndim == 2 else xy
+    lo = -IMAGE_MARGIN * np.array([width_px, height_px])
+    hi = (1 + IMAGE_MARGIN) * np.array([width_px, height_px])
+    if not np.isfinite(given).all() or (given < lo).any() or (given > hi).any():
+        raise InputError(f"landmarks lie beyond the {width_px} x {height_px} px frame (allowed "
+                         f"{lo[0]:g}..{hi[0]:g} x {lo[1]:g}..{hi[1]:g} px)", path=path,
+                         hint="check the file belongs to this camera and is in pixels")
+    return pts
 
 
 def sample_faces(ctx: JobContext, project, take: str, camera: str, max_samples: int = 300,

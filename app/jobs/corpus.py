@@ -99,13 +99,13 @@ def corpus_file(project: Project) -> Path:
     return path
 
 
-def corpus_out(project: Project, out: str | Path | None) -> Path:
+def corpus_out(project: Project, out: str | Path | None, what: str = "the corpus file") -> Path:
     """The corpus file to write: `out`, else exports/corpus.h5 (checked to lie inside the project, through any
     symlink); never a managed project path (store, media, journal, project.toml)."""
     from capture.outputs import final_name, inside, refuse_managed
 
-    path = final_name(out) if out else inside(project.root, CORPUS, "the corpus file")
-    refuse_managed(path, "the corpus file")
+    path = final_name(out) if out else inside(project.root, CORPUS, what)
+    refuse_managed(path, what)
     return path
 
 
