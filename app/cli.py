@@ -90,7 +90,10 @@ def _disk_full(e: BaseException) -> bool:
 
     if not is_disk_full(e):
         return False
-    path = getattr(e, "filename", None) or "the output"
+    import re
+
+    named = re.search(r"filename = '([^']+)'", str(e))  # HDF5 names the file in its message
+    path = getattr(e, "filename", None) or (named.group(1).removesuffix(".tmp") if named else "the output")
     print(f"headpose: error: {_one_line(disk_full(path))}", file=sys.stderr)
     return True
 

@@ -115,8 +115,11 @@ def write_c3d(path: str | Path, points: np.ndarray, fps: float, labels: list[str
 def export_project(project, formats: Iterable[str], takes: list[str] | None = None) -> list[Path]:
     """Write exports/<take>_<subject>_{pose.csv, points.csv, pose.bvh, points.c3d} from the store."""
     fps = float(project.config.rig.frame_rate)
+    from capture.outputs import inside
+
     out_dir = Path(project.root) / "exports"
     out_dir.mkdir(exist_ok=True)
+    out_dir = inside(project.root, "exports", "the exports folder")  # a symlink leading out is refused
     written = []
     for take in takes or list(project.config.takes):
         for s in [s.name for s in project.config.rig.subjects]:

@@ -41,9 +41,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
+    import os
+
     from app.jobs.corpus import Settings, corpus_out
 
     project = open_project(args.project)
+    args.out = os.path.abspath(args.out) if args.out else None  # --out: relative to where the command runs
     st = Settings.for_project(project, out=args.out, seed=args.seed, preset=args.preset, pose_source=args.pose_source)
     what = "--out" if args.out else ("[stages.corpus] out" if st.out else "the corpus file")
     out = corpus_out(project, st.out, what)  # --out, the project's setting, or exports/corpus.h5: one rule for all

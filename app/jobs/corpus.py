@@ -104,6 +104,8 @@ def corpus_out(project: Project, out: str | Path | None, what: str = "the corpus
     symlink); never a managed project path (store, media, journal, project.toml)."""
     from capture.outputs import final_name, inside, refuse_managed
 
+    if out and not Path(out).expanduser().is_absolute():  # a project setting: relative to the project
+        out = Path(project.root).absolute() / out
     path = final_name(out) if out else inside(project.root, CORPUS, what)
     refuse_managed(path, what)
     return path

@@ -83,6 +83,24 @@ def check_settings(cls: type, table: dict[str, Any], where: str) -> None:
                                  hint="fix the value in project.toml")
 
 
+OUTPUT_KEYS = ("out",)  # settings naming a file or folder a stage writes
+
+
+def check_paths(project: Any, table: dict[str, Any], where: str) -> None:
+    """Refuse an output path in a stage table (relative ones are relative to the project) that lies in the
+    project's managed tree (store, media, journal, project.toml): the one output rule of capture/outputs.py."""
+    from pathlib import Path
+
+    from capture.outputs import refuse_managed
+
+    root = getattr(project, "root", None)
+    for key in OUTPUT_KEYS:
+        value = table.get(key)
+        if root is not None and isinstance(value, str) and value:
+            p = Path(value).expanduser()
+            refuse_managed(p if p.is_absolute() else Path(root).absolute() / p, f"{where} {key}")
+
+
 def _finite(value: Any, where: str) -> None:
     """Refuse NaN or infinite numbers anywhere in a value (TOML has nan and inf literals)."""
     from geometry.errors import InputError

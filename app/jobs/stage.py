@@ -23,7 +23,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from app.jobs.settings import check_settings, layered
+from app.jobs.settings import check_paths, check_settings, layered
 
 RECORDS = "stages"  # <project>/stages/<stage>.json: what each stage's run last produced
 
@@ -63,6 +63,7 @@ class StageSettings:
         defaults = dataclasses.asdict(cls())
         table = dict(getattr(getattr(project, "config", None), "stages", {}).get(cls.TABLE, {}))
         check_settings(cls, table, f"project.toml [stages.{cls.TABLE}]")
+        check_paths(project, table, f"project.toml [stages.{cls.TABLE}]")
         check_settings(cls, {k: v for k, v in overrides.items() if v is not None}, f"{cls.TABLE} setting")
         merged = layered(defaults, table, overrides)
         names = {f.name for f in dataclasses.fields(cls)}
