@@ -81,4 +81,15 @@ def make_bad_inputs(d: Path) -> Path:
     cv2.imwrite(str(d / "face.png"), np.full((64, 48, 3), 128, np.uint8))
     far = "\n".join(f"{1e9 if i == 0 else 10.0 + i} {20.0 + i}" for i in range(68))
     (d / "far.pts").write_text(f"version: 1\nn_points: 68\n{{\n{far}\n}}\n")
+    huge = "\n".join(f"{1e31 if i == 3 else 10.0 + i % 20} {-1e31 if i == 3 else 20.0}" for i in range(68))
+    (d / "huge_0005.pts").write_text(f"version: 1\nn_points: 68\n{{\n{huge}\n}}\n")  # issue 26 round 2:
+    (d / "long.lab").write_text(" ".join(["hello"] * 20000) + "\n")  # 20 000 words for 1 s of audio
+    np.savez(d / "predstr.npz", rotation=np.array([["a", "b", "c"]] * 200))
+    np.savez(d / "predcomplex.npz", rotation=truth + 1j)
+    write_wav(d / "slow.wav", np.sin(np.arange(10.0)), 1)  # a 1 Hz WAV
+    for bad in ("nan", "inf", "1e308"):
+        (d / f"{bad}.csv").write_text(f"take,subject,start_s,end_s,transcript\nT01,A,0.1,{bad},hello\n")
+    from capture.textgrid import write_textgrid
+
+    write_textgrid(d / "dense.TextGrid", {"A": [(i / 7500, (i + 1) / 7500, "AA1") for i in range(15000)]}, 2.0)
     return d

@@ -198,7 +198,7 @@ def _case(name: str, tmp_path: Path, request):
     root = str(p.root)
     corpus, run_dir = str(p.root / "exports" / "corpus.h5"), str(p.root / "models" / "runs" / "pipeline-blstm")
     if name == "corpus":
-        return p, ["corpus", "export", root, "--quiet", "--json"], lambda j: j, lambda r: r.to_json()
+        return p, ["corpus", "export", root, "--force", "--quiet", "--json"], lambda j: j, lambda r: r.to_json()
     if name == "train":
         argv = ["train", corpus, "--model", "blstm", "--subject", "all", "--out", str(tmp_path / "cli-run"),
                 "--epochs", "1", "--hidden", "8,8", "--window", "29", "--pad", "--batch-size", "16", "--threads", "1",

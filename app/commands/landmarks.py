@@ -22,6 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from app.jobs.annotate import detect_images
+    from capture.outputs import final_name, refuse_managed
+
+    refuse_managed(final_name(args.out))  # the .pts folder is never inside a project's managed tree
 
     return emit(args, run_job(detect_images, args.images, args.out, args.score, quiet=args.json),
                 lambda out: _print(out, args.out))

@@ -56,9 +56,11 @@ def _check_run_args(args: argparse.Namespace) -> None:
     """Refuse what argparse cannot see: a file (the corpus, say) as run folder, CUDA without a GPU."""
     from pathlib import Path
 
+    from capture.outputs import final_name, refuse_managed
     from geometry.errors import InputError
 
     out = Path(args.out)
+    refuse_managed(final_name(out))  # never a run folder inside a project's store, media or journal
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {args.out} is a file, not a run folder (a run resumes in its folder)",
                          hint="give a folder name")
