@@ -44,7 +44,7 @@ def current_command() -> str:
 
 
 def holder(root: str | os.PathLike) -> str:
-    """Who holds (or last held) the project's lock: 'PID n (command)', or '' when unknown."""
+    """Who holds the project's lock: 'PID n (command)', or '' when unknown (emptied on release)."""
     try:
         return (Path(root) / LOCK_FILE).read_text(encoding="utf-8").strip()
     except OSError:
@@ -108,5 +108,7 @@ def _release(key: str) -> None:
     entry[1] -= 1
     if entry[1] == 0:
         del _held[key]
+        with contextlib.suppress(OSError):
+            os.ftruncate(entry[0], 0)  # holder() names only a live holder; a finished run leaves the file as it was
         fcntl.flock(entry[0], fcntl.LOCK_UN)
         os.close(entry[0])

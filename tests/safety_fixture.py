@@ -87,6 +87,7 @@ def make_bad_inputs(d: Path) -> Path:
     np.savez(d / "predstr.npz", rotation=np.array([["a", "b", "c"]] * 200))
     np.savez(d / "predcomplex.npz", rotation=truth + 1j)
     write_wav(d / "slow.wav", np.sin(np.arange(10.0)), 1)  # a 1 Hz WAV
+    np.save(d / "old.npy", np.zeros(3))  # `--out old` means old.npy: it exists
     for bad in ("nan", "inf", "1e308"):
         (d / f"{bad}.csv").write_text(f"take,subject,start_s,end_s,transcript\nT01,A,0.1,{bad},hello\n")
     from capture.textgrid import write_textgrid

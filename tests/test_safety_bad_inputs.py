@@ -121,7 +121,7 @@ TABLE: dict[str, list[str]] = {
         "{D}/good.wav --out {D}/f.npy --frames 0 => --frames",
         "{D}/good.wav --out {D}/good.wav => also an input|\\.npy",
         "{D}/good.wav --out /proc/headpose-features.npy",
-        "{D}/good.wav --out {D}/empty => already exists|\\.npy",
+        "{D}/good.wav --out {D}/old => already exists",
         "{D}/good.wav --out {D}/f.txt => \\.npy",
     ],
     GUI: [
