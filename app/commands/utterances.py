@@ -37,7 +37,10 @@ def run(args: argparse.Namespace) -> int:
 
     project = open_project(args.project, read_only=args.action == "list")
     if args.action == "list":  # read-only: pending edits are shown from a scratch copy, never written
-        rows = read_table(project.with_pending_edits())
+        try:
+            rows = read_table(project.with_pending_edits())
+        finally:
+            project.close()  # drops the scratch copy
         if args.json:
             emit_json({"utterances": rows})
         else:
