@@ -101,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
     from geometry.errors import InputError
 
     if args.out:
-        check_output(args.out, [args.import_file, *(c.partition("=")[2] for c in args.camera)], force=args.force)
+        args.out = str(check_output(args.out, [args.import_file, *(c.partition("=")[2] for c in args.camera)],
+                                    force=args.force))
     if args.project and args.camera:
         raise InputError("give either a PROJECT or --camera footage, not both")
     if args.project:
@@ -125,7 +126,7 @@ def _calibrate_project(project, args: argparse.Namespace) -> dict:
         from capture.calibration_io import write_any
         from capture.calibration_store import load_cameras
 
-        b = project.config.board
+        b = project.config.board  # (a YAML set is one file per camera, named from --out: written in place)
         write_any(args.out, load_cameras(project.store), {n: c["rms"] for n, c in res.cameras.items()},
                   (b.inner_cols, b.inner_rows, b.square_mm))
     return res.to_json()
