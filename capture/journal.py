@@ -74,6 +74,9 @@ class Journal:
         if op not in self.appliers.single:
             raise InputError(f"unknown edit kind {op!r}")
         check_record(op, args, self.path)
+        if self.folder.is_symlink() or self.path.is_symlink():
+            raise InputError("the journal is a symlink; refusing to write through it", path=self.folder,
+                             hint="the journal lives inside the project: replace the link with the folder itself")
         if not self.folder.is_dir():
             self.folder.mkdir(parents=True, exist_ok=True)
             fsync_dir(self.folder.parent)

@@ -260,6 +260,9 @@ def writer_lock(shard_dir: Path, blocking: bool = True) -> Iterator[bool]:
             yield False
             return
         if entry[1] == 0:
+            if shard_dir.is_symlink() and shard_dir.resolve().parent != shard_dir.parent.resolve():
+                raise InputError("the store's shard folder is a symlink leading out of the project; refusing to "
+                                 "write through it", path=shard_dir, hint="move the folder back into the project")
             shard_dir.mkdir(parents=True, exist_ok=True)
             try:
                 fd = os.open(shard_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)

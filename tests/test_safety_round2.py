@@ -259,6 +259,30 @@ def test_15_exports_or_models_symlinked_outside_are_refused(P, tmp_path):
     refused(["aam", "build", P, "--camera", "A_left"], P, tmp_path, said="outside the project")
 
 
+def test_15_a_journal_or_store_symlinked_outside_is_never_written_through(P, tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    shutil.copytree(P / "store", elsewhere / "store")
+    (elsewhere / "journal").mkdir()
+    shutil.rmtree(P / "journal")
+    (P / "journal").symlink_to(elsewhere / "journal")
+    p = Project.open(P)
+    with pytest.raises(Exception, match="journal is a symlink"):
+        _edit(p, 1, 5.0)
+    p.close()
+    (P / "journal").unlink()
+    (P / "journal").mkdir()
+    shutil.rmtree(P / "store")
+    (P / "store").symlink_to(elsewhere / "store")
+    refused(["reconstruct", P], P, elsewhere, said="symlink leading out")
+
+
+def test_15_a_stages_entry_that_is_no_table_is_one_line(P):
+    data = toml(P)
+    data["stages"] = {"reconstruction": 5}
+    write_toml(P, data)
+    refused(["reconstruct", P], P, said="is not a table")
+
+
 # -- 16: read-only means read-only ---------------------------------------------------------------------------------
 def test_16_read_only_commands_write_nothing_and_still_show_pending_edits(P, tmp_path):
     p = Project.open(P)

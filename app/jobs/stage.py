@@ -61,7 +61,13 @@ class StageSettings:
         """Defaults, then project.toml's [stages.<TABLE>], then the non-None overrides, each merged deeply
         (project None: a standalone run on files, defaults and overrides only)."""
         defaults = dataclasses.asdict(cls())
-        table = dict(getattr(getattr(project, "config", None), "stages", {}).get(cls.TABLE, {}))
+        raw = getattr(getattr(project, "config", None), "stages", {}).get(cls.TABLE, {})
+        if not isinstance(raw, dict):
+            from geometry.errors import InputError
+
+            raise InputError(f"project.toml [stages] {cls.TABLE} = {raw!r} is not a table",
+                             hint=f"write it as a [stages.{cls.TABLE}] table of settings")
+        table = dict(raw)
         check_settings(cls, table, f"project.toml [stages.{cls.TABLE}]")
         check_paths(project, table, f"project.toml [stages.{cls.TABLE}]")
         check_settings(cls, {k: v for k, v in overrides.items() if v is not None}, f"{cls.TABLE} setting")
@@ -102,8 +108,11 @@ def save_record(project: Any, stage: str, result: R) -> R:
     A standalone run (project None) keeps no record."""
     if project is None:
         return result
+    from capture.outputs import inside
+
     path = record_path(project, stage)
     path.parent.mkdir(parents=True, exist_ok=True)
+    path = inside(project.root, path, "the stage record")  # a symlinked stages/ leading out is refused
     tmp = path.with_suffix(f".tmp{os.getpid()}")
     tmp.write_text(json.dumps(result.to_json(), indent=1), encoding="utf-8")
     os.replace(tmp, path)
