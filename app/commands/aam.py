@@ -118,7 +118,10 @@ def _build(args: argparse.Namespace) -> dict:
 
         if not args.camera:
             raise InputError("aam build PROJECT needs --camera", hint="name the camera whose model to build")
+        from capture.outputs import inside
+
         project = open_project(args.project)
+        inside(project.root, "models", "the models folder")  # a symlink leading out of the project is refused
         try:
             return build_from_project(cli_context(quiet=True)[0], project, args.camera, args.take,
                                       args.exclude_auto, **opts)
@@ -126,6 +129,10 @@ def _build(args: argparse.Namespace) -> dict:
             project.close()
     if not (args.images and args.landmarks and args.out):
         raise InputError("aam build needs PROJECT --camera C, or --images, --landmarks and --out")
-    check_output(args.out, [*glob.glob(args.images), *glob.glob(args.landmarks)], force=args.force)
+    from capture.outputs import atomic_output
+
+    out = check_output(args.out, [*glob.glob(args.images), *glob.glob(args.landmarks)], force=args.force)
     check_landmarks(args.landmarks)
-    return job.build_from_files(args.images, args.landmarks, args.out, **opts)
+    with atomic_output(out) as tmp:
+        res = job.build_from_files(args.images, args.landmarks, str(tmp), **opts)
+    return {**res, "model": str(out)}

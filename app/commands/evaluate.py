@@ -35,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
     from learning.evaluate import compact
 
     if args.out:
-        check_output(args.out, [*(args.truth or []), *(args.pred or []), args.corpus], force=args.force)
+        args.out = str(check_output(args.out, [*(args.truth or []), *(args.pred or []), args.corpus],
+                                    force=args.force))
     if args.truth or args.pred:
         if not (args.truth and args.pred):
             raise InputError("--truth and --pred go together", hint="give both sets of .npz files")
@@ -52,8 +53,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("nothing to evaluate", hint="give RUN_DIR --corpus CORPUS.h5, or --truth T.npz --pred P.npz")
     if args.out:
         from app.jobs.stage import to_json_text
+        from capture.outputs import atomic_output
 
-        Path(args.out).write_text(to_json_text(result), encoding="utf-8")
+        with atomic_output(args.out) as tmp:
+            Path(tmp).write_text(to_json_text(result), encoding="utf-8")
     if args.json:
         emit_json(compact(result))
     else:

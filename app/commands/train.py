@@ -56,9 +56,11 @@ def _check_run_args(args: argparse.Namespace) -> None:
     """Refuse what argparse cannot see: a file (the corpus, say) as run folder, CUDA without a GPU."""
     from pathlib import Path
 
+    from capture.outputs import final_name, refuse_managed
     from geometry.errors import InputError
 
     out = Path(args.out)
+    refuse_managed(final_name(out))  # never a run folder inside a project's store, media or journal
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {args.out} is a file, not a run folder (a run resumes in its folder)",
                          hint="give a folder name")
@@ -76,8 +78,23 @@ def run(args: argparse.Namespace) -> int:
     opts = {k: getattr(args, k) for k in OPTIONS if k != "subject" and getattr(args, k) is not None}
     st = Settings(model=args.model, subject=args.subject, out=args.out, corpus=args.corpus, nproc=args.nproc,
                   extra=opts)
-    res = run_stage("train", None, st)  # standalone: a corpus file in, a run folder out, no project
+    from pathlib import Path
+
+    out, fresh = Path(args.out), not Path(args.out).exists()
+    try:
+        res = run_stage("train", None, st)  # standalone: a corpus file in, a run folder out, no project
+    except BaseException:
+        _drop_unstarted(out, fresh)
+        raise
     return emit(args, res.summary, _print)
+
+
+def _drop_unstarted(out, fresh: bool) -> None:
+    """Remove the run folder a refused run made (it holds no checkpoint): a refusal leaves nothing behind."""
+    import shutil
+
+    if fresh and out.is_dir() and not any(out.rglob("*.pt")):
+        shutil.rmtree(out, ignore_errors=True)
 
 
 def _print(summary: dict) -> None:

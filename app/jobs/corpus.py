@@ -83,14 +83,17 @@ def run(ctx: JobContext, project: Project, settings: Settings | None = None, *, 
     for it in items:
         it.split = splits[it.group]
     ctx.report(0.85, "writing corpus")
-    out = Path(st.out) if st.out else project.root / CORPUS
+    out = corpus_out(project, st.out)
     provenance = {"stage": STAGE, "project": str(project.root), "pose_source": st.pose_source,
                   "preset": st.preset, "seed": int(st.seed), "max_gap_frames": int(st.max_gap_frames),
                   "dropped_missing_pose": report["dropped_missing_pose"],
                   "split_at_missing_pose": report["split_at_missing_pose"],
                   **({} if report["pose"] else {"no_pose": report["notes"][0]}),
                   "test_fraction": st.test_fraction, "val_fraction": st.val_fraction}
-    export(out, items, seed=int(st.seed), provenance=provenance, fps=project.config.rig.fps)
+    from capture.outputs import atomic_output
+
+    with atomic_output(out) as tmp:  # a full disk or an error leaves no partial corpus behind
+        export(tmp, items, seed=int(st.seed), provenance=provenance, fps=project.config.rig.fps)
     ctx.report(1.0, "corpus written")
     summary = info(out)
     return save_record(project, STAGE, Result(corpus=str(out), utterances=len(items), frames=summary["frames"],
@@ -118,6 +121,18 @@ def corpus_file(project: Project) -> Path:
     path = Path(res.corpus) if res is not None else project.root / CORPUS
     if not path.exists():
         raise InputError("no corpus yet", path=str(path), hint="run the Corpus stage first")
+    return path
+
+
+def corpus_out(project: Project, out: str | Path | None, what: str = "the corpus file") -> Path:
+    """The corpus file to write: `out`, else exports/corpus.h5 (checked to lie inside the project, through any
+    symlink); never a managed project path (store, media, journal, project.toml)."""
+    from capture.outputs import final_name, inside, refuse_managed
+
+    if out and not Path(out).expanduser().is_absolute():  # a project setting: relative to the project
+        out = Path(project.root).absolute() / out
+    path = final_name(out) if out else inside(project.root, CORPUS, what)
+    refuse_managed(path, what)
     return path
 
 

@@ -33,7 +33,7 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 
 from app.jobs.base import Cancelled
-from app.jobs.settings import layered
+from app.jobs.settings import check_paths, check_settings, layered
 
 RECORDS = "stages"  # <project>/stages/<stage>.json: what each stage's run last produced
 META = "_record"    # the record's own key: when it was saved, its outputs' and inputs' fingerprints
@@ -89,7 +89,13 @@ class StageSettings:
         old = [t for t in (LEGACY_TABLES.get(name), cls.TABLE) if t and t != name]
         merged: dict[str, Any] = {}
         for t in [*old, name]:
-            merged = layered(merged, dict(stages.get(t, {})), {})
+            raw = stages.get(t, {})
+            if not isinstance(raw, dict):
+                from geometry.errors import InputError
+
+                raise InputError(f"project.toml [stages] {t} = {raw!r} is not a table",
+                                 hint=f"write it as a [stages.{name}] table of settings")
+            merged = layered(merged, dict(raw), {})
         return merged
 
     @classmethod
@@ -97,7 +103,11 @@ class StageSettings:
         """Defaults, then project.toml's [stages.<name>], then the non-None overrides, each merged deeply
         (project None: a standalone run on files, defaults and overrides only)."""
         defaults = dataclasses.asdict(cls())
-        merged = layered(defaults, cls.table(project), overrides)
+        table = cls.table(project)
+        check_settings(cls, table, f"project.toml [stages.{stage_name(cls)}]")
+        check_paths(project, table, f"project.toml [stages.{stage_name(cls)}]")
+        check_settings(cls, {k: v for k, v in overrides.items() if v is not None}, f"{stage_name(cls)} setting")
+        merged = layered(defaults, table, overrides)
         names = {f.name for f in dataclasses.fields(cls)}
         extra = {**merged.pop("extra", {}), **{k: merged.pop(k) for k in list(merged) if k not in names}}
         return cls(**merged, extra=extra)
@@ -212,7 +222,10 @@ def save_record(project: Any, stage: str, result: R) -> R:
             inputs[need] = _prints(project, list(inputs[need]))
     meta = {"run": uuid.uuid4().hex, "saved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "outputs": _prints(project, outputs), "inputs": inputs}
-    _write(record_path(project, stage), {**result.to_json(), META: meta})
+    from capture.outputs import inside
+
+    path = inside(project.root, record_path(project, stage), "the stage record")  # no symlinked stages/ out
+    _write(path, {**result.to_json(), META: meta})
     return result
 
 
