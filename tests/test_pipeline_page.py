@@ -94,9 +94,10 @@ def test_stages_run_from_the_page_and_turn_done(window, qtbot, tiny_both):
     st = statuses(project)
     assert st["corpus"].state == "stale" and "reconstruction" in st["corpus"].detail, st["corpus"]
     assert page.state_of("corpus") == "stale"
-    # a stage that fails keeps its reason on the row (ingest without a take to import)
+    # a stage that fails keeps its reason on the row (ingest without a take to import: refused input, which
+    # changes nothing in the project)
     assert _run(window, qtbot, "ingest") == "failed"
-    assert "take name" in page.failures["ingest"] and statuses(project)["ingest"].state == "failed"
+    assert "take name" in page.failures["ingest"] and statuses(project)["ingest"].state == "not run"
 
 
 def _landmarks(project) -> dict:

@@ -421,7 +421,7 @@ def test_status_turns_stale_when_an_input_changes_and_not_run_when_an_output_goe
     assert st.state == "not run" and "takes/T1/B/pose" in st.detail, st
 
 
-def test_status_running_and_failed_with_the_reason(tmp_path):
+def test_status_running_and_failed_with_the_reason(tmp_path, monkeypatch):
     import os
 
     from app.jobs.base import JobContext
@@ -429,11 +429,23 @@ def test_status_running_and_failed_with_the_reason(tmp_path):
     from geometry.errors import InputError
 
     p = _reconstruction_project(tmp_path / "recon")
+    files = sorted(x.name for x in p.root.rglob("*") if x.is_file())
     p.config.stages["reconstruct"] = {"takes": ["T9"]}
-    with pytest.raises(InputError):
+    with pytest.raises(InputError):  # bad input: the caller's one line, and nothing in the project changes
+        execute("reconstruct", JobContext(), p)
+    assert status(p, "reconstruct").state == "not run"
+    assert sorted(x.name for x in p.root.rglob("*") if x.is_file()) == files
+    p.config.stages["reconstruct"] = {}
+
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr("app.jobs.reconstruct.triangulate_pass", full_disk)
+    with pytest.raises(OSError):
         execute("reconstruct", JobContext(), p)
     st = status(p, "reconstruct")
-    assert st.state == "failed" and "unknown take 'T9'" in st.detail, st
+    assert st.state == "failed" and "No space left on device" in st.detail, st
+    monkeypatch.undo()
     marker = record_path(p, "reconstruct", ".running")
     marker.write_text(json.dumps({"pid": os.getpid(), "started": "now"}))
     assert status(p, "reconstruct").state == "running"
@@ -441,7 +453,6 @@ def test_status_running_and_failed_with_the_reason(tmp_path):
     st = status(p, "reconstruct")
     assert st.state == "failed" and "interrupted" in st.detail
     marker.unlink()
-    p.config.stages["reconstruct"] = {}
     execute("reconstruct", JobContext(), p)
     assert status(p, "reconstruct").state == "done"  # a successful run clears the failure
 
@@ -470,7 +481,7 @@ def test_an_isolated_run_in_a_child_process_writes_the_same_record(tmp_path, qtb
         runner, p, on_done=done.append, on_error=failed.append)
     qtbot.waitUntil(lambda: bool(done or failed), timeout=120_000)
     assert failed and "unknown take 'T9'" in str(failed[0]), failed
-    assert status(p, "reconstruct").state == "failed"
+    assert status(p, "reconstruct").state == "done"  # refused input changed nothing
 
 
 def test_the_settings_passed_in_are_the_settings_that_run(tmp_path):

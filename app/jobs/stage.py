@@ -34,6 +34,7 @@ import numpy as np
 
 from app.jobs.base import Cancelled
 from app.jobs.settings import layered
+from geometry.errors import InputError
 
 RECORDS = "stages"  # <project>/stages/<stage>.json: what each stage's run last produced
 META = "_record"    # the record's own key: when it was saved, its outputs' and inputs' fingerprints
@@ -299,8 +300,6 @@ BY_NAME = {s.name: s for s in STAGES}
 
 def stage(name: str) -> StageInfo:
     """The registry entry of stage `name` (an older spelling, e.g. 'tracking', names the same stage)."""
-    from geometry.errors import InputError
-
     name = {v: k for k, v in LEGACY_TABLES.items()}.get(name, name)
     if name not in BY_NAME:
         raise InputError(f"unknown stage {name!r}", hint=f"stages: {', '.join(BY_NAME)}")
@@ -310,7 +309,8 @@ def stage(name: str) -> StageInfo:
 def execute(name: str, ctx: Any, project: Any, settings: StageSettings | None = None, **inputs: Any
             ) -> StageResult:
     """Run stage `name` through its contract with `settings` (None: the project's): marks it running while it
-    runs and keeps the reason when it fails; `inputs` are a stage's extra keyword inputs (a demo's truth)."""
+    runs and keeps the reason when it fails (a crash: bad input, InputError, is the caller's one line and
+    changes nothing in the project); `inputs` are a stage's extra keyword inputs (a demo's truth)."""
     mod = stage(name).module
     st = settings if settings is not None else mod.Settings.for_project(project)
     if project is None:
@@ -319,8 +319,8 @@ def execute(name: str, ctx: Any, project: Any, settings: StageSettings | None = 
     _write(running, {"pid": os.getpid(), "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
     try:
         result = mod.run(ctx, project, st, **inputs)
-    except Cancelled:
-        raise  # a cancelled run changed nothing: the stage stands where it stood
+    except (Cancelled, InputError):
+        raise  # a cancelled run, or input refused (one line to the caller), leaves the stage where it stood
     except BaseException as e:
         reason = (str(e).splitlines() or [""])[0] or type(e).__name__
         _write(failed, {"reason": reason, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
@@ -341,7 +341,8 @@ def load_stage(name: str, project: Any) -> StageResult | None:
 
 @dataclass(frozen=True)
 class StageStatus:
-    """Where a stage stands: state is 'not run' | 'running' | 'done' | 'stale' | 'failed'; `detail` says why;
+    """Where a stage stands: state is 'not run' | 'running' | 'done' | 'stale' | 'failed' (its last run
+    crashed, or its process ended while it ran); `detail` says why;
     `saved` is when its record was written."""
 
     state: str
