@@ -83,18 +83,29 @@ class StageSettings:
     extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def table(cls, project: Any) -> dict[str, Any]:
-        """The project's [stages.<name>] table, laid over the stage's older table name where a project has one."""
+    def tables(cls, project: Any) -> list[tuple[str, dict[str, Any]]]:
+        """The project's tables for this stage, (name, table), older names first and [stages.<name>] last, each
+        checked (a table, its settings typed and in range, its paths inside the project) under its own name."""
         stages = getattr(getattr(project, "config", None), "stages", None) or {}
         name = stage_name(cls)
         old = [t for t in (LEGACY_TABLES.get(name), cls.TABLE) if t and t != name]
-        merged: dict[str, Any] = {}
-        for t in [*old, name]:
+        out = []
+        for t in dict.fromkeys([*old, name]):
             raw = stages.get(t, {})
             if not isinstance(raw, dict):
                 raise InputError(f"project.toml [stages] {t} = {raw!r} is not a table",
                                  hint=f"write it as a [stages.{name}] table of settings")
-            merged = layered(merged, dict(raw), {})
+            check_settings(cls, raw, f"project.toml [stages.{t}]")
+            check_paths(project, raw, f"project.toml [stages.{t}]")
+            out.append((t, dict(raw)))
+        return out
+
+    @classmethod
+    def table(cls, project: Any) -> dict[str, Any]:
+        """The project's [stages.<name>] table, laid over the stage's older table name where a project has one."""
+        merged: dict[str, Any] = {}
+        for _, raw in cls.tables(project):
+            merged = layered(merged, raw, {})
         return merged
 
     @classmethod
@@ -103,8 +114,6 @@ class StageSettings:
         (project None: a standalone run on files, defaults and overrides only)."""
         defaults = dataclasses.asdict(cls())
         table = cls.table(project)
-        check_settings(cls, table, f"project.toml [stages.{stage_name(cls)}]")
-        check_paths(project, table, f"project.toml [stages.{stage_name(cls)}]")
         check_settings(cls, {k: v for k, v in overrides.items() if v is not None}, f"{stage_name(cls)} setting")
         merged = layered(defaults, table, overrides)
         names = {f.name for f in dataclasses.fields(cls)}
