@@ -4,7 +4,9 @@ Input: one `Pair` per held-out utterance (truth and prediction, frames × 6 pose
 tx, ty, tz mm — or frames × 3 rotation; optional CVAE samples, audio, PCA values, shapes). Output: a plain
 dict (JSON-ready) with `utterances` (each with `metrics` and `nulls`), `summary` (pooled scores, each
 null's pooled scores, margins over the best null, permutation p-values) and `how` (how each number was
-computed). Sequences of different lengths are cut to their common length from the start; `notes` says so.
+computed). A prediction up to a tolerance shorter or longer than its truth (default: 5 frames or 2 % of the
+truth, whichever is larger) is trimmed to the common length on the side `align` names, and each utterance
+reports its `trimmed_frames`; beyond the tolerance the pair is refused (InputError naming the utterance).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from capture.rates import THESIS_FPS, parse_rate
+from geometry.errors import InputError
 from learning import diversity
 from learning import metrics as M
 from learning.nulls import (
@@ -29,6 +32,9 @@ from learning.nulls import (
 
 SMALL_SAMPLE_UTTERANCES = 10   # fewer held-out utterances than this, or
 SMALL_SAMPLE_SECONDS = 60.0    # less motion than this, and the scores are flagged as unreliable
+TOLERANCE_FRAMES = 5           # a prediction may be this many frames off its truth's length, or
+TOLERANCE_FRACTION = 0.02      # this fraction of the truth's length, whichever is larger (integer-hop front ends)
+ALIGNS = ("start", "end", "centre")   # which frames line up when the lengths differ
 
 HOW = {
     "rmse_deg": "root-mean-square error of nod/yaw/roll in degrees over all frames and axes; pooled = over "
@@ -78,15 +84,46 @@ class Pair:
     samples: np.ndarray | None = None        # N × frames × dims
     audio: np.ndarray | None = None          # 16 kHz mono
     extras: dict = field(default_factory=dict)
+    nulls: dict = field(default_factory=dict)  # name -> frames × dims drawn beside it (best null, mean pose, band)
 
 
-def _cut(p: Pair) -> tuple[np.ndarray, np.ndarray, int]:
-    """Truth and prediction cut to their common length and common dims."""
+def length_tolerance(n_truth: int, tolerance: int | None = None) -> int:
+    """Frames a prediction may be off its truth's length: `tolerance`, else max(5, 2 % of the truth)."""
+    if tolerance is not None:
+        return int(tolerance)
+    return max(TOLERANCE_FRAMES, int(np.ceil(TOLERANCE_FRACTION * n_truth)))
+
+
+def trim_pair(truth: np.ndarray, pred: np.ndarray, align: str = "start") -> tuple[np.ndarray, np.ndarray, int]:
+    """Both sequences cut to their common length, the longer one trimmed at the end (align 'start': the first
+    frames line up), at the start ('end') or evenly at both ends ('centre'); also the frames trimmed."""
+    if align not in ALIGNS:
+        raise InputError(f"unknown alignment {align!r}", hint=f"use one of {', '.join(ALIGNS)}")
+    n = min(len(truth), len(pred))
+
+    def cut(a: np.ndarray) -> np.ndarray:
+        extra = len(a) - n
+        lead = 0 if align == "start" else extra if align == "end" else extra // 2
+        return a[lead:lead + n]
+
+    return cut(truth), cut(pred), abs(len(truth) - len(pred))
+
+
+def _cut(p: Pair, tolerance: int | None = None, align: str = "start", strict: bool = True
+         ) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Truth and prediction trimmed to their common length and common dims, with the frames trimmed; a length
+    difference beyond the tolerance is refused when `strict`."""
     t, q = np.asarray(p.truth, float), np.asarray(p.pred, float)
     t = t[:, None] if t.ndim == 1 else t
     q = q[:, None] if q.ndim == 1 else q
-    n, d = min(len(t), len(q)), min(t.shape[1], q.shape[1])
-    return t[:n, :d], q[:n, :d], n
+    allowed = length_tolerance(len(t), tolerance)
+    if strict and abs(len(t) - len(q)) > allowed:
+        raise InputError(f"prediction '{p.uid}' has {len(q)} frames but its truth has {len(t)}: "
+                         f"{abs(len(t) - len(q))} frames apart, more than the tolerance of {allowed}",
+                         hint="predict the same span at the truth's frame rate, or raise --tolerance")
+    t, q, trimmed = trim_pair(t, q, align)
+    d = min(t.shape[1], q.shape[1])
+    return t[:, :d], q[:, :d], len(t), trimmed
 
 
 def _pooled_rmse(truths: list[np.ndarray], preds: list[np.ndarray], cols: slice, centred: bool = False) -> float:
@@ -191,13 +228,17 @@ def chance_cca_per_utterance(truths: list[np.ndarray], refs: list[np.ndarray], f
 
 def evaluate_pairs(pairs: list[Pair], *, fps: float = float(THESIS_FPS), audio_rate_hz: float = 16000.0,
                    reference: dict[str, list[np.ndarray]] | None = None,
-                   train_pairs: list[Pair] | None = None, seed: int = 0, model: str = "model") -> dict:
-    """Score predictions and every null on the same utterances; see the module doc for the shape."""
+                   train_pairs: list[Pair] | None = None, seed: int = 0, model: str = "model",
+                   tolerance: int | None = None, align: str = "start", keep_nulls: dict | None = None) -> dict:
+    """Score predictions and every null on the same utterances; see the module doc for the shape.
+
+    keep_nulls, when a dict, receives per utterance index the sequences a plot draws beside the prediction:
+    the best null (pooled CCA), the mean pose and the 5-95 % band of smooth random motion."""
     if not pairs:
         raise ValueError("nothing to evaluate")
-    cut = [_cut(p) for p in pairs]
-    notes = [f"{p.uid}: truth {len(p.truth)} and prediction {len(p.pred)} frames, cut to the first {n}"
-             for p, (_, _, n) in zip(pairs, cut, strict=True) if len(p.truth) != len(p.pred)]
+    cut = [_cut(p, tolerance, align) for p in pairs]
+    notes = [f"{p.uid}: truth {len(p.truth)} and prediction {len(p.pred)} frames, {k} trimmed (align {align})"
+             for p, (_, _, _, k) in zip(pairs, cut, strict=True) if k]
     truths, preds = [c[0] for c in cut], [c[1] for c in cut]
     refs = {k: [np.asarray(r, float) for r in v] for k, v in reference.items()} if reference else None
     if refs is None:
@@ -209,7 +250,7 @@ def evaluate_pairs(pairs: list[Pair], *, fps: float = float(THESIS_FPS), audio_r
                      "nulls use this utterance's own statistics")
 
     utts = []
-    for i, (p, (t, q, n)) in enumerate(zip(pairs, cut, strict=True)):
+    for i, (p, (t, q, n, trimmed)) in enumerate(zip(pairs, cut, strict=True)):
         audio = p.audio
         m = _utterance_metrics(t, q, fps, audio, audio_rate_hz)
         m["cca_p_circular"] = circular_shift_p(t[:, :3], q[:, :3], lambda a, b: M.cca_score(b, a)["r"], fps,
@@ -223,7 +264,8 @@ def evaluate_pairs(pairs: list[Pair], *, fps: float = float(THESIS_FPS), audio_r
         if audio is not None:
             onsets = M.audio_onsets_s(audio, audio_rate_hz, fps)
             m["beat_alignment_truth"] = M.beat_alignment(M.motion_beats_s(t[:, :3], fps), onsets)
-        utts.append({"uid": p.uid, "subject": p.subject, "frames": n, "metrics": m, "nulls": nm})
+        utts.append({"uid": p.uid, "subject": p.subject, "frames": n, "trimmed_frames": trimmed, "metrics": m,
+                     "nulls": nm})
 
     summary = _set_scores(truths, preds, fps)
     summary["diversity"] = _diversity(pairs, cut, fps)
@@ -239,7 +281,7 @@ def evaluate_pairs(pairs: list[Pair], *, fps: float = float(THESIS_FPS), audio_r
         summary["truth"]["beat_alignment"] = float(np.nanmean([u["metrics"].get("beat_alignment_truth", np.nan)
                                                                for u in utts]))
     if train_pairs:
-        tc = [_cut(p) for p in train_pairs]
+        tc = [_cut(p, strict=False) for p in train_pairs]
         summary["cca_train_projection"] = M.cca_fixed_projection(
             [c[0][:, :3] for c in tc], [c[1][:, :3] for c in tc], [t[:, :3] for t in truths],
             [q[:, :3] for q in preds])["r"]
@@ -255,6 +297,9 @@ def evaluate_pairs(pairs: list[Pair], *, fps: float = float(THESIS_FPS), audio_r
     }
     summary["beats_every_null"] = {k: bool(v["margin"] > 0) for k, v in summary["margins"].items()
                                    if np.isfinite(v["margin"])}
+    summary["verdict"] = verdict(summary)
+    if keep_nulls is not None:
+        keep_nulls.update(_plotted_nulls(summary, nulls, truths, ref_all, fps, seed))
     n_frames = int(sum(c[2] for c in cut))
     small = small_sample(len(pairs), n_frames, fps)
     if small:
@@ -263,10 +308,10 @@ def evaluate_pairs(pairs: list[Pair], *, fps: float = float(THESIS_FPS), audio_r
             "n_utterances": len(pairs), "n_frames": n_frames, "small_sample": small}
 
 
-def _diversity(pairs: list[Pair], cut: list[tuple[np.ndarray, np.ndarray, int]], fps: float) -> dict:
+def _diversity(pairs: list[Pair], cut: list[tuple[np.ndarray, np.ndarray, int, int]], fps: float) -> dict:
     """Across-sample spread vs the truth's variation and Fréchet distances (learning.diversity)."""
     truths, preds = [c[0] for c in cut], [c[1] for c in cut]
-    samples = [np.asarray(p.samples, float)[:, :n, : t.shape[1]] for p, (t, _, n) in zip(pairs, cut, strict=True)
+    samples = [np.asarray(p.samples, float)[:, :n, : t.shape[1]] for p, (t, _, n, _) in zip(pairs, cut, strict=True)
                if p.samples is not None and len(p.samples) > 1]
     if len(samples) != len(pairs):
         return diversity.spread(truths, preds, None, fps)
@@ -275,6 +320,61 @@ def _diversity(pairs: list[Pair], cut: list[tuple[np.ndarray, np.ndarray, int]],
     out["rmse_deg_per_sample"] = _pooled_rmse([t for t, s in zip(truths, samples, strict=True) for _ in s],
                                               [x for s in samples for x in s], slice(0, 3))
     return out
+
+
+BAND_DRAWS = 20   # smooth-random draws per utterance behind the shaded chance band of a plot
+
+
+def _plotted_nulls(summary: dict, nulls: dict[str, list[np.ndarray]], truths: list[np.ndarray],
+                   reference: list[np.ndarray], fps: float, seed: int) -> dict[int, dict[str, np.ndarray]]:
+    """Per utterance index: the best null on pooled CCA, the mean pose, and the 5th / 95th percentile per
+    frame of BAND_DRAWS smooth random motions (what a plot draws to judge the prediction against chance)."""
+    best = summary["margins"].get("cca_pooled", {}).get("best_null", "")
+    fac = NullFactory(reference, fps, seed=seed + 7919)
+    out: dict[int, dict[str, np.ndarray]] = {}
+    for i, t in enumerate(truths):
+        seqs: dict[str, np.ndarray] = {}
+        if best and best in nulls:
+            seqs[f"best:{best}"] = np.asarray(nulls[best][i], float)
+        if "mean_pose" in nulls:
+            seqs["mean_pose"] = np.asarray(nulls["mean_pose"][i], float)
+        draws = np.stack([fac.make("smooth_random", t, [])[:, : t.shape[1]] for _ in range(BAND_DRAWS)])
+        seqs["smooth_random_lo"], seqs["smooth_random_hi"] = np.percentile(draws, [5, 95], axis=0)
+        out[i] = seqs
+    return out
+
+
+def null_wins(u: dict) -> list[str]:
+    """The nulls that score this utterance at least as well as the model (per-utterance CCA or RMSE deg)."""
+    m, wins = u["metrics"], []
+    for name, n in u["nulls"].items():
+        cca, rmse = n.get("cca_per_utterance"), n.get("rmse_deg")
+        if (cca is not None and m.get("cca_per_utterance") is not None and cca >= m["cca_per_utterance"]) or \
+                (rmse is not None and m.get("rmse_deg") is not None and rmse <= m["rmse_deg"]):
+            wins.append(name)
+    return wins
+
+
+def verdict(summary: dict) -> dict:
+    """One line judging a run against chance, and whether it passes (ahead of every null on pooled CCA with
+    permutation p < 0.05), from a summary's margins, p-values and the smooth-random chance level."""
+    parts, ok = [], False
+    m = summary.get("margins", {}).get("cca_pooled")
+    p = summary.get("permutation", {}).get("cca_pooled", {}).get("p")
+    p_txt = f", p = {p:.3g}" if p is not None and np.isfinite(p) else ""
+    if m and np.isfinite(m["margin"]):
+        ok = bool(m["margin"] > 0 and (p is None or not np.isfinite(p) or p < 0.05))
+        parts.append(f"beats every null on pooled CCA ({m['margin']:+.2f}{p_txt})" if m["margin"] > 0 else
+                     f"does not beat {m['best_null']} on pooled CCA ({m['margin']:+.2f}{p_txt})")
+    r = summary.get("margins", {}).get("rmse_deg")
+    if r and np.isfinite(r["margin"]):
+        parts.append(f"beats every null on RMSE ({r['margin']:+.2f} deg)" if r["margin"] > 0 else
+                     f"RMSE does not beat {r['best_null']} ({r['margin']:+.2f} deg)")
+    sr, cu = summary.get("smooth_random_cca_per_utterance"), summary.get("cca_per_utterance")
+    if sr and cu is not None and np.isfinite(cu):
+        parts.append(f"per-utterance CCA {'beats' if cu > sr['mean'] else 'does not beat'} smooth random motion "
+                     f"({cu:.2f} vs {sr['mean']:.2f})")
+    return {"line": "; ".join(parts) or "not enough to judge", "pass": ok}
 
 
 def _margins(summary: dict) -> dict:
@@ -297,6 +397,7 @@ def compact(result: dict) -> dict:
     utts = []
     for u in result["utterances"]:
         utts.append({"uid": u["uid"], "subject": u["subject"], "frames": u["frames"],
+                     "trimmed_frames": u.get("trimmed_frames", 0),
                      "metrics": {k: u["metrics"][k] for k in keep if k in u["metrics"]},
                      "nulls": {n: {k: m[k] for k in keep if k in m} for n, m in u["nulls"].items()}})
     return json_safe({"model": result["model"], "fps": result["fps"], "utterances": utts, "summary": result["summary"],
@@ -388,8 +489,12 @@ def evaluate_run_pairs(run_dir: str, corpus_path: str, split: str = "test", samp
     for p in train:
         reference.setdefault(p.subject, []).append(np.asarray(p.truth, float))
     report(0.8, "scoring")
+    drawn: dict[int, dict[str, np.ndarray]] = {}
     result = evaluate_pairs(pairs, fps=fps, audio_rate_hz=rate, reference=reference or None,
-                            train_pairs=train or None, seed=seed, model=str(run.config.get("model", "model")))
+                            train_pairs=train or None, seed=seed, model=str(run.config.get("model", "model")),
+                            keep_nulls=drawn)
+    for i, p in enumerate(pairs):
+        p.nulls = drawn.get(i, {})
     result["run"] = str(run_dir)
     result["corpus"] = str(corpus_path)
     result["split"] = split

@@ -55,13 +55,55 @@ def test_time_reversed_null_is_scored_on_its_own_truth():
     assert u["nulls"]["mean_pose"]["cca_per_utterance"] == 0.0   # a constant correlates with nothing
 
 
-def test_lengths_are_cut_and_noted():
+def test_lengths_within_tolerance_are_trimmed_and_reported():
     rng = np.random.default_rng(2)
     pairs = _pairs(rng, True, k=3)
-    pairs[0].pred = pairs[0].pred[:-7]
+    truth0 = np.asarray(pairs[0].truth)
+    pairs[0].pred = pairs[0].pred[:-2]
     res = evaluate_pairs(pairs, fps=FPS)
-    assert res["utterances"][0]["frames"] == len(pairs[0].truth) - 7
-    assert any("cut to the first" in n for n in res["notes"])
+    assert res["utterances"][0]["frames"] == len(truth0) - 2
+    assert [u["trimmed_frames"] for u in res["utterances"]] == [2, 0, 0]
+    assert any("2 trimmed" in n for n in res["notes"])
+    # align end: the truth's first frames are dropped, so the score equals scoring the cut truth by hand
+    pairs[0].pred = np.asarray(pairs[0].pred)
+    end = evaluate_pairs(pairs, fps=FPS, align="end")["utterances"][0]["metrics"]["rmse_deg"]
+    by_hand = float(np.sqrt(((truth0[2:, :3] - pairs[0].pred[:, :3]) ** 2).mean()))
+    assert end == pytest.approx(by_hand)
+    pairs[0].pred = pairs[0].pred[:-7]                 # 9 frames off: beyond max(5, 2 % of ~300)
+    with pytest.raises(ValueError, match="tolerance of"):
+        evaluate_pairs(pairs, fps=FPS)
+    assert evaluate_pairs(pairs, fps=FPS, tolerance=9)["utterances"][0]["trimmed_frames"] == 9
+
+
+def test_cli_trims_two_frames_and_refuses_fifty_against_two_hundred(tmp_path, capsys):
+    rng = np.random.default_rng(12)
+    t = _motion(200, rng)[:, :3]
+    p = t + 0.3 * _motion(200, rng)[:, :3]
+    np.savez(tmp_path / "t.npz", rotation=t)
+    np.savez(tmp_path / "p.npz", rotation=p[:198])
+    np.savez(tmp_path / "short.npz", rotation=p[:50])
+    assert main(["evaluate", "--truth", str(tmp_path / "t.npz"), "--pred", str(tmp_path / "p.npz"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["utterances"][0]["trimmed_frames"] == 2 and out["utterances"][0]["frames"] == 198
+    assert main(["evaluate", "--truth", str(tmp_path / "t.npz"), "--pred", str(tmp_path / "short.npz")]) == 1
+    assert "tolerance of 5 frames" in capsys.readouterr().err
+
+
+def test_verdict_line_and_plotted_nulls():
+    from learning.evaluate import null_wins
+
+    rng = np.random.default_rng(4)
+    drawn: dict = {}
+    res = evaluate_pairs(_pairs(rng, True, k=6), fps=FPS, keep_nulls=drawn)
+    v = res["summary"]["verdict"]
+    assert v["line"].startswith("beats every null on pooled CCA (+") and v["pass"]
+    best = res["summary"]["margins"]["cca_pooled"]["best_null"]
+    assert set(drawn[0]) == {f"best:{best}", "mean_pose", "smooth_random_lo", "smooth_random_hi"}
+    assert (drawn[0]["smooth_random_lo"] <= drawn[0]["smooth_random_hi"]).all()
+    assert np.ptp(drawn[0]["mean_pose"], axis=0).max() < 1e-9          # the mean pose is constant
+    bad = evaluate_pairs(_pairs(rng, False, k=6), fps=FPS)
+    assert bad["summary"]["verdict"]["line"].startswith("does not beat") and not bad["summary"]["verdict"]["pass"]
+    assert any(null_wins(u) for u in bad["utterances"]) and not any(null_wins(u) for u in res["utterances"])
 
 
 def test_cli_truth_pred_json(tmp_path, capsys):

@@ -23,6 +23,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fps", default=None, help=f"frame rate of the sequences ({', '.join(RATES)}; default: the "
                    f"files' own 'fps', else {THESIS_RATE})")
     p.add_argument("--seed", type=int, default=0, help="seed of the random nulls and permutations")
+    p.add_argument("--tolerance", type=int, default=None, metavar="FRAMES",
+                   help="frames a prediction may be shorter or longer than its truth (default: 5 or 2 %% of the "
+                   "truth, whichever is larger); the longer side is trimmed and reported as trimmed_frames")
+    p.add_argument("--align", choices=("start", "end", "centre"), default="start",
+                   help="which frames line up when lengths differ: start (trim the end, default), end (trim the "
+                   "start) or centre (trim both ends)")
     p.add_argument("--out", help="also write the full result as JSON here")
     add_force(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -92,7 +98,7 @@ def _from_files(args: argparse.Namespace) -> dict:
                          path=args.pred[0], hint="give the same utterances (same 'uids'/'index') on both sides")
     pairs = []
     for t, p in matched:
-        check_pair(t, p)
+        check_pair(t, p, args.tolerance)
         extras = {}
         ts, ps = t.get("shapes"), p.get("shapes")
         if ts is not None and ps is not None:
@@ -103,7 +109,8 @@ def _from_files(args: argparse.Namespace) -> dict:
         pairs.append(Pair(uid=t["uid"], truth=t["pose"], pred=p["pose"], samples=p["samples"],
                           audio=None if audio is None else np.asarray(audio, float), extras=extras))
     rate = matched[0][0]["audio_rate_hz"]
-    return evaluate_pairs(pairs, fps=float(fps), audio_rate_hz=rate, seed=args.seed, model="prediction")
+    return evaluate_pairs(pairs, fps=float(fps), audio_rate_hz=rate, seed=args.seed, model="prediction",
+                          tolerance=args.tolerance, align=args.align)
 
 
 def sequences_rate(flag: str | None, paths: list[str]) -> Fraction:
@@ -126,9 +133,11 @@ def sequences_rate(flag: str | None, paths: list[str]) -> Fraction:
     return rates.pop() if rates else THESIS_FPS
 
 
-def check_pair(truth: dict, pred: dict) -> None:
-    """Refuse a prediction with NaN, fewer than 2 frames, or a length off the truth's by more than 1 frame."""
+def check_pair(truth: dict, pred: dict, tolerance: int | None = None) -> None:
+    """Refuse a prediction with NaN, fewer than 2 frames, or a length off the truth's by more than the
+    tolerance (learning.evaluate.length_tolerance: 5 frames or 2 %, whichever is larger, unless given)."""
     from geometry.errors import InputError
+    from learning.evaluate import length_tolerance
 
     uid, n_t, n_p = pred["uid"], len(truth["pose"]), len(pred["pose"])
     if pred.get("nan_frames"):
@@ -138,10 +147,11 @@ def check_pair(truth: dict, pred: dict) -> None:
         if n < 2:
             raise InputError(f"{what} '{d['uid']}' has {n} frame(s); at least 2 are needed to score motion",
                              path=d["path"], hint="give whole utterances")
-    if abs(n_t - n_p) > 1:
-        raise InputError(f"prediction '{uid}' has {n_p} frames but its truth ({truth['path']}) has {n_t}",
-                         path=pred["path"], hint="predict the same span at the truth's frame rate (--fps); "
-                         "sequences of different lengths are not cut silently")
+    allowed = length_tolerance(n_t, tolerance)
+    if abs(n_t - n_p) > allowed:
+        raise InputError(f"prediction '{uid}' has {n_p} frames but its truth ({truth['path']}) has {n_t}, more "
+                         f"than the tolerance of {allowed} frames apart", path=pred["path"],
+                         hint="predict the same span at the truth's frame rate (--fps), or raise --tolerance")
 
 
 def _read(read_many, paths: list[str]) -> list[dict]:
@@ -173,6 +183,9 @@ def print_summary(result: dict) -> None:
     for note in result["notes"]:
         if not note.startswith("small sample"):
             print(f"note: {note}")
+    trimmed = {u["uid"]: u["trimmed_frames"] for u in result["utterances"] if u.get("trimmed_frames")}
+    if trimmed:
+        print("trimmed frames: " + ", ".join(f"{k} {v}" for k, v in trimmed.items()))
     cols = ("cca_pooled", "cca_per_utterance", "cca_leave_one_out", "rmse_deg", "rmse_deg_centred")
     print(f"{'':18}" + "".join(f"{c:>19}" for c in cols))
     print(f"{result['model']:18}" + "".join(f"{s.get(c, float('nan')):19.3f}" for c in cols))
@@ -180,6 +193,8 @@ def print_summary(result: dict) -> None:
         print(f"{name:18}" + "".join(f"{v.get(c, float('nan')):19.3f}" for c in cols))
     for k, m in s["margins"].items():
         print(f"margin {k}: {m['margin']:+.3f} over {m['best_null']}")
+    if "verdict" in s:
+        print(f"verdict: {s['verdict']['line']}")
     sr = s["smooth_random_cca_per_utterance"]
     print(f"chance: smooth random motion scores per-utterance CCA {sr['mean']:.2f} on average "
           f"(95th percentile {sr['p95']:.2f})")
