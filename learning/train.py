@@ -605,6 +605,39 @@ def _next_phase(s: Session) -> None:
     _save_last(s, "phase")
 
 
+OVERFIT_RISE = 0.05   # validation loss this fraction above its best at the end of a rising window: overfitting
+
+
+def _slope(y: list[float]) -> float:
+    """Least-squares slope of y against its index."""
+    x = np.arange(len(y), dtype=float)
+    return float(np.polyfit(x, np.asarray(y, float), 1)[0]) if len(y) >= 2 else 0.0
+
+
+def overfit_flag(history: list[dict[str, Any]], best_epoch: int, patience: int) -> dict[str, Any] | None:
+    """{reason, ...} when a run stopped learning: its best validation loss is at its first epoch (of several),
+    or over the last `patience` epochs its validation loss rises (slope > 0, ending OVERFIT_RISE above the
+    best) while its training loss falls; None for a run that learns."""
+    if len(history) < 2:
+        return None
+    val = [float(h["val_loss"]) for h in history]
+    if best_epoch == 1:
+        return {"reason": f"best validation loss at the first epoch ({val[0]:.3g}); the {len(history) - 1} "
+                          f"later epochs never improved on it", "rule": "best_epoch_first",
+                "best_epoch": 1, "epochs_run": len(history)}
+    k = max(int(patience), 3)
+    win = history[-k:]
+    if len(win) < 3:
+        return None
+    wv, wt = [float(h["val_loss"]) for h in win], [float(h["train_loss"]) for h in win]
+    best = min(val)
+    if _slope(wv) > 0 and _slope(wt) < 0 and wv[-1] > best * (1 + OVERFIT_RISE):
+        return {"reason": f"over the last {len(win)} epochs validation loss rose {wv[0]:.3g} -> {wv[-1]:.3g} "
+                          f"while training loss fell {wt[0]:.3g} -> {wt[-1]:.3g}", "rule": "val_rises_train_falls",
+                "best_epoch": int(best_epoch), "epochs_run": len(history)}
+    return None
+
+
 def _summary(s: Session) -> dict[str, Any]:
     """The run summary (also summary.json and the log's done record on rank 0)."""
     st = s.state
@@ -612,6 +645,9 @@ def _summary(s: Session) -> dict[str, Any]:
                "fps": s.cfg.get("fps"),
                "best_val_loss": st.best, "best_epoch": st.best_epoch, "epochs_run": len(st.history),
                "stop_reason": st.stop or "epochs", "history": st.history, "world": s.where.world}
+    flag = overfit_flag(st.history, st.best_epoch, int(s.cfg["patience"]))
+    if flag is not None:
+        summary["overfit"] = flag
     if s.where.rank == 0:
         s.log(event="done", best_val_loss=st.best, best_epoch=st.best_epoch, stop_reason=summary["stop_reason"])
         (s.where.run_dir / "summary.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")

@@ -1,9 +1,12 @@
 """Evaluation stage: score trained runs on a corpus split beside every null; each run's full result is kept
-as exports/evaluation/<run>.json and its scored sequences as <run>_pairs.npz (plots, animations)."""
+as exports/evaluation/<run>.json and its scored sequences as <run>_pairs.npz (plots, animations: truth,
+prediction, samples, audio and the nulls drawn beside them). Evaluating a run adds it to the stored
+evaluation: the runs evaluated before stay, a run evaluated again is replaced."""
 
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -34,19 +37,41 @@ class Settings(StageSettings):
 
 @dataclass
 class Result(StageResult):
-    """Per run name: its full evaluation (learning.evaluate, plain values) and where its files were written."""
+    """Per run name: its full evaluation (learning.evaluate, plain values), where its files were written, when
+    it was evaluated and when its run folder was last trained (seconds since the epoch)."""
 
     results: dict[str, dict[str, Any]] = field(default_factory=dict)
     files: dict[str, str] = field(default_factory=dict)
+    evaluated_at: dict[str, float] = field(default_factory=dict)
+    trained_at: dict[str, float] = field(default_factory=dict)
 
     def pairs(self, name: str) -> list[Any]:
         """The scored sequences of run `name` (learning.evaluate.Pair), [] when none were written."""
         return read_pairs(self.files.get(name, ""))
 
+    def newest(self) -> str | None:
+        """The run to show first: the most recently trained of the evaluated runs (then the last evaluated)."""
+        if not self.results:
+            return None
+        return max(self.results, key=lambda n: (self.trained_at.get(n, 0.0), self.evaluated_at.get(n, 0.0)))
+
+    def verdicts(self) -> dict[str, dict[str, Any]]:
+        """Per run: its verdict line and pass (learning.evaluate.verdict) and its training's overfit flag."""
+        from learning.evaluate import verdict
+
+        out = {}
+        for name, r in self.results.items():
+            v = dict(r["summary"].get("verdict") or verdict(r["summary"]))
+            flag = overfit_of(r.get("run", ""))
+            if flag:
+                v["overfit"] = flag
+            out[name] = v
+        return out
+
 
 def run(ctx: JobContext, project: Any, settings: Settings | None = None) -> Result:
-    """The stage contract: evaluate each run on the corpus split; writes each run's result and sequences."""
-    from app.jobs.report import run_names
+    """The stage contract: evaluate each run on the corpus split; writes each run's result and sequences and
+    adds them to the project's stored evaluation."""
     from learning.evaluate import evaluate_run_pairs
 
     st = settings if settings is not None else Settings.for_project(project)
@@ -57,26 +82,85 @@ def run(ctx: JobContext, project: Any, settings: Settings | None = None) -> Resu
 
         corpus = str(corpus_file(project))
     out = Path(st.out) if st.out else (Path(project.root) / EVALUATION if project is not None else None)
-    res = Result()
+    res = (load(project) if project is not None else None) or Result()
     for i, (name, rd) in enumerate(names.items()):
         sub = ctx.sub(i / len(names), (i + 1) / len(names))
         result, pairs = evaluate_run_pairs(rd, corpus or run_corpus(rd), st.split, st.samples, st.seed, sub)
         res.results[name] = plain(result)
+        res.evaluated_at[name] = time.time()
+        res.trained_at[name] = _trained_at(rd)
         if out is not None:
             res.files[name] = str(write_pairs(out, name, res.results[name], pairs))
     return save_record(project, "evaluate", res)
 
 
 def load(project: Any) -> Result | None:
-    """The last evaluation (None when the project's runs were never evaluated through the stage)."""
-    return read_record(project, "evaluate", Result)
+    """The stored evaluation, without any run whose sequences file is gone (None when nothing is left, or the
+    project's runs were never evaluated through the stage)."""
+    res = read_record(project, "evaluate", Result)
+    if res is None:
+        return None
+    gone = [n for n in res.results if n in res.files and not Path(res.files[n]).is_file()]
+    for n in gone:
+        for d in (res.results, res.files, res.evaluated_at, res.trained_at):
+            d.pop(n, None)
+    return res if res.results else None
+
+
+def _trained_at(run_dir: str) -> float:
+    """When a run folder was last trained: its summary.json (else config.json) modification time, 0 if none."""
+    for name in ("summary.json", "config.json"):
+        p = Path(run_dir) / name
+        if p.is_file():
+            return p.stat().st_mtime
+    return 0.0
+
+
+def overfit_of(run_dir: str) -> dict[str, Any] | None:
+    """The `overfit` entry of a run's summary.json (learning.train.overfit_flag), None when absent."""
+    try:
+        return json.loads((Path(run_dir) / "summary.json").read_text(encoding="utf-8")).get("overfit")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def run_names(run_dirs: list[str], project: Any) -> dict[str, str]:
+    """{name: folder} of the runs to score: the folders given (named by their folder, primed when two share
+    a name), else every run of the project (InputError when there is none)."""
+    from geometry.errors import InputError
+
+    if not run_dirs and project is not None:
+        from app.jobs.train import RUNS, runs
+
+        found = runs(project)
+        if not found:
+            raise InputError("no trained run yet", path=str(Path(project.root) / RUNS),
+                             hint="run the Training stage first")
+        return found
+    if not run_dirs:
+        raise InputError("no run to score", hint="give one or more RUN_DIR folders")
+    names: dict[str, str] = {}
+    for rd in run_dirs:
+        name = Path(rd).resolve().name
+        while name in names:
+            name += "'"
+        names[name] = str(rd)
+    return names
 
 
 def run_corpus(run_dir: str) -> str:
     """The corpus a run was trained on (config.json 'corpus'; InputError naming the file otherwise)."""
-    from app.jobs.report import _run_corpus
+    from geometry.errors import InputError
 
-    return _run_corpus(run_dir)
+    cfg_path = Path(run_dir) / "config.json"
+    try:
+        cfg = json.loads(cfg_path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise InputError(f"cannot read the run's config ({e})", path=str(cfg_path),
+                         hint="give --corpus CORPUS.h5 or a run folder written by headpose train") from e
+    if "corpus" not in cfg:
+        raise InputError("the run's config names no corpus", path=str(cfg_path), hint="give --corpus CORPUS.h5")
+    return str(cfg["corpus"])
 
 
 def write_pairs(folder: Path, name: str, result: dict[str, Any], pairs: list[Any]) -> Path:
@@ -86,11 +170,16 @@ def write_pairs(folder: Path, name: str, result: dict[str, Any], pairs: list[Any
     (folder / f"{name}.json").write_text(json.dumps(result), encoding="utf-8")
     arrays: dict[str, np.ndarray] = {"uids": np.array([p.uid for p in pairs], dtype=str),
                                      "subjects": np.array([p.subject for p in pairs], dtype=str)}
+    null_keys = sorted({k for p in pairs for k in p.nulls})
+    arrays["null_keys"] = np.array(null_keys, dtype=str)
     for i, p in enumerate(pairs):
         arrays[f"truth_{i}"], arrays[f"pred_{i}"] = np.asarray(p.truth), np.asarray(p.pred)
         for key in ("samples", "audio"):
             if getattr(p, key) is not None:
                 arrays[f"{key}_{i}"] = np.asarray(getattr(p, key))
+        for j, key in enumerate(null_keys):
+            if key in p.nulls:
+                arrays[f"null{j}_{i}"] = np.asarray(p.nulls[key], np.float32)
     path = folder / f"{name}_pairs.npz"
     np.savez_compressed(path, **arrays)
     return path
@@ -103,7 +192,9 @@ def read_pairs(path: str | Path) -> list[Any]:
     if not path or not Path(path).is_file():
         return []
     with np.load(path, allow_pickle=False) as z:
+        keys = [str(k) for k in z["null_keys"]] if "null_keys" in z else []
         return [Pair(uid=str(u), truth=z[f"truth_{i}"], pred=z[f"pred_{i}"], subject=str(s),
                      samples=z[f"samples_{i}"] if f"samples_{i}" in z else None,
-                     audio=z[f"audio_{i}"] if f"audio_{i}" in z else None)
+                     audio=z[f"audio_{i}"] if f"audio_{i}" in z else None,
+                     nulls={k: z[f"null{j}_{i}"] for j, k in enumerate(keys) if f"null{j}_{i}" in z})
                 for i, (u, s) in enumerate(zip(z["uids"], z["subjects"], strict=True))]

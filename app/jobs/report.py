@@ -1,9 +1,11 @@
 """HTML evaluation report: model vs every null, published numbers, per-utterance tables, plots as PNG.
 
-The plots are drawn with numpy + OpenCV (no plotting library needed): for each utterance nod / yaw / roll
-(and translation) over the full utterance in real units, ground truth against prediction, the time-domain
-audio underneath, and the spread of generative samples when there are any. Every table says how its
-numbers were computed. The report is one .html file plus a folder of PNGs beside it.
+The report reads the stored evaluation (app.jobs.evaluate.load) and opens with a table of contents and the
+overall verdict (one line per run), then one section per run. Its plots are drawn with matplotlib (Agg):
+for each utterance nod / yaw / roll (and translation) over the full utterance in real units, ground truth
+against prediction, the best null and the mean pose as curves, smooth random motion as a shaded band, the
+time-domain audio underneath, and the spread of generative samples when there are any. Every table says
+how its numbers were computed. The report is one .html file plus a folder of PNGs beside it.
 """
 
 from __future__ import annotations
@@ -15,9 +17,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-import cv2
 import numpy as np
 
+from app.jobs.evaluate import run_names
 from app.jobs.stage import StageResult, StageSettings, read_record, save_record
 
 REPORT = Path("exports") / "report" / "report.html"
@@ -67,7 +69,7 @@ def run(ctx, project: Any, settings: Settings | None = None) -> Result:
     note = "" if split == st.split else (
         f"the test split holds no speaker utterance (too few in this corpus to hold speech out of every split): "
         f"scored on the {split} split, which also chose the epochs")
-    res = report_runs(ctx, names, corpus, out, split=split, samples=st.samples, seed=st.seed)
+    res = report_runs(ctx, names, corpus, out, split=split, samples=st.samples, seed=st.seed, project=project)
     heads = {n: {k: r["summary"].get(k) for k in HEADLINE} for n, r in res["results"].items()}
     return save_record(project, "report", Result(report=res["report"], runs=heads, split=split, note=note))
 
@@ -94,29 +96,6 @@ def load(project: Any) -> Result | None:
     return res if res is not None and Path(res.report).is_file() else None
 
 
-def run_names(run_dirs: list[str], project: Any) -> dict[str, str]:
-    """{name: folder} of the runs to score: the folders given (named by their folder, primed when two share
-    a name), else every run of the project (InputError when there is none)."""
-    from geometry.errors import InputError
-
-    if not run_dirs and project is not None:
-        from app.jobs.train import RUNS, runs
-
-        found = runs(project)
-        if not found:
-            raise InputError("no trained run yet", path=str(Path(project.root) / RUNS),
-                             hint="run the Training stage first")
-        return found
-    if not run_dirs:
-        raise InputError("no run to score", hint="give one or more RUN_DIR folders")
-    names: dict[str, str] = {}
-    for rd in run_dirs:
-        name = Path(rd).resolve().name
-        while name in names:
-            name += "'"
-        names[name] = str(rd)
-    return names
-
 # Published numbers (thesis Tables 6.3, 6.13, 8.12), each with how it was computed there.
 PUBLISHED = [
     {"source": "Ding et al. 2014", "cca": 0.561, "rmse_deg": None,
@@ -133,99 +112,66 @@ PUBLISHED_SHAPE = [
     {"source": "Greenwood 2018 thesis, joint model", "pixels": 4.4, "mm": 1.7, "how": "thesis Table 8.12"},
 ]
 AXES = ("nod (deg)", "yaw (deg)", "roll (deg)", "tx (mm)", "ty (mm)", "tz (mm)")
-TRUTH_BGR, PRED_BGR, BAND_BGR, AUDIO_BGR = (40, 40, 40), (40, 90, 230), (200, 215, 250), (205, 205, 205)
 
 
 # ----------------------------------------------------------------------------------------------- plots
 
-def _ticks(lo: float, hi: float, n: int = 4) -> np.ndarray:
-    """Round tick values covering [lo, hi]."""
-    span = max(hi - lo, 1e-9)
-    step = 10 ** np.floor(np.log10(span / n))
-    for m in (1, 2, 5, 10):
-        if span / (m * step) <= n:
-            step *= m
-            break
-    return np.arange(np.ceil(lo / step) * step, hi + 1e-9, step)
+FIG_WIDTH_PX, FIG_DPI, PANEL_HEIGHT_IN = 900, 100, 1.9
+TRUTH, PRED, NULL, MEAN, BAND, AUDIO = "#222222", "#e6550d", "#3182bd", "#756bb1", "#9ecae1", "#bdbdbd"
 
 
-def line_plot(t_s: np.ndarray, series: list[tuple[np.ndarray, tuple[int, int, int], str]], ylabel: str,
-              size: tuple[int, int] = (900, 170), band: tuple[np.ndarray, np.ndarray] | None = None,
-              audio: np.ndarray | None = None) -> np.ndarray:
-    """One panel (BGR image): curves over time with axes, ticks, legend; optional sample band and waveform."""
-    w, h = size
-    left, right, top, bottom = 70, 12, 10, 26
-    img = np.full((h, w, 3), 255, np.uint8)
-    vals = [s[0] for s in series] + ([band[0], band[1]] if band is not None else [])
-    finite = np.concatenate([v[np.isfinite(v)] for v in vals]) if vals else np.zeros(1)
-    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
-    pad = 0.08 * max(hi - lo, 1e-6)
-    lo, hi = lo - pad, hi + pad
-    t0, t1 = float(t_s[0]), float(t_s[-1]) if len(t_s) > 1 else float(t_s[0]) + 1
+def utterance_figure(path: str | Path, truth: np.ndarray, pred: np.ndarray, fps: float,
+                     audio: np.ndarray | None = None, samples: np.ndarray | None = None,
+                     nulls: dict[str, np.ndarray] | None = None, title: str = "") -> Path:
+    """A PNG (matplotlib, Agg), one panel per pose dim: truth vs prediction over the audio, the best null and
+    the mean pose as curves, smooth random motion's 5-95 % band shaded, samples' mean ± 2 std; the legend
+    sits above the panels, outside the data."""
+    import matplotlib
 
-    def X(t):
-        return left + (np.asarray(t) - t0) / max(t1 - t0, 1e-9) * (w - left - right)
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
 
-    def Y(v):
-        return top + (hi - np.asarray(v)) / (hi - lo) * (h - top - bottom)
-
-    if audio is not None and len(audio):
-        a = np.asarray(audio, float)
-        a = a / (np.abs(a).max() + 1e-12)
-        ta = np.linspace(t0, t1, len(a))
-        cols = np.clip(X(ta).astype(int), left, w - right - 1)
-        mid, amp = (top + h - bottom) / 2, (h - top - bottom) / 2 * 0.9
-        mx = np.full(w, -np.inf)
-        mn = np.full(w, np.inf)
-        np.maximum.at(mx, cols, a)
-        np.minimum.at(mn, cols, a)
-        for c in np.nonzero(np.isfinite(mx))[0]:
-            cv2.line(img, (int(c), int(mid - amp * mx[c])), (int(c), int(mid - amp * mn[c])), AUDIO_BGR, 1)
-    for v in _ticks(lo, hi):
-        y = int(Y(v))
-        cv2.line(img, (left, y), (w - right, y), (235, 235, 235), 1)
-        cv2.putText(img, f"{v:g}", (4, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (90, 90, 90), 1, cv2.LINE_AA)
-    for v in _ticks(t0, t1, 8):
-        x = int(X(v))
-        cv2.line(img, (x, h - bottom), (x, h - bottom + 4), (90, 90, 90), 1)
-        cv2.putText(img, f"{v:g}s", (x - 10, h - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.36, (90, 90, 90), 1, cv2.LINE_AA)
-    if band is not None:
-        poly = np.concatenate([np.stack([X(t_s), Y(band[1])], 1), np.stack([X(t_s), Y(band[0])], 1)[::-1]])
-        cv2.fillPoly(img, [np.round(poly).astype(np.int32)], BAND_BGR, cv2.LINE_AA)
-    for y_vals, col, _ in series:
-        ok = np.isfinite(y_vals)
-        pts = np.stack([X(t_s[ok]), Y(y_vals[ok])], 1)
-        cv2.polylines(img, [np.round(pts * 4).astype(np.int32)], False, col, 2, cv2.LINE_AA, shift=2)
-    cv2.rectangle(img, (left, top), (w - right, h - bottom), (150, 150, 150), 1)
-    cv2.putText(img, ylabel, (left + 6, top + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (30, 30, 30), 1, cv2.LINE_AA)
-    x = w - right - 10
-    for _, col, label in reversed(series):
-        (tw, _), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.42, 1)
-        x -= tw + 26
-        cv2.line(img, (x, top + 10), (x + 16, top + 10), col, 2)
-        cv2.putText(img, label, (x + 20, top + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (30, 30, 30), 1, cv2.LINE_AA)
-    return img
-
-
-def utterance_figure(truth: np.ndarray, pred: np.ndarray, fps: float, audio: np.ndarray | None = None,
-                     samples: np.ndarray | None = None, title: str = "") -> np.ndarray:
-    """Stacked panels, one per pose dim: truth vs prediction over the audio, sample spread (mean ± 2 std)."""
     n = min(len(truth), len(pred))
     t = np.arange(n) / fps
     dims = min(truth.shape[1], pred.shape[1])
-    rows = []
-    if title:
-        head = np.full((28, 900, 3), 255, np.uint8)
-        cv2.putText(head, title, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
-        rows.append(head)
-    for k in range(dims):
-        band = None
+    nulls = nulls or {}
+    fig = Figure(figsize=(FIG_WIDTH_PX / FIG_DPI, 0.6 + PANEL_HEIGHT_IN * dims), dpi=FIG_DPI)
+    axes = fig.subplots(dims, 1, sharex=True, squeeze=False)[:, 0]
+    for k, ax in enumerate(axes):
+        if audio is not None and len(audio):
+            a = np.asarray(audio, float)
+            a = a / (np.abs(a).max() + 1e-12)
+            tw = np.linspace(0, t[-1] if n > 1 else 1.0, len(a))
+            lo, hi = (np.nanmin(truth[:n, k]), np.nanmax(truth[:n, k]))
+            mid, amp = (lo + hi) / 2, max(hi - lo, 1e-6) / 2
+            ax.fill_between(tw[::8], mid + amp * a[::8], mid - amp * a[::8], color=AUDIO, alpha=0.35, lw=0,
+                            label="audio (scaled)" if k == 0 else None)
+        if "smooth_random_lo" in nulls and "smooth_random_hi" in nulls:
+            ax.fill_between(t, nulls["smooth_random_lo"][:n, k], nulls["smooth_random_hi"][:n, k], color=BAND,
+                            alpha=0.45, lw=0, label="smooth random motion (5-95 %)" if k == 0 else None)
         if samples is not None and len(samples) > 1:
-            s = np.asarray(samples, float)[:, :n, k]
-            band = (s.mean(0) - 2 * s.std(0), s.mean(0) + 2 * s.std(0))
-        rows.append(line_plot(t, [(truth[:n, k], TRUTH_BGR, "ground truth"), (pred[:n, k], PRED_BGR, "prediction")],
-                              AXES[k] if k < len(AXES) else f"dim {k}", band=band, audio=audio))
-    return np.concatenate(rows, axis=0)
+            sm = np.asarray(samples, float)[:, :n, k]
+            ax.fill_between(t, sm.mean(0) - 2 * sm.std(0), sm.mean(0) + 2 * sm.std(0), color=PRED, alpha=0.15,
+                            lw=0, label="samples ±2σ" if k == 0 else None)
+        for key, seq in nulls.items():
+            if key.startswith("best:"):
+                ax.plot(t, seq[:n, k], color=NULL, lw=1.2, ls="--", label=f"best null: {key[5:]}" if k == 0 else None)
+        if "mean_pose" in nulls:
+            ax.plot(t, nulls["mean_pose"][:n, k], color=MEAN, lw=1.2, ls=":", label="mean pose" if k == 0 else None)
+        ax.plot(t, truth[:n, k], color=TRUTH, lw=1.8, label="ground truth" if k == 0 else None)
+        ax.plot(t, pred[:n, k], color=PRED, lw=1.8, label="prediction" if k == 0 else None)
+        ax.set_ylabel(AXES[k] if k < len(AXES) else f"dim {k}")
+        ax.grid(color="#eeeeee", lw=0.6)
+    axes[-1].set_xlabel("utterance time (s)")
+    axes[0].set_xlim(0, t[-1] if n > 1 else 1.0)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=4, fontsize=8, frameon=False)
+    if title:
+        fig.suptitle(title, x=0.01, ha="left", y=0.995, fontsize=10)
+    top = 1 - 0.75 / fig.get_figheight()
+    fig.subplots_adjust(left=0.08, right=0.99, top=top, bottom=0.5 / fig.get_figheight(), hspace=0.12)
+    path = Path(path)
+    fig.savefig(path, dpi=FIG_DPI)
+    return path
 
 
 # ----------------------------------------------------------------------------------------------- HTML
@@ -245,10 +191,12 @@ def _f(v, digits: int = 3) -> str:
     return f"{v:.2e}" if (v != 0 and abs(v) < 1e-3) else f"{v:.{digits}f}"
 
 
-def _table(header: list[str], rows: list[list], cls: str = "") -> str:
-    """An HTML table."""
+def _table(header: list[str], rows: list[list], cls: str = "", row_cls: list[str] | None = None) -> str:
+    """An HTML table (optionally a class per row)."""
     h = "".join(f"<th>{html.escape(c)}</th>" for c in header)
-    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    rc = row_cls or [""] * len(rows)
+    body = "".join((f"<tr class='{c}'>" if c else "<tr>") + "".join(f"<td>{x}</td>" for x in r) + "</tr>"
+                   for r, c in zip(rows, rc, strict=True))
     return f'<table class="{cls}"><tr>{h}</tr>{body}</table>'
 
 
@@ -311,16 +259,23 @@ def _published_table(results: dict[str, dict]) -> str:
 
 
 def _utterance_table(r: dict) -> str:
-    """Per utterance: the model's metrics and the smooth-random null's CCA beside them."""
+    """Per utterance: the model's metrics, the frames trimmed, the smooth-random and time-reversed nulls' CCA
+    beside them; a row where some null scores at least as well as the model is highlighted and names it."""
+    from learning.evaluate import null_wins
+
     rows = []
     for u in r["utterances"]:
         m, sr, tr = u["metrics"], u["nulls"].get("smooth_random", {}), u["nulls"].get("time_reversed", {})
-        rows.append([html.escape(u["uid"]), str(u["frames"]), _f(m["rmse_deg"]), _f(m["rmse_deg_centred"]),
-                     ", ".join(_f(v, 2) for v in m["pearson_r"]), _f(m["cca_per_utterance"]),
-                     _f(m.get("cca_p_wilks")), _f(m.get("cca_p_circular")), _f(sr.get("cca_per_utterance")),
-                     _f(tr.get("cca_per_utterance"))])
-    return _table(["utterance", "frames", "RMSE deg", "RMSE centred", "r nod, yaw, roll", "CCA",
-                   "p (Wilks)", "p (circular shift)", "CCA smooth-random null", "CCA time-reversed null"], rows)
+        wins = null_wins(u)
+        mark = f"<span class='lose'>{html.escape(', '.join(wins))}</span>" if wins else "—"
+        rows.append([html.escape(u["uid"]), str(u["frames"]), str(u.get("trimmed_frames", 0)), _f(m["rmse_deg"]),
+                     _f(m["rmse_deg_centred"]), ", ".join(_f(v, 2) for v in m["pearson_r"]),
+                     _f(m["cca_per_utterance"]), _f(m.get("cca_p_wilks")), _f(m.get("cca_p_circular")),
+                     _f(sr.get("cca_per_utterance")), _f(tr.get("cca_per_utterance")), mark])
+    return _table(["utterance", "frames", "trimmed frames", "RMSE deg", "RMSE centred", "r nod, yaw, roll", "CCA",
+                   "p (Wilks)", "p (circular shift)", "CCA smooth-random null", "CCA time-reversed null",
+                   "null as good or better"], rows,
+                  row_cls=["lose-row" if null_wins(u) else "" for u in r["utterances"]])
 
 
 def _repeats_table(groups: list[dict]) -> str:
@@ -332,29 +287,65 @@ def _repeats_table(groups: list[dict]) -> str:
 
 CSS = """body{font-family:sans-serif;max-width:1100px;margin:1em auto;color:#222}
 table{border-collapse:collapse;margin:.5em 0 1.2em}td,th{border:1px solid #ccc;padding:3px 7px;font-size:13px}
-th{background:#f2f2f2}img{max-width:100%;border:1px solid #ddd}dt{font-weight:bold}dd{margin:0 0 .4em 1.5em}"""
+th{background:#f2f2f2}img{max-width:100%;border:1px solid #ddd}dt{font-weight:bold}dd{margin:0 0 .4em 1.5em}
+tr.lose-row td{background:#fde0dd}.lose{color:#a50f15;font-weight:bold}.pass{color:#006d2c;font-weight:bold}
+.fail{color:#a50f15;font-weight:bold}nav{background:#f7f7f7;padding:.4em 1em;border:1px solid #ddd}"""
+
+
+def _anchor(name: str) -> str:
+    """An HTML id for a run's section."""
+    return "run-" + _slug(name)
+
+
+def _overall(results: dict[str, dict], overfit: dict[str, dict | None]) -> str:
+    """The overall verdict: one line per run (learning.evaluate.verdict) with its overfit flag."""
+    from learning.evaluate import verdict
+
+    items = []
+    for name, r in results.items():
+        v = r["summary"].get("verdict") or verdict(r["summary"])
+        cls, word = ("pass", "PASS") if v["pass"] else ("fail", "FAIL")
+        flag = overfit.get(name)
+        extra = (f" <span class='fail'>Overfit: {html.escape(flag['reason'])}.</span>" if flag else "")
+        items.append(f"<li><a href='#{_anchor(name)}'><b>{html.escape(name)}</b></a>: <span class='{cls}'>{word}"
+                     f"</span> — {html.escape(v['line'])}.{extra}</li>")
+    return "<h2 id='verdict'>Overall verdict</h2><ul>" + "".join(items) + "</ul>"
+
+
+def _toc(results: dict[str, dict]) -> str:
+    """The table of contents: the verdict, each run's section, the published numbers, the definitions."""
+    runs = "".join(f"<li><a href='#{_anchor(n)}'>{html.escape(n)}</a></li>" for n in results)
+    return ("<nav><b>Contents</b><ol><li><a href='#verdict'>Overall verdict</a></li>" + runs +
+            "<li><a href='#published'>Published numbers</a></li><li><a href='#how'>How each number was "
+            "computed</a></li></ol></nav>")
 
 
 def write_report(out: str | Path, results: dict[str, dict], pairs: dict[str, list] | None = None,
-                 max_plots: int = 6, title: str = "Head-pose evaluation") -> Path:
+                 max_plots: int = 6, title: str = "Head-pose evaluation",
+                 overfit: dict[str, dict | None] | None = None) -> Path:
     """Write report.html (+ <stem>_files/*.png) for one or more evaluated runs; returns the html path.
 
-    results: {run name: learning.evaluate result}; pairs: {run name: its learning.evaluate.Pair list}.
+    results: {run name: learning.evaluate result}; pairs: {run name: its learning.evaluate.Pair list};
+    overfit: {run name: its training's overfit flag or None}.
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     figdir = out.parent / f"{out.stem}_files"
     figdir.mkdir(exist_ok=True)
+    overfit = overfit or {}
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
              f"<style>{CSS}</style></head><body><h1>{html.escape(title)}</h1>",
              f"<p>Written {time.strftime('%Y-%m-%d %H:%M:%S')}. Every score sits beside null baselines "
-             "scored the same way on the same utterances.</p>"]
+             "scored the same way on the same utterances.</p>", _toc(results), _overall(results, overfit)]
     for name, r in results.items():
         s = r["summary"]
-        parts.append(f"<h2>{html.escape(name)}</h2><p>model <code>{html.escape(str(r['model']))}</code>, "
+        parts.append(f"<h2 id='{_anchor(name)}'>{html.escape(name)}</h2><p>model "
+                     f"<code>{html.escape(str(r['model']))}</code>, "
                      f"{r['n_utterances']} utterances, {r['n_frames']} frames"
                      + (f", split <code>{html.escape(r['split'])}</code>" if "split" in r else "")
                      + (f", run <code>{html.escape(r['run'])}</code>" if "run" in r else "") + "</p>")
+        if overfit.get(name):
+            parts.append(f"<p class='fail'>Overfit: {html.escape(overfit[name]['reason'])}.</p>")
         if r.get("small_sample"):
             parts.append(f"<p class='warning' style='color:#b00000'><b>Warning: "
                          f"{html.escape(r['small_sample']['message'])}</b></p>")
@@ -368,23 +359,27 @@ def write_report(out: str | Path, results: dict[str, dict], pairs: dict[str, lis
             parts.append("<p>Motion statistics: " + ", ".join(f"{k} {_f(v)}" for k, v in extra.items())
                          + " (ground truth: " + ", ".join(f"{k} {_f(v)}" for k, v in s["truth"].items())
                          + ").</p>")
-        parts.append("<h3>Per utterance</h3>" + _utterance_table(r))
+        parts.append("<h3>Per utterance</h3><p>Rows in red: a null scores that utterance at least as well as the "
+                     "model (per-utterance CCA or RMSE).</p>" + _utterance_table(r))
         if r.get("repeats"):
             parts.append("<h3>What to expect: the same transcript repeated</h3><p>Utterances of one subject "
                          "with the same transcript, resampled to their mean length and compared pairwise "
                          "(RMSE deg / CCA, as thesis Table 6.5).</p>" + _repeats_table(r["repeats"]))
         for note in r.get("notes", []):
             parts.append(f"<p><i>note: {html.escape(note)}</i></p>")
-        for i, p in enumerate((pairs or {}).get(name, [])[:max_plots]):
-            img = utterance_figure(np.asarray(p.truth, float), np.asarray(p.pred, float), r["fps"], p.audio,
-                                   p.samples, title=f"{p.uid} — {name}")
-            fn = figdir / f"{_slug(name)}_{i:02d}.png"
-            cv2.imwrite(str(fn), img)
+        plotted = (pairs or {}).get(name, [])[:max_plots]
+        if plotted:
+            parts.append("<h3>Trajectories</h3>")
+        for i, p in enumerate(plotted):
+            fn = utterance_figure(figdir / f"{_slug(name)}_{i:02d}.png", np.asarray(p.truth, float),
+                                  np.asarray(p.pred, float), r["fps"], p.audio, p.samples,
+                                  {k: np.asarray(v, float) for k, v in (p.nulls or {}).items()},
+                                  title=f"{p.uid} — {name}")
             parts.append(f"<p><img src='{html.escape(figdir.name)}/{html.escape(fn.name)}' "
                          f"alt='{html.escape(p.uid)}'></p>")
-    parts.append("<h2>Published numbers</h2>" + _published_table(results))
+    parts.append("<h2 id='published'>Published numbers</h2>" + _published_table(results))
     how = next(iter(results.values()))["how"] if results else {}
-    parts.append("<h2>How each number was computed</h2><dl>" + "".join(
+    parts.append("<h2 id='how'>How each number was computed</h2><dl>" + "".join(
         f"<dt>{html.escape(k)}</dt><dd>{html.escape(v)}</dd>" for k, v in how.items()) + "</dl>")
     parts.append("<details><summary>raw summary (JSON)</summary><pre>"
                  + html.escape(json.dumps({k: _plain(v["summary"]) for k, v in results.items()}, indent=1))
@@ -406,29 +401,22 @@ def _plain(o):
 
 
 def report_runs(ctx, run_dirs: dict[str, str], corpus: str | None, out: str | Path, split: str = "test",
-                samples: int | None = None, seed: int = 0) -> dict:
-    """Job: evaluate each run (on its own training corpus unless one is given) and write the report."""
-    from learning.evaluate import evaluate_run_pairs
+                samples: int | None = None, seed: int = 0, project: Any = None) -> dict:
+    """Job: the report of these runs from the stored evaluation (app.jobs.evaluate.load), evaluating through
+    the evaluate stage only the runs it lacks on this split (standalone: into a folder beside the report)."""
+    from app.jobs import evaluate
 
-    results, pairs = {}, {}
-    for i, (name, rd) in enumerate(run_dirs.items()):
-        sub = ctx.sub(i / len(run_dirs), (i + 1) / len(run_dirs))
-        c = corpus or _run_corpus(rd)
-        results[name], pairs[name] = evaluate_run_pairs(rd, c, split, samples, seed, sub)
-    path = write_report(out, results, pairs)
-    return {"report": str(path), "results": results}
-
-
-def _run_corpus(run_dir: str) -> str:
-    """The corpus a run was trained on (config.json 'corpus')."""
-    from geometry.errors import InputError
-
-    cfg_path = Path(run_dir) / "config.json"
-    try:
-        cfg = json.loads(cfg_path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as e:
-        raise InputError(f"cannot read the run's config ({e})", path=str(cfg_path),
-                         hint="give --corpus CORPUS.h5 or a run folder written by headpose train") from e
-    if "corpus" not in cfg:
-        raise InputError("the run's config names no corpus", path=str(cfg_path), hint="give --corpus CORPUS.h5")
-    return str(cfg["corpus"])
+    names = {Path(rd).resolve().name: str(rd) for rd in run_dirs.values()}
+    stored = evaluate.load(project) if project is not None else None
+    missing = [rd for n, rd in names.items()
+               if stored is None or n not in stored.results or stored.results[n].get("split") != split
+               or not stored.files.get(n)]
+    if missing:
+        ev_out = None if project is not None else str(Path(out).parent / f"{Path(out).stem}_files" / "evaluation")
+        stored = evaluate.run(ctx.sub(0.0, 0.95), project, evaluate.Settings(
+            runs=missing, corpus=corpus, split=split, samples=samples, seed=seed, out=ev_out))
+    results = {n: stored.results[n] for n in names}
+    pairs = {n: stored.pairs(n) for n in names}
+    overfit = {n: evaluate.overfit_of(rd) for n, rd in names.items()}
+    path = write_report(out, results, pairs, overfit=overfit)
+    return {"report": str(path), "results": results, "names": names}

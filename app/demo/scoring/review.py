@@ -18,11 +18,13 @@ def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str,
         return None
     out = Path(project.root) / "exports" / "report" / "report.html"
     samples = 20 if state.get("size") == "tiny" else 100
-    res = report_runs(ctx, runs, str(corpus), out, samples=samples, seed=int(state.get("seed", 0)))
+    # through the evaluate stage, stored in the project: the Review panel opens on this evaluation
+    res = report_runs(ctx, runs, str(corpus), out, samples=samples, seed=int(state.get("seed", 0)), project=project)
     state["report"] = res["report"]
     ctx.event(stage="review", report=res["report"])
-    key = "blstm" if "blstm" in res["results"] else next(iter(res["results"]))
-    s = res["results"][key]["summary"]
+    by_key = {k: res["results"][Path(v).resolve().name] for k, v in runs.items()}
+    key = "blstm" if "blstm" in by_key else next(iter(by_key))
+    s = by_key[key]["summary"]
     m = s["margins"]
     scores = {
         "blstm_pooled_cca": s["cca_pooled"], "blstm_rmse_deg": s["rmse_deg"],
@@ -30,12 +32,13 @@ def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str,
         "best_null_pooled_cca": m["cca_pooled"]["best_null_value"],
         "best_null_rmse_deg": m["rmse_deg"]["best_null_value"],
         "cca_pooled_margin": m["cca_pooled"]["margin"], "rmse_deg_margin": m["rmse_deg"]["margin"],
-        "beats_every_null_cca": float(m["cca_pooled"]["margin"] > 0),
-        "beats_every_null_rmse": float(m["rmse_deg"]["margin"] > 0),
+        "beats_every_null_cca": bool(m["cca_pooled"]["margin"] > 0),
+        "beats_every_null_rmse": bool(m["rmse_deg"]["margin"] > 0),
         "smooth_random_cca_per_utterance": s["smooth_random_cca_per_utterance"]["mean"],
         "permutation_p_cca_pooled": s["permutation"]["cca_pooled"]["p"],
     }
-    scores.update(_diversity_scores(res["results"]))
+    scores.update(_diversity_scores(by_key))
+    state["verdicts"] = {k: r["summary"].get("verdict") for k, r in by_key.items()}
     return scores
 
 
