@@ -124,6 +124,19 @@ def overfit_of(run_dir: str) -> dict[str, Any] | None:
         return None
 
 
+def reference_shape(project: Any, subject: str) -> tuple[np.ndarray, str]:
+    """The head-frame shape (M × 3 mm) to draw a subject's pose with, and where it comes from: the subject's
+    neutral reference from reconstruction, else the average 68-point face (capture.mean_face)."""
+    from capture.mean_face import mean_face_68
+
+    key = f"subjects/{subject}/reference"
+    if project is not None and project.store.exists(key):
+        ref = project.store.array(key)
+        if ref is not None:
+            return np.asarray(ref, float), f"{subject}'s neutral reference"
+    return mean_face_68(), "the average face (no reconstructed reference for this subject)"
+
+
 def run_names(run_dirs: list[str], project: Any) -> dict[str, str]:
     """{name: folder} of the runs to score: the folders given (named by their folder, primed when two share
     a name), else every run of the project (InputError when there is none)."""

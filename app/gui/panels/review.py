@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt, QTimer
-from PySide6.QtGui import QImage, QKeySequence, QPixmap, QShortcut
+from PySide6.QtGui import QBrush, QColor, QImage, QKeySequence, QPixmap, QShortcut
 from PySide6.QtWidgets import (
     QCheckBox,
     QComboBox,
@@ -40,6 +40,9 @@ from PySide6.QtWidgets import (
 from app.gui.panels.base import PanelBase
 
 AXES = ("nod (deg)", "yaw (deg)", "roll (deg)", "tx (mm)", "ty (mm)", "tz (mm)")
+TRUTH_PEN, PRED_PEN, NULL_PEN, MEAN_PEN = (30, 30, 30), (220, 80, 30), (49, 130, 189), (117, 107, 177)
+BAND_BRUSH, LOSE_BG = (158, 202, 225, 110), (253, 224, 221)
+POSE_ONLY = "pose only: the face is the neutral mean"
 ROW_METRICS = [("rmse_deg", "RMSE deg"), ("rmse_deg_centred", "RMSE centred"), ("cca_per_utterance", "CCA (utt.)"),
                ("rmse_mm", "RMSE mm"), ("mean_angular_speed_deg_s", "speed deg/s")]
 
@@ -66,8 +69,11 @@ class Panel(PanelBase):
     title = "Review"
     HELP = ("<p><b>Trajectories</b>: the chosen utterance, x: utterance time in s; the top strip is its audio, "
             "then one plot per axis (nod, yaw, roll in deg; tx, ty, tz in mm when shown): ground truth black, "
-            "prediction orange; for a CVAE up to 10 samples thin orange and a shaded band of ±2σ over "
-            "samples.</p><p><b>Metrics</b>: the utterance's scores for the model and each null baseline; the "
+            "prediction orange, the best null (pooled CCA) blue dashed, the mean pose purple dotted, and a "
+            "light-blue band where smooth random motion falls (5-95 %); for a CVAE up to 10 samples thin "
+            "orange and a shaded band of ±2σ over samples. Beside the plot: the pooled margins over the best "
+            "null and their permutation p-values; above it, one verdict line per run.</p>"
+            "<p><b>Metrics</b>: the utterance's scores for the model and each null baseline; the "
             "comparison table pools every utterance and sets published numbers beside them.</p>"
             "<p><b>Animation</b>: ground truth and prediction as posed face meshes side by side, with the "
             "utterance's sound; export writes an .mp4 with audio.</p>")
@@ -76,6 +82,7 @@ class Panel(PanelBase):
         super().__init__(window)
         self.results: dict[str, dict] = {}
         self.pairs: dict[str, list] = {}
+        self._overfit: dict[str, dict | None] = {}
         self._anim_frames: Iterator[np.ndarray] | None = None   # frames drawn as the timer asks for them
         self._player = None
         self._build()
@@ -111,6 +118,10 @@ class Panel(PanelBase):
         self.small_sample_label.setToolTip("Few held-out utterances or seconds: the scores may not generalise")
         self.small_sample_label.setVisible(False)
         lay.addWidget(self.small_sample_label)
+        self.verdict_label = QLabel("")
+        self.verdict_label.setWordWrap(True)
+        self.verdict_label.setToolTip("One line per evaluated run: how it stands against every null baseline")
+        lay.addWidget(self.verdict_label)
 
         split = QSplitter(Qt.Orientation.Horizontal)
         self.utt_list = QListWidget()
@@ -140,7 +151,17 @@ class Panel(PanelBase):
         pl.addLayout(opts)
         self.plot = pg.GraphicsLayoutWidget()
         self.plot.setBackground("w")
-        pl.addWidget(self.plot, 1)
+        beside = QHBoxLayout()
+        beside.addWidget(self.plot, 1)
+        self.margins_label = QLabel("")
+        self.margins_label.setWordWrap(True)
+        self.margins_label.setFixedWidth(230)
+        self.margins_label.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
+        self.margins_label.setToolTip("Pooled over every utterance: margin over the best null (positive: ahead "
+                                      "of every null) and the permutation p-value")
+        beside.addWidget(self.margins_label)
+        pl.addLayout(beside, 1)
+        self.curves: dict[str, Any] = {}      # what the first axis draws, by legend name (tests read it)
         self.tabs.addTab(plots, "Trajectories")
 
         self.metrics_table = QTableWidget()
@@ -160,11 +181,16 @@ class Panel(PanelBase):
         study = QPushButton("Study session…")
         study.clicked.connect(self.study_dialog)
         self.sound_label = QLabel("")
-        for w in (self.play_button, export, study, self.sound_label):
+        self.readout_box = QCheckBox("nod / yaw / roll readout")
+        self.readout_box.setToolTip("Write each panel's angles (deg) on the frame")
+        self.readout_box.toggled.connect(lambda _: self.show_first_frame())
+        for w in (self.play_button, export, study, self.readout_box, self.sound_label):
             row.addWidget(w)
         row.addStretch(1)
         al.addLayout(row)
         self.anim_label = QLabel("Evaluate a run, pick an utterance, then play.")
+        self.anim_label.setWordWrap(True)
+        self.anim_caption = ""                # what the frame says about the face (tests read it)
         self.anim_label.setAlignment(Qt.AlignmentFlag.AlignCenter)
         al.addWidget(self.anim_label, 1)
         self.tabs.addTab(anim, "Animation")
@@ -177,6 +203,9 @@ class Panel(PanelBase):
         self.run_box.clear()
         self.results.clear()
         self.pairs.clear()
+        self._overfit = {}
+        self.verdict_label.setText("")
+        self.margins_label.setText("")
         self.utt_list.clear()
         self.metrics_table.clear()
         self.metrics_table.setRowCount(0)
@@ -189,9 +218,16 @@ class Panel(PanelBase):
 
         for name, run_dir in train.runs(project).items():
             self.run_box.addItem(name, run_dir)
-        last = evaluate.load(project)  # the project's last evaluation, shown again as it was
-        for name, result in (last.results if last is not None else {}).items():
-            self.load_result(name, result, last.pairs(name))
+        last = evaluate.load(project)  # the project's stored evaluation, shown again as it was
+        if last is None:
+            return
+        self._overfit = {n: evaluate.overfit_of(r.get("run", "")) for n, r in last.results.items()}
+        for name, result in last.results.items():
+            self.load_result(name, result, last.pairs(name), select=False)
+        newest = last.newest()
+        if newest is not None:
+            self.run_box.setCurrentText(newest)
+            self._fill_utterances(newest)
 
     def _add_run_dialog(self) -> None:
         d = QFileDialog.getExistingDirectory(self, "Run folder (with config.json)")
@@ -222,23 +258,59 @@ class Panel(PanelBase):
                                samples=self.samples_spin.value())
 
         def shown(res) -> None:
-            key = next(iter(res.results))
+            key = evaluate.run_names([run_dir], None).popitem()[0]
+            self._overfit[name] = evaluate.overfit_of(run_dir)
             self.load_result(name, res.results[key], res.pairs(key))
 
         self.window_.start_stage(RunStageCommand("evaluate", st, title=f"evaluate {name}"), on_done=shown)
 
-    def load_result(self, name: str, result: dict, pairs: list) -> None:
-        """Show an evaluation result (also used by tests and after the job)."""
+    def load_result(self, name: str, result: dict, pairs: list, select: bool = True) -> None:
+        """Show an evaluation result (also used by tests and after the job); other runs' results stay."""
         self.results[name] = result
         self.pairs[name] = pairs
         if self.run_box.findText(name) < 0:
             self.run_box.addItem(name, result.get("run", ""))
-        self.run_box.setCurrentText(name)
-        self._fill_utterances(name)
+        if select:
+            self.run_box.setCurrentText(name)
+            self._fill_utterances(name)
         self._fill_comparison()
-        s = result["summary"]["margins"]
-        self.window_.status(f"{name}: pooled CCA margin {s['cca_pooled']['margin']:+.3f} over "
-                            f"{s['cca_pooled']['best_null']}, RMSE margin {s['rmse_deg']['margin']:+.3f} deg")
+        self._fill_verdicts()
+
+    def verdict_lines(self) -> dict[str, str]:
+        """One line per shown run: PASS/FAIL, the verdict against the nulls, and its overfit flag."""
+        from learning.evaluate import verdict
+
+        out = {}
+        for name, r in self.results.items():
+            v = r["summary"].get("verdict") or verdict(r["summary"])
+            flag = self._overfit.get(name)
+            out[name] = (f"{name}: {'PASS' if v['pass'] else 'FAIL'} — {v['line']}"
+                         + (f"; overfit: {flag['reason']}" if flag else ""))
+        return out
+
+    def _fill_verdicts(self) -> None:
+        self.verdict_label.setText("\n".join(self.verdict_lines().values()))
+
+    def _fill_margins(self, name: str) -> None:
+        """Beside the plot: pooled margins over the best null with permutation p-values, and chance."""
+        s = self.results[name]["summary"]
+        lines = [f"{name}, pooled over {self.results[name]['n_utterances']} utterances:"]
+        perm = s.get("permutation", {})
+        for key, label, unit in (("cca_pooled", "CCA pooled", ""), ("rmse_deg", "RMSE", " deg"),
+                                 ("cca_per_utterance", "CCA per utt.", "")):
+            m = s["margins"].get(key)
+            if not m or not m["best_null"]:
+                continue
+            p = perm.get(key, {}).get("p")
+            lines.append(f"{label}: margin {m['margin']:+.3f}{unit} over {m['best_null']}"
+                         + (f", p = {p:.3g}" if p is not None and np.isfinite(p) else ""))
+        sr = s.get("smooth_random_cca_per_utterance")
+        if sr:
+            lines.append(f"chance: smooth random motion, per-utterance CCA {sr['mean']:.2f} (95th pct "
+                         f"{sr['p95']:.2f})")
+        if self._overfit.get(name):
+            lines.append(f"overfit: {self._overfit[name]['reason']}")
+        self.margins_label.setText("\n\n".join(lines))
 
     def _current(self) -> tuple[dict | None, Any]:
         name = self.run_box.currentText()
@@ -251,9 +323,17 @@ class Panel(PanelBase):
         small = self.results[name].get("small_sample")
         self.small_sample_label.setText(f"Warning: {small['message']}" if small else "")
         self.small_sample_label.setVisible(bool(small))
+        from learning.evaluate import null_wins
+
         self.utt_list.clear()
         for u in self.results[name]["utterances"]:
-            self.utt_list.addItem(f"{u['uid']}  ({u['frames']} frames)")
+            wins = null_wins(u)
+            self.utt_list.addItem(f"{u['uid']}  ({u['frames']} frames)" + ("  ◀ a null wins" if wins else ""))
+            if wins:
+                it = self.utt_list.item(self.utt_list.count() - 1)
+                it.setBackground(QBrush(QColor(*LOSE_BG)))
+                it.setToolTip(f"scored at least as well by: {', '.join(wins)}")
+        self._fill_margins(name)
         if self.utt_list.count():
             self.utt_list.setCurrentRow(0)
 
@@ -273,39 +353,68 @@ class Panel(PanelBase):
         n = min(len(truth), len(pred))
         t = np.arange(n) / fps
         first = None
+        legend = pg.LegendItem(colCount=3, offset=None)   # a row of its own above the plots: never over data
+        self.plot.addItem(legend, row=0, col=0)
         if pair.audio is not None and len(pair.audio):
             from app.gui.widgets.frame_viewer import waveform_envelope
 
             tw, aw = waveform_envelope(np.asarray(pair.audio, float), 16000)
-            p = self.plot.addPlot(row=0, col=0)
+            p = self.plot.addPlot(row=1, col=0)
             p.plot(tw, aw, pen=pg.mkPen((150, 150, 150)))
             p.setLabel("left", "audio")
             p.setMaximumHeight(90)
             _plain_axes(p)
             first = p
         dims = min(truth.shape[1], 6 if self.show_translation.isChecked() else 3)
+        base = 2
+        self.curves = {}
+        nulls = {k: np.asarray(v, float) for k, v in (pair.nulls or {}).items()}
         for k in range(dims):
-            p = self.plot.addPlot(row=k + 1, col=0)
+            p = self.plot.addPlot(row=base + k, col=0)
             p.setLabel("left", AXES[k])
             _plain_axes(p)
+            drawn = self._draw_axis(p, t, n, k, truth, pred, pair, nulls)
             if k == 0:
-                p.addLegend(offset=(-5, 5), colCount=4)
-            if pair.samples is not None and self.show_samples.isChecked() and len(pair.samples) > 1:
-                s = np.asarray(pair.samples, float)[:, :n, k]
-                lo = pg.PlotDataItem(t, s.mean(0) - 2 * s.std(0))
-                hi = pg.PlotDataItem(t, s.mean(0) + 2 * s.std(0))
-                p.addItem(pg.FillBetweenItem(lo, hi, brush=pg.mkBrush(230, 150, 60, 60)))
-                for j in range(min(len(s), 10)):
-                    p.plot(t, s[j], pen=pg.mkPen((230, 150, 60, 90), width=1),
-                           name=f"samples ({min(len(s), 10)} of {len(s)}; band ±2σ)" if (k == 0 and j == 0) else None)
-            p.plot(t, truth[:n, k], pen=pg.mkPen((30, 30, 30), width=2), name="ground truth")
-            p.plot(t, pred[:n, k], pen=pg.mkPen((220, 80, 30), width=2), name="prediction")
+                self.curves = drawn
+                for label, item in drawn.items():
+                    legend.addItem(item, label)
             if first is not None:
                 p.setXLink(first)
             first = first or p
         if first is not None:
             p.setLabel("bottom", "utterance time (s)")
         self._fill_metrics(res["utterances"][row])
+        self.show_first_frame()
+
+    def _draw_axis(self, p, t: np.ndarray, n: int, k: int, truth: np.ndarray, pred: np.ndarray, pair,
+                   nulls: dict[str, np.ndarray]) -> dict[str, Any]:
+        """One axis: chance band, samples, best null, mean pose, truth and prediction; {legend name: item}."""
+        drawn: dict[str, Any] = {}
+        if "smooth_random_lo" in nulls and "smooth_random_hi" in nulls:
+            lo = pg.PlotDataItem(t, nulls["smooth_random_lo"][:n, k], pen=None)
+            hi = pg.PlotDataItem(t, nulls["smooth_random_hi"][:n, k], pen=None)
+            band = pg.FillBetweenItem(lo, hi, brush=pg.mkBrush(*BAND_BRUSH))
+            p.addItem(band)
+            drawn["smooth random motion (5-95 %)"] = band
+        if pair.samples is not None and self.show_samples.isChecked() and len(pair.samples) > 1:
+            s = np.asarray(pair.samples, float)[:, :n, k]
+            lo = pg.PlotDataItem(t, s.mean(0) - 2 * s.std(0))
+            hi = pg.PlotDataItem(t, s.mean(0) + 2 * s.std(0))
+            p.addItem(pg.FillBetweenItem(lo, hi, brush=pg.mkBrush(230, 150, 60, 60)))
+            for j in range(min(len(s), 10)):
+                c = p.plot(t, s[j], pen=pg.mkPen((230, 150, 60, 90), width=1))
+                if j == 0:
+                    drawn[f"samples ({min(len(s), 10)} of {len(s)}; band ±2σ)"] = c
+        for key, seq in nulls.items():
+            if key.startswith("best:"):
+                drawn[f"best null: {key[5:]}"] = p.plot(t, seq[:n, k], pen=pg.mkPen(
+                    NULL_PEN, width=1.5, style=Qt.PenStyle.DashLine))
+        if "mean_pose" in nulls:
+            drawn["mean pose"] = p.plot(t, nulls["mean_pose"][:n, k], pen=pg.mkPen(
+                MEAN_PEN, width=1.5, style=Qt.PenStyle.DotLine))
+        drawn["ground truth"] = p.plot(t, truth[:n, k], pen=pg.mkPen(TRUTH_PEN, width=2))
+        drawn["prediction"] = p.plot(t, pred[:n, k], pen=pg.mkPen(PRED_PEN, width=2))
+        return drawn
 
     def _hint(self, text: str) -> None:
         """Say in the plot area what is missing (instead of blank white axes)."""
@@ -323,10 +432,15 @@ class Panel(PanelBase):
         tab.setRowCount(len(rows))
         tab.setColumnCount(len(ROW_METRICS) + 1)
         tab.setHorizontalHeaderLabels(["sequence"] + [h for _, h in ROW_METRICS])
+        model = u["metrics"]
         for i, (name, m) in enumerate(rows):
             tab.setItem(i, 0, QTableWidgetItem(name))
             for j, (k, _) in enumerate(ROW_METRICS):
-                tab.setItem(i, j + 1, QTableWidgetItem(_cell(m.get(k))))
+                item = QTableWidgetItem(_cell(m.get(k)))
+                if i and _null_wins_on(k, m.get(k), model.get(k)):
+                    item.setBackground(QBrush(QColor(*LOSE_BG)))
+                    item.setToolTip(f"{name} scores {_cell(m.get(k))}, the model {_cell(model.get(k))}: the null wins")
+                tab.setItem(i, j + 1, item)
         tab.resizeColumnsToContents()
 
     def _fill_comparison(self) -> None:
@@ -389,23 +503,10 @@ class Panel(PanelBase):
 
     # -- animation ------------------------------------------------------------------------------
     def _reference_shape(self, subject: str) -> np.ndarray:
-        """The subject's neutral reference shape (store, else the demo's ground truth)."""
-        from geometry.errors import InputError
+        """The subject's neutral reference shape, else the average face (app.jobs.evaluate.reference_shape)."""
+        from app.jobs import evaluate
 
-        project = getattr(self.window_, "project", None)
-        if project is not None:
-            ref = project.store.array(f"subjects/{subject}/reference") if project.store.exists(
-                f"subjects/{subject}/reference") else None
-            if ref is not None:
-                return np.asarray(ref, float)
-            try:
-                from app.demo.truth import demo_truth
-
-                return np.asarray(demo_truth(project).reference_shape[subject], float)
-            except Exception:  # noqa: BLE001 - fall through to the error below (also: not a demo project)
-                pass
-        raise InputError(f"no reference shape for subject {subject!r}",
-                         hint="open the project and run reconstruction (it stores /subjects/<subject>/reference)")
+        return evaluate.reference_shape(getattr(self.window_, "project", None), subject)[0]
 
     def _panels(self):
         from capture.animation import Panel as AnimPanel
@@ -433,9 +534,44 @@ class Panel(PanelBase):
 
         # drawn one frame per tick (a few ms each), never the whole utterance up front on the GUI thread
         self._anim_frames = animation_frames(panels, ref, (320, 360), float(res["fps"]))
+        self._anim_panels, self._anim_index = panels, 0
         self.timer.start(int(1000 / float(res["fps"])))
         self.play_button.setText("Stop")
         self._play_sound()
+
+    def _decorate(self, frame: np.ndarray, i: int, panels) -> np.ndarray:
+        """Write on the frame what it cannot show: a pose-only prediction keeps the neutral face; optionally
+        each panel's nod / yaw / roll."""
+        import cv2
+
+        h, w = frame.shape[:2]
+        width = w // max(len(panels), 1)
+        self.anim_caption = POSE_ONLY if all(np.asarray(pl.shapes).ndim == 2 for pl in panels) else ""
+        if self.anim_caption:
+            cv2.putText(frame, self.anim_caption, (8, h - 30), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 160), 1,
+                        cv2.LINE_AA)
+        if self.readout_box.isChecked():
+            for k, pl in enumerate(panels):
+                a = np.asarray(pl.pose, float)[min(i, len(pl.pose) - 1), :3]
+                cv2.putText(frame, f"nod {a[0]:+.1f} yaw {a[1]:+.1f} roll {a[2]:+.1f}", (k * width + 8, 42),
+                            cv2.FONT_HERSHEY_SIMPLEX, 0.4, (60, 60, 60), 1, cv2.LINE_AA)
+        return frame
+
+    def show_first_frame(self) -> None:
+        """Draw the animation's first frame of the shown utterance (the tab is never blank once it has one)."""
+        if self.timer.isActive():
+            return
+        try:
+            panels, ref, res = self._panels()
+        except Exception as e:  # noqa: BLE001 - said on the tab instead of a dialog on every utterance
+            self.anim_label.setText(f"No animation: {e}")
+            return
+        if panels is None:
+            return
+        from capture.animation import animation_frames
+
+        frame = next(animation_frames(panels, ref, (320, 360), float(res["fps"])))
+        self.anim_label.setPixmap(_bgr_to_pixmap(self._decorate(frame, 0, panels)))
 
     def _play_sound(self) -> None:
         _, pair = self._current()
@@ -472,7 +608,8 @@ class Panel(PanelBase):
         if frame is None:
             self._stop_animation()
             return
-        self.anim_label.setPixmap(_bgr_to_pixmap(frame))
+        self.anim_label.setPixmap(_bgr_to_pixmap(self._decorate(frame, self._anim_index, self._anim_panels)))
+        self._anim_index += 1
 
     def _stop_animation(self) -> None:
         self.timer.stop()
@@ -638,6 +775,17 @@ def write_animation_job(ctx, path: str | Path, inputs: dict) -> dict:
     """The export job (worker thread): plain values in, the written file's summary out; no widget touched."""
     ctx.report(0.0, "rendering the animation")
     return write_animation_file(path, inputs)
+
+
+def _null_wins_on(key: str, null_value: Any, model_value: Any) -> bool:
+    """Whether a null's value of a metric is at least as good as the model's (RMSE lower, CCA higher)."""
+    try:
+        a, b = float(null_value), float(model_value)
+    except (TypeError, ValueError):
+        return False
+    if not (np.isfinite(a) and np.isfinite(b)) or key == "mean_angular_speed_deg_s":
+        return False
+    return a <= b if key.startswith("rmse") else a >= b
 
 
 def _plain_axes(p) -> None:
