@@ -88,7 +88,7 @@ def run(ctx: JobContext, project: Any, settings: Settings | None = None) -> Resu
         result, pairs = evaluate_run_pairs(rd, corpus or run_corpus(rd), st.split, st.samples, st.seed, sub)
         res.results[name] = plain(result)
         res.evaluated_at[name] = time.time()
-        res.trained_at[name] = _trained_at(rd)
+        res.trained_at[name] = trained_at(rd)
         if out is not None:
             res.files[name] = str(write_pairs(out, name, res.results[name], pairs))
     return save_record(project, "evaluate", res)
@@ -107,7 +107,7 @@ def load(project: Any) -> Result | None:
     return res if res.results else None
 
 
-def _trained_at(run_dir: str) -> float:
+def trained_at(run_dir: str) -> float:
     """When a run folder was last trained: its summary.json (else config.json) modification time, 0 if none."""
     for name in ("summary.json", "config.json"):
         p = Path(run_dir) / name

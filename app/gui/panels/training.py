@@ -126,6 +126,7 @@ class Panel(PanelBase):
         for b in (self.start_btn, self.stop_btn, self.resume_btn):
             buttons.addWidget(b)
         self.info = QLabel("idle")
+        self.info.setWordWrap(True)
         left = QWidget()
         lv = QVBoxLayout(left)
         lv.addLayout(form)
@@ -199,6 +200,9 @@ class Panel(PanelBase):
                 self.corpus_edit.setText(str(cand))
                 break
         self.refresh_runs()
+        if self.proc is None and self._runs:           # open on the result: the newest run, curves and preview
+            newest = max(range(len(self._runs)), key=lambda i: _trained_at(self._runs[i]))
+            self.runs_list.setCurrentRow(newest)
 
     def runs_root(self) -> Path:
         """<project>/models/runs, or a folder beside the corpus without a project."""
@@ -217,8 +221,12 @@ class Panel(PanelBase):
             best = _best_of(d.parent)
             cfg = json.loads(d.read_text(encoding="utf-8"))
             self._runs.append(d.parent)
-            self.runs_list.addItem(f"{d.parent.name}  {cfg.get('model')} {cfg.get('subject') or ''}  "
-                                   f"best {best:.4f}" if best is not None else f"{d.parent.name}  (no epoch)")
+            flag = overfit_of(d.parent)
+            text = (f"{d.parent.name}  {cfg.get('model')} {cfg.get('subject') or ''}  best {best:.4f}"
+                    if best is not None else f"{d.parent.name}  (no epoch)") + ("  ⚠ overfit" if flag else "")
+            self.runs_list.addItem(text)
+            if flag:
+                self.runs_list.item(self.runs_list.count() - 1).setToolTip(f"overfit: {flag['reason']}")
         if hasattr(self, "start_btn"):
             self.update_buttons()
 
@@ -356,8 +364,11 @@ class Panel(PanelBase):
                 self.info.setText(f"epoch {len(self._epochs)}: val {vals[-1]:.4f}, {t:.1f} s/epoch, "
                                   f"ETA ≤ {t * left:.0f} s, lr {self._epochs[-1]['lr']:g}")
             else:
+                flag = overfit_of(self.run_dir)
                 self.info.setText(f"{self.run_dir.name}: {len(self._epochs)} epochs, best val {vals[best]:.4f} "
-                                  f"at epoch {best + 1} ({t:.1f} s/epoch)")
+                                  f"at epoch {best + 1} ({t:.1f} s/epoch)"
+                                  + (f"\nOVERFIT: {flag['reason']}" if flag else ""))
+                self.info.setStyleSheet("color: #a50f15;" if flag else "")
         self._peek()
 
     def _peek(self) -> None:
@@ -423,6 +434,20 @@ class Panel(PanelBase):
         self.start_btn.setEnabled(not running)
         self.stop_btn.setEnabled(running)
         self.resume_btn.setEnabled(not running and 0 <= self.runs_list.currentRow() < len(self._runs))
+
+
+def overfit_of(run_dir: Path) -> dict | None:
+    """The run's overfit flag from its summary.json (app.jobs.evaluate.overfit_of)."""
+    from app.jobs.evaluate import overfit_of as read
+
+    return read(str(run_dir))
+
+
+def _trained_at(run_dir: Path) -> float:
+    """When a run was last trained (app.jobs.evaluate's reading of its files)."""
+    from app.jobs.evaluate import trained_at as read
+
+    return read(str(run_dir))
 
 
 def _best_of(run_dir: Path) -> float | None:

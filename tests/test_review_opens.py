@@ -1,0 +1,91 @@
+"""The app opens on the result: a small trained project (two tiny BLSTMs on the synthetic corpus, evaluated
+through the evaluate stage) opened in the window shows truth, prediction, nulls and a verdict with no click,
+the Training panel its newest run's curves, the Animation tab a frame; the overfit flag on the run that
+stopped learning at once and not on the one that learns."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("PySide6")
+from conftest import make_small_project  # noqa: E402
+from test_train_fixture import make_corpus  # noqa: E402
+
+from app.jobs import evaluate  # noqa: E402
+from app.jobs.base import JobContext  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def trained_project(tmp_path_factory):
+    """A project with a corpus and two runs: `learns` (val loss falling for 3 epochs) and `stuck` (a learning
+    rate so small its weights never move: no later epoch improves on the first); each evaluated through the
+    stage, `stuck` second and newest."""
+    from learning.train import make_config, train
+
+    torch.set_num_threads(1)
+    project = make_small_project(tmp_path_factory.mktemp("trained") / "p", frames=30)
+    corpus = make_corpus(project.root / "exports" / "corpus.h5", n_utts=18, seed=1)
+    runs = project.root / "models" / "runs"
+    common = dict(hidden=[16, 16], window=29, max_windows=300, threads=1, batch_size=32)
+    train(make_config(corpus, "blstm", epochs=3, **common), runs / "learns")
+    train(make_config(corpus, "blstm", epochs=3, lr=1e-12, **common), runs / "stuck")   # weights never move
+    later = (runs / "learns" / "summary.json").stat().st_mtime + 10
+    os.utime(runs / "stuck" / "summary.json", (later, later))
+    for name in ("learns", "stuck"):      # one at a time: the second adds to the stored evaluation
+        evaluate.run(JobContext(), project, evaluate.Settings(runs=[str(runs / name)], corpus=str(corpus)))
+    return project
+
+
+def _summary(project, name: str) -> dict:
+    return json.loads((project.root / "models" / "runs" / name / "summary.json").read_text(encoding="utf-8"))
+
+
+def test_overfit_flag_on_the_stuck_run_only(trained_project):
+    learns, stuck = _summary(trained_project, "learns"), _summary(trained_project, "stuck")
+    assert learns["best_epoch"] > 1 and "overfit" not in learns
+    assert stuck["best_epoch"] == 1 and stuck["overfit"]["rule"] == "best_epoch_first"
+
+
+def test_second_evaluation_adds_and_nulls_are_stored(trained_project):
+    ev = evaluate.load(trained_project)
+    assert set(ev.results) == {"learns", "stuck"} and ev.newest() == "stuck"
+    pair = ev.pairs("stuck")[0]
+    best = ev.results["stuck"]["summary"]["margins"]["cca_pooled"]["best_null"]
+    assert {f"best:{best}", "mean_pose", "smooth_random_lo", "smooth_random_hi"} <= set(pair.nulls)
+    assert pair.nulls["mean_pose"].shape == pair.truth.shape
+    assert ev.verdicts()["stuck"]["overfit"]["rule"] == "best_epoch_first"
+
+
+def test_window_opens_on_the_result(trained_project, window, qtbot):
+    from app.gui.panels.review import POSE_ONLY
+
+    assert window.open_project(trained_project.root)
+    review = window.panels["Review"]
+    ev = evaluate.load(trained_project)
+    assert review.run_box.currentText() == "stuck" and review.utt_list.currentRow() == 0
+    curves = review.curves
+    best = ev.results["stuck"]["summary"]["margins"]["cca_pooled"]["best_null"]
+    assert {"ground truth", "prediction", f"best null: {best}", "mean pose",
+            "smooth random motion (5-95 %)"} <= set(curves)
+    pair = ev.pairs("stuck")[0]
+    x, y = curves["ground truth"].getData()
+    assert np.allclose(y, pair.truth[: len(y), 0]) and len(y) == min(len(pair.truth), len(pair.pred))
+    assert np.allclose(curves["prediction"].getData()[1], pair.pred[: len(y), 0])
+    assert np.allclose(curves[f"best null: {best}"].getData()[1], pair.nulls[f"best:{best}"][: len(y), 0])
+    lines = review.verdict_lines()
+    assert set(lines) == {"learns", "stuck"} and "overfit: best validation loss at the first epoch" in lines["stuck"]
+    assert "pooled CCA" in review.verdict_label.text() and "overfit" not in lines["learns"]
+    assert "p = " in review.margins_label.text() and "margin" in review.margins_label.text()
+    px = review.anim_label.pixmap()
+    assert px is not None and not px.isNull() and review.anim_caption == POSE_ONLY
+    training = window.panels["Training"]
+    assert training._runs[training.runs_list.currentRow()].name == "stuck"
+    xs, ys = training.val_curve.getData()
+    assert list(xs) == [1, 2, 3] and np.allclose(ys, [h["val_loss"] for h in _summary(trained_project, "stuck")
+                                                      ["history"]])
+    assert "OVERFIT" in training.info.text()
