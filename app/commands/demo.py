@@ -30,11 +30,24 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _print(result: dict) -> None:
-    """The project folder and every stage's scores."""
+    """The project folder, every stage's scores (each key once, booleans yes/no), then the verdict table."""
+    from app.demo.verdict import shown
+
     print(f"demo project: {result['project']}")
     for stage, scores in result["scores"].items():
         print(f"  {stage}:")
         for k, v in scores.items():
-            print(f"    {k:<28} {v:.4g}" if isinstance(v, float) else f"    {k:<28} {v}")
+            print(f"    {k:<34} {shown(v)}")
+    if result.get("utterances"):
+        print(f"({result['utterances']})")
+    for name, v in (result.get("run_verdicts") or {}).items():
+        if v:
+            print(f"run {name}: {'PASS' if v['pass'] else 'FAIL'} — {v['line']}")
+    rows = result.get("verdict") or []
+    if rows:
+        print(f"{'stage':<15} {'metric':<30} {'value':>10} {'unit':<6} {'target':<12} result")
+        for r in rows:
+            ok = {True: "pass", False: "FAIL", None: "not scored"}[r["pass"]]
+            print(f"{r['stage']:<15} {r['metric']:<30} {shown(r['value']):>10} {r['unit']:<6} {r['target']:<12} {ok}")
     if "report" in result:
         print(f"report: {result['report']}", file=sys.stdout)

@@ -66,7 +66,11 @@ def run_demo(ctx: JobContext, out: str | Path, *, size: str = "demo", seed: int 
     if motion is not None:
         scores["motion"] = {k: _plain(v) for k, v in motion_scores(project, motion, state).items()}
     ctx.report(1.0, "demo done")
-    return {"project": str(project.root.resolve()), "scores": scores,
+    from app.demo.verdict import UTTERANCE_DEFINITION, dedupe, verdict
+
+    scores = dedupe(scores)
+    return {"project": str(project.root.resolve()), "scores": scores, "verdict": verdict(scores),
+            "utterances": UTTERANCE_DEFINITION, "run_verdicts": state.get("verdicts", {}),
             **{k: v for k, v in state.items() if k in ("report",)}}
 
 

@@ -18,9 +18,13 @@ from geometry.errors import InputError
 # validation picks the epoch; the speaker BLSTM keeps the thesis' 3 x 32 (a 16-16 one was no more robust).
 DEMO_SETTINGS: dict[str, dict[str, Any]] = {
     "tiny": {"epochs": 8, "window": 59, "batch_size": 16, "max_windows": 768, "val_stride": 4, "patience": 4},
-    "demo": {"epochs": 40, "window": 89, "batch_size": 16, "max_windows": None, "val_stride": 2, "patience": 12},
+    "demo": {"epochs": 40, "window": 89, "batch_size": 16, "max_windows": None, "val_stride": 2, "patience": 5},
     "full": {"epochs": 40, "window": 129, "max_windows": None, "val_stride": 4, "patience": 10},
 }
+# Patience 5 on the demo, as the thesis (§4.2.5): with 12 the demo's BLSTM reached its best validation loss at
+# epoch 1 (1.53) and then ran 12 more epochs (about 5 minutes) that never improved on it while validation loss
+# rose and training loss fell, so any patience keeps the same epoch-1 weights and the same scores; 5 stops 7
+# epochs sooner. The run's summary.json carries the overfit flag (learning.train.overfit_flag) either way.
 MIN_TEST_PER_SUBJECT = 6  # fewer held-out speaker utterances per subject than this: one model for all subjects
 
 
@@ -85,5 +89,6 @@ def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str,
     ctx.report(1.0, "learning scored")
     return {"blstm_rmse_deg": scores["rmse_deg"], "blstm_pooled_cca": scores["pooled_cca"],
             "mean_pose_rmse_deg": scores["mean_pose_rmse_deg"],
-            "mean_pose_pooled_cca": scores["mean_pose_pooled_cca"], "cvae_sample_std_deg": spread,
-            "blstm_best_epoch": float(blstm["best_epoch"])}
+            "mean_pose_pooled_cca": scores["mean_pose_pooled_cca"], "cvae_first_utterance_sample_std_deg": spread,
+            "blstm_best_epoch": int(blstm["best_epoch"]), "blstm_learns": "overfit" not in blstm,
+            "blstm_overfit": (blstm.get("overfit") or {}).get("reason", "no")}
