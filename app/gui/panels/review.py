@@ -328,11 +328,11 @@ class Panel(PanelBase):
         self.utt_list.clear()
         for u in self.results[name]["utterances"]:
             wins = null_wins(u)
-            self.utt_list.addItem(f"{u['uid']}  ({u['frames']} frames)" + ("  ◀ a null wins" if wins else ""))
+            self.utt_list.addItem(("⚠ " if wins else "") + f"{u['uid']}  ({u['frames']} frames)")
             if wins:
                 it = self.utt_list.item(self.utt_list.count() - 1)
                 it.setBackground(QBrush(QColor(*LOSE_BG)))
-                it.setToolTip(f"scored at least as well by: {', '.join(wins)}")
+                it.setToolTip(f"a null wins here: {', '.join(wins)} scored it at least as well as the model")
         self._fill_margins(name)
         if self.utt_list.count():
             self.utt_list.setCurrentRow(0)
@@ -355,6 +355,8 @@ class Panel(PanelBase):
         first = None
         legend = pg.LegendItem(colCount=3, offset=None)   # a row of its own above the plots: never over data
         self.plot.addItem(legend, row=0, col=0)
+        self._legend = legend                               # held: the layout keeps no Python reference
+        self._legend_proxies: list = []
         if pair.audio is not None and len(pair.audio):
             from app.gui.widgets.frame_viewer import waveform_envelope
 
@@ -377,7 +379,7 @@ class Panel(PanelBase):
             if k == 0:
                 self.curves = drawn
                 for label, item in drawn.items():
-                    legend.addItem(item, label)
+                    legend.addItem(_legend_sample(item, self._legend_proxies), label)
             if first is not None:
                 p.setXLink(first)
             first = first or p
@@ -391,8 +393,9 @@ class Panel(PanelBase):
         """One axis: chance band, samples, best null, mean pose, truth and prediction; {legend name: item}."""
         drawn: dict[str, Any] = {}
         if "smooth_random_lo" in nulls and "smooth_random_hi" in nulls:
-            lo = pg.PlotDataItem(t, nulls["smooth_random_lo"][:n, k], pen=None)
-            hi = pg.PlotDataItem(t, nulls["smooth_random_hi"][:n, k], pen=None)
+            lo = pg.PlotDataItem(t, nulls["smooth_random_lo"][:n, k])
+            hi = pg.PlotDataItem(t, nulls["smooth_random_hi"][:n, k])
+            self._legend_proxies += [lo, hi]     # the band's edges, held while it is drawn
             band = pg.FillBetweenItem(lo, hi, brush=pg.mkBrush(*BAND_BRUSH))
             p.addItem(band)
             drawn["smooth random motion (5-95 %)"] = band
@@ -400,6 +403,7 @@ class Panel(PanelBase):
             s = np.asarray(pair.samples, float)[:, :n, k]
             lo = pg.PlotDataItem(t, s.mean(0) - 2 * s.std(0))
             hi = pg.PlotDataItem(t, s.mean(0) + 2 * s.std(0))
+            self._legend_proxies += [lo, hi]
             p.addItem(pg.FillBetweenItem(lo, hi, brush=pg.mkBrush(230, 150, 60, 60)))
             for j in range(min(len(s), 10)):
                 c = p.plot(t, s[j], pen=pg.mkPen((230, 150, 60, 90), width=1))
@@ -775,6 +779,16 @@ def write_animation_job(ctx, path: str | Path, inputs: dict) -> dict:
     """The export job (worker thread): plain values in, the written file's summary out; no widget touched."""
     ctx.report(0.0, "rendering the animation")
     return write_animation_file(path, inputs)
+
+
+def _legend_sample(item, keep: list):
+    """What the legend shows for a drawn item: the item itself, or for a filled band a stand-in curve with the
+    band's brush (pyqtgraph's legend sample cannot paint a FillBetweenItem: it crashes)."""
+    if not isinstance(item, pg.FillBetweenItem):
+        return item
+    proxy = pg.PlotDataItem([0, 1], [0, 0], pen=None, fillLevel=1, fillBrush=item.brush())
+    keep.append(proxy)
+    return proxy
 
 
 def _null_wins_on(key: str, null_value: Any, model_value: Any) -> bool:

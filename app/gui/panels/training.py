@@ -138,7 +138,7 @@ class Panel(PanelBase):
         lv.addWidget(self.runs_list)
 
         self.loss_plot = pg.PlotWidget(title="loss (standardised MSE)")
-        self.loss_plot.addLegend()
+        self.loss_plot.addLegend(offset=(-8, 8), brush=pg.mkBrush(20, 20, 20, 210), pen=pg.mkPen(110, 110, 110))
         self.loss_plot.setLabel("bottom", "epoch")
         self.loss_plot.setLabel("left", "loss (standardised MSE)")
         self.train_curve = self.loss_plot.plot([], [], pen="c", name="train")
@@ -406,7 +406,9 @@ class Panel(PanelBase):
     def show_peek(self, uid: str, truth, pred, names: list[str]) -> None:
         """Plot up to three target columns of one utterance: truth dashed, prediction solid, one colour each."""
         self.peek_plot.clear()
-        self.peek_plot.addLegend(offset=(5, 5), colCount=2)
+        if self.peek_plot.plotItem.legend is None:     # one legend, in the top-right corner on a background
+            self.peek_plot.addLegend(offset=(-8, 8), colCount=2, brush=pg.mkBrush(20, 20, 20, 210),
+                                     pen=pg.mkPen(110, 110, 110))
         self.peek_plot.setTitle(f"validation utterance {uid}: truth (dashed) vs prediction (solid)")
         units = {"deg" if n in ("nod", "yaw", "roll") else "mm" if n in ("tx", "ty", "tz") else "" for n in names[:3]}
         self.peek_plot.setLabel("left", "target", units=units.pop() if len(units) == 1 else None)
@@ -427,6 +429,16 @@ class Panel(PanelBase):
                 self.window_.status(f"{self.run_dir}: its settings cannot be read ({e})")
             self.poll()
         self.update_buttons()
+
+    def wait_preview(self, timeout_s: float = 60.0) -> None:
+        """Process events until the running prediction preview has been drawn (screenshots, tests)."""
+        from PySide6.QtCore import QCoreApplication, QDeadlineTimer, QEventLoop
+
+        deadline = QDeadlineTimer(int(timeout_s * 1000))
+        while self.peek_proc is not None and not deadline.hasExpired():
+            if self.peek_proc.waitForFinished(100):
+                QCoreApplication.processEvents(QEventLoop.ProcessEventsFlag.AllEvents)
+            QCoreApplication.processEvents(QEventLoop.ProcessEventsFlag.AllEvents)
 
     def update_buttons(self) -> None:
         """Start and Resume only while idle (Resume with a run selected), Stop only while training."""
