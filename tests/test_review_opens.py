@@ -67,3 +67,31 @@ def test_window_opens_on_the_result(trained_project, window, qtbot):
     assert list(xs) == [1, 2, 3] and np.allclose(ys, [h["val_loss"] for h in _summary(trained_project, "stuck")
                                                       ["history"]])
     assert "OVERFIT" in training.info.text()
+
+
+def test_training_panel_runs_the_train_stage_in_a_child(trained_project, window, qtbot, tmp_path):
+    """Start with a project open: the train stage runs through a RunStageCommand in a child process and
+    writes the same stages/train.json record as any stage run."""
+    import shutil
+
+    from app.jobs import train
+
+    root = tmp_path / "copy"
+    shutil.copytree(trained_project.root, root)
+    assert window.open_project(root)
+    panel = window.panels["Training"]
+    panel.wait_preview()
+    panel.epochs.setValue(2)
+    panel.window_steps.setValue(29)
+    panel.subject_edit.setText("A")
+    panel.extra.setText("--hidden 8 --max-windows 64 --threads 1")
+    out = root / "models" / "runs" / "from-gui"
+    panel.out_edit.setText(str(out))
+    panel.start()
+    assert panel.proc is not None
+    qtbot.waitUntil(lambda: panel.proc is None, timeout=180_000)
+    rec = train.load(window.project)
+    assert rec is not None and rec.run_dir == str(out), panel.last_error
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert rec.summary["best_val_loss"] == summary["best_val_loss"] and summary["epochs_run"] == 2
+    assert "from-gui" in [p.name for p in panel._runs]

@@ -36,6 +36,7 @@ def save_screenshot(window, path: str) -> int:
         QApplication.processEvents()
     for panel in window.panels.values():   # pictures decoded in the background are drawn before the grab
         getattr(panel, "wait_thumbnails", lambda: None)()
+        getattr(panel, "wait_preview", lambda: None)()   # the Training panel's run preview (a subprocess)
     ok = window.grab().save(path)
     window.close()
     if not ok:

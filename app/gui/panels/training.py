@@ -1,5 +1,9 @@
-"""Training panel: pick corpus, model and hyper-parameters, run `headpose train` in a subprocess (a crash there
-cannot take the window down), stream metrics.jsonl into live loss curves, list runs, peek at a prediction."""
+"""Training panel: pick corpus, model and hyper-parameters, train in a subprocess (a crash there cannot take the
+window down), stream metrics.jsonl into live loss curves, list runs, peek at a prediction.
+
+With a project open, Start runs the train stage through a RunStageCommand in a child process
+(app.gui.subprocess_job), so the run writes the same stages/train.json record as any other stage run; without
+one it runs `headpose train` on the corpus file."""
 
 from __future__ import annotations
 
@@ -247,6 +251,26 @@ class Panel(PanelBase):
             args += ["--schedule", self.schedule.currentText()]
         return args + shlex.split(self.extra.text())
 
+    def stage_command(self, run_dir: Path):
+        """The form as a RunStageCommand of the train stage (the same Settings `headpose train` builds from
+        these options); ValueError naming a bad option."""
+        import argparse
+
+        from app.commands import train as train_cli
+        from app.gui.commands import RunStageCommand
+        from app.jobs.train import Settings
+
+        parser = argparse.ArgumentParser(prog="train", exit_on_error=False, add_help=False)
+        train_cli.add_arguments(parser)
+        try:
+            args = parser.parse_args(self.command(run_dir)[3:])    # after "-m app.cli train"
+        except (argparse.ArgumentError, SystemExit) as e:
+            raise ValueError(f"the training options do not parse: {e}") from None
+        opts = {k: getattr(args, k) for k in train_cli.OPTIONS if k != "subject" and getattr(args, k) is not None}
+        st = Settings(model=args.model, subject=args.subject, out=args.out, corpus=args.corpus, nproc=args.nproc,
+                      extra=opts)
+        return RunStageCommand("train", st, title=f"train {Path(run_dir).name}")
+
     def start(self, run_dir: Path | None = None) -> None:
         """Launch the trainer subprocess (a new run folder unless one is given)."""
         if self.proc is not None:
@@ -257,11 +281,24 @@ class Panel(PanelBase):
             run_dir = Path(text) if text else self.runs_root() / f"{self.model_box.currentText()}-" \
                 f"{time.strftime('%Y%m%d-%H%M%S')}"
         self.run_dir = Path(run_dir)
+        project = getattr(self.window_, "project", None)
+        command = None
+        if project is not None:
+            try:
+                command = self.stage_command(self.run_dir)
+            except ValueError as e:
+                self.window_.status(str(e))
+                return
         self._reset_curves()
-        self.proc = QProcess(self)
-        self.proc.setProcessChannelMode(QProcess.ProcessChannelMode.SeparateChannels)
+        if command is not None:
+            from app.gui import subprocess_job
+
+            self.proc = subprocess_job.start(self, command, project)
+        else:
+            self.proc = QProcess(self)
+            self.proc.setProcessChannelMode(QProcess.ProcessChannelMode.SeparateChannels)
+            self.proc.start(sys.executable, self.command(self.run_dir))
         self.proc.finished.connect(self._finished)
-        self.proc.start(sys.executable, self.command(self.run_dir))
         self.info.setText(f"training → {self.run_dir}")
         self.timer.start()
         self.update_buttons()
