@@ -17,6 +17,7 @@ from PySide6.QtWidgets import (
     QListWidget,
     QListWidgetItem,
     QPushButton,
+    QScrollArea,
     QSplitter,
     QTableWidget,
     QTableWidgetItem,
@@ -100,8 +101,14 @@ class Panel(PanelBase):
         self.left_lay.setContentsMargins(0, 0, 0, 0)
         self.view_row = QSplitter(Qt.Orientation.Horizontal)
         self.left_lay.addWidget(self.view_row, 5)
-        self.timeline_box = QVBoxLayout()
-        self.left_lay.addLayout(self.timeline_box, 2)
+        strips = QWidget()                  # the timelines scroll: each keeps its readable height (>= 100 px)
+        self.timeline_box = QVBoxLayout(strips)
+        self.timeline_box.setContentsMargins(0, 0, 0, 0)
+        self.timeline_scroll = QScrollArea()
+        self.timeline_scroll.setWidgetResizable(True)
+        self.timeline_scroll.setFrameShape(QScrollArea.Shape.NoFrame)
+        self.timeline_scroll.setWidget(strips)
+        self.left_lay.addWidget(self.timeline_scroll, 2)
         self.colour_key = ColourKey()
         self.left_lay.addWidget(self.colour_key)
         body.addWidget(left)
@@ -351,7 +358,7 @@ class Panel(PanelBase):
             return
         self.queue_items = self.session.queue()
         self._queue_pos = -1
-        self.queue_spans = spans(self.queue_items)
+        self.queue_spans = spans(self.queue_items, max_gap=2)   # bad frames one good frame apart: one span
         self.queue_table.setRowCount(min(len(self.queue_spans), 2000))
         for row, sp in enumerate(self.queue_spans[:2000]):
             frames = f"{sp.first}" if sp.first == sp.last else f"{sp.first}–{sp.last}"

@@ -9,12 +9,13 @@ from app.gui.widgets.stream_view import SOURCE_COLOURS
 from capture.store import STATUS_NAMES
 
 TIMELINE_MARKS: tuple[tuple[str, str], ...] = (
-    ("▲", "edited frame (annotated or corrected)"), ("┃", "current frame (red)"),
-    ("▬", "utterance (green span)"), ("▬", "excluded span (red span)"),
-    ("│", "start / end of a span (yellow lines)"),
-    ("—", "fit error, left axis (grey)"), ("—", "audio, right axis (blue)"))
-MARK_COLOURS = ("rgb(250,130,220)", "rgb(230,60,60)", "rgb(80,200,120)", "rgb(200,60,60)",
-                "rgb(240,210,60)", "rgb(150,150,150)", "rgb(90,160,230)")
+    ("▲", "edited frame (annotated or corrected)"), ("┃", "current frame (orange)"),
+    ("▬", "utterance (light span)"), ("▬", "excluded span (brown span)"),
+    ("┆", "start / end of a span (white dashed lines)"),
+    ("—", "fit error, left axis (light grey)"), ("—", "audio, right axis (tan)"))
+# the timeline's own colours (app/gui/widgets/timeline.py), none of them a status colour: one meaning each
+MARK_COLOURS = ("rgb(250,130,220)", "rgb(255,150,0)", "rgb(200,200,200)", "rgb(150,95,40)",
+                "rgb(235,235,235)", "rgb(230,230,230)", "rgb(215,185,140)")
 
 
 def swatch(colour: str, text: str, mark: str = "■") -> str:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import Signal
+from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QFont
 from PySide6.QtWidgets import QGraphicsItem, QWidget
 
@@ -20,7 +20,15 @@ def status_rgba(status: np.ndarray) -> np.ndarray:
     return lut[np.asarray(status, np.uint8)][None]
 
 
-EDGE_PEN = pg.mkPen((240, 210, 60), width=1)   # where an utterance or excluded span starts and ends
+# One meaning per colour across the app: green, red, yellow, blue, ... are status colours (SOURCE_COLOURS), so
+# the timeline's own marks take colours no status uses.
+CURSOR_RGB = (255, 150, 0)            # the current frame (orange)
+UTTERANCE_RGBA = (255, 255, 255, 38)  # an utterance span (light)
+EXCLUDED_RGBA = (150, 95, 40, 110)    # an excluded span (brown)
+EDGE_RGB = (235, 235, 235)            # where an utterance or excluded span starts and ends (white, dashed)
+AUDIO_RGBA = (215, 185, 140, 140)     # the audio waveform (tan)
+EDGE_PEN = pg.mkPen(EDGE_RGB, width=1, style=Qt.PenStyle.DashLine)
+MIN_HEIGHT_PX = 100                   # a strip tall enough to read its band, curve and spans
 
 
 def _cache(item: QGraphicsItem) -> None:
@@ -29,12 +37,12 @@ def _cache(item: QGraphicsItem) -> None:
 
 
 class Timeline(pg.PlotWidget):
-    """Click to jump; the red line is the current frame.
+    """Click to jump; the orange line is the current frame.
 
     Left axis: the fit error (grey, in the fitter's units, clipped at 1.2x its 99th percentile); right axis:
-    the audio waveform (blue, peak 1). The band under the curve is each frame's status, triangles above it
-    mark edited frames, green spans are utterances and red spans exclusions, each between yellow lines
-    (see widgets/legend.py).
+    the audio waveform (tan, peak 1). The band under the curve is each frame's status, triangles above it
+    mark edited frames, light spans are utterances and brown spans exclusions, each between white dashed
+    lines; the orange line is the current frame (see widgets/legend.py).
     """
 
     frame_clicked = Signal(int)
@@ -42,7 +50,8 @@ class Timeline(pg.PlotWidget):
     def __init__(self, camera: str, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.camera = camera
-        self.setMaximumHeight(130)
+        self.setMinimumHeight(MIN_HEIGHT_PX)
+        self.setMaximumHeight(140)
         self.setMouseEnabled(y=False)
         self.hideButtons()
         self.error_curve = self.plot(pen=pg.mkPen((230, 230, 230), width=1))
@@ -53,7 +62,7 @@ class Timeline(pg.PlotWidget):
         plot.scene().addItem(self.wave_box)
         plot.getAxis("right").linkToView(self.wave_box)
         self.wave_box.setXLink(plot.vb)
-        self.wave_curve = pg.PlotCurveItem(pen=pg.mkPen((90, 160, 230, 120), width=1))
+        self.wave_curve = pg.PlotCurveItem(pen=pg.mkPen(AUDIO_RGBA, width=1))
         self.wave_box.addItem(self.wave_curve)
         self.wave_box.setYRange(-1.1, 3.2, padding=0)      # the trace sits in the upper part of the strip
         plot.vb.sigResized.connect(lambda: self.wave_box.setGeometry(plot.vb.sceneBoundingRect()))
@@ -63,7 +72,7 @@ class Timeline(pg.PlotWidget):
             plot.getAxis(side).setStyle(tickFont=small, tickTextOffset=2)
         # rotated axis labels do not fit a strip this low: a caption in the view's corner names both axes
         self.caption = pg.TextItem(f"{camera} — fit error (left axis) · audio, peak 1 (right axis) · x: frame",
-                                   color=(200, 200, 200), anchor=(0, 0))
+                                   color=(220, 220, 220), anchor=(0, 0), fill=pg.mkBrush(0, 0, 0, 190))
         self.caption.setFont(small)
         self.caption.setParentItem(plot.vb)     # in the view box's pixels, not its data coordinates
         self.caption.setPos(4, 0)
@@ -75,7 +84,7 @@ class Timeline(pg.PlotWidget):
         self.addItem(self.band)
         self.marks = pg.ScatterPlotItem(symbol="t", size=8, brush=pg.mkBrush(*SOURCE_COLOURS[STATUS["corrected"]]))
         self.addItem(self.marks)
-        self.cursor = pg.InfiniteLine(pos=0, angle=90, pen=pg.mkPen((230, 60, 60), width=2))
+        self.cursor = pg.InfiniteLine(pos=0, angle=90, pen=pg.mkPen(CURSOR_RGB, width=2))
         self.addItem(self.cursor)
         self.regions: list[pg.LinearRegionItem] = []
         # everything but the cursor is static while stepping: cached as device pixmaps, a cursor move repaints
@@ -108,13 +117,13 @@ class Timeline(pg.PlotWidget):
             self.removeItem(r)
         self.regions = []
         for start, end, _ in utterances:
-            r = pg.LinearRegionItem((start, end), movable=False, brush=pg.mkBrush(80, 200, 120, 30), pen=EDGE_PEN)
+            r = pg.LinearRegionItem((start, end), movable=False, brush=pg.mkBrush(*UTTERANCE_RGBA), pen=EDGE_PEN)
             _cache(r)
             self.addItem(r)
             self.regions.append(r)
         if exclusions is not None:
             for a, b in np.asarray(exclusions).reshape(-1, 2):
-                r = pg.LinearRegionItem((a, b), movable=False, brush=pg.mkBrush(200, 60, 60, 50), pen=EDGE_PEN)
+                r = pg.LinearRegionItem((a, b), movable=False, brush=pg.mkBrush(*EXCLUDED_RGBA), pen=EDGE_PEN)
                 _cache(r)
                 self.addItem(r)
                 self.regions.append(r)

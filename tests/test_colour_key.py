@@ -1,0 +1,35 @@
+"""One meaning per colour: the timeline's own marks (cursor, spans, edges, audio) use no status colour, and
+bad frames one good frame apart are one span in the Tracking panel's queue."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+pytest.importorskip("PySide6")
+from app.gui.widgets import timeline as T  # noqa: E402
+from app.gui.widgets.stream_view import SOURCE_COLOURS  # noqa: E402
+from tracking.review_queue import QueueItem, spans  # noqa: E402
+
+
+def _dist(a, b) -> float:
+    return float(np.linalg.norm(np.subtract(a[:3], b[:3], dtype=float)))
+
+
+def test_timeline_colours_are_no_status_colour_and_differ_from_each_other():
+    marks = {"cursor": T.CURSOR_RGB, "utterance": T.UTTERANCE_RGBA, "excluded": T.EXCLUDED_RGBA,
+             "edge": T.EDGE_RGB, "audio": T.AUDIO_RGBA}
+    for name, rgb in marks.items():
+        for code, status in SOURCE_COLOURS.items():
+            assert _dist(rgb, status) > 40, (name, code)
+    for (a, x), (b, y) in itertools.combinations(marks.items(), 2):
+        assert _dist(x, y) > 30, (a, b)
+
+
+def test_alternating_bad_frames_are_one_span():
+    items = [QueueItem(camera="A_left", frame=f, score=1.0 + f / 1000, reasons=["fit"]) for f in range(409, 426, 2)]
+    assert len(spans(items, max_gap=1)) == 9          # the queue as it was: nine one-frame spans
+    merged = spans(items, max_gap=2)
+    assert len(merged) == 1 and (merged[0].first, merged[0].last, merged[0].count) == (409, 425, 9)
