@@ -33,3 +33,10 @@ def test_alternating_bad_frames_are_one_span():
     assert len(spans(items, max_gap=1)) == 9          # the queue as it was: nine one-frame spans
     merged = spans(items, max_gap=2)
     assert len(merged) == 1 and (merged[0].first, merged[0].last, merged[0].count) == (409, 425, 9)
+
+
+def test_a_camera_without_footage_says_why_and_when():
+    from app.gui.widgets.frame_viewer import no_footage_text
+
+    assert no_footage_text("B_left", -12, 300, 40) == "B_left not recording yet: its footage starts at take frame 40"
+    assert no_footage_text("B_left", 300, 300, 40) == "B_left not recording: its footage ended at take frame 339"

@@ -29,7 +29,7 @@ from PySide6.QtWidgets import (
 from app.gui.commands import AnnotationCommand, ExclusionCommand, MovePointsCommand
 from app.gui.panels.base import PanelBase
 from app.gui.widgets.frame_prefetch import FramePrefetch
-from app.gui.widgets.frame_viewer import waveform_envelope
+from app.gui.widgets.frame_viewer import no_footage_text, waveform_envelope
 from app.gui.widgets.legend import ColourKey, tracking_help_html
 from app.gui.widgets.stream_view import StreamView, mesh_edges
 from app.gui.widgets.timeline import Timeline
@@ -318,7 +318,8 @@ class Panel(PanelBase):
             rec = recording.get(cam, True)
             if self.draw_images and not rec:
                 view.image.clear()  # never leave another frame's picture up
-            status = STATUS_NAMES.get(int(st.status[self.frame]), "?") if rec else "not recording"
+            status = STATUS_NAMES.get(int(st.status[self.frame]), "?") if rec else no_footage_text(
+                cam, local[cam], self.source.frames_in(cam), s.take.cameras[cam].offset_frames)
             kind = st.kinds.get(self.frame, "manual")
             extra = (" · training" + ("" if kind == "manual" else f" ({kind})")) if self.frame in st.annotated else ""
             view.show(images.get(cam), st.landmarks[self.frame], st.point_source[self.frame], status + extra)
