@@ -40,3 +40,21 @@ def test_a_camera_without_footage_says_why_and_when():
 
     assert no_footage_text("B_left", -12, 300, 40) == "B_left not recording yet: its footage starts at take frame 40"
     assert no_footage_text("B_left", 300, 300, 40) == "B_left not recording: its footage ended at take frame 339"
+
+
+def test_animation_mesh_has_no_triangle_across_a_gap():
+    from scipy.spatial import Delaunay
+
+    from capture.animation import triangulation
+    from capture.mean_face import mean_face_68
+
+    xy = mean_face_68()[:, :2]
+    full = Delaunay(xy).simplices
+
+    def sides(tris):
+        return np.stack([np.linalg.norm(xy[tris[:, i]] - xy[tris[:, (i + 1) % 3]], axis=1) for i in range(3)], 1)
+
+    median = float(np.median(sides(full)))
+    assert sides(full).max() > 3 * median                 # the plain Delaunay mesh bridges gaps of the face
+    tris = triangulation(xy)
+    assert 0 < len(tris) < len(full) and sides(tris).max() <= 2.5 * median
