@@ -43,6 +43,7 @@ def test_demo_json_has_a_verdict_row_per_stage(fake_demo, capsys):
     # each key once: the review's RMSE (scored beside the nulls) replaces the learning step's
     assert "blstm_rmse_deg" not in out["scores"]["learning"] and out["scores"]["review"]["blstm_rmse_deg"] == 3.9
     assert "utterance:" in out["utterances"]
+    assert set(out["seconds"]) == set(FAKE) and all(v >= 0 for v in out["seconds"].values())
 
 
 def test_demo_text_prints_yes_no_and_the_table(fake_demo, capsys):

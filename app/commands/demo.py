@@ -49,5 +49,7 @@ def _print(result: dict) -> None:
         for r in rows:
             ok = {True: "pass", False: "FAIL", None: "not scored"}[r["pass"]]
             print(f"{r['stage']:<15} {r['metric']:<30} {shown(r['value']):>10} {r['unit']:<6} {r['target']:<12} {ok}")
+    if result.get("seconds"):
+        print("stage time: " + ", ".join(f"{k} {v:.0f} s" for k, v in result["seconds"].items()))
     if "report" in result:
         print(f"report: {result['report']}", file=sys.stdout)

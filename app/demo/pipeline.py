@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import shutil
+import time
 from pathlib import Path
 from typing import Any
 
@@ -54,12 +55,15 @@ def run_demo(ctx: JobContext, out: str | Path, *, size: str = "demo", seed: int 
     project = generate(out, size=size, seed=seed, motion=motion, ctx=ctx.sub(0.0, weight_gen))
     scores: dict[str, dict[str, float]] = {}
     state: dict[str, Any] = {"size": size, "seed": seed}
+    seconds: dict[str, float] = {}
     for i, (_, key, fn) in enumerate(steps):
+        t0 = time.monotonic()
         lo = weight_gen + (1 - weight_gen) * i / len(steps)
         hi = weight_gen + (1 - weight_gen) * (i + 1) / len(steps)
         sub = ctx.sub(lo, hi)
         sub.report(0.0, f"{key}")
         result = fn(project, sub, state)
+        seconds[key] = round(time.monotonic() - t0, 2)
         if result:
             scores[key] = {k: _plain(v) for k, v in result.items()}
         ctx.event(stage=key, scores=scores.get(key))
@@ -70,6 +74,7 @@ def run_demo(ctx: JobContext, out: str | Path, *, size: str = "demo", seed: int 
 
     scores = dedupe(scores)
     return {"project": str(project.root.resolve()), "scores": scores, "verdict": verdict(scores),
+            "seconds": seconds,
             "utterances": UTTERANCE_DEFINITION, "run_verdicts": state.get("verdicts", {}),
             **{k: v for k, v in state.items() if k in ("report",)}}
 
