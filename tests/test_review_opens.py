@@ -95,3 +95,29 @@ def test_training_panel_runs_the_train_stage_in_a_child(trained_project, window,
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert rec.summary["best_val_loss"] == summary["best_val_loss"] and summary["epochs_run"] == 2
     assert "from-gui" in [p.name for p in panel._runs]
+
+
+def test_report_reads_the_stored_evaluation(trained_project, tmp_path, monkeypatch):
+    """`report` writes from evaluate.load() (nothing is evaluated again) and opens with contents and the overall
+    verdict, one section per run; the evaluate stage imports nothing from report."""
+    import ast
+    from pathlib import Path
+
+    import learning.evaluate
+    from app.jobs import report
+    from app.jobs.base import JobContext
+
+    def again(*_a, **_k):
+        raise AssertionError("the report evaluated a run again instead of reading the stored evaluation")
+
+    monkeypatch.setattr(learning.evaluate, "evaluate_run_pairs", again)
+    out = tmp_path / "r.html"
+    res = report.run(JobContext(), trained_project, report.Settings(out=str(out)))
+    text = out.read_text(encoding="utf-8")
+    assert res.report == str(out) and set(res.runs) == {"learns", "stuck"}
+    assert text.index("Contents") < text.index("Overall verdict") < text.index("id='run-learns'")
+    assert "Overfit: best validation loss at the first epoch" in text and "trimmed frames" in text
+    assert len(list((tmp_path / "r_files").glob("*.png"))) == 4        # 2 utterances of each run
+    tree = ast.parse(Path(evaluate.__file__).read_text(encoding="utf-8"))
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    assert "app.jobs.report" not in imported
