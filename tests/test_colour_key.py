@@ -38,8 +38,8 @@ def test_alternating_bad_frames_are_one_span():
 def test_a_camera_without_footage_says_why_and_when():
     from app.gui.widgets.frame_viewer import no_footage_text
 
-    assert no_footage_text("B_left", -12, 300, 40) == "B_left not recording yet: its footage starts at take frame 40"
-    assert no_footage_text("B_left", 300, 300, 40) == "B_left not recording: its footage ended at take frame 339"
+    assert no_footage_text(-12, 300, 40) == "not recording yet: footage from frame 40"
+    assert no_footage_text(300, 300, 40) == "not recording: footage ended at frame 339"
 
 
 def test_animation_mesh_has_no_triangle_across_a_gap():

@@ -319,7 +319,7 @@ class Panel(PanelBase):
             if self.draw_images and not rec:
                 view.image.clear()  # never leave another frame's picture up
             status = STATUS_NAMES.get(int(st.status[self.frame]), "?") if rec else no_footage_text(
-                cam, local[cam], self.source.frames_in(cam), s.take.cameras[cam].offset_frames)
+                local[cam], self.source.frames_in(cam), s.take.cameras[cam].offset_frames)
             kind = st.kinds.get(self.frame, "manual")
             extra = (" · training" + ("" if kind == "manual" else f" ({kind})")) if self.frame in st.annotated else ""
             view.show(images.get(cam), st.landmarks[self.frame], st.point_source[self.frame], status + extra)

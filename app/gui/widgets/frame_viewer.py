@@ -39,12 +39,12 @@ def waveform_envelope(samples: np.ndarray, rate: int, bins: int = 4000) -> tuple
 
 
 
-def no_footage_text(camera: str, local_frame: int, frames: int, offset_frames: int) -> str:
+def no_footage_text(local_frame: int, frames: int, offset_frames: int) -> str:
     """Why a camera shows no picture at a take frame, and when its footage starts (or ended): its recording
     begins `offset_frames` into the take and lasts `frames` frames."""
     if local_frame < 0:
-        return f"{camera} not recording yet: its footage starts at take frame {offset_frames}"
-    return f"{camera} not recording: its footage ended at take frame {offset_frames + frames - 1}"
+        return f"not recording yet: footage from frame {offset_frames}"
+    return f"not recording: footage ended at frame {offset_frames + frames - 1}"
 
 class FrameViewer(QWidget):
     """Camera picker, image view, waveform with cursor, slider and play button for one take."""
@@ -207,7 +207,7 @@ class FrameViewer(QWidget):
         self.slider.setValue(index)
         self.slider.blockSignals(False)
         tc = from_frames(index, self.fps, self.project.config.rig.drop_frame)
-        note = "" if recording else f"   ({no_footage_text(cam, local, len(reader), ref.offset_frames)})"
+        note = "" if recording else f"   ({cam} {no_footage_text(local, len(reader), ref.offset_frames)})"
         self.position_label.setText(f"frame {index} / {self.frame_count - 1}   {self.time_s:7.3f} s   {tc}{note}")
         if changed:
             self.frame_changed.emit(index)
