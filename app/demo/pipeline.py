@@ -67,12 +67,12 @@ def run_demo(ctx: JobContext, out: str | Path, *, size: str = "demo", seed: int 
         if result:
             scores[key] = {k: _plain(v) for k, v in result.items()}
         ctx.event(stage=key, scores=scores.get(key))
+    from app.demo.verdict import UTTERANCE_DEFINITION, dedupe, verdict
+
+    scores = dedupe(scores)   # the stages' keys once each; --motion's scores measure another thing, kept whole
     if motion is not None:
         scores["motion"] = {k: _plain(v) for k, v in motion_scores(project, motion, state).items()}
     ctx.report(1.0, "demo done")
-    from app.demo.verdict import UTTERANCE_DEFINITION, dedupe, verdict
-
-    scores = dedupe(scores)
     return {"project": str(project.root.resolve()), "scores": scores, "verdict": verdict(scores),
             "seconds": seconds,
             "utterances": UTTERANCE_DEFINITION, "run_verdicts": state.get("verdicts", {}),

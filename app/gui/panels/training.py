@@ -318,9 +318,11 @@ class Panel(PanelBase):
         self.corpus_edit.setText(cfg["corpus"])
         self.model_box.setCurrentText(cfg["model"])
         self.subject_edit.setText(cfg.get("subject") or "")
-        for w, key in ((self.epochs, "epochs"), (self.window_steps, "window"), (self.batch, "batch_size"),
-                       (self.patience, "patience"), (self.seed, "seed")):
+        for w, key in ((self.window_steps, "window"), (self.batch, "batch_size"), (self.patience, "patience"),
+                       (self.seed, "seed")):
             w.setValue(int(cfg[key]))
+        if "epochs" in cfg:
+            self.epochs.setValue(int(cfg["epochs"]))
         self.lr.setValue(float(cfg["lr"]))
         self.dropout.setValue(float(cfg["dropout"]))
         self.schedule.setCurrentText(cfg["schedule"])
