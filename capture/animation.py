@@ -92,21 +92,30 @@ def front_camera(reference: np.ndarray, width: int, height: int, distance_mm: fl
     return Camera("animation", K, np.zeros(5), R, t, width, height)
 
 
-LONG_EDGE_FACTOR = 2.5   # a Delaunay edge this many times the median edge spans a gap of the markup
+LONG_EDGE_FACTOR = 3.5   # a Delaunay edge this many times the median edge bridges a gap of the face (mean face: 7 of 111)
 
 
 def triangulation(points2d: np.ndarray, long_edge_factor: float = LONG_EDGE_FACTOR) -> np.ndarray:
-    """Delaunay triangles (K × 3) of 2D points, without those bridging a gap of the face: a triangle with an
-    edge longer than `long_edge_factor` times the median edge (the long thin ones the convex hull adds
-    across the forehead, between brows and jaw) is dropped."""
+    """Delaunay triangles (K × 3) of 2D points, without those bridging a gap of the face: triangles with an
+    edge longer than `long_edge_factor` times the median edge (the long thin ones the convex hull adds across
+    the forehead, between brows and jaw) are dropped, longest first, as long as every point keeps a triangle."""
     from scipy.spatial import Delaunay
 
     pts = np.asarray(points2d, float)
     tris = Delaunay(pts).simplices
-    edges = np.stack([np.linalg.norm(pts[tris[:, a]] - pts[tris[:, b]], axis=1)
-                      for a, b in ((0, 1), (1, 2), (2, 0))], axis=1)
-    keep = edges.max(axis=1) <= long_edge_factor * np.median(edges)
-    return tris[keep] if keep.any() else tris
+    longest = np.stack([np.linalg.norm(pts[tris[:, a]] - pts[tris[:, b]], axis=1)
+                        for a, b in ((0, 1), (1, 2), (2, 0))], axis=1)
+    limit = long_edge_factor * np.median(longest)
+    longest = longest.max(axis=1)
+    uses = np.bincount(tris.ravel(), minlength=len(pts))
+    keep = np.ones(len(tris), bool)
+    for k in np.argsort(-longest):
+        if longest[k] <= limit:
+            break
+        if (uses[tris[k]] > 1).all():      # each corner is still drawn by another triangle
+            keep[k] = False
+            uses[tris[k]] -= 1
+    return tris[keep]
 
 
 def mesh_edges(tris: np.ndarray) -> np.ndarray:

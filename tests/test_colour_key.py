@@ -45,7 +45,7 @@ def test_a_camera_without_footage_says_why_and_when():
 def test_animation_mesh_has_no_triangle_across_a_gap():
     from scipy.spatial import Delaunay
 
-    from capture.animation import triangulation
+    from capture.animation import LONG_EDGE_FACTOR, triangulation
     from capture.mean_face import mean_face_68
 
     xy = mean_face_68()[:, :2]
@@ -55,6 +55,10 @@ def test_animation_mesh_has_no_triangle_across_a_gap():
         return np.stack([np.linalg.norm(xy[tris[:, i]] - xy[tris[:, (i + 1) % 3]], axis=1) for i in range(3)], 1)
 
     median = float(np.median(sides(full)))
-    assert sides(full).max() > 3 * median                 # the plain Delaunay mesh bridges gaps of the face
+    assert sides(full).max() > 5 * median                 # the plain Delaunay mesh bridges gaps of the face
     tris = triangulation(xy)
-    assert 0 < len(tris) < len(full) and sides(tris).max() <= 2.5 * median
+    assert 0 < len(tris) < len(full) and sides(tris).max() < sides(full).max()
+    assert set(np.unique(tris)) == set(range(68))          # every landmark is still drawn
+    too_long = sides(tris).max(axis=1) > LONG_EDGE_FACTOR * median
+    for t in tris[too_long]:                              # a long one kept only where a corner needs it
+        assert any((tris[~too_long] == c).sum() == 0 for c in t)
