@@ -92,7 +92,7 @@ def front_camera(reference: np.ndarray, width: int, height: int, distance_mm: fl
     return Camera("animation", K, np.zeros(5), R, t, width, height)
 
 
-LONG_EDGE_FACTOR = 3.5   # a Delaunay edge this many times the median edge bridges a gap of the face (mean face: 7 of 111)
+LONG_EDGE_FACTOR = 3.5   # an edge this many times the median edge bridges a gap of the face (mean face: 7 of 111)
 
 
 def triangulation(points2d: np.ndarray, long_edge_factor: float = LONG_EDGE_FACTOR) -> np.ndarray:
