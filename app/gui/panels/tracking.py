@@ -17,6 +17,7 @@ from PySide6.QtWidgets import (
     QListWidget,
     QListWidgetItem,
     QPushButton,
+    QScrollArea,
     QSplitter,
     QTableWidget,
     QTableWidgetItem,
@@ -28,7 +29,7 @@ from PySide6.QtWidgets import (
 from app.gui.commands import AnnotationCommand, ExclusionCommand, MovePointsCommand
 from app.gui.panels.base import PanelBase
 from app.gui.widgets.frame_prefetch import FramePrefetch
-from app.gui.widgets.frame_viewer import waveform_envelope
+from app.gui.widgets.frame_viewer import no_footage_text, waveform_envelope
 from app.gui.widgets.legend import ColourKey, tracking_help_html
 from app.gui.widgets.stream_view import StreamView, mesh_edges
 from app.gui.widgets.timeline import Timeline
@@ -100,8 +101,14 @@ class Panel(PanelBase):
         self.left_lay.setContentsMargins(0, 0, 0, 0)
         self.view_row = QSplitter(Qt.Orientation.Horizontal)
         self.left_lay.addWidget(self.view_row, 5)
-        self.timeline_box = QVBoxLayout()
-        self.left_lay.addLayout(self.timeline_box, 2)
+        strips = QWidget()                  # the timelines scroll: each keeps its readable height (>= 100 px)
+        self.timeline_box = QVBoxLayout(strips)
+        self.timeline_box.setContentsMargins(0, 0, 0, 0)
+        self.timeline_scroll = QScrollArea()
+        self.timeline_scroll.setWidgetResizable(True)
+        self.timeline_scroll.setFrameShape(QScrollArea.Shape.NoFrame)
+        self.timeline_scroll.setWidget(strips)
+        self.left_lay.addWidget(self.timeline_scroll, 2)
         self.colour_key = ColourKey()
         self.left_lay.addWidget(self.colour_key)
         body.addWidget(left)
@@ -311,7 +318,8 @@ class Panel(PanelBase):
             rec = recording.get(cam, True)
             if self.draw_images and not rec:
                 view.image.clear()  # never leave another frame's picture up
-            status = STATUS_NAMES.get(int(st.status[self.frame]), "?") if rec else "not recording"
+            status = STATUS_NAMES.get(int(st.status[self.frame]), "?") if rec else no_footage_text(
+                local[cam], self.source.frames_in(cam), s.take.cameras[cam].offset_frames)
             kind = st.kinds.get(self.frame, "manual")
             extra = (" · training" + ("" if kind == "manual" else f" ({kind})")) if self.frame in st.annotated else ""
             view.show(images.get(cam), st.landmarks[self.frame], st.point_source[self.frame], status + extra)
@@ -349,7 +357,7 @@ class Panel(PanelBase):
             return
         self.queue_items = self.session.queue()
         self._queue_pos = -1
-        self.queue_spans = spans(self.queue_items)
+        self.queue_spans = spans(self.queue_items, max_gap=2)   # bad frames one good frame apart: one span
         self.queue_table.setRowCount(min(len(self.queue_spans), 2000))
         for row, sp in enumerate(self.queue_spans[:2000]):
             frames = f"{sp.first}" if sp.first == sp.last else f"{sp.first}–{sp.last}"

@@ -1,5 +1,9 @@
-"""Training panel: pick corpus, model and hyper-parameters, run `headpose train` in a subprocess (a crash there
-cannot take the window down), stream metrics.jsonl into live loss curves, list runs, peek at a prediction."""
+"""Training panel: pick corpus, model and hyper-parameters, train in a subprocess (a crash there cannot take the
+window down), stream metrics.jsonl into live loss curves, list runs, peek at a prediction.
+
+With a project open, Start runs the train stage through a RunStageCommand in a child process
+(app.gui.subprocess_job), so the run writes the same stages/train.json record as any other stage run; without
+one it runs `headpose train` on the corpus file."""
 
 from __future__ import annotations
 
@@ -126,6 +130,7 @@ class Panel(PanelBase):
         for b in (self.start_btn, self.stop_btn, self.resume_btn):
             buttons.addWidget(b)
         self.info = QLabel("idle")
+        self.info.setWordWrap(True)
         left = QWidget()
         lv = QVBoxLayout(left)
         lv.addLayout(form)
@@ -137,7 +142,7 @@ class Panel(PanelBase):
         lv.addWidget(self.runs_list)
 
         self.loss_plot = pg.PlotWidget(title="loss (standardised MSE)")
-        self.loss_plot.addLegend()
+        self.loss_plot.addLegend(offset=(-8, 8), brush=pg.mkBrush(20, 20, 20, 210), pen=pg.mkPen(110, 110, 110))
         self.loss_plot.setLabel("bottom", "epoch")
         self.loss_plot.setLabel("left", "loss (standardised MSE)")
         self.train_curve = self.loss_plot.plot([], [], pen="c", name="train")
@@ -199,6 +204,9 @@ class Panel(PanelBase):
                 self.corpus_edit.setText(str(cand))
                 break
         self.refresh_runs()
+        if self.proc is None and self._runs:           # open on the result: the newest run, curves and preview
+            newest = max(range(len(self._runs)), key=lambda i: _trained_at(self._runs[i]))
+            self.runs_list.setCurrentRow(newest)
 
     def runs_root(self) -> Path:
         """<project>/models/runs, or a folder beside the corpus without a project."""
@@ -217,8 +225,12 @@ class Panel(PanelBase):
             best = _best_of(d.parent)
             cfg = json.loads(d.read_text(encoding="utf-8"))
             self._runs.append(d.parent)
-            self.runs_list.addItem(f"{d.parent.name}  {cfg.get('model')} {cfg.get('subject') or ''}  "
-                                   f"best {best:.4f}" if best is not None else f"{d.parent.name}  (no epoch)")
+            flag = overfit_of(d.parent)
+            text = (f"{d.parent.name}  {cfg.get('model')} {cfg.get('subject') or ''}  best {best:.4f}"
+                    if best is not None else f"{d.parent.name}  (no epoch)") + ("  ⚠ overfit" if flag else "")
+            self.runs_list.addItem(text)
+            if flag:
+                self.runs_list.item(self.runs_list.count() - 1).setToolTip(f"overfit: {flag['reason']}")
         if hasattr(self, "start_btn"):
             self.update_buttons()
 
@@ -239,6 +251,26 @@ class Panel(PanelBase):
             args += ["--schedule", self.schedule.currentText()]
         return args + shlex.split(self.extra.text())
 
+    def stage_command(self, run_dir: Path):
+        """The form as a RunStageCommand of the train stage (the same Settings `headpose train` builds from
+        these options); ValueError naming a bad option."""
+        import argparse
+
+        from app.commands import train as train_cli
+        from app.gui.commands import RunStageCommand
+        from app.jobs.train import Settings
+
+        parser = argparse.ArgumentParser(prog="train", exit_on_error=False, add_help=False)
+        train_cli.add_arguments(parser)
+        try:
+            args = parser.parse_args(self.command(run_dir)[3:])    # after "-m app.cli train"
+        except (argparse.ArgumentError, SystemExit) as e:
+            raise ValueError(f"the training options do not parse: {e}") from None
+        opts = {k: getattr(args, k) for k in train_cli.OPTIONS if k != "subject" and getattr(args, k) is not None}
+        st = Settings(model=args.model, subject=args.subject, out=args.out, corpus=args.corpus, nproc=args.nproc,
+                      extra=opts)
+        return RunStageCommand("train", st, title=f"train {Path(run_dir).name}")
+
     def start(self, run_dir: Path | None = None) -> None:
         """Launch the trainer subprocess (a new run folder unless one is given)."""
         if self.proc is not None:
@@ -249,11 +281,24 @@ class Panel(PanelBase):
             run_dir = Path(text) if text else self.runs_root() / f"{self.model_box.currentText()}-" \
                 f"{time.strftime('%Y%m%d-%H%M%S')}"
         self.run_dir = Path(run_dir)
+        project = getattr(self.window_, "project", None)
+        command = None
+        if project is not None:
+            try:
+                command = self.stage_command(self.run_dir)
+            except ValueError as e:
+                self.window_.status(str(e))
+                return
         self._reset_curves()
-        self.proc = QProcess(self)
-        self.proc.setProcessChannelMode(QProcess.ProcessChannelMode.SeparateChannels)
+        if command is not None:
+            from app.gui import subprocess_job
+
+            self.proc = subprocess_job.start(self, command, project)
+        else:
+            self.proc = QProcess(self)
+            self.proc.setProcessChannelMode(QProcess.ProcessChannelMode.SeparateChannels)
+            self.proc.start(sys.executable, self.command(self.run_dir))
         self.proc.finished.connect(self._finished)
-        self.proc.start(sys.executable, self.command(self.run_dir))
         self.info.setText(f"training → {self.run_dir}")
         self.timer.start()
         self.update_buttons()
@@ -276,6 +321,8 @@ class Panel(PanelBase):
         for w, key in ((self.window_steps, "window"), (self.batch, "batch_size"), (self.patience, "patience"),
                        (self.seed, "seed")):
             w.setValue(int(cfg[key]))
+        if "epochs" in cfg:
+            self.epochs.setValue(int(cfg["epochs"]))
         self.lr.setValue(float(cfg["lr"]))
         self.dropout.setValue(float(cfg["dropout"]))
         self.schedule.setCurrentText(cfg["schedule"])
@@ -356,8 +403,11 @@ class Panel(PanelBase):
                 self.info.setText(f"epoch {len(self._epochs)}: val {vals[-1]:.4f}, {t:.1f} s/epoch, "
                                   f"ETA ≤ {t * left:.0f} s, lr {self._epochs[-1]['lr']:g}")
             else:
+                flag = overfit_of(self.run_dir)
                 self.info.setText(f"{self.run_dir.name}: {len(self._epochs)} epochs, best val {vals[best]:.4f} "
-                                  f"at epoch {best + 1} ({t:.1f} s/epoch)")
+                                  f"at epoch {best + 1} ({t:.1f} s/epoch)"
+                                  + (f"\nOVERFIT: {flag['reason']}" if flag else ""))
+                self.info.setStyleSheet("color: #a50f15;" if flag else "")
         self._peek()
 
     def _peek(self) -> None:
@@ -395,7 +445,9 @@ class Panel(PanelBase):
     def show_peek(self, uid: str, truth, pred, names: list[str]) -> None:
         """Plot up to three target columns of one utterance: truth dashed, prediction solid, one colour each."""
         self.peek_plot.clear()
-        self.peek_plot.addLegend(offset=(5, 5), colCount=2)
+        if self.peek_plot.plotItem.legend is None:     # one legend, in the top-right corner on a background
+            self.peek_plot.addLegend(offset=(-8, 8), colCount=2, brush=pg.mkBrush(20, 20, 20, 210),
+                                     pen=pg.mkPen(110, 110, 110))
         self.peek_plot.setTitle(f"validation utterance {uid}: truth (dashed) vs prediction (solid)")
         units = {"deg" if n in ("nod", "yaw", "roll") else "mm" if n in ("tx", "ty", "tz") else "" for n in names[:3]}
         self.peek_plot.setLabel("left", "target", units=units.pop() if len(units) == 1 else None)
@@ -417,12 +469,36 @@ class Panel(PanelBase):
             self.poll()
         self.update_buttons()
 
+    def wait_preview(self, timeout_s: float = 60.0) -> None:
+        """Process events until the running prediction preview has been drawn (screenshots, tests)."""
+        from PySide6.QtCore import QCoreApplication, QDeadlineTimer, QEventLoop
+
+        deadline = QDeadlineTimer(int(timeout_s * 1000))
+        while self.peek_proc is not None and not deadline.hasExpired():
+            if self.peek_proc.waitForFinished(100):
+                QCoreApplication.processEvents(QEventLoop.ProcessEventsFlag.AllEvents)
+            QCoreApplication.processEvents(QEventLoop.ProcessEventsFlag.AllEvents)
+
     def update_buttons(self) -> None:
         """Start and Resume only while idle (Resume with a run selected), Stop only while training."""
         running = self.proc is not None
         self.start_btn.setEnabled(not running)
         self.stop_btn.setEnabled(running)
         self.resume_btn.setEnabled(not running and 0 <= self.runs_list.currentRow() < len(self._runs))
+
+
+def overfit_of(run_dir: Path) -> dict | None:
+    """The run's overfit flag from its summary.json (app.jobs.evaluate.overfit_of)."""
+    from app.jobs.evaluate import overfit_of as read
+
+    return read(str(run_dir))
+
+
+def _trained_at(run_dir: Path) -> float:
+    """When a run was last trained (app.jobs.evaluate's reading of its files)."""
+    from app.jobs.evaluate import trained_at as read
+
+    return read(str(run_dir))
 
 
 def _best_of(run_dir: Path) -> float | None:
