@@ -15,7 +15,7 @@ from test_layers import REPO, _imports
 FORBIDDEN = ("Journal", "calibration_store", "h5py")  # names that mean storage, wherever they appear
 # review.py still reads the store and the demo's truth: issue 28 rewrites it (Review's store.array removal);
 # the test below fails as soon as the file is clean, so this entry cannot outlive the fix
-PENDING = {"app/gui/panels/review.py": "issue 28"}
+PENDING: dict[str, str] = {}  # file -> issue, while a panel is being moved off storage
 
 
 def _stage_modules(tree: ast.AST) -> set[str]:

@@ -381,8 +381,10 @@ def write_report(out: str | Path, results: dict[str, dict], pairs: dict[str, lis
     how = next(iter(results.values()))["how"] if results else {}
     parts.append("<h2 id='how'>How each number was computed</h2><dl>" + "".join(
         f"<dt>{html.escape(k)}</dt><dd>{html.escape(v)}</dd>" for k, v in how.items()) + "</dl>")
+    from learning.evaluate import json_safe
+
     parts.append("<details><summary>raw summary (JSON)</summary><pre>"
-                 + html.escape(json.dumps({k: _plain(v["summary"]) for k, v in results.items()}, indent=1))
+                 + html.escape(json.dumps({k: json_safe(v["summary"]) for k, v in results.items()}, indent=1))
                  + "</pre></details></body></html>")
     out.write_text("\n".join(parts), encoding="utf-8")
     return out
@@ -391,13 +393,6 @@ def write_report(out: str | Path, results: dict[str, dict], pairs: dict[str, lis
 def _slug(s: str) -> str:
     """A file-name-safe version of a run name."""
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in s)
-
-
-def _plain(o):
-    """JSON-safe copy (NaN -> None)."""
-    from learning.evaluate import json_safe
-
-    return json_safe(o)
 
 
 def report_runs(ctx, run_dirs: dict[str, str], corpus: str | None, out: str | Path, split: str = "test",
