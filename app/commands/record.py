@@ -48,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
         from app.jobs.record import recover
 
         return emit(args, recover(project, args.take, replace=args.replace), _print)
-    from app.jobs.record import Settings, run as record
+    from app.jobs.record import Settings
+    from app.jobs.record import run as record
 
     st = Settings.for_project(project, take=args.take, cameras=parse_pairs(args.camera, "camera"),
                               audio=parse_pairs(args.audio, "audio"), duration_s=args.duration, codec=args.codec,

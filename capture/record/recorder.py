@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
 import queue as queue_mod
 import time
 from fractions import Fraction
@@ -61,7 +62,7 @@ class Recorder:
         out = [{"name": n, "kind": "camera", "device": d} for n, d in self.cameras.items()]
         out += [{"name": n, "kind": "microphone", "device": d} for n, d in self.audio.items()]
         for j in out:
-            j.update(folder=str(self.folder), fps=str(self.fps), **self.settings)
+            j.update(folder=str(self.folder), fps=str(self.fps), parent_pid=os.getpid(), **self.settings)
         return out
 
     def open(self) -> None:

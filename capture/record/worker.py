@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import math
+import os
 import time
 from fractions import Fraction
 from pathlib import Path
@@ -46,7 +47,7 @@ def _run_stream(job: dict[str, Any], ctr: Any, slot_bufs: Any, clock: Any, queue
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops the take cleanly
-    _raise_priority(int(job.get("nice", -10)))
+    _raise_priority(int(job.get("nice", -10)), bool(job.get("realtime", True)))
     from capture.record.devices import open_device, parse_device
     from geometry.errors import InputError
 
@@ -84,10 +85,16 @@ def _run_stream(job: dict[str, Any], ctr: Any, slot_bufs: Any, clock: Any, queue
     queue.put(("done", name, summary))
 
 
-def _raise_priority(nice: int) -> None:
-    """Ask for a higher CPU priority (as capture software does) where allowed; otherwise carry on."""
-    import os
-
+def _raise_priority(nice: int, realtime: bool) -> None:
+    """Ask for capture priority where allowed (as audio/video capture software does): round-robin real-time
+    scheduling at a low priority (the stream sleeps between units, so it never holds a core for long), else
+    a negative nice value; without the right to either, carry on as is."""
+    if realtime and hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(5))
+            return
+        except (OSError, PermissionError):
+            pass
     if nice < 0:
         with contextlib.suppress(OSError):
             os.setpriority(os.PRIO_PROCESS, 0, nice)
@@ -109,6 +116,7 @@ class _Capture:
         self.max_late_s = 0.0
         self.error = ""
         self.ended_early = ""
+        self.parent_pid = int(job.get("parent_pid", os.getppid()))
 
     def describe(self) -> dict[str, Any]:
         """What the device gives (codec, size, rate)."""
@@ -149,6 +157,9 @@ class _Capture:
                     continue
                 start = (t0 + media_s) if self.virtual else cap_s
                 if start >= clock[1]:
+                    break
+                if os.getppid() != self.parent_pid:  # the recording process died: close the files cleanly
+                    self.error = "the recording process died; the stream was closed"
                     break
                 if late_s > DEVICE_BUFFER_S:
                     self.dropped += 1
