@@ -3,7 +3,8 @@
 Columns (COLUMNS): id (e.g. "T01-u03"), take, subject (whose motion the row describes), role ("speaker",
 "listener", "neutral" or "chatter"), voice (the subject whose speech it is), start_frame / end_frame (take
 frames, end exclusive), start_s / end_s (take seconds), transcript, scene (e.g. "A-01-0184"), excluded
-(never used for training), excluded_spans (JSON list of [start_frame, end_frame) inside the row), neutral.
+(never used for training), excluded_spans (JSON list of [start_frame, end_frame) inside the row), neutral,
+style (the speaking style a scripted session asked for, '' otherwise).
 Stored as one dataset per column under the group, strings UTF-8.
 """
 
@@ -18,7 +19,7 @@ import numpy as np
 COLUMNS: dict[str, type] = {
     "id": str, "take": str, "subject": str, "role": str, "voice": str, "start_frame": int, "end_frame": int,
     "start_s": float, "end_s": float, "transcript": str, "scene": str, "excluded": bool,
-    "excluded_spans": list, "neutral": bool,
+    "excluded_spans": list, "neutral": bool, "style": str,
 }
 GROUP = "utterances"
 

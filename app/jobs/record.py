@@ -174,7 +174,8 @@ def _result(project: Project, st: Settings, take: Any, summaries: dict[str, dict
         ref = take.cameras[name]
         n = int(ref.info["frames"])
         cams[name] = {"device": st.cameras[name], "frames": n, "written": int(s.get("written", 0)),
-                      "dropped": int(s.get("dropped", 0)), "measured_fps": sync[name]["measured_rate"], "bytes": int(s.get("bytes", 0)),
+                      "dropped": int(s.get("dropped", 0)), "measured_fps": sync[name]["measured_rate"],
+                      "bytes": int(s.get("bytes", 0)),
                       "gaps": ref.info.get("gaps", []), "cpu_s": s.get("cpu_s", 0.0), "sync": sync[name],
                       "codec": "passthrough" if rec.devices.get(name, {}).get("codec") in ("mjpeg", "h264", "hevc")
                       and st.passthrough else st.codec}
@@ -182,8 +183,9 @@ def _result(project: Project, st: Settings, take: Any, summaries: dict[str, dict
     for name in st.audio:
         s = summaries.get(name, {})
         ref = take.audio[name]
-        mics[name] = {"device": st.audio[name], "seconds": float(ref.info["duration_s"]), "rate_hz": int(ref.info["rate"]),
-                      "dropped": int(s.get("dropped", 0)), "measured_rate_hz": sync[name]["measured_rate"], "bytes": int(s.get("bytes", 0)),
+        mics[name] = {"device": st.audio[name], "seconds": float(ref.info["duration_s"]),
+                      "rate_hz": int(ref.info["rate"]), "dropped": int(s.get("dropped", 0)),
+                      "measured_rate_hz": sync[name]["measured_rate"], "bytes": int(s.get("bytes", 0)),
                       "cpu_s": s.get("cpu_s", 0.0), "sync": sync[name]}
         total += int(s.get("bytes", 0))
     for name, s in summaries.items():

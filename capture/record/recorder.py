@@ -93,7 +93,7 @@ class Recorder:
                 break
         if self.failures:
             self.abort()
-            raise InputError(self.failures[0], hint="`headpose record --list-devices` lists this machine's devices")
+            raise InputError(self.failures[0])
 
     def _next(self, deadline: float) -> tuple | None:
         """The next message from a stream (None at the deadline), filed where it belongs."""

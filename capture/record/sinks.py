@@ -49,6 +49,8 @@ class VideoSink:
             self.stream.width, self.stream.height, self.stream.pix_fmt = width, height, pix
             self.stream.thread_count = 1
         self.stream.time_base = 1 / self.fps
+        self.grid = Fraction(1) / self.fps  # frames and packets carry grid indices in this time base (the
+        # muxer's own stream time base, 1/1000 for Matroska, is only known after the header is written)
         if not self.passthrough:
             self.stream.codec_context.open()  # the encoder's set-up cost is paid before the take starts
         self.pix_fmt = None if self.passthrough else self.stream.pix_fmt
@@ -58,7 +60,7 @@ class VideoSink:
         if frame.format.name != self.pix_fmt:
             frame = frame.reformat(format=self.pix_fmt)
         frame.pts = index
-        frame.time_base = self.stream.time_base
+        frame.time_base = self.grid
         for pkt in self.stream.encode(frame):
             self.out.mux(pkt)
 
@@ -66,7 +68,7 @@ class VideoSink:
         """Store a device's compressed packet unchanged, at grid position `index`."""
         packet.stream = self.stream
         packet.pts = packet.dts = index
-        packet.time_base = self.stream.time_base
+        packet.time_base = self.grid
         self.out.mux(packet)
 
     def close(self) -> None:

@@ -87,11 +87,12 @@ def register(project: Project, take_name: str, folder: Path, *, replace: bool = 
                     capture_times=project.relative(folder / f"{subj}.times.csv"))
         take.audio[subj] = MediaRef(path=project.relative(path), offset_frames=int(round(offset_s * float(fps))),
                                     info=info)
-        sync[subj] = {"offset_s": offset_s, "measured_rate": measured_rate(times), **residual_ms(times, t0, offset_s, float(info["rate"])),
+        sync[subj] = {"offset_s": offset_s, "measured_rate": measured_rate(times),
+                      **residual_ms(times, t0, offset_s, float(info["rate"])),
                       "source": "capture timestamps"}
     span = int(round((float(stop) - t0) * float(fps))) if stop else 0
     take.frames = max([span, *ends]) if ends else span
-    for cam, ref in take.cameras.items():
+    for ref in take.cameras.values():
         end = ref.offset_frames + ref.info["frames"]
         if end < take.frames:
             ref.info["gaps"].append([end, take.frames])

@@ -66,8 +66,8 @@ def _run_stream(job: dict[str, Any], ctr: Any, slot_bufs: Any, clock: Any, queue
         queue.put(("error", name, str(e)))
         return
     stream = streams[0]
-    cap = (_VideoCapture if job["kind"] == "camera" else _AudioCapture)(job, stream, spec.virtual, ctr,
-                                                                         FrameSlot(buffers=slot_bufs) if slot_bufs else None)
+    slot = FrameSlot(buffers=slot_bufs) if slot_bufs else None
+    cap = (_VideoCapture if job["kind"] == "camera" else _AudioCapture)(job, stream, spec.virtual, ctr, slot)
     ctr[STATE] = 1
     queue.put(("ready", name, cap.describe()))
     while clock[0] <= 0 and clock[1] > 1e17:

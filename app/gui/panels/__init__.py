@@ -10,6 +10,7 @@ import importlib
 from app.gui.panels.base import PanelBase, PlaceholderPanel
 
 PANELS: list[tuple[str, str]] = [
+    ("capture", "Capture"),
     ("calibration", "Calibration"),
     ("tracking", "Tracking"),
     ("reconstruction", "Reconstruction"),

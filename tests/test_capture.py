@@ -1,0 +1,149 @@
+"""Live capture with virtual (lavfi) devices: the take `record` leaves, its faults, and the scripted session.
+
+Recordings here are 2-3 s of small frames (the 20 s acceptance run is measured by hand, docs/capture.md).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from capture.project import Project
+
+ROOT = Path(__file__).resolve().parents[1]
+CAM = "lavfi:testsrc2=size=160x120:rate=30"
+MIC = "lavfi:sine=frequency=440:sample_rate=48000"
+
+
+def cli(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    """`headpose ARGS` in a subprocess with this tree's code."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "HEADPOSE_LOCK_WAIT_S": "0"}
+    res = subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, env=env,
+                         timeout=120)
+    if check:
+        assert res.returncode == 0, res.stderr
+    return res
+
+
+def rig_project(root: Path) -> None:
+    """A 30 fps project: subject S1 with cameras cam1 and cam2, S2 with cam3."""
+    cli("new", str(root), "--fps", "30", "--subject", "S1=cam1,cam2", "--subject", "S2=cam3")
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """One 2 s take: cam1 all along, cam2 a source that stops after 1 s, S1's microphone."""
+    root = tmp_path_factory.mktemp("rec") / "P"
+    rig_project(root)
+    res = cli("record", str(root), "--take", "T01", "--camera", f"cam1={CAM}",
+              "--camera", "cam2=lavfi:testsrc=size=160x120:rate=30:duration=1", "--audio", f"S1={MIC}",
+              "--duration", "2", "--json")
+    return root, json.loads(res.stdout)
+
+
+def test_record_makes_an_ordinary_take_with_exact_counts(recorded):
+    root, rep = recorded
+    assert rep["frames"] == 60
+    assert rep["cameras"]["cam1"]["frames"] == 60 and rep["cameras"]["cam1"]["dropped"] == 0
+    assert abs(rep["cameras"]["cam1"]["measured_fps"] - 30) < 0.5
+    assert abs(rep["audio"]["S1"]["seconds"] - 2.0) < 1e-6
+    x, rate = sf.read(root / "media" / "T01" / "S1.wav")
+    spectrum = np.abs(np.fft.rfft(x[:rate]))
+    assert abs(np.argmax(spectrum) - 440) <= 1   # the sine's own frequency, 1 s of it
+    info = json.loads(cli("info", str(root), "--json").stdout)
+    assert info["takes"]["T01"]["cameras"] == ["cam1", "cam2"] and info["takes"]["T01"]["audio"] == ["S1"]
+    assert info["media_problems"] == []
+    times = np.loadtxt(root / "media" / "T01" / "cam1.times.csv", delimiter=",", comments="#", skiprows=2)
+    assert times.shape == (60, 3) and np.all(np.diff(times[:, 2]) > 0)   # a monotonic stamp per frame
+
+
+def test_a_camera_that_stops_keeps_its_frames_and_marks_the_gap(recorded):
+    root, rep = recorded
+    cam2 = rep["cameras"]["cam2"]
+    assert cam2["frames"] == 30 and cam2["gaps"] == [[30, 60]]
+    assert any("cam2" in w for w in rep["warnings"])
+    take = Project.open(root, replay=False).take("T01")
+    assert take.cameras["cam2"].info["gaps"] == [[30, 60]] and take.frames == 60
+
+
+def test_the_recorded_take_is_read_like_an_imported_one(recorded, tmp_path):
+    root, _ = recorded
+    media = root / "media" / "T01"
+    cli("import", str(root), "--take", "T99", "--camera", f"cam1={media / 'cam1.mkv'}",
+        "--audio", f"S1={media / 'S1.wav'}")
+    p = Project.open(root, replay=False)
+    rec, imp = p.take("T01").cameras["cam1"].info, p.take("T99").cameras["cam1"].info
+    assert {k: rec[k] for k in ("frames", "rate", "width", "height", "hash")} == \
+           {k: imp[k] for k in ("frames", "rate", "width", "height", "hash")}
+    csv = tmp_path / "u.csv"
+    csv.write_text("take,subject,start_s,end_s,transcript\nT01,S1,0.5,1.5,hello there\n")
+    cli("utterances", "import", str(root), str(csv))
+    rows = json.loads(cli("utterances", "list", str(root), "--json").stdout)["utterances"]
+    assert [(r["take"], r["start_frame"], r["end_frame"]) for r in rows] == [("T01", 15, 45)]
+    errs = {t: cli("track", str(root), "--take", t, "--camera", "cam1", check=False).stderr for t in ("T01", "T99")}
+    assert "no AAM for camera cam1" in errs["T01"] and errs["T01"] == errs["T99"]
+
+
+def test_bad_devices_and_a_second_recording_are_one_line(tmp_path):
+    from capture.lock import project_lock
+
+    root = tmp_path / "P"
+    rig_project(root)
+    res = cli("record", str(root), "--take", "T01", "--camera", "cam1=v4l2:/dev/video99", "--duration", "1",
+              "--json", check=False)
+    assert res.returncode == 1 and "v4l2:/dev/video99" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    with project_lock(root, "another recording"):
+        res = cli("record", str(root), "--take", "T01", "--camera", f"cam1={CAM}", "--duration", "1", "--json",
+                  check=False)
+    assert res.returncode == 1 and "another recording" in res.stderr
+    assert not (root / "media" / "T01").exists() or not any((root / "media" / "T01").iterdir())
+
+
+def test_writers_survive_a_kill(tmp_path):
+    """The sinks' files, cut off mid-write (as kill -9 leaves them), read up to their last flush."""
+    from fractions import Fraction
+
+    import av
+
+    from capture.record.sinks import FLUSH_S, VideoSink, WavSink
+
+    v = VideoSink(tmp_path / "a.mkv", Fraction(30), codec="h264", width=64, height=48)
+    w = WavSink(tmp_path / "a.wav", 16000)
+    for i in range(60):
+        v.write_frame(av.VideoFrame.from_ndarray(np.full((48, 64, 3), i * 4, np.uint8), format="rgb24"), i)
+        w.write(np.full(16000 // 30, i, np.int16))
+        if i == 30:
+            w._last -= FLUSH_S   # a header update is due, as after half a second of real time
+    os.fsync(w.fh.fileno())
+    copy_v, copy_w = (tmp_path / "k.mkv"), (tmp_path / "k.wav")
+    copy_v.write_bytes((tmp_path / "a.mkv").read_bytes())   # the files as they are now, never closed
+    copy_w.write_bytes((tmp_path / "a.wav").read_bytes())
+    with av.open(str(copy_v)) as c:
+        n = sum(1 for _ in c.decode(video=0))
+    assert n >= 30
+    x, rate = sf.read(copy_w, dtype="int16")
+    assert len(x) >= 31 * (16000 // 30) and x[-1] >= 30
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".toml"])
+def test_scripts_read_and_refuse(tmp_path, suffix):
+    from capture.record.script import read_script
+    from geometry.errors import InputError
+
+    p = tmp_path / f"s{suffix}"
+    if suffix == ".csv":
+        p.write_text("vignette,speaker,text,style\nV1,S1,Hello,neutral\nV1,S2,Hi,\n")
+        assert [(x.speaker, x.text, x.style) for x in read_script(p, ["S1", "S2"])] == \
+               [("S1", "Hello", "neutral"), ("S2", "Hi", "")]
+    else:
+        p.write_text('[[line]]\nvignette="V1"\nspeaker="S1"\ntext="Hello"\nstyles=["a","b","c"]\n')
+        assert [x.style for x in read_script(p, ["S1"])] == ["a", "b", "c"]
+    with pytest.raises(InputError, match="not a rig subject"):
+        read_script(p, ["Z"])
