@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import pytest
 
@@ -15,9 +16,28 @@ from capture.utterances import read_table  # noqa: E402
 from tests.conftest import activate  # noqa: E402
 from tests.test_capture import rig_project  # noqa: E402
 
+OUT = Path(__file__).resolve().parents[1] / "docs" / "screenshots"
 LINES = [("V1", "S1", "Did you lock the door?", "neutral"), ("V1", "S2", "I thought you did.", "neutral"),
          ("V2", "S1", "Then who has the key?", "angry"), ("V2", "S2", "Nobody, it seems.", "angry"),
          ("V3", "S1", "We wait here, then.", "calm"), ("V3", "S2", "Until morning.", "calm")]
+
+
+def _screenshots(window, page, qtbot) -> None:
+    """The Capture page mid-session (live preview, meters) and the prompter, into docs/screenshots/."""
+    OUT.mkdir(parents=True, exist_ok=True)
+    window.resize(1400, 900)
+    qtbot.waitUntil(lambda: page.previews["cam1"].pixmap() is not None and not page.previews["cam1"].pixmap().isNull(),
+                    timeout=10000)
+    assert window.grab().save(str(OUT / "capture-session-1400x900.png"))
+    page.prompter.resize(960, 540)
+    page.prompter.show()
+    qtbot.wait(50)
+    assert page.prompter.grab().save(str(OUT / "prompter-960x540.png"))
+    page.prompter.set_mirrored(True)
+    assert page.prompter.grab().save(str(OUT / "prompter-mirrored-960x540.png"))
+    page.prompter.set_mirrored(False)
+    activate(qtbot, window)
+    page.setFocus()
 
 
 def test_session_lines_become_utterances_and_retake_replaces_one(window, qtbot, tmp_path):
@@ -43,6 +63,8 @@ def test_session_lines_become_utterances_and_retake_replaces_one(window, qtbot, 
     presses = ["next", "next", "retake", "next", "next", "next", "next"]   # line 3 read twice
     for i, what in enumerate(presses):
         qtbot.wait(250)
+        if i == 2:
+            _screenshots(window, page, qtbot)
         if what == "retake":
             qtbot.keyClick(page.prompter, Qt.Key.Key_R)        # from the speaker's window (a remote)
         elif i % 2:
