@@ -147,3 +147,29 @@ def test_scripts_read_and_refuse(tmp_path, suffix):
         assert [x.style for x in read_script(p, ["S1"])] == ["a", "b", "c"]
     with pytest.raises(InputError, match="not a rig subject"):
         read_script(p, ["Z"])
+
+
+def test_a_full_disk_stops_the_take_cleanly(tmp_path):
+    """A file-size limit (EFBIG, as ENOSPC) mid-take: the stream stops, the take ends, every file is valid."""
+    import resource
+
+    import av
+
+    root = tmp_path / "P"
+    rig_project(root)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
+
+    res = subprocess.run([sys.executable, "-m", "app.cli", "record", str(root), "--take", "T01", "--camera",
+                          f"cam1={CAM}", "--audio", f"S1={MIC}", "--codec", "rawvideo", "--duration", "3", "--json"],
+                         capture_output=True, text=True, env=env, timeout=120, preexec_fn=limit)
+    assert res.returncode == 0, res.stderr
+    rep = json.loads(res.stdout)
+    assert any("disk full" in w for w in rep["warnings"])
+    n = rep["cameras"]["cam1"]["frames"]
+    assert 3 <= n < 90 and rep["frames"] < 90          # stopped early, with the frames that fit
+    with av.open(str(root / "media" / "T01" / "cam1.mkv")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == n
+    assert abs(rep["audio"]["S1"]["seconds"] - rep["frames"] / 30) < 0.05

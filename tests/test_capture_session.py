@@ -53,9 +53,8 @@ def test_session_lines_become_utterances_and_retake_replaces_one(window, qtbot, 
     window.tabs.setCurrentWidget(page)
     page.script_edit.setText(str(script))
     page.take_edit.setText("T01")
-    for cam in ("cam2", "cam3"):
-        page.set_device(cam, "")             # one camera is enough here
-    page.set_device("cam1", "lavfi:testsrc2=size=160x120:rate=30")
+    for cam, src in (("cam1", "testsrc2"), ("cam2", "smptebars"), ("cam3", "testsrc")):
+        page.set_device(cam, f"lavfi:{src}=size=160x120:rate=30")
     page.start_session()
     qtbot.waitUntil(lambda: page.session is not None, timeout=60000)
     activate(qtbot, window)
@@ -88,4 +87,5 @@ def test_session_lines_become_utterances_and_retake_replaces_one(window, qtbot, 
     assert len(first_try) == 2 and rows[2]["start_s"] == first_try[1] > first_try[0]   # the retake replaced it
     assert [e["event"] for e in events if e["line"] != 2] == ["start", "end"] * 5      # the others untouched
     info = json.loads((root / "stages" / "record.json").read_text())
-    assert info["cameras"]["cam1"]["dropped"] == 0 and set(info["audio"]) == {"S1", "S2"}
+    assert all(info["cameras"][c]["dropped"] == 0 for c in ("cam1", "cam2", "cam3"))
+    assert set(info["audio"]) == {"S1", "S2"}

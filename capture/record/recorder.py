@@ -123,8 +123,8 @@ class Recorder:
         self.clock[1] = when
 
     def stop(self) -> None:
-        """End the take now."""
-        self.stop_at(max(time.monotonic(), self.t0))
+        """End the take now (never later than an end already set)."""
+        self.stop_at(min(max(time.monotonic(), self.t0), self.clock[1]))
 
     def abort(self) -> None:
         """Stop every process without a take (after a failed open)."""

@@ -187,7 +187,7 @@ class _Capture:
                 self.close()
             except (OSError, av.error.FFmpegError) as e:
                 self.error = self.error or f"closing the file failed ({e})"
-        if self.ended_early and math.isfinite(clock[1]) and time.monotonic() >= clock[1]:
+        if self.ended_early and self.last_capture_s >= clock[1] - 0.1:
             self.ended_early = ""  # it ended because the take ended
         return self.summary()
 

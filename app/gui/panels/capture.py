@@ -131,6 +131,7 @@ class Panel(PanelBase):
         right.addWidget(self.state_label)
         self.live_box = QWidget()
         self.live_grid = QGridLayout(self.live_box)
+        self.live_grid.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
         right.addWidget(self.live_box, 1)
         lay.addLayout(right, 3)
         self._set_running(False)
