@@ -173,3 +173,4 @@ def test_a_full_disk_stops_the_take_cleanly(tmp_path):
     with av.open(str(root / "media" / "T01" / "cam1.mkv")) as c:
         assert sum(1 for _ in c.decode(video=0)) == n
     assert abs(rep["audio"]["S1"]["seconds"] - rep["frames"] / 30) < 0.05
+
