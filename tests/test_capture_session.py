@@ -86,6 +86,8 @@ def test_session_lines_become_utterances_and_retake_replaces_one(window, qtbot, 
     first_try = [e["t_s"] for e in events if e["line"] == 2 and e["event"] == "start"]
     assert len(first_try) == 2 and rows[2]["start_s"] == first_try[1] > first_try[0]   # the retake replaced it
     assert [e["event"] for e in events if e["line"] != 2] == ["start", "end"] * 5      # the others untouched
+    clips = sorted((root / "media" / "T01" / "lines").glob("*.wav"))
+    assert [c.with_suffix(".lab").read_text().strip() for c in clips] == [t for _, _, t, _ in LINES]
     info = json.loads((root / "stages" / "record.json").read_text())
     assert all(info["cameras"][c]["dropped"] == 0 for c in ("cam1", "cam2", "cam3"))
     assert set(info["audio"]) == {"S1", "S2"}

@@ -202,10 +202,36 @@ class SessionRun:
             rows = [r for r in utterance_rows(events, self.settings.take, float(self.fps))
                     if r["end_frame"] <= res.frames]
             if rows:
-                n = len(import_rows(self.project, rows, replace=True))
+                written = import_rows(self.project, rows, replace=True)
+                n = len(written)
+                write_line_clips(self.project, self.settings.take, written)
         out = Result(take=self.settings.take, log=self.project.relative(self.log_path), utterances=n,
                      lines_read=read, lines_skipped=skipped, recording=rec)
         return save_record(self.project, "session", out)
+
+
+def write_line_clips(project: Project, take: str, rows: list[dict[str, Any]]) -> list[Path]:
+    """Each utterance's speech as media/<take>/lines/<id>.wav (the speaker's microphone, cut at its in/out
+    points) beside <id>.lab (its text): what `headpose align CLIP.wav CLIP.lab` reads."""
+    import soundfile as sf
+
+    tk = project.take(take)
+    out_dir = project.root / "media" / take / "lines"
+    out = []
+    for r in rows:
+        ref = tk.audio.get(r["subject"])
+        if ref is None:
+            continue
+        path = project.resolve(ref.path)
+        rate = sf.info(str(path)).samplerate
+        a = max(0, int(round((r["start_s"] - ref.start_s(project.config.rig.frame_rate)) * rate)))
+        b = max(a, int(round((r["end_s"] - ref.start_s(project.config.rig.frame_rate)) * rate)))
+        clip, _ = sf.read(str(path), start=a, stop=b, dtype="int16")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        sf.write(str(out_dir / f"{r['id']}.wav"), clip, rate, subtype="PCM_16")
+        (out_dir / f"{r['id']}.lab").write_text(r["transcript"] + "\n", encoding="utf-8")
+        out.append(out_dir / f"{r['id']}.wav")
+    return out
 
 
 def rows_from_timecode_log(project: Project, log: str | Path, take: str) -> list[dict[str, Any]]:
