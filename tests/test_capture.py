@@ -174,3 +174,36 @@ def test_a_full_disk_stops_the_take_cleanly(tmp_path):
         assert sum(1 for _ in c.decode(video=0)) == n
     assert abs(rep["audio"]["S1"]["seconds"] - rep["frames"] / 30) < 0.05
 
+
+
+def test_a_session_without_devices_logs_timecode_and_cuts_the_imported_take(tmp_path):
+    """External recorders: prompt times by the wall clock's timecode; a take imported later with a start
+    timecode gets the lines read as utterances (a skipped line gives none)."""
+    import time
+
+    from app.jobs.session import SessionRun, Settings, rows_from_timecode_log
+    from capture.project import MediaRef, Take
+    from capture.record.script import read_log
+    from capture.timecode import from_frames
+
+    root = tmp_path / "P"
+    rig_project(root)
+    script = tmp_path / "s.csv"
+    script.write_text("vignette,speaker,text,style\nV1,S1,One,\nV1,S2,Two,\nV2,S1,Three,\n")
+    project = Project.open(root)
+    sess = SessionRun(project, Settings.for_project(project, script=str(script), take="T05", no_devices=True))
+    sess.start()
+    for act in ("next", "skip", "next"):
+        time.sleep(0.1)
+        getattr(sess.prompter, act)()
+    res = sess.finish()
+    assert (res.lines_read, res.lines_skipped, res.utterances) == (2, 1, 0)
+    events = read_log(root / res.log)
+    assert all(e["timecode"].count(":") == 3 for e in events)
+    start_tc = from_frames(int(round((events[0]["tc_s"] - 2.0) * 30)), project.config.rig.frame_rate,
+                           drop_frame=False)            # the recorders started 2 s before the first line
+    project.add_take(Take("T05", cameras={"cam1": MediaRef("media/x.mkv", start_timecode=start_tc)}, frames=900))
+    rows = rows_from_timecode_log(project, root / res.log, "T05")
+    assert [(r["subject"], r["transcript"]) for r in rows] == [("S1", "One"), ("S1", "Three")]
+    assert abs(rows[0]["start_s"] - 2.0) <= 1 / 30 + 1e-9
+    assert abs((rows[0]["end_s"] - rows[0]["start_s"]) - (events[1]["t_s"] - events[0]["t_s"])) < 0.01
