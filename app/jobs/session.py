@@ -259,6 +259,10 @@ def run(ctx: JobContext, project: Project, settings: Settings | None = None,
     sess = SessionRun(project, st)
     sess.start()
     p = sess.prompter
+    if actions is None and sys.stdin.isatty():
+        import termios
+
+        termios.tcflush(sys.stdin, termios.TCIFLUSH)  # keys pressed while the devices opened are not actions
     show = (lambda: None) if actions is not None else (lambda: _show_line(p))
     show()
     try:
