@@ -207,3 +207,30 @@ def test_a_session_without_devices_logs_timecode_and_cuts_the_imported_take(tmp_
     assert [(r["subject"], r["transcript"]) for r in rows] == [("S1", "One"), ("S1", "Three")]
     assert abs(rows[0]["start_s"] - 2.0) <= 1 / 30 + 1e-9
     assert abs((rows[0]["end_s"] - rows[0]["start_s"]) - (events[1]["t_s"] - events[0]["t_s"])) < 0.01
+
+
+def test_compressed_device_frames_are_stored_as_they_come(tmp_path):
+    """An MJPEG source (a file played as a device) is written without re-encoding: the same packets."""
+    import av
+
+    src = tmp_path / "mjpeg.mkv"
+    with av.open(str(src), "w") as out:
+        st = out.add_stream("mjpeg", rate=30)
+        st.width, st.height, st.pix_fmt = 64, 48, "yuvj420p"
+        for i in range(45):
+            img = np.full((48, 64, 3), (i * 5) % 255, np.uint8)
+            for pkt in st.encode(av.VideoFrame.from_ndarray(img, format="rgb24").reformat(format="yuvj420p")):
+                out.mux(pkt)
+        for pkt in st.encode(None):
+            out.mux(pkt)
+    root = tmp_path / "P"
+    rig_project(root)
+    rep = json.loads(cli("record", str(root), "--take", "T01", "--camera", f"cam1=file:{src}", "--duration", "1",
+                         "--json").stdout)
+    assert rep["cameras"]["cam1"]["codec"] == "passthrough" and rep["cameras"]["cam1"]["frames"] == 30
+
+    def packets(path: Path) -> list[bytes]:
+        with av.open(str(path)) as c:
+            return [bytes(p) for p in c.demux(video=0) if p.size]
+
+    assert packets(root / "media" / "T01" / "cam1.mkv") == packets(src)[:30]

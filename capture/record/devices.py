@@ -5,7 +5,8 @@
     dshow:video=Cam Name        a camera on Windows            avfoundation::0            sound on macOS
     lavfi:testsrc2=size=640x480:rate=30    lavfi:sine=frequency=440:sample_rate=48000   virtual sources
 
-A `?key=value&key=value` tail passes demuxer options (e.g. `v4l2:/dev/video0?input_format=mjpeg&video_size=
+`file:PATH` plays a media file as if it were a device (in real time; its compressed frames stay as they
+are). A `?key=value&key=value` tail passes demuxer options (e.g. `v4l2:/dev/video0?input_format=mjpeg&video_size=
 1280x720&framerate=30`). lavfi sources run as fast as FFmpeg makes them; the worker paces them on their own
 timestamps, so they behave like devices.
 """
@@ -37,8 +38,9 @@ class DeviceSpec:
 
     @property
     def virtual(self) -> bool:
-        """Whether the source is a lavfi graph (paced by the worker, not by hardware)."""
-        return self.fmt == "lavfi"
+        """Whether the source is a lavfi graph or a file played as a device (paced by the worker, not by
+        hardware)."""
+        return self.fmt in ("lavfi", "")
 
 
 def parse_device(text: str) -> DeviceSpec:
