@@ -54,8 +54,6 @@ def run(args: argparse.Namespace) -> int:
     st = Settings.for_project(project, take=args.take, cameras=parse_pairs(args.camera, "camera"),
                               audio=parse_pairs(args.audio, "audio"), duration_s=args.duration, codec=args.codec,
                               crf=args.crf, scene=args.scene, replace=args.replace or None)
-    if not args.json and not st.duration_s:
-        print("recording: Ctrl-C stops", file=sys.stderr)
     return emit(args, run_job(record, project, st, quiet=args.json), _print)
 
 

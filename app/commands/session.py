@@ -46,7 +46,11 @@ def run(args: argparse.Namespace) -> int:
         from app.jobs.session import rows_from_timecode_log
         from capture.utterance_import import import_rows
 
-        rows = import_rows(project, rows_from_timecode_log(project, args.from_log, args.take), replace=args.replace)
+        cut = rows_from_timecode_log(project, args.from_log, args.take)
+        if not cut:
+            raise InputError("the prompt log holds no line that was read", path=args.from_log,
+                             hint="give the log a --no-devices session wrote (media/sessions/TAKE.prompts.jsonl)")
+        rows = import_rows(project, cut, replace=args.replace)
         return emit(args, {"take": args.take, "utterances": len(rows)},
                     lambda r: print(f"{r['utterances']} utterances cut from {args.from_log} into {args.take}"))
     if not args.script:

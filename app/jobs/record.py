@@ -82,6 +82,10 @@ class Capture:
             _clear_folder(self.project, self.folder, self.settings.replace)
             self.recorder.open()
         except BaseException:
+            with contextlib.suppress(OSError):
+                for p in self.folder.glob("*"):   # what the streams made before one failed to open
+                    p.unlink()
+                self.folder.rmdir()
             self._lock.close()
             raise
 
@@ -143,6 +147,11 @@ def check(project: Project, st: Settings) -> None:
     for subj in st.audio:
         if subj not in subjects:
             raise InputError(f"audio given for unknown subject {subj!r}", hint=f"subjects are {sorted(subjects)}")
+    from capture.record.devices import check_device, parse_device
+
+    for kind, table in (("camera", st.cameras), ("microphone", st.audio)):
+        for name, dev in table.items():
+            check_device(parse_device(dev), f"{kind} {name}")
     if st.codec not in CODECS:
         raise InputError(f"unknown codec {st.codec!r}", hint=f"use one of {', '.join(CODECS)}")
     if st.take in project.config.takes and not st.replace:
@@ -222,7 +231,7 @@ def _follow(ctx: JobContext, cap: Capture, duration_s: float) -> None:
         if any("disk full" in f for f in cap.faults()):
             cap.stop()
         frac = t / duration_s if duration_s > 0 else 0.0
-        ctx.report(min(frac, 0.99), f"recording {t:5.1f} s")
+        ctx.report(min(frac, 0.99), f"recording {t:5.1f} s" + ("" if duration_s > 0 else " (Ctrl-C stops)"))
 
 
 def recover(project: Project, take: str, replace: bool = False) -> Result:

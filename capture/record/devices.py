@@ -60,13 +60,19 @@ def parse_device(text: str) -> DeviceSpec:
     return DeviceSpec(fmt, rest, options, text)
 
 
-def open_device(spec: DeviceSpec, what: str) -> av.container.InputContainer:
-    """Open a device for reading; missing, busy or unsupported is one InputError naming it."""
+def check_device(spec: DeviceSpec, what: str) -> None:
+    """Refuse, before anything opens, a device kind this FFmpeg build lacks or a device node or file that
+    does not exist (one InputError naming it)."""
     if spec.fmt and spec.fmt not in _formats():
         raise InputError(f"{what}: this FFmpeg build has no {spec.fmt!r} input (device {spec.text!r})",
                          hint="use another device kind (`headpose record --list-devices`)")
-    if spec.fmt == "v4l2" and not Path(spec.address).exists():
+    if spec.fmt in ("v4l2", "") and not Path(spec.address).exists():
         raise InputError(f"{what}: device {spec.text!r} does not exist", hint="`headpose record --list-devices`")
+
+
+def open_device(spec: DeviceSpec, what: str) -> av.container.InputContainer:
+    """Open a device for reading; missing, busy or unsupported is one InputError naming it."""
+    check_device(spec, what)
     try:
         return av.open(spec.address, format=spec.fmt or None, options=spec.options, timeout=(5.0, 5.0))
     except av.error.FFmpegError as e:
