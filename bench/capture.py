@@ -9,8 +9,9 @@ rate; then the largest count with no drops. The 1-stream run is the peer the oth
 per frame as a ratio to it: above 1, streams got in each other's way).
 Measured (shared 2-core machine, load average ~15, 10 s runs, H.264): 1, 2, 4 and 6 streams all 300 frames a
 stream, 0 dropped, worst lateness 0 ms, 2.4 / 2.0 / 1.9 / 2.3 ms CPU per frame (ratio 1.00 / 0.85 / 0.80 /
-0.96), 0.6 MB/s of disk a stream: this machine holds 6 streams (with capture priority; without it, at that
-load, one of three streams fell up to 1 s behind and dropped frames).
+0.96), 0.6 MB/s of disk a stream: this machine holds 6 streams (with real-time capture priority; with
+nice -10 alone, at that load, the RGB testsrc stream of the 3-camera acceptance take fell up to 1 s behind
+and dropped 4 of 600 frames).
 Run: .venv/bin/python bench/capture.py [--seconds 10] [--counts 1,2,4,6] [--codec h264|ffv1|mjpeg|rawvideo]
 """
 

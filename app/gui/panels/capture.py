@@ -200,14 +200,20 @@ class Panel(PanelBase):
         self.result = None
         self.state_label.setText("opening devices…")
         self.start_button.setEnabled(False)
+        if not getattr(self, "_watching_failures", False):
+            self.window_.jobs.job_failed.connect(self._start_failed)
+            self._watching_failures = True
         self.window_.run_job(lambda ctx: sess.start(), title="Capture: opening devices",
                              on_done=lambda _r: self._started(sess))
-        self.window_.jobs.job_failed.connect(self._start_failed)
 
     def _start_failed(self, title: str, error: object) -> None:
-        if title.startswith("Capture") and self.session is None:
+        """A device did not open (the error dialog says which): ready to start again."""
+        if title.startswith("Capture: opening") and self.session is None:
             self.start_button.setEnabled(True)
             self.state_label.setText("")
+        elif title.startswith("Capture: writing"):
+            self._stopping = False
+            self.state_label.setText("writing the take failed: see the message")
 
     def _started(self, sess) -> None:
         """The take runs: show the first line, build the live view, start the meters."""
