@@ -234,3 +234,32 @@ def test_compressed_device_frames_are_stored_as_they_come(tmp_path):
             return [bytes(p) for p in c.demux(video=0) if p.size]
 
     assert packets(root / "media" / "T01" / "cam1.mkv") == packets(src)[:30]
+
+
+def test_kill_9_mid_take_leaves_playable_files_and_recover_makes_the_take(tmp_path):
+    """kill -9 of the command and every capture process 2.5 s into a take: each file reads to >= 1.5 s."""
+    import signal
+    import time
+
+    import av
+
+    root = tmp_path / "P"
+    rig_project(root)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "record", str(root), "--take", "T01", "--camera",
+                             f"cam1={CAM}", "--audio", f"S1={MIC}", "--duration", "20", "--json"], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    manifest = root / "media" / "T01" / "recording.json"
+    deadline = time.monotonic() + 60
+    while not manifest.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(2.8)                          # the take starts 0.3 s after the manifest
+    os.killpg(proc.pid, signal.SIGKILL)      # the command and its capture processes, as a crash takes them
+    proc.wait()
+    with av.open(str(root / "media" / "T01" / "cam1.mkv")) as c:
+        assert sum(1 for _ in c.decode(video=0)) >= 45
+    assert sf.info(str(root / "media" / "T01" / "S1.wav")).duration >= 1.5
+    info = json.loads(cli("info", str(root), "--json").stdout)
+    assert info["takes"] == {}               # the project opens; nothing half-written was registered
+    rep = json.loads(cli("record", str(root), "--take", "T01", "--recover", "--json").stdout)
+    assert rep["cameras"]["cam1"]["frames"] >= 45 and rep["audio"]["S1"]["seconds"] >= 1.5
