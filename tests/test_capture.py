@@ -22,11 +22,17 @@ CAM = "lavfi:testsrc2=size=160x120:rate=30"
 MIC = "lavfi:sine=frequency=440:sample_rate=48000"
 
 
-def cli(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    """`headpose ARGS` in a subprocess with this tree's code."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "HEADPOSE_LOCK_WAIT_S": "0"}
-    res = subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, env=env,
-                         timeout=120)
+def cli(*args: str, check: bool = True, process: bool = False) -> subprocess.CompletedProcess:
+    """`headpose ARGS` in this process (or, with `process`, a process of its own, as another user's would be)."""
+    if process:
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "HEADPOSE_LOCK_WAIT_S": "0"}
+        res = subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, env=env,
+                             timeout=120)
+    else:
+        from safety_fixture import run_cli
+
+        rc, out, err = run_cli(list(args))
+        res = subprocess.CompletedProcess(args, rc, out, err)
     if check:
         assert res.returncode == 0, res.stderr
     return res
@@ -101,7 +107,7 @@ def test_bad_devices_and_a_second_recording_are_one_line(tmp_path):
     assert res.returncode == 1 and "v4l2:/dev/video99" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     with project_lock(root, "another recording"):
         res = cli("record", str(root), "--take", "T01", "--camera", f"cam1={CAM}", "--duration", "1", "--json",
-                  check=False)
+                  check=False, process=True)
     assert res.returncode == 1 and "another recording" in res.stderr
     assert not (root / "media" / "T01").exists() or not any((root / "media" / "T01").iterdir())
 
