@@ -91,3 +91,25 @@ def test_session_lines_become_utterances_and_retake_replaces_one(window, qtbot, 
     info = json.loads((root / "stages" / "record.json").read_text())
     assert all(info["cameras"][c]["dropped"] == 0 for c in ("cam1", "cam2", "cam3"))
     assert set(info["audio"]) == {"S1", "S2"}
+
+
+def test_recording_without_a_script_until_stop(window, qtbot, tmp_path):
+    from capture.project import Project
+
+    root = tmp_path / "P"
+    rig_project(root)
+    assert window.open_project(root)
+    page = window.panels["Capture"]
+    for name in ("cam1", "cam2", "cam3", "S2"):
+        page.set_device(name, "")
+    page.start_session()
+    qtbot.waitUntil(lambda: page.session is not None, timeout=60000)
+    assert "without a script" in page.line_label.text()
+    page.action("next")                      # no lines: keys do nothing, the take goes on
+    qtbot.wait(600)
+    assert page.session is not None
+    page.stop_button.click()
+    qtbot.waitUntil(lambda: page.result is not None, timeout=60000)
+    take = Project.open(root, replay=False).take("T01")
+    assert sorted(take.audio) == ["S1"] and not take.cameras and page.result.utterances == 0
+    assert take.audio["S1"].info["duration_s"] >= 0.5

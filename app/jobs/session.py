@@ -140,7 +140,10 @@ class SessionRun:
         from app.jobs import record
 
         self.project, self.settings = project, settings
-        self.lines = read_script(settings.script, [s.name for s in project.config.rig.subjects])
+        subjects = [s.name for s in project.config.rig.subjects]
+        if not settings.script and settings.no_devices:
+            raise InputError("a session without devices needs a script", hint="give the script's .csv or .toml")
+        self.lines = read_script(settings.script, subjects) if settings.script else []  # none: just record
         self.fps = Fraction(project.config.rig.frame_rate)
         self.capture: record.Capture | None = None
         if not settings.no_devices:

@@ -71,7 +71,7 @@ class Panel(PanelBase):
         form = QFormLayout()
         self.take_edit = QLineEdit("T01")
         self.script_edit = QLineEdit()
-        self.script_edit.setPlaceholderText("script .csv or .toml (vignette, speaker, text, style)")
+        self.script_edit.setPlaceholderText("script .csv or .toml (vignette, speaker, text, style); none: just record")
         browse = QPushButton("Browse…")
         browse.clicked.connect(self._browse)
         row = QHBoxLayout()
@@ -227,6 +227,8 @@ class Panel(PanelBase):
         """Next / Retake / Skip on the running session; after the last line the take stops."""
         if self.session is None or self.session.prompter is None:
             return
+        if not self.session.prompter.lines:
+            return  # recording without a script: only Stop ends it
         getattr(self.session.prompter, name)()
         self._show_line()
         if self.session.prompter.done:
@@ -258,6 +260,9 @@ class Panel(PanelBase):
         p = self.session.prompter
         line = p.current
         nxt = p.lines[p.index + 1] if 0 <= p.index + 1 < len(p.lines) else None
+        if not p.lines:
+            self.line_label.setText("Recording without a script: Stop ends the take.")
+            return
         if line is None:
             self.line_label.setText("End of the script.")
             self.prompter.show_line("", "End of the script.")
