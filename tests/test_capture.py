@@ -269,3 +269,37 @@ def test_kill_9_mid_take_leaves_playable_files_and_recover_makes_the_take(tmp_pa
     assert info["takes"] == {}               # the project opens; nothing half-written was registered
     rep = json.loads(cli("record", str(root), "--take", "T01", "--recover", "--json").stdout)
     assert rep["cameras"]["cam1"]["frames"] >= 45 and rep["audio"]["S1"]["seconds"] >= 1.5
+
+
+def test_ltc_decodes_and_drives_a_session_without_devices(tmp_path):
+    """LTC made for 10:00:00:00 onwards, noisy and cut mid-word, decodes frame-exact; played as a device it
+    is the timecode a no-device session logs."""
+    import time
+    from fractions import Fraction
+
+    from app.jobs.session import SessionRun, Settings
+    from capture.record.ltc import decode, encode
+    from capture.record.script import read_log
+    from capture.timecode import from_frames
+
+    tcs = [from_frames(36000 * 30 + i, Fraction(30), drop_frame=False) for i in range(150)]
+    x = encode(tcs, 30, 48000) + np.random.default_rng(1).normal(0, 0.05, 150 * 1600)
+    words = decode(x[1234:], 30, 48000)
+    assert [(s + 1234, t) for s, t in words] == [(k * 1600, tcs[k]) for k in range(1, 149)]
+    sf.write(tmp_path / "ltc.wav", (x * 20000).astype(np.int16), 48000)
+    root = tmp_path / "P"
+    rig_project(root)
+    script = tmp_path / "s.csv"
+    script.write_text("vignette,speaker,text,style\nV1,S1,One,\nV1,S2,Two,\n")
+    project = Project.open(root)
+    sess = SessionRun(project, Settings.for_project(project, script=str(script), take="T05", no_devices=True,
+                                                    ltc=f"file:{tmp_path / 'ltc.wav'}"))
+    sess.start()
+    for _ in range(2):
+        time.sleep(0.4)
+        sess.prompter.next()
+    res = sess.finish()
+    ev = read_log(root / res.log)
+    assert 36000.0 <= ev[0]["tc_s"] < 36003.0 and ev[0]["timecode"].startswith("10:00:0")
+    for a, b in zip(ev, ev[1:]):             # the timecode runs with the capture clock, within two frames
+        assert abs((b["tc_s"] - a["tc_s"]) - (b["t_s"] - a["t_s"])) <= 2 / 30

@@ -32,6 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-devices", action="store_true", help="record nothing; log prompt times by the wall clock")
     p.add_argument("--timecode-offset-s", type=finite_float, default=0.0,
                    help="seconds to add to the wall clock to match the recorders' timecode (--no-devices)")
+    p.add_argument("--ltc", metavar="DEVICE", default="",
+                   help="an audio input carrying the recorders' LTC (alsa:hw:1, file:ltc.wav), with --no-devices")
     p.add_argument("--from-log", type=existing_file,
                    help="a --no-devices prompt log: cut the imported take's utterances")
     p.add_argument("--replace", action="store_true", help="record the take again / replace its log")
@@ -60,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
     st = Settings.for_project(project, script=args.script, take=args.take,
                               cameras=parse_pairs(args.camera, "camera"), audio=parse_pairs(args.audio, "audio"),
                               codec=args.codec, no_devices=args.no_devices or None,
-                              timecode_offset_s=args.timecode_offset_s, replace=args.replace or None)
+                              timecode_offset_s=args.timecode_offset_s, ltc=args.ltc or None,
+                              replace=args.replace or None)
     if not st.no_devices and not st.cameras and not st.audio:
         raise InputError("give --camera / --audio devices, or --no-devices for external recorders")
     return emit(args, run_job(session, project, st, quiet=True), _print)

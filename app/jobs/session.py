@@ -107,7 +107,8 @@ class Prompter:
 @dataclass
 class Settings(StageSettings):
     """A session: the script, the take, its devices (as `record`), the recording codec; or no devices
-    (`no_devices`) with the wall clock plus `timecode_offset_s` as the timecode source."""
+    (`no_devices`) with the timecode read from LTC on the audio input `ltc` (e.g. alsa:hw:1), else the wall
+    clock plus `timecode_offset_s`."""
 
     TABLE: ClassVar[str] = "session"
     script: str = ""
@@ -118,6 +119,7 @@ class Settings(StageSettings):
     crf: int = 18
     no_devices: bool = False
     timecode_offset_s: float = 0.0
+    ltc: str = ""
     replace: bool = False
 
 
@@ -152,6 +154,7 @@ class SessionRun:
                                               replace=settings.replace)
             self.capture = record.Capture(project, rst)
         self.prompter: Prompter | None = None
+        self.ltc: Any = None
 
     @property
     def log_path(self) -> Path:
@@ -177,6 +180,11 @@ class SessionRun:
             self.log_path.unlink(missing_ok=True)
             t0 = time.monotonic()
             clock, tc = (lambda: time.monotonic() - t0), self._wall_timecode
+            if self.settings.ltc:
+                from capture.record.ltc import LtcClock
+
+                self.ltc = LtcClock(self.settings.ltc, float(self.fps))
+                tc = self.ltc.now
         self.prompter = Prompter(self.lines, clock, self.log_path, tc)
         self.prompter.begin()
 
@@ -193,6 +201,8 @@ class SessionRun:
         from capture.utterance_import import import_rows
 
         self.prompter.finish()
+        if self.ltc is not None:
+            self.ltc.close()
         events = read_log(self.log_path)
         read = len({e["line"] for e in events if e["event"] == "end"})
         skipped = len({e["line"] for e in events if e["event"] == "skip"})

@@ -85,8 +85,11 @@ class Panel(PanelBase):
         self.tc_offset.setDecimals(3)
         self.tc_offset.setSuffix(" s")
         self.tc_offset.setToolTip("seconds to add to this computer's clock to match the recorders' timecode")
+        self.ltc_edit = QLineEdit()
+        self.ltc_edit.setPlaceholderText("LTC audio input, e.g. alsa:hw:1 (empty: this computer's clock)")
         form.addRow(self.no_devices)
         form.addRow("Timecode offset", self.tc_offset)
+        form.addRow("LTC input", self.ltc_edit)
         left.addLayout(form)
         self.devices = QTableWidget(0, 3)
         self.devices.setHorizontalHeaderLabels(["Stream", "Kind", "Device"])
@@ -192,7 +195,8 @@ class Panel(PanelBase):
             st = Settings.for_project(project, script=self.script_edit.text().strip(),
                                       take=self.take_edit.text().strip(), cameras=cams, audio=mics,
                                       no_devices=self.no_devices.isChecked() or None,
-                                      timecode_offset_s=self.tc_offset.value())
+                                      timecode_offset_s=self.tc_offset.value(),
+                                      ltc=self.ltc_edit.text().strip() or None)
             sess = SessionRun(project, st)
         except Exception as e:  # noqa: BLE001 - shown as a dialog that says what to do
             self.window_.show_error(e)
