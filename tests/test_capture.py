@@ -303,3 +303,17 @@ def test_ltc_decodes_and_drives_a_session_without_devices(tmp_path):
     assert 36000.0 <= ev[0]["tc_s"] < 36003.0 and ev[0]["timecode"].startswith("10:00:0")
     for a, b in zip(ev, ev[1:]):             # the timecode runs with the capture clock, within two frames
         assert abs((b["tc_s"] - a["tc_s"]) - (b["t_s"] - a["t_s"])) <= 2 / 30
+
+
+def test_a_clap_checks_the_sync(tmp_path):
+    """A flash on camera and a click on the microphone at 1 s: both found, on the take clock, within a frame."""
+    root = tmp_path / "P"
+    rig_project(root)
+    flash = "lavfi:color=c=black:s=160x120:r=30,drawbox=w=160:h=120:c=white:t=fill:enable='between(t,1,1.1)'"
+    click = "lavfi:aevalsrc=exprs='0.9*between(t,1,1.003)':s=48000"
+    rep = json.loads(cli("record", str(root), "--take", "T01", "--camera", f"cam1={flash}", "--camera",
+                         f"cam2={CAM}", "--audio", f"S1={click}", "--duration", "2", "--json").stdout)
+    cam, mic = rep["cameras"]["cam1"]["sync"], rep["audio"]["S1"]["sync"]
+    assert abs(mic["clap_s"] - 1.0) < 0.006 and abs(cam["clap_s"] - 1.0) < 1e-6
+    assert abs(cam["clap_residual_ms"]) < 1000 / 30 and mic["clap_residual_ms"] == 0.0
+    assert "clap_s" not in rep["cameras"]["cam2"]["sync"]        # a moving test pattern is no clap

@@ -75,9 +75,16 @@ def _print(res) -> None:
     print(f"recorded take {res.take}: {res.duration_s:.2f} s, {res.frames} frames, disk {res.disk_mb_per_s:.2f} MB/s")
     for cam, s in res.cameras.items():
         print(f"  {cam:<12} {s['frames']} frames, {s.get('dropped', 0)} dropped, {s.get('measured_fps', 0):.3f} fps, "
-              f"sync residual {s['sync']['max_ms']:.1f} ms")
+              f"sync residual {s['sync']['max_ms']:.1f} ms{_clap(s['sync'])}")
     for subj, s in res.audio.items():
         print(f"  audio {subj:<6} {s['seconds']:.3f} s, {s.get('dropped', 0)} blocks dropped, "
-              f"sync residual {s['sync']['max_ms']:.1f} ms")
+              f"sync residual {s['sync']['max_ms']:.1f} ms{_clap(s['sync'])}")
     for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
+
+
+def _clap(sync: dict) -> str:
+    """', clap at 1.000 s (+0.0 ms)' when a clap was found in the stream."""
+    if "clap_s" not in sync:
+        return ""
+    return f", clap at {sync['clap_s']:.3f} s ({sync['clap_residual_ms']:+.1f} ms)"

@@ -30,8 +30,9 @@ CODECS = ("h264", "ffv1", "mjpeg", "rawvideo")
 class Settings(StageSettings):
     """One recording: take name, {camera: device}, {subject: device}, duration (0: until stopped), the codec
     for uncompressed device frames (h264 at `crf`, ffv1, mjpeg or rawvideo; compressed device frames are
-    stored as they come when `passthrough`), and whether an existing take of that name is replaced;
-    project.toml [stages.record] may set the codec, crf, passthrough and preview_hz."""
+    stored as they come when `passthrough`), whether the sync is checked by a clap in the first seconds, and
+    whether an existing take of that name is replaced; project.toml [stages.record] may set the codec, crf,
+    passthrough, preview_hz and clap_check."""
 
     TABLE: ClassVar[str] = "record"
     take: str = ""
@@ -42,6 +43,7 @@ class Settings(StageSettings):
     crf: int = 18
     passthrough: bool = True
     preview_hz: float = 10.0
+    clap_check: bool = True
     replace: bool = False
     scene: str = ""
 
@@ -121,7 +123,7 @@ class Capture:
         try:
             summaries = self.recorder.wait()
             take, sync = register(self.project, self.settings.take, self.folder, replace=self.settings.replace,
-                                  scene=self.settings.scene)
+                                  scene=self.settings.scene, clap=self.settings.clap_check)
             res = _result(self.project, self.settings, take, summaries, sync, self.recorder)
             return save_record(self.project, "record", res)
         finally:

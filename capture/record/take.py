@@ -47,9 +47,32 @@ def measured_rate(times: np.ndarray) -> float:
     return float((times[-1, 0] - times[0, 0]) / (times[-1, 2] - times[0, 2]))
 
 
+def clap_check(take: Take, project: Project, sync: dict[str, Any]) -> None:
+    """Add to each stream's sync report the take-clock time of the clap found in it (`clap_s`) and its
+    distance from the first microphone's (else first camera's) clap (`clap_residual_ms`)."""
+    from capture.record.clap import audio_clap_s, video_clap_frame
+
+    fps = float(project.config.rig.frame_rate)
+    found: dict[str, float] = {}
+    for subj, ref in take.audio.items():
+        t = audio_clap_s(project.resolve(ref.path))
+        if t is not None:
+            found[subj] = ref.info["offset_s"] + t
+    for cam, ref in take.cameras.items():
+        k = video_clap_frame(project.resolve(ref.path), fps)
+        if k is not None:
+            found[cam] = (ref.offset_frames + k) / fps
+    if not found:
+        return
+    first = next(iter(found.values()))
+    for name, t in found.items():
+        sync[name].update(clap_s=t, clap_residual_ms=(t - first) * 1000.0)
+
+
 def register(project: Project, take_name: str, folder: Path, *, replace: bool = False,
-             scene: str = "") -> tuple[Take, dict[str, Any]]:
-    """Register the recording in `folder` as take `take_name`; (the take, per-stream sync report)."""
+             scene: str = "", clap: bool = True) -> tuple[Take, dict[str, Any]]:
+    """Register the recording in `folder` as take `take_name`; (the take, per-stream sync report, checked
+    by a clap where one is found with `clap`)."""
     man = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
     fps = Fraction(man["fps"])
     t0 = float(man["t0_monotonic_s"])
@@ -96,6 +119,8 @@ def register(project: Project, take_name: str, folder: Path, *, replace: bool = 
         end = ref.offset_frames + ref.info["frames"]
         if end < take.frames:
             ref.info["gaps"].append([end, take.frames])
+    if clap:
+        clap_check(take, project, sync)
     project.add_take(take, replace=replace)
     return take, sync
 
