@@ -63,7 +63,8 @@ def test_bad_project_shows_an_error_dialog_not_a_traceback(window, tmp_path):
 
 def test_six_panels_are_registered(window):
     names = [window.tabs.tabText(i) for i in range(window.tabs.count())]
-    assert names == ["Pipeline", "Viewer", "Capture", "Calibration", "Tracking", "Reconstruction", "Corpus", "Training", "Review"]
+    assert names == ["Pipeline", "Viewer", "Capture", "Calibration", "Tracking", "Reconstruction", "Corpus", "Training",
+                     "Review"]
 
 
 def test_job_runs_off_the_gui_thread_and_can_be_cancelled(window, qtbot):
