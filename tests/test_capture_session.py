@@ -9,12 +9,12 @@ from pathlib import Path
 import pytest
 
 pytest.importorskip("PySide6")
+from conftest import activate  # noqa: E402
 from PySide6.QtCore import Qt  # noqa: E402
+from test_capture import rig_project  # noqa: E402
 
 from capture.record.script import read_log  # noqa: E402
 from capture.utterances import read_table  # noqa: E402
-from tests.conftest import activate  # noqa: E402
-from tests.test_capture import rig_project  # noqa: E402
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "screenshots"
 LINES = [("V1", "S1", "Did you lock the door?", "neutral"), ("V1", "S2", "I thought you did.", "neutral"),
