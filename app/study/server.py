@@ -35,6 +35,7 @@ from app.study.responses import ResponseStore, normalise_rater, rater_order, rea
 from geometry.errors import InputError
 from learning.study_score import score_study
 
+STUDY = web.AppKey("study", object)
 STATIC = Path(__file__).with_name("static")
 STATIC_FILES = {"app.js": "application/javascript", "style.css": "text/css"}
 MAX_BODY = 4096
@@ -115,7 +116,7 @@ def _ms(v: object) -> float | None:
 def make_app(study: Study) -> web.Application:
     """The aiohttp application serving one study."""
     app = web.Application(client_max_size=MAX_BODY, middlewares=[_headers])
-    app["study"] = study
+    app[STUDY] = study
     app.router.add_get("/", index)
     app.router.add_get("/static/{name}", static)
     app.router.add_get("/clips/{name}", clip)
@@ -155,7 +156,7 @@ async def static(request: web.Request) -> web.StreamResponse:
 
 async def clip(request: web.Request) -> web.StreamResponse:
     """A clip by its id (Range requests supported, so the video element can seek)."""
-    path = request.app["study"].clips.get(request.match_info["name"])
+    path = request.app[STUDY].clips.get(request.match_info["name"])
     if path is None:
         raise web.HTTPNotFound()
     return web.FileResponse(path, headers={"Content-Type": "video/mp4"})
@@ -169,12 +170,12 @@ async def session(request: web.Request) -> web.Response:
     rater = normalise_rater(body.get("rater"))
     if rater is None:
         return _refuse(400, "a rater code is 1-40 letters, digits, '-' or '_'")
-    return _json(request.app["study"].session(rater))
+    return _json(request.app[STUDY].session(rater))
 
 
 async def answer(request: web.Request) -> web.Response:
     """Validate one answer, store it (fsynced), then acknowledge it."""
-    study: Study = request.app["study"]
+    study: Study = request.app[STUDY]
     body = await _body(request)
     if isinstance(body, web.Response):
         return body
@@ -206,21 +207,21 @@ async def answer(request: web.Request) -> web.Response:
 def _authorised(request: web.Request) -> bool:
     """Whether the request carries the admin token (compared in constant time)."""
     given = request.query.get("token", "")
-    return hmac.compare_digest(given.encode(), request.app["study"].token.encode())
+    return hmac.compare_digest(given.encode(), request.app[STUDY].token.encode())
 
 
 async def admin_json(request: web.Request) -> web.Response:
     """Live scores as JSON (token required)."""
     if not _authorised(request):
         return _refuse(403, "admin token required")
-    return _json(request.app["study"].scores())
+    return _json(request.app[STUDY].scores())
 
 
 async def admin(request: web.Request) -> web.Response:
     """The admin page: raters, progress, live scores (token required; refreshes itself every 5 s)."""
     if not _authorised(request):
         return web.Response(status=403, text="403: admin token required\n")
-    s = request.app["study"].scores()
+    s = request.app[STUDY].scores()
     flags = {r["rater"]: r["flags"] for r in s["raters"]}
     rows = "".join(
         f"<tr><td>{html.escape(p['rater'])}</td><td><progress max='{p['total']}' value='{p['done']}'></progress>"
@@ -256,10 +257,10 @@ ADMIN_PAGE = """<!doctype html><html lang="en"><head><meta charset="utf-8"><titl
 async def _serve(app: web.Application, host: str, port: int, ready: Callable[[list], None],
                  stop: asyncio.Event | None = None) -> None:
     """Run the app until cancelled (Ctrl+C) or `stop` is set, then shut down gracefully."""
-    runner = web.AppRunner(app, handle_signals=False, access_log=None)
+    runner = web.AppRunner(app, handle_signals=False, access_log=None, shutdown_timeout=5.0)
     await runner.setup()
     try:
-        site = web.TCPSite(runner, host, port, shutdown_timeout=5.0)
+        site = web.TCPSite(runner, host, port)
         await site.start()
         ready(runner.addresses)
         await (stop or asyncio.Event()).wait()
