@@ -84,7 +84,7 @@ def _rate(url: str, code: str, rule, log: list, reload_after: int | None, errors
         _button(d, "Fake").click()
         n = 0
         while True:
-            _wait(d, lambda x: not x.find_element(By.ID, "end").get_property("hidden")
+            _wait(d, lambda x, n=n: not x.find_element(By.ID, "end").get_property("hidden")
                   or x.find_element(By.ID, "trial-title").text.startswith(f"Clip {n + 1} of"))
             if not d.find_element(By.ID, "end").get_property("hidden"):
                 break

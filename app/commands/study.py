@@ -127,7 +127,8 @@ def run_build(args: argparse.Namespace) -> int:
     if args.corpus or args.runs:
         return run_build_folder(args)
     if not args.real or not args.fake:
-        raise InputError("nothing to build", hint="give --corpus C.h5 --run RUN (render clips) or --real ... --fake ...")
+        raise InputError("nothing to build",
+                         hint="give --corpus C.h5 --run RUN (render clips) or --real ... --fake ...")
 
     for p in list(args.real) + list(args.fake):
         if not Path(p).is_file():
