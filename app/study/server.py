@@ -61,11 +61,13 @@ class Study:
         self.replays = int(self.manifest.get("settings", {}).get("replays", 1))
         self.store = ResponseStore(responses or self.folder / "responses")
         self.token = token or secrets.token_urlsafe(18)
+        self.started: set[str] = set()           # raters seen this run (shown by the admin page before a first answer)
 
     def session(self, rater: str) -> dict:
         """What the page needs for this rater: order, answered count, replays, the practice clip."""
         order = rater_order(self.manifest, rater)
         done = len(self.store.answers(rater))
+        self.started.add(rater)
         prac = self.manifest.get("practice")
         return {"rater": rater, "order": order, "done": done, "total": len(order), "replays": self.replays,
                 "practice": prac["id"] if prac else None}
@@ -75,7 +77,8 @@ class Study:
         answers = read_all(self.store.folder)
         n = len(self.manifest["clips"])
         out = score_study(trials(self.manifest, answers), self.manifest["conditions"], n, n_boot=200)
-        out["progress"] = [{"rater": r, "done": len(a), "total": n} for r, a in sorted(answers.items())]
+        names = sorted(set(answers) | self.started)
+        out["progress"] = [{"rater": r, "done": len(answers.get(r, [])), "total": n} for r in names]
         return out
 
 
@@ -222,16 +225,24 @@ async def admin(request: web.Request) -> web.Response:
     if not _authorised(request):
         return web.Response(status=403, text="403: admin token required\n")
     s = request.app[STUDY].scores()
-    flags = {r["rater"]: r["flags"] for r in s["raters"]}
+    per = {r["rater"]: r for r in s["raters"]}
     rows = "".join(
         f"<tr><td>{html.escape(p['rater'])}</td><td><progress max='{p['total']}' value='{p['done']}'></progress>"
-        f" {p['done']}/{p['total']}</td><td>{html.escape(', '.join(flags.get(p['rater'], [])))}</td></tr>"
+        f" {p['done']}/{p['total']}</td><td>{_rater_d(per.get(p['rater']))}</td>"
+        f"<td>{html.escape(', '.join(per.get(p['rater'], {}).get('flags', [])))}</td></tr>"
         for p in s["progress"])
     cond = "".join(
         f"<tr><td>{html.escape(c)}</td>{_cells(v)}</tr>" for c, v in s["conditions"].items())
-    page = (ADMIN_PAGE.replace("{raters}", rows or "<tr><td colspan=3>no raters yet</td></tr>")
+    page = (ADMIN_PAGE.replace("{raters}", rows or "<tr><td colspan=4>no raters yet</td></tr>")
             .replace("{conditions}", cond).replace("{n}", str(s["n_answers"])))
     return web.Response(text=page, content_type="text/html")
+
+
+def _rater_d(r: dict | None) -> str:
+    """A rater's d′ per condition, as text for a cell."""
+    if not r:
+        return "–"
+    return html.escape(", ".join(f"{c} {d:.2f}" if d is not None else f"{c} –" for c, d in r["d_prime"].items()))
 
 
 def _cells(v: dict) -> str:
@@ -248,7 +259,7 @@ def _cells(v: dict) -> str:
 ADMIN_PAGE = """<!doctype html><html lang="en"><head><meta charset="utf-8"><title>Study admin</title>
 <meta http-equiv="refresh" content="5"><link rel="stylesheet" href="static/style.css"></head>
 <body class="admin"><h1>Study admin</h1><p>{n} answers stored. This page refreshes every 5 s.</p>
-<h2>Raters</h2><table><tr><th>rater</th><th>progress</th><th>flags</th></tr>{raters}</table>
+<h2>Raters</h2><table><tr><th>rater</th><th>progress</th><th>d′</th><th>flags</th></tr>{raters}</table>
 <h2>Live scores (fake condition against real)</h2>
 <table><tr><th>condition</th><th>hits</th><th>misses</th><th>false alarms</th><th>correct rejects</th><th>d′</th>
 <th>95 % CI (raters)</th></tr>{conditions}</table></body></html>"""
