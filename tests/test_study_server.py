@@ -144,3 +144,34 @@ def test_ctrl_c_keeps_every_acknowledged_answer(study_folder, tmp_path):
     assert "stopped" in out and "Traceback" not in err
     lines = [json.loads(x) for x in (resp / "p1.jsonl").read_text().splitlines()]
     assert [x["clip"] for x in lines] == order
+
+
+def test_concurrent_raters_lose_nothing(study_folder, tmp_path):
+    import threading
+
+    study = Study(study_folder, tmp_path / "responses")
+    m = load_manifest(study_folder)
+    raters = [f"c{i}" for i in range(6)]
+    results: dict[str, list[int]] = {r: [] for r in raters}
+    with Background(study) as url:
+        def rate(r: str) -> None:
+            for clip in rater_order(m, r):
+                body = {"rater": r, "clip": clip, "answer": "real", "ms_after_end": 5, "replays": 0,
+                        "watched_ms": 400}
+                results[r].append(_post(url, "/api/answer", body)[0])
+
+        twice = {"rater": "dup", "clip": rater_order(m, "dup")[0], "answer": "fake", "ms_after_end": 5,
+                 "replays": 0, "watched_ms": 400}
+        dup: list[int] = []
+        threads = [threading.Thread(target=rate, args=(r,)) for r in raters]
+        threads += [threading.Thread(target=lambda: dup.append(_post(url, "/api/answer", twice)[0])) for _ in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+    assert all(codes == [200] * len(m["clips"]) for codes in results.values())
+    assert sorted(dup) == [200, 409]                      # the same answer sent twice at once is stored once
+    for r in raters:
+        lines = [json.loads(x) for x in (tmp_path / "responses" / f"{r}.jsonl").read_text().splitlines()]
+        assert [x["clip"] for x in lines] == rater_order(m, r) and [x["index"] for x in lines] == [0, 1, 2, 3]
+    assert len((tmp_path / "responses" / "dup.jsonl").read_text().splitlines()) == 1
