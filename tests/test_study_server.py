@@ -79,7 +79,7 @@ def test_hostile_requests_get_4xx_and_write_nothing(study_folder, tmp_path):
                 "watched_ms": 450}
         assert _post(url, "/api/answer", good)[0] == 200
         before = _snapshot(tmp_path / "responses")
-        assert list(before) == ["eve.jsonl"] and before["eve.jsonl"].count(b"\n") == 1
+        assert list(before) == [".lock", "eve.jsonl"] and before["eve.jsonl"].count(b"\n") == 1
         # traversal and anything not in the clip / static tables: 404, and no manifest content leaks
         for path in ["/manifest.json", "/clips/../manifest.json", "/clips/..%2Fmanifest.json",
                      "/clips/%2e%2e%2fmanifest.json", "/clips/%2E%2E/manifest.json", "/static/..%2f..%2fserver.py",
@@ -175,3 +175,13 @@ def test_concurrent_raters_lose_nothing(study_folder, tmp_path):
         lines = [json.loads(x) for x in (tmp_path / "responses" / f"{r}.jsonl").read_text().splitlines()]
         assert [x["clip"] for x in lines] == rater_order(m, r) and [x["index"] for x in lines] == [0, 1, 2, 3]
     assert len((tmp_path / "responses" / "dup.jsonl").read_text().splitlines()) == 1
+
+
+def test_two_servers_never_share_a_responses_folder(study_folder, tmp_path):
+    from geometry.errors import InputError
+
+    with Background(Study(study_folder, tmp_path / "r")):
+        with pytest.raises(InputError, match="another study server"):
+            Study(study_folder, tmp_path / "r").store.hold()
+    with Background(Study(study_folder, tmp_path / "r")):     # released on stop
+        pass

@@ -8,6 +8,7 @@ each round in its own random order.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geometry.errors import InputError
 from learning.study_score import Trial
 
 RATER_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,39}$")
@@ -55,6 +57,24 @@ class ResponseStore:
         self.folder.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._cache: dict[str, list[dict]] = {}
+
+    def hold(self) -> None:
+        """Take the folder's writer lock for this process's lifetime: two servers never share one folder."""
+        fd = os.open(self.folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise InputError("another study server is writing this responses folder", path=str(self.folder),
+                             hint="stop it first, or give this one its own --responses folder") from None
+        self._lock_fd = fd
+
+    def release(self) -> None:
+        """Give the writer lock back."""
+        fd = getattr(self, "_lock_fd", None)
+        if fd is not None:
+            os.close(fd)
+            self._lock_fd = None
 
     def path(self, rater: str) -> Path:
         """The rater's file (the code is validated, so it is a plain file name)."""

@@ -269,6 +269,8 @@ async def _serve(app: web.Application, host: str, port: int, ready: Callable[[li
                  stop: asyncio.Event | None = None) -> None:
     """Run the app until cancelled (Ctrl+C) or `stop` is set, then shut down gracefully."""
     runner = web.AppRunner(app, handle_signals=False, access_log=None, shutdown_timeout=5.0)
+    store = app[STUDY].store
+    store.hold()
     await runner.setup()
     try:
         site = web.TCPSite(runner, host, port)
@@ -277,6 +279,7 @@ async def _serve(app: web.Application, host: str, port: int, ready: Callable[[li
         await (stop or asyncio.Event()).wait()
     finally:
         await runner.cleanup()
+        store.release()
 
 
 def serve(study: Study, host: str, port: int, ready: Callable[[list], None]) -> None:
