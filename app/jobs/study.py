@@ -124,15 +124,17 @@ def collect(settings: Settings, ctx: JobContext | None = None) -> tuple[list[Utt
         fps = float(parse_rate(c.fps))
         n_frames = int(round(settings.seconds * fps))
         role, subject = data_filter(dict(runs[0].config), c)
-        pool = [u for u in c.select(settings.split, role=role, subject=subject) if c.utterances[u].frames >= n_frames]
+        long_enough = {s: [u for u in _select(c, s, role, subject) if c.utterances[u].frames >= n_frames]
+                       for s in ("train", "val", "test")}
+        pool = long_enough[settings.split]
         if len(pool) < settings.clips:
+            other = ", ".join(f"{s} {len(v)}" for s, v in long_enough.items() if s != settings.split)
             raise InputError(f"split '{settings.split}' has {len(pool)} utterances of at least "
-                             f"{settings.seconds:g} s for this run, {settings.clips} asked", path=settings.corpus,
-                             hint="ask for fewer --clips or shorter --seconds")
+                             f"{settings.seconds:g} s for this run ({other}), {settings.clips} asked",
+                             path=settings.corpus, hint="ask for fewer --clips, shorter --seconds or another --split")
         rng = np.random.default_rng(settings.seed)
         chosen = sorted(rng.choice(pool, size=settings.clips, replace=False).tolist())
-        others = [u for s in ("train", "val", settings.split) for u in c.select(s, role=role, subject=subject)
-                  if u not in chosen and c.utterances[u].frames >= n_frames]
+        others = [u for s in ("train", "val", settings.split) for u in long_enough[s] if u not in chosen]
         practice_uid = others[0] if others else None
         _, targets = selections(runs[0].config)
         cols = _pose_columns(runs[0])
@@ -160,6 +162,14 @@ def collect(settings: Settings, ctx: JobContext | None = None) -> tuple[list[Utt
             preds[u][name] = _pose6(p[:, rc][:n_frames])
     utts = [Utterance(u, speakers[u], {"real": truths[u], **preds[u]}, audio[u], rate) for u in chosen]
     return utts, practice, fps_text
+
+
+def _select(corpus, split: str, role: str | None, subject: str | None) -> list[str]:
+    """The split's utterances for this role and subject; none when the split is missing or has none."""
+    try:
+        return corpus.select(split, role=role, subject=subject)
+    except InputError:
+        return []
 
 
 def _pose6(a: np.ndarray) -> np.ndarray:

@@ -154,6 +154,5 @@ document.addEventListener("DOMContentLoaded", () => {
     const k = e.key.toLowerCase();
     if (k === "r") answer("real");
     else if (k === "f") answer("fake");
-    else if (k === " " && !$("play").disabled) { e.preventDefault(); play(); }
   });
 });
