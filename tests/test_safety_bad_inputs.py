@@ -171,6 +171,7 @@ TABLE: dict[str, list[str]] = {
         "{D}/folder => not a study folder",
         "{D}/missing => not a study folder",
         "{D}/folder --port 70000 => --port",
+        "{D}/folder --token abc => --token",
     ],
     "study build": [
         "--corpus {D}/text.h5 --run {D}/folder --out {D}/s",

@@ -1,4 +1,5 @@
-"""`headpose study`: build a randomised real-vs-fake study and score its responses (d′)."""
+"""`headpose study`: the real-vs-fake listening study: build clips from runs, serve them to raters in a browser,
+score the answers (d′ with bootstrap intervals; docs/study.md). The older manifest / CSV forms remain."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from app.commands._common import (
 from app.jobs.study import MAX_CLIPS, MAX_REPLAYS, MAX_SECONDS
 
 COMMAND = "study"
-HELP = "real-vs-fake user study: build a randomised clip set, score responses (hit/FA, Z, d')"
+HELP = "real-vs-fake listening study: build clips from runs, serve them to raters, score d' with intervals"
 
 
 MAX_REPEATS = 100          # `study build --repeats` (bounded work: 10^6 took 59 s and 2.2 GB)
@@ -188,7 +189,10 @@ def run_build_folder(args: argparse.Namespace) -> int:
 def run_serve(args: argparse.Namespace) -> int:
     """`study serve STUDY/`: the rater page and the admin page until Ctrl+C."""
     from app.study.server import Study, serve
+    from geometry.errors import InputError
 
+    if args.token is not None and len(args.token) < 16:
+        raise InputError("--token is shorter than 16 characters", hint="leave it out for a random one")
     study = Study(args.study, args.responses, args.token)
 
     def ready(addrs: list) -> None:
