@@ -185,3 +185,31 @@ def test_two_servers_never_share_a_responses_folder(study_folder, tmp_path):
             Study(study_folder, tmp_path / "r").store.hold()
     with Background(Study(study_folder, tmp_path / "r")):     # released on stop
         pass
+
+
+def test_score_prints_the_table_layout_and_writes_the_report(study_folder, tmp_path, capsys):
+    from app.cli import main
+    from app.study.responses import ResponseStore
+
+    m = load_manifest(study_folder)
+    cond = {c["id"]: c["condition"] for c in m["clips"]}
+    store = ResponseStore(tmp_path / "r")
+    for r in ("a1", "a2", "a3"):
+        order = rater_order(m, r)
+        for i, clip in enumerate(order):
+            ans = "fake" if cond[clip] != "real" or (r == "a1" and i == 0) else "real"
+            store.append(r, {"rater": r, "clip": clip, "answer": ans, "ms_after_end": 9.0, "replays": 0,
+                             "watched_ms": 300.0 if r == "a3" else 900.0}, order)
+    report = tmp_path / "rep" / "report.html"
+    report.parent.mkdir()
+    assert main(["study", "score", str(study_folder), "--responses", str(tmp_path / "r"), "--out", str(report),
+                 "--bootstrap", "100"]) == 0
+    text = capsys.readouterr().out
+    rows = [line.split()[0:2] for line in text.splitlines() if line.startswith(("Correct", "False", "Hit", "Miss"))]
+    assert [r[0] for r in rows] == ["Correct", "False", "Hit", "Miss"]
+    assert "hits 6  misses 0  false alarms 1  correct rejects 5" in text
+    assert "a3: 4 answers" in text and "faster than the clip" in text
+    html = report.read_text()
+    assert "data:image/png;base64," in html and "Tables 6.11 and 6.12" in html
+    assert main(["study", "score", str(study_folder), "--responses", str(tmp_path / "r"), "--out", str(report)]) == 1
+    assert "already exists" in capsys.readouterr().err

@@ -38,6 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s.add_argument("--false-alarm-rate", type=unit_interval, help="P('fake' | real clip), instead of a CSV")
     s.add_argument("--n-signal", type=positive_int, help="number of fake trials (for the 0/1-rate correction)")
     s.add_argument("--n-noise", type=positive_int, help="number of real trials (for the 0/1-rate correction)")
+    add_force(s)
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(_run=run_score)
     b = sub.add_parser("build", help="render a study folder from a corpus and runs (--corpus, --run), or write a "
@@ -230,7 +231,7 @@ def run_score_study(args: argparse.Namespace) -> int:
     out["study"] = str(args.responses)
     out["responses"] = str(folder)
     if args.out:
-        target = check_output(args.out, [], force=True)
+        target = check_output(args.out, [folder / f"{r}.jsonl" for r in answers], force=args.force)
         report.write_html(target, out)
         out["report"] = str(target)
     if args.json:
