@@ -134,7 +134,8 @@ def collect(settings: Settings, ctx: JobContext | None = None) -> tuple[list[Utt
                              path=settings.corpus, hint="ask for fewer --clips, shorter --seconds or another --split")
         rng = np.random.default_rng(settings.seed)
         chosen = sorted(rng.choice(pool, size=settings.clips, replace=False).tolist())
-        others = [u for s in ("train", "val", settings.split) for u in long_enough[s] if u not in chosen]
+        others = [u for s in ("train", "val", settings.split) for u in long_enough[s]
+                  if u not in chosen and c.has(u, "audio")]
         practice_uid = others[0] if others else None
         _, targets = selections(runs[0].config)
         cols = _pose_columns(runs[0])
