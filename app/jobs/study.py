@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import secrets
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -329,4 +330,9 @@ def load_manifest(folder: str | Path) -> dict:
                          hint="rebuild the study") from None
     if m.get("schema") != SCHEMA or not isinstance(m.get("clips"), list) or not m["clips"]:
         raise InputError("not a study manifest of this version", path=str(path), hint="rebuild the study")
+    for c in [*m["clips"], *([m["practice"]] if m.get("practice") else [])]:
+        if not isinstance(c, dict) or not re.fullmatch(r"[0-9a-f]{12}", str(c.get("id", ""))) \
+                or not {"condition", "utterance", "duration_s", "sha256"} <= set(c):
+            raise InputError("the manifest lists a clip without a valid id or its fields", path=str(path),
+                             hint="rebuild the study; the manifest was edited or damaged")
     return m

@@ -85,6 +85,8 @@ class ResponseStore:
         """The rater's stored answers, in order (read from disk once, then kept)."""
         with self._lock:
             if rater not in self._cache:
+                if not self.path(rater).is_file():
+                    return []                  # nothing kept for codes that never answered (no memory to exhaust)
                 self._cache[rater] = read_answers(self.path(rater))
             return list(self._cache[rater])
 

@@ -40,6 +40,7 @@ STATIC = Path(__file__).with_name("static")
 STATIC_FILES = {"app.js": "application/javascript", "style.css": "text/css"}
 MAX_BODY = 4096
 MAX_MS = 24 * 3600 * 1000.0
+MAX_STARTED = 10_000           # rater codes remembered for the admin page before their first answer
 HEADERS = {"X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer", "Cache-Control": "no-store",
            "Content-Security-Policy": "default-src 'self'; media-src 'self'; style-src 'self'; script-src 'self'"}
 
@@ -67,7 +68,8 @@ class Study:
         """What the page needs for this rater: order, answered count, replays, the practice clip."""
         order = rater_order(self.manifest, rater)
         done = len(self.store.answers(rater))
-        self.started.add(rater)
+        if len(self.started) < MAX_STARTED:
+            self.started.add(rater)
         prac = self.manifest.get("practice")
         return {"rater": rater, "order": order, "done": done, "total": len(order), "replays": self.replays,
                 "practice": prac["id"] if prac else None}
