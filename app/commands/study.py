@@ -202,6 +202,9 @@ def run_serve(args: argparse.Namespace) -> int:
         print(f"rater page: http://{host}:{port}/", flush=True)
         print(f"admin page: http://{host}:{port}/admin?token={study.token}", flush=True)
         print(f"answers go to {study.store.folder}; stop with Ctrl+C", flush=True)
+        if args.host not in ("127.0.0.1", "localhost", "::1"):
+            print(f"note: {args.host} is reachable from the network; for an online study put a TLS reverse "
+                  "proxy in front (docs/study.md)", flush=True)
 
     serve(study, args.host, args.port, ready)
     print(f"stopped; answers are in {study.store.folder}", flush=True)
