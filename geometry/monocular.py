@@ -17,8 +17,9 @@ z, degrees, R = Z.Y.X: thesis Eq. 3.21, geometry.rotations) by their derivative.
 Rauch-Tung-Striebel smoother then runs along time over the six pose values with those variances (its process
 noise set so that it passes head motion up to `smoothing_hz`), giving the smoothed pose and its sigma.
 
-Status per frame: failed (too few points, no solution, behind the camera: pose NaN), uncertain (a rotation
-sigma over `uncertain_sigma_deg`, or a reprojection error far above the noise), ok.
+Status per frame: failed (too few points, no solution, behind the camera, or a reprojection error over 3 x
+`uncertain_reproj` x the sequence's median: pose NaN), uncertain (a rotation sigma over `uncertain_sigma_deg`,
+or a reprojection error over `uncertain_reproj` x the median), ok.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ class MonoSettings:
     min_points: int = 6
     min_confidence: float = 0.05
     uncertain_sigma_deg: float = 3.0
-    uncertain_reproj: float = 4.0  # x the noise
+    uncertain_reproj: float = 3.0  # x the sequence's median reprojection error (failed: 3x that)
 
 
 @dataclass
@@ -382,7 +383,7 @@ def rts_smooth(z: np.ndarray, var: np.ndarray, fps: float, cutoff_hz: float, chu
     rmed = np.array([np.median(var[ok[:, d], d]) if ok[:, d].any() else 1.0 for d in range(D)])
     q = rmed * dt * (2 * np.pi * cutoff_hz) ** 4
     tau = fps / (2 * np.pi * cutoff_hz)
-    margin = int(min(max(16, np.ceil(10 * tau)), T))
+    margin = int(min(max(32, np.ceil(20 * tau)), T))
     n = int(np.ceil(T / chunk))
     idx = np.arange(n)[:, None] * chunk + np.arange(-margin, chunk + margin)[None, :]  # (n, W)
     inside = (idx >= 0) & (idx < T)
@@ -410,17 +411,21 @@ def fit(uv_px: np.ndarray, camera: Camera, model: FaceModel, confidence: np.ndar
     st = _State(Rotation.from_rotvec(rv).as_matrix(), tv, np.zeros((T, model.n_components)))
     noise = 1.0 if s.noise_px is None else float(s.noise_px)
     st, _, r, _ = gauss_newton(st, xn, w, model, f, noise, s.huber_k, s.pose_iterations, False, final=False)
-    if s.noise_px is None:
-        _, _, X, _ = _residuals(st, xn, model, f, False)
-        noise = estimate_noise_px(r[solved], X[solved], w[solved], model.spread(False), f, 6)
-    st, A, r, var = gauss_newton(st, xn, w, model, f, noise, s.huber_k, s.joint_iterations, K > 0)
+    st, _, r, _ = gauss_newton(st, xn, w, model, f, noise, s.huber_k, max(s.joint_iterations - 1, 0), K > 0,
+                               final=False)
+    if s.noise_px is None:  # the noise from the residuals of the full model, then one more step with it
+        _, _, X, _ = _residuals(st, xn, model, f, K > 0)
+        noise = estimate_noise_px(r[solved], X[solved], w[solved], model.spread(K > 0), f, 6 + K)
+    st, A, r, var = gauss_newton(st, xn, w, model, f, noise, s.huber_k, 1, K > 0)
     P = 6 + K
     cov = pose_covariance(A, r, var, w, P)
     seen = w > 0
     n_pts = seen.sum(1)
     rms = np.sqrt(np.where(seen, (r * r).sum(-1), 0.0).sum(1) / np.maximum(n_pts, 1))
     finite = np.isfinite(st.R).all((1, 2)) & np.isfinite(st.t).all(1) & np.isfinite(cov).all((1, 2))
-    failed = (~solved) | (n_pts < s.min_points) | (~finite) | (st.t[:, 2] <= 0) | (rms > 10 * s.uncertain_reproj * noise)
+    typical = float(np.median(rms[solved])) if solved.any() else 1.0
+    ratio = rms / max(typical, 1e-6)  # a frame's misfit against the sequence's typical one
+    failed = (~solved) | (n_pts < s.min_points) | (~finite) | (st.t[:, 2] <= 0) | (ratio > 3 * s.uncertain_reproj)
     ang = matrix_to_euler(np.where(failed[:, None, None], np.eye(3), st.R))
     G = _euler_jacobian(np.where(failed[:, None, None], np.eye(3), st.R), ang)
     cov_e = G @ cov[:, :3, :3] @ np.swapaxes(G, -1, -2)
@@ -433,7 +438,7 @@ def fit(uv_px: np.ndarray, camera: Camera, model: FaceModel, confidence: np.ndar
         z6[failed], var6[failed] = np.nan, np.nan
     sig = np.sqrt(var6)
     status = np.where(failed, FAILED, np.where((sig[:, :3].max(1) > s.uncertain_sigma_deg)
-                                               | (rms > s.uncertain_reproj * max(noise, 0.1)), UNCERTAIN, OK))
+                                               | (ratio > s.uncertain_reproj), UNCERTAIN, OK))
     Rm = euler_to_matrix(np.nan_to_num(z6[:, :3]))
     Rm[failed] = np.nan
     coeffs = st.c.copy() if K else np.zeros((T, 0))

@@ -32,6 +32,13 @@ def _pulses(rng: np.random.Generator, T: int, rate_hz: float, width_s: float, fp
     return np.clip(y, 0, 1)
 
 
+def skin_slide_mm(rng: np.random.Generator, T: int, M: int, fps: float) -> np.ndarray:
+    """Each point's own smooth wander (T, M, 3) mm, RMS drawn in 0.3-1 mm per point (as mesh120's)."""
+    x = gaussian_filter1d(rng.normal(0, 1, (T + 60, M, 3)), 0.15 * fps, axis=0)[30:-30]
+    x /= np.sqrt((x ** 2).sum(-1).mean(0))[None, :, None] + 1e-12
+    return x * rng.uniform(0.3, 1.0, M)[None, :, None]
+
+
 def clip(verts: np.ndarray, basis: np.ndarray, seed: int, frames: int = 250, fps: float = FPS
          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(shapes (T, 120, 3) head frame mm, rotation (T, 3) nod/yaw/roll deg, translation (T, 3) mm) of a clip
@@ -46,7 +53,7 @@ def clip(verts: np.ndarray, basis: np.ndarray, seed: int, frames: int = 250, fps
                        _pulses(rng, T, 0.5, 0.15, fps), _pulses(rng, T, 0.3, 0.05, fps) * 3], 1)
     params = np.clip(params, 0, 1) * talk[:, None]
     shapes = verts[None] + np.einsum("tk,kvc->tvc", params, basis)
-    shapes += mesh120._skin_slide_mm(rng, T, fps) * (1 - 0.8 * still)[:, None, None]
+    shapes += skin_slide_mm(rng, T, shapes.shape[1], fps) * (1 - 0.8 * still)[:, None, None]
     rot = np.stack([motion.smooth_noise(rng, T, fps, c) * s for c, s in zip((1.2, 0.7, 1.0), HEAD_STD_DEG)], 1)
     rot *= talk[:, None]
     R = euler_to_matrix(rot)
