@@ -55,6 +55,8 @@ class Settings(StageSettings):
     smoothing_hz: float = 0.0
     refine_iterations: int = 1
     outlier_px: float = 4.0
+    single_view_fill: bool = True  # frames only one view sees get a monocular pose (app/jobs/reconstruct_mono)
+    mono_smoothing_hz: float = 6.0  # temporal smoothing of monocular poses (0 = off)
     takes: list[str] | None = None
 
 
@@ -327,6 +329,10 @@ def reconstruct_project(project: Project, ctx: JobContext, *, takes: list[str] |
             raise InputError(f"unknown take {t!r}", hint=f"takes: {', '.join(all_takes) or 'none'}")
     if not takes:
         raise InputError("the project has no takes", path=project.root, hint="ingest footage first")
+    from app.jobs import reconstruct_mono
+
+    if all(len(rig.camera_names(s.name)) == 1 for s in rig.subjects):  # one camera each: monocular pose
+        return reconstruct_mono.reconstruct_one_camera(project, ctx, takes, st, cameras, landmarks, save)
     for s in rig.subjects:
         if len(rig.camera_names(s.name)) < 2:
             raise InputError(f"reconstruction needs two calibrated views of subject {s.name}; the rig gives it "
@@ -334,6 +340,7 @@ def reconstruct_project(project: Project, ctx: JobContext, *, takes: list[str] |
                              hint="use the 2D tracks (headpose export landmarks), or add a second camera")
     with Scratch(project.root) as scratch:
         subjects: dict[str, tuple[SubjectResult, dict[str, dict[str, Any]]]] = {}
+        fills: dict[str, dict[str, dict[str, np.ndarray]]] = {}
         for i, s in enumerate(rig.subjects):
             names = rig.camera_names(s.name)
             cams = load_calibration(project, names, cameras)
@@ -341,11 +348,15 @@ def reconstruct_project(project: Project, ctx: JobContext, *, takes: list[str] |
             lm = None if landmarks is None else {t: {c: landmarks[t][c] for c in names} for t in takes}
             passes = triangulate_pass(project, s.name, takes, cams, st, sub, lm, scratch)
             subjects[s.name] = (head_frame_pass(project, s.name, cams, st, passes, scratch), passes)
+            fills[s.name] = reconstruct_mono.single_view_fills(project, subjects[s.name][0], takes, cams, st,
+                                                               scratch, lm)
         with project.store.transaction() if save else nullcontext() as f:
             out: dict[str, Any] = {"takes": {}, "subjects": {}}
             for i, (res, passes) in enumerate(subjects.values()):
                 sub = ctx.sub(0.8 + 0.2 * i / len(subjects), 0.8 + 0.2 * (i + 1) / len(subjects))
                 pose_pass(f, res, passes, st, scratch, sub, out)
+                if f is not None:
+                    reconstruct_mono.write_fills(f, res.subject, fills[res.subject], out)
     if save:
         save_record(project, "reconstruct", Result(**out))
     ctx.report(1.0, "reconstruction done")
