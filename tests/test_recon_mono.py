@@ -123,3 +123,20 @@ def test_single_view_fill_can_be_turned_off(tmp_path):
     run(p, JobContext(), single_view_fill=False)
     assert np.isnan(p.store.array("/takes/T1/A/pose")[60:90]).all()
     assert p.store.array("/takes/T1/A/pose_monocular") is None
+
+
+def test_reconstruction_panel_draws_the_sigma_band(tmp_path, window):
+    pytest.importorskip("pytestqt")
+    p, _ = _one_camera_project(tmp_path / "p", True)
+    run(p, JobContext())
+    assert window.open_project(p.root)
+    panel = window.panels["Reconstruction"]
+    panel.set_take("T1")
+    pose = p.store.array("/takes/T1/A/pose").astype(float)
+    sigma = p.store.array("/takes/T1/A/pose_sigma").astype(float)
+    t, lo = panel.sigma_bands.lo[0].getData()
+    _, hi = panel.sigma_bands.hi[0].getData()
+    np.testing.assert_allclose(t, np.arange(FRAMES) / float(p.config.rig.frame_rate))
+    np.testing.assert_allclose(lo, pose[:, 0] - sigma[:, 0], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(hi, pose[:, 0] + sigma[:, 0], rtol=1e-5, atol=1e-5)
+    assert panel.sigma_bands.monocular_frames >= 0.95 * FRAMES and "±1σ" in panel.sigma_bands.caption

@@ -64,6 +64,7 @@ class Result(StageResult):
     dropped_missing_pose: list[str] = field(default_factory=list)
     split_at_missing_pose: list[str] = field(default_factory=list)
     pose: bool = True
+    pose_method: str | None = None  # how the store's pose was made (stereo, monocular, stereo+monocular)
     notes: list[str] = field(default_factory=list)
 
 
@@ -346,6 +347,11 @@ def export_corpus(project: Project, ctx: JobContext, *, out: str | Path | None =
                   "split_at_missing_pose": report["split_at_missing_pose"],
                   **({} if report["pose"] else {"no_pose": report["notes"][0]}),
                   "test_fraction": st["test_fraction"], "val_fraction": st["val_fraction"]}
+    from app.jobs.reconstruct_mono import pose_method  # stereo / monocular / stereo+monocular
+
+    if report["pose"] and st["pose_source"] != "groundtruth":
+        provenance["pose_method"] = pose_method(project, {(it.take, it.subject) for it in items})
+        report["pose_method"] = provenance["pose_method"]
     export(out, items, seed=int(st["seed"]), provenance=provenance, fps=project.config.rig.fps)
     ctx.report(1.0, "corpus written")
     summary = info(out)

@@ -107,6 +107,11 @@ def summarize(project: Project, truth: Any = None) -> dict[str, Any]:
     stats = pose_stats(project, truth)
     if stats:
         out["pose_stats"] = stats
+    from app.jobs.reconstruct_mono import pose_method  # how the pose was made: stereo / monocular
+
+    method = pose_method(project, [(t, s.name) for t in project.config.takes for s in rig.subjects])
+    if method is not None:
+        out["pose_method"] = method
     return _jsonable(out)
 
 

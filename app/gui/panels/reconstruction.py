@@ -160,6 +160,9 @@ class Panel(PanelBase):
                              for c, n in zip(colours, ("nod", "yaw", "roll"), strict=True)]
         self.trans_curves = [self.trans_plot.plot(pen=pg.mkPen(c, width=1), name=n)
                              for c, n in zip(colours, ("tx", "ty", "tz"), strict=True)]
+        from app.gui.widgets.pose_band import PoseSigmaBands  # monocular pose: its ±1 sigma band
+
+        self.sigma_bands = PoseSigmaBands(self.angle_plot, colours)
         self.audio_plot.addLegend()
         self.audio_curve = self.audio_plot.plot(pen=pg.mkPen((150, 150, 150), width=1), name="subject's audio")
         self.audio_plot.plot([], [], pen=pg.mkPen((250, 200, 0), width=1), name="current frame")
@@ -349,6 +352,9 @@ class Panel(PanelBase):
             c.setData(t, pose[:, i], connect="finite")
         for i, c in enumerate(self.trans_curves):
             c.setData(t, pose[:, 3 + i], connect="finite")
+        self.sigma_bands.update_from_store(self.project, self.take, self.subject, t, pose[:, :3])
+        band = self.sigma_bands.caption
+        self.angle_plot.setTitle("rotation (deg)" + (f" — {band}" if band else ""))
         if d["audio"] is not None and len(d["audio"]):
             a = np.asarray(d["audio"], float)
             step = max(1, len(a) // 20000)
