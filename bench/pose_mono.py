@@ -1,6 +1,7 @@
 """Frames per second of the monocular pose fit (geometry.monocular.fit: SQPnP start, batched Gauss-Newton with
 the shape, covariance, smoothing) against cv2.solvePnP alone (SQPnP and iterative, one call per frame), in the
-same run on the same 68-point frames, single-threaded.
+same run on the same 68-point frames, single-threaded; times are this process's CPU seconds, so frames/s
+are per CPU-second of one core (on a shared, loaded machine wall-clock would measure the neighbours).
 
     python bench/pose_mono.py [--frames 2000] [--points 68]
 
@@ -43,11 +44,11 @@ def frames(T: int, seed: int = 0) -> tuple[Camera, np.ndarray]:
 
 
 def solvepnp_alone(uv: np.ndarray, cam: Camera, obj: np.ndarray, flag: int) -> float:
-    """Seconds for one cv2.solvePnP per frame (distortion handled by OpenCV)."""
-    t0 = time.perf_counter()
+    """CPU seconds for one cv2.solvePnP per frame (distortion handled by OpenCV)."""
+    t0 = time.process_time()
     for x in uv:
         cv2.solvePnP(obj, x, cam.K, cam.dist, flags=flag)
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,9 +81,10 @@ def _rigid():
 
 
 def _timed(fn) -> float:
-    t0 = time.perf_counter()
+    """CPU seconds of one call (this process, one thread: a loaded machine's other work is not counted)."""
+    t0 = time.process_time()
     fn()
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 if __name__ == "__main__":
