@@ -344,3 +344,35 @@ def pose_statistics(angles_deg: np.ndarray, translation_mm: np.ndarray | None = 
         cols.append(np.asarray(translation_mm, float).reshape(-1, 3))
         names += ["tx_mm", "ty_mm", "tz_mm"]
     return axis_statistics(np.concatenate(cols, axis=1), names)
+
+
+def mean_frame_neutral_span(shapes: np.ndarray, length: int, stable: list[int] | np.ndarray) -> tuple[int, int]:
+    """A neutral span [start, stop) that is still, at rest *and* near the head's mean orientation.
+
+    The pose is relative to the neutral span's orientation, so a span where the head happens to be turned a
+    few degrees composes that turn into every frame's Euler angles (a time-varying error of up to tenths of
+    a degree per axis, not a constant). From a first separation on the stillest span: per window the head's
+    deformation spread (mm, rigid motion removed) plus its mean rotation away from the sequence's mean
+    rotation, as the displacement (mm) that rotation gives the shape's RMS radius; the cheapest window wins.
+    """
+    from geometry.rotations import angle_between_deg, mean_rotation
+
+    shapes = _check_shapes(shapes)
+    start, stop = suggest_neutral_span(shapes, length)
+    first = separate(shapes, neutral_reference(shapes, start, stop), stable)
+    if first.valid.sum() < 2:
+        return start, stop
+    M = mean_rotation(first.rotation[first.valid])
+    dist = np.where(first.valid, np.deg2rad(angle_between_deg(first.rotation, M[None])), np.inf)
+    ref = neutral_reference(shapes, start, stop)
+    radius_mm = float(np.sqrt(np.nanmean(np.sum(ref ** 2, -1))))
+    T = len(dist)
+    c = np.concatenate([[0.0], np.cumsum(np.where(np.isfinite(dist), dist, 0.0))])
+    bad = np.concatenate([[0], np.cumsum(~np.isfinite(dist))])
+    away = (c[length:] - c[:-length]) / length
+    away = np.where(bad[length:] - bad[:-length] > 0, np.inf, away)
+    cost = window_spread_mm(first.deformation_mm, length) + radius_mm * away
+    if T < length or not np.isfinite(cost).any():
+        return start, stop
+    s = int(np.argmin(cost))
+    return s, s + length

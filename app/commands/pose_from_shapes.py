@@ -13,7 +13,8 @@ HELP = "separate rigid head pose from deformation in a T x M x 3 shape sequence 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("shapes", type=existing_file,
                    help=".npz file with key 'shapes' (T x M x 3, mm; NaN for missing points)")
-    p.add_argument("--reference", default="auto", help="neutral span START:END, or auto (lowest motion)")
+    p.add_argument("--reference", default="auto",
+                   help="neutral span START:END, or auto (still, at rest and near the mean head orientation)")
     p.add_argument("--reference-frames", type=positive_int, default=10, help="length of the auto span (frames)")
     p.add_argument("--stable", default="auto",
                    help="comma-separated point indices, or auto (still points spread over the head)")
@@ -49,25 +50,14 @@ def run(args: argparse.Namespace) -> int:
     from geometry.errors import InputError
     from geometry.pose import (
         choose_stable_points,
+        mean_frame_neutral_span,
         neutral_reference,
         pose_statistics,
         separate,
-        suggest_neutral_span,
     )
 
     check_output(args.out, [args.shapes], force=args.force)
     shapes = load_shapes(args.shapes)
-    if args.reference == "auto":
-        start, stop = suggest_neutral_span(shapes, min(args.reference_frames, len(shapes)))
-    else:
-        try:
-            start, stop = (int(v) for v in args.reference.split(":"))
-        except ValueError:
-            raise InputError(f"--reference {args.reference!r} is not START:END or auto") from None
-    try:
-        reference = neutral_reference(shapes, start, stop)
-    except InputError as e:
-        raise InputError(str(e), path=args.shapes) from None
     choice = None
     if args.stable == "auto":
         choice = choose_stable_points(shapes)
@@ -77,6 +67,17 @@ def run(args: argparse.Namespace) -> int:
             stable = [int(v) for v in args.stable.split(",")]
         except ValueError:
             raise InputError(f"--stable {args.stable!r} is not a comma-separated list of indices") from None
+    if args.reference == "auto":  # still, at rest and near the mean head orientation (geometry.pose)
+        start, stop = mean_frame_neutral_span(shapes, min(args.reference_frames, len(shapes)), stable)
+    else:
+        try:
+            start, stop = (int(v) for v in args.reference.split(":"))
+        except ValueError:
+            raise InputError(f"--reference {args.reference!r} is not START:END or auto") from None
+    try:
+        reference = neutral_reference(shapes, start, stop)
+    except InputError as e:
+        raise InputError(str(e), path=args.shapes) from None
     pose = separate(shapes, reference, stable)
     try:
         np.savez(args.out, rotation=pose.angles_deg, translation=pose.translation_mm,
