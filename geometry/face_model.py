@@ -96,14 +96,16 @@ def align_shapes(reference_mm: np.ndarray, shapes_mm: np.ndarray, iterations: in
 
 def from_shapes(reference_mm: np.ndarray, shapes_mm: np.ndarray | None = None, n_components: int = 8,
                 variance_kept: float = 0.97, generic_spread_mm: float | np.ndarray = 2.0,
-                source: str = "") -> FaceModel:
-    """A FaceModel from a reference and (optionally) the subject's shapes of other sessions (see module doc)."""
+                source: str = "", spread_floor_mm: float = SPREAD_FLOOR_MM) -> FaceModel:
+    """A FaceModel from a reference and (optionally) the subject's shapes of other sessions (see module doc);
+    spread_floor_mm: the least unexplained spread any point is given (a generic model, fitted to faces it
+    has never seen, should say so with a larger one)."""
     ref, shapes = _check(reference_mm, shapes_mm)
     ref = ref - ref.mean(0)
     M = ref.shape[0]
     if shapes is None or len(shapes) < 3:
         spread = np.broadcast_to(np.asarray(generic_spread_mm, float), (M,)).copy()
-        return FaceModel(ref, np.zeros((0, M, 3)), np.maximum(spread, SPREAD_FLOOR_MM), source or "reference")
+        return FaceModel(ref, np.zeros((0, M, 3)), np.maximum(spread, spread_floor_mm), source or "reference")
     head = align_shapes(ref, shapes)
     d = (head - ref).reshape(len(head), -1)
     d = d[np.isfinite(d).all(1)]
@@ -122,7 +124,7 @@ def from_shapes(reference_mm: np.ndarray, shapes_mm: np.ndarray | None = None, n
     # the model's reference is the shapes' mean (the neutral reference moved by the mean deformation), so
     # coefficients near 0 are typical, and the prior on them is the unit normal the whitening gives
     centre = (ref + mean.reshape(M, 3))
-    return FaceModel(centre - centre.mean(0), basis, np.maximum(spread, SPREAD_FLOOR_MM),
+    return FaceModel(centre - centre.mean(0), basis, np.maximum(spread, spread_floor_mm),
                      source or f"reference + {len(d)} shapes")
 
 

@@ -209,8 +209,8 @@ def write_subject(f: Any, subj: dict[str, Any], params: dict[str, Any]) -> None:
     ds.attrs["focal_guessed"] = bool(subj["focal_guessed"])
     write_array(f, f"{g}/seat_R", subj["seat_R"], units="seat->world rotation", stage=STAGE)
     write_array(f, f"{g}/seat_origin_mm", subj["origin"], units="mm, world", stage=STAGE)
-    for k in [k for k in f[g].keys() if k == "shape_pca"] if g in f else []:
-        del f[f"{g}/{k}"]  # a stereo shape model of an earlier rig no longer applies
+    if f"{g}/shape_pca" in f:
+        del f[f"{g}/shape_pca"]  # a stereo shape model of an earlier rig no longer applies
 
 
 def write_take(f: Any, take: str, subj: dict[str, Any], tf: TakeFit, R_f: np.ndarray, pose6: np.ndarray,
