@@ -400,13 +400,14 @@ def rts_smooth(z: np.ndarray, var: np.ndarray, fps: float, cutoff_hz: float, chu
 
 
 # -- the fit -----------------------------------------------------------------------------------------------------
-def fit(uv_px: np.ndarray, camera: Camera, model: FaceModel, confidence: np.ndarray | None = None,
-        fps: float = 25.0, settings: MonoSettings | None = None) -> MonoPose:
-    """Monocular head pose of landmarks uv_px (T, M, 2) px (NaN: missing) seen by `camera` (see module doc)."""
-    s = settings or MonoSettings()
-    xn, w, f = _inputs(uv_px, confidence, camera, model, s.min_confidence)
+BLOCK_FRAMES = 2000  # frames fitted together: the batched Jacobians stay ~60 MB at 120 points
+
+
+def _fit_block(xn: np.ndarray, w: np.ndarray, f: np.ndarray, model: FaceModel, s: MonoSettings, K: int
+               ) -> tuple[_State, np.ndarray, np.ndarray, np.ndarray, float]:
+    """Start, Gauss-Newton (pose, then pose and shape; the noise estimated in between) and covariance of one
+    block of frames -> (state, covariance (T,6,6), RMS reprojection (T,) px, solved (T,), noise px)."""
     T = len(xn)
-    K = model.n_components if s.shape else 0
     rv, tv, solved = initial_pose(xn, w, model, s.min_points)
     st = _State(Rotation.from_rotvec(rv).as_matrix(), tv, np.zeros((T, model.n_components)))
     noise = 1.0 if s.noise_px is None else float(s.noise_px)
@@ -417,11 +418,27 @@ def fit(uv_px: np.ndarray, camera: Camera, model: FaceModel, confidence: np.ndar
         _, _, X, _ = _residuals(st, xn, model, f, K > 0)
         noise = estimate_noise_px(r[solved], X[solved], w[solved], model.spread(K > 0), f, 6 + K)
     st, A, r, var = gauss_newton(st, xn, w, model, f, noise, s.huber_k, 1, K > 0)
-    P = 6 + K
-    cov = pose_covariance(A, r, var, w, P)
+    cov = pose_covariance(A, r, var, w, 6 + K)
     seen = w > 0
-    n_pts = seen.sum(1)
-    rms = np.sqrt(np.where(seen, (r * r).sum(-1), 0.0).sum(1) / np.maximum(n_pts, 1))
+    rms = np.sqrt(np.where(seen, (r * r).sum(-1), 0.0).sum(1) / np.maximum(seen.sum(1), 1))
+    return st, cov, rms, solved, noise
+
+
+def fit(uv_px: np.ndarray, camera: Camera, model: FaceModel, confidence: np.ndarray | None = None,
+        fps: float = 25.0, settings: MonoSettings | None = None) -> MonoPose:
+    """Monocular head pose of landmarks uv_px (T, M, 2) px (NaN: missing) seen by `camera` (see module doc).
+    Frames are fitted in blocks of BLOCK_FRAMES (each with its own noise estimate), then smoothed together."""
+    s = settings or MonoSettings()
+    xn, w, f = _inputs(uv_px, confidence, camera, model, s.min_confidence)
+    T = len(xn)
+    K = model.n_components if s.shape else 0
+    parts = [_fit_block(xn[i:i + BLOCK_FRAMES], w[i:i + BLOCK_FRAMES], f, model, s, K)
+             for i in range(0, T, BLOCK_FRAMES)] or [_fit_block(xn, w, f, model, s, K)]
+    st = _State(np.concatenate([p[0].R for p in parts]), np.concatenate([p[0].t for p in parts]),
+                np.concatenate([p[0].c for p in parts]))
+    cov, rms, solved = (np.concatenate([p[k] for p in parts]) for k in (1, 2, 3))
+    noise = float(np.median([p[4] for p in parts]))
+    n_pts = (w > 0).sum(1)
     finite = np.isfinite(st.R).all((1, 2)) & np.isfinite(st.t).all(1) & np.isfinite(cov).all((1, 2))
     typical = float(np.median(rms[solved])) if solved.any() else 1.0
     ratio = rms / max(typical, 1e-6)  # a frame's misfit against the sequence's typical one

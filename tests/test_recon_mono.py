@@ -140,3 +140,26 @@ def test_reconstruction_panel_draws_the_sigma_band(tmp_path, window):
     np.testing.assert_allclose(lo, pose[:, 0] - sigma[:, 0], rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(hi, pose[:, 0] + sigma[:, 0], rtol=1e-5, atol=1e-5)
     assert panel.sigma_bands.monocular_frames >= 0.95 * FRAMES and "±1σ" in panel.sigma_bands.caption
+
+
+def test_demo_centre_stream_as_one_camera(tracked_tiny_demo_base):
+    """The tracked tiny demo's A_centre stream alone, with the generic face: nod, yaw, roll within 1.5 deg."""
+    from app.jobs.reconstruct import load_landmarks
+    from app.jobs.reconstruct_mono import TakeFit, _neutral, landmark_confidence, relative_pose
+    from capture import groundtruth
+    from geometry.monocular import fit
+    from tracking.face_models import generic_model
+
+    p = Project.open(tracked_tiny_demo_base)
+    gt = groundtruth.load(p.root)
+    take = sorted(p.config.takes)[0]
+    cam, model = gt.cameras["A_centre"], generic_model()
+    lm = load_landmarks(p, take, "A_centre", p.take(take).frames)
+    tf = TakeFit(fit(lm, cam, model, landmark_confidence(p, take, "A_centre", lm), float(p.config.rig.frame_rate)),
+                 cam, model)
+    R_n, t_n, _ = _neutral({take: tf}, 10)
+    _, pose6 = relative_pose(tf.pose, R_n, t_n, cam, cam.R.T, np.zeros(3))
+    d = pose6[:, :3] - gt.pose[take]["A"][:, :3]
+    ok = np.isfinite(d).all(1)
+    assert ok.mean() > 0.8
+    assert np.sqrt((d[ok] ** 2).mean(0)).max() <= 1.5
