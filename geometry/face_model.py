@@ -32,6 +32,22 @@ class FaceModel:
     basis_mm: np.ndarray
     spread_mm: np.ndarray
     source: str = ""
+    identity_mm: np.ndarray | None = None  # (J, M, 3) a generic model's person-to-person shape components
+
+    def personalised(self, identity_coeffs: np.ndarray) -> FaceModel:
+        """This model with its identity components fixed at `identity_coeffs` (J,): one person's face, the
+        remaining basis (expressions) still free per frame."""
+        if self.identity_mm is None or not len(self.identity_mm):
+            return self
+        ref = self.reference_mm + np.tensordot(np.asarray(identity_coeffs, float), self.identity_mm, axes=(0, 0))
+        return FaceModel(ref - ref.mean(0), self.basis_mm, self.spread_mm, f"{self.source}, personalised")
+
+    def with_identity_free(self) -> FaceModel:
+        """This model with identity and expression components together in one basis (identity first)."""
+        if self.identity_mm is None or not len(self.identity_mm):
+            return self
+        return FaceModel(self.reference_mm, np.concatenate([self.identity_mm, self.basis_mm]), self.spread_mm,
+                         self.source)
 
     @property
     def n_points(self) -> int:
@@ -112,20 +128,45 @@ def from_shapes(reference_mm: np.ndarray, shapes_mm: np.ndarray | None = None, n
     if len(d) < 3:
         raise InputError("model shapes: fewer than 3 complete shapes to learn a shape model from")
     mean = d.mean(0)
-    x = d - mean
-    _, sv, vt = np.linalg.svd(x, full_matrices=False)
-    var = sv ** 2 / max(len(x) - 1, 1)
-    share = np.cumsum(var) / max(var.sum(), 1e-300)
-    k = int(min(n_components, np.searchsorted(share, variance_kept) + 1, len(var)))
-    std = np.sqrt(var[:k])
-    basis = (vt[:k] * std[:, None]).reshape(k, M, 3)
-    resid = x - (x @ vt[:k].T) @ vt[:k]
+    basis, resid = _pca_basis(d - mean, n_components, variance_kept)
+    basis = basis.reshape(-1, M, 3)
+    x = resid
     spread = np.sqrt((resid.reshape(len(x), M, 3) ** 2).mean((0, 2)))
     # the model's reference is the shapes' mean (the neutral reference moved by the mean deformation), so
     # coefficients near 0 are typical, and the prior on them is the unit normal the whitening gives
     centre = (ref + mean.reshape(M, 3))
     return FaceModel(centre - centre.mean(0), basis, np.maximum(spread, spread_floor_mm),
                      source or f"reference + {len(d)} shapes")
+
+
+def _pca_basis(x: np.ndarray, n_components: int, variance_kept: float) -> tuple[np.ndarray, np.ndarray]:
+    """(whitened basis (K, D): each component times its std, residual (N, D)) of centred rows x (N, D): the
+    leading components keeping `variance_kept` of the variance, at most n_components (eigenvectors of the
+    D x D scatter: cheaper than an SVD of the rows, and far cheaper under a loaded multi-threaded BLAS)."""
+    ev, vec = np.linalg.eigh(x.T @ x / max(len(x) - 1, 1))
+    ev, vec = np.maximum(ev[::-1], 0.0), vec[:, ::-1]
+    share = np.cumsum(ev) / max(ev.sum(), 1e-300)
+    k = int(min(n_components, np.searchsorted(share, variance_kept) + 1, len(ev), max(len(x) - 1, 1)))
+    v = vec[:, :k].T
+    return v * np.sqrt(ev[:k])[:, None], x - (x @ v.T) @ v
+
+
+def from_people(neutral_mm: np.ndarray, expression_mm: np.ndarray, n_identity: int = 6, n_expression: int = 6,
+                source: str = "", spread_floor_mm: float = SPREAD_FLOOR_MM) -> FaceModel:
+    """A generic model with identity kept apart from expression: `neutral_mm` (P, M, 3) people's neutral
+    faces (head frame), `expression_mm` (N, M, 3) expression displacements from a person's neutral. The
+    monocular fit holds the identity constant over a sequence and lets only the expression vary per frame."""
+    ref0 = neutral_mm.mean(0)
+    people = align_shapes(ref0 - ref0.mean(0), neutral_mm)
+    ref = people.mean(0)
+    M = ref.shape[0]
+    ident, r_id = _pca_basis((people - ref).reshape(len(people), -1), n_identity, 0.99)
+    expr, r_ex = _pca_basis(expression_mm.reshape(len(expression_mm), -1) - expression_mm.reshape(
+        len(expression_mm), -1).mean(0), n_expression, 0.99)
+    spread = np.sqrt((r_ex.reshape(-1, M, 3) ** 2).mean((0, 2)) + (r_id.reshape(-1, M, 3) ** 2).mean((0, 2)))
+    centre = ref + expression_mm.mean(0)
+    return FaceModel(centre - centre.mean(0), expr.reshape(-1, M, 3), np.maximum(spread, spread_floor_mm),
+                     source or f"{len(people)} people, {len(expression_mm)} expressions", ident.reshape(-1, M, 3))
 
 
 def load(path: str) -> FaceModel:

@@ -429,6 +429,8 @@ def fit(uv_px: np.ndarray, camera: Camera, model: FaceModel, confidence: np.ndar
     """Monocular head pose of landmarks uv_px (T, M, 2) px (NaN: missing) seen by `camera` (see module doc).
     Frames are fitted in blocks of BLOCK_FRAMES (each with its own noise estimate), then smoothed together."""
     s = settings or MonoSettings()
+    if s.shape and model.identity_mm is not None and len(model.identity_mm):
+        model = personalise(uv_px, camera, model, confidence, s)
     xn, w, f = _inputs(uv_px, confidence, camera, model, s.min_confidence)
     T = len(xn)
     K = model.n_components if s.shape else 0
@@ -463,6 +465,29 @@ def fit(uv_px: np.ndarray, camera: Camera, model: FaceModel, confidence: np.ndar
     rms[failed] = np.nan
     return MonoPose(Rm, z6[:, :3], z6[:, 3:], sig[:, :3], sig[:, 3:], coeffs, rms, status.astype(np.int8), raw,
                     float(noise), n_pts, {"model": model.source, "shape_components": int(K)})
+
+
+IDENTITY_FRAMES = 300  # frames (spread over the sequence) a generic model's identity is estimated from
+
+
+def personalise(uv_px: np.ndarray, camera: Camera, model: FaceModel, confidence: np.ndarray | None,
+                s: MonoSettings) -> FaceModel:
+    """A generic model made one person's: fit identity and expression per frame on up to IDENTITY_FRAMES
+    frames, take the identity coefficients' median over the confident ones, and fix them."""
+    from dataclasses import replace
+
+    uv = np.asarray(uv_px, float)
+    uv = uv[None] if uv.ndim == 2 else uv
+    pick = np.unique(np.linspace(0, len(uv) - 1, min(len(uv), IDENTITY_FRAMES)).round().astype(int))
+    conf = None if confidence is None else np.asarray(confidence, float)
+    if conf is not None and conf.shape[:1] == uv.shape[:1]:
+        conf = conf[pick]
+    first = fit(uv[pick], camera, model.with_identity_free(), conf, settings=replace(s, smoothing_hz=0.0))
+    ok = first.status == OK
+    if not ok.any():
+        return model.personalised(np.zeros(len(model.identity_mm)))
+    J = len(model.identity_mm)
+    return model.personalised(np.median(first.coefficients[ok, :J], axis=0))
 
 
 def guessed_camera(width_px: float, height_px: float, focal_px: float | None = None, name: str = "guessed") -> Camera:

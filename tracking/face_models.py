@@ -15,7 +15,7 @@ from functools import lru_cache
 import numpy as np
 
 from geometry.errors import InputError
-from geometry.face_model import FaceModel, from_shapes
+from geometry.face_model import FaceModel, from_people
 
 GENERIC_SUBJECTS = 40
 GENERIC_POSES_PER_SUBJECT = 12
@@ -41,19 +41,18 @@ def _person(rng: np.random.Generator) -> np.ndarray:
 
 @lru_cache(maxsize=4)
 def _ibug68() -> FaceModel:
-    """The generic iBUG 68 model (see module doc)."""
+    """The generic iBUG 68 model (see module doc): identity from the people's neutral faces, expressions
+    from their deformations, kept apart (geometry.face_model.from_people)."""
     from capture.synthetic.face import DEFORM_NAMES, deformation_basis
 
     rng = np.random.default_rng(GENERIC_SEED)
-    shapes = []
+    neutral, expression = [], []
     for _ in range(GENERIC_SUBJECTS):
         verts = _person(rng)
         params = rng.uniform(0, 1, (GENERIC_POSES_PER_SUBJECT, len(DEFORM_NAMES))) ** 2
-        params[0] = 0.0  # one neutral face each
-        shapes.append(verts[None] + np.einsum("tk,kvc->tvc", params, deformation_basis(verts)))
-    shapes = np.concatenate(shapes)
-    mean = shapes.mean(0)
-    return from_shapes(mean - mean.mean(0), shapes, n_components=10, variance_kept=0.98,
+        neutral.append(verts)
+        expression.append(np.einsum("tk,kvc->tvc", params, deformation_basis(verts)))
+    return from_people(np.stack(neutral), np.concatenate(expression),
                        source="generic ibug68 (synthetic average face, tracking/face_models.py)")
 
 
