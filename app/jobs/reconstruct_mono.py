@@ -86,22 +86,40 @@ class TakeFit:
     model: FaceModel
 
 
+def _window_rotation_spread(angles_deg: np.ndarray, ok: np.ndarray, length: int) -> np.ndarray:
+    """Summed per-axis variance (deg^2) of the angles in every window of `length` frames (cumulative sums);
+    +inf for windows with a frame that is not ok."""
+    if length < 1 or length > len(ok):
+        return np.full(0, np.inf)
+    a = np.where(ok[:, None], np.nan_to_num(angles_deg), 0.0)
+    c1 = np.vstack([np.zeros(3), np.cumsum(a, 0)])
+    c2 = np.vstack([np.zeros(3), np.cumsum(a * a, 0)])
+    bad = np.concatenate([[0], np.cumsum(~ok)])
+    m1 = (c1[length:] - c1[:-length]) / length
+    var = ((c2[length:] - c2[:-length]) / length - m1 * m1).sum(1)
+    return np.where(bad[length:] - bad[:-length] > 0, np.inf, np.maximum(var, 0.0))
+
+
 def _neutral(fits: dict[str, TakeFit], length: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """(rotation (3,3), translation (3,) mm, span) of the subject's neutral pose: the ok window of `length`
-    frames whose rotation moves least, over the takes (camera frame)."""
+    frames, over the takes, whose rotation moves least and stays nearest the subject's mean orientation (a
+    turned neutral would bend every frame's Euler angles; geometry.pose.mean_frame_neutral_span)."""
+    from geometry.rotations import angle_between_deg
+
+    ok_R = [tf.pose.rotation_matrix[tf.pose.status == OK] for tf in fits.values()]
+    M = mean_rotation(np.concatenate(ok_R)) if sum(len(r) for r in ok_R) else np.eye(3)
     best = (np.inf, None, 0)
     for take, tf in fits.items():
-        a = tf.pose.angles_deg
         ok = tf.pose.status == OK
-        n = len(a)
-        L = min(length, n)
-        if L < 1:
+        L = min(length, len(ok))
+        spread = _window_rotation_spread(tf.pose.angles_deg, ok, L)
+        if not spread.size or not np.isfinite(spread).any():
             continue
-        for s in range(0, n - L + 1):
-            if ok[s:s + L].all():
-                spread = float(np.sum(np.var(a[s:s + L], axis=0)))
-                if spread < best[0]:
-                    best = (spread, take, s)
+        away = np.nan_to_num(angle_between_deg(tf.pose.rotation_matrix, M[None]), nan=0.0)
+        c = np.concatenate([[0.0], np.cumsum(away)])
+        cost = np.sqrt(spread) + (c[L:] - c[:-L]) / L  # still (deg RMS), and near the mean orientation (deg)
+        if cost.min() < best[0]:
+            best = (float(cost.min()), take, int(np.argmin(cost)))
     if best[1] is None:
         raise InputError(f"no {length} consecutive frames with a confident monocular pose",
                          hint="track the faces first, or lower [stages.reconstruction] reference_frames")
