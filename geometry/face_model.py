@@ -180,6 +180,8 @@ def load(path: str) -> FaceModel:
                                  hint="save the model with np.savez(path, reference=M x 3 mm, shapes=N x M x 3)")
             ref = np.asarray(z["reference"], float)
             shapes = np.asarray(z["shapes"], float) if "shapes" in z else None
+    except InputError:
+        raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise InputError(f"cannot read as a model .npz ({e})", path=path) from None
     try:

@@ -179,3 +179,8 @@ def test_pose_from_landmarks_command(tmp_path, left_camera, subject_clips, capsy
                "--out", str(tmp_path / "p3.npz")])
     err = capsys.readouterr().err
     assert rc != 0 and "120 points" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    (tmp_path / "bad.npz").write_text("not a model")
+    rc = main(["pose-from-landmarks", str(tmp_path / "lm.npz"), "--focal-px", "530", "--model",
+               str(tmp_path / "bad.npz"), "--out", str(tmp_path / "p4.npz")])
+    err = capsys.readouterr().err
+    assert rc == 1 and "cannot read as a model .npz" in err and len(err.strip().splitlines()) == 1

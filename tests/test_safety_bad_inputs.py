@@ -133,6 +133,15 @@ TABLE: dict[str, list[str]] = {
     ],
     "info": ["{D}/folder", "{D}/missing", "{D}/text.txt"],
     "new": ["{P} => already exists", "{D}/newproject --fps 12 => frame rate", "/proc/headpose-new-project"],
+    "pose-from-landmarks": [
+        "{D}/empty.npz --focal-px 500 --out {D}/o.npz => cannot read",
+        "{D}/text.txt --focal-px 500 --out {D}/o.npz",
+        "{D}/truth.npz --focal-px 500 --out {D}/o.npz => no 'landmarks_px'",
+        "{D}/truth.npz --focal-px 500 --out {D}/truth.npz => also an input",
+        "{D}/truth.npz --focal-px nan --out {D}/o.npz => --focal-px",
+        "{D}/truth.npz --out {D}/o.npz => --camera",
+        "{D}/folder --focal-px 500 --out {D}/o.npz",
+    ],
     "pose-from-shapes": [
         "{D}/empty.npz --out {D}/o.npz => cannot read",
         "{D}/text.txt --out {D}/o.npz",

@@ -57,6 +57,8 @@ def read_landmarks(path: str):
             conf = np.asarray(z["confidence"], float) if "confidence" in z else None
             fps = float(z["fps"]) if "fps" in z else None
             markup = str(z["markup"]) if "markup" in z else None
+    except InputError:
+        raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise InputError(f"cannot read as .npz ({e})", path=path) from None
     if lm.ndim != 3 or lm.shape[-1] != 2 or lm.shape[1] < 4:
