@@ -66,6 +66,7 @@ class Result(StageResult):
     dropped_missing_pose: list[str] = field(default_factory=list)
     split_at_missing_pose: list[str] = field(default_factory=list)
     pose: bool = True
+    pose_method: str | None = None  # how the store's pose was made (stereo, monocular, stereo+monocular)
     notes: list[str] = field(default_factory=list)
 
 
@@ -90,6 +91,11 @@ def run(ctx: JobContext, project: Project, settings: Settings | None = None, *, 
                   "split_at_missing_pose": report["split_at_missing_pose"],
                   **({} if report["pose"] else {"no_pose": report["notes"][0]}),
                   "test_fraction": st.test_fraction, "val_fraction": st.val_fraction}
+    from app.jobs.reconstruct_mono import pose_method  # stereo / monocular / stereo+monocular
+
+    if report["pose"] and st.pose_source != "groundtruth":
+        provenance["pose_method"] = report["pose_method"] = pose_method(project, {(it.take, it.subject)
+                                                                                  for it in items})
     from capture.outputs import atomic_output
 
     with atomic_output(out) as tmp:  # a full disk or an error leaves no partial corpus behind

@@ -61,6 +61,8 @@ class Settings(StageSettings):
     smoothing_hz: float = 0.0
     refine_iterations: int = 1
     outlier_px: float = 4.0
+    single_view_fill: bool = True  # frames only one view sees get a monocular pose (app/jobs/reconstruct_mono)
+    mono_smoothing_hz: float = 6.0  # temporal smoothing of monocular poses (0 = off)
     takes: list[str] | None = None
 
     def parameters(self) -> dict[str, Any]:
@@ -264,6 +266,11 @@ def run(ctx: JobContext, project: Project, settings: Settings | None = None, *,
             raise InputError(f"unknown take {t!r}", hint=f"takes: {', '.join(all_takes) or 'none'}")
     if not takes:
         raise InputError("the project has no takes", path=project.root, hint="ingest footage first")
+    from app.jobs import reconstruct_mono
+
+    if all(len(rig.camera_names(s.name)) == 1 for s in rig.subjects):  # one camera each: monocular pose
+        out = reconstruct_mono.reconstruct_one_camera(project, ctx, takes, st, cameras, landmarks)
+        return save_record(project, "reconstruct", Result(**out))
     for s in rig.subjects:
         if len(rig.camera_names(s.name)) < 2:
             raise InputError(f"reconstruction needs two calibrated views of subject {s.name}; the rig gives it "
@@ -271,6 +278,7 @@ def run(ctx: JobContext, project: Project, settings: Settings | None = None, *,
                              hint="use the 2D tracks (headpose export landmarks), or add a second camera")
     with Scratch(project.root) as scratch:
         subjects: dict[str, tuple[SubjectResult, dict[str, dict[str, Any]]]] = {}
+        fills: dict[str, dict[str, dict[str, np.ndarray]]] = {}  # frames only one view sees (monocular)
         for i, s in enumerate(rig.subjects):
             names = rig.camera_names(s.name)
             cams = load_calibration(project, names, cameras)
@@ -278,11 +286,14 @@ def run(ctx: JobContext, project: Project, settings: Settings | None = None, *,
             lm = None if landmarks is None else {t: {c: landmarks[t][c] for c in names} for t in takes}
             passes = triangulate_pass(project, s.name, takes, cams, st, sub, lm, scratch)
             subjects[s.name] = (head_frame_pass(project, s.name, cams, st, passes, scratch), passes)
+            fills[s.name] = reconstruct_mono.single_view_fills(project, subjects[s.name][0], takes, cams, st,
+                                                               scratch, lm)
         with project.store.transaction() as f:
             out: dict[str, Any] = {"takes": {}, "subjects": {}}
             for i, (res, passes) in enumerate(subjects.values()):
                 sub = ctx.sub(0.8 + 0.2 * i / len(subjects), 0.8 + 0.2 * (i + 1) / len(subjects))
                 pose_pass(f, res, passes, st, scratch, sub, out)
+                reconstruct_mono.write_fills(f, res.subject, fills[res.subject], out)
     ctx.report(1.0, "reconstruction done")
     return save_record(project, "reconstruct", Result(**out))
 
