@@ -179,6 +179,10 @@ class Corpus:
 
     def width(self, stream: str) -> int:
         """Per-frame width of a stream, checked against the schema's expected width."""
+        if stream not in STREAM_WIDTHS and _derived(stream):
+            from learning.features import derived
+
+            return derived.width(self, stream)
         for g in self._f["utterances"].values():
             if stream in g:
                 w = int(g[stream].shape[1]) if g[stream].ndim == 2 else 1
@@ -193,6 +197,10 @@ class Corpus:
     def array(self, uid: str, stream: str) -> np.ndarray:
         """One utterance's stream as float32 (frames × width)."""
         g = self._utterance(uid)
+        if stream not in g and _derived(stream):
+            from learning.features import derived
+
+            return derived.array(self, uid, stream)
         if stream not in g:
             if self.no_pose and stream in POSE_STREAMS:
                 self._missing(stream)
@@ -229,6 +237,10 @@ class Corpus:
     def scaler(self, stream: str) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) fitted on the train split; std floored so constant columns stay finite."""
         key = f"scalers/{stream}"
+        if key not in self._f and _derived(stream):
+            from learning.features import derived
+
+            return derived.scaler(self, stream)
         if key not in self._f and self.no_pose and stream in POSE_STREAMS:
             self._missing(stream)
         if key not in self._f:
@@ -265,6 +277,13 @@ class Corpus:
             counts[k] = counts.get(k, 0) + 1
         return {"path": str(self.path), "fps": self.fps, "utterances": len(self.utterances),
                 "subjects": self.subjects(), "counts": counts, "provenance": _json(self.provenance)}
+
+
+def _derived(stream: str) -> bool:
+    """Whether a stream is computed from stored ones (learned front ends, text, concatenations)."""
+    from learning.features.derived import is_derived
+
+    return is_derived(stream)
 
 
 def _json(text: str) -> Any:

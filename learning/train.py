@@ -70,7 +70,7 @@ def make_config(corpus: str | Path, model: str, **overrides: Any) -> dict[str, A
     cfg = {**DEFAULTS, **k.defaults, **{key: v for key, v in overrides.items() if v is not None}}
     cfg.update(corpus=str(Path(corpus).resolve()), model=model)
     cfg["features"] = cfg["features"] or k.features[0]
-    if cfg["features"] not in k.features:
+    if cfg["features"] not in k.features and not _derived_ok(k.features, cfg["features"]):
         raise InputError(f"model '{model}' reads {' or '.join(k.features)}, not '{cfg['features']}'",
                          hint="pick --features from those")
     cfg["schedule"] = cfg["schedule"] or k.schedule
@@ -81,6 +81,13 @@ def make_config(corpus: str | Path, model: str, **overrides: Any) -> dict[str, A
     if not 29 <= int(cfg["window"]) <= 129:
         raise InputError(f"window {cfg['window']} outside [29, 129] steps", hint="the thesis used 129")
     return cfg
+
+
+def _derived_ok(kind_features: tuple[str, ...], name: str) -> bool:
+    """A computed stream (learned:DIR, text, logfbank+text) in place of a speech input (features/derived.py)."""
+    from learning.features.derived import accepted_by
+
+    return accepted_by(kind_features, name)
 
 
 def selections(cfg: dict[str, Any]) -> tuple[list[StreamSel], list[StreamSel]]:

@@ -30,9 +30,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     i = sub.add_parser("info", help="counts per split/subject/role, durations, per-axis pose statistics")
     i.add_argument("corpus", type=existing_file, help="corpus.h5")
     i.add_argument("--json", action="store_true", help="print one JSON object")
-    c = sub.add_parser("correlate", help="thesis Tables 4.1-4.3: Pearson and CCA of features vs rotation")
+    c = sub.add_parser("correlate", help="the correlation study of thesis §4.2 (Tables 4.1-4.4): Pearson and "
+                       "CCA of features vs rotation, each with a permutation p-value and its chance level")
     c.add_argument("corpus", type=existing_file, help="corpus.h5")
+    c.add_argument("--features", default=None, help="comma list (default energy,f0,hofer,busso,logfbank,mfcc); "
+                   "also learned:FRONTEND_DIR, text, text-words, text-syntax, text-embedding, A+B")
+    c.add_argument("--speakers", default=None, help="speaker sets, e.g. A,B,A+B (default: each subject and all)")
+    c.add_argument("--utterances", type=int, default=None, help="N random utterances for the conc CCA (default all)")
+    c.add_argument("--seed", type=int, default=0, help="seed of the utterance draw and the permutations")
+    c.add_argument("--permutations", type=int, default=100, help="null draws per value (default 100)")
+    c.add_argument("--split", choices=("all", "train", "val", "test"), default="all",
+                   help="utterances of one split (test: held out from any trained front end)")
     c.add_argument("--role", default="speaker")
+    c.add_argument("--out", default=None, help="write an HTML report (tables and plots)")
+    add_force(c)
     c.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -75,23 +86,30 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _correlate(args: argparse.Namespace) -> int:
-    from learning.corpus_reader import Corpus
-    from learning.correlation import correlation_report
+    import sys
 
+    from learning.corpus_reader import Corpus
+    from learning.correlate import DEFAULT_FEATURES, load_items, study
+    from learning.correlate_report import html_report, tables_text
+
+    features = [f.strip() for f in args.features.split(",") if f.strip()] if args.features else list(DEFAULT_FEATURES)
+    if args.out:
+        check_output(args.out, [args.corpus], force=args.force)
     with Corpus(args.corpus) as c:
-        by_subject: dict[str, list] = {}
-        for uid, u in c.utterances.items():
-            if u.role == args.role:
-                by_subject.setdefault(u.subject, []).append(
-                    {k: c.array(uid, k) for k in ("pose", "energy", "f0", "logfbank", "mfcc")})
-    rep = {s: correlation_report(us) for s, us in sorted(by_subject.items())}
+        items = load_items(c, features, split=None if args.split == "all" else args.split, role=args.role)
+        transcripts = [c.utterances[it.uid].transcript for it in items]
+    speakers = [s.strip() for s in args.speakers.split(",")] if args.speakers else None
+    rep = study(items, features, speakers=speakers, conc_utterances=args.utterances, permutations=args.permutations,
+                seed=args.seed)
+    rep.update(corpus=args.corpus, split=args.split, role=args.role)
+    if args.out:
+        with open(args.out, "w", encoding="utf-8") as fh:
+            fh.write(html_report(rep, transcripts))
+        rep["report"] = args.out
     if args.json:
         emit_json(rep)
         return 0
-    for s, r in rep.items():
-        for feat, t in r["pearson"].items():
-            print(f"{s} {feat:<8} " + "  ".join(f"{a} mean {v['mean']:+.3f} best {v['best']:.3f}"
-                                                for a, v in t.items()))
-        for feat, t in r["cca"].items():
-            print(f"{s} {feat:<8} CCA mean {t['mean']:.3f} conc {t['conc']:.3f}")
+    print(tables_text(rep))
+    if args.out:
+        print(f"report: {args.out}", file=sys.stdout)
     return 0

@@ -16,12 +16,22 @@ def _ints(text: str) -> list[int]:
     return [int(t) for t in text.split(",") if t.strip()]
 
 
+def _features(text: str) -> str:
+    """A stored stream name or a computed one (learning/features/derived.py)."""
+    from learning.features.derived import is_derived
+
+    if text in ("logfbank", "phones", "pca") or is_derived(text):
+        return text
+    raise argparse.ArgumentTypeError(f"invalid choice: '{text}' (logfbank, phones, pca, learned:DIR, text, A+B)")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("corpus", help="corpus HDF5 file (from `headpose corpus`)")
     p.add_argument("--model", required=True, choices=registry.names(), help="model kind (see docs/models.md)")
     p.add_argument("--out", required=True, help="run folder (config.json, metrics.jsonl, last.pt, best.pt)")
     p.add_argument("--subject", help="subject for per-subject models (default: the first; 'all' pools every subject)")
-    p.add_argument("--features", choices=["logfbank", "phones", "pca"], help="input stream")
+    p.add_argument("--features", type=_features, help="input stream: logfbank, phones, pca, or a computed one "
+                   "(learned:FRONTEND_DIR, text, logfbank+text; docs/features.md)")
     p.add_argument("--epochs", type=positive_int, help="maximum epochs (default 100)")
     p.add_argument("--seed", type=int, help="random seed (default 0)")
     p.add_argument("--nproc", type=bounded(int, 1, 64), default=1,

@@ -29,6 +29,7 @@ from fractions import Fraction
 
 import numpy as np
 import scipy.fft
+import scipy.signal
 
 from capture.rates import THESIS_FPS
 from geometry.errors import InputError
@@ -157,15 +158,17 @@ def prepare_signal(x: np.ndarray, cfg: FeatureConfig) -> np.ndarray:
             raise InputError("the signal has no positive sample, so it cannot be divided by its maximum",
                              hint="use the 'thesis' preset for this audio")
         x = x / peak
-        if cfg.preemph:
-            x = np.append(x[0], x[1:] - cfg.preemph * x[:-1])
-        return x.astype(np.float64)
+        return pre_emphasis(x, cfg.preemph).astype(np.float64)
     if cfg.peak != "none":
         raise InputError(f"unknown peak normalisation '{cfg.peak}'", hint="use 'none' or 'signed_max'")
-    x = np.asarray(x, dtype=np.float64)
-    if cfg.preemph:
-        x = np.append(x[:1], x[1:] - cfg.preemph * x[:-1])
-    return x
+    return pre_emphasis(np.asarray(x, dtype=np.float64), cfg.preemph)
+
+
+def pre_emphasis(x: np.ndarray, coeff: float) -> np.ndarray:
+    """y[0] = x[0], y[n] = x[n] - coeff x[n-1] (scipy's FIR filter, in the signal's own precision)."""
+    if not coeff or len(x) == 0:
+        return x
+    return scipy.signal.lfilter(np.array([1.0, -coeff], x.dtype), np.array([1.0], x.dtype), x)
 
 
 def window_function(cfg: FeatureConfig) -> np.ndarray:
@@ -256,13 +259,12 @@ def rms_energy(x: np.ndarray, cfg: FeatureConfig = PRESETS["thesis"], n_frames: 
 
 
 def deltas(feat: np.ndarray, width: int = 2) -> np.ndarray:
-    """Regression deltas over ±width frames (HTK formula), edges repeated."""
+    """Regression deltas over ±width frames (HTK formula, edges repeated): a first-order Savitzky-Golay
+    derivative over 2·width + 1 frames, which is that same least-squares slope."""
     feat = np.asarray(feat, dtype=np.float64)
-    n = len(feat)
-    padded = np.pad(feat, ((width, width), (0, 0)), mode="edge")
-    num = sum(t * (padded[width + t:width + t + n] - padded[width - t:width - t + n])
-              for t in range(1, width + 1))
-    return (num / (2 * sum(t * t for t in range(1, width + 1)))).astype(np.float32)
+    if len(feat) == 0:
+        return feat.astype(np.float32)
+    return scipy.signal.savgol_filter(feat, 2 * width + 1, 1, deriv=1, axis=0, mode="nearest").astype(np.float32)
 
 
 def check_signal(x: np.ndarray, path: str | None = None, silence_rms: float = 1e-5) -> None:
