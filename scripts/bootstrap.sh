@@ -11,7 +11,7 @@ stamp=.venv/.installed-$(cat pyproject.toml scripts/bootstrap.sh | sha1sum | cut
 if [ ! -f "$stamp" ]; then
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -c "import torch" 2>/dev/null || .venv/bin/python -m pip install -q "torch==2.13.0"
-  .venv/bin/python -m pip install -q -e ".[test,landmarks]"
+  .venv/bin/python -m pip install -q -e ".[test,landmarks,text]"
   rm -f .venv/.installed-*
   touch "$stamp"
 fi

@@ -155,9 +155,10 @@ def test_corpus_cli_export_info_correlate(tmp_path, capsys):
     assert main(["corpus", "info", str(out), "--json"]) == 0
     st = json.loads(capsys.readouterr().out)
     assert st["seed"] == 2 and sum(st["splits"].values()) == 14
-    assert main(["corpus", "correlate", str(out), "--json"]) == 0
+    assert main(["corpus", "correlate", str(out), "--json", "--permutations", "5"]) == 0
     cor = json.loads(capsys.readouterr().out)
-    assert set(cor) == {"A", "B"} and set(cor["A"]["pearson"]["energy"]) == {"nod", "yaw", "roll"}
+    energy = [r for r in cor["rows"] if r["feature"] == "energy"]
+    assert {r["speakers"] for r in energy} == {"A", "B", "A+B"} and {r["axis"] for r in energy} == {"nod", "yaw", "roll"}
 
 
 def test_take_audio_is_on_the_take_clock(small_project):

@@ -94,6 +94,9 @@ TABLE: dict[str, list[str]] = {
     ],
     "corpus info": ["{D}/missing.h5", "{D}/empty.h5", "{D}/text.h5", "{D}/folder"],
     "corpus correlate": ["{D}/missing.h5", "{D}/text.h5", "{D}/folder"],
+    "text parse": [],
+    "text streams": ["{D}/missing.h5", "{D}/text.h5", "{D}/folder"],
+    "text vocab": ["{D}/missing.h5 --out {D}/m.png", "{D}/text.h5 --out {D}/m.png", "{D}/folder --out {D}/m.png"],
     "demo": ["--size huge", "--seed x", "--motion {D}/missing.npz", "--out {P}"],
     "evaluate": [
         "--truth {D}/truth.npz --pred {D}/prednan.npz",
@@ -114,6 +117,9 @@ TABLE: dict[str, list[str]] = {
         "{D}/good.wav --out {D}/f.npy --frames 0 => --frames",
         "{D}/good.wav --out {D}/good.wav => also an input",
         "{D}/good.wav --out /proc/headpose-features.npy",
+        "learn {D}/missing.h5 --network dft --out {D}/fe",
+        "learn {D}/text.h5 --network dft --out {D}/fe",
+        "{D}/good.wav --kind learned:{D}/folder --out {D}/f.npy => best.pt",
     ],
     GUI: [
         "--panel Nope --screenshot {D}/x.png => no such panel",

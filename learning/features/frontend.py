@@ -202,7 +202,6 @@ def learn(corpus_path: str | Path, network: str, out: str | Path, *, progress: C
         raise InputError(f"unknown network '{network}'", hint="use --network dft or --network wave")
     cfg = {**DEFAULTS, **{k: v for k, v in options.items() if v is not None}, "network": network}
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
     with Corpus(corpus_path) as c:
         fps = parse_rate(c.fps)
@@ -215,6 +214,7 @@ def learn(corpus_path: str | Path, network: str, out: str | Path, *, progress: C
     if not train_seqs or not val_seqs:
         raise InputError("the corpus needs speaker utterances with audio in both train and val", path=corpus_path,
                          hint="export the corpus again (it holds each utterance's audio)")
+    out.mkdir(parents=True, exist_ok=True)
     xcat = np.concatenate([x for x, _ in train_seqs]).astype(np.float64)
     ycat = np.concatenate([y for _, y in train_seqs]).astype(np.float64)
     xm, xs = xcat.mean(0), np.where(xcat.std(0) > 1e-8, xcat.std(0), 1.0)
