@@ -8,8 +8,9 @@ p-value, the chance level it must beat, and a flag saying whether it can mean an
   over the concatenation of N random utterances (Tables 4.2-4.4).
 - The null: each utterance's features are paired with another utterance's pose (a random derangement of
   utterances, the partner's pose circularly shifted by a random lag, each pair cut to its common length),
-  `permutations` times; a single utterance is paired with its own pose circularly shifted. p = (1 + #null >= observed) / (1 + K); the chance
-  level is the null's 95th percentile. Pearson rows test the mean |r| (head motion has no preferred sign);
+  `permutations` times; a single utterance is paired with its own pose circularly shifted.
+  p = (1 + #null >= observed) / (1 + K); the chance level is the null's 95th percentile.
+  Pearson rows test the mean |r| (head motion has no preferred sign);
   CCA rows test the mean per-utterance correlation; `p_conc` / `chance_conc` test `conc`.
 - Meaningful: a CCA fitted on n frames with d feature dimensions is near 1 whatever the data when d is a
   sizeable fraction of n, so a value is `meaningful` only when every fit behind it has n >= 10 (d + 3)

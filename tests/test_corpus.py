@@ -158,7 +158,8 @@ def test_corpus_cli_export_info_correlate(tmp_path, capsys):
     assert main(["corpus", "correlate", str(out), "--json", "--permutations", "5"]) == 0
     cor = json.loads(capsys.readouterr().out)
     energy = [r for r in cor["rows"] if r["feature"] == "energy"]
-    assert {r["speakers"] for r in energy} == {"A", "B", "A+B"} and {r["axis"] for r in energy} == {"nod", "yaw", "roll"}
+    assert {r["speakers"] for r in energy} == {"A", "B", "A+B"}
+    assert {r["axis"] for r in energy} == {"nod", "yaw", "roll"}
 
 
 def test_take_audio_is_on_the_take_clock(small_project):
