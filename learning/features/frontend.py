@@ -35,8 +35,8 @@ NETWORKS = ("dft", "wave")
 N_FILTERS = 40
 N_BINS_THESIS = 268
 WAVE_KERNEL_FRAMES = 36
-DEFAULTS: dict[str, Any] = {"epochs": 30, "patience": 5, "seed": 0, "hidden": [128, 128, 128], "dropout": 0.25,
-                            "window": 59, "stride": 10, "batch_size": 32, "lr": 1e-3, "device": "auto",
+DEFAULTS: dict[str, Any] = {"epochs": 20, "patience": 5, "seed": 0, "hidden": [128, 128], "dropout": 0.25,
+                            "window": 59, "stride": 20, "batch_size": 32, "lr": 1e-3, "device": "auto",
                             "threads": None, "role": "speaker"}
 
 
