@@ -68,9 +68,12 @@ def test_tiny_corpus_never_prints_a_cca_without_chance_and_mark(tmp_path, capsys
     start = next(i for i, s in enumerate(lines) if s.startswith("Tables 4.2"))
     body = [s for s in lines[start + 3:] if s.strip() and not s.startswith("†")]
     assert body and all("†" in s and s.count("+") >= 4 for s in body)     # value, chance, value, chance; marked
-    assert cli(["corpus", "correlate", str(tiny), "--permutations", "5", "--json"]) == 0
+    html = tmp_path / "study.html"
+    assert cli(["corpus", "correlate", str(tiny), "--permutations", "5", "--json", "--out", str(html)]) == 0
     rows = [r for r in json.loads(capsys.readouterr().out)["rows"] if r["statistic"] == "cca"]
     assert rows and all(r["meaningful"] is False and np.isfinite(r["chance"]) for r in rows)
+    page = html.read_text()
+    assert page.count("<img") >= 2 and "†" in page
 
 
 def test_front_ends_learn_extract_and_feed_a_blstm(corpus, tmp_path, capsys):
@@ -96,7 +99,13 @@ def test_front_ends_learn_extract_and_feed_a_blstm(corpus, tmp_path, capsys):
         assert feats.shape == (len(c.array(uid, "pose")), 40)
         audio = c.array(uid, "audio")[:, 0]
     assert np.allclose(load(tmp_path / "wave").features(audio, len(feats)), feats)
-    np.save(tmp_path / "a.npy", audio)
+    import soundfile as sf
+
+    sf.write(tmp_path / "a.wav", audio, 16000, subtype="FLOAT")
+    assert cli(["features", str(tmp_path / "a.wav"), "--kind", f"learned:{tmp_path / 'wave'}", "--out",
+                str(tmp_path / "f.npy"), "--frames", str(len(feats))]) == 0
+    assert np.allclose(np.load(tmp_path / "f.npy"), feats, atol=1e-5)
+    capsys.readouterr()
     run = tmp_path / "run"
     assert cli(["train", str(corpus), "--model", "blstm", "--features", f"learned:{tmp_path / 'dft'}", "--out",
                 str(run), "--epochs", "1", "--hidden", "8", "--window", "40", "--threads", "1", "--json"]) == 0
