@@ -7,7 +7,7 @@ p-value, the chance level it must beat, and a flag saying whether it can mean an
   MFCC, learned front ends, text) against the three rotations: the mean of per-utterance CCAs and one CCA
   over the concatenation of N random utterances (Tables 4.2-4.4).
 - The null: each utterance's features are paired with another utterance's pose (a random derangement of
-  utterances, the partner's pose circularly shifted by a random lag, each pair cut to its common length),
+  utterances, the partner's pose circularly shifted by a random lag and tiled to the utterance's length),
   `permutations` times; a single utterance is paired with its own pose circularly shifted.
   p = (1 + #null >= observed) / (1 + K); the chance level is the null's 95th percentile.
   Pearson rows test the mean |r| (head motion has no preferred sign);
@@ -61,6 +61,14 @@ def _basis(x: np.ndarray, rel_tol: float = 1e-9) -> np.ndarray:
     return u[:, keep]
 
 
+def canonical_r_basis(qx: np.ndarray, y: np.ndarray) -> float:
+    """The first canonical correlation from an orthonormal basis qx of the (centred) features and y."""
+    qy = _basis(np.asarray(y, float).reshape(len(y), -1))
+    if qx.shape[1] == 0 or qy.shape[1] == 0:
+        return 0.0
+    return float(min(np.linalg.svd(qx.T @ qy, compute_uv=False)[0], 1.0))
+
+
 def first_canonical_r(x: np.ndarray, y: np.ndarray) -> float:
     """The first canonical correlation of x (n × p) and y (n × q): the top singular value of Qx' Qy."""
     x = np.asarray(x, float).reshape(len(x), -1)
@@ -100,8 +108,14 @@ def null_pairs(items: list[Item], rng: np.random.Generator) -> tuple[str, list[n
 
     if len(items) >= 2:
         p = derangement(len(items), rng)
-        return "shuffle+shift", [shifted(items[j].rot, 0) for j in p]
+        return "shuffle+shift", [fit_length(shifted(items[j].rot, 0), len(it.rot)) for it, j in zip(items, p,
+                                                                                                   strict=True)]
     return "shift", [shifted(it.rot, max(1, len(it.rot) // 4)) for it in items]
+
+
+def fit_length(r: np.ndarray, n: int) -> np.ndarray:
+    """A pose sequence tiled circularly (or cut) to n frames, so the features are never cut."""
+    return r[np.arange(n) % len(r)]
 
 
 def _cut(f: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -163,13 +177,16 @@ def cca_row(items: list[Item], feature: str, speakers: str, conc_items: list[Ite
     pairs = [_cut(it.feats[feature], it.rot) for it in conc_items]
     conc = first_canonical_r(np.concatenate([a for a, _ in pairs]), np.concatenate([b for _, b in pairs]))
     conc_idx = [uids.index(it.uid) for it in conc_items]
+    # the features never change under the null (the pose is tiled to their length): their bases are fitted once
+    bases = [_basis(np.asarray(it.feats[feature], float)[:len(it.rot)]) for it in items]
+    conc_basis = _basis(np.concatenate([np.asarray(items[i].feats[feature], float)[:len(items[i].rot)]
+                                        for i in conc_idx]))
     null_mean, null_conc, kind = [], [], "none"
     for _ in range(permutations):
         kind, rots = null_pairs(items, rng)
-        cut = [_cut(it.feats[feature], r) for it, r in zip(items, rots, strict=True)]
-        null_mean.append(float(np.nanmean([first_canonical_r(a, b) for a, b in cut])))
-        sel = [cut[i] for i in conc_idx]
-        null_conc.append(first_canonical_r(np.concatenate([a for a, _ in sel]), np.concatenate([b for _, b in sel])))
+        rots = [fit_length(r, len(b)) for r, b in zip(rots, bases, strict=True)]
+        null_mean.append(float(np.nanmean([canonical_r_basis(b, r) for b, r in zip(bases, rots, strict=True)])))
+        null_conc.append(canonical_r_basis(conc_basis, np.concatenate([rots[i] for i in conc_idx])))
     mean = float(np.nanmean(list(per.values())))
     p, chance = _p_and_chance(mean, null_mean)
     pc, cc = _p_and_chance(conc, null_conc)
@@ -202,7 +219,17 @@ def speaker_sets(subjects: list[str], wanted: list[str] | None) -> list[tuple[st
 def study(items: list[Item], features: list[str], *, speakers: list[str] | None = None,
           conc_utterances: int | None = None, permutations: int = 100, seed: int = 0,
           progress: Callable[[str], None] | None = None) -> dict:
-    """Every row of the study: Pearson for 1-D features, CCA for sets, per speaker set."""
+    """Every row of the study: Pearson for 1-D features, CCA for sets, per speaker set (one BLAS thread: the
+    matrices are small, and threads only contend)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        return _study(items, features, speakers, conc_utterances, permutations, seed, progress)
+
+
+def _study(items: list[Item], features: list[str], speakers: list[str] | None, conc_utterances: int | None,
+           permutations: int, seed: int, progress: Callable[[str], None] | None) -> dict:
+    """study() without the thread limit."""
     rng = np.random.default_rng(seed)
     subjects = sorted({it.subject for it in items})
     rows = []

@@ -82,7 +82,12 @@ def scaler(corpus: Any, name: str) -> tuple[np.ndarray, np.ndarray]:
         ms = [corpus.scaler(p) for p in parts(name)]
         out = (np.concatenate([m for m, _ in ms]), np.concatenate([s for _, s in ms]))
     else:
-        cat = np.concatenate([array(corpus, u, name) for u in corpus.split("train")]).astype(np.float64)
+        uids = [u for u in corpus.split("train")
+                if name not in TEXT_STREAMS or corpus.utterances[u].transcript.strip()]  # text: those with words
+        if not uids:
+            raise InputError(f"no train utterance can give '{name}'", path=corpus.path,
+                             hint="text streams need transcripts in the utterance table")
+        cat = np.concatenate([array(corpus, u, name) for u in uids]).astype(np.float64)
         std = cat.std(0)
         out = (cat.mean(0).astype(np.float32), np.where(std > 1e-6, std, 1.0).astype(np.float32))
     cache[("scaler", name)] = out
@@ -91,7 +96,8 @@ def scaler(corpus: Any, name: str) -> tuple[np.ndarray, np.ndarray]:
 
 def width(corpus: Any, name: str) -> int:
     """Per-frame width of a derived stream (from the first train utterance)."""
-    return int(array(corpus, corpus.split("train")[0], name).shape[1])
+    uids = [u for u in corpus.split("train") if name not in TEXT_STREAMS or corpus.utterances[u].transcript.strip()]
+    return int(array(corpus, (uids or corpus.split("train"))[0], name).shape[1])
 
 
 def accepted_by(kind_features: tuple[str, ...], name: str) -> bool:
