@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 from learning.correlate import ROT_AXES
+from learning.report_plots import short
 
 
 def _v(x: float) -> str:
@@ -61,7 +62,7 @@ def cca_table(rows: list[dict]) -> list[str]:
     for r in cc:
         p = f"{r['p']:.3f}" if math.isfinite(r["p"]) else "—"
         pc = f"{r['p_conc']:.3f}" if math.isfinite(r["p_conc"]) else "—"
-        out.append(f"{r['feature'][:25]:<26}{r['speakers']:>6}{r['dims']:>5}"
+        out.append(f"{short(r['feature'])[:25]:<26}{r['speakers']:>6}{r['dims']:>5}"
                    f"{_v(r['mean']):>8}{_mark(r['p'], r['meaningful'])}{_v(r['chance']):>8}{p:>7}"
                    f"{_v(r['conc']):>8}{_mark(r['p_conc'], r['meaningful_conc'])}{_v(r['chance_conc']):>8}{pc:>7}"
                    f"{r['utterances']:>6}{r['min_frames']:>11}")

@@ -31,18 +31,29 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
+def short(feature: str) -> str:
+    """A feature's label: learned:/long/path/dft -> learned:dft."""
+    if feature.startswith("learned:"):
+        return "learned:" + feature.split(":", 1)[1].rstrip("/").split("/")[-1]
+    return feature
+
+
 def cca_png(rows: list[dict]) -> bytes:
     """Bars of mean and conc CCA per feature and speaker set, the chance level of each drawn as a tick."""
     cca = [r for r in rows if r["statistic"] == "cca"]
     fig, ax = _figure(max(6.0, 0.5 * len(cca) + 2), 3.8)
     x = np.arange(len(cca))
-    for off, key, ck, label in ((-0.2, "mean", "chance", "mean of utterances"), (0.2, "conc", "chance_conc", "conc")):
-        ax.bar(x + off, [r[key] for r in cca], 0.38, label=label)
+    for off, key, ck, mk, label in ((-0.2, "mean", "chance", "meaningful", "mean of utterances"),
+                                    (0.2, "conc", "chance_conc", "meaningful_conc", "conc")):
+        bars = ax.bar(x + off, [r[key] for r in cca], 0.38, label=label)
+        for b, r in zip(bars, cca, strict=True):
+            if not r[mk]:
+                b.set_hatch("///")          # cannot mean anything (too few frames per dimension)
         ax.scatter(x + off, [r[ck] for r in cca], marker="_", s=300, color="k", zorder=3)
-    ax.set_xticks(x, [f"{r['feature'][:18]} {r['speakers']}" for r in cca], rotation=60, ha="right", fontsize=7)
+    ax.set_xticks(x, [f"{short(r['feature'])} {r['speakers']}" for r in cca], rotation=60, ha="right", fontsize=7)
     ax.set_ylabel("first canonical r")
     ax.set_ylim(0, 1)
-    ax.legend(fontsize=7, title="black tick: chance (95 % of the null)", title_fontsize=7)
+    ax.legend(fontsize=7, title="tick: chance (95 % of the null); hatched: cannot mean anything", title_fontsize=7)
     return _png(fig)
 
 
@@ -54,7 +65,7 @@ def pearson_png(rows: list[dict]) -> bytes:
         v = list(r["per_utterance"].values())
         ax.scatter(np.full(len(v), i), v, s=6, alpha=0.6)
         ax.hlines([r["chance"], -r["chance"]], i - 0.3, i + 0.3, color="k")
-    ax.set_xticks(range(len(pr)), [f"{r['feature']} {r['speakers']} {r['axis']}" for r in pr], rotation=60,
+    ax.set_xticks(range(len(pr)), [f"{short(r['feature'])} {r['speakers']} {r['axis']}" for r in pr], rotation=60,
                   ha="right", fontsize=7)
     ax.set_ylabel("Pearson r per utterance")
     ax.axhline(0, color="0.7", lw=0.5)
