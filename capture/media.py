@@ -1,8 +1,9 @@
 """Media readers and writers: one video reader interface (PyAV / FFmpeg) and audio at 16 kHz.
 
 `VideoReader` gives frame-accurate random access by frame index for intra-only and long-GOP codecs
-alike: on open it demuxes (without decoding) the packet timestamps to map index <-> pts, seeks to the
-nearest keyframe at or before the target and decodes forward; recently decoded frames are cached.
+alike (B-frames, open GOPs): once per file it demuxes (without decoding) the packet timestamps to map
+index <-> pts and find the keyframes (cached for the process), seeks to the nearest keyframe at or before
+the target whose seek is checked to land on it, and decodes forward; recently decoded frames are cached.
 Audio is read with soundfile and resampled with scipy's polyphase resampler.
 """
 
@@ -48,7 +49,8 @@ class VideoReader:
             raise InputError("the file has no video stream", path=self.path)
         self._stream = self._container.streams.video[0]
         self._stream.thread_type = "AUTO"
-        self._pts, self._key = self._index()
+        self._keys = _key_index(self.path, self._container, self._stream)
+        self._pts, self._key = self._keys.pts, self._keys.key
         if len(self._pts) == 0:
             self._container.close()
             raise InputError("the video has no frames (empty or truncated)", path=self.path)
@@ -61,21 +63,6 @@ class VideoReader:
         self.height = int(self._stream.codec_context.height)
 
     # -- metadata ---------------------------------------------------------------------------------
-    def _index(self) -> tuple[np.ndarray, np.ndarray]:
-        """Demux every packet of the stream: sorted presentation timestamps and keyframe flags."""
-        pts, key = [], []
-        try:
-            for pkt in self._container.demux(self._stream):
-                if pkt.pts is None or pkt.size == 0:
-                    continue
-                pts.append(pkt.pts)
-                key.append(bool(pkt.is_keyframe))
-        except av.error.FFmpegError:
-            pass  # truncated tail: keep the packets read so far
-        order = np.argsort(pts, kind="stable")
-        self._container.seek(0, stream=self._stream)
-        return np.asarray(pts, np.int64)[order], np.asarray(key, bool)[order]
-
     @property
     def fps(self) -> Fraction:
         """Nominal frame rate (a table rate when within 0.1 %, e.g. NTSC n·1000/1001)."""
@@ -126,7 +113,11 @@ class VideoReader:
 
     # -- frames -----------------------------------------------------------------------------------
     def frame(self, index: int) -> np.ndarray:
-        """The frame at `index` (0-based), uint8 in the reader's pixel format (BGR by default)."""
+        """The frame at `index` (0-based), uint8 in the reader's pixel format (BGR by default).
+
+        Exactly the frame a straight decode from the top gives: decoding starts at a keyframe whose seek was
+        checked to land on it (see `_KeyIndex`), frames before that keyframe are dropped.
+        """
         index = int(index)
         if not 0 <= index < len(self._pts):
             raise IndexError(f"{self.path}: frame {index} outside 0..{len(self._pts) - 1}")
@@ -136,26 +127,70 @@ class VideoReader:
             return hit
         if self._decoder is None or not (0 <= index - self._next_index < 16):
             self._seek(index)
+            if self._next_index == index + 1 and index in self._cache:  # the seek decoded it (a keyframe)
+                return self._cache[index]
         while True:
             img, i = self._decode_next()
             if i == index:
                 return img
-            if i > index or i < 0:  # stream timestamps disagree with the index: restart cleanly
+            if i > index:  # stream timestamps disagree with the index: decode from the top
                 self._seek(index, exact=True)
 
     def _seek(self, index: int, exact: bool = False) -> None:
-        """Position the decoder at the keyframe at or before `index`."""
-        keys = np.nonzero(self._key[: index + 1])[0]
-        start = 0 if exact or keys.size == 0 else int(keys[-1])
-        if start == 0:  # from the top: reopen (a seek to 0 lands late in e.g. MPEG program streams)
-            self._container.close()
-            self._container = av.open(str(self.path))
-            self._stream = self._container.streams.video[0]
-            self._stream.thread_type = "AUTO"
-        else:
-            self._container.seek(int(self._pts[start]), stream=self._stream, backward=True, any_frame=False)
+        """Position the decoder on a keyframe at or before `index` whose seek lands on it (else the top)."""
+        key = -1 if exact else self._keys.key_before(index)
+        while key > 0:
+            if self._try_key(key):
+                return
+            key = self._keys.key_before(key - 1)  # the seek landed late or on nothing: an earlier keyframe
+        self._reopen()
         self._decoder = self._container.decode(self._stream)
-        self._next_index = start
+        self._next_index = 0
+
+    def _reopen(self) -> None:
+        """Open the file afresh (a seek to 0 lands late in e.g. MPEG program streams)."""
+        self._container.close()
+        self._container = av.open(str(self.path))
+        self._stream = self._container.streams.video[0]
+        self._stream.thread_type = "AUTO"
+
+    def _try_key(self, key: int) -> bool:
+        """Seek for keyframe `key` (index); True, with the decoder just past it (cached), when it came out first.
+
+        The demuxer's seek lands where it likes (MPEG program streams: after the keyframe, so decoding begins
+        a GOP late), so each seek target is checked once per file: the first frame at or after the keyframe's
+        timestamp must be that keyframe. Earlier frames (leading B-frames of an open GOP) are dropped.
+        """
+        target_pts = int(self._pts[key])
+        for ts in self._keys.seek_targets(key):
+            if ts is None:
+                continue
+            try:
+                self._container.seek(ts, stream=self._stream, backward=True, any_frame=False)
+            except av.error.FFmpegError:
+                self._reopen()
+                continue
+            self._decoder = self._container.decode(self._stream)
+            self._next_index = key
+            got = self._first_at_or_after(target_pts)
+            if got is not None and int(got.pts) == target_pts:
+                self._keys.landed(key, ts)
+                self._keep(got, key)
+                return True
+            self._keys.missed(key, ts)
+        self._decoder = None
+        return False
+
+    def _first_at_or_after(self, pts: int):
+        """The first decoded frame with a timestamp >= pts (None when decoding ends first)."""
+        try:
+            for _ in range(256):
+                fr = next(self._decoder)
+                if fr.pts is not None and int(fr.pts) >= pts:
+                    return fr
+        except (StopIteration, av.error.FFmpegError):
+            pass
+        return None
 
     def _decode_next(self) -> tuple[np.ndarray, int]:
         """Decode one frame, cache it, and return it with its index."""
@@ -165,6 +200,10 @@ class VideoReader:
             self._decoder = None
             raise InputError("video ended early (truncated or damaged file)", path=self.path) from None
         i = self._pts_to_index.get(int(fr.pts), -1) if fr.pts is not None else self._next_index
+        return self._keep(fr, i), i
+
+    def _keep(self, fr: av.VideoFrame, i: int) -> np.ndarray:
+        """Convert a decoded frame to the reader's format and cache it as frame i (when i >= 0)."""
         img = None
         if self.pixel_format == "luma":
             img, self.grey_levels = luma_plane(fr) or (fr.to_ndarray(format="gray"), (0, 255))
@@ -172,12 +211,12 @@ class VideoReader:
             img = luma(fr)
         if img is None:
             img = fr.to_ndarray(format=self.pixel_format)
-        self._next_index = i + 1
         if i >= 0:
+            self._next_index = i + 1
             self._cache[i] = img
             if len(self._cache) > self._cache_frames:
                 self._cache.popitem(last=False)
-        return img, i
+        return img
 
     def __iter__(self) -> Iterator[np.ndarray]:
         """All frames in order (sequential decode, no seeking)."""
@@ -193,6 +232,80 @@ class VideoReader:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _KeyIndex:
+    """A file's frame timestamps, keyframes and which seek timestamp lands on each keyframe (learnt on use).
+
+    Built once per file (one demux pass, no decoding) and kept for the process (`_key_index`), so every
+    reader of that file shares it, seek checks included.
+    """
+
+    def __init__(self, pts: np.ndarray, key: np.ndarray, dts: np.ndarray) -> None:
+        self.pts, self.key = pts, key
+        self.key_idx = np.flatnonzero(key)
+        self._dts = dts  # decode timestamp of each frame's packet (presentation order), -1 where unknown
+        self._good: dict[int, int] = {}  # keyframe index -> the seek timestamp that lands on it
+        self._bad: set[tuple[int, int]] = set()  # (keyframe, timestamp) pairs that landed elsewhere
+
+    def key_before(self, index: int) -> int:
+        """The last keyframe at or before frame `index` (-1: none)."""
+        pos = int(np.searchsorted(self.key_idx, index, side="right")) - 1
+        return int(self.key_idx[pos]) if pos >= 0 else -1
+
+    def seek_targets(self, key: int) -> list[int | None]:
+        """Seek timestamps to try for keyframe `key`, the one known to work first: its own pts, its packet's
+        dts, and the previous keyframe's pts (lands inside the previous GOP; the decoder resumes at `key`)."""
+        if key in self._good:
+            return [self._good[key]]
+        prev = self.key_before(key - 1)
+        cands = [int(self.pts[key]), int(self._dts[key]) if self._dts[key] >= 0 else None,
+                 int(self.pts[prev]) if prev > 0 else None]
+        seen: list[int | None] = []
+        for c in cands:
+            if c is not None and c not in seen and (key, c) not in self._bad:
+                seen.append(c)
+        return seen
+
+    def landed(self, key: int, ts: int) -> None:
+        """Remember that seeking to `ts` lands on keyframe `key`."""
+        self._good[key] = ts
+
+    def missed(self, key: int, ts: int) -> None:
+        """Remember that seeking to `ts` does not land on keyframe `key`."""
+        self._bad.add((key, ts))
+        self._good.pop(key, None)
+
+
+_KEY_INDEXES: OrderedDict[tuple[str, int, int], _KeyIndex] = OrderedDict()
+
+
+def _key_index(path: Path, container, stream) -> _KeyIndex:
+    """The cached keyframe index of a file (keyed by path, size and modification time), built on first use."""
+    st = path.stat()
+    tag = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    found = _KEY_INDEXES.get(tag)
+    if found is not None:
+        _KEY_INDEXES.move_to_end(tag)
+        return found
+    pts, key, dts = [], [], []
+    try:
+        for pkt in container.demux(stream):
+            if pkt.pts is None or pkt.size == 0:
+                continue
+            pts.append(pkt.pts)
+            key.append(bool(pkt.is_keyframe))
+            dts.append(-1 if pkt.dts is None else pkt.dts)
+    except av.error.FFmpegError:
+        pass  # truncated tail: keep the packets read so far
+    order = np.argsort(pts, kind="stable")
+    container.seek(0, stream=stream)
+    index = _KeyIndex(np.asarray(pts, np.int64)[order], np.asarray(key, bool)[order],
+                      np.asarray(dts, np.int64)[order])
+    _KEY_INDEXES[tag] = index
+    if len(_KEY_INDEXES) > 256:
+        _KEY_INDEXES.popitem(last=False)
+    return index
 
 
 _YUV8 = {"yuv420p", "yuv422p", "yuv444p", "yuv440p", "yuv411p", "yuv410p",
