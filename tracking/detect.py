@@ -86,21 +86,23 @@ def cascade(name: str) -> cv2.CascadeClassifier:
 
 
 def merge_boxes(boxes: np.ndarray, iou_min: float = 0.3) -> np.ndarray:
-    """Greedy merge of overlapping boxes (largest first), averaging each cluster."""
+    """Merge overlapping boxes (largest first), averaging each cluster.
+
+    The clusters' leaders are OpenCV's non-maximum suppression of the boxes scored by their area
+    (cv2.dnn.NMSBoxes); every other box joins the first leader it overlaps by `iou_min` or more, and each
+    cluster is averaged (tests/test_detect.py checks this against the greedy merge it replaced).
+    """
     if len(boxes) == 0:
         return np.zeros((0, 4))
-    order = np.argsort(-(boxes[:, 2] * boxes[:, 3]))
-    boxes = boxes[order]
-    used = np.zeros(len(boxes), bool)
-    out = []
-    for i in range(len(boxes)):
-        if used[i]:
-            continue
-        ov = iou(boxes[i], boxes) >= iou_min
-        ov &= ~used
-        used |= ov
-        out.append(boxes[ov].mean(0))
-    return np.array(out)
+    boxes = np.asarray(boxes, float)
+    area = boxes[:, 2] * boxes[:, 3]
+    keep = np.asarray(cv2.dnn.NMSBoxes(boxes.tolist(), area.tolist(), 0.0, float(iou_min)), int).reshape(-1)
+    keep = keep[np.argsort(-area[keep], kind="stable")]
+    overlaps = np.stack([iou(boxes[k], boxes) >= iou_min for k in keep])  # (leaders, boxes)
+    overlaps[np.arange(len(keep)), keep] = True
+    owner = np.argmax(overlaps, axis=0)  # the first leader each box overlaps
+    owner[~overlaps.any(0)] = -1
+    return np.array([boxes[owner == j].mean(0) for j in range(len(keep))])
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:

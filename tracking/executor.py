@@ -3,11 +3,19 @@
 `run(fn, tasks, on_result)` calls `fn(task)` for every task (plain dicts of paths and settings) and hands
 each outcome to `on_result(task, result, error)` in the submitting process as it arrives, so only the
 submitter writes the store and a worker that dies loses only its own task. `make_executor(workers,
-scheduler)` picks the backend: a scheduler address (tcp://host:8786) uses dask.distributed.
+scheduler)` picks the backend: a scheduler address (tcp://host:8786) uses dask.distributed, and "local" (or
+"local:N") starts a dask LocalCluster of N worker processes for this run.
+
+Workers this process starts die with it, kill -9 included: pool workers and the LocalCluster's nannies and
+their workers ask Linux for SIGKILL when their parent dies (`die_with_parent`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
+import sys
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -15,6 +23,26 @@ from typing import Any
 
 Task = dict[str, Any]
 OnResult = Callable[[Task, Any, BaseException | None], None]
+
+
+def die_with_parent(parent_pid: int | None = None) -> None:
+    """Ask Linux to SIGKILL this process when its parent dies (kill -9 included); exit at once when the parent
+    (`parent_pid`, where known) is already gone. Elsewhere a no-op."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
+    if parent_pid is not None and os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+def _worker_start(parent_pid: int, initializer: Callable[..., None] | None, initargs: tuple) -> None:
+    """Pool-worker initializer: die with the parent, then the caller's own initializer."""
+    die_with_parent(parent_pid)
+    if initializer is not None:
+        initializer(*initargs)
 
 
 class SerialExecutor:
@@ -51,7 +79,8 @@ class ProcessExecutor:
             check: Callable[[], None] | None = None) -> None:
         """Submit all tasks; hand each result over as it completes."""
         with ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"),
-                                 initializer=self.initializer, initargs=self.initargs) as pool:
+                                 initializer=_worker_start,
+                                 initargs=(os.getpid(), self.initializer, self.initargs)) as pool:
             futures = {pool.submit(fn, t): t for t in tasks}
             try:
                 for fut in as_completed(futures):
@@ -66,27 +95,25 @@ class ProcessExecutor:
 
 
 class DaskExecutor:
-    """Tasks on a dask.distributed cluster at `address` (one task per stream; results come back here)."""
+    """Tasks on a dask.distributed cluster at `address` (one task per stream; results come back here); address
+    "local" / "local:N" starts a LocalCluster of N single-threaded worker processes (default `workers`) for the
+    run, whose nannies and workers die with this process."""
 
     name = "dask"
 
-    def __init__(self, address: str) -> None:
+    def __init__(self, address: str, workers: int = 1, initializer: Callable[..., None] | None = None) -> None:
         self.address = address
+        self.workers = workers
+        self.initializer = initializer
 
     def run(self, fn: Callable[[Task], Any], tasks: list[Task], on_result: OnResult,
             check: Callable[[], None] | None = None) -> None:
         """Submit all tasks to the cluster; hand each result over as it completes."""
-        from dask.distributed import Client
         from dask.distributed import as_completed as dask_completed
 
-        from geometry.errors import InputError
-
-        try:
-            client = Client(self.address, timeout=20)
-        except (OSError, TimeoutError) as e:
-            raise InputError(f"cannot reach the Dask scheduler at {self.address} ({e})",
-                             hint="start one with `dask scheduler` and workers with `dask worker ADDRESS`") from None
-        try:
+        with self.client() as client:
+            if self.initializer is not None:
+                client.run(self.initializer)
             futures = [client.submit(fn, t, pure=False, key=f"track-{t.get('take')}-{t.get('camera')}-{i}")
                        for i, t in enumerate(tasks)]
             index = {f.key: t for f, t in zip(futures, tasks, strict=True)}
@@ -95,16 +122,47 @@ class DaskExecutor:
                     check()
                 err = fut.exception()
                 on_result(index[fut.key], None if err else fut.result(), err)
+
+    @contextlib.contextmanager
+    def client(self):
+        """A connected dask Client (and, for "local", its LocalCluster), closed on the way out."""
+        from dask.distributed import Client
+
+        from geometry.errors import InputError
+
+        if self.address.split(":")[0] == "local":
+            with local_cluster(int(self.address.split(":")[1]) if ":" in self.address else self.workers) as cl, \
+                    Client(cl) as client:
+                yield client
+            return
+        try:
+            client = Client(self.address, timeout=20)
+        except (OSError, TimeoutError) as e:
+            raise InputError(f"cannot reach the Dask scheduler at {self.address} ({e})",
+                             hint="start one with `dask scheduler` and workers with `dask worker ADDRESS`, "
+                                  "or use --scheduler local:N") from None
+        try:
+            yield client
         finally:
             client.close()
 
 
+def local_cluster(n_workers: int, **kwargs):
+    """A dask LocalCluster of `n_workers` single-threaded worker processes whose nannies and workers die with
+    this process (their preload `tracking.dask_preload` asks Linux for SIGKILL when the parent dies)."""
+    from dask.distributed import LocalCluster
+
+    preload = ["tracking.dask_preload"]
+    return LocalCluster(n_workers=max(1, n_workers), threads_per_worker=1, processes=True, dashboard_address=None,
+                        preload=preload, preload_nanny=preload, **kwargs)
+
+
 def make_executor(workers: int = 1, scheduler: str | None = None,
                   initializer: Callable[..., None] | None = None, initargs: tuple = ()):
-    """The executor for these settings: Dask when a scheduler is given, else processes (each started with
-    `initializer(*initargs)`) or serial."""
+    """The executor for these settings: Dask when a scheduler is given ("local[:N]": a LocalCluster for the run),
+    else processes (each started with `initializer(*initargs)`) or serial."""
     if scheduler:
-        return DaskExecutor(scheduler)
+        return DaskExecutor(scheduler, workers or 1, initializer if not initargs else None)
     if workers and workers > 1:
         return ProcessExecutor(workers, initializer, initargs)
     return SerialExecutor()

@@ -29,7 +29,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _print(out: dict, folder: str) -> None:
     """How many images had a face, which had none, and the score against the truth."""
-    print(f"{len(out['written'])} of {out['images']} images have a face; .pts files in {folder}")
+    by = ", ".join(f"{n} by {name}" for name, n in out.get("found_by", {}).items())
+    print(f"{len(out['written'])} of {out['images']} images have a face ({by}); .pts files in {folder}")
     for path in out["no_face"]:
         print(f"no face: {path}", file=sys.stderr)
     if "score" in out:

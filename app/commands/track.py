@@ -16,7 +16,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--take", action="append", help="only this take (repeatable)")
     p.add_argument("--camera", action="append", help="only this camera (repeatable)")
     p.add_argument("--workers", type=positive_int, help="local worker processes (default: settings, 1)")
-    p.add_argument("--scheduler", help="dask.distributed scheduler address, e.g. tcp://host:8786")
+    p.add_argument("--scheduler", help="dask.distributed scheduler address, e.g. tcp://host:8786, or local:N "
+                   "(a LocalCluster of N worker processes for this run)")
     p.add_argument("--overwrite-edits", action="store_true", help="also re-track annotated/corrected frames")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 

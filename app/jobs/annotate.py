@@ -135,7 +135,7 @@ def detect_images(ctx: JobContext, pattern: str, out_dir: str, score: str | None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     marker = GenericLandmarker()
-    written, missing, found = [], [], {}
+    written, missing, found, by = [], [], {}, {}
     for i, img_path in enumerate(images):
         faces = marker.faces(read_image(img_path))
         if faces:
@@ -143,10 +143,13 @@ def detect_images(ctx: JobContext, pattern: str, out_dir: str, score: str | None
             write_pts(dest, faces[0].landmarks)
             written.append(str(dest))
             found[img_path] = faces
+            by[str(img_path)] = faces[0].detector
         else:
             missing.append(str(img_path))
         ctx.report((i + 1) / len(images), f"detected {img_path.name}")
-    result: dict[str, Any] = {"written": written, "no_face": missing, "images": len(images)}
+    counts = {name: sum(v == name for v in by.values()) for name in sorted(set(by.values()))}
+    result: dict[str, Any] = {"written": written, "no_face": missing, "images": len(images), "detector": by,
+                              "found_by": counts}
     if score:
         result["score"] = score_faces(images, found, score)
     return result

@@ -87,6 +87,8 @@ class _LevelBuffers:
         self.gain = 1.0  # the contrast gain c of the last _fused
         self.exact = False  # the last _fused fell back to the residual vector (b.resid is valid)
         self.k_tmp = np.zeros(lv.n_params, np.float32)
+        self.pc = np.zeros(lv.n_params, np.complex64)  # b.p as complex, for PreparedLevel.pix_Q
+        self.J = np.zeros((lv.n_params, lv.n_params))  # the composition's J(p) (PreparedLevel.compose_J0)
 
 
 class Fitter:
@@ -121,6 +123,50 @@ class Fitter:
                           for lv, st in zip(self.levels, self.stages)]
         k = len(model.shape_var)
         self._inv_sd = 1.0 / np.sqrt(np.maximum(model.shape_var, 1e-12)) if k else np.zeros(0)
+
+    def track(self, image: np.ndarray, init_shape: np.ndarray, max_iters: int, tol_px: float,
+              grey_levels: tuple[int, int] = (0, 255)) -> FitResult:
+        """A frame-to-frame tracking fit: finest level, plain project-out inverse compositional steps.
+
+        No guard: from the previous frame's fit every full step is taken (one warp and one product R y each)
+        until the mesh moves less than tol_px; the fit error is that of the last warp (taken less than tol_px
+        from the returned shape when converged). The guarded `fit` is for starts far from the face (detection,
+        recovery), where a step can overshoot; here the quality judgement of the tracker catches a bad fit.
+        """
+        init = np.asarray(init_shape, float)
+        feats, A = canvas(self.model, image, init, n_levels=1, grey_levels=grey_levels)
+        lv, b = self.levels[0], self.bufs[0]
+        b.shape[...] = apply_affine(A, init)
+        self._project(lv, b)
+        img = feats[0][..., 0] if feats[0].ndim == 3 and feats[0].shape[2] == 1 else feats[0]
+        tol2 = tol_px ** 2 * len(lv.s0)
+        converged, it = False, 0
+        pos, sample, y, g, n_p = b.pos[:lv.warp.n_pixels], b.sample.reshape(-1), b.y, b.g, lv.n_params
+        Jflat, Jm, dp = b.J.reshape(-1), b.J, g[:n_p]  # views made once: the loop allocates nothing
+        while it < max_iters:
+            it += 1
+            b.pc[...] = b.p  # the pixels' positions straight from the parameters (see PreparedLevel.pix_Q)
+            np.matmul(lv.pix_Q, b.pc, out=pos)
+            pos += lv.pix_s0
+            cv2.remap(img, b.map2, None, cv2.INTER_LINEAR, dst=b.sample_full, borderMode=cv2.BORDER_CONSTANT,
+                      borderValue=0.0)
+            np.subtract(sample, lv.a0, out=y)
+            np.matmul(lv.G, y, out=g)  # R y (the step, dp = g[:n_p]) and the fit error's terms in one product
+            # W(p) o W(dp)^-1 (see _compose) as p - J(p) dp, J(p) = J0 + sum_k p_k J_k; |Q dp| = |dp|
+            np.matmul(b.p, lv.compose_Jp, out=Jflat)
+            Jm += lv.compose_J0
+            np.matmul(Jm, dp, out=b.dpp)
+            b.p -= b.dpp
+            if float(np.dot(dp, dp)) < tol2:
+                converged = True
+                break
+        self._shape_from_p(lv, b)
+        error = self._fused_error(lv, b)  # of the last warp's samples
+        shape = apply_affine(invert_affine(A), b.shape)
+        params = b.p[4:].copy()
+        maha = float(np.sqrt(np.sum((params * self._inv_sd) ** 2))) if len(params) else 0.0
+        return FitResult(shape, error, it, converged, params, maha, float("nan"), max_iters,
+                         not converged and max_iters > 0, False)
 
     def fit(self, image: np.ndarray, init_shape: np.ndarray, *, start_level: int | None = None,
             max_iters: tuple[int, ...] | None = None, tol_px: float | None = None,
@@ -393,6 +439,11 @@ class Fitter:
         np.subtract(b.sample.reshape(-1), lv.a0, out=b.y)
         np.matmul(lv.G if G is None else G, b.y, out=b.g)
         b.g_fresh = G is None
+        return Fitter._fused_error(lv, b)
+
+    @staticmethod
+    def _fused_error(lv: PreparedLevel, b: _LevelBuffers) -> float:
+        """The fit error from b.y (samples - a0) and its product b.g = G y (see `_fused`)."""
         yy = float(np.dot(b.y, b.y))
         n_pix = lv.warp.n_pixels
         sums = b.g[lv.g_sums]

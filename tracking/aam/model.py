@@ -183,10 +183,26 @@ class PreparedLevel:
             np.add.at(C, tri[:, j], self.avg.T[:, :, None] * minv[:, j, None, :])
         self.vertex_lin = C.reshape(n, 2 * n)  # (n, 2n): shape^T (2, n) @ this -> M as (2, n, 2)
         self.QT_xy = np.ascontiguousarray(np.concatenate([Q[0::2].T, Q[1::2].T], axis=1))  # (np, 2n): x then y
+        # the whole composition in parameters: Fitter._compose takes p to p - J(p) dp with J linear in the
+        # shape, so in p: J(p) = J0 + sum_k p_k J_k (the tracker's plain steps use these two products)
+        Qr = Q.reshape(n, 2, -1)
+        VL = C  # (n, n, 2): vertex_lin as [v, i, b]
+        A = np.stack([np.einsum("mi,jib,ibl->jml", self.QT_xy[:, a * n:(a + 1) * n], VL, Qr) for a in range(2)])
+        self.compose_J0 = np.einsum("ja,ajml->ml", self.s0, A)
+        n_p = Q.shape[1]
+        self.compose_Jp = np.ascontiguousarray(np.einsum("jak,ajml->kml", Qr, A).reshape(n_p, n_p * n_p))
         # the warp's pixels as barycentric combinations of their triangle's 3 vertices, (3, P) each: the
         # positions under a shape are 3 gathers instead of a product with the dense (P, n) matrix (~1 MB)
         self.pix_vertex = np.ascontiguousarray(self.warp.triangles[self.warp.tri_index].T).astype(np.intp)
         self.pix_bary = np.ascontiguousarray(self.warp.bary.T).astype(np.float32)
+        # ... and, as positions are linear in the shape parameters (s = s0 + Q p), x + iy of every pixel is
+        # pix_s0 + pix_Q p: one (P, n_params) complex product for the tracker's plain steps
+        Qc = Q[0::2] + 1j * Q[1::2]  # (n, n_params)
+        s0c = self.s0[:, 0] + 1j * self.s0[:, 1]
+        bary = self.warp.bary.T
+        self.pix_Q = np.ascontiguousarray(sum(bary[k][:, None] * Qc[self.pix_vertex[k]] for k in range(3)),
+                                          np.complex64)
+        self.pix_s0 = np.ascontiguousarray(sum(bary[k] * s0c[self.pix_vertex[k]] for k in range(3)), np.complex64)
 
 
 def normalising_similarity(shape: np.ndarray, target: np.ndarray) -> np.ndarray:
