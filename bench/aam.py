@@ -4,8 +4,8 @@ On a generated demo project (tiny by default; --size demo for the demo resolutio
 the real footage's 720x1280: the demo stream upscaled 2x and re-encoded with the generator's codec, labels
 scaled with it) one AAM is built for a camera from ground-truth labels of extreme-pose and open-mouth frames,
 as the demo does. Then, on one core:
-  * ours: the tracker's frame-to-frame fit (tracking.aam.fit.Fitter: finest level, no cascade, the tracker's
-    iteration budget and tolerance), initialised from the previous frame's truth;
+  * ours: the tracker's frame-to-frame fit (tracking.aam.fit.Fitter.track: finest level, plain project-out
+    steps, the tracker's iteration budget and tolerance), initialised from the previous frame's truth;
   * reference: the same model fitted the straightforward way — skimage's PiecewiseAffineTransform +
     skimage.transform.warp each iteration and a least-squares solve of the projected steepest-descent
     images each iteration (no precomputed inverse Hessian), additive parameter update;
@@ -319,8 +319,7 @@ def main() -> None:
     fitter, opt = tracker.fitter, tracker.opt
 
     t0 = time.perf_counter()  # the tracker's frame-to-frame fit: finest level, no cascade, its budget and tolerance
-    ours = [fitter.fit(images[f], labels[f - 1], start_level=0, max_iters=(opt.track_iters,) * 4,
-                       tol_px=opt.track_tol_px, cascade=False).shape for f in frames]
+    ours = [fitter.track(images[f], labels[f - 1], opt.track_iters, opt.track_tol_px).shape for f in frames]
     t_ours = time.perf_counter() - t0
     e_ours = np.mean([np.linalg.norm(s - labels[f], axis=-1).mean() for s, f in zip(ours, frames)])
 

@@ -16,13 +16,15 @@ panel's corpus loading alone; plus the disk used. Results are merged into OUT/re
 so operations can be measured in separate runs and the table printed from all of them. Prints a table and
 each operation's growth exponent (log-log slope against hours).
 
---cluster: tracking-shaped tasks (per frame a warp, a projection onto appearance modes and a small solve,
-returning a stream's arrays, which the submitter writes to the store) through tracking.executor's Dask
-executor on a local cluster of 1, 2, 4 workers: throughput, and the projected wall time of the thesis
-corpus (7.8 M stream-frames) on 16 cores from the measured per-frame cost.
+--cluster: real tracking, the kernel `track` runs (app.jobs.track.track_stream_task: decode the H.264 stream,
+AAM fits, quality and re-detection; the submitter writes each stream to the store) on the streams of a tiny
+demo project (generated once at OUT/demo-tiny with an AAM per camera, or --project), through
+tracking.executor's Dask executor on a LocalCluster of each --workers size (or a running --scheduler):
+frames/s, efficiency per worker, where the time goes (decode, fit, quality/detection, the submitter's write,
+scheduling), and a projection to 16 and 64 cores from those parts naming what stops linear scaling.
 
 Usage: .venv/bin/python bench/scale.py --hours 0.1 0.5 1.5 6 --cameras 6 --out DIR [--json]
-       .venv/bin/python bench/scale.py --hours 0.5 --out DIR --cluster
+       .venv/bin/python bench/scale.py --cluster --workers 1 2 [--scheduler tcp://HOST:8786] [--json]
 """
 
 from __future__ import annotations
@@ -432,67 +434,118 @@ def table(results: dict[float, dict[str, Any]], ops: list[str]) -> str:
 
 
 # -- cluster ------------------------------------------------------------------------------------------
-def tracking_shaped_task(task: dict[str, Any]) -> dict[str, Any]:
-    """Per frame: warp a 96 x 96 patch, project it onto 20 appearance modes, solve a 6-parameter update (x3)."""
-    import cv2
+def demo_project(root: Path):
+    """A tiny demo project with an AAM per camera of subject A (annotated from its ground truth), generated
+    once at `root` (the real footage stand-in: rendered H.264 frames, as `headpose demo` makes them)."""
+    from app.demo.scoring.tracking import demo_annotation
+    from app.jobs.track import choose_training_frames
+    from capture import groundtruth
+    from capture.synthetic import generate
+    from tracking.annotations import annotate, build_camera_model
 
-    rng = np.random.default_rng(task["seed"])
-    n = int(task["frames"])
-    image = rng.integers(0, 255, (320, 180), dtype=np.uint8)
-    modes = rng.standard_normal((20, 96 * 96)).astype(np.float32)
-    sd = rng.standard_normal((96 * 96, 6)).astype(np.float32)
-    hess_inv = np.linalg.inv(sd.T @ sd)
-    lm = np.zeros((n, 68, 2), np.float32)
-    t0 = time.perf_counter()
-    for i in range(n):
-        p = np.zeros(6, np.float32)
-        for _ in range(3):
-            M = np.float32([[1 + p[0], p[1], 40 + p[4]], [p[2], 1 + p[3], 100 + p[5]]])
-            patch = cv2.warpAffine(image, M, (96, 96), flags=cv2.WARP_INVERSE_MAP).reshape(-1).astype(np.float32)
-            err = patch - modes.T @ (modes @ patch) / 9216.0
-            p -= 1e-6 * (hess_inv @ (sd.T @ err)).astype(np.float32)
-        lm[i] = p[4]
-    out = stream_result(lm, rng)
-    out["seconds"] = time.perf_counter() - t0
-    return out
+    if (root / "models" / "aam").is_dir():
+        return Project.open(root)
+    print(f"generating a tiny demo project at {root} ...", file=sys.stderr, flush=True)
+    project = generate(root, size="tiny", seed=0)
+    gt = groundtruth.load(project.root)
+    take = sorted(project.config.takes)[0]
+    cams = ["A_left", "A_centre", "A_right"]
+    for cam in cams:
+        labels, usable = demo_annotation(gt, take, cam, "A")
+        for fr in choose_training_frames(gt.pose[take]["A"], usable, 6, labels, 3):
+            annotate(project, take, cam, fr, labels[fr], len(labels))
+    project.checkpoint()
+    for cam in cams:
+        build_camera_model(project, cam)
+    return project
 
 
-def cluster_bench(root: Path, workers_list: list[int], frames_per_task: int) -> dict[str, Any]:
-    """Throughput of tracking-shaped tasks through the Dask executor against the number of local workers."""
-    from dask.distributed import LocalCluster
+def cluster_bench(project_root: Path, workers_list: list[int], repeats: int,
+                  scheduler: str | None = None) -> dict[str, Any]:
+    """Real tracking through dask.distributed: app.jobs.track's own kernel (decode, AAM fits, quality, the
+    submitter's store write) on a LocalCluster of each size in `workers_list` (or at `scheduler`)."""
+    from app.jobs.track import stream_tasks, stream_worker_init, track_stream_task, write_stream
+    from tracking.executor import DaskExecutor, local_cluster
 
-    from app.jobs.track import write_stream
-    from tracking.executor import DaskExecutor
-
-    project = Project.open(root)
-    takes = sorted(project.config.takes)
-    cams = project.config.rig.camera_names()
+    project = demo_project(project_root)
+    base = [t for t in stream_tasks(project) if (project_root / "models" / "aam" / f"{t['camera']}.h5").is_file()]
     rows = []
-    for n in workers_list:
-        tasks = [{"take": takes[i % len(takes)], "camera": cams[i % len(cams)], "frames": frames_per_task, "seed": i}
-                 for i in range(max(2 * n, 4))]
-        busy: list[float] = []
-        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
-            def on_result(task, result, error, busy=busy):
-                if error is not None:
-                    raise error
-                busy.append(result["seconds"])
-                with project.store.transaction() as f:  # the submitter writes, as the tracking job does
-                    write_stream(f, task["take"], task["camera"], result, overwrite_edits=True)
+    for n in ([0] if scheduler else workers_list):
+        tasks = [dict(t) for _ in range(max(repeats, 1)) for t in base]
+        got: list[dict[str, float]] = []
+        write_s = [0.0]
+
+        def on_result(task, result, error, got=got, write_s=write_s):
+            if error is not None:
+                raise error
+            got.append({k: float(result[k]) for k in ("seconds", "fit_seconds", "decode_seconds", "frames")})
+            t = time.perf_counter()
+            with project.store.transaction() as f:  # the submitter writes, as the tracking job does
+                write_stream(f, task["take"], task["camera"], result, overwrite_edits=True)
+            write_s[0] += time.perf_counter() - t
+
+        if scheduler:
+            address, cl = scheduler, None
+        else:
+            cl = local_cluster(n)
+            address = cl.scheduler_address
+        try:
+            ex = DaskExecutor(address, initializer=stream_worker_init)
+            if cl is None:
+                from dask.distributed import Client
+
+                with Client(address, timeout=20) as c:
+                    n = len(c.scheduler_info()["workers"])
             t0 = time.perf_counter()
-            DaskExecutor(cl.scheduler_address).run(tracking_shaped_task, tasks, on_result)
+            ex.run(track_stream_task, tasks, on_result)
             wall = time.perf_counter() - t0
-        frames = frames_per_task * len(tasks)
-        per_frame_s = float(np.sum(busy) / frames)
-        rows.append({"workers": n, "frames": frames, "wall_s": wall, "frames_per_s": frames / wall,
-                     "per_frame_cpu_s": per_frame_s})
-        print(f"  {n} workers: {frames / wall:8.1f} frames/s  ({frames} frames in {wall:.1f} s; "
-              f"{per_frame_s * 1e3:.2f} ms per frame in a worker)", flush=True)
-    one = rows[0]["per_frame_cpu_s"]
-    projected_h = THESIS_STREAM_FRAMES * one / 16 / 3600
-    print(f"  projection: {THESIS_STREAM_FRAMES / 1e6:.1f} M stream-frames x {one * 1e3:.2f} ms / 16 cores "
-          f"= {projected_h:.2f} h (per-frame cost measured with one worker; assumes 16 busy workers)")
-    return {"rows": rows, "projected_hours_16_cores": projected_h, "per_frame_s": one}
+        finally:
+            if cl is not None:
+                cl.close()
+        frames = sum(g["frames"] for g in got)
+        busy = sum(g["seconds"] for g in got)
+        fit = sum(g["fit_seconds"] for g in got)
+        decode = sum(g["decode_seconds"] for g in got)
+        parts = {"decode_s": decode, "fit_s": fit, "quality_detect_s": busy - fit - decode, "write_s": write_s[0],
+                 "scheduling_s": max(wall * n - busy - write_s[0], 0.0)}
+        rows.append({"workers": n, "frames": int(frames), "tasks": len(tasks), "wall_s": wall,
+                     "frames_per_s": frames / wall, "worker_s_per_frame": busy / frames,
+                     "write_s_per_frame": write_s[0] / frames,
+                     "scheduling_s_per_task": parts["scheduling_s"] / len(tasks),
+                     "time_s": parts})
+        print(f"  {n} workers: {frames / wall:8.1f} frames/s ({int(frames)} frames, {len(tasks)} streams, "
+              f"{wall:.1f} s);"
+              f" per frame {busy / frames * 1e3:.2f} ms in a worker (decode {decode / frames * 1e3:.2f}, fit "
+              f"{fit / frames * 1e3:.2f}), write {write_s[0] / frames * 1e3:.3f} ms; scheduling "
+              f"{parts['scheduling_s']:.1f} worker-s", flush=True)
+    one = rows[0]
+    for r in rows:
+        r["efficiency_per_worker"] = r["frames_per_s"] / r["workers"] / (one["frames_per_s"] / one["workers"])
+        r["speedup_vs_first"] = r["frames_per_s"] / one["frames_per_s"]
+    proj = projection(rows[-1])
+    load = os.getloadavg()
+    print(f"  load average {load[0]:.1f}; " + "; ".join(
+        f"{c} cores: {p['frames_per_s']:.0f} frames/s, 6 h shoot {p['hours_for_thesis_corpus']:.2f} h "
+        f"(limit: {p['limit']})" for c, p in proj.items()), flush=True)
+    return {"kernel": "aam", "rows": rows, "projection": proj, "load_average": load[0],
+            "cpu_count": os.cpu_count()}
+
+
+def projection(row: dict[str, Any], cores=(16, 64)) -> dict[int, dict[str, Any]]:
+    """Frames/s on more cores from the measured parts: workers scale linearly until the one submitter's store
+    writes (serial) or the scheduler's per-task cost saturate, whichever comes first."""
+    frames_per_task = row["frames"] / row["tasks"]
+    out = {}
+    for c in cores:
+        workers = c / row["worker_s_per_frame"]
+        writer = 1.0 / max(row["write_s_per_frame"], 1e-12)
+        sched = frames_per_task / max(row["scheduling_s_per_task"], 1e-6) * c  # overhead paid per worker
+        fps = min(workers, writer)
+        limit = "workers (CPU)" if workers <= writer else "the submitter's store writer"
+        fps = 1.0 / (1.0 / fps + 1.0 / sched)
+        out[c] = {"frames_per_s": fps, "hours_for_thesis_corpus": THESIS_STREAM_FRAMES / fps / 3600,
+                  "limit": limit, "writer_frames_per_s": writer}
+    return out
 
 
 def main() -> None:
@@ -503,9 +556,10 @@ def main() -> None:
     ap.add_argument("--ops", nargs="+", default=list(OPS), choices=OPS)
     ap.add_argument("--build-only", action="store_true", help="build the projects, measure nothing")
     ap.add_argument("--keep-all", action="store_true", help="keep every size's project (default: the largest)")
-    ap.add_argument("--cluster", action="store_true", help="the Dask throughput run instead of the store run")
-    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
-    ap.add_argument("--frames-per-task", type=int, default=400)
+    ap.add_argument("--cluster", action="store_true", help="real AAM tracking through Dask instead of the store run")
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--scheduler", help="--cluster: a running dask scheduler (tcp://host:8786), not LocalClusters")
+    ap.add_argument("--repeats", type=int, default=2, help="--cluster: each demo stream tracked this many times")
     ap.add_argument("--interleave", type=int, metavar="ROUNDS",
                     help="build (or --reuse) every size first, then measure sizes alternately, best of ROUNDS")
     ap.add_argument("--reuse", action="store_true", help="measure projects already built at OUT/<hours>h")
@@ -515,6 +569,11 @@ def main() -> None:
     args = ap.parse_args()
     if args.op:
         child(args.op, args.project)
+        return
+    if args.cluster:
+        res = cluster_bench(args.project or args.out / "demo-tiny", args.workers, args.repeats, args.scheduler)
+        if args.json:
+            print(json.dumps(res, indent=1))
         return
     results: dict[float, dict[str, Any]] = {}
     hours = sorted(args.hours)
@@ -541,13 +600,11 @@ def main() -> None:
         results[h] = {**size, "build_s": time.perf_counter() - t0, **sizes_gb(root)}
         print(f"{h:g} h: {size['takes']} takes, {size['stream_frames']} stream-frames, "
               f"{results[h]['disk_gb']:.2f} GB, built in {results[h]['build_s']:.1f} s", flush=True)
-        if args.cluster:
-            results[h]["cluster"] = cluster_bench(root, args.workers, args.frames_per_task)
-        elif not args.build_only:
+        if not args.build_only:
             results[h]["ops"] = measure(root, args.ops)
         if h != hours[-1] and not args.keep_all:
             shutil.rmtree(root)
-    if not args.cluster and not args.build_only:
+    if not args.build_only:
         print(table(results, args.ops))
     if args.json:
         print(json.dumps({str(h): r for h, r in results.items()}, indent=1))
