@@ -4,14 +4,20 @@ Splits: utterances are grouped by their utterance id (the speaker row and the li
 share audio, so they always share a split). The held-out test groups are drawn first, uniformly at random
 over the whole corpus (seeded), and depend only on the seed and the set of ids; the rest is then split
 90 % train / 10 % validation. Scalers (mean/std per stream) are fitted on the train split only.
+
+Export streams: `CorpusWriter` writes each utterance as it is added and keeps only running statistics for
+the scalers (count, mean and centred sum of squares per column, merged pairwise as Chan, Golub and LeVeque
+do), so a caller that adds utterances take by take holds one take's features at a time; `export` is that
+writer over a list.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -85,51 +91,117 @@ def fit_scalers(items: list[CorpusItem]) -> dict[str, tuple[np.ndarray, np.ndarr
     return out
 
 
-def export(path: str | os.PathLike, items: list[CorpusItem], *, seed: int, provenance: dict[str, Any],
-           fps: str = THESIS_RATE, audio_rate_hz: int = 16000) -> Path:
-    """Write the corpus HDF5 (atomically: a temporary file renamed into place)."""
-    path = Path(path)
-    if not items:
-        raise InputError("no utterances to export", hint="check the utterance table and exclusions")
-    for it in items:
-        for name, a in it.streams.items():
-            if len(a) != it.frames:
-                raise InputError(f"utterance {it.uid}: stream {name} has {len(a)} frames, expected {it.frames}")
-            if np.asarray(a).dtype.kind == "f" and not np.isfinite(a).all():
-                raise InputError(f"utterance {it.uid}: stream {name} has missing (NaN) frames",
-                                 hint="leave the utterance out or fill its gaps before export")
-    scalers = fit_scalers(items)
-    with new_h5(path) as f:
+class RunningStats:
+    """Per-column count, mean and centred sum of squares of 2-D blocks, merged pairwise (Chan et al. 1979):
+    the same mean and (population) std as np.mean / np.std over the concatenated blocks, in float64."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.mean: np.ndarray | None = None
+        self.m2: np.ndarray | None = None
+
+    def add(self, block: np.ndarray) -> None:
+        """Merge a block (frames x columns) into the statistics."""
+        x = np.asarray(block, np.float64).reshape(len(block), -1)
+        if len(x) == 0:
+            return
+        n_b, mean_b = len(x), x.mean(0)
+        m2_b = ((x - mean_b) ** 2).sum(0)
+        if self.n == 0:
+            self.n, self.mean, self.m2 = n_b, mean_b, m2_b
+            return
+        n = self.n + n_b
+        d = mean_b - self.mean
+        self.mean = self.mean + d * (n_b / n)
+        self.m2 = self.m2 + m2_b + d * d * (self.n * n_b / n)
+        self.n = n
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, std) as float32."""
+        return self.mean.astype(np.float32), np.sqrt(self.m2 / self.n).astype(np.float32)
+
+
+class CorpusWriter:
+    """Writes a corpus HDF5 utterance by utterance (into a temporary file renamed into place on `close`);
+    scalers come from running statistics of the train utterances, so nothing but one utterance is held."""
+
+    def __init__(self, f: h5py.File, *, seed: int, provenance: dict[str, Any], fps: str = THESIS_RATE,
+                 audio_rate_hz: int = 16000) -> None:
+        self.f = f
         f.attrs["schema_version"] = SCHEMA_VERSION
         f.attrs["fps"] = fps
         f.attrs["audio_rate_hz"] = audio_rate_hz
         f.attrs["seed"] = int(seed)
         f.attrs["provenance"] = json.dumps({**provenance, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                                    time.gmtime())})
-        ug = f.create_group("utterances")
-        for it in items:
-            g = ug.create_group(it.uid)
-            for k in ("subject", "role", "voice", "take", "transcript", "split", "group"):
-                g.attrs[k] = getattr(it, k)
-            g.attrs["start_frame"] = it.start_frame
-            g.attrs["end_frame"] = it.end_frame
-            for name, a in it.streams.items():
-                dt = np.uint8 if name == "phones" else np.float32
-                g.create_dataset(name, data=np.asarray(a, dt), compression="gzip", compression_opts=1)
-            if it.audio is not None:
-                g.create_dataset("audio", data=np.asarray(it.audio, np.float32), compression="gzip",
-                                 compression_opts=1)
-        write_index(f, items)
+        self.ug = f.create_group("utterances")
+        self.rows: list[CorpusItem] = []  # metadata only (no streams, no audio): the index and the splits
+        self.stats: dict[str, RunningStats] = {}
+
+    def add(self, it: CorpusItem) -> None:
+        """Check and write one utterance; its streams count towards the scalers when it is in train."""
+        for name, a in it.streams.items():
+            if len(a) != it.frames:
+                raise InputError(f"utterance {it.uid}: stream {name} has {len(a)} frames, expected {it.frames}")
+            if np.asarray(a).dtype.kind == "f" and not np.isfinite(a).all():
+                raise InputError(f"utterance {it.uid}: stream {name} has missing (NaN) frames",
+                                 hint="leave the utterance out or fill its gaps before export")
+        g = self.ug.create_group(it.uid)
+        for k in ("subject", "role", "voice", "take", "transcript", "split", "group"):
+            g.attrs[k] = getattr(it, k)
+        g.attrs["start_frame"] = it.start_frame
+        g.attrs["end_frame"] = it.end_frame
+        for name, a in it.streams.items():
+            dt = np.uint8 if name == "phones" else np.float32
+            g.create_dataset(name, data=np.asarray(a, dt), compression="gzip", compression_opts=1)
+            if it.split == "train" and name in STREAMS:
+                self.stats.setdefault(name, RunningStats()).add(a)
+        if it.audio is not None:
+            g.create_dataset("audio", data=np.asarray(it.audio, np.float32), compression="gzip",
+                             compression_opts=1)
+        self.rows.append(CorpusItem(it.uid, it.group, it.subject, it.role, it.voice, it.take, it.start_frame,
+                                    it.end_frame, it.transcript, split=it.split))
+
+    def finish(self) -> None:
+        """Write the index, the splits, the scalers and the phone labels (refused when nothing was added or
+        the train split is empty)."""
+        if not self.rows:
+            raise InputError("no utterances to export", hint="check the utterance table and exclusions")
+        if not any(it.split == "train" for it in self.rows):
+            raise InputError("the train split is empty", hint="add utterances or lower the held-out fractions")
+        f = self.f
+        write_index(f, self.rows)
         sg = f.create_group("splits")
         for s in SPLITS:
-            sg.create_dataset(s, data=np.array([it.uid for it in items if it.split == s],
+            sg.create_dataset(s, data=np.array([it.uid for it in self.rows if it.split == s],
                                                dtype=h5py.string_dtype()))
         sc = f.create_group("scalers")
-        for name, (m, sd) in scalers.items():
-            g = sc.create_group(name)
-            g.create_dataset("mean", data=m)
-            g.create_dataset("std", data=sd)
+        for name in STREAMS:
+            if name in self.stats:
+                m, sd = self.stats[name].result()
+                g = sc.create_group(name)
+                g.create_dataset("mean", data=m)
+                g.create_dataset("std", data=sd)
         f.create_dataset("phone_labels", data=np.array(PHONE_LABELS, dtype=h5py.string_dtype()))
+
+
+@contextlib.contextmanager
+def corpus_writer(path: str | os.PathLike, **kwargs: Any) -> Iterator[CorpusWriter]:
+    """A CorpusWriter on a new file at `path`, committed (renamed into place) only when the block succeeds."""
+    with new_h5(path) as f:
+        w = CorpusWriter(f, **kwargs)
+        yield w
+        w.finish()
+
+
+def export(path: str | os.PathLike, items: Iterable[CorpusItem], *, seed: int, provenance: dict[str, Any],
+           fps: str = THESIS_RATE, audio_rate_hz: int = 16000) -> Path:
+    """Write the corpus HDF5 (atomically: a temporary file renamed into place), utterance by utterance:
+    `items` may be a generator that makes each utterance only when it is written."""
+    path = Path(path)
+    with corpus_writer(path, seed=seed, provenance=provenance, fps=fps, audio_rate_hz=audio_rate_hz) as w:
+        for it in items:
+            w.add(it)
     return path
 
 
