@@ -64,12 +64,14 @@ def _kill_and_check(args: list[str], expect: int, start_s: float) -> None:
             proc.kill()
 
 
+CAMERAS = ["--camera", "A_left", "--camera", "A_centre", "--camera", "A_right"]  # the fixture's models
+
+
 def test_kill_9_of_track_workers_leaves_no_worker(tracked_tiny_demo):
-    _kill_and_check(["track", str(tracked_tiny_demo.root), "--workers", "2", "--overwrite-edits"],
-                    2, 120)
+    _kill_and_check(["track", str(tracked_tiny_demo.root), "--workers", "2", *CAMERAS], 2, 120)
 
 
 def test_kill_9_of_track_on_a_local_dask_cluster_leaves_no_worker(tracked_tiny_demo):
     pytest.importorskip("dask.distributed")
     # two nannies and their two workers below the track process
-    _kill_and_check(["track", str(tracked_tiny_demo.root), "--scheduler", "local:2"], 4, 180)
+    _kill_and_check(["track", str(tracked_tiny_demo.root), "--scheduler", "local:2", *CAMERAS], 4, 180)

@@ -220,74 +220,97 @@ def utterance_rows(project: Project, gt: Any) -> list[dict[str, Any]]:
 
 
 def build_items(project: Project, ctx: JobContext, st: dict[str, Any], gt: Any = None) -> tuple[list, dict[str, Any]]:
-    """Curated CorpusItems and a report (frames match, phones mapped); `gt`: a demo's ground truth, or None."""
+    """Curated CorpusItems and a report (frames match, phones mapped); `gt`: a demo's ground truth, or None.
+    (All in memory: the export streams them with plan_items + iter_items instead.)"""
+    plan, report = plan_items(project, st, gt)
+    items = list(iter_items(project, ctx, st, gt, plan, report))
+    return items, finish_report(ctx, report)
+
+
+def plan_items(project: Project, st: dict[str, Any], gt: Any = None) -> tuple[dict[str, list], dict[str, Any]]:
+    """First pass, statistics only (no audio): per take, the utterance pieces the corpus will hold,
+    (row, voice, first frame, end frame, uid suffix), from the pose where it was reconstructed."""
+    rows = [r for r in utterance_rows(project, gt) if r["role"] in st["roles"]]
+    no_pose = missing_pose_note(project, {(r["take"], r["subject"]) for r in rows}, st)
+    report: dict[str, Any] = {"match": [], "mapped": [], "unmapped": set(), "dropped": [], "split_up": [],
+                              "no_pose": no_pose}
+    plan: dict[str, list] = {t: [] for t in sorted({r["take"] for r in rows})}
+    for take in plan:
+        motion: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # this take's only
+        n = int(project.config.takes[take].frames)
+        for r in (r for r in rows if r["take"] == take):
+            if no_pose is None and r["subject"] not in motion:
+                motion[r["subject"]] = take_motion(project, take, r["subject"], st, gt)
+            pose, pca = motion.get(r["subject"], (None, None))
+            a, b = int(r["start_frame"]), int(r["end_frame"])
+            a, b = max(0, a), min(n, b, n if pose is None else len(pose))
+            if b - a < 2:
+                continue
+            pieces = [(0, b - a)] if pose is None else valid_pieces(pose[a:b], pca[a:b], int(st["max_gap_frames"]),
+                                                                    int(st["min_piece_frames"]))
+            if not pieces:  # no stretch of it was reconstructed: never hand NaN downstream
+                report["dropped"].append(r["id"] + "-" + r["subject"])
+                continue
+            for k, (pa, pb) in enumerate(pieces):
+                suffix = "" if len(pieces) == 1 and (pa, pb) == (0, b - a) else f"-p{k + 1}"
+                if suffix:
+                    report["split_up"].append(r["id"] + "-" + r["subject"])
+                plan[take].append((r, r.get("voice") or r["subject"], a + pa, a + pb, suffix))
+    return plan, report
+
+
+def iter_items(project: Project, ctx: JobContext, st: dict[str, Any], gt: Any, plan: dict[str, list],
+               report: dict[str, Any], splits: dict[str, str] | None = None):
+    """Second pass: the planned CorpusItems take by take (that take's audio, features and pose only are held),
+    each with its split from `splits` (group -> split) when given; fills the report's per-take counts."""
     from learning.corpus import CorpusItem
     from learning.features.audio import SAMPLE_RATE_HZ
 
-    rows = [r for r in utterance_rows(project, gt) if r["role"] in st["roles"]]
-    takes = sorted({r["take"] for r in rows})
-    feats: dict[tuple[str, str], dict[str, np.ndarray]] = {}
-    audio: dict[tuple[str, str], np.ndarray] = {}
-    match, mapped, unmapped = [], [], set()
     subjects = [s.name for s in project.config.rig.subjects]
-    for i, take in enumerate(takes):
-        ctx.report(i / max(len(takes), 1), f"features {take}")
+    fps = project.config.rig.frame_rate
+    gap = int(st["max_gap_frames"])
+    for i, (take, pieces) in enumerate(plan.items()):
+        ctx.report(i / max(len(plan), 1), f"features {take}")
         n = int(project.config.takes[take].frames)
+        feats: dict[str, dict[str, np.ndarray]] = {}
+        audio: dict[str, np.ndarray] = {}
         for s in subjects:
             x = take_audio(project, take, s, gt)
-            f = take_features(x, n, st["preset"], project.config.rig.frame_rate)
+            f = take_features(x, n, st["preset"], fps)
             oh, frac, bad = take_phones(project, take, s, n, st)
             f["phones"] = oh
-            feats[(take, s)], audio[(take, s)] = f, x
-            match.append(all(len(v) == n for v in f.values()))
-            mapped.append(frac)
-            unmapped.update(bad)
-    no_pose = missing_pose_note(project, {(r["take"], r["subject"]) for r in rows}, st)
-    fps = project.config.rig.frame_rate
-    motion: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
-    items = []
-    dropped: list[str] = []
-    split_up: list[str] = []
-    for r in rows:
-        key = (r["take"], r["subject"])
-        if no_pose is None and key not in motion:
-            motion[key] = take_motion(project, r["take"], r["subject"], st, gt)
-        pose, pca = motion.get(key, (None, None))
-        voice = r.get("voice") or r["subject"]
-        a, b = int(r["start_frame"]), int(r["end_frame"])
-        n = int(project.config.takes[r["take"]].frames)
-        a, b = max(0, a), min(n, b, n if pose is None else len(pose))
-        if b - a < 2:
-            continue
-        gap = int(st["max_gap_frames"])
-        pieces = [(0, b - a)] if pose is None else valid_pieces(pose[a:b], pca[a:b], gap,
-                                                                int(st["min_piece_frames"]))
-        if not pieces:  # no stretch of it was reconstructed: never hand NaN downstream
-            dropped.append(r["id"] + "-" + r["subject"])
-            continue
-        x = audio[(r["take"], voice)]
-        for k, (pa, pb) in enumerate(pieces):
-            fa, fb = a + pa, a + pb
-            streams = {name: v[fa:fb] for name, v in feats[(r["take"], voice)].items()}
-            if pose is not None:
+            feats[s], audio[s] = f, x
+            report["match"].append(all(len(v) == n for v in f.values()))
+            report["mapped"].append(frac)
+            report["unmapped"].update(bad)
+        motion: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for r, voice, fa, fb, suffix in pieces:
+            streams = {name: v[fa:fb] for name, v in feats[voice].items()}
+            if report["no_pose"] is None:
+                if r["subject"] not in motion:
+                    motion[r["subject"]] = take_motion(project, take, r["subject"], st, gt)
+                pose, pca = motion[r["subject"]]
                 streams["pose"], _ = fill_short_gaps(pose[fa:fb], gap)
                 streams["pca"], _ = fill_short_gaps(pca[fa:fb], gap)
             s0, s1 = (int(round(t * SAMPLE_RATE_HZ / fps)) for t in (fa, fb))
-            suffix = "" if len(pieces) == 1 and (pa, pb) == (0, b - a) else f"-p{k + 1}"
-            if suffix:
-                split_up.append(r["id"] + "-" + r["subject"])
-            items.append(CorpusItem(f"{r['id']}-{r['subject']}-{r['role']}{suffix}", r["id"], r["subject"],
-                                    r["role"], voice, r["take"], fa, fb, r.get("transcript", ""), streams, x[s0:s1]))
-    report = {"feature_frames_match": float(np.mean(match)) if match else 0.0,
-              "phones_mapped_fraction": float(np.mean(mapped)) if mapped else 0.0,
-              "unmapped_phones": sorted(unmapped), "dropped_missing_pose": dropped,
-              "split_at_missing_pose": sorted(set(split_up)), "pose": no_pose is None,
+            yield CorpusItem(f"{r['id']}-{r['subject']}-{r['role']}{suffix}", r["id"], r["subject"], r["role"],
+                             voice, take, fa, fb, r.get("transcript", ""), streams, audio[voice][s0:s1],
+                             split=(splits or {}).get(r["id"], ""))
+
+
+def finish_report(ctx: JobContext, rep: dict[str, Any]) -> dict[str, Any]:
+    """The export report from the passes' counts (and the job events for what was left out)."""
+    no_pose = rep["no_pose"]
+    report = {"feature_frames_match": float(np.mean(rep["match"])) if rep["match"] else 0.0,
+              "phones_mapped_fraction": float(np.mean(rep["mapped"])) if rep["mapped"] else 0.0,
+              "unmapped_phones": sorted(rep["unmapped"]), "dropped_missing_pose": rep["dropped"],
+              "split_at_missing_pose": sorted(set(rep["split_up"])), "pose": no_pose is None,
               "notes": [] if no_pose is None else [no_pose]}
     if no_pose is not None:
         ctx.event(stage=STAGE, note=no_pose)
-    if dropped:
-        ctx.event(stage=STAGE, dropped_missing_pose=dropped)
-    return items, report
+    if rep["dropped"]:
+        ctx.event(stage=STAGE, dropped_missing_pose=rep["dropped"])
+    return report
 
 
 def valid_pieces(pose: np.ndarray, pca: np.ndarray, max_gap: int, min_frames: int) -> list[tuple[int, int]]:
@@ -333,23 +356,28 @@ def export_corpus(project: Project, ctx: JobContext, *, out: str | Path | None =
     from learning.corpus import assign_splits, export, info
 
     st = settings(project, **overrides)
-    items, report = build_items(project, ctx.sub(0.0, 0.8), st, truth)
-    splits = assign_splits([it.group for it in items], int(st["seed"]), st["test_fraction"],
-                           st["val_fraction"])
-    for it in items:
-        it.split = splits[it.group]
-    ctx.report(0.85, "writing corpus")
+    plan, rep = plan_items(project, st, truth)  # statistics only: which pieces, so the splits come first
+    splits = assign_splits([r["id"] for pieces in plan.values() for r, *_ in pieces], int(st["seed"]),
+                           st["test_fraction"], st["val_fraction"])
     out = Path(out) if out else project.root / CORPUS
     provenance = {"stage": STAGE, "project": str(project.root), "pose_source": st["pose_source"],
                   "preset": st["preset"], "seed": int(st["seed"]), "max_gap_frames": int(st["max_gap_frames"]),
-                  "dropped_missing_pose": report["dropped_missing_pose"],
-                  "split_at_missing_pose": report["split_at_missing_pose"],
-                  **({} if report["pose"] else {"no_pose": report["notes"][0]}),
+                  "dropped_missing_pose": rep["dropped"], "split_at_missing_pose": sorted(set(rep["split_up"])),
+                  **({} if rep["no_pose"] is None else {"no_pose": rep["no_pose"]}),
                   "test_fraction": st["test_fraction"], "val_fraction": st["val_fraction"]}
-    export(out, items, seed=int(st["seed"]), provenance=provenance, fps=project.config.rig.fps)
+    n_items = [0]
+
+    def counted(items):
+        for it in items:
+            n_items[0] += 1
+            yield it
+    # utterance by utterance into the file: one take's features in memory at a time
+    export(out, counted(iter_items(project, ctx.sub(0.0, 0.95), st, truth, plan, rep, splits)),
+           seed=int(st["seed"]), provenance=provenance, fps=project.config.rig.fps)
+    report = finish_report(ctx, rep)
     ctx.report(1.0, "corpus written")
     summary = info(out)
-    res = {"corpus": str(out), "utterances": len(items), "frames": summary["frames"],
+    res = {"corpus": str(out), "utterances": n_items[0], "frames": summary["frames"],
            "splits": summary["splits"], **report}
     save_record(project, "corpus", Result(**res))
     return res
