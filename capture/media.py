@@ -19,7 +19,6 @@ import av
 import cv2
 import numpy as np
 import soundfile as sf
-from scipy.signal import resample_poly
 
 from capture.rates import RATES, as_fraction
 from geometry.errors import InputError
@@ -455,6 +454,8 @@ def resample(samples: np.ndarray, rate: int, target_rate: int) -> np.ndarray:
     """Polyphase resampling (scipy.signal.resample_poly) from `rate` to `target_rate` Hz."""
     if rate == target_rate:
         return np.asarray(samples, np.float32)
+    from scipy.signal import resample_poly  # imported here: scipy.signal costs seconds, most readers need none
+
     ratio = Fraction(target_rate, rate)
     return resample_poly(samples, ratio.numerator, ratio.denominator).astype(np.float32)
 

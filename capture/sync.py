@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
-from scipy.signal import fftconvolve
 
 from capture.timecode import to_frames
 
@@ -35,6 +34,8 @@ def audio_offset(reference: np.ndarray, signal: np.ndarray, rate: int, max_lag_s
     """
     ref = _whiten(np.asarray(reference, np.float64))
     sig = _whiten(np.asarray(signal, np.float64))
+    from scipy.signal import fftconvolve  # imported here: scipy.signal takes seconds to import
+
     corr = fftconvolve(ref, sig[::-1], mode="full")  # index k <-> lag k - (len(sig) - 1)
     lags = np.arange(corr.size) - (sig.size - 1)
     keep = np.abs(lags) <= int(max_lag_s * rate)

@@ -8,7 +8,6 @@ filter are left unchanged.
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
 
 from geometry.errors import InputError
 
@@ -20,6 +19,8 @@ def lowpass(x: np.ndarray, cutoff_hz: float, fps: float, order: int = 4) -> np.n
     if not 0 < cutoff_hz < nyq:
         raise InputError(f"smoothing cut-off {cutoff_hz} Hz must be between 0 and {nyq:.2f} Hz "
                          "(half the frame rate)")
+    from scipy.signal import butter, sosfiltfilt  # imported here: scipy.signal takes seconds to import
+
     sos = butter(order, cutoff_hz / nyq, output="sos")
     out = x.copy()
     flat = out.reshape(x.shape[0], -1)

@@ -59,16 +59,18 @@ def pose_stats(project: Project, truth: Any = None) -> dict[str, dict[str, dict[
     if not rows:
         return {}
     out: dict[str, dict] = {}
+    roles = ("speaker", "listener")
     for s in [s.name for s in project.config.rig.subjects]:
-        for role in ("speaker", "listener"):
-            chunks = []
-            for t in project.config.takes:
-                pose = project.store.array(f"takes/{t}/{s}/pose")
-                if pose is None and truth is not None and t in truth.pose:
-                    pose = truth.pose[t][s]
-                if pose is not None:
-                    chunks.append(pose[role_frames(rows, t, s, role, len(pose))])
-            stats = axis_stats(np.concatenate(chunks)) if chunks else {}
+        chunks: dict[str, list[np.ndarray]] = {role: [] for role in roles}
+        for t in project.config.takes:  # each take's pose read once, for both roles
+            pose = project.store.array(f"takes/{t}/{s}/pose")
+            if pose is None and truth is not None and t in truth.pose:
+                pose = truth.pose[t][s]
+            if pose is not None:
+                for role in roles:
+                    chunks[role].append(pose[role_frames(rows, t, s, role, len(pose))])
+        for role in roles:
+            stats = axis_stats(np.concatenate(chunks[role])) if chunks[role] else {}
             if stats:
                 out.setdefault(s, {})[role] = stats
     return out
