@@ -134,39 +134,39 @@ def test_fused_fit_error_equals_the_residual_vectors_norm(synth):
                     np.testing.assert_allclose(fused, explicit, atol=1e-4 * np.abs(explicit).max())
 
 
-def _plain_reference(fitter, img, init, iters, tol_px):
-    """The plain project-out fit written out with the fitter's own pieces (_sample, R, _compose)."""
-    from tracking.aam.model import apply_affine, canvas, invert_affine
 
-    feats, A = canvas(fitter.model, img, init, n_levels=1)
-    lv, b = fitter.levels[0], fitter.bufs[0]
-    b.shape[...] = apply_affine(A, init)
-    fitter._project(lv, b)
-    for _it in range(1, iters + 1):
-        fitter._sample(lv, b, feats[0])
-        resid = b.sample.reshape(-1).astype(float) - lv.a0
-        b.dp64[...] = lv.R.astype(float) @ resid
-        fitter._compose(lv, b)
-        if float(b.delta @ b.delta) < tol_px ** 2 * len(lv.s0):
-            break
-    return apply_affine(invert_affine(A), b.shape), _it
+def test_tracking_fit_equals_the_guarded_finest_level_fit(synth):
+    """Fitter.track (positions and compositions straight from the parameters) gives the guarded fit's
+    answer at the finest level, for grey and gradient-orientation models; its two products equal the
+    vertex-based sampling and composition."""
+    from tracking.aam.model import apply_affine, canvas
 
-
-def test_tracking_fit_equals_plain_project_out_steps(synth):
-    """Fitter.track (positions and composition straight from the parameters) takes the same steps as the
-    plain project-out loop through the mesh vertices, for grey and gradient-orientation models."""
     images, shapes, model = synth
     igo = build(images[:12], shapes[:12], markup=IBUG68, levels=1, ref_width_px=70, features="igo",
                 cascade_stages=(0,))
     rng = np.random.default_rng(5)
     for m in (model, igo):
         fitter = Fitter(m, refine="project-out")
-        lv = fitter.levels[0]
+        lv, b = fitter.levels[0], fitter.bufs[0]
         np.testing.assert_allclose(lv.Q.T @ lv.Q, np.eye(lv.n_params), atol=1e-9)  # |Q dp| = |dp|
         for img, gt in zip(images[12:16], shapes[12:16], strict=True):
             init = perturb(gt, 0.02, rng)
-            want, n_it = _plain_reference(fitter, img, init, 12, 0.1)
-            r = fitter.track(img, init, 12, 0.1)
-            assert r.iterations == n_it
-            np.testing.assert_allclose(r.shape, want, atol=2e-3)
-            assert np.isfinite(r.error) and r.error == pytest.approx(fitter._fused(lv, fitter.bufs[0]), rel=1e-6)
+            want = fitter.fit(img, init, start_level=0, max_iters=(12,) * 4, tol_px=0.1, cascade=False)
+            got = fitter.track(img, init, 12, 0.1)
+            assert got.iterations == want.iterations and got.kept_start == want.kept_start
+            np.testing.assert_allclose(got.shape, want.shape, atol=2e-3)
+            assert got.error == pytest.approx(want.error, rel=1e-5)
+            feats, A = canvas(m, img, init, n_levels=1)
+            b.shape[...] = apply_affine(A, init)
+            fitter._project(lv, b)
+            fitter._sample(lv, b, feats[0])
+            by_vertex = b.sample.copy()
+            fitter._sample_p(lv, b, feats[0])
+            np.testing.assert_allclose(b.sample, by_vertex, atol=1e-2)
+            b.dp64[...] = rng.normal(0, 0.5, lv.n_params)
+            p0 = b.p.copy()
+            fitter._compose(lv, b)
+            p_vertex = b.p.copy()
+            b.p[...] = p0
+            fitter._compose_p(lv, b)
+            np.testing.assert_allclose(b.p, p_vertex, atol=1e-9)

@@ -87,7 +87,8 @@ class _LevelBuffers:
         self.gain = 1.0  # the contrast gain c of the last _fused
         self.exact = False  # the last _fused fell back to the residual vector (b.resid is valid)
         self.k_tmp = np.zeros(lv.n_params, np.float32)
-        self.pc = np.zeros(lv.n_params, np.complex64)  # b.p as complex, for PreparedLevel.pix_Q
+        self.p32 = np.zeros(lv.n_params, np.float32)  # b.p as float32, for PreparedLevel.pix_QT
+        self.pos_xy = self.pos.view(np.float32)  # the positions as interleaved x, y
         self.J = np.zeros((lv.n_params, lv.n_params))  # the composition's J(p) (PreparedLevel.compose_J0)
 
 
@@ -126,47 +127,31 @@ class Fitter:
 
     def track(self, image: np.ndarray, init_shape: np.ndarray, max_iters: int, tol_px: float,
               grey_levels: tuple[int, int] = (0, 255)) -> FitResult:
-        """A frame-to-frame tracking fit: finest level, plain project-out inverse compositional steps.
-
-        No guard: from the previous frame's fit every full step is taken (one warp and one product R y each)
-        until the mesh moves less than tol_px; the fit error is that of the last warp (taken less than tol_px
-        from the returned shape when converged). The guarded `fit` is for starts far from the face (detection,
-        recovery), where a step can overshoot; here the quality judgement of the tracker catches a bad fit.
-        """
+        """A frame-to-frame tracking fit from the previous frame's shape: the finest level's guarded
+        project-out steps (`_iterate`) and nothing else, i.e. `fit(start_level=0, cascade=False)` without
+        its per-fit extras (the start is a model shape already; positions and compositions in parameters)."""
         init = np.asarray(init_shape, float)
         feats, A = canvas(self.model, image, init, n_levels=1, grey_levels=grey_levels)
         lv, b = self.levels[0], self.bufs[0]
-        b.shape[...] = apply_affine(A, init)
+        start_c = apply_affine(A, init)
+        b.shape[...] = start_c
         self._project(lv, b)
-        img = feats[0][..., 0] if feats[0].ndim == 3 and feats[0].shape[2] == 1 else feats[0]
-        tol2 = tol_px ** 2 * len(lv.s0)
-        converged, it = False, 0
-        pos, sample, y, g, n_p = b.pos[:lv.warp.n_pixels], b.sample.reshape(-1), b.y, b.g, lv.n_params
-        Jflat, Jm, dp = b.J.reshape(-1), b.J, g[:n_p]  # views made once: the loop allocates nothing
-        while it < max_iters:
-            it += 1
-            b.pc[...] = b.p  # the pixels' positions straight from the parameters (see PreparedLevel.pix_Q)
-            np.matmul(lv.pix_Q, b.pc, out=pos)
-            pos += lv.pix_s0
-            cv2.remap(img, b.map2, None, cv2.INTER_LINEAR, dst=b.sample_full, borderMode=cv2.BORDER_CONSTANT,
-                      borderValue=0.0)
-            np.subtract(sample, lv.a0, out=y)
-            np.matmul(lv.G, y, out=g)  # R y (the step, dp = g[:n_p]) and the fit error's terms in one product
-            # W(p) o W(dp)^-1 (see _compose) as p - J(p) dp, J(p) = J0 + sum_k p_k J_k; |Q dp| = |dp|
-            np.matmul(b.p, lv.compose_Jp, out=Jflat)
-            Jm += lv.compose_J0
-            np.matmul(Jm, dp, out=b.dpp)
-            b.p -= b.dpp
-            if float(np.dot(dp, dp)) < tol2:
-                converged = True
-                break
-        self._shape_from_p(lv, b)
-        error = self._fused_error(lv, b)  # of the last warp's samples
-        shape = apply_affine(invert_affine(A), b.shape)
+        start_error = None
+        if float(np.abs(b.shape - start_c).max()) >= 1e-4:  # not a model shape (an edit): its own error counts
+            b.shape[...] = start_c
+            start_error = self._measure(lv, b, feats[0])
+            self._project(lv, b)
+        self._sample_p(lv, b, feats[0])
+        error = self._fused(lv, b)
+        start_error = error if start_error is None else start_error
+        it, converged, error = self._iterate(lv, b, feats[0], max_iters, tol_px, error)
         params = b.p[4:].copy()
         maha = float(np.sqrt(np.sum((params * self._inv_sd) ** 2))) if len(params) else 0.0
-        return FitResult(shape, error, it, converged, params, maha, float("nan"), max_iters,
-                         not converged and max_iters > 0, False)
+        if not error < start_error:  # nothing lowered the error: hand back the shape given
+            return FitResult(init.copy(), start_error, it, converged, *self._params(start_c), start_error,
+                             max_iters, not converged, True)
+        shape = apply_affine(invert_affine(A), b.shape)
+        return FitResult(shape, error, it, converged, params, maha, start_error, max_iters, not converged, False)
 
     def fit(self, image: np.ndarray, init_shape: np.ndarray, *, start_level: int | None = None,
             max_iters: tuple[int, ...] | None = None, tol_px: float | None = None,
@@ -338,25 +323,51 @@ class Fitter:
         for it in range(1, n_iter + 1):
             if fresh:  # b.g belongs to the best iterate: a new descent direction
                 b.dp_best[...] = b.g[:lv.n_params]
-                self._keep(b)
+                b.p_best[...] = b.p
             np.multiply(b.dp_best, step, out=b.dp64)
-            self._compose(lv, b)
-            moved2 = float(np.dot(b.delta, b.delta))
+            moved2 = self._compose_p(lv, b)  # in parameters; b.shape follows when the level ends
             if fresh and moved2 < tol2:
+                self._shape_from_p(lv, b)
                 return it, True, error
-            e = self._measure(lv, b, img)
+            self._sample_p(lv, b, img)
+            e = self._fused(lv, b)
             if e < error:
                 done = moved2 < tol2 or error - e < self.rel_tol * error
                 error, step, fresh = e, 1.0, True
                 if done:
+                    self._shape_from_p(lv, b)
                     return it, True, error
                 continue
-            self._restore(b)
+            b.p[...] = b.p_best
             fresh = False
             step *= 0.5
             if step < 0.5 ** self.halvings or moved2 < tol2:  # no smaller step is worth trying: a minimum
+                self._shape_from_p(lv, b)
                 return it, True, error
+        self._shape_from_p(lv, b)
         return n_iter, False, error
+
+    @staticmethod
+    def _sample_p(lv: PreparedLevel, b: _LevelBuffers, img: np.ndarray) -> None:
+        """`_sample` from the parameters (b.shape = s0 + Q b.p): positions as p pix_QT + pix_s0."""
+        b.p32[...] = b.p
+        pos = b.pos_xy[:2 * lv.warp.n_pixels]
+        np.matmul(b.p32, lv.pix_QT, out=pos)
+        pos += lv.pix_s0
+        src = img[..., 0] if img.ndim == 3 and img.shape[2] == 1 else img
+        cv2.remap(src, b.map2, None, cv2.INTER_LINEAR, dst=b.sample_full, borderMode=cv2.BORDER_CONSTANT,
+                  borderValue=0.0)
+        b.g_fresh = False
+
+    @staticmethod
+    def _compose_p(lv: PreparedLevel, b: _LevelBuffers) -> float:
+        """`_compose` in parameters (p <- p - J(p) dp, see PreparedLevel.compose_J0); returns |Q dp|^2 = |dp|^2.
+        b.shape is not updated (the caller's _keep / _restore / final _shape_from_p see to it)."""
+        np.matmul(b.p, lv.compose_Jp, out=b.J.reshape(-1))
+        b.J += lv.compose_J0
+        np.matmul(b.J, b.dp64, out=b.dpp)
+        b.p -= b.dpp
+        return float(np.dot(b.dp64, b.dp64))
 
     def _compose(self, lv: PreparedLevel, b: _LevelBuffers) -> None:
         """W(x; p) <- W(x; p) o W(x; dp)^-1 on the vertices (dp in b.dp64), projected onto the shape basis.

@@ -195,14 +195,14 @@ class PreparedLevel:
         # positions under a shape are 3 gathers instead of a product with the dense (P, n) matrix (~1 MB)
         self.pix_vertex = np.ascontiguousarray(self.warp.triangles[self.warp.tri_index].T).astype(np.intp)
         self.pix_bary = np.ascontiguousarray(self.warp.bary.T).astype(np.float32)
-        # ... and, as positions are linear in the shape parameters (s = s0 + Q p), x + iy of every pixel is
-        # pix_s0 + pix_Q p: one (P, n_params) complex product for the tracker's plain steps
-        Qc = Q[0::2] + 1j * Q[1::2]  # (n, n_params)
-        s0c = self.s0[:, 0] + 1j * self.s0[:, 1]
+        # ... and, as positions are linear in the shape parameters (s = s0 + Q p), the pixels' (x, y) pairs,
+        # interleaved, are pix_s0 + p pix_QT: one (n_params, 2P) product for the tracker's plain steps (a row
+        # vector times a wide matrix: OpenBLAS runs it on one thread, unlike a tall one or a complex one)
         bary = self.warp.bary.T
-        self.pix_Q = np.ascontiguousarray(sum(bary[k][:, None] * Qc[self.pix_vertex[k]] for k in range(3)),
-                                          np.complex64)
-        self.pix_s0 = np.ascontiguousarray(sum(bary[k] * s0c[self.pix_vertex[k]] for k in range(3)), np.complex64)
+        pq = sum(bary[k][:, None, None] * Q.reshape(n, 2, -1)[self.pix_vertex[k]] for k in range(3))  # (P, 2, np)
+        self.pix_QT = np.ascontiguousarray(pq.reshape(2 * len(pq), -1).T, np.float32)
+        self.pix_s0 = np.ascontiguousarray(sum(bary[k][:, None] * self.s0[self.pix_vertex[k]] for k in range(3))
+                                           .reshape(-1), np.float32)
 
 
 def normalising_similarity(shape: np.ndarray, target: np.ndarray) -> np.ndarray:
