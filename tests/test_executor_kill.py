@@ -73,5 +73,5 @@ def test_kill_9_of_track_workers_leaves_no_worker(tracked_tiny_demo):
 
 def test_kill_9_of_track_on_a_local_dask_cluster_leaves_no_worker(tracked_tiny_demo):
     pytest.importorskip("dask.distributed")
-    # two nannies and their two workers below the track process
-    _kill_and_check(["track", str(tracked_tiny_demo.root), "--scheduler", "local:2", *CAMERAS], 4, 180)
+    # the nannies live in the track process; its two worker processes below it
+    _kill_and_check(["track", str(tracked_tiny_demo.root), "--scheduler", "local:2", *CAMERAS], 2, 180)

@@ -1,8 +1,8 @@
-"""Dask preload for the LocalClusters this project starts: the nanny and the worker die with their parent.
+"""Dask preload for the LocalClusters this project starts: each worker process dies with its parent.
 
-Named in `tracking.executor.local_cluster`'s `preload` and `preload_nanny`; dask imports it in each nanny and
-worker process and calls `dask_setup`. The nanny's parent is the process that started the cluster and the
-worker's is its nanny, so a kill -9 of that process takes the nannies and, through them, the workers down.
+Named in `tracking.executor.local_cluster`'s `preload`; dask imports it in each worker process and calls
+`dask_setup`. A LocalCluster's nannies run inside the process that started it, so that process is every
+worker's parent, and a kill -9 of it takes the workers down.
 """
 
 from __future__ import annotations

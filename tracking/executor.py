@@ -6,8 +6,9 @@ submitter writes the store and a worker that dies loses only its own task. `make
 scheduler)` picks the backend: a scheduler address (tcp://host:8786) uses dask.distributed, and "local" (or
 "local:N") starts a dask LocalCluster of N worker processes for this run.
 
-Workers this process starts die with it, kill -9 included: pool workers and the LocalCluster's nannies and
-their workers ask Linux for SIGKILL when their parent dies (`die_with_parent`).
+Workers this process starts die with it, kill -9 included: pool workers and the LocalCluster's worker
+processes (their nannies live in this process) ask Linux for SIGKILL when their parent dies
+(`die_with_parent`).
 """
 
 from __future__ import annotations
@@ -97,7 +98,7 @@ class ProcessExecutor:
 class DaskExecutor:
     """Tasks on a dask.distributed cluster at `address` (one task per stream; results come back here); address
     "local" / "local:N" starts a LocalCluster of N single-threaded worker processes (default `workers`) for the
-    run, whose nannies and workers die with this process."""
+    run, whose worker processes die with this process."""
 
     name = "dask"
 
@@ -148,13 +149,13 @@ class DaskExecutor:
 
 
 def local_cluster(n_workers: int, **kwargs):
-    """A dask LocalCluster of `n_workers` single-threaded worker processes whose nannies and workers die with
-    this process (their preload `tracking.dask_preload` asks Linux for SIGKILL when the parent dies)."""
+    """A dask LocalCluster of `n_workers` single-threaded worker processes that die with this process (the
+    nannies run here; each worker's preload `tracking.dask_preload` asks Linux for SIGKILL when it dies)."""
     from dask.distributed import LocalCluster
 
     preload = ["tracking.dask_preload"]
     return LocalCluster(n_workers=max(1, n_workers), threads_per_worker=1, processes=True, dashboard_address=None,
-                        preload=preload, preload_nanny=preload, **kwargs)
+                        preload=preload, **kwargs)
 
 
 def make_executor(workers: int = 1, scheduler: str | None = None,

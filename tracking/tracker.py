@@ -104,9 +104,9 @@ class Tracker:
 
     def _fit(self, run: _Run, img: np.ndarray, init: np.ndarray, tracking: bool) -> FitResult:
         """One fit: finest level only from the previous frame, coarse to fine from a (re)detection."""
-        if tracking:  # unguarded plain steps: the start is the previous frame's fit, near the face
+        if tracking:  # the guarded finest-level fit alone: the start is the previous frame's fit, near the face
             return self.fitter.track(img, init, self.opt.track_iters, self.opt.track_tol_px, run.levels)
-        return self.fitter.fit(img, init, grey_levels=run.levels)  # guarded: a far start may overshoot
+        return self.fitter.fit(img, init, grey_levels=run.levels)  # coarse to fine (and cascade) from afar
 
     def fit_frame(self, img: np.ndarray, init: np.ndarray, grey_levels: tuple[int, int] = (0, 255),
                   tracking: bool = False) -> tuple[FitResult, int]:
