@@ -58,8 +58,17 @@ def test_detect_on_manually_labelled_afw_faces(shared_data, tmp_path, capsys):
 
 
 @needs_dlib
-def test_grid_clip_end_to_end_from_the_command_line(shared_data, tmp_path, capsys):
+def test_grid_clip_end_to_end_from_the_command_line(shared_data, tmp_path, capsys, monkeypatch):
+    import tracking.suggest
     from capture.media import VideoReader
+
+    pick = tracking.suggest.appearance_frames
+
+    def with_the_last(looks, n, seed=0):
+        """The proposals, the clip's last sampled frame forced among them (its seek once failed)."""
+        out = list(pick(looks, n, seed))
+        return out if len(looks) - 1 in out else out[:-1] + [len(looks) - 1]
+    monkeypatch.setattr(tracking.suggest, "appearance_frames", with_the_last)
 
     clip = shared_data / "video" / "grid" / "sbwe5n.mpg"
     p = str(tmp_path / "p")
@@ -73,6 +82,7 @@ def test_grid_clip_end_to_end_from_the_command_line(shared_data, tmp_path, capsy
         assert main([*s, "--json"]) == 0, s
         outs.append(json.loads(capsys.readouterr().out))
     assert outs[1]["audio_offsets_s"] == {"S1": 0.0} and len(outs[2]["frames"]) == 8
+    assert max(outs[2]["frames"]) == 74  # the last frame of the 75 was proposed, built from and tracked
     d = np.load(tmp_path / "lm.npz")
     lm = d["landmarks_px"]
     marker = gl.GenericLandmarker()
