@@ -24,6 +24,21 @@ from capture.rates import RATES, as_fraction
 from geometry.errors import InputError
 
 AUDIO_RATE_HZ = 16000
+_DECODER_THREADS = 0  # threads per video decoder (0: FFmpeg's choice, one per core)
+
+
+def set_decoder_threads(n: int) -> None:
+    """Threads each VideoReader opened from now on decodes with (0: FFmpeg's choice). Worker processes that
+    each decode their own stream set 1, so that n workers on n cores do not run n x cores decoder threads."""
+    global _DECODER_THREADS
+    _DECODER_THREADS = max(0, int(n))
+
+
+def _threads(stream) -> None:
+    """Set a video stream's decoder threading (frame and slice threads; a count when one was set)."""
+    stream.thread_type = "AUTO"
+    if _DECODER_THREADS:
+        stream.thread_count = _DECODER_THREADS
 
 
 class VideoReader:
@@ -47,7 +62,7 @@ class VideoReader:
             self._container.close()
             raise InputError("the file has no video stream", path=self.path)
         self._stream = self._container.streams.video[0]
-        self._stream.thread_type = "AUTO"
+        _threads(self._stream)
         self._keys = _key_index(self.path, self._container, self._stream)
         self._pts, self._key = self._keys.pts, self._keys.key
         if len(self._pts) == 0:
@@ -151,7 +166,7 @@ class VideoReader:
         self._container.close()
         self._container = av.open(str(self.path))
         self._stream = self._container.streams.video[0]
-        self._stream.thread_type = "AUTO"
+        _threads(self._stream)
 
     def _try_key(self, key: int) -> bool:
         """Seek for keyframe `key` (index); True, with the decoder just past it (cached), when it came out first.

@@ -57,7 +57,10 @@ def stream_worker_init() -> None:
     small, so its thread pool would only burn CPU time (set once per worker, never from a task or thread)."""
     import cv2
 
+    from capture.media import set_decoder_threads
+
     cv2.setNumThreads(1)
+    set_decoder_threads(1)  # likewise FFmpeg's decoder threads: one stream per worker
 
 
 def track_stream_task(task: dict[str, Any]) -> dict[str, Any]:
