@@ -29,8 +29,8 @@ INSTALL_HINT = "install the optional extra: pip install 'headpose-workstation[la
                "face-recognition-models)"
 PREDICTOR_FILE = "shape_predictor_68_face_landmarks.dat"
 CNN_FILE = "mmod_human_face_detector.dat"
-CNN_TO_HOG_SIDE = 1.0  # HOG box side / CNN box side (measured: see calibrate in bench/aam.py notes)
-CNN_TO_HOG_DY = 0.0  # HOG box centre below the CNN one, in HOG box sides
+CNN_TO_HOG_SIDE = 1.0  # HOG box side / CNN box side (not calibrated yet: the CNN box is used as it is)
+CNN_TO_HOG_DY = 0.0  # HOG box centre below the CNN one, in HOG box sides (likewise)
 # dlib 68-point index -> iBUG 68 index (dlib's predictor was trained on iBUG 300-W: the identity).
 DLIB68_TO_IBUG68 = np.arange(IBUG68.n_points)
 
@@ -103,8 +103,8 @@ class GenericLandmarker:
     def _cnn_faces(self, grey: np.ndarray) -> list:
         """The CNN detector's faces as (HOG-sized dlib rectangle, confidence, "dlib-cnn"), full-image px.
 
-        MMOD boxes are tighter than the HOG boxes the predictor was trained on (~0.84 of their side, a
-        little lower): each is widened about its centre to a HOG-like box before the predictor sees it.
+        The box may be mapped towards the HOG boxes the predictor was trained on (CNN_TO_HOG_SIDE, _DY: the
+        identity until that relation is measured).
         """
         import cv2
 
