@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
-from scipy.signal import correlate, correlation_lags, lfilter
 
 from capture.timecode import to_frames
 from geometry.errors import InputError
@@ -38,6 +37,8 @@ def audio_offset(reference: np.ndarray, signal: np.ndarray, rate: int, max_lag_s
     """
     ref = _whiten(np.asarray(reference, np.float64))
     sig = _whiten(np.asarray(signal, np.float64))
+    from scipy.signal import correlate, correlation_lags  # imported here: scipy.signal takes seconds to import
+
     corr = correlate(ref, sig, mode="full", method="fft")
     lags = correlation_lags(ref.size, sig.size, mode="full")
     keep = np.abs(lags) <= int(max_lag_s * rate)
@@ -69,6 +70,8 @@ def check_audible(samples: np.ndarray, name: str) -> None:
 
 def _whiten(x: np.ndarray) -> np.ndarray:
     """Zero-mean, pre-emphasised signal, y[n] = x[n] - 0.97 x[n-1] (sharpens the correlation peak for speech)."""
+    from scipy.signal import lfilter
+
     return lfilter([1.0, -0.97], [1.0], x - x.mean())
 
 
