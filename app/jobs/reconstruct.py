@@ -362,14 +362,16 @@ def load(project: Project) -> Result | None:
 
 
 def read_take(project: Project, take: str, subject: str) -> dict[str, Any] | None:
-    """One take and subject's shape3d, pose, deformation, the subject's reference, seat frame, stable points
-    and neutral span, and the seat-frame shapes; None when that take has no pose."""
+    """One take and subject's shape3d, pose, deformation, pose_sigma (deg, monocular frames; else None), the
+    subject's reference, seat frame, stable points and neutral span, and the seat-frame shapes; None when that
+    take has no pose."""
     base, g = f"/takes/{take}/{subject}", f"/subjects/{subject}"
     store = project.store
     with store.read() as f:
         if f"{base}/pose" not in f:
             return None
         d = {k: f[f"{base}/{k}"][()] for k in ("shape3d", "pose", "deformation") if f"{base}/{k}" in f}
+        d["pose_sigma"] = f[f"{base}/pose_sigma"][()] if f"{base}/pose_sigma" in f else None  # monocular frames
         d["reference"] = f[f"{g}/reference"][()] if f"{g}/reference" in f else None
         d["seat_R"] = f[f"{g}/seat_R"][()] if f"{g}/seat_R" in f else np.eye(3)
         d["seat_origin"] = f[f"{g}/seat_origin_mm"][()] if f"{g}/seat_origin_mm" in f else np.zeros(3)

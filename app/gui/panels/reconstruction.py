@@ -327,7 +327,7 @@ class Panel(PanelBase):
             c.setData(t, pose[:, i], connect="finite")
         for i, c in enumerate(self.trans_curves):
             c.setData(t, pose[:, 3 + i], connect="finite")
-        self.sigma_bands.update_from_store(self.project, self.take, self.subject, t, pose[:, :3])
+        self.sigma_bands.update(t, pose[:, :3], d.get("pose_sigma"))
         band = self.sigma_bands.caption
         self.angle_plot.setTitle("rotation (deg)" + (f" — {band}" if band else ""))
         if d["audio"] is not None and len(d["audio"]):

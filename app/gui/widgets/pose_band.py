@@ -7,8 +7,6 @@ shaded. A caption says how many frames are monocular and their mean sigma.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import pyqtgraph as pg
 
@@ -51,8 +49,3 @@ class PoseSigmaBands:
         mean = s[mono].mean(0)
         self.caption = (f"monocular pose on {self.monocular_frames}/{len(s)} frames, band ±1σ "
                         f"(mean σ nod {mean[0]:.2f}°, yaw {mean[1]:.2f}°, roll {mean[2]:.2f}°)")
-
-    def update_from_store(self, project: Any, take: str, subject: str, t: np.ndarray, angles_deg: np.ndarray) -> None:
-        """Bands from the store's pose_sigma of one take and subject (none: cleared)."""
-        sigma = project.store.array(f"/takes/{take}/{subject}/pose_sigma")
-        self.update(t, angles_deg, sigma)
