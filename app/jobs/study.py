@@ -63,11 +63,13 @@ class Result:
     conditions: dict[str, int] = field(default_factory=dict)
     utterances: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    windows: list[tuple[str, float]] = field(default_factory=list)   # (utterance, start_s) of every clip set
 
     def to_json(self) -> dict:
         """Plain JSON."""
         return {"folder": self.folder, "manifest": self.manifest, "conditions": self.conditions,
-                "utterances": self.utterances, "seconds": self.seconds}
+                "utterances": self.utterances, "seconds": self.seconds,
+                "windows": [[u, s] for u, s in self.windows]}
 
 
 @dataclass
@@ -79,6 +81,8 @@ class Utterance:
     motions: dict[str, np.ndarray]
     audio: np.ndarray | None
     audio_rate_hz: int
+    start_frame: int = 0                 # where this window starts in the utterance (frames, seconds)
+    start_s: float = 0.0
 
 
 def _check(settings: Settings) -> None:
@@ -128,13 +132,17 @@ def collect(settings: Settings, ctx: JobContext | None = None) -> tuple[list[Utt
         long_enough = {s: [u for u in _select(c, s, role, subject) if c.utterances[u].frames >= n_frames]
                        for s in ("train", "val", "test")}
         pool = long_enough[settings.split]
-        if len(pool) < settings.clips:
-            other = ", ".join(f"{s} {len(v)}" for s, v in long_enough.items() if s != settings.split)
-            raise InputError(f"split '{settings.split}' has {len(pool)} utterances of at least "
-                             f"{settings.seconds:g} s for this run ({other}), {settings.clips} asked",
-                             path=settings.corpus, hint="ask for fewer --clips, shorter --seconds or another --split")
         rng = np.random.default_rng(settings.seed)
-        chosen = sorted(rng.choice(pool, size=settings.clips, replace=False).tolist())
+        frames = {u: c.utterances[u].frames for u in pool}
+        windows = choose_windows(frames, settings.clips, n_frames, rng)
+        if windows is None:
+            other = ", ".join(f"{s} {len(v)}" for s, v in long_enough.items() if s != settings.split)
+            fit = sum(f // n_frames for f in frames.values())
+            raise InputError(f"split '{settings.split}' has {len(pool)} utterances of at least "
+                             f"{settings.seconds:g} s for this run ({other}), room for {fit} non-overlapping "
+                             f"{settings.seconds:g} s windows, {settings.clips} asked", path=settings.corpus,
+                             hint="ask for fewer --clips, shorter --seconds or another --split")
+        chosen = sorted({u for u, _ in windows})
         others = [u for s in ("train", "val", settings.split) for u in long_enough[s]
                   if u not in chosen and c.has(u, "audio")]
         practice_uid = others[0] if others else None
@@ -146,7 +154,7 @@ def collect(settings: Settings, ctx: JobContext | None = None) -> tuple[list[Utt
                              hint="rebuild the corpus with its audio (study clips play the speech)")
         rate = c.audio_rate_hz
         speakers = {u: c.utterances[u].subject for u in chosen}
-        truths = {u: _pose6(read_streams(c, u, targets)[:, cols][:n_frames]) for u in chosen}
+        truths = {u: _pose6(read_streams(c, u, targets)[:, cols]) for u in chosen}
         audio = {u: c.array(u, "audio").reshape(-1) for u in [*chosen, *([practice_uid] if practice_uid else [])]}
         practice = None
         if practice_uid is not None:
@@ -161,9 +169,40 @@ def collect(settings: Settings, ctx: JobContext | None = None) -> tuple[list[Utt
         for u in chosen:
             p = np.asarray(out[u]["pred"], float)
             p = p[0] if p.ndim == 3 else p                       # a CVAE: its first sample
-            preds[u][name] = _pose6(p[:, rc][:n_frames])
-    utts = [Utterance(u, speakers[u], {"real": truths[u], **preds[u]}, audio[u], rate) for u in chosen]
+            preds[u][name] = _pose6(p[:, rc])
+    utts = []
+    for u, start in windows:
+        a0 = int(round(start / fps * rate))
+        n_audio = int(round(n_frames / fps * rate))
+        motions = {"real": truths[u][start:start + n_frames],
+                   **{k: m[start:start + n_frames] for k, m in preds[u].items()}}
+        utts.append(Utterance(u, speakers[u], motions, audio[u][a0:a0 + n_audio], rate, start, start / fps))
     return utts, practice, fps_text
+
+
+def choose_windows(frames: dict[str, int], clips: int, n_frames: int, rng: np.random.Generator
+                   ) -> list[tuple[str, int]] | None:
+    """`clips` (utterance, start frame) windows of `n_frames`: one per utterance (its start) when there are
+    enough utterances, else several non-overlapping ones per utterance, spread evenly across them; None when
+    even that cannot give `clips`."""
+    pool = sorted(u for u, f in frames.items() if f >= n_frames)
+    if len(pool) >= clips:
+        return [(u, 0) for u in sorted(rng.choice(pool, size=clips, replace=False).tolist())]
+    room = {u: frames[u] // n_frames for u in pool}
+    if sum(room.values()) < clips:
+        return None
+    count = dict.fromkeys(pool, 0)
+    order = [pool[i] for i in rng.permutation(len(pool))]
+    while sum(count.values()) < clips:                   # round robin: counts differ by at most one where room allows
+        for u in order:
+            if count[u] < room[u] and sum(count.values()) < clips:
+                count[u] += 1
+    out = []
+    for u in pool:
+        slack = frames[u] - count[u] * n_frames          # frames left over, spread at random between the windows
+        picks = np.sort(rng.choice(slack + count[u], size=count[u], replace=False))
+        out += [(u, int(v - i + i * n_frames)) for i, v in enumerate(picks)]
+    return out
 
 
 def _select(corpus, split: str, role: str | None, subject: str | None) -> list[str]:
@@ -216,8 +255,9 @@ def render_utterance(u: Utterance, folder: Path, rate: Fraction, size: tuple[int
         path = folder / "clips" / f"{cid}.mp4"
         frames = write_video(path, _frames(motion[:n], verts, cam, edges, (w, h)), rate, codec="h264", audio=audio)
         rows.append({"id": cid, "file": f"clips/{cid}.mp4", "condition": cond, "utterance": u.uid,
-                     "speaker": u.speaker, "frames": frames, "duration_s": frames / float(rate), "width": w,
-                     "height": h, "sha256": sha256(path)})
+                     "speaker": u.speaker, "start_frame": int(u.start_frame),
+                     "start_s": round(float(u.start_s), 6), "frames": frames, "duration_s": frames / float(rate),
+                     "width": w, "height": h, "sha256": sha256(path)})
     return rows
 
 
@@ -245,13 +285,15 @@ def probe_clip(path: str | Path) -> dict:
 
 
 def check_pairs(folder: Path, clips: list[dict]) -> None:
-    """Refuse a study whose clips of one utterance differ in anything but motion (frames, size, audio)."""
+    """Refuse a study whose clips of one window (utterance, start) differ in anything but motion (frames, size,
+    audio)."""
     seen: dict[str, tuple] = {}
     for c in clips:
         p = probe_clip(folder / c["file"])
         key = (p["frames"], p["width"], p["height"], p["audio_codec"], p["audio_sha256"])
-        if seen.setdefault(c["utterance"], key) != key:
-            raise InputError(f"clips of {c['utterance']} differ in length, size or audio", path=str(folder),
+        if seen.setdefault(f"{c['utterance']}@{c.get('start_s', 0)}", key) != key:
+            raise InputError(f"clips of {c['utterance']} at {c.get('start_s', 0)} s differ in length, size or audio",
+                             path=str(folder),
                              hint="rebuild the study; this is a bug if it happens again")
 
 
@@ -313,7 +355,8 @@ def build(ctx: JobContext, settings: Settings) -> Result:
     per: dict[str, int] = {}
     for c in m["clips"]:
         per[c["condition"]] = per.get(c["condition"], 0) + 1
-    return Result(str(out), str(path), per, [u.uid for u in utts], float(settings.seconds))
+    return Result(str(out), str(path), per, list(dict.fromkeys(u.uid for u in utts)), float(settings.seconds),
+                  [(u.uid, round(float(u.start_s), 6)) for u in utts])
 
 
 def load_manifest(folder: str | Path) -> dict:
