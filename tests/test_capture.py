@@ -157,7 +157,6 @@ def test_scripts_read_and_refuse(tmp_path, suffix):
 
 def test_a_full_disk_stops_the_take_cleanly(tmp_path):
     """A file-size limit (EFBIG, as ENOSPC) mid-take: the stream stops, the take ends, every file is valid."""
-    import resource
 
     import av
 
@@ -165,12 +164,12 @@ def test_a_full_disk_stops_the_take_cleanly(tmp_path):
     rig_project(root)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
 
-    def limit() -> None:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
-
-    res = subprocess.run([sys.executable, "-m", "app.cli", "record", str(root), "--take", "T01", "--camera",
+    # the limit is set by the child itself: a preexec_fn can deadlock a forked child of this threaded process
+    limited = ("import resource, runpy, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000)); "
+               "sys.argv[0] = 'headpose'; runpy.run_module('app.cli', run_name='__main__')")
+    res = subprocess.run([sys.executable, "-c", limited, "record", str(root), "--take", "T01", "--camera",
                           f"cam1={CAM}", "--audio", f"S1={MIC}", "--codec", "rawvideo", "--duration", "3", "--json"],
-                         capture_output=True, text=True, env=env, timeout=120, preexec_fn=limit)
+                         capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 0, res.stderr
     rep = json.loads(res.stdout)
     assert any("disk full" in w for w in rep["warnings"])
