@@ -201,11 +201,16 @@ class _Capture:
     def handle(self, packet: Any, media_s: float, cap_s: float, left_s: float) -> None:  # pragma: no cover
         raise NotImplementedError
 
-    def close(self) -> None:  # pragma: no cover
-        raise NotImplementedError
+    def close(self) -> None:
+        """Close the stream's media file (`sink`) and its timestamp log (`times`)."""
+        try:
+            self.sink.close()
+        finally:
+            self.times.close()
 
-    def size(self) -> int:  # pragma: no cover
-        raise NotImplementedError
+    def size(self) -> int:
+        """Bytes of the stream's media file."""
+        return self.sink.size()
 
 
 def _guard_disk(fn):
@@ -266,17 +271,6 @@ class _VideoCapture(_Capture):
         self.ctr[FRAMES] = self.written
         self.ctr[slots.SEQ] += 1
 
-    def close(self) -> None:
-        """Close the media and the timestamp log."""
-        try:
-            self.sink.close()
-        finally:
-            self.times.close()
-
-    def size(self) -> int:
-        """Bytes of the media file."""
-        return self.sink.size()
-
     def summary(self) -> dict[str, Any]:
         """The common summary plus the grid gaps."""
         return {**super().summary(), "gaps": self.gaps, "frames": self.last_index + 1}
@@ -324,17 +318,6 @@ class _AudioCapture(_Capture):
         if x.max() >= 0.999:
             self.ctr[slots.CLIPPED] += 1
         self.ctr[slots.SEQ] += 1
-
-    def close(self) -> None:
-        """Close the WAV and the timestamp log."""
-        try:
-            self.sink.close()
-        finally:
-            self.times.close()
-
-    def size(self) -> int:
-        """Bytes of the WAV."""
-        return self.sink.size()
 
     def summary(self) -> dict[str, Any]:
         """The common summary plus samples, rate and seconds."""
