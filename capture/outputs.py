@@ -71,8 +71,10 @@ def refuse_managed(path: Path, what: str = "--out") -> None:
 
 
 def resolve_output(out: str | os.PathLike, inputs: Iterable[str | os.PathLike | None] = (), *,
-                   force: bool = False, suffix: str | None = None, what: str = "--out") -> Path:
-    """The final output path once it is safe to write there (see the module docstring); InputError else."""
+                   force: bool = False, suffix: str | None = None, what: str = "--out",
+                   parents: bool = False) -> Path:
+    """The final output path once it is safe to write there (see the module docstring); InputError else.
+    `parents`: the writer makes a missing folder itself (a report with its figures)."""
     p = final_name(out, suffix)
     refuse_managed(p, what)
     for src in inputs:
@@ -81,7 +83,7 @@ def resolve_output(out: str | os.PathLike, inputs: Iterable[str | os.PathLike | 
                              hint="write the result to another file")
     if p.is_dir():
         raise InputError(f"{what} {p} is a folder", hint="give a file name")
-    if not p.parent.is_dir():
+    if not parents and not p.parent.is_dir():
         raise InputError(f"{what} {p}: its folder does not exist", hint="create it first")
     if (p.exists() or p.is_symlink()) and not force:
         raise InputError(f"{what} {p} already exists", hint="pass --force to overwrite it, or choose another name")

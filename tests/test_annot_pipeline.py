@@ -98,11 +98,14 @@ def test_one_camera_track_matches_the_drawn_truth_and_exports(one_camera, capsys
     assert float(rows[7]["y67"]) == pytest.approx(lm[7, 67, 1], abs=1e-3)
 
 
-def test_one_camera_reconstruction_refuses_and_features_follow_the_take(one_camera, capsys):
+def test_one_camera_reconstruction_needs_tracks_and_features_follow_the_take(one_camera, capsys):
+    """A one-camera subject takes the monocular path (issue 32): untracked, it has no confident frame to pose
+    and says to track first, in one error line; the take's features follow its audio."""
     from app.jobs.corpus import take_audio, take_features
 
     rc, _, err = cli(capsys, "reconstruct", one_camera["project"])
-    assert rc == 1 and "needs two calibrated views" in err and len(err.strip().splitlines()) == 1
+    errors = [line for line in err.strip().splitlines() if line.startswith("headpose: error")]
+    assert rc == 1 and len(errors) == 1 and "monocular pose" in errors[0] and "track the faces first" in errors[0]
     project = Project.open(one_camera["project"])
     feats = take_features(take_audio(project, "T01", "S1"), project.take("T01").frames, "thesis")
     assert all(len(v) == N_FRAMES for v in feats.values())

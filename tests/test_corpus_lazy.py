@@ -1,12 +1,12 @@
-"""The Corpus panel's data loading reads the exported corpus lazily (learning.corpus_reader): statistics and the
-plot sample streamed one utterance at a time equal numpy over the concatenated pose, the sample is the old
-every-step-th frame, and the phone tier reads only the shown take's speaker utterances."""
+"""The Corpus panel's read model (app/jobs/corpus.py) reads the exported corpus lazily (learning.corpus_reader):
+statistics and the plot sample streamed one utterance at a time equal numpy over the concatenated pose, the
+sample is the old every-step-th frame, and the phone tier reads only the shown take's speaker utterances."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from app.gui.panels import corpus as panel
+from app.jobs import corpus as panel  # the Corpus panel's read model
 from learning.corpus import PHONE_LABELS, CorpusItem, export
 from learning.corpus_reader import Corpus
 

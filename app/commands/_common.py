@@ -120,12 +120,12 @@ def existing_file(text: str) -> str:
 
 
 def check_output(out: str | os.PathLike, inputs: Iterable[str | os.PathLike | None], *, force: bool = False,
-                 what: str = "--out", suffix: str | None = None) -> Path:
+                 what: str = "--out", suffix: str | None = None, parents: bool = False) -> Path:
     """The final `out` (with the `suffix` a writer adds) once it is safe to write: the one output rule of
     capture/outputs.py (never a managed project path, never an input, an existing file only with `force`)."""
     from capture.outputs import resolve_output
 
-    return resolve_output(out, inputs, force=force, suffix=suffix, what=what)
+    return resolve_output(out, inputs, force=force, suffix=suffix, what=what, parents=parents)
 
 
 def add_force(p: argparse.ArgumentParser) -> None:

@@ -24,7 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from app.jobs.report import Settings
 
-    check_output(args.out, [*args.run_dirs, args.corpus], force=args.force)
+    check_output(args.out, [*args.run_dirs, args.corpus], force=args.force, parents=True)  # it makes the folder
     st = Settings(runs=list(args.run_dirs), corpus=args.corpus, out=args.out, split=args.split,
                   samples=args.samples, seed=args.seed)
     res = run_stage("report", None, st)  # standalone: run folders in, one .html out, no project

@@ -320,8 +320,9 @@ def iter_items(project: Project, ctx: JobContext, st: Settings, gt: Any, plan: d
     subjects = [s.name for s in project.config.rig.subjects]
     fps = project.config.rig.frame_rate
     gap = int(st.max_gap_frames)
-    for i, (take, pieces) in enumerate(plan.items()):
-        ctx.report(i / max(len(plan), 1), f"features {take}")
+    total, done = max(sum(len(p) for p in plan.values()), 1), 0  # progress: utterance pieces written
+    for take, pieces in plan.items():
+        ctx.report(done / total, f"features {take}")
         n = int(project.config.takes[take].frames)
         feats: dict[str, dict[str, np.ndarray]] = {}
         audio: dict[str, np.ndarray] = {}
@@ -347,6 +348,8 @@ def iter_items(project: Project, ctx: JobContext, st: Settings, gt: Any, plan: d
             yield CorpusItem(f"{r['id']}-{r['subject']}-{r['role']}{suffix}", r["id"], r["subject"], r["role"],
                              voice, take, fa, fb, r.get("transcript", ""), streams, audio[voice][s0:s1],
                              split=(splits or {}).get(r["id"], ""))
+            done += 1
+            ctx.report(done / total, f"{take}: {done} of {total} utterances")
 
 
 def finish_report(ctx: JobContext, rep: dict[str, Any]) -> dict[str, Any]:

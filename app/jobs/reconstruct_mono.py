@@ -122,7 +122,7 @@ def _neutral(fits: dict[str, TakeFit], length: int) -> tuple[np.ndarray, np.ndar
             best = (float(cost.min()), take, int(np.argmin(cost)))
     if best[1] is None:
         raise InputError(f"no {length} consecutive frames with a confident monocular pose",
-                         hint="track the faces first, or lower [stages.reconstruction] reference_frames")
+                         hint="track the faces first, or lower [stages.reconstruct] reference_frames")
     tf = fits[best[1]]
     sl = slice(best[2], best[2] + min(length, len(tf.pose.angles_deg)))
     R = mean_rotation(tf.pose.rotation_matrix[sl])

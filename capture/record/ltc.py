@@ -153,7 +153,9 @@ class LtcClock:
         """The frame rate as capture.timecode wants it."""
         from fractions import Fraction
 
-        return Fraction(self.fps).limit_denominator(1001)
+        from capture.rates import NTSC_DENOMINATOR
+
+        return Fraction(self.fps).limit_denominator(NTSC_DENOMINATOR)
 
     def now(self) -> tuple[float, str]:
         """(seconds of the day by the timecode, HH:MM:SS:FF)."""

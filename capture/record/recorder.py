@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from capture.rates import NTSC_DENOMINATOR
 from capture.record import slots
 from capture.record.slots import FrameSlot
 from geometry.errors import InputError
@@ -41,7 +42,7 @@ class Recorder:
                  codec: str = "h264", crf: int = 18, passthrough: bool = True, preview_hz: float = 10.0) -> None:
         self.folder = Path(folder)
         self.cameras, self.audio = dict(cameras), dict(audio)
-        self.fps = Fraction(fps).limit_denominator(1001)
+        self.fps = Fraction(fps).limit_denominator(NTSC_DENOMINATOR)
         self.settings = {"codec": codec, "crf": int(crf), "passthrough": bool(passthrough), "preview_hz": preview_hz}
         self._ctx = mp.get_context("spawn")
         self.clock = self._ctx.RawArray("d", 2)
