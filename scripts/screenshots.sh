@@ -22,7 +22,7 @@ done
 export QT_QPA_PLATFORM=offscreen PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
 OUT=docs/screenshots
 mkdir -p "$OUT"
-HEADPOSE_SCREENSHOTS="$PWD/$OUT" "$PY" -m pytest -q -p no:cacheprovider tests/test_screenshots.py
+HEADPOSE_SCREENSHOTS="$PWD/$OUT" "$PY" -m pytest -q -p no:cacheprovider tests/test_screenshots.py tests/test_capture_session.py
 if [ "$BUILD" = 1 ]; then
     "$PY" -m app.cli demo --out "$PROJECT" --size demo
 fi

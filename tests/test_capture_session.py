@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -16,14 +17,15 @@ from test_capture import rig_project  # noqa: E402
 from capture.record.script import read_log  # noqa: E402
 from capture.utterances import read_table  # noqa: E402
 
-OUT = Path(__file__).resolve().parents[1] / "docs" / "screenshots"
 LINES = [("V1", "S1", "Did you lock the door?", "neutral"), ("V1", "S2", "I thought you did.", "neutral"),
          ("V2", "S1", "Then who has the key?", "angry"), ("V2", "S2", "Nobody, it seems.", "angry"),
          ("V3", "S1", "We wait here, then.", "calm"), ("V3", "S2", "Until morning.", "calm")]
 
 
-def _screenshots(window, page, qtbot) -> None:
-    """The Capture page mid-session (live preview, meters) and the prompter, into docs/screenshots/."""
+def _screenshots(window, page, qtbot, tmp_path) -> None:
+    """The Capture page mid-session (live preview, meters) and the prompter: into HEADPOSE_SCREENSHOTS
+    (scripts/screenshots.sh sets it to docs/screenshots), else a temporary folder."""
+    OUT = Path(os.environ.get("HEADPOSE_SCREENSHOTS") or tmp_path)
     OUT.mkdir(parents=True, exist_ok=True)
     window.resize(1400, 900)
     qtbot.waitUntil(lambda: page.previews["cam1"].pixmap() is not None and not page.previews["cam1"].pixmap().isNull(),
@@ -63,7 +65,7 @@ def test_session_lines_become_utterances_and_retake_replaces_one(window, qtbot, 
     for i, what in enumerate(presses):
         qtbot.wait(250)
         if i == 2:
-            _screenshots(window, page, qtbot)
+            _screenshots(window, page, qtbot, tmp_path)
         if what == "retake":
             qtbot.keyClick(page.prompter, Qt.Key.Key_R)        # from the speaker's window (a remote)
         elif i % 2:
