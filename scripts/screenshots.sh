@@ -29,7 +29,7 @@ fi
 if [ -f "$PROJECT/project.toml" ] && ls "$PROJECT"/models/runs/*/summary.json >/dev/null 2>&1; then
     for panel in Pipeline Calibration Tracking Reconstruction Corpus Training Review; do
         slug=$(echo "$panel" | tr '[:upper:]' '[:lower:]')
-        "$PY" -m app.cli gui "$PROJECT" --panel "$panel" --screenshot "$OUT/demo-$slug-1400x900.png"
+        "$PY" -m app.cli gui "$PROJECT" --panel "$panel" --screenshot "$OUT/demo-$slug-1400x900.png" --force
     done
     echo "demo screenshots from $PROJECT written to $OUT"
 else
