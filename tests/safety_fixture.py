@@ -94,3 +94,28 @@ def make_bad_inputs(d: Path) -> Path:
 
     write_textgrid(d / "dense.TextGrid", {"A": [(i / 7500, (i + 1) / 7500, "AA1") for i in range(15000)]}, 2.0)
     return d
+
+
+def lock_holder(root: Path, seconds: float) -> subprocess.Popen:
+    """A process that holds ROOT's project lock for `seconds` (returned once it prints that it has it)."""
+    import textwrap
+
+    code = textwrap.dedent(f"""
+        import time
+        from capture.lock import project_lock
+        with project_lock({str(root)!r}, "test holder"):
+            print("held", flush=True)
+            time.sleep({seconds})
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def alive(pid: int) -> bool:
+    """Whether process `pid` exists and is not a zombie."""
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
-from safety_fixture import cli_process
+from safety_fixture import alive, cli_process
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="uses /proc and PR_SET_PDEATHSIG")
 
@@ -33,14 +33,6 @@ def _descendants(pid: int) -> list[int]:
     return out
 
 
-def _alive(pid: int) -> bool:
-    """Whether `pid` exists and is not a zombie."""
-    try:
-        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def _kill_and_check(args: list[str], expect: int, start_s: float) -> None:
     """Start `headpose ARGS`, wait for `expect` descendants, kill -9 it, and check all of them die in 10 s."""
     proc = cli_process(*args)
@@ -55,10 +47,10 @@ def _kill_and_check(args: list[str], expect: int, start_s: float) -> None:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
         time.sleep(10)
-        assert not [w for w in seen if _alive(w)]
+        assert not [w for w in seen if alive(w)]
     finally:
         for w in seen:
-            if _alive(w):
+            if alive(w):
                 os.kill(w, signal.SIGKILL)
         if proc.poll() is None:
             proc.kill()

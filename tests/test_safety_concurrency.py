@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 import signal
 import sys
-import textwrap
 import time
 import tomllib
 from pathlib import Path
@@ -14,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import make_small_project
-from safety_fixture import REPO, cli_process
+from safety_fixture import alive, cli_process, lock_holder
 
 from capture.project import Project
 
@@ -26,25 +25,8 @@ def small(tmp_path):
     return tmp_path / "p"
 
 
-def _holder(root: Path, seconds: float) -> tuple:
-    """A process that holds ROOT's lock for `seconds` (it prints 'held' once it has it)."""
-    import subprocess
-
-    code = textwrap.dedent(f"""
-        import sys, time
-        from capture.lock import project_lock
-        with project_lock({str(root)!r}, "test holder"):
-            print("held", flush=True)
-            time.sleep({seconds})
-    """)
-    proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
-                            stdout=subprocess.PIPE, text=True)
-    assert proc.stdout.readline().strip() == "held"
-    return proc
-
-
 def test_a_busy_project_is_refused_naming_the_holder_and_nothing_changes(small):
-    holder = _holder(small, 20)
+    holder = lock_holder(small, 20)
     try:
         before = (small / "project.toml").read_bytes()
         cli = cli_process("import", str(small), "--take", "T02", "--camera", f"A_left={small}/media/T01/A_left.mkv",
@@ -59,7 +41,7 @@ def test_a_busy_project_is_refused_naming_the_holder_and_nothing_changes(small):
 
 
 def test_a_writer_waits_for_the_lock_then_succeeds(small):
-    holder = _holder(small, 2)
+    holder = lock_holder(small, 2)
     cli = cli_process("import", str(small), "--take", "T02", "--camera", f"A_left={small}/media/T01/A_left.mkv")
     _, err = cli.communicate(timeout=120)
     holder.wait()
@@ -154,14 +136,6 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def _alive(pid: int) -> bool:
-    """Whether `pid` exists and is not a zombie."""
-    try:
-        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="uses /proc and PR_SET_PDEATHSIG")
 def test_kill_9_of_calibrate_leaves_no_worker_running(tmp_path):
     import cv2
@@ -179,19 +153,19 @@ def test_kill_9_of_calibrate_leaves_no_worker_running(tmp_path):
     try:
         deadline = time.monotonic() + 90
         while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
-            workers = [c for c in _children(proc.pid) if _alive(c)]
+            workers = [c for c in _children(proc.pid) if alive(c)]
             time.sleep(0.1)
         assert len(workers) >= 2, "the calibration never started its workers"
         time.sleep(0.5)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
         deadline = time.monotonic() + 5
-        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        while any(alive(w) for w in workers) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert not [w for w in workers if _alive(w)]
+        assert not [w for w in workers if alive(w)]
     finally:
         for w in workers:
-            if _alive(w):
+            if alive(w):
                 os.kill(w, signal.SIGKILL)
         if proc.poll() is None:
             proc.kill()

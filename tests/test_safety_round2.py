@@ -8,7 +8,6 @@ with their parent) and `study build --repeats` are covered by their own issues' 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import tomllib
 from pathlib import Path
@@ -18,7 +17,7 @@ import numpy as np
 import pytest
 import tomli_w
 from conftest import make_small_project
-from safety_fixture import REPO, cli_process, digests, error_lines, run_cli
+from safety_fixture import cli_process, digests, error_lines, lock_holder, run_cli
 
 from capture.project import Project
 from capture.store import write_array
@@ -194,29 +193,11 @@ def test_11_a_stale_session_adding_a_take_keeps_the_take_another_process_added(P
     assert sorted(toml(P)["takes"]) == ["T01", "T02", "T03"]
 
 
-def _holder(root: Path, seconds: float):
-    import subprocess
-    import sys
-    import textwrap
-
-    code = textwrap.dedent(f"""
-        import time
-        from capture.lock import project_lock
-        with project_lock({str(root)!r}, "test holder"):
-            print("held", flush=True)
-            time.sleep({seconds})
-    """)
-    proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
-                            stdout=subprocess.PIPE, text=True)
-    assert proc.stdout.readline().strip() == "held"
-    return proc
-
-
 def test_12_demo_never_replaces_a_folder_it_did_not_make_or_one_being_written(P, monkeypatch):
     refused(["demo", "--size", "tiny", "--out", P], P, said="not made by `headpose demo`")
     (P / ".headpose-demo").write_text("made by `headpose demo`\n")
     monkeypatch.setenv("HEADPOSE_LOCK_WAIT_S", "0.3")
-    holder = _holder(P, 30)
+    holder = lock_holder(P, 30)
     try:
         refused(["demo", "--size", "tiny", "--out", P], P, said="is being written by")
     finally:
