@@ -15,6 +15,7 @@ from app.jobs.tracking_session import TrackingSession
 
 Notify = Callable[[str, int, int], None]  # (camera, frame, journal seq)
 TORCH_STAGES = ("train", "evaluate", "report")
+FIGURE_STAGES = ("evaluate", "report")  # stages that draw with matplotlib (Agg)
 
 
 def run_in_subprocess(ctx: Any, project: Any, name: str, settings: Any) -> Any:
@@ -96,6 +97,12 @@ class RunStageCommand:
             # torch's first import must happen on the GUI thread: importing it first inside a worker thread
             # can deadlock on its import-time initialisation (seen offscreen with the event loop waiting)
             import torch  # noqa: F401
+        if info.name in FIGURE_STAGES:
+            # likewise matplotlib's font manager: built and first queried on the GUI thread, never first in a
+            # worker (a report job once hung in findfont while the event loop waited)
+            from matplotlib import font_manager
+
+            font_manager.fontManager.findfont("DejaVu Sans")
         from app.commands._common import run_stage
 
         def job(ctx: Any, project: Any, settings: Any) -> Any:
