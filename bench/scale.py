@@ -437,8 +437,8 @@ def table(results: dict[float, dict[str, Any]], ops: list[str]) -> str:
 def demo_project(root: Path):
     """A tiny demo project with an AAM per camera of subject A (annotated from its ground truth), generated
     once at `root` (the real footage stand-in: rendered H.264 frames, as `headpose demo` makes them)."""
+    from app.demo.annotation import choose_training_frames
     from app.demo.scoring.tracking import demo_annotation
-    from app.jobs.track import choose_training_frames
     from capture import groundtruth
     from capture.synthetic import generate
     from tracking.annotations import annotate, build_camera_model
@@ -468,7 +468,8 @@ def cluster_bench(project_root: Path, workers_list: list[int], repeats: int,
     from tracking.executor import DaskExecutor, local_cluster
 
     project = demo_project(project_root)
-    base = [t for t in stream_tasks(project) if (project_root / "models" / "aam" / f"{t['camera']}.h5").is_file()]
+    modelled = sorted(p.stem for p in (project_root / "models" / "aam").glob("*.h5"))
+    base = stream_tasks(project, cameras=modelled)  # the cameras with an AAM (subject A's)
     rows = []
     for n in ([0] if scheduler else workers_list):
         tasks = [dict(t) for _ in range(max(repeats, 1)) for t in base]
@@ -497,8 +498,12 @@ def cluster_bench(project_root: Path, workers_list: list[int], repeats: int,
                 with Client(address, timeout=20) as c:
                     n = len(c.scheduler_info()["workers"])
             t0 = time.perf_counter()
-            ex.run(track_stream_task, tasks, on_result)
-            wall = time.perf_counter() - t0
+            ready = [t0]
+            ex.run(track_stream_task, tasks, on_result, on_ready=lambda ready=ready: ready.__setitem__(
+                0, time.perf_counter()))
+            end = time.perf_counter()
+            startup = ready[0] - t0  # connect and initialise the workers: paid once per run, not per frame
+            wall = end - ready[0]
         finally:
             if cl is not None:
                 cl.close()
@@ -508,13 +513,13 @@ def cluster_bench(project_root: Path, workers_list: list[int], repeats: int,
         decode = sum(g["decode_seconds"] for g in got)
         parts = {"decode_s": decode, "fit_s": fit, "quality_detect_s": busy - fit - decode, "write_s": write_s[0],
                  "scheduling_s": max(wall * n - busy - write_s[0], 0.0)}
-        rows.append({"workers": n, "frames": int(frames), "tasks": len(tasks), "wall_s": wall,
+        rows.append({"workers": n, "frames": int(frames), "tasks": len(tasks), "wall_s": wall, "startup_s": startup,
                      "frames_per_s": frames / wall, "worker_s_per_frame": busy / frames,
                      "write_s_per_frame": write_s[0] / frames,
                      "scheduling_s_per_task": parts["scheduling_s"] / len(tasks),
                      "time_s": parts})
         print(f"  {n} workers: {frames / wall:8.1f} frames/s ({int(frames)} frames, {len(tasks)} streams, "
-              f"{wall:.1f} s);"
+              f"{wall:.1f} s after {startup:.1f} s of start-up);"
               f" per frame {busy / frames * 1e3:.2f} ms in a worker (decode {decode / frames * 1e3:.2f}, fit "
               f"{fit / frames * 1e3:.2f}), write {write_s[0] / frames * 1e3:.3f} ms; scheduling "
               f"{parts['scheduling_s']:.1f} worker-s", flush=True)
@@ -559,7 +564,9 @@ def main() -> None:
     ap.add_argument("--cluster", action="store_true", help="real AAM tracking through Dask instead of the store run")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--scheduler", help="--cluster: a running dask scheduler (tcp://host:8786), not LocalClusters")
-    ap.add_argument("--repeats", type=int, default=2, help="--cluster: each demo stream tracked this many times")
+    ap.add_argument("--repeats", type=int, default=8,
+                    help="--cluster: each demo stream tracked this many times (8: 24 streams, ~8000 frames, so the "
+                         "tail of the last stream and the per-stream set-up weigh as little as in a real shoot)")
     ap.add_argument("--interleave", type=int, metavar="ROUNDS",
                     help="build (or --reuse) every size first, then measure sizes alternately, best of ROUNDS")
     ap.add_argument("--reuse", action="store_true", help="measure projects already built at OUT/<hours>h")

@@ -108,13 +108,17 @@ class DaskExecutor:
         self.initializer = initializer
 
     def run(self, fn: Callable[[Task], Any], tasks: list[Task], on_result: OnResult,
-            check: Callable[[], None] | None = None) -> None:
-        """Submit all tasks to the cluster; hand each result over as it completes."""
+            check: Callable[[], None] | None = None, on_ready: Callable[[], None] | None = None) -> None:
+        """Submit all tasks to the cluster; hand each result over as it completes (`on_ready()` is called once
+        the client is connected and every worker initialised, just before the first submit: a benchmark's
+        start of steady-state time)."""
         from dask.distributed import as_completed as dask_completed
 
         with self.client() as client:
             if self.initializer is not None:
                 client.run(self.initializer)
+            if on_ready is not None:
+                on_ready()
             futures = [client.submit(fn, t, pure=False, key=f"track-{t.get('take')}-{t.get('camera')}-{i}")
                        for i, t in enumerate(tasks)]
             index = {f.key: t for f, t in zip(futures, tasks, strict=True)}

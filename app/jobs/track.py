@@ -7,6 +7,7 @@ its own stream. The demo's tracking step (app/demo/scoring/tracking.py) drives i
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -66,10 +67,9 @@ def stream_worker_init() -> None:
 
 def track_stream_task(task: dict[str, Any]) -> dict[str, Any]:
     """Worker: track one stream (task: video, model, take, camera, frame_hw, existing, options) -> arrays."""
-    from tracking.aam import model_io
     from tracking.tracker import Tracker
 
-    model = model_io.load(task["model"])
+    model = _cached_model(task["model"])
     opts = track_options(float(task.get("fps", THESIS_FPS)), bool(task.get("overwrite_edits", False)))
     with open_video(task["video"]) as reader:
         offset = int(task.get("offset", 0))
@@ -85,6 +85,25 @@ def track_stream_task(task: dict[str, Any]) -> dict[str, Any]:
     out.update(counts=res.counts(), seconds=res.seconds, fit_seconds=res.fit_seconds, fits=res.fits,
                decode_seconds=timed.seconds, frames=max(stop - start, 0))
     return out
+
+
+_MODELS: dict[tuple, Any] = {}  # per worker process: (path, mtime_ns, size) -> loaded AAM, its fitting prepared
+
+
+def _cached_model(path: str):
+    """The AAM at `path`, loaded and prepared once per worker process (a camera's streams share it; a rebuilt
+    file, with a new mtime or size, is loaded afresh). Saves ~0.2 s of precomputation per stream."""
+    from tracking.aam import model_io
+
+    st = os.stat(path)
+    key = (os.path.realpath(path), st.st_mtime_ns, st.st_size)
+    if key not in _MODELS:
+        if len(_MODELS) >= 8:
+            _MODELS.clear()
+        model = model_io.load(path)
+        model.prepared()
+        _MODELS[key] = model
+    return _MODELS[key]
 
 
 class _TakeClockFrames:
