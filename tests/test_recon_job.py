@@ -238,3 +238,48 @@ def test_one_subject_rerun_keeps_the_other_subjects_settings(project) -> None:
     assert (a["start"], a["stop"]) == (2, 12)
     assert list(p.store.attrs("/subjects/A/reference")["stable_points"]) == [27, 28, 29, 30, 36, 45]
     assert Project.open(p.root).config.stages["reconstruct"]["stable"] == {"B": [27, 28, 29, 30, 39, 42]}
+
+
+def test_uncertain_views_are_left_out_where_two_confident_views_see_the_frame(project) -> None:
+    """A_right's frames 20-39 are 'uncertain' and off by 2 px; frames 30-39 also have A_left uncertain.
+    Where two confident views remain (20-29) the pose is exact again; where only one would (30-39) the weak
+    views stay in, so the pose exists but carries their error; drop_uncertain=false keeps the old result."""
+    from capture.store import STATUS
+
+    p, truth = project.project, project.truth
+    rng = np.random.default_rng(3)
+    with p.store.transaction() as f:
+        for cam, frames in (("A_right", slice(20, 40)), ("A_left", slice(30, 40))):
+            lm = f[f"/takes/T1/{cam}/landmarks"][()]
+            lm[frames] += rng.normal(0, 2.0, lm[frames].shape).astype(np.float32)
+            f[f"/takes/T1/{cam}/landmarks"][...] = lm
+            status = np.full(FRAMES, STATUS["tracked"], np.uint8)
+            status[frames] = STATUS["uncertain"]
+            write_array(f, f"/takes/T1/{cam}/status", status, units="", stage="tracking")
+
+    def pose_err(**kw) -> np.ndarray:
+        run(p, JobContext(), **kw)
+        pose = p.store.array("/takes/T1/A/pose")[:, :3].astype(float)
+        return np.abs(pose - truth["A"]["ang"]).max(1)
+
+    kept, dropped = pose_err(drop_uncertain=False), pose_err()
+    assert kept[20:30].max() > 0.05 and dropped[20:30].max() < 0.01  # only the two confident views: exact
+    assert np.isfinite(dropped[30:40]).all() and dropped[30:40].max() > 0.05  # one confident view: weak ones stay
+    assert np.allclose(dropped[30:40], kept[30:40])
+    assert dropped[:20].max() < 0.01 and dropped[40:].max() < 0.01
+
+
+def test_prefer_confident_views_rule() -> None:
+    """Weak views go only where at least two other views are confident and see the frame."""
+    from capture.store import STATUS
+
+    T, U, F = STATUS["tracked"], STATUS["uncertain"], STATUS["failed"]
+    lm = [np.ones((4, 3, 2)) for _ in range(3)]
+    lm[2][3] = np.nan  # view 2 sees nothing in frame 3
+    st = [np.array([U, U, U, U]), np.array([T, T, U, T]), np.array([T, F, T, T])]
+    out = reconstruct.prefer_confident_views(lm, st)
+    assert np.isnan(out[0][0]).all()  # views 1, 2 confident
+    assert np.isfinite(out[0][1]).all()  # view 2 failed in frame 1: only one confident view
+    assert np.isfinite(out[0][2]).all() and np.isfinite(out[1][2]).all()  # frame 2: one confident view
+    assert np.isfinite(out[0][3]).all()  # frame 3: view 2 sees nothing
+    assert all(np.isfinite(o[0]).all() for o in out[1:])  # confident views are never touched

@@ -16,6 +16,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
+from capture.processes import die_with_parent  # noqa: F401 - re-exported: the pool initializer jobs use
+
 ProgressFn = Callable[[float, str], None]
 
 
@@ -109,22 +111,6 @@ def job_lock(args: tuple) -> contextlib.AbstractContextManager:
     from capture.lock import project_lock
 
     return project_lock(root, f"headpose gui job {getattr(args[0], 'name', '')}".strip())
-
-
-def die_with_parent(parent_pid: int) -> None:
-    """Worker-pool initializer: ask Linux to SIGKILL this worker when its parent dies (kill -9 included),
-    so no orphaned worker keeps running or keeps the project lock; exits at once if the parent is gone."""
-    import os
-    import signal
-
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        pr_set_pdeathsig = 1
-        with contextlib.suppress(OSError, AttributeError):
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
-    if os.getppid() != parent_pid:  # the parent died before prctl took effect
-        os._exit(1)
 
 
 def jsonl_logger(path: str) -> Callable[[dict[str, Any]], None]:

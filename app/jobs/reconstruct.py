@@ -10,7 +10,8 @@ the camera into the head, so nod is about x, as thesis Fig. 6.1) with its origin
 Settings (project.toml [stages.reconstruct]): reference = "auto" | {subject: {take, start, stop}},
 reference_frames (10), stable = {subject: [indices]} (default: the markup's stable_points, for iBUG 27-30, 36, 39,
 42, 45; chosen from the data for a markup without them), pca_components (8), smoothing_hz (0 = off),
-refine_iterations, outlier_px.
+refine_iterations, outlier_px, drop_uncertain (true: a frame's uncertain views are left out where two confident
+views see it).
 """
 
 from __future__ import annotations
@@ -61,6 +62,7 @@ class Settings(StageSettings):
     smoothing_hz: float = 0.0
     refine_iterations: int = 1
     outlier_px: float = 4.0
+    drop_uncertain: bool = True  # a frame's uncertain/interpolated views are left out where two confident ones see it
     single_view_fill: bool = True  # frames only one view sees get a monocular pose (app/jobs/reconstruct_mono)
     mono_smoothing_hz: float = 6.0  # temporal smoothing of monocular poses (0 = off)
     takes: list[str] | None = None
@@ -156,6 +158,42 @@ def load_landmarks(project: Project, take: str, camera: str, frames: int) -> np.
     return out
 
 
+WEAK = (STATUS["uncertain"], STATUS["interpolated"])  # a view's landmarks that are a guess, not a confident fit
+
+
+def load_status(project: Project, take: str, camera: str) -> np.ndarray | None:
+    """One stream's per-frame tracking status (uint8, capture.store.STATUS), or None when it has none."""
+    with project.store.read() as f:
+        key = f"/takes/{take}/{camera}/status"
+        return np.asarray(f[key][()]) if key in f else None
+
+
+def prefer_confident_views(lms: list[np.ndarray], statuses: list[np.ndarray | None],
+                           min_confident: int = 2) -> list[np.ndarray]:
+    """Per frame, leave out (NaN) the views whose status is weak (uncertain, interpolated) wherever at least
+    `min_confident` other views have a confident fit: a weak view's landmarks are off by a pixel or more (the
+    demo's uncertain frames: 1-3 px, against 0.15 px tracked) and pull the triangulation, and so the head
+    pose, by degrees; where fewer confident views exist the weak ones stay, as the best there is."""
+    n = max(len(x) for x in lms)
+    weak = np.zeros((len(lms), n), bool)
+    sure = np.zeros((len(lms), n), bool)  # seen, with a status neither weak nor failed/occluded
+    for i, (lm, stt) in enumerate(zip(lms, statuses, strict=True)):
+        sure[i, : len(lm)] = np.isfinite(lm).all(-1).any(-1)
+        if stt is not None:
+            k = min(len(stt), len(lm))
+            weak[i, :k] = np.isin(stt[:k], WEAK)
+            sure[i, :k] &= ~np.isin(stt[:k], (*WEAK, *EXCLUDED))
+    confident = sure.sum(0) >= min_confident
+    out = []
+    for i, lm in enumerate(lms):
+        drop = (weak[i] & confident)[: len(lm)]
+        if drop.any():
+            lm = lm.copy()
+            lm[drop] = np.nan
+        out.append(lm)
+    return out
+
+
 def seat_frame(rig, subject: str, cams: dict[str, Camera]) -> np.ndarray:
     """Seat -> world rotation: the axes of the subject's centre camera (or its first camera)."""
     specs = [c for c in rig.cameras if c.subject == subject]
@@ -169,6 +207,8 @@ def triangulate_take(project: Project, take: str, subject: str, cams: dict[str, 
     names = list(cams)
     frames = project.take(take).frames
     lms = [landmarks[c] if landmarks is not None else load_landmarks(project, take, c, frames) for c in names]
+    if landmarks is None and st.drop_uncertain:
+        lms = prefer_confident_views(lms, [load_status(project, take, c) for c in names])
     n = max(len(x) for x in lms)
     m = {x.shape[1] for x in lms}
     if len(m) != 1:

@@ -3,7 +3,8 @@
 `generate(out, size, seed, motion, ctx)` writes a real project (project.toml, store.h5, media/) plus
 groundtruth/ (groundtruth.h5 and the TextGrids), deterministic from the seed: every random draw comes from
 child generators of np.random.SeedSequence(seed), so the same seed gives byte-identical ground truth.
-Cameras are rendered two at a time (threads); each camera's frames depend only on its own inputs.
+Clips are rendered two at a time (processes, or threads beside other threads); each clip's frames depend
+only on its own inputs.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import h5py
 import numpy as np
 
 from capture import media, timecode
+from capture.processes import die_with_parent
 from capture.project import MediaRef, Project, Take
 from capture.rates import as_fraction, rate_label
 from capture.rig import Board, dyadic_rig
@@ -62,7 +64,10 @@ def generate(out: str | os.PathLike, size: str = "demo", seed: int = 0, motion: 
     # the demo lenses are long (~12 deg across the 360 px width): k2 and p1, p2 move a corner by < 0.03 px
     # there, too little to estimate, so solve k1 only, as one would for such lenses; free, they trade off
     # against the principal point and the focal length (and so the stereo baseline)
-    project.config.stages["calibrate"] = {"dist_terms": 1, "max_views": 80}
+    # Long clips (600 frames) are detected every 2nd frame: the board moves little between neighbouring frames,
+    # 300 candidates per camera still give the solver its 80 spread views, and detection (the stage's cost) halves.
+    stride = 2 if spec.calibration_frames >= 300 else 1
+    project.config.stages["calibrate"] = {"dist_terms": 1, "max_views": 80, "stride": stride}
     cams = make_cameras(rig, spec, r_rig)
     seat = seats(rig)
     cam_subject = {c.name: c.subject for c in rig.cameras}
@@ -281,35 +286,58 @@ def _register_calibration(project: Project, calib: dict, fps: float) -> None:
 # -- rendering -------------------------------------------------------------------------------------------------
 def _render_all(project: Project, spec: Size, takes: list[TakeTruth], calib: dict, cams: dict, faces: dict,
                 seat: dict, cam_subject: dict, fps: float, rng: np.random.Generator, ctx: Any) -> None:
-    """Write every camera's take videos, calibration clips, and every subject's lavalier WAV."""
-    rate = project.config.rig.frame_rate
+    """Write every camera's take videos, calibration clips, and every subject's lavalier WAV.
+
+    Clips render in two forked processes where this process runs one thread (the renderer's Python loops hold
+    the GIL: threads gave ~1.3 cores of 2), else in two threads (beside the GUI's threads fork is unsafe).
+    Each clip's noise comes from its own seed, so the frames are the same either way."""
     seeds = {c: int(rng.integers(2 ** 31)) for c in cams}
     for t in takes:
         _write_audio(project, t)
-    jobs = [(c, t) for t in takes for c in cams] + [(c, None) for c in cams]
-    done = [0]
+    jobs = [(c, t.index) for t in takes for c in cams] + [(c, None) for c in cams]
+    _RENDER.update(project=project, spec=spec, takes={t.index: t for t in takes}, calib=calib, cams=cams,
+                   faces=faces, seat=seat, cam_subject=cam_subject, fps=fps, seeds=seeds, jobs=jobs)
+    import multiprocessing as mp
+    import threading
+    from concurrent.futures import ProcessPoolExecutor
 
-    def work(job: tuple) -> None:
-        c, t = job
-        g = np.random.default_rng([seeds[c], 0 if t is None else t.index + 1])
-        bg = curtain(spec.width, spec.height, np.random.default_rng(seeds[c]))
-        if t is None:
-            clip = calib[cam_subject[c]]
-            frames = _calib_frames(cams[c], project.config.board, bg, clip, c, g)
-            path, tc = project.resolve(project.config.calibration_media[c].path), CALIB_TIMECODE
-        else:
-            frames = _take_frames(cams[c], faces[cam_subject[c]], seat[cam_subject[c]], bg, t, c, g)
-            ref = project.config.takes[t.name].cameras[c]
-            path, tc = project.resolve(ref.path), ref.start_timecode
-        audio = None if t is None else (_scratch_audio(t, t.cameras[c].offset_frames, fps), speech.RATE_HZ)
-        media.write_video(path, frames, rate, codec=VIDEO_CODEC, start_timecode=tc, audio=audio)
-        done[0] += 1
+    fork = "fork" in mp.get_all_start_methods() and threading.active_count() == 1
+    pool = (ProcessPoolExecutor(2, mp_context=mp.get_context("fork"), initializer=die_with_parent,
+                                initargs=(os.getpid(),)) if fork else ThreadPoolExecutor(max_workers=2))
+    try:
+        with pool:
+            futures = [pool.submit(_render_job, k) for k in range(len(jobs))]
+            for done, fut in enumerate(futures, 1):
+                fut.result()
+                ctx.report(0.1 + 0.9 * done / len(jobs), f"rendered {done}/{len(jobs)} clips")
+    finally:
+        _RENDER.clear()
 
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        futures = [pool.submit(work, j) for j in jobs]
-        for fut in futures:
-            fut.result()
-            ctx.report(0.1 + 0.9 * done[0] / len(jobs), f"rendered {done[0]}/{len(jobs)} clips")
+
+_RENDER: dict[str, Any] = {}  # what _render_job reads: set by _render_all, inherited by its forked workers
+
+
+def _render_job(k: int) -> None:
+    """Render and encode clip `k` of _RENDER["jobs"]: a camera's take, or (take None) its calibration clip."""
+    r = _RENDER
+    project, spec, cams, cam_subject = r["project"], r["spec"], r["cams"], r["cam_subject"]
+    c, ti = r["jobs"][k]
+    g = np.random.default_rng([r["seeds"][c], 0 if ti is None else ti + 1])
+    bg = curtain(spec.width, spec.height, np.random.default_rng(r["seeds"][c]))
+    if ti is None:
+        clip = r["calib"][cam_subject[c]]
+        frames = _calib_frames(cams[c], project.config.board, bg, clip, c, g)
+        path, tc = project.resolve(project.config.calibration_media[c].path), CALIB_TIMECODE
+        audio = None
+    else:
+        t = r["takes"][ti]
+        s = cam_subject[c]
+        frames = _take_frames(cams[c], r["faces"][s], r["seat"][s], bg, t, c, g)
+        ref = project.config.takes[t.name].cameras[c]
+        path, tc = project.resolve(ref.path), ref.start_timecode
+        audio = (_scratch_audio(t, t.cameras[c].offset_frames, r["fps"]), speech.RATE_HZ)
+    media.write_video(path, frames, project.config.rig.frame_rate, codec=VIDEO_CODEC, start_timecode=tc,
+                      audio=audio)
 
 
 def _take_frames(cam, face: Face, seat: tuple, bg: np.ndarray, t: TakeTruth, name: str, rng):
