@@ -215,3 +215,44 @@ def test_export_progress_splits_distribution_correlation(qtbot, panel, monkeypat
                == ["A", "energy", "Pearson r (mean)"])
     assert float(pn.corr_table.item(row, 3).text()) == pytest.approx(np.mean(rs), abs=0.0006)
     assert any(pn.corr_table.item(i, 2).text() == "CCA r (concatenated)" for i in range(pn.corr_table.rowCount()))
+
+
+REPR_MARKS = ("{'", "[(", "': ", "True", "False", "None")
+
+
+def _shown_texts(widget) -> list[str]:
+    """Every label's text and every table cell's text under a widget."""
+    from PySide6.QtWidgets import QLabel, QTableWidget
+
+    texts = [lab.text() for lab in widget.findChildren(QLabel)]
+    for tab in widget.findChildren(QTableWidget):
+        texts += [tab.item(i, j).text() for i in range(tab.rowCount()) for j in range(tab.columnCount())
+                  if tab.item(i, j) is not None]
+    return texts
+
+
+def test_split_summaries_read_as_text_not_python(panel, tmp_path):
+    """The exported corpus and the planned splits are summarised as "train 30 · val 6 · test 5 utterances",
+    never as a Python dict or list; no label or table cell of the filled panel shows a repr."""
+    from test_train_fixture import make_corpus
+
+    from app.jobs.corpus import UTTERANCE_DEFINITION, split_counts_text
+
+    assert split_counts_text({"test": 5, "train": 30, "val": 6}) == "train 30 · val 6 · test 5 utterances"
+    assert split_counts_text({"-": 2, "train": 1}) == "train 1 · no split 2 utterances"
+    w, pn = panel
+    path = make_corpus(tmp_path / "c.h5", n_utts=12, min_len=20, max_len=30, seed=2)
+    pn.load_corpus(path)
+    from learning.corpus_reader import Corpus
+
+    with Corpus(path) as c:
+        n = {s: sum(u.split == s for u in c.utterances.values()) for s in ("train", "val", "test")}
+    assert f"train {n['train']} · val {n['val']} · test {n['test']} utterances" in pn.corpus_label.text()
+    assert pn.corpus_label.toolTip() == UTTERANCE_DEFINITION
+    planned = {}
+    for r in pn.view:
+        if r["included"]:
+            planned[r["split"] or "-"] = planned.get(r["split"] or "-", 0) + 1
+    assert pn.plan_label.text() == f"planned: {split_counts_text(planned)}"
+    bad = [t for t in _shown_texts(pn) if any(m in t for m in REPR_MARKS)]
+    assert not bad, bad

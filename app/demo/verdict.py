@@ -7,8 +7,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-UTTERANCE_DEFINITION = ("utterance: one speech span of one subject exported to the corpus (corpus.utterances); "
-                        "the review scores the held-out (test) speaker utterances among them")
+from app.jobs.corpus import UTTERANCE_DEFINITION  # noqa: F401 - one definition, shown by the Corpus panel too
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,9 @@ STAGE = "corpus"
 CORPUS = Path("exports") / "corpus.h5"
 ONE_CAMERA_NOTE = "no 3D pose: this rig has one camera per subject; reconstruction needs two calibrated views"
 NOT_RECONSTRUCTED_NOTE = "no 3D pose: the project is not reconstructed yet (run headpose reconstruct)"
+UTTERANCE_DEFINITION = ("utterance: one speech span of one subject exported to the corpus (corpus.utterances); "
+                        "the review scores the held-out (test) speaker utterances among them")
+SPLIT_ORDER = ("train", "val", "test")
 
 
 @dataclass
@@ -434,6 +437,15 @@ def onehot_intervals(onehot: np.ndarray, start_frame: int, labels: list[str], fp
     starts = np.concatenate([[0], cuts])
     ends = np.concatenate([cuts, [len(idx)]])
     return [((start_frame + a) / fps, (start_frame + b) / fps, labels[idx[a]]) for a, b in zip(starts, ends)]
+
+
+def split_counts_text(counts: dict[str, int], noun: str = "utterances") -> str:
+    """Counts per split as a line to read, e.g. "train 30 · val 6 · test 5 utterances" (train, val, test
+    first, then any other split by name; an empty or "-" split name reads "no split")."""
+    order = [s for s in SPLIT_ORDER if s in counts] + sorted(s for s in counts if s not in SPLIT_ORDER)
+    if not order:
+        return f"no {noun}"
+    return " · ".join(f"{s if s and s != '-' else 'no split'} {int(counts[s])}" for s in order) + f" {noun}"
 
 
 def load_corpus_view(path: Path) -> dict[str, Any]:

@@ -42,7 +42,14 @@ from app.gui.panels.base import PanelBase
 from app.gui.widgets.frame_viewer import waveform_envelope
 from app.gui.widgets.legend import swatch
 from app.gui.widgets.utterance_table import TEST_BRUSH, UtteranceTable
-from app.jobs.corpus import MAX_SCATTER, corpus_distribution, correlations, load_corpus_view
+from app.jobs.corpus import (
+    MAX_SCATTER,
+    UTTERANCE_DEFINITION,
+    corpus_distribution,
+    correlations,
+    load_corpus_view,
+    split_counts_text,
+)
 from app.jobs.utterance_edit import Filter, UtteranceEditor, counts
 from capture.rates import THESIS_FPS
 from capture.utterance_edits import ROLES
@@ -270,7 +277,13 @@ class Panel(PanelBase):
         form.addRow(self.corpus_label)
         lay.addLayout(form, 1)
         self.split_table = QTableWidget()
-        lay.addWidget(self.split_table, 2)
+        self.plan_label = QLabel("")
+        self.plan_label.setWordWrap(True)
+        self.plan_label.setToolTip(UTTERANCE_DEFINITION)
+        right = QVBoxLayout()
+        right.addWidget(self.plan_label)
+        right.addWidget(self.split_table, 1)
+        lay.addLayout(right, 2)
         return w
 
     def _distribution_tab(self) -> QWidget:
@@ -374,7 +387,8 @@ class Panel(PanelBase):
         split_n: dict[str, int] = {}
         for m in self.corpus["utterances"].values():
             split_n[m.split] = split_n.get(m.split, 0) + 1
-        self.corpus_label.setText(f"corpus {path}: {n} utterances, splits {dict(sorted(split_n.items()))}")
+        self.corpus_label.setText(f"corpus {path}: {split_counts_text(split_n)} ({n} in all)")
+        self.corpus_label.setToolTip(UTTERANCE_DEFINITION)
 
     # -- the table ------------------------------------------------------------------------------
     def current_filter(self) -> Filter:
@@ -423,6 +437,10 @@ class Panel(PanelBase):
         rows = [["test (held out)" if k[0] == "test" else k[0], k[1], k[2], int(v["utterances"]),
                  int(v["frames"]), float(v["seconds"])] for k, v in c.items()]
         fill_table(self.split_table, ["Split", "Subject", "Role", "Utterances", "Frames", "Seconds"], rows)
+        per_split: dict[str, int] = {}
+        for k, v in c.items():
+            per_split[k[0]] = per_split.get(k[0], 0) + int(v["utterances"])
+        self.plan_label.setText(f"planned: {split_counts_text(per_split)}" if per_split else "")
         for i, r in enumerate(rows):
             if r[0].startswith("test"):
                 for j in range(len(r)):
