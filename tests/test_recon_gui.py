@@ -58,3 +58,43 @@ def test_panel_shows_pose_points_and_reruns(qtbot, project) -> None:  # noqa: F8
     qtbot.waitUntil(lambda: panel.stable_edit.text() == "27,39,42", timeout=5000)
     assert list(p.store.attrs("/subjects/A/reference")["stable_points"]) == [27, 39, 42]
     np.testing.assert_allclose(p.store.array("/takes/T1/A/pose")[:, :3], truth["A"]["ang"], atol=0.01)
+
+
+def test_a_nod_spike_beside_a_pose_gap_is_flagged_in_the_panel(qtbot, project) -> None:  # noqa: F811
+    """The reconstructed take (random poses: its typical step is large) lists no suspicious frame; with a smooth
+    pose stored instead, a 12-frame gap in it and a 20° nod on the first pose after it, the panel lists that
+    frame with its reason and shades it."""
+    from app.gui.widgets.legend import FLAGGED_RGB, FLAGGED_TEXT
+    from app.gui.widgets.stream_view import SOURCE_COLOURS
+    from capture.store import write_array
+
+    p = project.project
+    run(p, JobContext())
+    w = MainWindow()
+    qtbot.addWidget(w)
+    assert w.open_project(p.root)
+    panel = w.panels["Reconstruction"]
+    panel.set_take("T1")
+    assert panel.flag_table.rowCount() == 0 and not panel.flag_regions
+    assert "no suspicious pose frame" in panel.flag_label.text() and FLAGGED_TEXT in panel.flag_label.text()
+    pose = p.store.array("/takes/T1/A/pose").astype(np.float32)
+    t = np.arange(len(pose)) / float(p.config.rig.frame_rate)
+    pose[:, :3] = np.stack([4 * np.sin(4 * t), 6 * np.sin(2.5 * t + 1), 2 * np.sin(5 * t + 2)], axis=1)
+    pose[20:32] = np.nan
+    pose[32, 0] += 20.0
+    with p.store.transaction() as f:
+        write_array(f, "/takes/T1/A/pose", pose, units="deg, mm", stage="test")
+    panel.reload()
+    assert panel.flag_table.rowCount() == 1
+    cells = [panel.flag_table.item(0, c).text() for c in range(3)]
+    jump = abs(float(pose[32, 0]) - float(pose[33, 0]))
+    assert cells == ["32", "1", f"nod jumps {jump:.1f}° beside a 12-frame gap"]
+    assert "1 suspicious pose span" in panel.flag_label.text()
+    fps = float(p.config.rig.frame_rate)
+    [region] = panel.flag_regions
+    lo, hi = region.getRegion()
+    assert lo < 32 / fps < hi and hi - lo == pytest.approx(1 / fps)
+    for rgb in SOURCE_COLOURS.values():   # its own colour: no status colour means "flagged"
+        assert np.linalg.norm(np.subtract(FLAGGED_RGB, rgb)) > 40
+    panel._flag_jump(0)
+    assert panel.frame == 32

@@ -90,7 +90,18 @@ class Result(StageResult):
         d["edges"] = mesh_edges(d["reference"])
         pose = d["pose"].astype(float)
         d["pose_statistics"] = pose_statistics(pose[:, :3], pose[:, 3:])
+        d["pose_flags"] = pose_flags(pose)
         return d
+
+
+def pose_flags(pose: np.ndarray) -> list[dict[str, Any]]:
+    """Suspicious frames of a take's pose (T x 6, NaN rows: no pose) as plain values for the panel:
+    [{first, last, frames, jump_deg, axis, reason}], e.g. reason "nod jumps 20.3° beside a 12-frame gap"
+    (geometry.pose_spikes: a rotation step over max(5°, 6 x the take's median step))."""
+    from geometry.pose_spikes import pose_spikes
+
+    return [{"first": f.first, "last": f.last, "frames": f.frames, "jump_deg": f.jump_deg, "axis": f.axis,
+             "reason": f.reason} for f in pose_spikes(np.asarray(pose, float)[:, :3])]
 
 
 PARAMETERS = tuple(k for k in asdict(Settings()) if k not in ("extra", "takes"))

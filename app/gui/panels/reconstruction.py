@@ -53,7 +53,10 @@ class Panel(PanelBase):
             "(front view, mm), before (blue: head motion and deformation) and after (green: deformation only) "
             "the rigid motion is removed.</p><p><b>Pose</b>: nod / yaw / roll in deg and tx / ty / tz in mm "
             "(red, green, blue in that order) over the subject's audio (peak 1), x: take time in s; the yellow "
-            "line is the current frame; click a plot to go to that time.</p><p><b>Distribution</b>: nod "
+            "line is the current frame; click a plot to go to that time. Magenta spans (flagged) are suspicious "
+            "pose frames, listed under the plots with their reason: a rotation step over max(5°, 6 × the "
+            "take's median step), e.g. a nod that jumps 20° beside a gap in the pose; click a row to go "
+            "there.</p><p><b>Distribution</b>: nod "
             "against yaw (deg), colour = roll in deg (colour bar), and the per-axis statistics.</p>")
 
     def __init__(self, window) -> None:
@@ -146,7 +149,29 @@ class Panel(PanelBase):
         return w
 
     def _pose_tab(self) -> QWidget:
+        from app.gui.widgets.legend import flagged_key_html
+
+        tab = QWidget()
+        col = QVBoxLayout(tab)
         self.pose_widget = pg.GraphicsLayoutWidget()
+        col.addWidget(self.pose_widget, 1)
+        self.flag_label = QLabel(flagged_key_html())
+        self.flag_label.setWordWrap(True)
+        self.flag_label.setToolTip("A rotation step far beyond the take's own frame-to-frame motion (over "
+                                   "max(5°, 6 × its median step)), blamed on the frame that jumps: beside a "
+                                   "gap in the pose, a spike and back, or a jump")
+        col.addWidget(self.flag_label)
+        self.flag_table = QTableWidget(0, 3)
+        self.flag_table.setHorizontalHeaderLabels(["frames", "count", "reason"])
+        self.flag_table.verticalHeader().setVisible(False)
+        self.flag_table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
+        self.flag_table.setSelectionBehavior(QTableWidget.SelectionBehavior.SelectRows)
+        self.flag_table.horizontalHeader().setStretchLastSection(True)
+        self.flag_table.setMaximumHeight(110)
+        self.flag_table.cellClicked.connect(self._flag_jump)
+        self.flag_table.cellActivated.connect(self._flag_jump)
+        col.addWidget(self.flag_table)
+        self.flag_regions: list = []
         self.angle_plot = self.pose_widget.addPlot(row=0, col=0, title="rotation (deg)")
         self.trans_plot = self.pose_widget.addPlot(row=1, col=0, title="translation (mm)")
         self.audio_plot = self.pose_widget.addPlot(row=2, col=0, title="audio")
@@ -177,7 +202,7 @@ class Panel(PanelBase):
         for p in (self.angle_plot, self.trans_plot, self.audio_plot):
             p.getAxis("bottom").enableAutoSIPrefix(False)
             p.getAxis("left").enableAutoSIPrefix(False)
-        return self.pose_widget
+        return tab
 
     def _scatter_tab(self) -> QWidget:
         w = QWidget()
@@ -248,6 +273,7 @@ class Panel(PanelBase):
                 item.setData([], [])
         self.scatter.setData([], [])
         self.stats_table.clearContents()
+        self.draw_flags()
         self.info.setText("")
 
     @property
@@ -268,11 +294,13 @@ class Panel(PanelBase):
         d = res.arrays(self.project, self.take, self.subject) if res is not None else None
         if d is None:
             self.info.setText(f"{self.take} {self.subject}: not reconstructed yet — press Re-run")
+            self.draw_flags()
             return
         self.data = d
         self.edges = d["edges"]
         self._fill_controls()
         self.draw_pose()
+        self.draw_flags()
         self.draw_frame()
 
     def _fill_controls(self) -> None:
@@ -349,6 +377,38 @@ class Panel(PanelBase):
                 v = stats[name][key]
                 self.stats_table.setItem(r, c, QTableWidgetItem("—" if v is None else f"{v:.2f}"))
 
+    def draw_flags(self) -> None:
+        """The suspicious pose frames (read model's pose_flags): a row each in the flag table, shaded on the
+        rotation plot in the flagged colour."""
+        from app.gui.widgets.legend import FLAGGED_RGB, flagged_key_html
+
+        for r in self.flag_regions:
+            self.angle_plot.removeItem(r)
+        self.flag_regions = []
+        flags = self.data.get("pose_flags", []) if self.data else []
+        self.flag_table.setRowCount(len(flags))
+        fps = float(self.project.config.rig.frame_rate) if self.project is not None else 1.0
+        for row, f in enumerate(flags):
+            span = str(f["first"]) if f["first"] == f["last"] else f"{f['first']}–{f['last']}"
+            for c, text in enumerate((span, str(f["frames"]), f["reason"])):
+                item = QTableWidgetItem(text)
+                item.setToolTip(f"frame {span}: {f['reason']}")
+                self.flag_table.setItem(row, c, item)
+            region = pg.LinearRegionItem(((f["first"] - 0.5) / fps, (f["last"] + 0.5) / fps), movable=False,
+                                         brush=pg.mkBrush(*FLAGGED_RGB, 90), pen=pg.mkPen(FLAGGED_RGB))
+            self.angle_plot.addItem(region)
+            self.flag_regions.append(region)
+        self.flag_table.resizeColumnsToContents()
+        self.flag_label.setText(f"{flagged_key_html()} — {len(flags)} suspicious pose "
+                                f"span{'s' if len(flags) != 1 else ''}" if flags else
+                                f"{flagged_key_html()} — no suspicious pose frame")
+
+    def _flag_jump(self, row: int, _col: int = 0) -> None:
+        """Go to the first frame of a flagged span."""
+        flags = self.data.get("pose_flags", []) if self.data else []
+        if 0 <= row < len(flags):
+            self.step(int(flags[row]["first"]) - self.frame)
+
     # -- editing ------------------------------------------------------------------------------------
     def suggest(self) -> None:
         """Fill in the lowest-motion neutral span and still, spread stable points of the current take (as many
@@ -372,7 +432,8 @@ class Panel(PanelBase):
         self.span_start.setValue(choice["start"])
         self.span_stop.setValue(choice["stop"])
         self.stable_edit.setText(",".join(str(i) for i in choice["stable"]))
-        text = (f"suggested neutral span {choice['start']}:{choice['stop']} and stable points {choice['stable']}: "
+        text = (f"suggested neutral span {choice['start']}:{choice['stop']} and stable points "
+                f"{', '.join(str(i) for i in choice['stable'])}: "
                 f"rigidity {choice['rigidity_mm']:.2f} mm, conditioning {choice['conditioning']:.1f}, "
                 f"coverage {choice['coverage']:.2f}")
         self.info.setText(text)

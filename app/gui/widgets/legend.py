@@ -75,3 +75,14 @@ class ColourKey(QWidget):
         self.label.setToolTip("Status colours are the same in the timeline band and on the landmark points "
                               "of the views: a point shows where its position came from.")
         lay.addWidget(self.label)
+
+
+# a flagged (suspicious) frame or span, wherever a panel lists or shades one: no status or timeline colour
+FLAGGED_RGB = (190, 30, 160)
+FLAGGED_TEXT = "flagged: a suspicious frame or span, to look at (its reason is listed)"
+
+
+def flagged_key_html() -> str:
+    """Rich text: the flagged colour and what it means."""
+    r, g, b = FLAGGED_RGB
+    return swatch(f"rgb({r},{g},{b})", FLAGGED_TEXT)
