@@ -2,8 +2,10 @@
 
 Each panel is one motion (e.g. ground truth | prediction) of the same head-frame shape: world points =
 R(nod, yaw, roll)·s + t (R = Z·Y·X as geometry.rotations), projected by a pinhole camera placed in front of
-the face (its normal found from the reference shape, the nose tip towards the camera, chin down). The
-triangulation is the Delaunay triangulation of the reference as the camera sees it, unless one is given.
+the face (its normal found from the reference shape, the nose tip towards the camera, chin down). The mesh
+is the triangles given (a markup's own), else the Delaunay triangulation of the reference as the camera sees
+it without the long triangles bridging gaps of the face (triangulation). A panel's shapes move the face when
+they are per frame: face_shapes builds them from face PCA coefficients and the subject's shape model.
 Video is H.264 in .mp4 with the audio as AAC, so it plays in a standard player.
 """
 
@@ -146,9 +148,39 @@ def draw_frame(panels_uv: list[np.ndarray], titles: list[str], colours: list[tup
     return img
 
 
-def animation_frames(panels: list[Panel], reference: np.ndarray, size: tuple[int, int] = (320, 360),
-                     fps: float | Fraction = THESIS_FPS, triangles: np.ndarray | None = None) -> Iterator[np.ndarray]:
-    """Frames of the side-by-side animation (as many as the shortest panel)."""
+def face_shapes(coefficients: np.ndarray, mean_mm: np.ndarray, components: np.ndarray, std_mm: np.ndarray,
+                frames: int | None = None) -> np.ndarray:
+    """Per-frame head-frame shapes (T × M × 3 mm) from face PCA coefficients (T × K, whitened: the units of
+    reconstruction's shape model, geometry.shape_pca): shape = mean + (coefficients · std) @ components, with
+    the model's mean (M × 3 mm), components (K × 3M unit rows) and std (K, mm). Frames with a missing
+    coefficient stay NaN (not drawn); `frames` pads with the last frame or cuts to that many."""
+    c = np.asarray(coefficients, float).reshape(len(coefficients), -1)
+    mean = np.asarray(mean_mm, float).reshape(-1)
+    comp = np.asarray(components, float)
+    std = np.asarray(std_mm, float).reshape(-1)
+    if comp.shape != (len(std), len(mean)) or c.shape[1] != len(std):
+        raise InputError(f"face coefficients ({c.shape[1]} per frame) do not fit the shape model "
+                         f"({comp.shape[0]} components of {len(mean) // 3} points)",
+                         hint="use the coefficients of the subject's own shape model")
+    if frames is not None and len(c):
+        c = c[:frames] if len(c) >= frames else np.concatenate([c, np.repeat(c[-1:], frames - len(c), 0)])
+    return ((c * std) @ comp + mean).reshape(len(c), -1, 3)
+
+
+@dataclass
+class Scene:
+    """What an animation draws: per panel the projected points (frames × M × 2 px), the mesh edges (E × 2)
+    and the frame count."""
+
+    uv: list[np.ndarray]
+    edges: np.ndarray
+    frames: int
+
+
+def animation_scene(panels: list[Panel], reference: np.ndarray, size: tuple[int, int] = (320, 360),
+                    triangles: np.ndarray | None = None) -> Scene:
+    """Pose every panel's shapes, frame them with one front camera and pick the mesh: the given triangles
+    (a markup's own), else the reference's camera-view Delaunay without the gap-bridging ones (triangulation)."""
     if not panels:
         raise InputError("nothing to animate", hint="give at least one pose sequence")
     n = min(len(p.pose) for p in panels)
@@ -162,12 +194,18 @@ def animation_frames(panels: list[Panel], reference: np.ndarray, size: tuple[int
     cam = front_camera(cam_ref, w, h, extent_points=np.concatenate([x.reshape(-1, 3) for x in world]))
     if triangles is None:
         triangles = triangulation(cam.project(cam_ref))
-    edges = mesh_edges(np.asarray(triangles, int))
-    uv = [cam.project(x) for x in world]
+    return Scene([cam.project(x) for x in world], mesh_edges(np.asarray(triangles, int)), n)
+
+
+def animation_frames(panels: list[Panel], reference: np.ndarray, size: tuple[int, int] = (320, 360),
+                     fps: float | Fraction = THESIS_FPS, triangles: np.ndarray | None = None,
+                     scene: Scene | None = None) -> Iterator[np.ndarray]:
+    """Frames of the side-by-side animation (as many as the shortest panel); `scene` when already made."""
+    sc = scene if scene is not None else animation_scene(panels, reference, size, triangles)
     titles = [p.title for p in panels]
     cols = [p.colour for p in panels]
-    for i in range(n):
-        yield draw_frame([u[i] for u in uv], titles, cols, edges, (w, h), f"{i / float(fps):5.2f} s")
+    for i in range(sc.frames):
+        yield draw_frame([u[i] for u in sc.uv], titles, cols, sc.edges, size, f"{i / float(fps):5.2f} s")
 
 
 def write_animation(path: str | Path, panels: list[Panel], reference: np.ndarray,

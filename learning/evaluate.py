@@ -85,6 +85,8 @@ class Pair:
     audio: np.ndarray | None = None          # 16 kHz mono
     extras: dict = field(default_factory=dict)
     nulls: dict = field(default_factory=dict)  # name -> frames × dims drawn beside it (best null, mean pose, band)
+    face_truth: np.ndarray | None = None    # frames × K face PCA coefficients of the truth (the corpus's pca)
+    face_pred: np.ndarray | None = None     # frames × K face PCA coefficients predicted (a joint model)
 
 
 def length_tolerance(n_truth: int, tolerance: int | None = None) -> int:
@@ -433,9 +435,11 @@ def _pose_columns(run) -> list[int]:
 
 
 def _run_pairs(run, corpus_path: str, split: str, samples: int, seed: int, with_audio: bool) -> list[Pair]:
-    """Truth/prediction pairs of a run over one corpus split (CVAE: the first sample is the prediction)."""
+    """Truth/prediction pairs of a run over one corpus split (CVAE: the first sample is the prediction); with
+    the audio, the scored (drawn) pairs also carry the face PCA coefficients: the corpus's as the truth's, the
+    run's own as the prediction's when it predicts them (a joint model)."""
     from learning.corpus_reader import Corpus
-    from learning.predict import predict_corpus
+    from learning.predict import named_outputs, predict_corpus
 
     res = predict_corpus(run, corpus_path, split, samples=samples, seed=seed)
     cols = _pose_columns(run)
@@ -450,9 +454,11 @@ def _run_pairs(run, corpus_path: str, split: str, samples: int, seed: int, with_
                     audio = c.array(uid, "audio").reshape(-1)
                 except Exception:  # noqa: BLE001 - audio is optional for scoring
                     audio = None
+            face_pred = named_outputs(run, pred).get("pca") if with_audio else None
+            face_truth = c.array(uid, "pca") if with_audio and c.has(uid, "pca") else None
             pairs.append(Pair(uid=uid, truth=np.asarray(r["truth"], float)[:, cols],
                               pred=(samp[0] if samp is not None else pred[:, cols]), subject=r["subject"],
-                              samples=samp, audio=audio))
+                              samples=samp, audio=audio, face_truth=face_truth, face_pred=face_pred))
     return pairs
 
 

@@ -79,3 +79,38 @@ def test_a_120_point_mesh_faces_the_camera_like_its_ibug_part():
         _, n120, d120 = _facing(ref)
         _, n68, d68 = _facing(ref[:68])
         assert n120 @ n68 > 0.98 and d120 @ d68 > 0.95
+
+
+def test_no_drawn_triangle_is_longer_than_the_markups_mesh_allows():
+    """The animation's mesh of the average face: every edge (mm, on the reference shape) at most the longest
+    edge of the markup's own mesh (iBUG 68 defines none: the Delaunay of its mean shape), the hull's slivers
+    across the forehead dropped, every landmark still drawn; a markup with its own triangles gets exactly
+    those (through the Review panel's read model, app.jobs.evaluate.mesh_triangles)."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from app.jobs.evaluate import mesh_triangles
+    from capture.animation import Panel, animation_scene, mesh_edges
+    from capture.mean_face import mean_face_68
+    from tracking.markup import IBUG68
+
+    ref = mean_face_68()
+
+    def longest_mm(edges: np.ndarray) -> float:
+        return float(np.linalg.norm(ref[edges[:, 0]] - ref[edges[:, 1]], axis=1).max())
+
+    pose = np.zeros((4, 3))
+    scene = animation_scene([Panel("a", pose, ref)], ref)
+    own = mesh_edges(IBUG68.mesh(ref[:, :2]))
+    assert longest_mm(scene.edges) <= longest_mm(own)
+    front = ref[:, :2]                          # as the camera sees it: the brow-to-brow sliver is gone
+    assert np.linalg.norm(front[scene.edges[:, 0]] - front[scene.edges[:, 1]], axis=1).max() < \
+        np.linalg.norm(front[own[:, 0]] - front[own[:, 1]], axis=1).max() - 5.0
+    assert set(scene.edges.ravel().tolist()) == set(range(68))
+    tris = tuple(tuple(int(i) for i in t) for t in IBUG68.mesh(ref[:, :2])[::2])
+    marked = replace(IBUG68, triangles=tris)
+    project = SimpleNamespace(markup=lambda: marked.to_dict())
+    given = mesh_triangles(project, 68)
+    assert given is not None and mesh_triangles(project, 120) is None and mesh_triangles(None, 68) is None
+    drawn = animation_scene([Panel("a", pose, ref)], ref, triangles=given).edges
+    assert np.array_equal(drawn, mesh_edges(np.asarray(tris)))

@@ -137,6 +137,47 @@ def reference_shape(project: Any, subject: str) -> tuple[np.ndarray, str]:
     return mean_face_68(), "the average face (no reconstructed reference for this subject)"
 
 
+def face_model(project: Any, subject: str, corpus: str | None = None) -> dict[str, np.ndarray] | None:
+    """The subject's face shape model (reconstruction's /subjects/<subject>/shape_pca: mean M × 3 mm, components
+    K × 3M, std K mm) that a corpus's `pca` coefficients are in, as plain arrays; None without a project or
+    model, or when the corpus took its pca from elsewhere (a demo's ground truth, pose_source "groundtruth")."""
+    if project is None:
+        return None
+    key = f"subjects/{subject}/shape_pca"
+    if not all(project.store.exists(f"{key}/{k}") for k in ("mean", "components", "std")):
+        return None
+    if corpus and _corpus_pose_source(corpus) == "groundtruth":
+        return None
+    out = {k: project.store.array(f"{key}/{k}") for k in ("mean", "components", "std")}
+    return None if any(v is None for v in out.values()) else {k: np.asarray(v, float) for k, v in out.items()}
+
+
+def _corpus_pose_source(corpus: str) -> str:
+    """The pose_source a corpus file was exported with ("" when unreadable or not recorded)."""
+    try:
+        from learning.corpus_reader import Corpus
+
+        with Corpus(corpus) as c:
+            prov = json.loads(c.provenance)
+    except Exception:  # noqa: BLE001 - an unreadable corpus only means no face model is matched to it
+        return ""
+    return str(prov.get("pose_source", "")) if isinstance(prov, dict) else ""
+
+
+def mesh_triangles(project: Any, n_points: int) -> np.ndarray | None:
+    """The project markup's own triangles (K × 3) when it has `n_points` points and defines them, else None
+    (the animation then triangulates the reference shape itself)."""
+    if project is None:
+        return None
+    from tracking.markup import project_markup
+
+    try:
+        m = project_markup(project)
+    except Exception:  # noqa: BLE001 - a damaged markup.toml is reported where it is edited, not here
+        return None
+    return np.asarray(m.triangles, int) if m.n_points == n_points and m.triangles else None
+
+
 def run_names(run_dirs: list[str], project: Any) -> dict[str, str]:
     """{name: folder} of the runs to score: the folders given (named by their folder, primed when two share
     a name), else every run of the project (InputError when there is none)."""
@@ -177,8 +218,8 @@ def run_corpus(run_dir: str) -> str:
 
 
 def write_pairs(folder: Path, name: str, result: dict[str, Any], pairs: list[Any]) -> Path:
-    """<folder>/<name>.json (the full result) and <name>_pairs.npz (truth, prediction, samples, audio per
-    utterance, no pickles); returns the .npz path."""
+    """<folder>/<name>.json (the full result) and <name>_pairs.npz (truth, prediction, samples, audio and face
+    PCA coefficients per utterance, no pickles); returns the .npz path."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / f"{name}.json").write_text(json.dumps(result), encoding="utf-8")
     arrays: dict[str, np.ndarray] = {"uids": np.array([p.uid for p in pairs], dtype=str),
@@ -187,7 +228,7 @@ def write_pairs(folder: Path, name: str, result: dict[str, Any], pairs: list[Any
     arrays["null_keys"] = np.array(null_keys, dtype=str)
     for i, p in enumerate(pairs):
         arrays[f"truth_{i}"], arrays[f"pred_{i}"] = np.asarray(p.truth), np.asarray(p.pred)
-        for key in ("samples", "audio"):
+        for key in ("samples", "audio", "face_truth", "face_pred"):
             if getattr(p, key) is not None:
                 arrays[f"{key}_{i}"] = np.asarray(getattr(p, key))
         for j, key in enumerate(null_keys):
@@ -209,5 +250,7 @@ def read_pairs(path: str | Path) -> list[Any]:
         return [Pair(uid=str(u), truth=z[f"truth_{i}"], pred=z[f"pred_{i}"], subject=str(s),
                      samples=z[f"samples_{i}"] if f"samples_{i}" in z else None,
                      audio=z[f"audio_{i}"] if f"audio_{i}" in z else None,
+                     face_truth=z[f"face_truth_{i}"] if f"face_truth_{i}" in z else None,
+                     face_pred=z[f"face_pred_{i}"] if f"face_pred_{i}" in z else None,
                      nulls={k: z[f"null{j}_{i}"] for j, k in enumerate(keys) if f"null{j}_{i}" in z})
                 for i, (u, s) in enumerate(zip(z["uids"], z["subjects"], strict=True))]

@@ -76,7 +76,10 @@ class Panel(PanelBase):
             "<p><b>Metrics</b>: the utterance's scores for the model and each null baseline; the "
             "comparison table pools every utterance and sets published numbers beside them.</p>"
             "<p><b>Animation</b>: ground truth and prediction as posed face meshes side by side, with the "
-            "utterance's sound; export writes an .mp4 with audio.</p>")
+            "utterance's sound; export writes an .mp4 with audio. A side whose face PCA coefficients are known "
+            "(the corpus's for the truth, a joint model's own prediction) moves its mouth and face through the "
+            "subject's shape model; a side without them is written 'pose only: the face is the neutral "
+            "mean'.</p>")
 
     def __init__(self, window) -> None:
         super().__init__(window)
@@ -191,6 +194,9 @@ class Panel(PanelBase):
         self.anim_label = QLabel("Evaluate a run, pick an utterance, then play.")
         self.anim_label.setWordWrap(True)
         self.anim_caption = ""                # what the frame says about the face (tests read it)
+        self.anim_captions: list[str] = []    # the same, per panel (truth, prediction)
+        self.anim_scene = None                # what the tab draws: projected points and mesh edges
+        self.anim_panels: list = []           # and the panels' poses and per-frame shapes
         self.anim_label.setAlignment(Qt.AlignmentFlag.AlignCenter)
         al.addWidget(self.anim_label, 1)
         self.tabs.addTab(anim, "Animation")
@@ -512,15 +518,56 @@ class Panel(PanelBase):
 
         return evaluate.reference_shape(getattr(self.window_, "project", None), subject)[0]
 
+    def _face_model(self, subject: str, corpus: str | None) -> dict | None:
+        """The subject's face shape model the coefficients are in (app.jobs.evaluate.face_model), or None."""
+        from app.jobs import evaluate
+
+        return evaluate.face_model(getattr(self.window_, "project", None), subject, corpus)
+
+    def _triangles(self, n_points: int) -> np.ndarray | None:
+        """The project markup's own triangles for the mesh (None: the animation triangulates the reference)."""
+        from app.jobs import evaluate
+
+        return evaluate.mesh_triangles(getattr(self.window_, "project", None), n_points)
+
+    @staticmethod
+    def _shapes(ref: np.ndarray, coefficients: np.ndarray | None, model: dict | None, frames: int) -> np.ndarray:
+        """Per-frame shapes (frames × M × 3) from face coefficients when the subject's shape model fits them and
+        the reference, else the reference held still (a pose-only panel)."""
+        from capture.animation import face_shapes
+        from geometry.errors import InputError
+
+        if coefficients is None or model is None or np.asarray(model["mean"]).size != ref.size:
+            return ref
+        try:
+            return face_shapes(coefficients, model["mean"], model["components"], model["std"], frames)
+        except InputError:
+            return ref
+
     def _panels(self):
+        """The animation's panels (truth, prediction), each moving its face where its coefficients allow."""
         from capture.animation import Panel as AnimPanel
 
         res, pair = self._current()
         if res is None:
             return None, None, None
         ref = self._reference_shape(pair.subject)
-        return ([AnimPanel("ground truth", np.asarray(pair.truth, float), ref),
-                 AnimPanel("prediction", np.asarray(pair.pred, float), ref, (40, 90, 230))], ref, res)
+        model = self._face_model(pair.subject, res.get("corpus"))
+        panels = []
+        for title, pose, face, colour in (("ground truth", pair.truth, pair.face_truth, (60, 60, 60)),
+                                          ("prediction", pair.pred, pair.face_pred, (40, 90, 230))):
+            pose = np.asarray(pose, float)
+            panels.append(AnimPanel(title, pose, self._shapes(ref, face, model, len(pose)), colour))
+        return panels, ref, res
+
+    def _scene(self, panels, ref):
+        """The animation's scene (capture.animation.animation_scene), kept as what the tab draws (tests read
+        anim_scene and anim_panels)."""
+        from capture.animation import animation_scene
+
+        self.anim_scene = animation_scene(panels, ref, (320, 360), self._triangles(len(ref)))
+        self.anim_panels = panels
+        return self.anim_scene
 
     def toggle_animation(self) -> None:
         """Play / stop the side-by-side animation (with sound when Qt Multimedia is available)."""
@@ -537,7 +584,8 @@ class Panel(PanelBase):
         from capture.animation import animation_frames
 
         # drawn one frame per tick (a few ms each), never the whole utterance up front on the GUI thread
-        self._anim_frames = animation_frames(panels, ref, (320, 360), float(res["fps"]))
+        self._anim_frames = animation_frames(panels, ref, (320, 360), float(res["fps"]),
+                                             scene=self._scene(panels, ref))
         self._anim_panels, self._anim_index = panels, 0
         self.timer.start(int(1000 / float(res["fps"])))
         self.play_button.setText("Stop")
@@ -550,10 +598,16 @@ class Panel(PanelBase):
 
         h, w = frame.shape[:2]
         width = w // max(len(panels), 1)
-        self.anim_caption = POSE_ONLY if all(np.asarray(pl.shapes).ndim == 2 for pl in panels) else ""
-        if self.anim_caption:
-            cv2.putText(frame, self.anim_caption, (8, h - 30), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 160), 1,
-                        cv2.LINE_AA)
+        # per panel: only one whose face is held still (no coefficients, or no shape model for them) says so
+        self.anim_captions = [POSE_ONLY if np.asarray(pl.shapes).ndim == 2 else "" for pl in panels]
+        self.anim_caption = POSE_ONLY if any(self.anim_captions) else ""
+        for k, cap in enumerate(self.anim_captions):
+            if not cap:
+                continue
+            head, tail = cap.split(": ", 1)
+            for j, line in enumerate((head + ":", tail)):          # two lines: each fits a 320 px panel
+                cv2.putText(frame, line, (k * width + 8, h - 46 + 16 * j), cv2.FONT_HERSHEY_SIMPLEX, 0.42,
+                            (0, 0, 160), 1, cv2.LINE_AA)
         if self.readout_box.isChecked():
             for k, pl in enumerate(panels):
                 a = np.asarray(pl.pose, float)[min(i, len(pl.pose) - 1), :3]
@@ -574,7 +628,7 @@ class Panel(PanelBase):
             return
         from capture.animation import animation_frames
 
-        frame = next(animation_frames(panels, ref, (320, 360), float(res["fps"])))
+        frame = next(animation_frames(panels, ref, (320, 360), float(res["fps"]), scene=self._scene(panels, ref)))
         self.anim_label.setPixmap(_bgr_to_pixmap(self._decorate(frame, 0, panels)))
 
     def _play_sound(self) -> None:
@@ -630,7 +684,8 @@ class Panel(PanelBase):
             return None
         _, pair = self._current()
         audio = None if pair.audio is None else np.array(pair.audio, float)
-        return {"panels": panels, "reference": ref, "audio": audio, "fps": float(res["fps"])}
+        return {"panels": panels, "reference": ref, "audio": audio, "fps": float(res["fps"]),
+                "triangles": self._triangles(len(ref))}
 
     def export_animation(self, path: str | Path) -> dict:
         """Write the side-by-side animation with the utterance's audio to an .mp4 (here, synchronously)."""
@@ -772,7 +827,8 @@ def write_animation_file(path: str | Path, inputs: dict | None) -> dict:
 
     if inputs is None:
         raise InputError("no utterance to animate", hint="evaluate a run and pick an utterance first")
-    return write_animation(path, inputs["panels"], inputs["reference"], audio=inputs["audio"], fps=inputs["fps"])
+    return write_animation(path, inputs["panels"], inputs["reference"], audio=inputs["audio"], fps=inputs["fps"],
+                           triangles=inputs.get("triangles"))
 
 
 def write_animation_job(ctx, path: str | Path, inputs: dict) -> dict:
