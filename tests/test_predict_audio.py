@@ -212,3 +212,26 @@ def test_animate_a_prediction_from_audio(runs, tmp_path, capsys):
     assert len(frames) == int(np.ceil(3.0 * 25))
     rows = np.nonzero((frames[len(frames) // 2][40:-30] < 235).any(axis=1))[0]
     assert (rows.max() - rows.min() + 1) / frames[0].shape[0] >= 0.2
+
+
+def test_scored_pairs_carry_the_face_coefficients(runs, corpus_25, tmp_path):
+    """The pairs the Review panel animates: the truth's face PCA is the corpus's pca stream, the prediction's
+    is the joint model's own pca output (none for a pose-only BLSTM); both survive the stored pairs file."""
+    from app.jobs.evaluate import read_pairs, write_pairs
+    from learning.corpus_reader import Corpus
+    from learning.evaluate import _run_pairs
+    from learning.predict import load_run, named_outputs, predict_corpus
+
+    joint = load_run(runs["joint"])
+    pairs = _run_pairs(joint, str(corpus_25), "test", 1, 0, with_audio=True)
+    raw = predict_corpus(joint, corpus_25, "test")
+    with Corpus(corpus_25) as c:
+        for p in pairs:
+            np.testing.assert_array_equal(p.face_truth, c.array(p.uid, "pca"))
+            np.testing.assert_allclose(p.face_pred, named_outputs(joint, raw[p.uid]["pred"])["pca"], atol=1e-5)
+            assert p.face_pred.shape == (len(p.pred), 8)
+    again = read_pairs(write_pairs(tmp_path, "joint", {}, pairs))
+    np.testing.assert_array_equal(again[0].face_pred, pairs[0].face_pred)
+    np.testing.assert_array_equal(again[0].face_truth, pairs[0].face_truth)
+    blstm = _run_pairs(load_run(runs["blstm"]), str(corpus_25), "test", 1, 0, with_audio=True)
+    assert blstm[0].face_pred is None and blstm[0].face_truth is not None
