@@ -43,7 +43,7 @@ def test_demo_json_has_a_verdict_row_per_stage(fake_demo, capsys):
     # each key once: the review's RMSE (scored beside the nulls) replaces the learning step's
     assert "blstm_rmse_deg" not in out["scores"]["learning"] and out["scores"]["review"]["blstm_rmse_deg"] == 3.9
     assert "utterance:" in out["utterances"]
-    assert set(out["seconds"]) == set(FAKE) and all(v >= 0 for v in out["seconds"].values())
+    assert set(out["seconds"]) == {"generate", *FAKE} and all(v >= 0 for v in out["seconds"].values())
 
 
 def test_demo_text_prints_yes_no_and_the_table(fake_demo, capsys):
@@ -61,3 +61,21 @@ def test_targets_are_documented():
     for t in TARGETS:
         assert t.metric in doc and t.text() in doc, t.metric
     assert verdict({"nothing": {}}) == [] and dedupe({"a": {"x": 1}, "b": {"x": 2}}) == {"a": {}, "b": {"x": 2}}
+
+
+def test_progress_shares_follow_the_measured_step_seconds():
+    """Each demo part gets the progress share its measured seconds give it (so the ETA holds steady), the
+    shares tile [0, 1] in pipeline order, and a size without measurements splits equally."""
+    from app.demo.pipeline import STEP_SECONDS, progress_bounds
+
+    keys = ["ingest", "calibration", "tracking", "reconstruction", "corpus", "learning", "review"]
+    b = progress_bounds("demo", keys)
+    secs = STEP_SECONDS["demo"]
+    total = sum(secs[k] for k in ["generate", *keys])
+    assert b["generate"][0] == 0.0 and abs(b["review"][1] - 1.0) < 1e-12
+    for prev, k in zip(["generate", *keys], keys):
+        assert b[k][0] == b[prev][1]
+    for k in ["generate", *keys]:
+        assert abs((b[k][1] - b[k][0]) - secs[k] / total) < 1e-12
+    eq = progress_bounds("full", keys)
+    assert all(abs((hi - lo) - 1 / 8) < 1e-12 for lo, hi in eq.values())

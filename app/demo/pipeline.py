@@ -63,16 +63,15 @@ def _demo(ctx: JobContext, out: Path, generate: Any, size: str, seed: int, motio
           stages: list[str] | None) -> dict[str, Any]:
     """Generate and run the demo in `out` (cleared and marked, its lock held)."""
     steps = [s for s in available_steps() if stages is None or s[1] in stages]
-    weight_gen = 0.3 if steps else 1.0
-    project = generate(out, size=size, seed=seed, motion=motion, ctx=ctx.sub(0.0, weight_gen))
+    bounds = progress_bounds(size, [key for _, key, _ in steps])
+    t0 = time.monotonic()
+    project = generate(out, size=size, seed=seed, motion=motion, ctx=ctx.sub(*bounds["generate"]))
     scores: dict[str, dict[str, float]] = {}
     state: dict[str, Any] = {"size": size, "seed": seed}
-    seconds: dict[str, float] = {}
-    for i, (_, key, fn) in enumerate(steps):
+    seconds: dict[str, float] = {"generate": round(time.monotonic() - t0, 2)}
+    for _, key, fn in steps:
         t0 = time.monotonic()
-        lo = weight_gen + (1 - weight_gen) * i / len(steps)
-        hi = weight_gen + (1 - weight_gen) * (i + 1) / len(steps)
-        sub = ctx.sub(lo, hi)
+        sub = ctx.sub(*bounds[key])
         sub.report(0.0, f"{key}")
         result = fn(project, sub, state)
         seconds[key] = round(time.monotonic() - t0, 2)
@@ -89,6 +88,33 @@ def _demo(ctx: JobContext, out: Path, generate: Any, size: str, seed: int, motio
             "seconds": seconds,
             "utterances": UTTERANCE_DEFINITION, "run_verdicts": state.get("verdicts", {}),
             **{k: v for k, v in state.items() if k in ("report",)}}
+
+
+# Seconds each part of the demo took on this project's 2-core development machine, idle (see README): the
+# progress bar gives each part its share of the whole, so the ETA (elapsed time over fraction done) holds steady
+# instead of jumping as a short step follows a long one. A size missing here weighs the parts equally.
+STEP_SECONDS: dict[str, dict[str, float]] = {
+    "tiny": {"generate": 5, "ingest": 0.1, "calibration": 35, "tracking": 15, "reconstruction": 2, "corpus": 0.3,
+             "learning": 1, "review": 0.1},
+    "demo": {"generate": 110, "ingest": 1, "calibration": 75, "tracking": 44, "reconstruction": 5, "corpus": 1,
+             "learning": 34, "review": 6},
+}
+
+
+def progress_bounds(size: str, keys: list[str]) -> dict[str, tuple[float, float]]:
+    """(start, end) of the progress fraction for "generate" and each step key, in proportion to the measured
+    seconds of `size` (equal shares where it has none)."""
+    table = STEP_SECONDS.get(size, {})
+    parts = ["generate", *keys]
+    weights = [float(table.get(k, 0.0)) for k in parts]
+    if not all(w > 0 for w in weights):
+        weights = [1.0] * len(parts)
+    total = sum(weights)
+    out, lo = {}, 0.0
+    for k, w in zip(parts, weights, strict=True):
+        out[k] = (lo, lo + w / total)
+        lo += w / total
+    return out
 
 
 def motion_scores(project, motion: str | Path, state: dict[str, Any]) -> dict[str, Any]:

@@ -43,7 +43,8 @@ class Settings(StageSettings):
 
 @dataclass
 class Result(StageResult):
-    """The report written and each run's headline scores (pooled CCA, RMSE deg, per-utterance CCA)."""
+    """The report written and each run's headline scores (pooled CCA, RMSE deg, per-utterance CCA). A Result
+    that run() returned also holds `results`: each run's whole evaluation by name (not recorded)."""
 
     report: str = ""
     runs: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -71,7 +72,9 @@ def run(ctx, project: Any, settings: Settings | None = None) -> Result:
         f"scored on the {split} split, which also chose the epochs")
     res = report_runs(ctx, names, corpus, out, split=split, samples=st.samples, seed=st.seed, project=project)
     heads = {n: {k: r["summary"].get(k) for k in HEADLINE} for n, r in res["results"].items()}
-    return save_record(project, "report", Result(report=res["report"], runs=heads, split=split, note=note))
+    result = save_record(project, "report", Result(report=res["report"], runs=heads, split=split, note=note))
+    result.results = res["results"]  # each run's whole evaluation, for a caller that scores it (not recorded)
+    return result
 
 
 def review_split(corpus: str | Path) -> str:

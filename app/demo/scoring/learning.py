@@ -10,7 +10,6 @@ from typing import Any
 import numpy as np
 
 from app.jobs.base import JobContext
-from app.jobs.train import train_job
 from geometry.errors import InputError
 
 # Small, fast settings per demo size. The demo corpora hold a few hundred training windows (under a minute of
@@ -52,6 +51,23 @@ def _demo_subject(corpus: str | Path) -> str:
                      hint="build a larger demo (--size demo)")
 
 
+def _train(ctx: JobContext, project: Any, corpus: str | Path, model: str, out: Path, subject: str | None,
+           options: dict[str, Any]) -> dict[str, Any]:
+    """Train one demo run through the train stage (its record makes the Stages tree say "done"); the summary.
+
+    The project's own corpus is named by None, as the pipeline's train stage names it, so the record's inputs
+    fingerprint the same file."""
+    from app.jobs import train
+    from app.jobs.corpus import corpus_file
+    from app.jobs.stage import execute
+
+    own = Path(corpus).resolve() == Path(corpus_file(project)).resolve()
+    st = train.Settings(model=model, subject=subject, run=out.name, out=None if out.parent.resolve() == (
+        Path(project.root) / train.RUNS).resolve() else str(out), corpus=None if own else str(corpus),
+        extra=options)
+    return execute("train", ctx, project, st).summary
+
+
 def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str, float] | None:
     """Train a small speaker BLSTM and a CVAE on the demo corpus; score both on the held-out test split."""
     import torch
@@ -72,13 +88,13 @@ def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str,
         ctx.event(stage="learning", skipped=str(e))
         return None
     opts.update(pad=True)   # an utterance shorter than the window is one window, its tail masked out
-    blstm = train_job(ctx.sub(0.0, 0.5), corpus, "blstm", runs["blstm"], seed=seed, schedule="early",
-                      subject=subject, **opts)
+    blstm = _train(ctx.sub(0.0, 0.5), project, corpus, "blstm", runs["blstm"], subject,
+                   {**opts, "seed": seed, "schedule": "early"})
     # KL warm-up, free bits and energy-score checkpoint choice are the kind's defaults; after the warm-up the CVAE
     # overfits the demo's few hundred windows while its validation score stays flat, so it stops 3 epochs on
     # (patience 12: best epoch 25, per-sample RMSE 3.60 deg; patience 3: epoch 13, 3.42 vs the null's 3.55)
     cvae_opts = {**opts, "hidden": [64, 32, 16], "patience": 3}
-    train_job(ctx.sub(0.5, 0.95), corpus, "cvae", runs["cvae"], seed=seed, **cvae_opts)
+    _train(ctx.sub(0.5, 0.95), project, corpus, "cvae", runs["cvae"], None, {**cvae_opts, "seed": seed})
     state["runs"] = {k: str(v) for k, v in runs.items()}
     from learning.predict import evaluate
 

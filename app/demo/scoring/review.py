@@ -10,19 +10,21 @@ from app.jobs.base import JobContext
 
 def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str, float] | None:
     """scores.review: pooled CCA / RMSE of the speaker BLSTM vs every null and the margins; writes the report."""
-    from app.jobs.report import report_runs
+    from app.jobs import report
+    from app.jobs.stage import execute
 
     runs = {k: v for k, v in (state.get("runs") or {}).items() if v and Path(v).exists()}
     corpus = state.get("corpus")
     if not runs or not corpus or not Path(corpus).exists():
         return None
-    out = Path(project.root) / "exports" / "report" / "report.html"
     samples = 20 if state.get("size") == "tiny" else 100
-    # through the evaluate stage, stored in the project: the Review panel opens on this evaluation
-    res = report_runs(ctx, runs, str(corpus), out, samples=samples, seed=int(state.get("seed", 0)), project=project)
-    state["report"] = res["report"]
-    ctx.event(stage="review", report=res["report"])
-    by_key = {k: res["results"][Path(v).resolve().name] for k, v in runs.items()}
+    # the report stage (exports/report/report.html), which evaluates through the evaluate stage: both are
+    # recorded, so the Stages tree says "done" and the Review panel opens on this evaluation
+    res = execute("report", ctx, project, report.Settings(runs=list(runs.values()), samples=samples,
+                                                          seed=int(state.get("seed", 0))))
+    state["report"] = res.report
+    ctx.event(stage="review", report=res.report)
+    by_key = {k: res.results[Path(v).resolve().name] for k, v in runs.items()}
     key = "blstm" if "blstm" in by_key else next(iter(by_key))
     s = by_key[key]["summary"]
     m = s["margins"]
