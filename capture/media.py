@@ -361,13 +361,14 @@ def snap_rate(rate: Fraction) -> Fraction:
 
 
 def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: Fraction, *, codec: str = "ffv1",
-                start_timecode: str | None = None, crf: int = 18,
+                start_timecode: str | None = None, crf: int = 18, preset: str = "veryfast",
                 audio: tuple[np.ndarray, int] | None = None) -> int:
     """Encode BGR uint8 frames (and optionally a mono scratch audio track) to a video file; returns the frame count.
 
     codec "ffv1" (lossless, .mkv), "h264" (.mp4/.mov/.mkv), "mjpeg" (.avi), "prores" (.mov).
     `start_timecode` is written as container metadata (MOV/MP4 get a timecode track).
-    `audio` = (samples in [-1, 1], rate_hz) is stored as 16-bit PCM (AAC in .mp4).
+    `audio` = (samples in [-1, 1], rate_hz) is stored as 16-bit PCM (AAC in .mp4). `preset`: x264's speed preset
+    for "h264" (veryfast: small files; ultrafast: ~2.5x faster to encode, ~4x larger, no B-frames).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -387,7 +388,7 @@ def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: Frac
     if start_timecode:
         stream.metadata["timecode"] = start_timecode
     if codec == "h264":
-        stream.options = {"crf": str(crf), "preset": "veryfast"}
+        stream.options = {"crf": str(crf), "preset": preset}
     if codec == "mjpeg":
         stream.options = {"q:v": "2"}
     astream = None

@@ -141,9 +141,7 @@ class DlibDetector:
     name = "dlib-hog"
 
     def __init__(self, upsample: int = 1) -> None:
-        import dlib
-
-        self._detector = dlib.get_frontal_face_detector()
+        self._detector = _dlib_hog()
         self.upsample = upsample
 
     def detect(self, image: np.ndarray, **_) -> np.ndarray:
@@ -154,6 +152,19 @@ class DlibDetector:
         rects = self._detector(np.ascontiguousarray(grey), self.upsample)
         boxes = np.array([[r.left(), r.top(), r.width(), r.height()] for r in rects], float).reshape(-1, 4)
         return boxes[np.argsort(-(boxes[:, 2] * boxes[:, 3]))]
+
+
+_HOG = threading.local()
+
+
+def _dlib_hog():
+    """dlib's HOG face detector, built once per thread (building it takes ~1 s, and a camera's AAM build and its
+    tracker each made one; dlib's detectors are not safe to share between threads)."""
+    if getattr(_HOG, "detector", None) is None:
+        import dlib
+
+        _HOG.detector = dlib.get_frontal_face_detector()
+    return _HOG.detector
 
 
 def initial_detector() -> DlibDetector | FaceDetector:

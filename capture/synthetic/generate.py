@@ -38,6 +38,9 @@ TAKE_TIMECODE = "01:00:00;00"
 CALIB_TIMECODE = "00:50:00;00"
 # Lossless FFV1 of noisy frames costs ~45 MB per tiny clip (GBs for the demo); H.264 at CRF 18 is ~50x smaller.
 VIDEO_CODEC = "h264"
+# x264's ultrafast preset: encoding was ~45 % of the demo's rendering time at veryfast and is ~2.5x faster here;
+# the clips are ~4x larger (~200 MB for the demo) and, at the same CRF, no less faithful to the rendered frames.
+VIDEO_PRESET = "ultrafast"
 
 
 class _Quiet:
@@ -336,8 +339,8 @@ def _render_job(k: int) -> None:
         ref = project.config.takes[t.name].cameras[c]
         path, tc = project.resolve(ref.path), ref.start_timecode
         audio = (_scratch_audio(t, t.cameras[c].offset_frames, r["fps"]), speech.RATE_HZ)
-    media.write_video(path, frames, project.config.rig.frame_rate, codec=VIDEO_CODEC, start_timecode=tc,
-                      audio=audio)
+    media.write_video(path, frames, project.config.rig.frame_rate, codec=VIDEO_CODEC, preset=VIDEO_PRESET,
+                      start_timecode=tc, audio=audio)
 
 
 def _take_frames(cam, face: Face, seat: tuple, bg: np.ndarray, t: TakeTruth, name: str, rng):

@@ -21,7 +21,7 @@ from geometry.smoothing import true_runs
 
 def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, float]:
     """Annotate extreme poses from the ground truth, build one AAM per camera, track all, score."""
-    from tracking.annotations import annotate, build_camera_model
+    from tracking.annotations import annotate
     from tracking.markup import markup_for
 
     gt = groundtruth.load(project.root)
@@ -52,9 +52,7 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
                                        n_points=lab.shape[1], frames=len(lab), source="corrected")
                 anchors += 1
     project.checkpoint()
-    for i, cam in enumerate(modelled):
-        ctx.sub(0.05 + 0.25 * i / len(modelled), 0.05 + 0.25 * (i + 1) / len(modelled)).report(0, f"AAM {cam}")
-        build_camera_model(project, cam)
+    build_models(ctx.sub(0.05, 0.3), project, modelled)
     # the stage's own run: every stream tracked, then lost frames recovered from the other views
     res = execute("track", ctx.sub(0.3, 1.0), project, track.Settings.for_project(
         project, cameras=modelled, workers=int(state.get("track_workers", min(os.cpu_count() or 1, 4)))))
@@ -64,6 +62,39 @@ def demo_step(project, ctx: JobContext, state: dict[str, Any]) -> dict[str, floa
     return {**score(project, gt, summary), "anchor_frames": float(anchors),
             "cross_view_recovered": float(cv.get("recovered", 0)), "cross_view_tried": float(cv.get("tried", 0)),
             **recovered_scores(project, gt, cv)}
+
+
+def build_models(ctx: JobContext, project, cameras: list[str]) -> None:
+    """Build and save each camera's AAM from its annotations, two cameras at a time in spawned processes (a
+    build is single-threaded: mostly detection, decoding and the cascade's regressions), or here when one core."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from app.jobs.base import die_with_parent
+
+    if (os.cpu_count() or 1) < 2 or len(cameras) < 2:
+        for i, cam in enumerate(cameras):
+            ctx.report(i / len(cameras), f"AAM {cam}")
+            _build_one(str(project.root), cam)
+        return
+    with ProcessPoolExecutor(2, mp_context=get_context("spawn"), initializer=die_with_parent,
+                             initargs=(os.getpid(),)) as pool:
+        futures = [pool.submit(_build_one, str(project.root), cam) for cam in cameras]
+        for i, (cam, fut) in enumerate(zip(cameras, futures, strict=True)):
+            fut.result()
+            ctx.report((i + 1) / len(cameras), f"AAM {cam}")
+
+
+def _build_one(root: str, camera: str) -> None:
+    """Worker: build and save one camera's AAM in the project at `root` (its own handle on the project)."""
+    from capture.project import Project
+    from tracking.annotations import build_camera_model
+
+    project = Project.open(root)
+    try:
+        build_camera_model(project, camera)
+    finally:
+        project.close()
 
 
 def recovered_scores(project, gt, cross_view: dict[str, Any]) -> dict[str, float]:

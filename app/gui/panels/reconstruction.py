@@ -177,8 +177,8 @@ class Panel(PanelBase):
         self.audio_plot = self.pose_widget.addPlot(row=2, col=0, title="audio")
         for p in (self.trans_plot, self.audio_plot):
             p.setXLink(self.angle_plot)
-        self.angle_plot.addLegend()
-        self.trans_plot.addLegend()
+        for p in (self.angle_plot, self.trans_plot, self.audio_plot):  # one row in the top-right corner, backed
+            p.addLegend(offset=(-8, 4), colCount=3, brush=pg.mkBrush(20, 20, 20, 210), pen=pg.mkPen(110, 110, 110))
         colours = ((230, 80, 40), (60, 180, 90), (60, 140, 230))
         self.angle_curves = [self.angle_plot.plot(pen=pg.mkPen(c, width=1), name=n)
                              for c, n in zip(colours, ("nod", "yaw", "roll"), strict=True)]
@@ -187,7 +187,6 @@ class Panel(PanelBase):
         from app.gui.widgets.pose_band import PoseSigmaBands  # monocular pose: its ±1 sigma band
 
         self.sigma_bands = PoseSigmaBands(self.angle_plot, colours)
-        self.audio_plot.addLegend()
         self.audio_curve = self.audio_plot.plot(pen=pg.mkPen((150, 150, 150), width=1), name="subject's audio")
         # pyqtgraph draws only the visible stretch, each pixel column's min and max: the waveform's envelope
         self.audio_curve.setDownsampling(auto=True, method="peak")
