@@ -50,8 +50,12 @@ def read_image(path: Path) -> np.ndarray:
     return img
 
 
-def build_from_files(images: str, landmarks: str, out: str, **build_args: Any) -> dict[str, Any]:
-    """Build and save an AAM from image and landmark globs; returns a summary."""
+def build_from_files(images: str, landmarks: str, out: str, learn_start: bool = True,
+                     **build_args: Any) -> dict[str, Any]:
+    """Build and save an AAM from image and landmark globs; returns a summary.
+
+    learn_start: also learn the generic landmarks' offset from these labels (`learn_start_correction`),
+    which `aam fit --init detect` applies to its starts."""
     from tracking.aam import model_io
     from tracking.aam.build import build
     from tracking.detect import calibrate_boxes
@@ -72,11 +76,43 @@ def build_from_files(images: str, landmarks: str, out: str, **build_args: Any) -
                   provenance={"images": [str(i) for i, _ in pairs], "landmarks": [str(lm) for _, lm in pairs]},
                   **build_args)
     matched = calibrate_boxes(model, imgs, np.stack(shapes))
+    if learn_start:
+        model.start_correction = learn_start_correction(model, imgs, np.stack(shapes))
     model_io.save(model, out)
+    c = model.start_correction
     return {"model": str(out), "images": len(pairs), "markup": markup.name,
             "shape_modes": int(len(model.shape_var)),
             "appearance_modes": int(model.levels[0].modes.shape[0]), "detector_matched": matched,
+            "start_correction_faces": int(c.faces) if c is not None else 0,
             "seconds": time.perf_counter() - t0}
+
+
+START_CORRECTION_FACES = 300  # at most this many training faces (evenly spaced) teach the start correction
+
+
+def learn_start_correction(model, imgs: list[np.ndarray], shapes: np.ndarray,
+                           max_faces: int = START_CORRECTION_FACES):
+    """The generic landmarks' offset from the training labels (tracking.aam.start_correction), learnt by
+    running the landmarker (HOG detector only: ~0.06 s a face) on up to max_faces training images; None
+    without the landmarks extra or for a markup other than iBUG 68."""
+    from tracking import generic_landmarks
+    from tracking.aam import start_correction
+    from tracking.detect import iou, landmark_box
+    from tracking.markup import IBUG68
+
+    if model.markup.n_points != IBUG68.n_points or not generic_landmarks.available():
+        return None
+    marker = generic_landmarks.GenericLandmarker(cnn=False)
+    idx = np.unique(np.linspace(0, len(imgs) - 1, min(max_faces, len(imgs))).round().astype(int))
+    starts = []
+    for i in idx:
+        faces = marker.faces(imgs[i])
+        boxes = np.array([f.box for f in faces]).reshape(-1, 4)
+        hit = int(np.argmax(iou(landmark_box(shapes[i]), boxes))) if len(faces) else -1
+        starts.append(faces[hit].landmarks if hit >= 0 and iou(landmark_box(shapes[i]), boxes)[hit] > 0.3
+                      else None)
+    normalisers = np.array([float(model.markup.interocular_px(shapes[i])) for i in idx])
+    return start_correction.learn(model.mean_shape, starts, shapes[idx], normalisers, source=LANDMARKS_START)
 
 
 def fit_files(model_path: str, images: str, init: str, landmarks: str | None = None, *, perturb: float = 0.0,
@@ -136,17 +172,43 @@ BOX_START = " box + mean shape, best of 7 restarts"
 LANDMARKS_START = "generic landmarks (dlib HOG detector + 68-point predictor)"
 
 
+LANDMARKS_MIN_GAIN = 0.05  # a fit from generic landmarks is kept only if it lowers its error this much
+
+
 def fit_start(fitter, img: np.ndarray, start: np.ndarray, how: str):
-    """Fit from a start as its kind needs: generic landmarks at the finest level only (already close: AFW,
-    NME 0.0392 coarse to fine -> 0.0378); a box's mean shape from the best of 7 restarts about it (the box
-    relation is a median: 0.094 -> 0.080, 7x the time); landmark files coarse to fine."""
+    """Fit from a start as its kind needs (see `landmarks_fit` for generic landmarks); a box's mean shape from
+    the best of 7 restarts about it (the box relation is a median: 0.094 -> 0.080, 7x the time); landmark
+    files coarse to fine."""
     from tracking.aam.fit import restarts
 
     if how == LANDMARKS_START:
-        return fitter.fit(img, start, start_level=0)
+        return landmarks_fit(fitter, img, start)
     if how.endswith(BOX_START):
         return fitter.fit_best(img, restarts(start))
     return fitter.fit(img, start)
+
+
+def landmarks_fit(fitter, img: np.ndarray, start: np.ndarray, min_gain: float = LANDMARKS_MIN_GAIN):
+    """A fit from generic landmarks: the start moved by the model's learnt start correction (if it has one),
+    then fitted coarse to fine; the fit's shape is kept only where it lowers the fit error by min_gain
+    (relative) from the corrected start, else the corrected start is the result (kept_start).
+
+    Why: such a start is already close (AFW: NME ~0.03 median), closer than the AAM's own accuracy on
+    unseen faces, and a fit that lowers its error by a little moves good starts away from the labels (AFW,
+    two folds: 0.0500 -> 0.0521 and 0.0453 -> 0.0472 unguarded); where the error falls by 5 % or more the
+    start was off and the fit helps (with the correction: 0.0483 -> 0.0475, 0.0432 -> 0.0426).
+    """
+    import dataclasses
+
+    from tracking.aam import start_correction
+
+    model = fitter.model
+    c = model.start_correction
+    moved = start_correction.apply(c, model.mean_shape, start) if c is not None else np.asarray(start, float)
+    r = fitter.fit(img, moved)
+    if r.start_error - r.error >= min_gain * r.start_error:
+        return r
+    return dataclasses.replace(r, shape=moved, error=r.start_error, kept_start=True)
 
 
 def detect_start(model, use: str = "auto"):

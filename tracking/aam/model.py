@@ -44,6 +44,16 @@ class CascadeStage:
 
 
 @dataclass
+class StartCorrection:
+    """A generic landmarker's systematic offset from the training labels (see tracking.aam.start_correction)."""
+
+    image_px: np.ndarray  # (2,) constant offset in image px (a markup convention: half or whole pixels)
+    canvas_px: np.ndarray  # (n, 2) per-point offset after it, level-0 canvas px (the start's own frame)
+    faces: int = 0  # training faces it was learnt from
+    source: str = ""  # which start it corrects (app.jobs.aam.LANDMARKS_START)
+
+
+@dataclass
 class AAM:
     """An active appearance model (see module doc for the conventions)."""
 
@@ -61,6 +71,7 @@ class AAM:
     provenance: dict = field(default_factory=dict)
     parameters: dict = field(default_factory=dict)
     cascade: list[CascadeStage] = field(default_factory=list)  # learnt steps, coarse level first
+    start_correction: StartCorrection | None = None  # the generic landmarks' learnt offset, if any
     _prepared: list | None = field(default=None, repr=False)
 
     @property

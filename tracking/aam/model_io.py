@@ -16,7 +16,7 @@ import numpy as np
 
 from capture.store import new_h5
 from geometry.errors import InputError
-from tracking.aam.model import AAM, CascadeStage, LevelAppearance
+from tracking.aam.model import AAM, CascadeStage, LevelAppearance, StartCorrection
 from tracking.markup import Markup
 
 FORMAT = "headpose-aam"
@@ -51,6 +51,12 @@ def save(model: AAM, path: str | os.PathLike) -> Path:
             g.attrs["level"] = st.level
             g.create_dataset("R", data=st.R)
             g.create_dataset("bias", data=st.bias)
+        if model.start_correction is not None:  # optional: files without it load as before
+            c = model.start_correction
+            g = f.create_group("start_correction")
+            g.attrs["faces"], g.attrs["source"] = int(c.faces), c.source
+            g.create_dataset("image_px", data=c.image_px).attrs["units"] = "image px"
+            g.create_dataset("canvas_px", data=c.canvas_px).attrs["units"] = "level-0 canvas px"
     return path
 
 
@@ -79,7 +85,8 @@ def load(path: str | os.PathLike) -> AAM:
                        error_stats=json.loads(f.attrs.get("error_stats", "{}")),
                        provenance=json.loads(f.attrs.get("provenance", "{}")),
                        parameters=json.loads(f.attrs.get("parameters", "{}")),
-                       cascade=_cascade(f, levels, path))
+                       cascade=_cascade(f, levels, path),
+                       start_correction=_start_correction(f, len(f["mean_shape"]), path))
     except OSError as e:
         raise InputError(f"model file is damaged or not HDF5 ({e})", path=path) from None
     except KeyError as e:
@@ -96,3 +103,15 @@ def _cascade(f: h5py.File, levels: list[LevelAppearance], path: Path) -> list[Ca
             raise InputError(f"model file has an inconsistent cascade stage {i}", path=path, hint="rebuild the model")
         stages.append(CascadeStage(lv, R.astype(np.float32), bias.astype(np.float32)))
     return stages
+
+
+def _start_correction(f: h5py.File, n_points: int, path: Path) -> StartCorrection | None:
+    """The stored start correction, if any, checked against the point count (a mismatch is refused)."""
+    if "start_correction" not in f:
+        return None
+    g = f["start_correction"]
+    image_px, canvas_px = g["image_px"][()].astype(float), g["canvas_px"][()].astype(float)
+    if image_px.shape != (2,) or canvas_px.shape != (n_points, 2) or not (
+            np.isfinite(image_px).all() and np.isfinite(canvas_px).all()):
+        raise InputError("model file has an inconsistent start correction", path=path, hint="rebuild the model")
+    return StartCorrection(image_px, canvas_px, int(g.attrs.get("faces", 0)), str(g.attrs.get("source", "")))
