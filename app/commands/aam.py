@@ -39,6 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     b.add_argument("--levels", type=bounded(int, 1, 8), default=2, help="pyramid levels (default 2)")
     b.add_argument("--features", default="igo", choices=["grey", "igo"], help="image features (default igo)")
     b.add_argument("--ref-width", type=positive_float, default=70.0, help="mean-shape width at the finest level, px")
+    b.add_argument("--no-start-correction", action="store_true",
+                   help="with --images: do not learn the generic landmarks' offset from these labels (learnt by "
+                        "default with the landmarks extra, for iBUG 68 labels; `aam fit --init detect` applies it)")
     add_force(b)
     b.add_argument("--json", action="store_true", help="print one JSON object")
     f = sub.add_parser("fit", help="fit a model to images; NME against their landmarks")
@@ -134,5 +137,6 @@ def _build(args: argparse.Namespace) -> dict:
     out = check_output(args.out, [*glob.glob(args.images), *glob.glob(args.landmarks)], force=args.force)
     check_landmarks(args.landmarks)
     with atomic_output(out) as tmp:
-        res = job.build_from_files(args.images, args.landmarks, str(tmp), **opts)
+        res = job.build_from_files(args.images, args.landmarks, str(tmp), learn_start=not args.no_start_correction,
+                                   **opts)
     return {**res, "model": str(out)}

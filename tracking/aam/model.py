@@ -47,8 +47,7 @@ class CascadeStage:
 class StartCorrection:
     """A generic landmarker's systematic offset from the training labels (see tracking.aam.start_correction)."""
 
-    image_px: np.ndarray  # (2,) constant offset in image px (a markup convention: half or whole pixels)
-    canvas_px: np.ndarray  # (n, 2) per-point offset after it, level-0 canvas px (the start's own frame)
+    canvas_px: np.ndarray  # (n, 2) per-point offset, level-0 canvas px (the start's own frame: scales with it)
     faces: int = 0  # training faces it was learnt from
     source: str = ""  # which start it corrects (app.jobs.aam.LANDMARKS_START)
 

@@ -55,7 +55,6 @@ def save(model: AAM, path: str | os.PathLike) -> Path:
             c = model.start_correction
             g = f.create_group("start_correction")
             g.attrs["faces"], g.attrs["source"] = int(c.faces), c.source
-            g.create_dataset("image_px", data=c.image_px).attrs["units"] = "image px"
             g.create_dataset("canvas_px", data=c.canvas_px).attrs["units"] = "level-0 canvas px"
     return path
 
@@ -110,8 +109,7 @@ def _start_correction(f: h5py.File, n_points: int, path: Path) -> StartCorrectio
     if "start_correction" not in f:
         return None
     g = f["start_correction"]
-    image_px, canvas_px = g["image_px"][()].astype(float), g["canvas_px"][()].astype(float)
-    if image_px.shape != (2,) or canvas_px.shape != (n_points, 2) or not (
-            np.isfinite(image_px).all() and np.isfinite(canvas_px).all()):
+    canvas_px = g["canvas_px"][()].astype(float)
+    if canvas_px.shape != (n_points, 2) or not np.isfinite(canvas_px).all():
         raise InputError("model file has an inconsistent start correction", path=path, hint="rebuild the model")
-    return StartCorrection(image_px, canvas_px, int(g.attrs.get("faces", 0)), str(g.attrs.get("source", "")))
+    return StartCorrection(canvas_px, int(g.attrs.get("faces", 0)), str(g.attrs.get("source", "")))
