@@ -87,13 +87,14 @@ def build_from_files(images: str, landmarks: str, out: str, learn_start: bool = 
             "seconds": time.perf_counter() - t0}
 
 
-START_CORRECTION_FACES = 300  # at most this many training faces (evenly spaced) teach the start correction
+START_CORRECTION_FACES = 200  # at most this many training faces (evenly spaced) teach the start correction
+CROP_MARGIN = 0.6  # ... each seen by the landmarker in a crop this many label-box sides wider on every side
 
 
 def learn_start_correction(model, imgs: list[np.ndarray], shapes: np.ndarray,
                            max_faces: int = START_CORRECTION_FACES):
     """The generic landmarks' offset from the training labels (tracking.aam.start_correction), learnt by
-    running the landmarker (HOG detector only: ~0.06 s a face) on up to max_faces training images; None
+    running the landmarker (HOG detector only: ~0.06 s a face) around up to max_faces training faces; None
     without the landmarks extra or for a markup other than iBUG 68."""
     from tracking import generic_landmarks
     from tracking.aam import start_correction
@@ -106,11 +107,14 @@ def learn_start_correction(model, imgs: list[np.ndarray], shapes: np.ndarray,
     idx = np.unique(np.linspace(0, len(imgs) - 1, min(max_faces, len(imgs))).round().astype(int))
     starts = []
     for i in idx:
-        faces = marker.faces(imgs[i])
-        boxes = np.array([f.box for f in faces]).reshape(-1, 4)
-        hit = int(np.argmax(iou(landmark_box(shapes[i]), boxes))) if len(faces) else -1
-        starts.append(faces[hit].landmarks if hit >= 0 and iou(landmark_box(shapes[i]), boxes)[hit] > 0.3
-                      else None)
+        box = landmark_box(shapes[i])
+        x0, y0 = (int(max(v - CROP_MARGIN * box[2 + k], 0)) for k, v in enumerate(box[:2]))
+        x1, y1 = (int(v + (1 + CROP_MARGIN) * box[2 + k]) + 1 for k, v in enumerate(box[:2]))
+        faces = marker.faces(imgs[i][y0:y1, x0:x1])  # around the face only: a large photo costs no more
+        boxes = np.array([f.box for f in faces]).reshape(-1, 4) + [x0, y0, 0, 0]
+        overlap = iou(box, boxes) if len(faces) else np.zeros(1)
+        hit = int(np.argmax(overlap))
+        starts.append(faces[hit].landmarks + [x0, y0] if overlap[hit] > 0.3 else None)
     normalisers = np.array([float(model.markup.interocular_px(shapes[i])) for i in idx])
     return start_correction.learn(model.mean_shape, starts, shapes[idx], normalisers, source=LANDMARKS_START)
 
