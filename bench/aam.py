@@ -35,7 +35,8 @@ and fit_start): dlib's generic 68 landmarks (with the landmarks extra), and the 
 Measured (shared 2-core machine at a load of ~20, fits per CPU second of one thread): ours NME 0.115 -> 0.048
 (median 0.036), 95 % improved, 97 % converged, 110-131 fits/s (137 on a quieter machine); plain project-out 0.128,
 32 % improved; reference 0.148 (30 fits), 1 fit/s; from the generic landmarks 0.040 -> 0.043 (8 % improved:
-dlib's predictor was trained on 300-W, AFW included), from dlib boxes 0.176 -> 0.084 with 7 restarts (16 fits/s),
+dlib's predictor was trained on 300-W, AFW included; before the start correction, which bench/aam_detect.py
+measures), from dlib boxes 0.176 -> 0.084 with 7 restarts (16 fits/s),
 0.102 from one; the 870-face build 14.5 CPU s.
 """
 

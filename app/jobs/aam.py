@@ -212,7 +212,10 @@ def landmarks_fit(fitter, img: np.ndarray, start: np.ndarray, min_gain: float = 
     r = fitter.fit(img, moved)
     if r.start_error - r.error >= min_gain * r.start_error:
         return r
-    return dataclasses.replace(r, shape=moved, error=r.start_error, kept_start=True)
+    from tracking.aam.model import apply_affine, normalising_similarity
+
+    params, maha = fitter._params(apply_affine(normalising_similarity(moved, model.mean_shape), moved))
+    return dataclasses.replace(r, shape=moved, error=r.start_error, params=params, mahalanobis=maha, kept_start=True)
 
 
 def detect_start(model, use: str = "auto"):

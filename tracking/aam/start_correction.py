@@ -18,7 +18,7 @@ import numpy as np
 from tracking.aam.model import StartCorrection, apply_affine, invert_affine, normalising_similarity
 
 MAX_START_NME = 0.1  # training starts further off than this (a wrong face, a failed fit) teach nothing
-MIN_FACES = 5  # fewer usable training faces than this learn no correction
+MIN_FACES = 20  # fewer usable training faces learn no correction (AFW: from 5, noise outweighs the offset)
 
 
 def nme(shape: np.ndarray, truth: np.ndarray, normaliser_px: float) -> float:
