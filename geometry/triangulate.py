@@ -161,12 +161,15 @@ def view_errors(cameras: Sequence[Camera], uv: np.ndarray, X: np.ndarray) -> np.
 
 
 def triangulate(cameras: Sequence[Camera], uv: np.ndarray, *, refine_iterations: int = 1,
-                outlier_px: float = 4.0, outlier_ratio: float = 3.0) -> Triangulation:
+                outlier_px: float = 4.0, outlier_ratio: float = 3.0,
+                weights: np.ndarray | None = None) -> Triangulation:
     """Triangulate landmarks seen in V views: uv (V, ..., 2) pixels, NaN where absent -> Triangulation.
 
     refine_iterations: Gauss-Newton steps after the linear solve (0 = linear only).
     Outlier views (only with >= 3 views): when a point's worst view error exceeds `outlier_px`, the view whose
     removal makes the rest `outlier_ratio` times more consistent is dropped and the point re-solved.
+    weights: relative weights of the views' observations, broadcastable from the front to uv.shape[:-1] (e.g.
+    (V,) per view or (V, frames) per view and frame; 1/σ² of their noise); None: all equal.
     """
     uv = np.asarray(uv, float)
     V = len(cameras)
@@ -177,6 +180,11 @@ def triangulate(cameras: Sequence[Camera], uv: np.ndarray, *, refine_iterations:
     lead = uv.shape[1:-1]
     flat = uv.reshape(V, -1, 2)
     N = flat.shape[1]
+    wflat = None
+    if weights is not None:
+        w = np.asarray(weights, float)
+        w = w.reshape(w.shape + (1,) * (uv.ndim - 1 - w.ndim))
+        wflat = np.broadcast_to(w, uv.shape[:-1]).reshape(V, -1)
     X = np.empty((N, 3))
     rms = np.empty(N)
     err = np.empty((V, N))
@@ -186,7 +194,8 @@ def triangulate(cameras: Sequence[Camera], uv: np.ndarray, *, refine_iterations:
     for lo in range(0, N, CHUNK):  # chunks keep the working arrays in cache
         sl = slice(lo, lo + CHUNK)
         X[sl], rms[sl], err[:, sl], bits[sl], c = _chunk(cameras, flat[:, sl], refine_iterations,
-                                                         outlier_px, outlier_ratio)
+                                                         outlier_px, outlier_ratio,
+                                                         None if wflat is None else wflat[:, sl])
         for k, v in c.items():
             counts[k] += v
     return Triangulation(X.reshape(lead + (3,)), rms.reshape(lead), err.reshape((V,) + lead),
@@ -194,7 +203,8 @@ def triangulate(cameras: Sequence[Camera], uv: np.ndarray, *, refine_iterations:
 
 
 def _chunk(cameras: Sequence[Camera], flat: np.ndarray, refine_iterations: int, outlier_px: float,
-           outlier_ratio: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, int]]:
+           outlier_ratio: float, weights: np.ndarray | None = None,
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, int]]:
     """Triangulate one chunk of points flat (V, N, 2): points, rms, per-view error, view bits, counts."""
     V = len(cameras)
     R, t, f = _extrinsics(cameras)
@@ -205,7 +215,7 @@ def _chunk(cameras: Sequence[Camera], flat: np.ndarray, refine_iterations: int, 
     x, y = np.where(seen, xd, 0.0), np.where(seen, yd, 0.0)  # unseen views: any value, weight 0
     for v, c in enumerate(cameras):  # view by view: scalar coefficients, arrays that stay in cache
         x[v], y[v] = undistort_xy(x[v], y[v], c.dist)
-    w = seen.astype(float)
+    w = seen.astype(float) if weights is None else np.where(seen, weights, 0.0)
     nseen = seen.sum(0)
     X = _solve(R, t, f, x, y, w, refine_iterations)
     err = view_errors(cameras, flat, X)  # NaN where the view does not see the point

@@ -240,10 +240,10 @@ def test_one_subject_rerun_keeps_the_other_subjects_settings(project) -> None:
     assert Project.open(p.root).config.stages["reconstruct"]["stable"] == {"B": [27, 28, 29, 30, 39, 42]}
 
 
-def test_uncertain_views_are_left_out_where_two_confident_views_see_the_frame(project) -> None:
-    """A_right's frames 20-39 are 'uncertain' and off by 2 px; frames 30-39 also have A_left uncertain.
-    Where two confident views remain (20-29) the pose is exact again; where only one would (30-39) the weak
-    views stay in, so the pose exists but carries their error; drop_uncertain=false keeps the old result."""
+def test_weak_views_count_less_and_disagreeing_views_are_reweighted(project) -> None:
+    """A_right's frames 20-39 are 'uncertain' and off by 2 px; in 30-39 A_left is uncertain and off too. The
+    status weights (weak views at 0.3 beside confident ones) and the robust reweighting bring the pose error of
+    frames 20-29 well below equal weighting's, with the rest of the take exact either way."""
     from capture.store import STATUS
 
     p, truth = project.project, project.truth
@@ -260,26 +260,37 @@ def test_uncertain_views_are_left_out_where_two_confident_views_see_the_frame(pr
     def pose_err(**kw) -> np.ndarray:
         run(p, JobContext(), **kw)
         pose = p.store.array("/takes/T1/A/pose")[:, :3].astype(float)
-        return np.abs(pose - truth["A"]["ang"]).max(1)
+        return np.sqrt(((pose - truth["A"]["ang"]) ** 2).mean(1))
 
-    kept, dropped = pose_err(drop_uncertain=False), pose_err()
-    assert kept[20:30].max() > 0.05 and dropped[20:30].max() < 0.01  # only the two confident views: exact
-    assert np.isfinite(dropped[30:40]).all() and dropped[30:40].max() > 0.05  # one confident view: weak ones stay
-    assert np.allclose(dropped[30:40], kept[30:40])
-    assert dropped[:20].max() < 0.01 and dropped[40:].max() < 0.01
+    equal = pose_err(weak_view_weight=1.0, robust_px=0.0)
+    status_only = pose_err(robust_px=0.0)
+    both = pose_err()
+    rms = {k: [np.sqrt((x[lo:hi] ** 2).mean()) for lo, hi in ((20, 30), (30, 40))]
+           for k, x in (("equal", equal), ("status", status_only), ("both", both))}
+    assert rms["status"][0] < 0.7 * rms["equal"][0] and rms["both"][0] < 0.25 * rms["equal"][0], rms
+    # one confident view: the weak pair alone gives the depth, whatever their weight, so no better, and no worse
+    assert np.isfinite(both[30:40]).all() and rms["both"][1] < 1.2 * rms["equal"][1], rms
+    for x in (equal, status_only, both):
+        assert x[:20].max() < 0.01 and x[40:].max() < 0.01
 
 
-def test_prefer_confident_views_rule() -> None:
-    """Weak views go only where at least two other views are confident and see the frame."""
+def test_status_weights_rule() -> None:
+    """Weak views weigh `weak_weight` only where a confident view sees the frame; 1 everywhere else."""
     from capture.store import STATUS
 
     T, U, F = STATUS["tracked"], STATUS["uncertain"], STATUS["failed"]
     lm = [np.ones((4, 3, 2)) for _ in range(3)]
     lm[2][3] = np.nan  # view 2 sees nothing in frame 3
-    st = [np.array([U, U, U, U]), np.array([T, T, U, T]), np.array([T, F, T, T])]
-    out = reconstruct.prefer_confident_views(lm, st)
-    assert np.isnan(out[0][0]).all()  # views 1, 2 confident
-    assert np.isfinite(out[0][1]).all()  # view 2 failed in frame 1: only one confident view
-    assert np.isfinite(out[0][2]).all() and np.isfinite(out[1][2]).all()  # frame 2: one confident view
-    assert np.isfinite(out[0][3]).all()  # frame 3: view 2 sees nothing
-    assert all(np.isfinite(o[0]).all() for o in out[1:])  # confident views are never touched
+    st = [np.array([U, U, U, U]), np.array([T, U, U, U]), np.array([T, F, U, T])]
+    w = reconstruct.status_weights(lm, st, 0.3)
+    assert w[:, 0].tolist() == [0.3, 1.0, 1.0]  # confident views beside it
+    assert w[:, 1].tolist() == [1.0, 1.0, 1.0]  # no confident view (view 2 failed): all equal
+    assert w[:, 2].tolist() == [1.0, 1.0, 1.0]  # all weak: equal
+    assert w[:, 3].tolist() == [1.0, 1.0, 1.0]  # view 2 sees nothing: no confident view
+
+
+def test_robust_weights_count_a_disagreeing_view_less() -> None:
+    """Cauchy weights of each view's RMS reprojection error over a frame's points; 1 where unseen."""
+    err = np.array([[[0.0, 0.0]], [[0.5, 0.5]], [[np.nan, np.nan]]])  # V=3, one frame, two points
+    w = reconstruct.robust_weights(err, 0.5)
+    assert np.allclose(w[:, 0], [1.0, 0.5, 1.0])

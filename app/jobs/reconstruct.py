@@ -10,8 +10,8 @@ the camera into the head, so nod is about x, as thesis Fig. 6.1) with its origin
 Settings (project.toml [stages.reconstruct]): reference = "auto" | {subject: {take, start, stop}},
 reference_frames (10), stable = {subject: [indices]} (default: the markup's stable_points, for iBUG 27-30, 36, 39,
 42, 45; chosen from the data for a markup without them), pca_components (8), smoothing_hz (0 = off),
-refine_iterations, outlier_px, drop_uncertain (true: a frame's uncertain views are left out where two confident
-views see it).
+refine_iterations, outlier_px, weak_view_weight (0.3: a frame's uncertain views count 0.3 where a confident view
+sees it too), robust_px (0.5: one reweighting by each view's reprojection error in the frame; 0 = off).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from app.jobs.base import JobContext
+from app.jobs.settings import RANGE
 from app.jobs.stage import (
     StageResult,
     StageSettings,
@@ -62,7 +63,9 @@ class Settings(StageSettings):
     smoothing_hz: float = 0.0
     refine_iterations: int = 1
     outlier_px: float = 4.0
-    drop_uncertain: bool = True  # a frame's uncertain/interpolated views are left out where two confident ones see it
+    robust_px: float = 0.5  # a second triangulation, each view and frame reweighted by its reprojection error (0: off)
+    # weight of a frame's uncertain/interpolated views where a confident one sees it too (0 would leave one view)
+    weak_view_weight: float = field(default=0.3, metadata={RANGE: (1e-3, 1.0)})
     single_view_fill: bool = True  # frames only one view sees get a monocular pose (app/jobs/reconstruct_mono)
     mono_smoothing_hz: float = 6.0  # temporal smoothing of monocular poses (0 = off)
     takes: list[str] | None = None
@@ -179,12 +182,16 @@ def load_status(project: Project, take: str, camera: str) -> np.ndarray | None:
         return np.asarray(f[key][()]) if key in f else None
 
 
-def prefer_confident_views(lms: list[np.ndarray], statuses: list[np.ndarray | None],
-                           min_confident: int = 2) -> list[np.ndarray]:
-    """Per frame, leave out (NaN) the views whose status is weak (uncertain, interpolated) wherever at least
-    `min_confident` other views have a confident fit: a weak view's landmarks are off by a pixel or more (the
-    demo's uncertain frames: 1-3 px, against 0.15 px tracked) and pull the triangulation, and so the head
-    pose, by degrees; where fewer confident views exist the weak ones stay, as the best there is."""
+def status_weights(lms: list[np.ndarray], statuses: list[np.ndarray | None], weak_weight: float = 0.3,
+                   ) -> np.ndarray:
+    """(V, frames) triangulation weights from each view's tracking status: 1 for a confident fit (tracked,
+    annotated, corrected), `weak_weight` for a weak one (uncertain, interpolated) wherever a confident view sees
+    the frame too, and 1 where none does (weak views are then the best there is, equally).
+
+    Weak views' landmarks are off by 0.4-1 px on the demo against 0.15 px for confident ones: at weight 1 they
+    pull the point, and so the head pose; dropped (weight 0) they also take their baseline away, and a frame
+    left to two close cameras gets a poorer depth. A small weight keeps their geometry and little of their error.
+    """
     n = max(len(x) for x in lms)
     weak = np.zeros((len(lms), n), bool)
     sure = np.zeros((len(lms), n), bool)  # seen, with a status neither weak nor failed/occluded
@@ -194,15 +201,8 @@ def prefer_confident_views(lms: list[np.ndarray], statuses: list[np.ndarray | No
             k = min(len(stt), len(lm))
             weak[i, :k] = np.isin(stt[:k], WEAK)
             sure[i, :k] &= ~np.isin(stt[:k], (*WEAK, *EXCLUDED))
-    confident = sure.sum(0) >= min_confident
-    out = []
-    for i, lm in enumerate(lms):
-        drop = (weak[i] & confident)[: len(lm)]
-        if drop.any():
-            lm = lm.copy()
-            lm[drop] = np.nan
-        out.append(lm)
-    return out
+    any_sure = sure.any(0)
+    return np.where(weak & any_sure[None], float(weak_weight), 1.0)
 
 
 def seat_frame(rig, subject: str, cams: dict[str, Camera]) -> np.ndarray:
@@ -218,8 +218,9 @@ def triangulate_take(project: Project, take: str, subject: str, cams: dict[str, 
     names = list(cams)
     frames = project.take(take).frames
     lms = [landmarks[c] if landmarks is not None else load_landmarks(project, take, c, frames) for c in names]
-    if landmarks is None and st.drop_uncertain:
-        lms = prefer_confident_views(lms, [load_status(project, take, c) for c in names])
+    weights = None
+    if landmarks is None and float(st.weak_view_weight) != 1.0:
+        weights = status_weights(lms, [load_status(project, take, c) for c in names], float(st.weak_view_weight))
     n = max(len(x) for x in lms)
     m = {x.shape[1] for x in lms}
     if len(m) != 1:
@@ -228,8 +229,26 @@ def triangulate_take(project: Project, take: str, subject: str, cams: dict[str, 
     uv = np.full((len(names), n, m.pop(), 2), np.nan)
     for i, x in enumerate(lms):
         uv[i, : len(x)] = x
-    return triangulate([cams[c] for c in names], uv, refine_iterations=int(st.refine_iterations),
-                       outlier_px=float(st.outlier_px))
+    if weights is not None:
+        weights = weights[:, :n]
+    views = [cams[c] for c in names]
+    tri = triangulate(views, uv, refine_iterations=int(st.refine_iterations), outlier_px=float(st.outlier_px),
+                      weights=weights)
+    c = float(st.robust_px or 0)
+    if c > 0 and len(views) >= 3:  # with two views both always fit equally well: nothing to tell them apart
+        w2 = (weights if weights is not None else 1.0) * robust_weights(tri.view_err_px, c)
+        tri = triangulate(views, uv, refine_iterations=int(st.refine_iterations), outlier_px=float(st.outlier_px),
+                          weights=w2)
+    return tri
+
+
+def robust_weights(view_err_px: np.ndarray, scale_px: float) -> np.ndarray:
+    """(V, frames) Cauchy weights 1 / (1 + (e / scale_px)^2) of each view's RMS reprojection error e (px) over a
+    frame's points (view_err_px: V x frames x points; 1 where a view saw nothing): one reweighting step, so a view
+    that disagrees with the others in a frame counts less there."""
+    with np.errstate(all="ignore"):
+        e = np.sqrt(np.nanmean(np.asarray(view_err_px, float) ** 2, axis=-1))
+    return np.where(np.isfinite(e), 1.0 / (1.0 + (e / scale_px) ** 2), 1.0)
 
 
 def manual_reference(st: Settings, subject: str, takes: list[str]) -> dict[str, Any] | None:
