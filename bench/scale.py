@@ -183,8 +183,31 @@ def build(out: Path, hours: float, n_cameras: int, seed: int = 0) -> dict[str, A
     with project.store.transaction() as f:
         write_table(f, rows)
     project.save_config()
+    write_records(project, cams)
     project.close()
     return {"takes": k, "stream_frames": total * len(rig.cameras), "utterances": len(rows)}
+
+
+def write_records(project: Project, cams: dict[str, Camera]) -> None:
+    """The stage records (with their summaries) that calibrate, track and reconstruct would have saved for
+    what build wrote, through the function those stages end with (app.jobs.stage.save_record), so `info` and
+    the GUI read the summaries as on a project the pipeline ran on, not the scan of an older project."""
+    from app.jobs import calibrate, reconstruct, track
+    from app.jobs.stage import save_record
+
+    save_record(project, "calibrate", calibrate.Result(
+        cameras={c: {"fx": float(cam.K[0, 0]), "fy": float(cam.K[1, 1]), "cx": float(cam.K[0, 2]),
+                     "cy": float(cam.K[1, 2])} for c, cam in cams.items()}))
+    streams = []
+    for take in project.config.takes:
+        for cam in project.config.rig.camera_names():
+            frames = int(project.config.takes[take].frames)
+            streams.append({"take": take, "camera": cam, "frames": frames, "tracked": frames, "uncertain": 0,
+                            "failed": 0, "no_face": 0, "annotated": 0, "corrected": 0})
+    save_record(project, "track", track.Result(streams=streams, executor="bench/scale.py"))
+    subjects = [s.name for s in project.config.rig.subjects]
+    save_record(project, "reconstruct", reconstruct.Result(takes={t: {s: {} for s in subjects}
+                                                                  for t in project.config.takes}))
 
 
 def disk_bytes(root: Path) -> int:

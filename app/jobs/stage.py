@@ -161,6 +161,65 @@ def _store_print(project: Any, key: str) -> str | None:
         return h.hexdigest()[:16]
 
 
+def holding_file(project: Any, output: str) -> Path | None:
+    """The file that holds an output: a store dataset's shard (or store.h5), a file output itself; None for a
+    take (project.toml's entry)."""
+    if output.startswith("store:"):
+        from capture.store import shard_of
+
+        name = shard_of(output[6:])
+        return Path(project.store.path) if name is None else Path(project.store.shard_path(name))
+    if output.startswith("take:"):
+        return None
+    p = Path(output)
+    return p if p.is_absolute() else Path(project.root) / p
+
+
+def _commit_seq(path: Path) -> str:
+    """The store transaction that last wrote an HDF5 file (its root attribute commit_seq; '' when unknown)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return str(f.attrs.get("commit_seq", ""))
+    except (OSError, ValueError):
+        return ""
+
+
+def file_stamp(path: Path | None) -> str | None:
+    """A cheap mark of one file, 'inode:size:mtime_ns#commit_seq' (None when absent). The store never writes
+    a file in place (a transaction writes a copy, stamps it with its commit_seq and renames it over), so a file
+    with the same inode, size and time, or a copy of it with the same commit_seq, holds what it held."""
+    if path is None:
+        return None
+    try:
+        s = path.stat()
+    except OSError:
+        return None
+    seq = _commit_seq(path) if path.suffix == ".h5" else ""
+    return f"{s.st_ino}:{s.st_size}:{s.st_mtime_ns}#{seq}"
+
+
+def same_stamp(path: Path | None, recorded: str | None) -> bool:
+    """Whether the file still is the one `recorded` (file_stamp) marked: its stat, else (a copied project) the
+    transaction that wrote it; a stat call for an unchanged file, one HDF5 open for a copied one."""
+    if path is None or not recorded:
+        return False
+    fast, _, seq = str(recorded).partition("#")
+    try:
+        s = path.stat()
+    except OSError:
+        return False
+    if f"{s.st_ino}:{s.st_size}:{s.st_mtime_ns}" == fast:
+        return True
+    return bool(seq) and path.suffix == ".h5" and _commit_seq(path) == seq
+
+
+def stamp(project: Any, output: str) -> str | None:
+    """The mark of the file holding a store output (None for other outputs: their fingerprint is cheap)."""
+    return file_stamp(holding_file(project, output)) if output.startswith("store:") else None
+
+
 def fingerprint(project: Any, output: str) -> str | None:
     """The output's fingerprint now (None when it does not exist)."""
     if output.startswith("store:"):
@@ -210,9 +269,22 @@ def _raw(project: Any, stage: str, suffix: str = ".json") -> dict[str, Any] | No
     return data if isinstance(data, dict) else None
 
 
-def _prints(project: Any, outputs: list[str]) -> dict[str, str | None]:
-    """{output: fingerprint now}."""
-    return {o: fingerprint(project, o) for o in outputs}
+def _prints(project: Any, outputs: list[str], known: dict[str, Any] | None = None) -> dict[str, str | None]:
+    """{output: fingerprint now}. `known` (a record's meta): a store output whose file still has the mark the
+    record saw keeps the recorded fingerprint without reading the store (a 6 h project has 700 streams)."""
+    prints = (known or {}).get("outputs") or {}
+    stamps = (known or {}).get("stamps") or {}
+    out = {}
+    for o in outputs:
+        was = stamps.get(o)
+        same = was is not None and o in prints and same_stamp(holding_file(project, o), was)
+        out[o] = prints[o] if same else fingerprint(project, o)
+    return out
+
+
+def _stamps(project: Any, outputs: list[str]) -> dict[str, str]:
+    """{store output: the mark of its file}, taken before the fingerprints (a write in between shows)."""
+    return {o: v for o in outputs if (v := stamp(project, o)) is not None}
 
 
 def save_record(project: Any, stage: str, result: R) -> R:
@@ -227,13 +299,17 @@ def save_record(project: Any, stage: str, result: R) -> R:
         raw = _raw(project, need)
         inputs[need] = None if raw is None else raw.get(META, {}).get("outputs")
         if inputs[need] is not None:
-            inputs[need] = _prints(project, list(inputs[need]))
+            inputs[need] = _prints(project, list(inputs[need]), raw.get(META, {}))
+    stamps = _stamps(project, outputs)
     meta = {"run": uuid.uuid4().hex, "saved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "outputs": _prints(project, outputs), "inputs": inputs}
+            "outputs": _prints(project, outputs), "inputs": inputs, "stamps": stamps}
+    from app.jobs.summaries import SUMMARY, write_summary
     from capture.outputs import inside
 
     path = inside(project.root, record_path(project, stage), "the stage record")  # no symlinked stages/ out
-    _write(path, {**result.to_json(), META: meta})
+    previous = _raw(project, stage)
+    summary = write_summary(project, stage, result, (previous or {}).get(SUMMARY))
+    _write(path, {**result.to_json(), META: meta, **({SUMMARY: summary} if summary is not None else {})})
     return result
 
 
@@ -250,7 +326,7 @@ def read_record(project: Any, stage: str, cls: type[R]) -> R | None:
         res = cls.from_json(data)
     except (ValueError, TypeError):
         return None
-    now = _prints(project, list(meta.get("outputs", {})))
+    now = _prints(project, list(meta.get("outputs", {})), meta)
     if any(v is None for v in now.values()):
         return None
     res.changed = [o for o, v in now.items() if v != meta["outputs"][o]]
@@ -411,7 +487,8 @@ def status(project: Any, name: str) -> StageStatus:
         return StageStatus("not run", f"its outputs are gone: {_describe(gone)}" if gone else "unreadable record")
     for need, recorded in meta.get("inputs", {}).items():
         need_raw = _raw(project, need)
-        now = None if need_raw is None else _prints(project, list(need_raw.get(META, {}).get("outputs", {})))
+        need_meta = {} if need_raw is None else need_raw.get(META, {})
+        now = None if need_raw is None else _prints(project, list(need_meta.get("outputs", {})), need_meta)
         if recorded is not None and now != recorded:
             return StageStatus("stale", f"{stage(need).title.lower()} changed since it ran", saved)
     changed = getattr(result, "changed", [])
