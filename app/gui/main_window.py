@@ -20,6 +20,20 @@ from capture.project import Project
 MAX_RECENT = 8
 
 
+class Panels(dict):
+    """The panels by title. A panel not shown since the project opened loads the project when it is first
+    shown or asked for by title (`window.panels[title]`); iterating over them loads nothing."""
+
+    def __init__(self, window: MainWindow) -> None:
+        super().__init__()
+        self.window = window
+
+    def __getitem__(self, title: str) -> Any:
+        panel = super().__getitem__(title)
+        self.window.load_panel(panel)
+        return panel
+
+
 class MainWindow(QMainWindow):
     """Top-level window; panels reach the project, jobs, errors and undo through it."""
 
@@ -51,7 +65,10 @@ class MainWindow(QMainWindow):
         self.project_dock = dock
         self.jobs = JobRunner()
         self.tabs = QTabWidget()
-        self.panels = {}
+        self.panels = Panels(self)
+        self._pending: set[Any] = set()   # panels that have not loaded the open project yet (lazy: not shown)
+        self._showing: dict[int, Any] = {}  # id(panel) -> the project it was last given
+        self.tabs.currentChanged.connect(lambda i: self.load_panel(self.tabs.widget(i)))
         self.pipeline = make_panel("pipeline", "Pipeline", self)
         self.panels["Pipeline"] = self.pipeline
         self.tabs.addTab(self.pipeline, "Pipeline")
@@ -173,6 +190,14 @@ class MainWindow(QMainWindow):
         """Make `project` current and tell every panel."""
         if self.project is not None:
             self.project.close()
+        self.project = None
+        current = self.tabs.currentWidget()
+        self._pending.clear()
+        for panel in self.panels.values():  # panels not shown load the project when first shown (lazy)
+            if project is not None and getattr(panel, "LAZY", False) and panel is not current:
+                if self._showing.get(id(panel)) is not None:
+                    self._give(panel, None)  # drop the previous project's data, as on close
+                self._pending.add(panel)
         self.project = project
         self.current_take = None
         self.frame = 0
@@ -180,10 +205,8 @@ class MainWindow(QMainWindow):
         self.viewer.set_project(project)
         self.browser.set_project(project)
         for panel in self.panels.values():
-            try:
-                panel.set_project(project)
-            except Exception as e:  # noqa: BLE001 - a panel failing must not stop the others
-                self.show_error(e)
+            if panel not in self._pending:
+                self._give(panel, project)
         self.setWindowTitle(f"Head-pose workstation — {project.name}" if project else "Head-pose workstation")
         self.update_empty_states()
         self.project_changed.emit(project)
@@ -193,6 +216,24 @@ class MainWindow(QMainWindow):
             names = self.browser.take_names()
             if names:
                 self.browser.select_take(last if last in names else names[0])
+
+    def _give(self, panel: Any, project: Project | None) -> None:
+        """Tell one panel about the project (a panel failing must not stop the others)."""
+        self._showing[id(panel)] = project
+        try:
+            panel.set_project(project)
+        except Exception as e:  # noqa: BLE001 - shown as a dialog saying what to do
+            self.show_error(e)
+
+    def load_panel(self, panel: Any) -> None:
+        """Load the open project into a panel that has not shown it yet (on its first show), then bring it to
+        the shared take and frame cursor."""
+        if panel not in self._pending or self.project is None:
+            return
+        self._pending.discard(panel)
+        self._give(panel, self.project)
+        if self.frame:
+            getattr(panel, "follow_now", lambda: None)()
 
     def select_take(self, name: str) -> None:
         """Show a take in the viewer and tell the panels."""

@@ -25,6 +25,7 @@ class PanelBase(QWidget):
     """
 
     title = ""
+    LAZY = True  # load a project when first shown (main_window.load_panel), not when it opens
     HELP = ""   # rich text for F1: what each plot shows, in which units, and what every colour and mark means
 
     def __init__(self, window: MainWindow) -> None:
@@ -123,6 +124,13 @@ class PanelBase(QWidget):
     def follow_frames(self, show: Callable[[int], object]) -> None:
         """Call `show(frame)` whenever the shared frame cursor moves, unless this panel is locked."""
         self.window_.frame_changed.connect(lambda f: None if self.frame_locked else show(int(f)))
+        self._followers = [*getattr(self, "_followers", []), show]
+
+    def follow_now(self) -> None:
+        """Show the shared frame cursor's frame now (a panel loaded after the cursor moved)."""
+        for show in getattr(self, "_followers", []):
+            if not self.frame_locked:
+                show(int(self.window_.frame))
 
     def publish_frame(self, frame: int) -> None:
         """Move the shared frame cursor to `frame` (a no-op while this panel is locked)."""

@@ -351,6 +351,8 @@ class Panel(PanelBase):
         self.refresh_distribution()
         fill_table(self.corr_table, [], [])
         self._set_row_controls(None)
+        if project is not None and self.window_.current_take:  # loaded after the take was chosen (lazy)
+            self._take_changed(self.window_.current_take)
 
     def _take_changed(self, take: str) -> None:
         """Follow the project browser: show the first row of that take unless one is shown already."""

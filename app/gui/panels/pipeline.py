@@ -43,6 +43,8 @@ DEMO_DIR = Path.cwd() / "demo-project"
 class Panel(PanelBase):
     """Welcome page (no project) or the stage table of the open project."""
 
+    LAZY = False  # the first page: it shows every stage's status at once
+
     HELP = ("<p>One row per stage, in order. <b>Status</b>: " + " · ".join(
         f"<span style='color: {c}'>{s}</span>" for s, c in COLOURS.items()) + " — <i>stale</i> means a stage "
             "it needs produced other outputs since it ran; <i>not run</i> also covers a run whose outputs are "

@@ -5,7 +5,7 @@ from __future__ import annotations
 from PySide6.QtCore import Signal
 from PySide6.QtWidgets import QTreeWidget, QTreeWidgetItem, QWidget
 
-from app.jobs.info import summarize
+from app.jobs.info import outline
 from capture.project import Project
 
 TAKE_ROLE = 1000
@@ -29,7 +29,7 @@ class ProjectBrowser(QTreeWidget):
         self.takes_item = None
         if project is None:
             return
-        info = summarize(project)
+        info = outline(project)  # rig, takes, utterances, stages: no per-stream numbers
         rig = QTreeWidgetItem(self, ["Rig", f"{info['rig']['fps']} fps"])
         for s in info["rig"]["subjects"]:
             subj = QTreeWidgetItem(rig, [f"Subject {s['name']}", f"{len(s['cameras'])} cameras"])
