@@ -11,10 +11,12 @@ Then, for each size, each operation in a fresh subprocess (time of the operation
 process: VmHWM, see peak_rss_mb): project open with a pending 100-record journal, one edit flush, one
 stream's re-track write, reconstruction of one take and of the whole corpus (app.jobs.reconstruct.run),
 corpus export (app.jobs.corpus.run; no TextGrids, so phones are empty), `headpose info`, the GUI
-main window opening the project offscreen (its Corpus panel loading the exported corpus), and the Corpus
-panel's corpus loading alone; plus the disk used. Results are merged into OUT/results.json (--interleave),
-so operations can be measured in separate runs and the table printed from all of them. Prints a table and
-each operation's growth exponent (log-log slope against hours).
+main window opening the project offscreen (panels other than the Pipeline page load when first shown), and
+the Corpus panel's corpus loading alone; plus the disk used. The built project carries the stage records
+(and their summaries) that calibrate, track and reconstruct save, written by app.jobs.stage.save_record.
+Results are merged into OUT/results.json (--interleave), so operations can be measured in separate runs and
+the table printed from all of them. Prints a table and each operation's growth exponent (log-log slope
+against hours).
 
 --cluster: real tracking, the kernel `track` runs (app.jobs.track.track_stream_task: decode the H.264 stream,
 AAM fits, quality and re-detection; the submitter writes each stream to the store) on the streams of a tiny
@@ -312,8 +314,9 @@ def op_info(root: Path) -> float:
 
 
 def op_gui(root: Path) -> float:
-    """The GUI's main window opening the project offscreen (events processed once), the Corpus panel loading
-    exports/corpus.h5 when there is one (so the export op runs before this one)."""
+    """The GUI's main window opening the project offscreen (events processed once): the Pipeline page and the
+    project browser; the other panels load the project when first shown (lazily), so the Corpus panel's
+    loading of exports/corpus.h5 is checked after the timing (corpus_view times it)."""
     os.environ["QT_QPA_PLATFORM"] = "offscreen"
     from PySide6.QtWidgets import QApplication
 
