@@ -184,11 +184,14 @@ def detect_all(ctx: JobContext, sources: list[Source], cols: int, rows: int, *, 
 
 def _mp_context():
     """fork when this process runs a single thread (fast, works from any script), spawn otherwise (safe
-    beside the GUI's or a job runner's threads)."""
+    beside the GUI's or a job runner's threads). A Qt worker thread (the GUI's JobRunner) is no Python thread
+    and not counted by active_count: a fork from it copied a decoder's slice threads' state, and the child
+    hung freeing it, so only the main thread forks."""
     import multiprocessing as mp
     import threading
 
-    if "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
+    alone = threading.active_count() == 1 and threading.current_thread() is threading.main_thread()
+    if "fork" in mp.get_all_start_methods() and alone:
         return mp.get_context("fork")
     return mp.get_context("spawn")
 
