@@ -19,7 +19,7 @@ from capture.project import Project
 from capture.store import STATUS
 from capture.utterances import read_table, write_table
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+sys.path.append(str(Path(__file__).resolve().parents[1] / "bench"))  # after the repo (bench/capture.py)
 
 
 def _close(a, b, path=""):
