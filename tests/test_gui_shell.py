@@ -187,7 +187,8 @@ def test_close_project_leaves_no_stale_data_and_switching_reloads(window, qtbot,
     assert window.open_project(small_project.root)
     qtbot.waitUntil(lambda: p["Tracking"].session is not None, timeout=20000)
     assert p["Tracking"].session.project.root == small_project.root
-    assert corpus.editor is not None and corpus.editor.project.root == small_project.root
+    assert corpus.editor is None  # a panel not shown yet has not loaded the project (lazy) ...
+    assert p["Corpus"] is corpus and corpus.editor.project.root == small_project.root  # ... until asked for
     assert training.runs_list.count() == 0 and review.run_box.count() == 0
     assert "small" in window.windowTitle()
 
