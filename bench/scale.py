@@ -11,10 +11,12 @@ Then, for each size, each operation in a fresh subprocess (time of the operation
 process: VmHWM, see peak_rss_mb): project open with a pending 100-record journal, one edit flush, one
 stream's re-track write, reconstruction of one take and of the whole corpus (app.jobs.reconstruct.run),
 corpus export (app.jobs.corpus.run; no TextGrids, so phones are empty), `headpose info`, the GUI
-main window opening the project offscreen (its Corpus panel loading the exported corpus), and the Corpus
-panel's corpus loading alone; plus the disk used. Results are merged into OUT/results.json (--interleave),
-so operations can be measured in separate runs and the table printed from all of them. Prints a table and
-each operation's growth exponent (log-log slope against hours).
+main window opening the project offscreen (panels other than the Pipeline page load when first shown), and
+the Corpus panel's corpus loading alone; plus the disk used. The built project carries the stage records
+(and their summaries) that calibrate, track and reconstruct save, written by app.jobs.stage.save_record.
+Results are merged into OUT/results.json (--interleave), so operations can be measured in separate runs and
+the table printed from all of them. Prints a table and each operation's growth exponent (log-log slope
+against hours).
 
 --cluster: real tracking, the kernel `track` runs (app.jobs.track.track_stream_task: decode the H.264 stream,
 AAM fits, quality and re-detection; the submitter writes each stream to the store) on the streams of a tiny
@@ -183,8 +185,31 @@ def build(out: Path, hours: float, n_cameras: int, seed: int = 0) -> dict[str, A
     with project.store.transaction() as f:
         write_table(f, rows)
     project.save_config()
+    write_records(project, cams)
     project.close()
     return {"takes": k, "stream_frames": total * len(rig.cameras), "utterances": len(rows)}
+
+
+def write_records(project: Project, cams: dict[str, Camera]) -> None:
+    """The stage records (with their summaries) that calibrate, track and reconstruct would have saved for
+    what build wrote, through the function those stages end with (app.jobs.stage.save_record), so `info` and
+    the GUI read the summaries as on a project the pipeline ran on, not the scan of an older project."""
+    from app.jobs import calibrate, reconstruct, track
+    from app.jobs.stage import save_record
+
+    save_record(project, "calibrate", calibrate.Result(
+        cameras={c: {"fx": float(cam.K[0, 0]), "fy": float(cam.K[1, 1]), "cx": float(cam.K[0, 2]),
+                     "cy": float(cam.K[1, 2])} for c, cam in cams.items()}))
+    streams = []
+    for take in project.config.takes:
+        for cam in project.config.rig.camera_names():
+            frames = int(project.config.takes[take].frames)
+            streams.append({"take": take, "camera": cam, "frames": frames, "tracked": frames, "uncertain": 0,
+                            "failed": 0, "no_face": 0, "annotated": 0, "corrected": 0})
+    save_record(project, "track", track.Result(streams=streams, executor="bench/scale.py"))
+    subjects = [s.name for s in project.config.rig.subjects]
+    save_record(project, "reconstruct", reconstruct.Result(takes={t: {s: {} for s in subjects}
+                                                                  for t in project.config.takes}))
 
 
 def disk_bytes(root: Path) -> int:
@@ -289,8 +314,9 @@ def op_info(root: Path) -> float:
 
 
 def op_gui(root: Path) -> float:
-    """The GUI's main window opening the project offscreen (events processed once), the Corpus panel loading
-    exports/corpus.h5 when there is one (so the export op runs before this one)."""
+    """The GUI's main window opening the project offscreen (events processed once): the Pipeline page and the
+    project browser; the other panels load the project when first shown (lazily), so the Corpus panel's
+    loading of exports/corpus.h5 is checked after the timing (corpus_view times it)."""
     os.environ["QT_QPA_PLATFORM"] = "offscreen"
     from PySide6.QtWidgets import QApplication
 
