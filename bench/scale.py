@@ -487,9 +487,11 @@ def demo_project(root: Path):
 
 
 def cluster_bench(project_root: Path, workers_list: list[int], repeats: int,
-                  scheduler: str | None = None) -> dict[str, Any]:
+                  scheduler: str | None = None, rounds: int = 1) -> dict[str, Any]:
     """Real tracking through dask.distributed: app.jobs.track's own kernel (decode, AAM fits, quality, the
-    submitter's store write) on a LocalCluster of each size in `workers_list` (or at `scheduler`)."""
+    submitter's store write) on a LocalCluster of each size in `workers_list` (or at `scheduler`); with
+    `rounds` > 1 the sizes run interleaved that many times and each keeps its fastest run (a shared machine's
+    noise only ever slows a run down)."""
     from app.jobs.track import stream_tasks, stream_worker_init, track_stream_task, write_stream
     from tracking.executor import DaskExecutor, local_cluster
 
@@ -497,7 +499,7 @@ def cluster_bench(project_root: Path, workers_list: list[int], repeats: int,
     modelled = sorted(p.stem for p in (project_root / "models" / "aam").glob("*.h5"))
     base = stream_tasks(project, cameras=modelled)  # the cameras with an AAM (subject A's)
     rows = []
-    for n in ([0] if scheduler else workers_list):
+    for n in ([0] if scheduler else workers_list) * max(int(rounds), 1):
         tasks = [dict(t) for _ in range(max(repeats, 1)) for t in base]
         got: list[dict[str, float]] = []
         write_s = [0.0]
@@ -549,6 +551,12 @@ def cluster_bench(project_root: Path, workers_list: list[int], repeats: int,
               f" per frame {busy / frames * 1e3:.2f} ms in a worker (decode {decode / frames * 1e3:.2f}, fit "
               f"{fit / frames * 1e3:.2f}), write {write_s[0] / frames * 1e3:.3f} ms; scheduling "
               f"{parts['scheduling_s']:.1f} worker-s", flush=True)
+    best: dict[int, dict[str, Any]] = {}
+    for r in rows:
+        if r["workers"] not in best or r["frames_per_s"] > best[r["workers"]]["frames_per_s"]:
+            best[r["workers"]] = {**r, "runs_frames_per_s": [x["frames_per_s"] for x in rows
+                                                             if x["workers"] == r["workers"]]}
+    rows = list(best.values())
     one = rows[0]
     for r in rows:
         r["efficiency_per_worker"] = r["frames_per_s"] / r["workers"] / (one["frames_per_s"] / one["workers"])
@@ -590,6 +598,8 @@ def main() -> None:
     ap.add_argument("--cluster", action="store_true", help="real AAM tracking through Dask instead of the store run")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--scheduler", help="--cluster: a running dask scheduler (tcp://host:8786), not LocalClusters")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="--cluster: run the worker counts interleaved this many times, keep each one's fastest")
     ap.add_argument("--repeats", type=int, default=8,
                     help="--cluster: each demo stream tracked this many times (8: 24 streams, ~8000 frames, so the "
                          "tail of the last stream and the per-stream set-up weigh as little as in a real shoot)")
@@ -604,7 +614,8 @@ def main() -> None:
         child(args.op, args.project)
         return
     if args.cluster:
-        res = cluster_bench(args.project or args.out / "demo-tiny", args.workers, args.repeats, args.scheduler)
+        res = cluster_bench(args.project or args.out / "demo-tiny", args.workers, args.repeats, args.scheduler,
+                            args.rounds)
         if args.json:
             print(json.dumps(res, indent=1))
         return

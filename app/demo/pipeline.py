@@ -96,8 +96,8 @@ def _demo(ctx: JobContext, out: Path, generate: Any, size: str, seed: int, motio
 STEP_SECONDS: dict[str, dict[str, float]] = {
     "tiny": {"generate": 5, "ingest": 0.1, "calibration": 35, "tracking": 15, "reconstruction": 2, "corpus": 0.3,
              "learning": 1, "review": 0.1},
-    "demo": {"generate": 110, "ingest": 1, "calibration": 75, "tracking": 44, "reconstruction": 5, "corpus": 1,
-             "learning": 34, "review": 6},
+    "demo": {"generate": 97, "ingest": 0.9, "calibration": 75, "tracking": 34, "reconstruction": 6.4, "corpus": 1.1,
+             "learning": 39, "review": 6.6},
 }
 
 
