@@ -183,7 +183,10 @@ def test_close_project_leaves_no_stale_data_and_switching_reloads(window, qtbot,
     assert cal.table.rowCount() == 0 and cal.strip.count() == 0 and cal.camera_box.count() == 0
     assert all(img.image is None for _pw, img, _pts in cal.epi_views)
     assert p["Reconstruction"].data == {} and p["Reconstruction"].subject_box.count() == 0
-    # another project: every panel shows its own content, nothing of the first
+    # another project: every panel shows its own content, nothing of the first; the shown tab loads at once, so
+    # show the Pipeline page (a tab remembered from an earlier test could be the Corpus one)
+    window.tabs.setCurrentIndex(0)
+    assert window.tabs.currentWidget() is not corpus
     assert window.open_project(small_project.root)
     qtbot.waitUntil(lambda: p["Tracking"].session is not None, timeout=20000)
     assert p["Tracking"].session.project.root == small_project.root

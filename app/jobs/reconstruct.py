@@ -246,9 +246,11 @@ def robust_weights(view_err_px: np.ndarray, scale_px: float) -> np.ndarray:
     """(V, frames) Cauchy weights 1 / (1 + (e / scale_px)^2) of each view's RMS reprojection error e (px) over a
     frame's points (view_err_px: V x frames x points; 1 where a view saw nothing): one reweighting step, so a view
     that disagrees with the others in a frame counts less there."""
-    with np.errstate(all="ignore"):
-        e = np.sqrt(np.nanmean(np.asarray(view_err_px, float) ** 2, axis=-1))
-    return np.where(np.isfinite(e), 1.0 / (1.0 + (e / scale_px) ** 2), 1.0)
+    err = np.asarray(view_err_px, float)
+    seen = np.isfinite(err)
+    n = seen.sum(-1)
+    e = np.sqrt(np.where(seen, err * err, 0.0).sum(-1) / np.maximum(n, 1))
+    return np.where(n > 0, 1.0 / (1.0 + (e / scale_px) ** 2), 1.0)
 
 
 def manual_reference(st: Settings, subject: str, takes: list[str]) -> dict[str, Any] | None:

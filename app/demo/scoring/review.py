@@ -20,8 +20,8 @@ def demo_step(project: Any, ctx: JobContext, state: dict[str, Any]) -> dict[str,
     samples = 20 if state.get("size") == "tiny" else 100
     # the report stage (exports/report/report.html), which evaluates through the evaluate stage: both are
     # recorded, so the Stages tree says "done" and the Review panel opens on this evaluation
-    res = execute("report", ctx, project, report.Settings(runs=list(runs.values()), samples=samples,
-                                                          seed=int(state.get("seed", 0))))
+    res = execute("report", ctx, project, report.Settings(runs=list(runs.values()), corpus=str(corpus),
+                                                          samples=samples, seed=int(state.get("seed", 0))))
     state["report"] = res.report
     ctx.event(stage="review", report=res.report)
     by_key = {k: res.results[Path(v).resolve().name] for k, v in runs.items()}
