@@ -16,14 +16,20 @@ from app.jobs.base import JobContext  # noqa: E402
 pytestmark = pytest.mark.gui
 
 
-def test_panel_shows_pose_points_and_reruns(qtbot, project) -> None:  # noqa: F811
-    p, truth = project.project, project.truth
+def _reconstructed_panel(qtbot, p):
+    """Reconstruct the project, open it in a window and show take T1 in its Reconstruction panel."""
     run(p, JobContext())
     w = MainWindow()
     qtbot.addWidget(w)
     assert w.open_project(p.root)
     panel = w.panels["Reconstruction"]
     panel.set_take("T1")
+    return w, panel
+
+
+def test_panel_shows_pose_points_and_reruns(qtbot, project) -> None:  # noqa: F811
+    p, truth = project.project, project.truth
+    w, panel = _reconstructed_panel(qtbot, p)
     assert panel.subject == "A"
     # pose trajectories hold the stored nod/yaw/roll in degrees, on a 59.94 fps time axis
     x, y = panel.angle_curves[1].getData()
@@ -69,12 +75,7 @@ def test_a_nod_spike_beside_a_pose_gap_is_flagged_in_the_panel(qtbot, project) -
     from capture.store import write_array
 
     p = project.project
-    run(p, JobContext())
-    w = MainWindow()
-    qtbot.addWidget(w)
-    assert w.open_project(p.root)
-    panel = w.panels["Reconstruction"]
-    panel.set_take("T1")
+    w, panel = _reconstructed_panel(qtbot, p)
     assert panel.flag_table.rowCount() == 0 and not panel.flag_regions
     assert "no suspicious pose frame" in panel.flag_label.text() and FLAGGED_TEXT in panel.flag_label.text()
     pose = p.store.array("/takes/T1/A/pose").astype(np.float32)
