@@ -171,19 +171,12 @@ def from_people(neutral_mm: np.ndarray, expression_mm: np.ndarray, n_identity: i
 
 def load(path: str) -> FaceModel:
     """A model .npz (`reference`, optional `shapes`), InputError naming the file when it is not one."""
-    import zipfile
+    from geometry.npz import first_key, read_npz
 
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if "reference" not in z:
-                raise InputError(f"no 'reference' array (keys: {', '.join(z.files) or 'none'})", path=path,
-                                 hint="save the model with np.savez(path, reference=M x 3 mm, shapes=N x M x 3)")
-            ref = np.asarray(z["reference"], float)
-            shapes = np.asarray(z["shapes"], float) if "shapes" in z else None
-    except InputError:
-        raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise InputError(f"cannot read as a model .npz ({e})", path=path) from None
+    z = read_npz(path, "a model .npz")
+    first_key(z, ("reference",), path, "save the model with np.savez(path, reference=M x 3 mm, shapes=N x M x 3)")
+    ref = np.asarray(z["reference"], float)
+    shapes = np.asarray(z["shapes"], float) if "shapes" in z else None
     try:
         return from_shapes(ref, shapes, source=str(path))
     except InputError as e:

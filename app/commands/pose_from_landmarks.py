@@ -40,27 +40,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def read_landmarks(path: str):
     """(landmarks T x M x 2, confidence T x M, fps or None, markup name or None) of an export .npz."""
-    import zipfile
-
     import numpy as np
 
     from geometry.errors import InputError
+    from geometry.npz import first_key, read_npz
 
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            key = "landmarks_px" if "landmarks_px" in z else "landmarks" if "landmarks" in z else None
-            if key is None:
-                raise InputError(f"no 'landmarks_px' array (keys: {', '.join(z.files) or 'none'})", path=path,
-                                 hint="write it with `headpose export landmarks ... --out FILE.npz`")
-            lm = np.asarray(z[key], float)
-            status = [str(s) for s in z["status"]] if "status" in z else None
-            conf = np.asarray(z["confidence"], float) if "confidence" in z else None
-            fps = float(z["fps"]) if "fps" in z else None
-            markup = str(z["markup"]) if "markup" in z else None
-    except InputError:
-        raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise InputError(f"cannot read as .npz ({e})", path=path) from None
+    z = read_npz(path)
+    key = first_key(z, ("landmarks_px", "landmarks"), path,
+                    "write it with `headpose export landmarks ... --out FILE.npz`")
+    lm = np.asarray(z[key], float)
+    status = [str(s) for s in z["status"]] if "status" in z else None
+    conf = np.asarray(z["confidence"], float) if "confidence" in z else None
+    fps = float(z["fps"]) if "fps" in z else None
+    markup = str(z["markup"]) if "markup" in z else None
     if lm.ndim != 3 or lm.shape[-1] != 2 or lm.shape[1] < 4:
         raise InputError(f"landmarks have shape {lm.shape}, expected T x M x 2 with M >= 4", path=path)
     c = np.ones(lm.shape[:2]) if conf is None or conf.shape != lm.shape[:2] else conf

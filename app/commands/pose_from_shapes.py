@@ -25,20 +25,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def load_shapes(path: str):
     """The 'shapes' array of an .npz (InputError naming the file otherwise)."""
-    import zipfile
-
     import numpy as np
 
     from geometry.errors import InputError
+    from geometry.npz import first_key, read_npz
 
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if "shapes" not in z:
-                raise InputError(f"no 'shapes' array (keys: {', '.join(z.files) or 'none'})", path=path,
-                                 hint="save the T x M x 3 sequence with np.savez(path, shapes=...)")
-            shapes = np.asarray(z["shapes"], float)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise InputError(f"cannot read as .npz ({e})", path=path) from None
+    z = read_npz(path)
+    first_key(z, ("shapes",), path, "save the T x M x 3 sequence with np.savez(path, shapes=...)")
+    shapes = np.asarray(z["shapes"], float)
     if shapes.ndim != 3 or shapes.shape[-1] != 3 or shapes.shape[1] < 3:
         raise InputError(f"'shapes' has shape {shapes.shape}, expected T x M x 3 with M >= 3", path=path)
     return shapes
