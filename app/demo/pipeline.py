@@ -94,8 +94,8 @@ def _demo(ctx: JobContext, out: Path, generate: Any, size: str, seed: int, motio
 # progress bar gives each part its share of the whole, so the ETA (elapsed time over fraction done) holds steady
 # instead of jumping as a short step follows a long one. A size missing here weighs the parts equally.
 STEP_SECONDS: dict[str, dict[str, float]] = {
-    "tiny": {"generate": 5, "ingest": 0.1, "calibration": 35, "tracking": 15, "reconstruction": 2, "corpus": 0.3,
-             "learning": 1, "review": 0.1},
+    "tiny": {"generate": 3.9, "ingest": 0.1, "calibration": 21.6, "tracking": 10.6, "reconstruction": 1.0,
+             "corpus": 0.2, "learning": 1.4, "review": 0.01},
     "demo": {"generate": 97, "ingest": 0.9, "calibration": 75, "tracking": 34, "reconstruction": 6.4, "corpus": 1.1,
              "learning": 39, "review": 6.6},
 }
