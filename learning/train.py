@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from capture.outputs import atomic_output
 from geometry.errors import InputError
 from learning.corpus_reader import Corpus
 from learning.models import registry
@@ -657,7 +658,8 @@ def _summary(s: Session) -> dict[str, Any]:
         summary["overfit"] = flag
     if s.where.rank == 0:
         s.log(event="done", best_val_loss=st.best, best_epoch=st.best_epoch, stop_reason=summary["stop_reason"])
-        (s.where.run_dir / "summary.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
+        with atomic_output(s.where.run_dir / "summary.json") as tmp:   # a launcher reads it as "run complete"
+            tmp.write_text(json.dumps(summary, indent=2), encoding="utf-8")
     return summary
 
 
@@ -733,17 +735,31 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     cfg = json.loads(Path(a.config).read_text(encoding="utf-8"))
     rank, world = _dist()
+    code = 0
     try:
         train(cfg, a.out, _StderrProgress() if rank == 0 else None)
     except InputError as e:
         print(f"headpose: error: {e}", file=sys.stderr)
-        return 1
-    finally:
-        if world > 1:
-            import torch.distributed as dist
+        code = 1
+    if world > 1:
+        _leave_group(code)
+    return code
 
-            dist.destroy_process_group()
-    return 0
+
+def _leave_group(code: int) -> None:
+    """Tear the process group down together, then exit without C++ static destructors.
+
+    A rank that left first, or gloo's threads destroyed during interpreter shutdown, aborted the other rank
+    ("terminate called without an active exception", SIGABRT) after a finished run, about 1 launch in 10.
+    """
+    import torch.distributed as dist
+
+    if code == 0:
+        dist.barrier()                 # nobody closes its sockets while a peer is still in a collective
+    dist.destroy_process_group()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":

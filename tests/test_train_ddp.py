@@ -39,3 +39,37 @@ def test_two_process_ddp_matches_one_process_curve(tmp_path):
     assert np.corrcoef(a, b)[0, 1] > 0.98
     assert np.max(np.abs(a - b) / a) < 0.1
     assert (out / "best.pt").exists() and (out / "metrics.jsonl").exists()
+
+
+def _fake_torchrun(rc: int, write_summary: bool):
+    """A stand-in for the torchrun launch: writes (or not) the run's summary.json, then exits with `rc`."""
+    def run(cmd, **kw):
+        out = Path(cmd[cmd.index("--out") + 1])
+        if write_summary:
+            (out / "summary.json").write_text(json.dumps({"world": 2, "best_epoch": 3}), encoding="utf-8")
+        return subprocess.CompletedProcess(cmd, rc, "", "terminate called without an active exception\n")
+    return run
+
+
+def test_rank_lost_after_the_run_finished_keeps_the_run(tmp_path, monkeypatch):
+    """A rank that aborts in teardown after rank 0 wrote summary.json leaves a complete run: the job returns it
+    and keeps the ranks' output in torchrun.log; a stale summary from an earlier launch never counts."""
+    from app.jobs import train as train_job_mod
+    from app.jobs.base import JobContext
+    from geometry.errors import InputError
+
+    corpus = make_corpus(tmp_path / "c.h5")
+    out = tmp_path / "run"
+    monkeypatch.setattr(train_job_mod.subprocess, "run", _fake_torchrun(-6, True))
+    got = train_job_mod.train_job(JobContext(), corpus, "blstm", out, nproc=2, epochs=1)
+    assert got == {"world": 2, "best_epoch": 3}
+    assert "terminate called" in (out / "torchrun.log").read_text(encoding="utf-8")
+
+    monkeypatch.setattr(train_job_mod.subprocess, "run", _fake_torchrun(-6, False))   # summary above is stale
+    try:
+        train_job_mod.train_job(JobContext(), corpus, "blstm", out, nproc=2, epochs=1)
+    except InputError as e:
+        assert "torchrun.log" in str(e) and "distributed training failed" in str(e)
+    else:
+        raise AssertionError("a launch that never finished was accepted")
+    assert not (out / "summary.json").exists()

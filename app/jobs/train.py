@@ -88,12 +88,18 @@ def _train_distributed(ctx: JobContext, cfg: dict[str, Any], out: Path, nproc: i
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}",
            "-m", "learning.train", "--config", str(cfg_path), "--out", str(out)]
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    summary = out / "summary.json"
+    summary.unlink(missing_ok=True)          # so a summary found afterwards is this launch's
     ctx.report(0.0, f"torchrun: {nproc} processes")
     proc = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    if proc.returncode != 0:
+    (out / "torchrun.log").write_text(proc.stderr, encoding="utf-8")
+    if proc.returncode != 0 and not summary.is_file():
         lines = [ln for ln in proc.stderr.splitlines() if "headpose: error:" in ln]
         msg = lines[0].split("headpose: error:", 1)[1].strip() if lines else proc.stderr.strip()[-400:]
         raise InputError(f"distributed training failed: {msg}", path=out,
-                         hint="check the options; run with --nproc 1 to see the full error")
-    ctx.report(1.0, "done")
-    return json.loads((out / "summary.json").read_text(encoding="utf-8"))
+                         hint=f"check the options; the ranks' output is in {out / 'torchrun.log'}, "
+                              "or run with --nproc 1 to see the full error")
+    # rank 0 writes summary.json after the last checkpoint: a rank lost after it leaves a complete run
+    ctx.report(1.0, "done" if proc.returncode == 0 else f"done (a rank exited {proc.returncode} after the run "
+                                                        f"finished; see {out / 'torchrun.log'})")
+    return json.loads(summary.read_text(encoding="utf-8"))
