@@ -62,6 +62,7 @@ def test_panel_shows_pose_points_and_reruns(qtbot, project) -> None:  # noqa: F8
     panel.rerun()
     qtbot.waitUntil(lambda: not w.jobs.busy, timeout=30000)
     qtbot.waitUntil(lambda: panel.stable_edit.text() == "27,39,42", timeout=5000)
+    assert panel.stable_edit.toolTip() == "stable points: 27,39,42"     # a list longer than the field, on hover
     assert list(p.store.attrs("/subjects/A/reference")["stable_points"]) == [27, 39, 42]
     np.testing.assert_allclose(p.store.array("/takes/T1/A/pose")[:, :3], truth["A"]["ang"], atol=0.01)
 

@@ -93,6 +93,9 @@ class Panel(PanelBase):
             sb.setRange(0, 10_000_000)
         self.stable_edit = QLineEdit()
         self.stable_edit.setPlaceholderText("stable point indices, e.g. 27,28,39,42")
+        self.stable_edit.setMinimumWidth(self.stable_edit.fontMetrics().horizontalAdvance("27,28,39,42,30,33") + 16)
+        self.stable_edit.textChanged.connect(   # a long list scrolls in the field: the whole list on hover
+            lambda text: self.stable_edit.setToolTip(f"stable points: {text}" if text else ""))
         self.suggest_button = QPushButton("Suggest")
         self.suggest_button.setToolTip("lowest-motion neutral span and still points spread over the head")
         self.suggest_button.clicked.connect(self.suggest)
