@@ -750,7 +750,7 @@ def _leave_group(code: int) -> None:
     """Tear the process group down together, then exit without C++ static destructors.
 
     A rank that left first, or gloo's threads destroyed during interpreter shutdown, aborted the other rank
-    ("terminate called without an active exception", SIGABRT) after a finished run, about 1 launch in 10.
+    ("terminate called without an active exception", SIGABRT) after a finished run, about 1 launch in 20.
     """
     import torch.distributed as dist
 

@@ -53,7 +53,7 @@ def _fake_torchrun(rc: int, write_summary: bool):
 
 def test_rank_lost_after_the_run_finished_keeps_the_run(tmp_path, monkeypatch):
     """A rank that aborts in teardown after rank 0 wrote summary.json leaves a complete run: the job returns it
-    and keeps the ranks' output in torchrun.log; a stale summary from an earlier launch never counts."""
+    and keeps the ranks' output in torchrun.log; an earlier launch's summary never counts, and is kept."""
     from app.jobs import train as train_job_mod
     from app.jobs.base import JobContext
     from geometry.errors import InputError
@@ -66,10 +66,11 @@ def test_rank_lost_after_the_run_finished_keeps_the_run(tmp_path, monkeypatch):
     assert "terminate called" in (out / "torchrun.log").read_text(encoding="utf-8")
 
     monkeypatch.setattr(train_job_mod.subprocess, "run", _fake_torchrun(-6, False))   # summary above is stale
+    kept = (out / "summary.json").read_bytes()
     try:
         train_job_mod.train_job(JobContext(), corpus, "blstm", out, nproc=2, epochs=1)
     except InputError as e:
         assert "torchrun.log" in str(e) and "distributed training failed" in str(e)
     else:
         raise AssertionError("a launch that never finished was accepted")
-    assert not (out / "summary.json").exists()
+    assert (out / "summary.json").read_bytes() == kept          # the earlier run's summary is left as it was

@@ -89,11 +89,11 @@ def _train_distributed(ctx: JobContext, cfg: dict[str, Any], out: Path, nproc: i
            "-m", "learning.train", "--config", str(cfg_path), "--out", str(out)]
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
     summary = out / "summary.json"
-    summary.unlink(missing_ok=True)          # so a summary found afterwards is this launch's
+    before = _file_identity(summary)         # an earlier run's summary stays, but never counts for this launch
     ctx.report(0.0, f"torchrun: {nproc} processes")
     proc = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     (out / "torchrun.log").write_text(proc.stderr, encoding="utf-8")
-    if proc.returncode != 0 and not summary.is_file():
+    if proc.returncode != 0 and _file_identity(summary) in (None, before):
         lines = [ln for ln in proc.stderr.splitlines() if "headpose: error:" in ln]
         msg = lines[0].split("headpose: error:", 1)[1].strip() if lines else proc.stderr.strip()[-400:]
         raise InputError(f"distributed training failed: {msg}", path=out,
@@ -103,3 +103,12 @@ def _train_distributed(ctx: JobContext, cfg: dict[str, Any], out: Path, nproc: i
     ctx.report(1.0, "done" if proc.returncode == 0 else f"done (a rank exited {proc.returncode} after the run "
                                                         f"finished; see {out / 'torchrun.log'})")
     return json.loads(summary.read_text(encoding="utf-8"))
+
+
+def _file_identity(path: Path) -> tuple[int, int] | None:
+    """(inode, mtime in ns) of a file, None when missing: summary.json is replaced atomically, so a new one differs."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return None
+    return st.st_ino, st.st_mtime_ns
