@@ -74,3 +74,19 @@ def test_rank_lost_after_the_run_finished_keeps_the_run(tmp_path, monkeypatch):
     else:
         raise AssertionError("a launch that never finished was accepted")
     assert (out / "summary.json").read_bytes() == kept          # the earlier run's summary is left as it was
+
+
+def test_a_missing_corpus_is_refused_before_any_rank_starts(tmp_path, monkeypatch):
+    """`--nproc 2` on a wrong corpus path: the one-process message, no launch, no run folder."""
+    from app.jobs import train as train_job_mod
+    from app.jobs.base import JobContext
+    from geometry.errors import InputError
+
+    monkeypatch.setattr(train_job_mod.subprocess, "run", _fake_torchrun(0, True))
+    try:
+        train_job_mod.train_job(JobContext(), tmp_path / "nope.h5", "blstm", tmp_path / "run", nproc=2)
+    except InputError as e:
+        assert "corpus file not found" in str(e) and "nope.h5" in str(e)
+    else:
+        raise AssertionError("a missing corpus was launched")
+    assert not (tmp_path / "run").exists()

@@ -82,6 +82,10 @@ def train_job(ctx: JobContext, corpus: str | Path, model: str, out: str | Path, 
 
 def _train_distributed(ctx: JobContext, cfg: dict[str, Any], out: Path, nproc: int) -> dict[str, Any]:
     """Launch `nproc` ranks through torchrun (gloo on CPU, nccl on GPUs) and wait for them."""
+    from learning.corpus_reader import Corpus
+
+    with Corpus(cfg["corpus"]):     # a wrong corpus path: the one-process refusal, before any folder is made
+        pass
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = out / "launch_config.json"
     cfg_path.write_text(json.dumps(cfg, indent=2), encoding="utf-8")
